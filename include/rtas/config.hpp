@@ -1,0 +1,32 @@
+#ifndef RTAS_CONFIG_HPP
+#define RTAS_CONFIG_HPP
+
+// Compile-time knobs. Every one may be defined by the engine before the first rtas include.
+
+#include <cstdint>
+
+// RTAS_ASSERT(cond, msg): checks programmer errors (misuse of the API), never bad runtime input, which gets an
+// error code instead. Defaults to assert(); define it to route into the engine's own assert.
+#ifndef RTAS_ASSERT
+#  include <cassert>
+#  define RTAS_ASSERT(cond, msg) assert((cond) && (msg))
+#endif
+
+namespace rtas {
+
+// Frames the engine may have in flight at once. A default for create-infos; every component takes its own value.
+inline constexpr std::uint32_t default_frames_in_flight = 2;
+
+// Acceleration structures must start at a 256-byte offset of their buffer (Vulkan spec,
+// VUID-VkAccelerationStructureCreateInfoKHR-offset-03734).
+inline constexpr std::uint64_t acceleration_structure_alignment = 256;
+
+// One instance record of a TLAS (VkAccelerationStructureInstanceKHR, D3D12_RAYTRACING_INSTANCE_DESC).
+inline constexpr std::uint64_t instance_record_size = 64;
+
+// The instance buffer's device address must be 16-byte aligned (VUID-03717).
+inline constexpr std::uint64_t instance_buffer_alignment = 16;
+
+} // namespace rtas
+
+#endif // RTAS_CONFIG_HPP

@@ -1,0 +1,149 @@
+#ifndef RTAS_RESULT_HPP
+#define RTAS_RESULT_HPP
+
+// Errors. Bad input and driver failures come back as rtas::error (code, VkResult, message); misuse of the API is
+// caught by RTAS_ASSERT. Nothing in rtas throws.
+
+#include <string>
+#include <system_error>
+#include <type_traits>
+#include <utility>
+#include <variant>
+
+#include <vulkan/vulkan_core.h>
+
+#include "rtas/config.hpp"
+
+namespace rtas {
+
+enum class errc : int {
+    ok = 0,
+    invalid_argument,     // a parameter is out of its documented range
+    non_finite_transform, // a transform holds NaN or infinity
+    out_of_range,         // a field does not fit its bit width (custom index 24 bits, SBT offset 24 bits, ...)
+    capacity_exceeded,    // more items than the caller's buffer or a device limit holds
+    not_found,            // no entry for that key or handle
+    stale_handle,         // the handle's entry was removed or reused
+    not_ready,            // the BLAS is queued or building; skip it this frame
+    missing_extension,    // the device lacks a required extension
+    missing_feature,      // the device lacks a required feature
+    unsupported,          // the request is legal Vulkan but this device or configuration cannot do it
+    update_not_allowed,   // an update (refit) was asked where only a rebuild is legal
+    out_of_host_memory,
+    out_of_device_memory,
+    vulkan_error,         // any other VkResult failure; see error::vk_result
+};
+
+class error_category_impl final : public std::error_category {
+public:
+    const char* name() const noexcept override { return "rtas"; }
+    std::string message(int value) const override {
+        switch (static_cast<errc>(value)) {
+        case errc::ok: return "ok";
+        case errc::invalid_argument: return "invalid argument";
+        case errc::non_finite_transform: return "non-finite transform";
+        case errc::out_of_range: return "value out of range";
+        case errc::capacity_exceeded: return "capacity exceeded";
+        case errc::not_found: return "not found";
+        case errc::stale_handle: return "stale handle";
+        case errc::not_ready: return "not ready";
+        case errc::missing_extension: return "missing device extension";
+        case errc::missing_feature: return "missing device feature";
+        case errc::unsupported: return "unsupported";
+        case errc::update_not_allowed: return "update not allowed";
+        case errc::out_of_host_memory: return "out of host memory";
+        case errc::out_of_device_memory: return "out of device memory";
+        case errc::vulkan_error: return "Vulkan error";
+        }
+        return "unknown rtas error";
+    }
+};
+
+inline const std::error_category& error_category() noexcept {
+    static const error_category_impl category;
+    return category;
+}
+
+inline std::error_code make_error_code(errc e) noexcept { return {static_cast<int>(e), error_category()}; }
+
+// Maps a failing VkResult onto the closest errc.
+constexpr errc errc_from_vk(VkResult r) noexcept {
+    switch (r) {
+    case VK_SUCCESS: return errc::ok;
+    case VK_ERROR_OUT_OF_HOST_MEMORY: return errc::out_of_host_memory;
+    case VK_ERROR_OUT_OF_DEVICE_MEMORY: return errc::out_of_device_memory;
+    case VK_ERROR_EXTENSION_NOT_PRESENT: return errc::missing_extension;
+    case VK_ERROR_FEATURE_NOT_PRESENT: return errc::missing_feature;
+    default: return errc::vulkan_error;
+    }
+}
+
+// An error: what went wrong (code), the driver's word if it came from a Vulkan call (vk_result), and a message
+// for people that names the offending value.
+struct error {
+    errc code = errc::ok;
+    VkResult vk_result = VK_SUCCESS;
+    std::string message;
+
+    std::error_code error_code() const noexcept { return make_error_code(code); }
+};
+
+inline error make_error(errc code, std::string message, VkResult vk = VK_SUCCESS) {
+    return error{code, vk, std::move(message)};
+}
+inline error make_vk_error(VkResult vk, std::string message) { return error{errc_from_vk(vk), vk, std::move(message)}; }
+
+// result<T>: a T or an error, in the spirit of vk-bootstrap's Result<T>. Check with `if (r)` or has_value();
+// value() on an error is a programmer error (asserted).
+template <class T>
+class [[nodiscard]] result {
+public:
+    using value_type = T;
+
+    result(const T& v) : storage_(std::in_place_index<0>, v) {}
+    result(T&& v) : storage_(std::in_place_index<0>, std::move(v)) {}
+    result(error e) : storage_(std::in_place_index<1>, std::move(e)) {}
+
+    bool has_value() const noexcept { return storage_.index() == 0; }
+    explicit operator bool() const noexcept { return has_value(); }
+
+    T& value() & { return *std::get_if<0>(&storage_); }
+    const T& value() const& { return *std::get_if<0>(&storage_); }
+    T&& value() && { return std::move(*std::get_if<0>(&storage_)); }
+    T* operator->() { return std::get_if<0>(&storage_); }
+    const T* operator->() const { return std::get_if<0>(&storage_); }
+    T& operator*() & { return value(); }
+    const T& operator*() const& { return value(); }
+
+    const rtas::error& error() const& { return *std::get_if<1>(&storage_); }
+    rtas::error&& error() && { return std::move(*std::get_if<1>(&storage_)); }
+    errc code() const noexcept { return has_value() ? errc::ok : std::get_if<1>(&storage_)->code; }
+    VkResult vk_result() const noexcept { return has_value() ? VK_SUCCESS : std::get_if<1>(&storage_)->vk_result; }
+
+private:
+    std::variant<T, rtas::error> storage_;
+};
+
+template <>
+class [[nodiscard]] result<void> {
+public:
+    result() = default;
+    result(error e) : error_(std::move(e)) { RTAS_ASSERT(error_.code != errc::ok, "an error needs a code"); }
+
+    bool has_value() const noexcept { return error_.code == errc::ok; }
+    explicit operator bool() const noexcept { return has_value(); }
+    const rtas::error& error() const& { return error_; }
+    rtas::error&& error() && { return std::move(error_); }
+    errc code() const noexcept { return error_.code; }
+    VkResult vk_result() const noexcept { return error_.vk_result; }
+
+private:
+    rtas::error error_{};
+};
+
+} // namespace rtas
+
+template <>
+struct std::is_error_code_enum<rtas::errc> : std::true_type {};
+
+#endif // RTAS_RESULT_HPP

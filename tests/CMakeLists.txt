@@ -1,0 +1,39 @@
+# One doctest executable per test file. tests/cpu/test_*.cpp run on the CPU alone (label cpu);
+# tests/gpu/test_*.cpp build real acceleration structures on lavapipe under validation (label gpu).
+find_package(doctest REQUIRED)
+find_package(PkgConfig REQUIRED)
+
+add_library(rtas_doctest_main STATIC support/doctest_main.cpp)
+target_link_libraries(rtas_doctest_main PUBLIC doctest::doctest rtas::rtas rtas_warnings)
+target_include_directories(rtas_doctest_main PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}")
+
+# The GPU fixture: instance with validation (synchronization validation on), lavapipe device, debug messenger
+# that fails the current test on any message. Loads Vulkan through volk.
+add_library(rtas_gpu_fixture STATIC support/gpu_fixture.cpp support/volk_impl.cpp)
+target_link_libraries(rtas_gpu_fixture PUBLIC rtas_doctest_main ${CMAKE_DL_LIBS})
+target_compile_definitions(rtas_gpu_fixture PUBLIC VK_NO_PROTOTYPES)
+rtas_embed_shaders(rtas_gpu_fixture ${CMAKE_CURRENT_SOURCE_DIR}/support/trace.comp)
+
+set(RTAS_LVP_ICD "/usr/share/vulkan/icd.d/lvp_icd.json" CACHE FILEPATH "lavapipe ICD manifest used by GPU tests")
+
+file(GLOB cpu_tests CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/cpu/test_*.cpp")
+file(GLOB gpu_tests CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/gpu/test_*.cpp")
+
+foreach(src IN LISTS cpu_tests)
+  get_filename_component(name "${src}" NAME_WE)
+  add_executable(cpu_${name} "${src}")
+  target_link_libraries(cpu_${name} PRIVATE rtas_doctest_main)
+  add_test(NAME cpu.${name} COMMAND cpu_${name})
+  set_tests_properties(cpu.${name} PROPERTIES LABELS cpu)
+endforeach()
+
+foreach(src IN LISTS gpu_tests)
+  get_filename_component(name "${src}" NAME_WE)
+  add_executable(gpu_${name} "${src}")
+  target_link_libraries(gpu_${name} PRIVATE rtas_gpu_fixture)
+  add_test(NAME gpu.${name} COMMAND gpu_${name})
+  set_tests_properties(gpu.${name} PROPERTIES LABELS gpu
+    ENVIRONMENT "VK_DRIVER_FILES=${RTAS_LVP_ICD};VK_ICD_FILENAMES=${RTAS_LVP_ICD}")
+endforeach()
+
+add_subdirectory(consumers)
