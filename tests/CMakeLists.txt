@@ -10,8 +10,11 @@ target_include_directories(rtas_doctest_main PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}
 # The GPU fixture: instance with validation (synchronization validation on), lavapipe device, debug messenger
 # that fails the current test on any message. Loads Vulkan through volk.
 add_library(rtas_gpu_fixture STATIC support/gpu_fixture.cpp support/volk_impl.cpp)
-target_link_libraries(rtas_gpu_fixture PUBLIC rtas_doctest_main ${CMAKE_DL_LIBS})
+target_link_libraries(rtas_gpu_fixture PUBLIC doctest::doctest rtas::rtas rtas_warnings ${CMAKE_DL_LIBS})
+target_include_directories(rtas_gpu_fixture PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}")
 target_compile_definitions(rtas_gpu_fixture PUBLIC VK_NO_PROTOTYPES)
+# Test code uses the `VkFoo x{VK_STRUCTURE_TYPE_FOO}` idiom; the library headers themselves stay clean of it.
+target_compile_options(rtas_gpu_fixture PUBLIC $<$<CXX_COMPILER_ID:GNU,Clang>:-Wno-missing-field-initializers>)
 rtas_embed_shaders(rtas_gpu_fixture ${CMAKE_CURRENT_SOURCE_DIR}/support/trace.comp)
 
 set(RTAS_LVP_ICD "/usr/share/vulkan/icd.d/lvp_icd.json" CACHE FILEPATH "lavapipe ICD manifest used by GPU tests")
@@ -32,8 +35,11 @@ foreach(src IN LISTS gpu_tests)
   add_executable(gpu_${name} "${src}")
   target_link_libraries(gpu_${name} PRIVATE rtas_gpu_fixture)
   add_test(NAME gpu.${name} COMMAND gpu_${name})
-  set_tests_properties(gpu.${name} PROPERTIES LABELS gpu
+  set_tests_properties(gpu.${name} PROPERTIES LABELS gpu SKIP_RETURN_CODE 77
     ENVIRONMENT "VK_DRIVER_FILES=${RTAS_LVP_ICD};VK_ICD_FILENAMES=${RTAS_LVP_ICD}")
 endforeach()
 
+if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/compile_fail/CMakeLists.txt")
+  add_subdirectory(compile_fail)
+endif()
 add_subdirectory(consumers)

@@ -102,7 +102,7 @@ public:
 
     result(const T& v) : storage_(std::in_place_index<0>, v) {}
     result(T&& v) : storage_(std::in_place_index<0>, std::move(v)) {}
-    result(error e) : storage_(std::in_place_index<1>, std::move(e)) {}
+    result(rtas::error e) : storage_(std::in_place_index<1>, std::move(e)) {}
 
     bool has_value() const noexcept { return storage_.index() == 0; }
     explicit operator bool() const noexcept { return has_value(); }
@@ -128,7 +128,7 @@ template <>
 class [[nodiscard]] result<void> {
 public:
     result() = default;
-    result(error e) : error_(std::move(e)) { RTAS_ASSERT(error_.code != errc::ok, "an error needs a code"); }
+    result(rtas::error e) : error_(std::move(e)) { RTAS_ASSERT(error_.code != errc::ok, "an error needs a code"); }
 
     bool has_value() const noexcept { return error_.code == errc::ok; }
     explicit operator bool() const noexcept { return has_value(); }

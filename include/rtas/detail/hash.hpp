@@ -1,0 +1,123 @@
+#ifndef RTAS_DETAIL_HASH_HPP
+#define RTAS_DETAIL_HASH_HPP
+
+// Internal: integer mixing and a flat open-addressing map uint64 -> uint32. Not part of the public API.
+
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+#include "rtas/config.hpp"
+
+namespace rtas::detail {
+
+// splitmix64 finaliser: a full-avalanche 64-bit mix. Pure function, thread-safe.
+constexpr std::uint64_t mix64(std::uint64_t x) noexcept {
+    x ^= x >> 30;
+    x *= 0xbf58476d1ce4e5b9ull;
+    x ^= x >> 27;
+    x *= 0x94d049bb133111ebull;
+    x ^= x >> 31;
+    return x;
+}
+
+// Open-addressing map from uint64 keys to uint32 values with linear probing and backward-shift deletion (no
+// tombstones, so lookups never degrade). find() never allocates; insert() allocates only when the table grows past
+// max_load_percent. Capacity is a power of two. Not thread-safe; one writer, no concurrent readers.
+class flat_u64_map {
+public:
+    static constexpr std::uint32_t npos = 0xFFFFFFFFu;
+    // Growth threshold: the table doubles before more than this percentage of its slots are full.
+    static constexpr std::size_t max_load_percent = 50;
+    static constexpr std::size_t min_capacity = 16;
+
+    // Value stored under key, or npos. O(1) expected, allocation-free.
+    std::uint32_t find(std::uint64_t key) const noexcept {
+        if (slots_.empty()) return npos;
+        for (std::size_t i = mix64(key) & mask_;; i = (i + 1) & mask_) {
+            const slot& s = slots_[i];
+            if (s.value == npos) return npos;
+            if (s.key == key) return s.value;
+        }
+    }
+
+    // Inserts or overwrites key -> value (value must not be npos).
+    void insert_or_assign(std::uint64_t key, std::uint32_t value) {
+        RTAS_ASSERT(value != npos, "npos is reserved");
+        if ((size_ + 1) * 100 > slots_.size() * max_load_percent) grow();
+        for (std::size_t i = mix64(key) & mask_;; i = (i + 1) & mask_) {
+            slot& s = slots_[i];
+            if (s.value == npos) {
+                s = slot{key, value};
+                ++size_;
+                return;
+            }
+            if (s.key == key) {
+                s.value = value;
+                return;
+            }
+        }
+    }
+
+    // Removes key; returns whether it was present. Allocation-free.
+    bool erase(std::uint64_t key) noexcept {
+        if (slots_.empty()) return false;
+        std::size_t i = mix64(key) & mask_;
+        for (;; i = (i + 1) & mask_) {
+            if (slots_[i].value == npos) return false;
+            if (slots_[i].key == key) break;
+        }
+        // Backward-shift: pull later members of the probe run into the hole.
+        std::size_t hole = i;
+        for (std::size_t j = (hole + 1) & mask_;; j = (j + 1) & mask_) {
+            if (slots_[j].value == npos) break;
+            const std::size_t home = mix64(slots_[j].key) & mask_;
+            // Move j into the hole if its home is not cyclically within (hole, j].
+            const bool stays = hole <= j ? (hole < home && home <= j) : (hole < home || home <= j);
+            if (!stays) {
+                slots_[hole] = slots_[j];
+                hole = j;
+            }
+        }
+        slots_[hole] = slot{};
+        --size_;
+        return true;
+    }
+
+    std::size_t size() const noexcept { return size_; }
+    bool empty() const noexcept { return size_ == 0; }
+    // Empties the map, keeping its storage.
+    void clear() noexcept {
+        for (slot& s : slots_) s = slot{};
+        size_ = 0;
+    }
+    // Makes room for n keys without further growth.
+    void reserve(std::size_t n) {
+        while (n * 100 > slots_.size() * max_load_percent) grow();
+    }
+
+private:
+    struct slot {
+        std::uint64_t key = 0;
+        std::uint32_t value = npos;
+    };
+
+    void grow() {
+        std::vector<slot> old;
+        old.swap(slots_);
+        const std::size_t cap = old.empty() ? min_capacity : old.size() * 2;
+        slots_.assign(cap, slot{});
+        mask_ = cap - 1;
+        size_ = 0;
+        for (const slot& s : old)
+            if (s.value != npos) insert_or_assign(s.key, s.value);
+    }
+
+    std::vector<slot> slots_;
+    std::size_t size_ = 0;
+    std::size_t mask_ = 0;
+};
+
+} // namespace rtas::detail
+
+#endif // RTAS_DETAIL_HASH_HPP

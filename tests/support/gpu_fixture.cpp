@@ -1,0 +1,461 @@
+#define DOCTEST_CONFIG_IMPLEMENT
+#include "gpu_fixture.hpp"
+
+#include <doctest/doctest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <mutex>
+
+#include "rtas_gpu_fixture_shaders.hpp"
+#include <rtas/vulkan/descriptors.hpp>
+
+namespace rtas_test {
+namespace {
+
+std::mutex g_mutex;
+int g_messages = 0;
+int g_outside_test = 0;
+struct expectation { std::string needle; int matched = 0; };
+std::vector<expectation*> g_expectations;
+gpu_context* g_context = nullptr;
+
+void check(VkResult r, const char* what) {
+    if (r != VK_SUCCESS) {
+        std::fprintf(stderr, "rtas_test: %s failed: VkResult %d\n", what, static_cast<int>(r));
+        std::exit(1);
+    }
+}
+
+VKAPI_ATTR VkBool32 VKAPI_CALL on_message(VkDebugUtilsMessageSeverityFlagBitsEXT severity,
+                                          VkDebugUtilsMessageTypeFlagsEXT, const VkDebugUtilsMessengerCallbackDataEXT* data,
+                                          void*) {
+    if (severity < VK_DEBUG_UTILS_MESSAGE_SEVERITY_WARNING_BIT_EXT) return VK_FALSE;
+    const char* text = data && data->pMessage ? data->pMessage : "(no message)";
+    std::lock_guard lock(g_mutex);
+    for (auto* e : g_expectations) {
+        if (std::strstr(text, e->needle.c_str()) != nullptr) {
+            ++e->matched;
+            return VK_FALSE;
+        }
+    }
+    ++g_messages;
+    std::fprintf(stderr, "VALIDATION %s: %s\n",
+                 severity >= VK_DEBUG_UTILS_MESSAGE_SEVERITY_ERROR_BIT_EXT ? "ERROR" : "WARNING", text);
+    if (doctest::is_running_in_test) FAIL_CHECK("validation message: " << text);
+    else ++g_outside_test;
+    return VK_FALSE;
+}
+
+bool ci() {
+    const char* v = std::getenv("CI");
+    return v != nullptr && std::strcmp(v, "true") == 0;
+}
+
+[[noreturn]] void no_device(const std::string& why) {
+    if (ci()) {
+        std::fprintf(stderr, "rtas_test: FAIL: no ray-tracing device (%s); under CI=true GPU tests may not skip\n",
+                     why.c_str());
+        std::exit(1);
+    }
+    std::fprintf(stderr, "rtas_test: SKIP: no ray-tracing device (%s)\n", why.c_str());
+    std::exit(77);
+}
+
+gpu_context* create_context() {
+    if (volkInitialize() != VK_SUCCESS) no_device("no Vulkan loader");
+    auto* c = new gpu_context{};
+
+    std::uint32_t layer_count = 0;
+    vkEnumerateInstanceLayerProperties(&layer_count, nullptr);
+    std::vector<VkLayerProperties> layers(layer_count);
+    vkEnumerateInstanceLayerProperties(&layer_count, layers.data());
+    bool have_validation = std::any_of(layers.begin(), layers.end(), [](const VkLayerProperties& l) {
+        return std::strcmp(l.layerName, "VK_LAYER_KHRONOS_validation") == 0;
+    });
+    if (!have_validation) {
+        std::fprintf(stderr, "rtas_test: FAIL: VK_LAYER_KHRONOS_validation is not installed (scripts/install-deps)\n");
+        std::exit(1);
+    }
+
+    VkApplicationInfo app{VK_STRUCTURE_TYPE_APPLICATION_INFO};
+    app.pApplicationName = "rtas-tests";
+    app.apiVersion = VK_API_VERSION_1_3;
+    const char* layer = "VK_LAYER_KHRONOS_validation";
+    const char* ext = VK_EXT_DEBUG_UTILS_EXTENSION_NAME;
+    VkValidationFeatureEnableEXT enables[] = {VK_VALIDATION_FEATURE_ENABLE_SYNCHRONIZATION_VALIDATION_EXT};
+    VkValidationFeaturesEXT vf{VK_STRUCTURE_TYPE_VALIDATION_FEATURES_EXT};
+    vf.enabledValidationFeatureCount = 1;
+    vf.pEnabledValidationFeatures = enables;
+    VkDebugUtilsMessengerCreateInfoEXT mci{VK_STRUCTURE_TYPE_DEBUG_UTILS_MESSENGER_CREATE_INFO_EXT};
+    mci.messageSeverity = VK_DEBUG_UTILS_MESSAGE_SEVERITY_WARNING_BIT_EXT | VK_DEBUG_UTILS_MESSAGE_SEVERITY_ERROR_BIT_EXT;
+    mci.messageType = VK_DEBUG_UTILS_MESSAGE_TYPE_GENERAL_BIT_EXT | VK_DEBUG_UTILS_MESSAGE_TYPE_VALIDATION_BIT_EXT |
+                      VK_DEBUG_UTILS_MESSAGE_TYPE_PERFORMANCE_BIT_EXT;
+    mci.pfnUserCallback = on_message;
+    mci.pNext = &vf;
+    VkInstanceCreateInfo ici{VK_STRUCTURE_TYPE_INSTANCE_CREATE_INFO};
+    ici.pNext = &mci;
+    ici.pApplicationInfo = &app;
+    ici.enabledLayerCount = 1;
+    ici.ppEnabledLayerNames = &layer;
+    ici.enabledExtensionCount = 1;
+    ici.ppEnabledExtensionNames = &ext;
+    check(vkCreateInstance(&ici, nullptr, &c->instance), "vkCreateInstance");
+    volkLoadInstanceOnly(c->instance);
+    mci.pNext = nullptr;
+    check(vkCreateDebugUtilsMessengerEXT(c->instance, &mci, nullptr, &c->messenger), "vkCreateDebugUtilsMessengerEXT");
+
+    std::uint32_t n = 0;
+    vkEnumeratePhysicalDevices(c->instance, &n, nullptr);
+    std::vector<VkPhysicalDevice> pds(n);
+    vkEnumeratePhysicalDevices(c->instance, &n, pds.data());
+    auto idisp = rtas::vk::load_instance_dispatch(c->instance, VK_NULL_HANDLE, vkGetInstanceProcAddr);
+    if (!idisp) no_device(idisp.error().message);
+    std::string why = n == 0 ? "no Vulkan device" : "";
+    for (auto pd : pds) {
+        auto rep = rtas::vk::query_features(*idisp, pd, {.ray_query = true});
+        if (!rep) { why = rep.error().message; continue; }
+        if (!rep->supported) { why = rep->message(); continue; }
+        c->physical_device = pd;
+        c->features = std::move(*rep);
+        break;
+    }
+    if (c->physical_device == VK_NULL_HANDLE) no_device(why);
+
+    VkPhysicalDeviceProperties props{};
+    vkGetPhysicalDeviceProperties(c->physical_device, &props);
+    c->device_name = props.deviceName;
+    vkGetPhysicalDeviceMemoryProperties(c->physical_device, &c->memory);
+
+    std::uint32_t qn = 0;
+    vkGetPhysicalDeviceQueueFamilyProperties(c->physical_device, &qn, nullptr);
+    std::vector<VkQueueFamilyProperties> qfs(qn);
+    vkGetPhysicalDeviceQueueFamilyProperties(c->physical_device, &qn, qfs.data());
+    c->queue_family = UINT32_MAX;
+    for (std::uint32_t i = 0; i < qn; ++i)
+        if (qfs[i].queueFlags & VK_QUEUE_COMPUTE_BIT) { c->queue_family = i; break; }
+    if (c->queue_family == UINT32_MAX) no_device("no compute queue");
+
+    float priority = 1.0f;
+    VkDeviceQueueCreateInfo qci{VK_STRUCTURE_TYPE_DEVICE_QUEUE_CREATE_INFO};
+    qci.queueFamilyIndex = c->queue_family;
+    qci.queueCount = 1;
+    qci.pQueuePriorities = &priority;
+
+    auto chain = rtas::vk::make_feature_chain({.ray_query = true, .host_query_reset = true});
+    VkPhysicalDeviceVulkan13Features v13{VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_3_FEATURES};
+    v13.synchronization2 = VK_TRUE;
+    chain.link(&v13);
+    VkPhysicalDeviceFeatures2 f2{VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_FEATURES_2};
+    f2.pNext = chain.head();
+    VkDeviceCreateInfo dci{VK_STRUCTURE_TYPE_DEVICE_CREATE_INFO};
+    dci.pNext = &f2;
+    dci.queueCreateInfoCount = 1;
+    dci.pQueueCreateInfos = &qci;
+    dci.enabledExtensionCount = static_cast<std::uint32_t>(c->features.extensions.size());
+    dci.ppEnabledExtensionNames = c->features.extensions.data();
+    check(vkCreateDevice(c->physical_device, &dci, nullptr, &c->device), "vkCreateDevice");
+    volkLoadDevice(c->device);
+    vkGetDeviceQueue(c->device, c->queue_family, 0, &c->queue);
+
+    auto d = rtas::vk::load_dispatch({.instance = c->instance, .physical_device = c->physical_device,
+                                      .device = c->device, .get_instance_proc_addr = vkGetInstanceProcAddr,
+                                      .get_device_proc_addr = vkGetDeviceProcAddr});
+    if (!d) { std::fprintf(stderr, "rtas_test: %s\n", d.error().message.c_str()); std::exit(1); }
+    c->d = *d;
+
+    VkCommandPoolCreateInfo pci{VK_STRUCTURE_TYPE_COMMAND_POOL_CREATE_INFO};
+    pci.flags = VK_COMMAND_POOL_CREATE_RESET_COMMAND_BUFFER_BIT;
+    pci.queueFamilyIndex = c->queue_family;
+    check(vkCreateCommandPool(c->device, &pci, nullptr, &c->pool), "vkCreateCommandPool");
+    std::fprintf(stderr, "rtas_test: device '%s' (%s), validation + synchronization validation on\n",
+                 c->device_name.c_str(), props.deviceName);
+    return c;
+}
+
+void destroy_context() {
+    if (g_context == nullptr) return;
+    gpu_context* c = g_context;
+    vkDeviceWaitIdle(c->device);
+    vkDestroyCommandPool(c->device, c->pool, nullptr);
+    vkDestroyDevice(c->device, nullptr);
+    vkDestroyDebugUtilsMessengerEXT(c->instance, c->messenger, nullptr);
+    vkDestroyInstance(c->instance, nullptr);
+    delete c;
+    g_context = nullptr;
+}
+
+std::uint32_t find_memory_type(std::uint32_t bits, VkMemoryPropertyFlags want) {
+    const auto& m = gpu().memory;
+    for (std::uint32_t i = 0; i < m.memoryTypeCount; ++i)
+        if ((bits & (1u << i)) && (m.memoryTypes[i].propertyFlags & want) == want) return i;
+    std::fprintf(stderr, "rtas_test: no memory type for flags %u\n", want);
+    std::exit(1);
+}
+
+} // namespace
+
+gpu_context& gpu() {
+    if (g_context == nullptr) g_context = create_context();
+    return *g_context;
+}
+
+int validation_message_count() {
+    std::lock_guard lock(g_mutex);
+    return g_messages;
+}
+
+expect_validation::expect_validation(std::string needle) : needle_(std::move(needle)) {
+    std::lock_guard lock(g_mutex);
+    g_expectations.push_back(new expectation{needle_, 0});
+}
+expect_validation::~expect_validation() {
+    std::lock_guard lock(g_mutex);
+    for (auto it = g_expectations.begin(); it != g_expectations.end(); ++it)
+        if ((*it)->needle == needle_) { delete *it; g_expectations.erase(it); break; }
+}
+int expect_validation::matched() const {
+    std::lock_guard lock(g_mutex);
+    for (auto* e : g_expectations)
+        if (e->needle == needle_) return e->matched;
+    return 0;
+}
+
+buffer make_buffer(VkDeviceSize size, VkBufferUsageFlags usage, bool host_visible) {
+    auto& c = gpu();
+    buffer b{};
+    b.size = size;
+    VkBufferCreateInfo bci{VK_STRUCTURE_TYPE_BUFFER_CREATE_INFO};
+    bci.size = size;
+    bci.usage = usage | VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT;
+    check(vkCreateBuffer(c.device, &bci, nullptr, &b.handle), "vkCreateBuffer");
+    VkMemoryRequirements req{};
+    vkGetBufferMemoryRequirements(c.device, b.handle, &req);
+    VkMemoryAllocateFlagsInfo flags{VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_FLAGS_INFO};
+    flags.flags = VK_MEMORY_ALLOCATE_DEVICE_ADDRESS_BIT;
+    VkMemoryAllocateInfo mai{VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_INFO};
+    mai.pNext = &flags;
+    mai.allocationSize = req.size;
+    mai.memoryTypeIndex = find_memory_type(req.memoryTypeBits, host_visible
+                                               ? VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT
+                                               : VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT);
+    check(vkAllocateMemory(c.device, &mai, nullptr, &b.memory), "vkAllocateMemory");
+    check(vkBindBufferMemory(c.device, b.handle, b.memory, 0), "vkBindBufferMemory");
+    if (host_visible) check(vkMapMemory(c.device, b.memory, 0, VK_WHOLE_SIZE, 0, &b.mapped), "vkMapMemory");
+    VkBufferDeviceAddressInfo ai{VK_STRUCTURE_TYPE_BUFFER_DEVICE_ADDRESS_INFO};
+    ai.buffer = b.handle;
+    b.address = vkGetBufferDeviceAddress(c.device, &ai);
+    return b;
+}
+
+void destroy(buffer& b) {
+    auto& c = gpu();
+    if (b.handle) vkDestroyBuffer(c.device, b.handle, nullptr);
+    if (b.memory) vkFreeMemory(c.device, b.memory, nullptr);
+    b = {};
+}
+
+VkCommandBuffer begin_commands() {
+    auto& c = gpu();
+    VkCommandBufferAllocateInfo ai{VK_STRUCTURE_TYPE_COMMAND_BUFFER_ALLOCATE_INFO};
+    ai.commandPool = c.pool;
+    ai.level = VK_COMMAND_BUFFER_LEVEL_PRIMARY;
+    ai.commandBufferCount = 1;
+    VkCommandBuffer cmd = VK_NULL_HANDLE;
+    check(vkAllocateCommandBuffers(c.device, &ai, &cmd), "vkAllocateCommandBuffers");
+    VkCommandBufferBeginInfo bi{VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO};
+    bi.flags = VK_COMMAND_BUFFER_USAGE_ONE_TIME_SUBMIT_BIT;
+    check(vkBeginCommandBuffer(cmd, &bi), "vkBeginCommandBuffer");
+    return cmd;
+}
+
+void submit_and_wait(VkCommandBuffer cmd) {
+    auto& c = gpu();
+    check(vkEndCommandBuffer(cmd), "vkEndCommandBuffer");
+    VkFenceCreateInfo fci{VK_STRUCTURE_TYPE_FENCE_CREATE_INFO};
+    VkFence fence = VK_NULL_HANDLE;
+    check(vkCreateFence(c.device, &fci, nullptr, &fence), "vkCreateFence");
+    VkSubmitInfo si{VK_STRUCTURE_TYPE_SUBMIT_INFO};
+    si.commandBufferCount = 1;
+    si.pCommandBuffers = &cmd;
+    check(vkQueueSubmit(c.queue, 1, &si, fence), "vkQueueSubmit");
+    check(vkWaitForFences(c.device, 1, &fence, VK_TRUE, UINT64_MAX), "vkWaitForFences");
+    vkDestroyFence(c.device, fence, nullptr);
+    vkFreeCommandBuffers(c.device, c.pool, 1, &cmd);
+}
+
+void full_barrier(VkCommandBuffer cmd) {
+    VkMemoryBarrier mb{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
+    mb.srcAccessMask = VK_ACCESS_MEMORY_WRITE_BIT | VK_ACCESS_MEMORY_READ_BIT;
+    mb.dstAccessMask = VK_ACCESS_MEMORY_WRITE_BIT | VK_ACCESS_MEMORY_READ_BIT;
+    vkCmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_ALL_COMMANDS_BIT, VK_PIPELINE_STAGE_ALL_COMMANDS_BIT, 0, 1, &mb, 0,
+                         nullptr, 0, nullptr);
+}
+
+// ---- tracer ----
+
+tracer::tracer(std::uint32_t max_rays) : max_rays_(max_rays) {
+    auto& c = gpu();
+    VkDescriptorSetLayoutBinding bindings[3] = {
+        rtas::vk::tlas_layout_binding({.set = 0, .binding = 0, .stages = VK_SHADER_STAGE_COMPUTE_BIT}),
+        {1, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 1, VK_SHADER_STAGE_COMPUTE_BIT, nullptr},
+        {2, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 1, VK_SHADER_STAGE_COMPUTE_BIT, nullptr},
+    };
+    VkDescriptorSetLayoutCreateInfo lci{VK_STRUCTURE_TYPE_DESCRIPTOR_SET_LAYOUT_CREATE_INFO};
+    lci.bindingCount = 3;
+    lci.pBindings = bindings;
+    check(vkCreateDescriptorSetLayout(c.device, &lci, nullptr, &set_layout_), "vkCreateDescriptorSetLayout");
+    VkPushConstantRange pcr{VK_SHADER_STAGE_COMPUTE_BIT, 0, 16};
+    VkPipelineLayoutCreateInfo plci{VK_STRUCTURE_TYPE_PIPELINE_LAYOUT_CREATE_INFO};
+    plci.setLayoutCount = 1;
+    plci.pSetLayouts = &set_layout_;
+    plci.pushConstantRangeCount = 1;
+    plci.pPushConstantRanges = &pcr;
+    check(vkCreatePipelineLayout(c.device, &plci, nullptr, &layout_), "vkCreatePipelineLayout");
+    VkShaderModuleCreateInfo smci{VK_STRUCTURE_TYPE_SHADER_MODULE_CREATE_INFO};
+    smci.codeSize = sizeof(trace_comp);
+    smci.pCode = trace_comp;
+    VkShaderModule module = VK_NULL_HANDLE;
+    check(vkCreateShaderModule(c.device, &smci, nullptr, &module), "vkCreateShaderModule");
+    VkComputePipelineCreateInfo cpci{VK_STRUCTURE_TYPE_COMPUTE_PIPELINE_CREATE_INFO};
+    cpci.stage = {VK_STRUCTURE_TYPE_PIPELINE_SHADER_STAGE_CREATE_INFO, nullptr, 0, VK_SHADER_STAGE_COMPUTE_BIT, module,
+                  "main", nullptr};
+    cpci.layout = layout_;
+    check(vkCreateComputePipelines(c.device, VK_NULL_HANDLE, 1, &cpci, nullptr, &pipeline_), "vkCreateComputePipelines");
+    vkDestroyShaderModule(c.device, module, nullptr);
+
+    VkDescriptorPoolSize sizes[2] = {{VK_DESCRIPTOR_TYPE_ACCELERATION_STRUCTURE_KHR, 1},
+                                     {VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 2}};
+    VkDescriptorPoolCreateInfo dpci{VK_STRUCTURE_TYPE_DESCRIPTOR_POOL_CREATE_INFO};
+    dpci.maxSets = 1;
+    dpci.poolSizeCount = 2;
+    dpci.pPoolSizes = sizes;
+    check(vkCreateDescriptorPool(c.device, &dpci, nullptr, &pool_), "vkCreateDescriptorPool");
+    VkDescriptorSetAllocateInfo dsai{VK_STRUCTURE_TYPE_DESCRIPTOR_SET_ALLOCATE_INFO};
+    dsai.descriptorPool = pool_;
+    dsai.descriptorSetCount = 1;
+    dsai.pSetLayouts = &set_layout_;
+    check(vkAllocateDescriptorSets(c.device, &dsai, &set_), "vkAllocateDescriptorSets");
+    rays_ = make_buffer(sizeof(ray) * max_rays_, VK_BUFFER_USAGE_STORAGE_BUFFER_BIT);
+    hits_ = make_buffer(sizeof(hit) * max_rays_, VK_BUFFER_USAGE_STORAGE_BUFFER_BIT);
+}
+
+tracer::~tracer() {
+    auto& c = gpu();
+    destroy(rays_);
+    destroy(hits_);
+    vkDestroyDescriptorPool(c.device, pool_, nullptr);
+    vkDestroyPipeline(c.device, pipeline_, nullptr);
+    vkDestroyPipelineLayout(c.device, layout_, nullptr);
+    vkDestroyDescriptorSetLayout(c.device, set_layout_, nullptr);
+}
+
+void tracer::record(VkCommandBuffer cmd, VkAccelerationStructureKHR tlas, std::span<const ray> rays,
+                    const trace_options& opt) {
+    auto& c = gpu();
+    REQUIRE(rays.size() <= max_rays_);
+    count_ = static_cast<std::uint32_t>(rays.size());
+    std::memcpy(rays_.mapped, rays.data(), rays.size_bytes());
+    rtas::vk::write_tlas_descriptor(c.d, set_, tlas, 0);
+    VkDescriptorBufferInfo rinfo{rays_.handle, 0, VK_WHOLE_SIZE};
+    VkDescriptorBufferInfo hinfo{hits_.handle, 0, VK_WHOLE_SIZE};
+    VkWriteDescriptorSet w[2]{};
+    for (int i = 0; i < 2; ++i) {
+        w[i].sType = VK_STRUCTURE_TYPE_WRITE_DESCRIPTOR_SET;
+        w[i].dstSet = set_;
+        w[i].dstBinding = static_cast<std::uint32_t>(i + 1);
+        w[i].descriptorCount = 1;
+        w[i].descriptorType = VK_DESCRIPTOR_TYPE_STORAGE_BUFFER;
+    }
+    w[0].pBufferInfo = &rinfo;
+    w[1].pBufferInfo = &hinfo;
+    vkUpdateDescriptorSets(c.device, 2, w, 0, nullptr);
+    std::uint32_t push[4] = {count_, opt.ray_flags, opt.cull_mask, opt.confirm_candidates ? 1u : 0u};
+    vkCmdBindPipeline(cmd, VK_PIPELINE_BIND_POINT_COMPUTE, pipeline_);
+    vkCmdBindDescriptorSets(cmd, VK_PIPELINE_BIND_POINT_COMPUTE, layout_, 0, 1, &set_, 0, nullptr);
+    vkCmdPushConstants(cmd, layout_, VK_SHADER_STAGE_COMPUTE_BIT, 0, sizeof(push), push);
+    vkCmdDispatch(cmd, (count_ + 63) / 64, 1, 1);
+    // Make the shader's writes visible to the host read after the fence.
+    VkMemoryBarrier mb{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
+    mb.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
+    mb.dstAccessMask = VK_ACCESS_HOST_READ_BIT;
+    vkCmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_PIPELINE_STAGE_HOST_BIT, 0, 1, &mb, 0, nullptr,
+                         0, nullptr);
+}
+
+std::vector<hit> tracer::results() const {
+    std::vector<hit> out(count_);
+    std::memcpy(out.data(), hits_.mapped, sizeof(hit) * count_);
+    return out;
+}
+
+std::vector<hit> tracer::trace(VkAccelerationStructureKHR tlas, std::span<const ray> rays, const trace_options& opt) {
+    VkCommandBuffer cmd = begin_commands();
+    VkMemoryBarrier mb{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
+    mb.srcAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR;
+    mb.dstAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_READ_BIT_KHR | VK_ACCESS_SHADER_READ_BIT;
+    vkCmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR,
+                         VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, 0, 1, &mb, 0, nullptr, 0, nullptr);
+    record(cmd, tlas, rays, opt);
+    submit_and_wait(cmd);
+    return results();
+}
+
+// ---- CPU reference ----
+
+float intersect_triangle(const vec3& o, const vec3& d, const vec3& a, const vec3& b, const vec3& c) {
+    auto sub = [](vec3 p, vec3 q) { return vec3{p.x - q.x, p.y - q.y, p.z - q.z}; };
+    auto cross = [](vec3 p, vec3 q) { return vec3{p.y * q.z - p.z * q.y, p.z * q.x - p.x * q.z, p.x * q.y - p.y * q.x}; };
+    auto dot = [](vec3 p, vec3 q) { return p.x * q.x + p.y * q.y + p.z * q.z; };
+    const vec3 e1 = sub(b, a), e2 = sub(c, a);
+    const vec3 p = cross(d, e2);
+    const float det = dot(e1, p);
+    if (std::fabs(det) < 1e-12f) return -1.0f;
+    const float inv = 1.0f / det;
+    const vec3 s = sub(o, a);
+    const float u = dot(s, p) * inv;
+    if (u < 0.0f || u > 1.0f) return -1.0f;
+    const vec3 q = cross(s, e1);
+    const float v = dot(d, q) * inv;
+    if (v < 0.0f || u + v > 1.0f) return -1.0f;
+    return dot(e2, q) * inv;
+}
+
+vec3 transform_point(const float m[12], const vec3& p) {
+    return {m[0] * p.x + m[1] * p.y + m[2] * p.z + m[3], m[4] * p.x + m[5] * p.y + m[6] * p.z + m[7],
+            m[8] * p.x + m[9] * p.y + m[10] * p.z + m[11]};
+}
+
+hit cpu_trace(std::span<const cpu_triangle> tris, const ray& r, bool confirm) {
+    hit h{-1.0f, -1, -1, -1, -1, 0, 0, 0};
+    const vec3 o{r.origin[0], r.origin[1], r.origin[2]};
+    const vec3 d{r.dir[0], r.dir[1], r.dir[2]};
+    float best = r.tmax;
+    for (const auto& t : tris) {
+        if (!t.opaque && !confirm) continue;
+        const float dist = intersect_triangle(o, d, t.a, t.b, t.c);
+        if (dist >= r.tmin && dist <= best) {
+            best = dist;
+            h = {dist, t.custom_index, t.instance_id, t.primitive_id, t.geometry_index, 1, 0, 0};
+        }
+    }
+    return h;
+}
+
+} // namespace rtas_test
+
+int main(int argc, char** argv) {
+    doctest::Context ctx(argc, argv);
+    int rc = ctx.run();
+    rtas_test::destroy_context();
+    if (rtas_test::g_outside_test > 0) {
+        std::fprintf(stderr, "rtas_test: %d validation message(s) outside any test case\n", rtas_test::g_outside_test);
+        if (rc == 0) rc = 1;
+    }
+    if (rc == 0 && rtas_test::g_messages == 0)
+        std::fprintf(stderr, "rtas_test: zero validation messages\n");
+    return rc;
+}

@@ -1,0 +1,153 @@
+// GPU test fixture: one Vulkan 1.3 instance with VK_LAYER_KHRONOS_validation (synchronization validation on) and a
+// lavapipe device with acceleration structures, ray query, buffer device address and synchronization2. Any
+// validation warning or error fails the running test (and the process, if it comes outside a test), unless an
+// expect_validation scope is waiting for it. The fixture submits and waits; the library under test never does.
+#pragma once
+
+#include <volk.h>
+
+#include <cstdint>
+#include <span>
+#include <string>
+#include <vector>
+
+#include <rtas/vulkan/dispatch.hpp>
+#include <rtas/vulkan/features.hpp>
+
+namespace rtas_test {
+
+struct gpu_context {
+    VkInstance instance = VK_NULL_HANDLE;
+    VkPhysicalDevice physical_device = VK_NULL_HANDLE;
+    VkDevice device = VK_NULL_HANDLE;
+    VkQueue queue = VK_NULL_HANDLE;
+    std::uint32_t queue_family = 0;
+    VkCommandPool pool = VK_NULL_HANDLE;
+    VkDebugUtilsMessengerEXT messenger = VK_NULL_HANDLE;
+    rtas::vk::dispatch d{};
+    rtas::vk::feature_report features{};
+    VkPhysicalDeviceMemoryProperties memory{};
+    std::string device_name;
+};
+
+// The process-wide context, created on first use. Without a ray-tracing device: exits 77 (ctest: skipped), or
+// fails when CI=true.
+gpu_context& gpu();
+
+// Validation messages seen so far (warnings and errors), in this process.
+int validation_message_count();
+
+// While alive, validation messages whose text contains `needle` are counted here instead of failing the test.
+class expect_validation {
+public:
+    explicit expect_validation(std::string needle);
+    ~expect_validation();
+    expect_validation(const expect_validation&) = delete;
+    expect_validation& operator=(const expect_validation&) = delete;
+    int matched() const;
+
+private:
+    std::string needle_;
+};
+
+struct buffer {
+    VkBuffer handle = VK_NULL_HANDLE;
+    VkDeviceMemory memory = VK_NULL_HANDLE;
+    VkDeviceAddress address = 0;
+    void* mapped = nullptr;
+    VkDeviceSize size = 0;
+};
+
+// A buffer with its own memory and a device address. host_visible: HOST_VISIBLE|HOST_COHERENT, mapped.
+buffer make_buffer(VkDeviceSize size, VkBufferUsageFlags usage, bool host_visible = true);
+void destroy(buffer& b);
+// usage for vertex/index input of AS builds
+inline constexpr VkBufferUsageFlags geometry_usage =
+    VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR | VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT |
+    VK_BUFFER_USAGE_STORAGE_BUFFER_BIT;
+
+// One primary command buffer, begun (ONE_TIME_SUBMIT).
+VkCommandBuffer begin_commands();
+// Ends, submits, waits on a fence, frees the command buffer. Test-side only.
+void submit_and_wait(VkCommandBuffer cmd);
+
+// A full memory barrier from everything to everything (test-side convenience between unrelated phases).
+void full_barrier(VkCommandBuffer cmd);
+
+struct ray {
+    float origin[3];
+    float tmin;
+    float dir[3];
+    float tmax;
+};
+
+struct hit {
+    float t;
+    std::int32_t custom_index;
+    std::int32_t instance_id;
+    std::int32_t primitive_id;
+    std::int32_t geometry_index;
+    std::uint32_t committed;
+    std::uint32_t candidates;
+    std::uint32_t front_face;
+};
+static_assert(sizeof(hit) == 32);
+
+struct trace_options {
+    std::uint32_t ray_flags = 0;     // gl_RayFlags*: 1 = Opaque, 4 = TerminateOnFirstHit, ...
+    std::uint32_t cull_mask = 0xFF;
+    bool confirm_candidates = false; // confirm non-opaque candidates (an alpha test that passes)
+};
+
+// A compute pipeline that traces rays against a TLAS with ray queries (tests/support/trace.comp).
+class tracer {
+public:
+    explicit tracer(std::uint32_t max_rays = 1u << 16);
+    ~tracer();
+    tracer(const tracer&) = delete;
+    tracer& operator=(const tracer&) = delete;
+
+    // Records the dispatch into `cmd` (no barrier of its own: the caller orders the TLAS build before it).
+    // Results are valid after the command buffer completed: read them with results().
+    void record(VkCommandBuffer cmd, VkAccelerationStructureKHR tlas, std::span<const ray> rays,
+                const trace_options& opt = {});
+    std::vector<hit> results() const;
+
+    // Convenience: own command buffer with a build->trace barrier, submit, wait, read back.
+    std::vector<hit> trace(VkAccelerationStructureKHR tlas, std::span<const ray> rays, const trace_options& opt = {});
+
+private:
+    std::uint32_t max_rays_;
+    std::uint32_t count_ = 0;
+    VkDescriptorSetLayout set_layout_ = VK_NULL_HANDLE;
+    VkPipelineLayout layout_ = VK_NULL_HANDLE;
+    VkPipeline pipeline_ = VK_NULL_HANDLE;
+    VkDescriptorPool pool_ = VK_NULL_HANDLE;
+    VkDescriptorSet set_ = VK_NULL_HANDLE;
+    buffer rays_{};
+    buffer hits_{};
+};
+
+// ---- CPU reference geometry ----
+struct vec3 { float x, y, z; };
+
+// Möller–Trumbore: distance along dir (not normalised) to the triangle, or a negative value on a miss.
+float intersect_triangle(const vec3& o, const vec3& d, const vec3& a, const vec3& b, const vec3& c);
+
+// Applies a row-major 3x4 transform to a point.
+vec3 transform_point(const float m[12], const vec3& p);
+
+struct cpu_triangle {
+    vec3 a, b, c;
+    std::int32_t custom_index;
+    std::int32_t instance_id;
+    std::int32_t primitive_id;
+    std::int32_t geometry_index;
+    bool opaque = true;
+};
+
+// Closest hit among world-space triangles within [tmin, tmax]; committed = 0 on a miss. Non-opaque triangles
+// count as hits (candidates confirmed) when `confirm` is true, and are ignored otherwise.
+hit cpu_trace(std::span<const cpu_triangle> tris, const ray& r, bool confirm = true);
+
+} // namespace rtas_test
