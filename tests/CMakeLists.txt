@@ -34,6 +34,11 @@ foreach(src IN LISTS gpu_tests)
   get_filename_component(name "${src}" NAME_WE)
   add_executable(gpu_${name} "${src}")
   target_link_libraries(gpu_${name} PRIVATE rtas_gpu_fixture)
+  # A test's own compute shaders: tests/gpu/<test name>*.comp, embedded as <file>_comp arrays.
+  file(GLOB test_shaders CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/gpu/${name}*.comp")
+  if(test_shaders)
+    rtas_embed_shaders(gpu_${name} ${test_shaders})
+  endif()
   add_test(NAME gpu.${name} COMMAND gpu_${name})
   set_tests_properties(gpu.${name} PROPERTIES LABELS gpu SKIP_RETURN_CODE 77
     ENVIRONMENT "VK_DRIVER_FILES=${RTAS_LVP_ICD};VK_ICD_FILENAMES=${RTAS_LVP_ICD}")

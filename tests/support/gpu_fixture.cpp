@@ -171,8 +171,8 @@ gpu_context* create_context() {
     pci.flags = VK_COMMAND_POOL_CREATE_RESET_COMMAND_BUFFER_BIT;
     pci.queueFamilyIndex = c->queue_family;
     check(vkCreateCommandPool(c->device, &pci, nullptr, &c->pool), "vkCreateCommandPool");
-    std::fprintf(stderr, "rtas_test: device '%s' (%s), validation + synchronization validation on\n",
-                 c->device_name.c_str(), props.deviceName);
+    std::fprintf(stderr, "rtas_test: device '%s', Vulkan %u.%u, validation + synchronization validation on\n",
+                 c->device_name.c_str(), VK_API_VERSION_MAJOR(props.apiVersion), VK_API_VERSION_MINOR(props.apiVersion));
     return c;
 }
 
@@ -298,11 +298,23 @@ void full_barrier(VkCommandBuffer cmd) {
 // ---- tracer ----
 
 tracer::tracer(std::uint32_t max_rays) : max_rays_(max_rays) {
+    init(std::span<const std::uint32_t>(trace_comp, sizeof(trace_comp) / 4), sizeof(ray), sizeof(hit));
+}
+
+tracer::tracer(std::span<const std::uint32_t> spirv, std::uint32_t max_items, std::size_t in_stride,
+               std::size_t out_stride, std::uint32_t tlas_binding)
+    : max_rays_(max_items), tlas_binding_(tlas_binding) {
+    init(spirv, in_stride, out_stride);
+}
+
+void tracer::init(std::span<const std::uint32_t> spirv, std::size_t in_stride, std::size_t out_stride) {
     auto& c = gpu();
+    in_stride_ = in_stride;
+    const std::uint32_t b = tlas_binding_;
     VkDescriptorSetLayoutBinding bindings[3] = {
-        rtas::vk::tlas_layout_binding({.set = 0, .binding = 0, .stages = VK_SHADER_STAGE_COMPUTE_BIT}),
-        {1, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 1, VK_SHADER_STAGE_COMPUTE_BIT, nullptr},
-        {2, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 1, VK_SHADER_STAGE_COMPUTE_BIT, nullptr},
+        rtas::vk::tlas_layout_binding({.set = 0, .binding = b, .stages = VK_SHADER_STAGE_COMPUTE_BIT}),
+        {b + 1, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 1, VK_SHADER_STAGE_COMPUTE_BIT, nullptr},
+        {b + 2, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 1, VK_SHADER_STAGE_COMPUTE_BIT, nullptr},
     };
     VkDescriptorSetLayoutCreateInfo lci{VK_STRUCTURE_TYPE_DESCRIPTOR_SET_LAYOUT_CREATE_INFO};
     lci.bindingCount = 3;
@@ -316,8 +328,8 @@ tracer::tracer(std::uint32_t max_rays) : max_rays_(max_rays) {
     plci.pPushConstantRanges = &pcr;
     check(vkCreatePipelineLayout(c.device, &plci, nullptr, &layout_), "vkCreatePipelineLayout");
     VkShaderModuleCreateInfo smci{VK_STRUCTURE_TYPE_SHADER_MODULE_CREATE_INFO};
-    smci.codeSize = sizeof(trace_comp);
-    smci.pCode = trace_comp;
+    smci.codeSize = spirv.size_bytes();
+    smci.pCode = spirv.data();
     VkShaderModule module = VK_NULL_HANDLE;
     check(vkCreateShaderModule(c.device, &smci, nullptr, &module), "vkCreateShaderModule");
     VkComputePipelineCreateInfo cpci{VK_STRUCTURE_TYPE_COMPUTE_PIPELINE_CREATE_INFO};
@@ -339,8 +351,8 @@ tracer::tracer(std::uint32_t max_rays) : max_rays_(max_rays) {
     dsai.descriptorSetCount = 1;
     dsai.pSetLayouts = &set_layout_;
     check(vkAllocateDescriptorSets(c.device, &dsai, &set_), "vkAllocateDescriptorSets");
-    rays_ = make_buffer(sizeof(ray) * max_rays_, VK_BUFFER_USAGE_STORAGE_BUFFER_BIT);
-    hits_ = make_buffer(sizeof(hit) * max_rays_, VK_BUFFER_USAGE_STORAGE_BUFFER_BIT);
+    rays_ = make_buffer(in_stride * max_rays_, VK_BUFFER_USAGE_STORAGE_BUFFER_BIT);
+    hits_ = make_buffer(out_stride * max_rays_, VK_BUFFER_USAGE_STORAGE_BUFFER_BIT);
 }
 
 tracer::~tracer() {
@@ -355,28 +367,34 @@ tracer::~tracer() {
 
 void tracer::record(VkCommandBuffer cmd, VkAccelerationStructureKHR tlas, std::span<const ray> rays,
                     const trace_options& opt) {
+    const std::uint32_t push[4] = {static_cast<std::uint32_t>(rays.size()), opt.ray_flags, opt.cull_mask,
+                                   opt.confirm_candidates ? 1u : 0u};
+    record_items(cmd, tlas, rays.data(), static_cast<std::uint32_t>(rays.size()), push);
+}
+
+void tracer::record_items(VkCommandBuffer cmd, VkAccelerationStructureKHR tlas, const void* items,
+                          std::uint32_t count, const std::uint32_t push[4]) {
     auto& c = gpu();
-    REQUIRE(rays.size() <= max_rays_);
-    count_ = static_cast<std::uint32_t>(rays.size());
-    std::memcpy(rays_.mapped, rays.data(), rays.size_bytes());
-    rtas::vk::write_tlas_descriptor(c.d, set_, tlas, 0);
+    REQUIRE(count <= max_rays_);
+    count_ = count;
+    std::memcpy(rays_.mapped, items, in_stride_ * count);
+    rtas::vk::write_tlas_descriptor(c.d, set_, tlas, tlas_binding_);
     VkDescriptorBufferInfo rinfo{rays_.handle, 0, VK_WHOLE_SIZE};
     VkDescriptorBufferInfo hinfo{hits_.handle, 0, VK_WHOLE_SIZE};
     VkWriteDescriptorSet w[2]{};
-    for (int i = 0; i < 2; ++i) {
+    for (std::uint32_t i = 0; i < 2; ++i) {
         w[i].sType = VK_STRUCTURE_TYPE_WRITE_DESCRIPTOR_SET;
         w[i].dstSet = set_;
-        w[i].dstBinding = static_cast<std::uint32_t>(i + 1);
+        w[i].dstBinding = tlas_binding_ + i + 1;
         w[i].descriptorCount = 1;
         w[i].descriptorType = VK_DESCRIPTOR_TYPE_STORAGE_BUFFER;
     }
     w[0].pBufferInfo = &rinfo;
     w[1].pBufferInfo = &hinfo;
     vkUpdateDescriptorSets(c.device, 2, w, 0, nullptr);
-    std::uint32_t push[4] = {count_, opt.ray_flags, opt.cull_mask, opt.confirm_candidates ? 1u : 0u};
     vkCmdBindPipeline(cmd, VK_PIPELINE_BIND_POINT_COMPUTE, pipeline_);
     vkCmdBindDescriptorSets(cmd, VK_PIPELINE_BIND_POINT_COMPUTE, layout_, 0, 1, &set_, 0, nullptr);
-    vkCmdPushConstants(cmd, layout_, VK_SHADER_STAGE_COMPUTE_BIT, 0, sizeof(push), push);
+    vkCmdPushConstants(cmd, layout_, VK_SHADER_STAGE_COMPUTE_BIT, 0, 16, push);
     vkCmdDispatch(cmd, (count_ + 63) / 64, 1, 1);
     // Make the shader's writes visible to the host read after the fence.
     VkMemoryBarrier mb{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
@@ -402,6 +420,89 @@ std::vector<hit> tracer::trace(VkAccelerationStructureKHR tlas, std::span<const 
     record(cmd, tlas, rays, opt);
     submit_and_wait(cmd);
     return results();
+}
+
+// ---- hand-built acceleration structures ----
+
+hand_as hand_build(VkCommandBuffer cmd, VkAccelerationStructureTypeKHR type, const VkAccelerationStructureGeometryKHR& geom,
+                   std::uint32_t primitives) {
+    const auto& d = gpu().d;
+    VkAccelerationStructureBuildGeometryInfoKHR info{VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR};
+    info.type = type;
+    info.flags = VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_TRACE_BIT_KHR;
+    info.mode = VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR;
+    info.geometryCount = 1;
+    info.pGeometries = &geom;
+    VkAccelerationStructureBuildSizesInfoKHR sizes{VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_SIZES_INFO_KHR};
+    d.GetAccelerationStructureBuildSizesKHR(d.device, VK_ACCELERATION_STRUCTURE_BUILD_TYPE_DEVICE_KHR, &info,
+                                            &primitives, &sizes);
+    hand_as out;
+    out.storage = make_buffer(sizes.accelerationStructureSize, VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_STORAGE_BIT_KHR, false);
+    VkAccelerationStructureCreateInfoKHR ci{VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_CREATE_INFO_KHR};
+    ci.buffer = out.storage.handle;
+    ci.size = sizes.accelerationStructureSize;
+    ci.type = type;
+    check(d.CreateAccelerationStructureKHR(d.device, &ci, nullptr, &out.handle), "vkCreateAccelerationStructureKHR");
+    out.scratch = make_buffer(sizes.buildScratchSize, VK_BUFFER_USAGE_STORAGE_BUFFER_BIT, false);
+    info.dstAccelerationStructure = out.handle;
+    info.scratchData.deviceAddress = out.scratch.address;
+    VkAccelerationStructureBuildRangeInfoKHR range{primitives, 0, 0, 0};
+    const VkAccelerationStructureBuildRangeInfoKHR* ranges = &range;
+    d.CmdBuildAccelerationStructuresKHR(cmd, 1, &info, &ranges);
+    VkAccelerationStructureDeviceAddressInfoKHR ai{VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_DEVICE_ADDRESS_INFO_KHR};
+    ai.accelerationStructure = out.handle;
+    out.address = d.GetAccelerationStructureDeviceAddressKHR(d.device, &ai);
+    return out;
+}
+
+hand_as hand_triangle_blas(VkCommandBuffer cmd, std::span<const float> xyz, std::span<const std::uint32_t> indices) {
+    buffer input = make_buffer(xyz.size_bytes() + indices.size_bytes(), geometry_usage);
+    std::memcpy(input.mapped, xyz.data(), xyz.size_bytes());
+    std::memcpy(static_cast<char*>(input.mapped) + xyz.size_bytes(), indices.data(), indices.size_bytes());
+    VkAccelerationStructureGeometryKHR g{VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR};
+    g.geometryType = VK_GEOMETRY_TYPE_TRIANGLES_KHR;
+    g.flags = VK_GEOMETRY_OPAQUE_BIT_KHR;
+    auto& t = g.geometry.triangles;
+    t.sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_TRIANGLES_DATA_KHR;
+    t.vertexFormat = VK_FORMAT_R32G32B32_SFLOAT;
+    t.vertexData.deviceAddress = input.address;
+    t.vertexStride = 3 * sizeof(float);
+    t.maxVertex = static_cast<std::uint32_t>(xyz.size() / 3 - 1);
+    t.indexType = VK_INDEX_TYPE_UINT32;
+    t.indexData.deviceAddress = input.address + xyz.size_bytes();
+    hand_as out = hand_build(cmd, VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR, g,
+                             static_cast<std::uint32_t>(indices.size() / 3));
+    out.input = input;
+    return out;
+}
+
+hand_as hand_tlas(VkCommandBuffer cmd, std::span<const VkAccelerationStructureInstanceKHR> instances) {
+    buffer input = make_buffer(std::max<std::size_t>(instances.size_bytes(), 64), geometry_usage);
+    std::memcpy(input.mapped, instances.data(), instances.size_bytes());
+    VkAccelerationStructureGeometryKHR g{VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR};
+    g.geometryType = VK_GEOMETRY_TYPE_INSTANCES_KHR;
+    g.geometry.instances.sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_INSTANCES_DATA_KHR;
+    g.geometry.instances.data.deviceAddress = input.address;
+    hand_as out = hand_build(cmd, VK_ACCELERATION_STRUCTURE_TYPE_TOP_LEVEL_KHR, g,
+                             static_cast<std::uint32_t>(instances.size()));
+    out.input = input;
+    return out;
+}
+
+void blas_to_tlas_barrier(VkCommandBuffer cmd) {
+    VkMemoryBarrier mb{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
+    mb.srcAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR;
+    mb.dstAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_READ_BIT_KHR;
+    gpu().d.CmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR,
+                               VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR, 0, 1, &mb, 0, nullptr, 0, nullptr);
+}
+
+void destroy(hand_as& a) {
+    if (a.handle) gpu().d.DestroyAccelerationStructureKHR(gpu().device, a.handle, nullptr);
+    destroy(a.storage);
+    destroy(a.scratch);
+    destroy(a.input);
+    a = {};
 }
 
 // ---- CPU reference ----

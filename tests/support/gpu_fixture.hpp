@@ -7,6 +7,7 @@
 #include <volk.h>
 
 #include <cstdint>
+#include <cstring>
 #include <span>
 #include <string>
 #include <vector>
@@ -103,6 +104,10 @@ struct trace_options {
 class tracer {
 public:
     explicit tracer(std::uint32_t max_rays = 1u << 16);
+    // Any compute shader of the same shape: TLAS at set 0 `tlas_binding`, a readonly SSBO of input items at
+    // tlas_binding + 1, an SSBO of output items at tlas_binding + 2, 16 bytes of push constants, local size 64.
+    tracer(std::span<const std::uint32_t> spirv, std::uint32_t max_items, std::size_t in_stride, std::size_t out_stride,
+           std::uint32_t tlas_binding);
     ~tracer();
     tracer(const tracer&) = delete;
     tracer& operator=(const tracer&) = delete;
@@ -113,12 +118,27 @@ public:
                 const trace_options& opt = {});
     std::vector<hit> results() const;
 
+    // The generic form: `count` input items of in_stride bytes, push constants as given.
+    void record_items(VkCommandBuffer cmd, VkAccelerationStructureKHR tlas, const void* items, std::uint32_t count,
+                      const std::uint32_t push[4]);
+    // The output items of the last completed record_items, as T (sizeof(T) == out_stride).
+    template <class T>
+    std::vector<T> items() const {
+        std::vector<T> out(count_);
+        std::memcpy(out.data(), hits_.mapped, sizeof(T) * count_);
+        return out;
+    }
+
     // Convenience: own command buffer with a build->trace barrier, submit, wait, read back.
     std::vector<hit> trace(VkAccelerationStructureKHR tlas, std::span<const ray> rays, const trace_options& opt = {});
 
 private:
+    void init(std::span<const std::uint32_t> spirv, std::size_t in_stride, std::size_t out_stride);
+
     std::uint32_t max_rays_;
     std::uint32_t count_ = 0;
+    std::uint32_t tlas_binding_ = 0;
+    std::size_t in_stride_ = 0;
     VkDescriptorSetLayout set_layout_ = VK_NULL_HANDLE;
     VkPipelineLayout layout_ = VK_NULL_HANDLE;
     VkPipeline pipeline_ = VK_NULL_HANDLE;
@@ -127,6 +147,25 @@ private:
     buffer rays_{};
     buffer hits_{};
 };
+
+// ---- acceleration structures built by hand (test-side reference path, straight through the dispatch table) ----
+struct hand_as {
+    buffer storage;
+    buffer scratch;
+    buffer input; // instance data of a TLAS, or vertex+index data of a BLAS made by hand_triangle_blas
+    VkAccelerationStructureKHR handle = VK_NULL_HANDLE;
+    VkDeviceAddress address = 0;
+};
+// Records one build of one geometry into cmd (own storage and scratch). The caller orders BLAS before TLAS builds.
+hand_as hand_build(VkCommandBuffer cmd, VkAccelerationStructureTypeKHR type, const VkAccelerationStructureGeometryKHR& geom,
+                   std::uint32_t primitives);
+// A BLAS of one opaque triangle geometry from xyz float vertices and u32 indices.
+hand_as hand_triangle_blas(VkCommandBuffer cmd, std::span<const float> xyz, std::span<const std::uint32_t> indices);
+// A TLAS over instances (copied into its own host-visible buffer).
+hand_as hand_tlas(VkCommandBuffer cmd, std::span<const VkAccelerationStructureInstanceKHR> instances);
+// AS build write -> AS build read, for a BLAS build followed by a TLAS build in one command buffer.
+void blas_to_tlas_barrier(VkCommandBuffer cmd);
+void destroy(hand_as& a);
 
 // ---- CPU reference geometry ----
 struct vec3 { float x, y, z; };

@@ -1,0 +1,233 @@
+// shaders/rtas/shadows.glsl on lavapipe: the three shadow modes and punctual lights against an analytic CPU
+// reference, the TLAS bound at the seed's set 0, binding 1, and the ulp-scaled bias that keeps large worlds from
+// self-shadowing.
+#include <doctest/doctest.h>
+
+#include "support/gpu_fixture.hpp"
+#include "gpu_test_shadows_shaders.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <vector>
+
+using namespace rtas_test;
+
+namespace {
+struct item {
+    float p[3], mode;
+    float n[3], cascade;
+    float l[3], split;
+    float map_visibility, cascade_mask, cull_mask, pad;
+};
+struct out {
+    float visibility, bias, tmin, ndotl;
+};
+static_assert(sizeof(item) == 64 && sizeof(out) == 16);
+
+constexpr float occluder_y = 2.0f; // the occluder quad covers x, z in [-1, 1] at this height
+constexpr float far_offset = 100000.0f; // a second floor this far out along x, where ulp(p) = 2^-7
+
+float ulp(float x) {
+    const float a = std::fabs(x);
+    return std::nextafter(a, INFINITY) - a;
+}
+float ulp3(const float p[3]) { return ulp(std::max({std::fabs(p[0]), std::fabs(p[1]), std::fabs(p[2])})); }
+
+// Analytic occlusion of a floor point by the occluder along unit l (l.y > 0): +1 surely occluded, -1 surely not,
+// 0 too close to the occluder's edge to call.
+int occluded(const float p[3], const float l[3], float tmax) {
+    const float t = (occluder_y - p[1]) / l[1];
+    if (t > tmax) return -1;
+    const float x = p[0] + l[0] * t, z = p[2] + l[2] * t;
+    const float m = std::max(std::fabs(x), std::fabs(z));
+    if (m < 0.98f) return 1;
+    if (m > 1.02f) return -1;
+    return 0;
+}
+
+void normalize(float v[3]) {
+    const float len = std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+    for (int i = 0; i < 3; ++i) v[i] /= len;
+}
+
+struct scene {
+    hand_as floor, occluder, far_floor, tlas;
+    scene() {
+        const float floor_xyz[] = {-50, 0, -50, 50, 0, -50, 50, 0, 50, -50, 0, 50};
+        const float occ_xyz[] = {-1, occluder_y, -1, 1, occluder_y, -1, 1, occluder_y, 1, -1, occluder_y, 1};
+        const float far_xyz[] = {far_offset - 10, 0, -10, far_offset + 10, 0, -10, far_offset + 10, 0, 10,
+                                 far_offset - 10, 0, 10};
+        const std::uint32_t quad[] = {0, 1, 2, 0, 2, 3};
+        VkCommandBuffer cmd = begin_commands();
+        floor = hand_triangle_blas(cmd, floor_xyz, quad);
+        occluder = hand_triangle_blas(cmd, occ_xyz, quad);
+        far_floor = hand_triangle_blas(cmd, far_xyz, quad);
+        std::vector<VkAccelerationStructureInstanceKHR> inst(3);
+        const VkDeviceAddress blas[3] = {floor.address, occluder.address, far_floor.address};
+        for (std::uint32_t i = 0; i < 3; ++i) {
+            inst[i] = {};
+            inst[i].transform.matrix[0][0] = inst[i].transform.matrix[1][1] = inst[i].transform.matrix[2][2] = 1.0f;
+            inst[i].mask = i == 1 ? 0x02 : 0x01; // the occluder alone answers to cull mask bit 1
+            inst[i].flags = VK_GEOMETRY_INSTANCE_TRIANGLE_FACING_CULL_DISABLE_BIT_KHR;
+            inst[i].accelerationStructureReference = blas[i];
+        }
+        blas_to_tlas_barrier(cmd);
+        tlas = hand_tlas(cmd, inst);
+        submit_and_wait(cmd);
+    }
+    ~scene() {
+        for (hand_as* a : {&tlas, &floor, &occluder, &far_floor}) destroy(*a);
+    }
+};
+
+std::vector<out> run(scene& s, const std::vector<item>& items) {
+    tracer t(std::span<const std::uint32_t>(test_shadows_comp, sizeof(test_shadows_comp) / 4), 4096, sizeof(item),
+             sizeof(out), /*tlas_binding=*/1);
+    VkCommandBuffer cmd = begin_commands();
+    const std::uint32_t push[4] = {static_cast<std::uint32_t>(items.size()), 0, 0, 0};
+    t.record_items(cmd, s.tlas.handle, items.data(), static_cast<std::uint32_t>(items.size()), push);
+    submit_and_wait(cmd);
+    return t.items<out>();
+}
+
+// A grid of floor points around the occluder with normal +y.
+std::vector<item> floor_grid(float mode, const float l[3], float split, float map_vis, std::uint32_t mask) {
+    std::vector<item> v;
+    for (int j = 0; j < 24; ++j)
+        for (int i = 0; i < 40; ++i) {
+            item it{};
+            it.p[0] = -14.0f + 18.0f * (float(i) + 0.37f) / 40.0f;
+            it.p[1] = 0.0f;
+            it.p[2] = -3.0f + 6.0f * (float(j) + 0.41f) / 24.0f;
+            it.mode = mode;
+            it.n[1] = 1.0f;
+            it.cascade = float((i + j) % 4);
+            std::memcpy(it.l, l, sizeof(it.l));
+            it.split = split;
+            it.map_visibility = map_vis;
+            it.cascade_mask = float(mask);
+            it.cull_mask = 255.0f;
+            v.push_back(it);
+        }
+    return v;
+}
+} // namespace
+
+TEST_CASE("ray-query-only shadows match the analytic occluder shadow") {
+    scene s;
+    float l[3] = {0.5f, 1.0f, 0.2f};
+    normalize(l);
+    auto items = floor_grid(2.0f, l, 1000.0f, 1.0f, 0);
+    auto res = run(s, items);
+    int lit = 0, dark = 0;
+    for (std::size_t i = 0; i < items.size(); ++i) {
+        const int ref = occluded(items[i].p, l, 1000.0f);
+        if (ref == 0) continue;
+        CHECK_MESSAGE(res[i].visibility == (ref > 0 ? 0.0f : 1.0f), "point " << i);
+        (ref > 0 ? dark : lit)++;
+    }
+    CHECK(dark > 20);
+    CHECK(lit > 200);
+}
+
+TEST_CASE("ray-query-only rays stop at the farthest cascade split") {
+    scene s;
+    float l[3] = {0.5f, 1.0f, 0.2f};
+    normalize(l);
+    auto items = floor_grid(2.0f, l, 1.5f, 1.0f, 0); // the occluder is > 2 units away along l
+    auto res = run(s, items);
+    for (std::size_t i = 0; i < items.size(); ++i) CHECK(res[i].visibility == 1.0f);
+}
+
+TEST_CASE("shadow-map mode passes the map through and traces nothing") {
+    scene s;
+    float l[3] = {0.5f, 1.0f, 0.2f};
+    normalize(l);
+    auto items = floor_grid(0.0f, l, 1000.0f, 0.625f, 0xE);
+    auto res = run(s, items);
+    for (std::size_t i = 0; i < items.size(); ++i) CHECK(res[i].visibility == 0.625f);
+}
+
+TEST_CASE("hybrid mode traces only masked cascades at grazing angles, and a hit darkens") {
+    scene s;
+    SUBCASE("grazing sun: N.L < 0.25") {
+        float l[3] = {1.0f, 0.2f, 0.1f};
+        normalize(l);
+        REQUIRE(l[1] < 0.25f);
+        auto items = floor_grid(1.0f, l, 1000.0f, 0.75f, 0xE); // the seed's default mask 0b1110
+        auto res = run(s, items);
+        int darkened = 0, kept_by_mask = 0;
+        for (std::size_t i = 0; i < items.size(); ++i) {
+            const int ref = occluded(items[i].p, l, 1000.0f);
+            if (ref == 0) continue;
+            const bool assisted = ((0xEu >> unsigned(items[i].cascade)) & 1u) != 0;
+            const float expect = (assisted && ref > 0) ? 0.0f : 0.75f;
+            CHECK_MESSAGE(res[i].visibility == expect, "point " << i << " cascade " << items[i].cascade);
+            if (expect == 0.0f) ++darkened;
+            if (!assisted && ref > 0) ++kept_by_mask;
+            CHECK(res[i].ndotl == doctest::Approx(l[1]));
+        }
+        CHECK(darkened > 10);
+        CHECK(kept_by_mask > 3); // cascade 0 is not in the mask: occluded points keep the map's answer
+    }
+    SUBCASE("high sun: N.L >= 0.25, no ray is traced") {
+        float l[3] = {0.5f, 1.0f, 0.2f};
+        normalize(l);
+        auto items = floor_grid(1.0f, l, 1000.0f, 0.75f, 0xF);
+        auto res = run(s, items);
+        for (std::size_t i = 0; i < items.size(); ++i) CHECK(res[i].visibility == 0.75f);
+    }
+}
+
+TEST_CASE("punctual lights: the ray stops at the light, and the cull mask selects instances") {
+    scene s;
+    std::vector<item> items;
+    auto add = [&](float x, float z, float ly, float cull) {
+        item it{};
+        it.p[0] = x;
+        it.p[2] = z;
+        it.mode = 3.0f;
+        it.n[1] = 1.0f;
+        it.l[1] = ly; // light straight above the origin of the floor at height ly
+        it.cull_mask = cull;
+        items.push_back(it);
+    };
+    add(0.1f, 0.2f, 5.0f, 255.0f);  // light above the occluder: shadowed
+    add(0.1f, 0.2f, 1.0f, 255.0f);  // light below the occluder: the ray ends at the light, lit
+    add(0.1f, 0.2f, 5.0f, 1.0f);    // cull mask excludes the occluder instance (mask 0x02): lit
+    add(8.0f, 0.0f, 5.0f, 255.0f);  // far from the occluder: lit
+    auto res = run(s, items);
+    // The light position is relative to the world origin, not to p: for the first three points it sits almost
+    // straight above them.
+    CHECK(res[0].visibility == 0.0f);
+    CHECK(res[1].visibility == 1.0f);
+    CHECK(res[2].visibility == 1.0f);
+    CHECK(res[3].visibility == 1.0f);
+}
+
+TEST_CASE("the ray origin bias and tmin grow with the float spacing at p, so far floors do not self-shadow") {
+    scene s;
+    std::vector<item> items;
+    const float xs[] = {0.3f, 1000.3f, far_offset - 3.3f, far_offset + 4.7f};
+    for (float x : xs) {
+        item it{};
+        it.p[0] = x;
+        it.p[2] = 5.1f; // outside the occluder's shadow
+        it.mode = 2.0f;
+        it.n[1] = 1.0f;
+        it.l[0] = 0.0f;
+        it.l[1] = 1.0f;
+        it.split = 1000.0f;
+        it.cull_mask = 255.0f;
+        items.push_back(it);
+    }
+    auto res = run(s, items);
+    for (std::size_t i = 0; i < items.size(); ++i) {
+        const float u = ulp3(items[i].p);
+        CHECK(res[i].bias == doctest::Approx(std::max(0.01f, 8.0f * u)));
+        CHECK(res[i].tmin == doctest::Approx(std::max(0.02f, 16.0f * u)));
+        CHECK_MESSAGE(res[i].visibility == 1.0f, "self-shadowed at x = " << items[i].p[0]);
+    }
+    CHECK(res[2].bias > 0.05f); // at 1e5 the bias is 8 ulp = 0.0625, not the 0.01 floor
+}
