@@ -28,8 +28,14 @@ constexpr std::uint64_t morton3(std::uint32_t x, std::uint32_t y, std::uint32_t 
     return morton_spread(x) | morton_spread(y) << 1 | morton_spread(z) << 2;
 }
 
+// Per-thread digit counters (allocated once per thread).
+inline std::vector<std::size_t>& counts_scratch() {
+    thread_local std::vector<std::size_t> counts;
+    return counts;
+}
+
 // Sorts keys ascending, permuting idx alongside, stably (equal keys keep their order). tmp_keys/tmp_idx are
-// caller-owned scratch reused across calls (resized, so no allocation once they are large enough). 8-bit digits;
+// caller-owned scratch reused across calls (resized, so no allocation once they are large enough). 11-bit digits;
 // passes whose digit is the same for every key are skipped.
 inline void radix_sort_pairs(std::vector<std::uint64_t>& keys, std::vector<std::uint32_t>& idx,
                              std::vector<std::uint64_t>& tmp_keys, std::vector<std::uint32_t>& tmp_idx) {
@@ -42,10 +48,13 @@ inline void radix_sort_pairs(std::vector<std::uint64_t>& keys, std::vector<std::
     std::uint64_t* dst_k = tmp_keys.data();
     std::uint32_t* dst_i = tmp_idx.data();
     bool in_tmp = false;
-    for (std::uint32_t shift = 0; shift < 64; shift += 8) {
-        std::array<std::size_t, 256> count{};
-        for (std::size_t i = 0; i < n; ++i) ++count[(src_k[i] >> shift) & 0xFF];
-        if (count[(src_k[0] >> shift) & 0xFF] == n) continue; // every key has this digit
+    constexpr std::uint32_t digit_bits = 11;
+    constexpr std::uint64_t digit_mask = (1u << digit_bits) - 1;
+    std::vector<std::size_t>& count = counts_scratch();
+    for (std::uint32_t shift = 0; shift < 64; shift += digit_bits) {
+        count.assign(std::size_t(1) << digit_bits, 0);
+        for (std::size_t i = 0; i < n; ++i) ++count[(src_k[i] >> shift) & digit_mask];
+        if (count[(src_k[0] >> shift) & digit_mask] == n) continue; // every key has this digit
         std::size_t sum = 0;
         for (std::size_t& c : count) {
             const std::size_t c0 = c;
@@ -53,7 +62,7 @@ inline void radix_sort_pairs(std::vector<std::uint64_t>& keys, std::vector<std::
             sum += c0;
         }
         for (std::size_t i = 0; i < n; ++i) {
-            const std::size_t d = count[(src_k[i] >> shift) & 0xFF]++;
+            const std::size_t d = count[(src_k[i] >> shift) & digit_mask]++;
             dst_k[d] = src_k[i];
             dst_i[d] = src_i[i];
         }

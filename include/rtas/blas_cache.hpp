@@ -1,0 +1,582 @@
+#ifndef RTAS_BLAS_CACHE_HPP
+#define RTAS_BLAS_CACHE_HPP
+
+// Cache of bottom-level acceleration structures, one entry per mesh identity. Makes no Vulkan calls: the backend
+// builds, and stores its object (Payload) here. The cache never interprets Payload.
+//
+// Identity. A mesh with a key (mesh_traits<Mesh>::key) is identified by that key: copies with the same key share one
+// entry. A mesh without a key must be passed as std::shared_ptr: the key is its address and the entry remembers a
+// weak_ptr to the owner, so a new mesh allocated at a freed mesh's address is recognised as new and never gets the
+// old BLAS (seed defect 7, ABA). At request time the entry captures copies of the surface_descs and buffer handles;
+// the backend builds from those, and remove / remove_by_buffer never touch a mesh object, so a mesh may be freed at
+// any time.
+//
+// States: absent -> queued -> building -> built (-> compacting -> compacted); building -> queued (retry);
+// building -> failed. Only built, compacting and compacted are ready (may be instanced by a TLAS).
+// Handles are dense {index, generation}: O(1) access; a removed entry's handle is stale forever (generation).
+// Per-frame path (request / find / get / touch on a cached mesh) is allocation-free.
+// Not thread-safe: one owner thread.
+
+#include <concepts>
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <span>
+#include <string>
+#include <type_traits>
+#include <utility>
+#include <vector>
+
+#include "rtas/config.hpp"
+#include "rtas/detail/hash.hpp"
+#include "rtas/fwd.hpp"
+#include "rtas/result.hpp"
+#include "rtas/traits.hpp"
+
+namespace rtas {
+
+enum class blas_state : std::uint8_t { absent, queued, building, built, compacting, compacted, failed };
+
+// Whether a BLAS in state s may be referenced by a TLAS.
+constexpr bool is_ready(blas_state s) noexcept {
+    return s == blas_state::built || s == blas_state::compacting || s == blas_state::compacted;
+}
+
+constexpr const char* to_string(blas_state s) noexcept {
+    switch (s) {
+    case blas_state::absent: return "absent";
+    case blas_state::queued: return "queued";
+    case blas_state::building: return "building";
+    case blas_state::built: return "built";
+    case blas_state::compacting: return "compacting";
+    case blas_state::compacted: return "compacted";
+    case blas_state::failed: return "failed";
+    }
+    return "?";
+}
+
+// Dense handle of a cache entry. Trivially copyable; stale once its entry is removed (the slot's generation moves
+// on), which every API detects.
+struct blas_handle {
+    static constexpr std::uint32_t invalid_index = 0xFFFFFFFFu;
+    std::uint32_t index = invalid_index;
+    std::uint32_t generation = 0;
+
+    constexpr bool valid() const noexcept { return index != invalid_index; }
+    friend constexpr bool operator==(const blas_handle&, const blas_handle&) = default;
+};
+
+// Answer of blas_cache::request. queued_now: this call created the entry (the caller pushes it to the build queue).
+struct blas_lookup {
+    blas_handle handle{};
+    blas_state state = blas_state::absent;
+    std::uint64_t device_address = 0; // non-zero only when ready()
+    bool queued_now = false;
+    std::uint64_t triangles = 0;      // the entry's estimates, for the build job
+    std::uint64_t bytes = 0;
+
+    constexpr bool ready() const noexcept { return is_ready(state); }
+    constexpr blas_ref ref() const noexcept { return {ready(), ready() ? device_address : 0}; }
+    // What the TLAS packer needs: lets a lookup return blas_lookup directly.
+    constexpr operator blas_ref() const noexcept { return ref(); }
+};
+
+// What a policy sees of the cache at begin_frame.
+struct policy_frame {
+    std::uint64_t frame = 0;           // the frame being started
+    std::uint64_t completed_frame = 0; // every frame <= this has completed on the GPU
+    std::uint64_t resident_bytes = 0;  // sum of bytes of ready entries
+    std::size_t entry_count = 0;
+};
+// What a policy sees of one eviction candidate (ready, not pinned by a frame in flight).
+struct policy_entry {
+    std::uint64_t key = 0;
+    std::uint64_t bytes = 0;
+    std::uint64_t last_used = 0;
+    bool deformable = false;
+};
+
+// A cache policy. begin_frame walks ready, unpinned entries least-recently-used first while wants_eviction() holds,
+// evicting each for which may_evict() is true; the first false ends the walk (candidates only get younger).
+template <class P>
+concept blas_cache_policy = std::movable<P> && requires(const P& p, const policy_frame& f, const policy_entry& e) {
+    { p.wants_eviction(f) } -> std::convertible_to<bool>;
+    { p.may_evict(f, e) } -> std::convertible_to<bool>;
+};
+
+// The seed's policy: never evict; entries live until removed.
+struct keep_all_policy {
+    constexpr bool wants_eviction(const policy_frame&) const noexcept { return false; }
+    constexpr bool may_evict(const policy_frame&, const policy_entry&) const noexcept { return false; }
+};
+
+// Least-recently-used under a byte budget: while resident bytes exceed byte_budget, evict the least recently used
+// entry that has been idle for at least min_idle_frames frames. Entries referenced by a frame still in flight are
+// never offered (pinned), whatever the budget.
+struct lru_policy {
+    std::uint64_t byte_budget = 512ull << 20;  // resident BLAS bytes the cache aims to stay under
+    std::uint64_t min_idle_frames = 8;         // frames an entry must go unused before it may be evicted
+
+    constexpr bool wants_eviction(const policy_frame& f) const noexcept { return f.resident_bytes > byte_budget; }
+    constexpr bool may_evict(const policy_frame& f, const policy_entry& e) const noexcept {
+        return f.frame >= e.last_used + min_idle_frames;
+    }
+};
+
+struct blas_cache_create_info {
+    // Entries reserved up front (slots and key map), so the first frames do not reallocate.
+    std::uint32_t initial_capacity = 0;
+    // A mesh with more surfaces is rejected (errc::out_of_range). Vulkan's maxGeometryCount is at least 2^24.
+    std::uint32_t max_surfaces_per_mesh = 1u << 16;
+};
+
+// One cache entry. Read-only to users through get(); the backend builds from surfaces.
+template <class Payload>
+struct blas_entry {
+    std::uint64_t key = 0;
+    blas_state state = blas_state::absent;
+    std::vector<surface_desc> surfaces;   // captured at request time
+    std::vector<std::uint64_t> buffers;   // captured at request time (for remove_by_buffer)
+    std::uint64_t triangle_estimate = 0;
+    std::uint64_t byte_estimate = 0;
+    std::uint64_t bytes = 0;              // actual bytes once built (0 before)
+    std::optional<Payload> payload;       // present in built / compacting / compacted
+    std::uint64_t device_address = 0;     // the TLAS's accelerationStructureReference once ready
+    std::uint64_t last_used = 0;          // newest frame that requested or touched it
+    bool deformable = false;
+};
+
+// basic_blas_cache<Payload, Policy>. Payload: the backend's BLAS object (e.g. {VkAccelerationStructureKHR, address,
+// allocation, bytes}); must be move-constructible; owned by the cache while cached and handed to `retire` (a
+// callable taking Payload&&, e.g. forwarding to a deferred-delete ring with the current frame) when the entry is
+// removed, evicted, replaced or cleared. The cache destructor asserts that no payload is left (call clear()).
+template <class Payload, class Policy>
+class basic_blas_cache {
+    static_assert(std::is_move_constructible_v<Payload>, "rtas::basic_blas_cache: Payload must be movable");
+    static_assert(blas_cache_policy<Policy>, "rtas::blas_cache_policy<Policy> not satisfied: needs "
+                                             "wants_eviction(policy_frame) and may_evict(policy_frame, policy_entry)");
+
+public:
+    using payload_type = Payload;
+    using policy_type = Policy;
+    using entry_type = blas_entry<Payload>;
+
+    explicit basic_blas_cache(const blas_cache_create_info& info = {}, Policy policy = Policy{})
+        : info_(info), policy_(std::move(policy)) {
+        slots_.reserve(info.initial_capacity);
+        map_.reserve(info.initial_capacity);
+    }
+    basic_blas_cache(const basic_blas_cache&) = delete;
+    basic_blas_cache& operator=(const basic_blas_cache&) = delete;
+    basic_blas_cache(basic_blas_cache&&) noexcept = default;
+    basic_blas_cache& operator=(basic_blas_cache&&) noexcept = default;
+    ~basic_blas_cache() {
+        for (const slot& s : slots_) RTAS_ASSERT(!s.live || !s.e.payload, "rtas::blas_cache destroyed holding a "
+                                                                           "payload; call clear(retire) first");
+    }
+
+    // ---- identity helpers (never dereference) -------------------------------------------------------------------
+    // Key of a mesh without mesh_traits::key: its address. Works on freed pointers (no dereference).
+    static std::uint64_t pointer_key(const void* p) noexcept {
+        return static_cast<std::uint64_t>(reinterpret_cast<std::uintptr_t>(p));
+    }
+
+    // ---- per-frame path -----------------------------------------------------------------------------------------
+    // Looks the mesh up at `frame` and marks it used; on a miss validates the mesh, captures its surfaces and buffer
+    // handles and creates a queued entry (queued_now = true; push it to the build queue). Bad meshes get an error
+    // and leave the cache untouched. Accepts const Mesh& / const Mesh* (keyed meshes) or std::shared_ptr<Mesh>
+    // (any mesh). On a shared_ptr whose address matches an entry of a different (dead) owner, that stale entry is
+    // removed first, its payload going to retire (ABA). Hit: O(1), allocation-free.
+    template <class Mesh, class Retire>
+    result<blas_lookup> request(const std::shared_ptr<Mesh>& mesh, std::uint64_t frame, Retire&& retire) {
+        using M = std::remove_cv_t<Mesh>;
+        static_assert(mesh_type<M>, "rtas::mesh_type<Mesh> not satisfied: specialise rtas::mesh_traits<Mesh> "
+                                    "(surface_count, surface) or give Mesh a `surfaces` range of rtas::surface_desc");
+        if constexpr (!mesh_type<M>) {
+            return make_error(errc::invalid_argument, "not a mesh type"); // unreachable: the static_assert fired
+        } else {
+            if (!mesh) return make_error(errc::invalid_argument, "request: null mesh pointer");
+            if constexpr (keyed_mesh_type<M>) {
+                return request_impl(*mesh, mesh_access<M>::key(*mesh), nullptr, frame, retire);
+            } else {
+                const std::uint64_t key = pointer_key(mesh.get());
+                const std::uint32_t i = map_.find(key);
+                if (i != detail::flat_u64_map::npos && !same_owner(slots_[i].owner, mesh)) remove_slot(i, retire);
+                std::weak_ptr<const void> owner = std::static_pointer_cast<const void>(mesh);
+                return request_impl(*mesh, key, &owner, frame, retire);
+            }
+        }
+    }
+    template <class Mesh, class Retire>
+    result<blas_lookup> request(const Mesh& mesh, std::uint64_t frame, Retire&& retire) {
+        static_assert(mesh_type<Mesh>, "rtas::mesh_type<Mesh> not satisfied: specialise rtas::mesh_traits<Mesh> "
+                                       "(surface_count, surface) or give Mesh a `surfaces` range of "
+                                       "rtas::surface_desc");
+        static_assert(!mesh_type<Mesh> || keyed_mesh_type<Mesh>, "rtas::keyed_mesh_type<Mesh> not satisfied: a mesh "
+                                                                 "without mesh_traits::key must be passed as "
+                                                                 "std::shared_ptr<Mesh>");
+        if constexpr (keyed_mesh_type<Mesh>) return request_impl(mesh, mesh_access<Mesh>::key(mesh), nullptr, frame, retire);
+        else return make_error(errc::invalid_argument, "not a keyed mesh type"); // unreachable
+    }
+    template <class Mesh, class Retire>
+    result<blas_lookup> request(const Mesh* mesh, std::uint64_t frame, Retire&& retire) {
+        if (!mesh) return make_error(errc::invalid_argument, "request: null mesh pointer");
+        return request(*mesh, frame, retire);
+    }
+    template <class Mesh, class Retire>
+    result<blas_lookup> request(Mesh* mesh, std::uint64_t frame, Retire&& retire) {
+        return request(static_cast<const Mesh*>(mesh), frame, retire);
+    }
+
+    // Handle of the entry under key, or an invalid handle. O(1), allocation-free, no side effects.
+    blas_handle find(std::uint64_t key) const noexcept {
+        const std::uint32_t i = map_.find(key);
+        return i == detail::flat_u64_map::npos ? blas_handle{} : blas_handle{i, slots_[i].generation};
+    }
+    // Entry of h, or nullptr if h is invalid or stale. O(1). The pointer is valid until the next non-const call.
+    const entry_type* get(blas_handle h) const noexcept { return live(h) ? &slots_[h.index].e : nullptr; }
+    // Whether h names a live entry.
+    bool contains(blas_handle h) const noexcept { return live(h); }
+    // Whether h names a live entry that still wants a build (queued); the build queue's liveness check.
+    bool wants_build(blas_handle h) const noexcept { return live(h) && slots_[h.index].e.state == blas_state::queued; }
+    // Marks h used by a TLAS of `frame`: pins it until completed_frame >= frame. O(1).
+    result<void> touch(blas_handle h, std::uint64_t frame) {
+        if (!live(h)) return stale("touch");
+        touch_slot(h.index, frame);
+        return {};
+    }
+
+    // ---- backend transitions ------------------------------------------------------------------------------------
+    // queued -> building (the backend recorded its build).
+    result<void> mark_building(blas_handle h) { return transition(h, blas_state::queued, blas_state::building, "mark_building"); }
+    // building -> queued (the build failed and the queue retries it).
+    result<void> mark_queued(blas_handle h) { return transition(h, blas_state::building, blas_state::queued, "mark_queued"); }
+    // building -> failed (the queue gave up). The entry stays (requests answer failed) until removed.
+    result<void> mark_failed(blas_handle h) { return transition(h, blas_state::building, blas_state::failed, "mark_failed"); }
+    // built -> compacting (a compaction copy was recorded).
+    result<void> mark_compacting(blas_handle h) { return transition(h, blas_state::built, blas_state::compacting, "mark_compacting"); }
+
+    // queued|building -> built: stores the payload, its device address and its bytes. The build is GPU work of the
+    // current frame (the one begin_frame started), so it counts as a use: the entry is pinned until that frame
+    // completes. On error (stale handle, wrong state, address 0) payload is NOT consumed: the caller still owns it.
+    result<void> mark_built(blas_handle h, Payload&& payload, std::uint64_t device_address, std::uint64_t bytes) {
+        if (!live(h)) return stale("mark_built");
+        entry_type& e = slots_[h.index].e;
+        if (e.state != blas_state::building && e.state != blas_state::queued)
+            return make_error(errc::invalid_argument, std::string("mark_built: entry is ") + to_string(e.state));
+        if (device_address == 0) return make_error(errc::invalid_argument, "mark_built: device address 0");
+        e.payload.emplace(std::move(payload));
+        e.device_address = device_address;
+        e.bytes = bytes;
+        e.state = blas_state::built;
+        resident_ += bytes;
+        touch_slot(h.index, frame_);
+        return {};
+    }
+
+    // built|compacting -> compacted (or a LOD / rebuild swap): installs the new payload, hands the old one to
+    // retire; counts as a use in the current frame (the copy). On error the new payload is NOT consumed.
+    template <class Retire>
+    result<void> replace_payload(blas_handle h, Payload&& payload, std::uint64_t device_address, std::uint64_t bytes,
+                                 Retire&& retire) {
+        if (!live(h)) return stale("replace_payload");
+        entry_type& e = slots_[h.index].e;
+        if (!is_ready(e.state))
+            return make_error(errc::not_ready, std::string("replace_payload: entry is ") + to_string(e.state));
+        if (device_address == 0) return make_error(errc::invalid_argument, "replace_payload: device address 0");
+        Payload old = std::move(*e.payload);
+        e.payload.emplace(std::move(payload));
+        resident_ = resident_ - e.bytes + bytes;
+        e.bytes = bytes;
+        e.device_address = device_address;
+        e.state = blas_state::compacted;
+        touch_slot(h.index, frame_);
+        retire(std::move(old));
+        return {};
+    }
+
+    // ---- removal (never dereferences a mesh) --------------------------------------------------------------------
+    // Removes the entry under key; its payload (if any) goes to retire; its handle becomes stale (so the build queue
+    // drops a queued job). Returns the removed handle, or an invalid handle if there was none.
+    template <class Retire>
+    blas_handle remove_key(std::uint64_t key, Retire&& retire) {
+        const std::uint32_t i = map_.find(key);
+        if (i == detail::flat_u64_map::npos) return {};
+        const blas_handle h{i, slots_[i].generation};
+        remove_slot(i, retire);
+        return h;
+    }
+    // Removes by mesh: keyed meshes by key, others by address (shared_ptr or raw pointer; a freed pointer is fine).
+    template <class Mesh, class Retire>
+    blas_handle remove(const std::shared_ptr<Mesh>& mesh, Retire&& retire) {
+        if constexpr (keyed_mesh_type<std::remove_cv_t<Mesh>>) {
+            return mesh ? remove_key(mesh_access<std::remove_cv_t<Mesh>>::key(*mesh), retire) : blas_handle{};
+        } else {
+            return remove_key(pointer_key(mesh.get()), retire);
+        }
+    }
+    template <class Mesh, class Retire>
+    blas_handle remove(const Mesh* mesh, Retire&& retire) {
+        if constexpr (keyed_mesh_type<Mesh>) {
+            return mesh ? remove_key(mesh_access<Mesh>::key(*mesh), retire) : blas_handle{};
+        } else {
+            return remove_key(pointer_key(mesh), retire); // no dereference: the mesh may be gone
+        }
+    }
+    template <class Mesh, class Retire>
+        requires(!std::is_pointer_v<Mesh>)
+    blas_handle remove(const Mesh& mesh, Retire&& retire) {
+        static_assert(keyed_mesh_type<Mesh>, "rtas::keyed_mesh_type<Mesh> not satisfied: remove a mesh without a "
+                                             "key by pointer or shared_ptr");
+        return remove_key(mesh_access<Mesh>::key(mesh), retire);
+    }
+    // Removes every entry whose captured buffer handles include buffer. O(total captured buffers). Returns the count.
+    template <class Retire>
+    std::size_t remove_by_buffer(std::uint64_t buffer, Retire&& retire) {
+        std::size_t n = 0;
+        for (std::uint32_t i = 0; i < slots_.size(); ++i) {
+            if (!slots_[i].live) continue;
+            for (std::uint64_t b : slots_[i].e.buffers) {
+                if (b == buffer) {
+                    remove_slot(i, retire);
+                    ++n;
+                    break;
+                }
+            }
+        }
+        return n;
+    }
+    // Removes every entry (payloads to retire); every handle becomes stale.
+    template <class Retire>
+    void clear(Retire&& retire) {
+        for (std::uint32_t i = 0; i < slots_.size(); ++i)
+            if (slots_[i].live) remove_slot(i, retire);
+    }
+
+    // ---- frame --------------------------------------------------------------------------------------------------
+    // Starts `frame`, given that every frame <= completed_frame has completed on the GPU; runs the policy. Entries
+    // with last_used > completed_frame are pinned (a TLAS in flight references them) and never evicted; so are
+    // entries not ready (their build is in flight). Evicted payloads go to retire. Returns the number evicted.
+    template <class Retire>
+    std::size_t begin_frame(std::uint64_t frame, std::uint64_t completed_frame, Retire&& retire) {
+        frame_ = frame;
+        completed_ = completed_frame;
+        std::size_t evicted = 0;
+        std::uint32_t i = lru_tail_;
+        while (i != npos && policy_.wants_eviction(frame_info())) {
+            const std::uint32_t newer = slots_[i].newer;
+            const entry_type& e = slots_[i].e;
+            if (e.last_used > completed_frame) break; // pinned, and so is everything newer
+            if (is_ready(e.state)) {
+                if (!policy_.may_evict(frame_info(), policy_entry{e.key, e.bytes, e.last_used, e.deformable})) break;
+                remove_slot(i, retire);
+                ++evicted;
+            }
+            i = newer;
+        }
+        return evicted;
+    }
+
+    // ---- observers ----------------------------------------------------------------------------------------------
+    std::size_t size() const noexcept { return map_.size(); }
+    bool empty() const noexcept { return map_.empty(); }
+    // Sum of bytes of ready entries.
+    std::uint64_t resident_bytes() const noexcept { return resident_; }
+    std::uint64_t frame() const noexcept { return frame_; }
+    std::uint64_t completed_frame() const noexcept { return completed_; }
+    policy_frame frame_info() const noexcept { return {frame_, completed_, resident_, map_.size()}; }
+    Policy& policy() noexcept { return policy_; }
+    const Policy& policy() const noexcept { return policy_; }
+    // Calls f(blas_handle, const entry_type&) for every live entry (order unspecified). f must not modify the cache.
+    template <class F>
+    void for_each(F&& f) const {
+        for (std::uint32_t i = 0; i < slots_.size(); ++i)
+            if (slots_[i].live) f(blas_handle{i, slots_[i].generation}, slots_[i].e);
+    }
+
+private:
+    static constexpr std::uint32_t npos = 0xFFFFFFFFu;
+
+    struct slot {
+        entry_type e;
+        std::weak_ptr<const void> owner; // pointer route only
+        std::uint32_t generation = 0;
+        std::uint32_t older = npos;      // LRU list: towards the tail (least recently used)
+        std::uint32_t newer = npos;
+        bool live = false;
+    };
+
+    template <class Mesh>
+    static bool same_owner(const std::weak_ptr<const void>& a, const std::shared_ptr<Mesh>& b) noexcept {
+        return !a.owner_before(b) && !b.owner_before(a);
+    }
+
+    bool live(blas_handle h) const noexcept {
+        return h.index < slots_.size() && slots_[h.index].live && slots_[h.index].generation == h.generation;
+    }
+    static error stale(const char* what) { return make_error(errc::stale_handle, std::string(what) + ": stale handle"); }
+
+    result<void> transition(blas_handle h, blas_state from, blas_state to, const char* what) {
+        if (!live(h)) return stale(what);
+        entry_type& e = slots_[h.index].e;
+        if (e.state != from)
+            return make_error(errc::invalid_argument,
+                              std::string(what) + ": entry is " + to_string(e.state) + ", expected " + to_string(from));
+        e.state = to;
+        return {};
+    }
+
+    blas_lookup answer(std::uint32_t i, bool queued_now) const noexcept {
+        const entry_type& e = slots_[i].e;
+        return {blas_handle{i, slots_[i].generation}, e.state, is_ready(e.state) ? e.device_address : 0, queued_now,
+                e.triangle_estimate, e.byte_estimate};
+    }
+
+    template <class Mesh, class Retire>
+    result<blas_lookup> request_impl(const Mesh& mesh, std::uint64_t key, std::weak_ptr<const void>* owner,
+                                     std::uint64_t frame, Retire&) {
+        const std::uint32_t found = map_.find(key);
+        if (found != detail::flat_u64_map::npos) {
+            touch_slot(found, frame);
+            return answer(found, false);
+        }
+        using A = mesh_access<Mesh>;
+        // Validate before touching any state.
+        const std::size_t n = A::surface_count(mesh);
+        if (n == 0) return make_error(errc::invalid_argument, "mesh " + std::to_string(key) + " has no surfaces");
+        if (n > info_.max_surfaces_per_mesh)
+            return make_error(errc::out_of_range, "mesh " + std::to_string(key) + " has " + std::to_string(n) +
+                                                      " surfaces, more than max_surfaces_per_mesh " +
+                                                      std::to_string(info_.max_surfaces_per_mesh));
+        if (result<void> v = A::validate(mesh); !v) return std::move(v).error();
+        std::uint64_t triangles = 0;
+        for (std::size_t s = 0; s < n; ++s) {
+            const surface_desc d = A::surface(mesh, s);
+            if (result<void> v = validate_surface(d, key, s); !v) return std::move(v).error();
+            triangles += d.triangle_count;
+        }
+        if (triangles == 0) return make_error(errc::invalid_argument, "mesh " + std::to_string(key) + " has no triangles");
+
+        const std::uint32_t i = allocate_slot();
+        slot& sl = slots_[i];
+        entry_type& e = sl.e;
+        e.key = key;
+        e.state = blas_state::queued;
+        e.surfaces.clear();
+        e.surfaces.reserve(n);
+        for (std::size_t s = 0; s < n; ++s) e.surfaces.push_back(A::surface(mesh, s));
+        e.buffers.clear();
+        const std::size_t nb = A::buffer_count(mesh);
+        e.buffers.reserve(nb);
+        for (std::size_t b = 0; b < nb; ++b) e.buffers.push_back(A::buffer(mesh, b));
+        e.triangle_estimate = A::triangle_estimate(mesh);
+        e.byte_estimate = A::byte_estimate(mesh);
+        e.bytes = 0;
+        e.payload.reset();
+        e.device_address = 0;
+        e.last_used = frame;
+        e.deformable = A::deformable(mesh);
+        if (owner) sl.owner = std::move(*owner);
+        else sl.owner.reset();
+        sl.live = true;
+        map_.insert_or_assign(key, i);
+        lru_push_front(i);
+        return answer(i, true);
+    }
+
+    static result<void> validate_surface(const surface_desc& d, std::uint64_t key, std::size_t s) {
+        auto fail = [&](errc c, const char* what) {
+            return make_error(c, "mesh " + std::to_string(key) + " surface " + std::to_string(s) + ": " + what);
+        };
+        if (d.triangle_count == 0) return {}; // skipped by the builder
+        if (d.vertex_address == 0) return fail(errc::invalid_argument, "null vertex address");
+        if (d.vertex_stride == 0) return fail(errc::invalid_argument, "vertex stride 0");
+        if (d.vertex_format == VK_FORMAT_UNDEFINED) return fail(errc::invalid_argument, "undefined vertex format");
+        if (d.index == index_type::none) {
+            if (std::uint64_t(d.triangle_count) * 3 > std::uint64_t(d.max_vertex) + 1)
+                return fail(errc::out_of_range, "non-indexed triangles read past max_vertex");
+        } else {
+            if (d.index_address == 0) return fail(errc::invalid_argument, "null index address");
+            if (d.index_address % index_size(d.index) != 0)
+                return fail(errc::invalid_argument, "index address not aligned to the index size");
+        }
+        return {};
+    }
+
+    std::uint32_t allocate_slot() {
+        if (!free_.empty()) {
+            const std::uint32_t i = free_.back();
+            free_.pop_back();
+            return i;
+        }
+        RTAS_ASSERT(slots_.size() < npos, "rtas::blas_cache: too many entries");
+        slots_.emplace_back();
+        return static_cast<std::uint32_t>(slots_.size() - 1);
+    }
+
+    template <class Retire>
+    void remove_slot(std::uint32_t i, Retire& retire) {
+        slot& sl = slots_[i];
+        RTAS_ASSERT(sl.live, "removing a dead slot");
+        entry_type& e = sl.e;
+        map_.erase(e.key);
+        lru_unlink(i);
+        if (is_ready(e.state)) resident_ -= e.bytes;
+        sl.live = false;
+        ++sl.generation; // every handle to it is stale from now on
+        sl.owner.reset();
+        e.state = blas_state::absent;
+        e.surfaces.clear();
+        e.buffers.clear();
+        e.device_address = 0;
+        e.bytes = 0;
+        if (e.payload) {
+            Payload p = std::move(*e.payload);
+            e.payload.reset();
+            free_.push_back(i);
+            retire(std::move(p));
+        } else {
+            free_.push_back(i);
+        }
+    }
+
+    void touch_slot(std::uint32_t i, std::uint64_t frame) {
+        entry_type& e = slots_[i].e;
+        if (frame > e.last_used) e.last_used = frame;
+        if (lru_head_ != i) {
+            lru_unlink(i);
+            lru_push_front(i);
+        }
+    }
+    void lru_push_front(std::uint32_t i) {
+        slots_[i].older = lru_head_;
+        slots_[i].newer = npos;
+        if (lru_head_ != npos) slots_[lru_head_].newer = i;
+        lru_head_ = i;
+        if (lru_tail_ == npos) lru_tail_ = i;
+    }
+    void lru_unlink(std::uint32_t i) {
+        slot& s = slots_[i];
+        if (s.older != npos) slots_[s.older].newer = s.newer;
+        else if (lru_tail_ == i) lru_tail_ = s.newer;
+        if (s.newer != npos) slots_[s.newer].older = s.older;
+        else if (lru_head_ == i) lru_head_ = s.older;
+        s.older = s.newer = npos;
+    }
+
+    blas_cache_create_info info_;
+    Policy policy_;
+    std::vector<slot> slots_;
+    std::vector<std::uint32_t> free_;
+    detail::flat_u64_map map_;
+    std::uint32_t lru_head_ = npos; // most recently used
+    std::uint32_t lru_tail_ = npos; // least recently used
+    std::uint64_t resident_ = 0;
+    std::uint64_t frame_ = 0;
+    std::uint64_t completed_ = 0;
+};
+
+} // namespace rtas
+
+#endif // RTAS_BLAS_CACHE_HPP

@@ -1,0 +1,30 @@
+#ifndef RTAS_TESTS_CPU_ALLOC_COUNTER_HPP
+#define RTAS_TESTS_CPU_ALLOC_COUNTER_HPP
+
+// Counts global operator new calls, to prove steady-state paths allocation-free. Include in exactly one
+// translation unit of a test executable (it replaces the global allocation functions).
+
+#include <cstddef>
+#include <cstdlib>
+#include <new>
+
+namespace test {
+inline std::size_t allocations = 0;
+} // namespace test
+
+void* operator new(std::size_t n) {
+    ++test::allocations;
+    if (void* p = std::malloc(n ? n : 1)) return p;
+    throw std::bad_alloc{};
+}
+void* operator new[](std::size_t n) {
+    ++test::allocations;
+    if (void* p = std::malloc(n ? n : 1)) return p;
+    throw std::bad_alloc{};
+}
+void operator delete(void* p) noexcept { std::free(p); }
+void operator delete[](void* p) noexcept { std::free(p); }
+void operator delete(void* p, std::size_t) noexcept { std::free(p); }
+void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
+
+#endif // RTAS_TESTS_CPU_ALLOC_COUNTER_HPP

@@ -1,0 +1,161 @@
+// build_queue.hpp: dedup, cancel, priority + aging, budgets, progress, retries, liveness, no steady-state allocation.
+#include <doctest/doctest.h>
+
+#include <set>
+#include <vector>
+
+#include "cpu/alloc_counter.hpp"
+#include "rtas/build_queue.hpp"
+
+namespace {
+rtas::build_job job(std::uint32_t index, std::uint64_t tris = 10, std::uint32_t prio = 0, std::uint32_t gen = 0) {
+    return {.handle = {index, gen}, .triangles = tris, .bytes = tris * 100, .priority = prio};
+}
+std::vector<std::uint32_t> indices(std::span<const rtas::build_job> s) {
+    std::vector<std::uint32_t> v;
+    for (const auto& j : s) v.push_back(j.handle.index);
+    return v;
+}
+} // namespace
+
+TEST_CASE("dedup, cancel and FIFO among equal priorities") {
+    rtas::build_queue q;
+    CHECK(q.push(job(1), 0) == rtas::push_result::queued);
+    CHECK(q.push(job(2), 0) == rtas::push_result::queued);
+    CHECK(q.push(job(1), 0) == rtas::push_result::duplicate);
+    CHECK(q.push(job(3), 0) == rtas::push_result::queued);
+    CHECK(q.size() == 3);
+    CHECK(q.cancel({2, 0}));
+    CHECK_FALSE(q.cancel({2, 0}));
+    CHECK_FALSE(q.cancel({3, 1})); // other generation
+    CHECK(indices(q.next_slice({}, 0)) == std::vector<std::uint32_t>{1, 3});
+    CHECK(q.empty());
+}
+
+TEST_CASE("a newer generation replaces the old job; is_live drops removed entries") {
+    rtas::build_queue q;
+    q.push(job(4, 10, 0, 0), 0);
+    CHECK(q.push(job(4, 20, 0, 1), 0) == rtas::push_result::replaced);
+    CHECK(q.size() == 1);
+    CHECK_FALSE(q.contains({4, 0}));
+    CHECK(q.contains({4, 1}));
+    q.push(job(5), 0);
+    auto s = q.next_slice({}, 0, [](rtas::blas_handle h) { return h.index != 5; });
+    REQUIRE(s.size() == 1);
+    CHECK(s[0].handle == rtas::blas_handle{4, 1});
+    CHECK(s[0].triangles == 20);
+    CHECK(q.dropped_count() == 1);
+}
+
+TEST_CASE("priority first; duplicate push raises priority") {
+    rtas::build_queue q({.aging_per_frame = 0});
+    q.push(job(1, 1, 1), 0);
+    q.push(job(2, 1, 5), 0);
+    q.push(job(3, 1, 3), 0);
+    q.push(job(1, 1, 9), 0); // raise
+    CHECK(indices(q.next_slice({}, 0)) == std::vector<std::uint32_t>{1, 2, 3});
+}
+
+TEST_CASE("aging: a low-priority job is not starved by a stream of high-priority jobs") {
+    rtas::build_queue q({.aging_per_frame = 1});
+    q.push(job(0, 1, 0), 0);
+    std::uint64_t built_at = 0;
+    for (std::uint64_t f = 1; f < 100 && !built_at; ++f) {
+        q.push(job(std::uint32_t(f), 1, 10), f); // a new urgent job every frame
+        for (const auto& j : q.next_slice({.max_builds = 1}, f))
+            if (j.handle.index == 0) built_at = f;
+    }
+    CHECK(built_at != 0);
+    CHECK(built_at <= 12);
+    // Without aging it starves.
+    rtas::build_queue strict({.aging_per_frame = 0});
+    strict.push(job(0, 1, 0), 0);
+    bool built = false;
+    for (std::uint64_t f = 1; f < 100; ++f) {
+        strict.push(job(std::uint32_t(f), 1, 10), f);
+        for (const auto& j : strict.next_slice({.max_builds = 1}, f)) built |= j.handle.index == 0;
+    }
+    CHECK_FALSE(built);
+}
+
+TEST_CASE("budget: builds, triangles and bytes each limit the slice; 0 is unlimited") {
+    rtas::build_queue q;
+    for (std::uint32_t i = 0; i < 10; ++i) q.push(job(i, 100), 0);
+    CHECK(q.next_slice({.max_builds = 3}, 0).size() == 3);
+    CHECK(q.next_slice({.max_triangles = 250}, 0).size() == 2);
+    CHECK(q.next_slice({.max_bytes = 30000}, 0).size() == 3);
+    CHECK(q.next_slice({.max_builds = 5, .max_triangles = 1000, .max_bytes = 15000}, 0).size() == 1);
+    CHECK(q.next_slice({}, 0).size() == 1);
+    CHECK(q.empty());
+    CHECK(q.next_slice({.max_builds = 1}, 0).empty());
+}
+
+TEST_CASE("progress: a job larger than the budget goes alone; the slice stops at the first misfit") {
+    rtas::build_queue q;
+    q.push(job(1, 10), 0);
+    q.push(job(2, 1'000'000), 0);
+    q.push(job(3, 10), 0);
+    const rtas::build_budget b{.max_triangles = 100};
+    CHECK(indices(q.next_slice(b, 0)) == std::vector<std::uint32_t>{1}); // 2 does not fit, no skipping to 3
+    CHECK(indices(q.next_slice(b, 1)) == std::vector<std::uint32_t>{2}); // alone
+    CHECK(indices(q.next_slice(b, 2)) == std::vector<std::uint32_t>{3});
+}
+
+TEST_CASE("failures are re-queued up to max_attempts, keeping their age, then given up") {
+    rtas::build_queue q({.max_attempts = 3});
+    q.push(job(1), 0);
+    q.push(job(2), 5);
+    auto s = q.next_slice({.max_builds = 1}, 5);
+    REQUIRE(s.size() == 1);
+    rtas::build_job j = s[0];
+    CHECK(j.handle.index == 1);
+    CHECK(q.report_failure(j, 6) == rtas::failure_result::requeued);
+    s = q.next_slice({.max_builds = 1}, 6);
+    REQUIRE(s.size() == 1);
+    CHECK(s[0].handle.index == 1); // kept its age (enqueued at 0): still ahead of job 2
+    CHECK(s[0].attempts == 1);
+    j = s[0];
+    CHECK(q.report_failure(j, 7) == rtas::failure_result::requeued);
+    j = q.next_slice({.max_builds = 1}, 7)[0];
+    CHECK(j.attempts == 2);
+    CHECK(q.report_failure(j, 8) == rtas::failure_result::gave_up);
+    CHECK(q.gave_up_count() == 1);
+    CHECK(indices(q.next_slice({}, 8)) == std::vector<std::uint32_t>{2});
+}
+
+TEST_CASE("random: the heap returns exactly the live jobs in effective-priority order") {
+    rtas::build_queue q({.aging_per_frame = 2});
+    std::uint64_t state = 12345;
+    auto rnd = [&] { state = state * 6364136223846793005ull + 1442695040888963407ull; return std::uint32_t(state >> 33); };
+    std::set<std::uint32_t> live;
+    for (std::uint64_t f = 0; f < 300; ++f) {
+        for (int k = 0; k < 8; ++k) {
+            const std::uint32_t i = rnd() % 200;
+            q.push(job(i, 1, rnd() % 50), f);
+            live.insert(i);
+        }
+        if (rnd() % 2) {
+            const std::uint32_t i = rnd() % 200;
+            CHECK(q.cancel({i, 0}) == (live.erase(i) == 1));
+        }
+        auto s = q.next_slice({.max_builds = 6}, f);
+        for (std::size_t k = 0; k < s.size(); ++k) {
+            CHECK(live.erase(s[k].handle.index) == 1);
+            if (k) CHECK(q.effective_priority(s[k - 1], f) >= q.effective_priority(s[k], f));
+        }
+        CHECK(q.size() == live.size());
+    }
+}
+
+TEST_CASE("steady state is allocation-free") {
+    rtas::build_queue q({.initial_capacity = 64});
+    for (std::uint32_t i = 0; i < 64; ++i) q.push(job(i), 0);
+    (void)q.next_slice({}, 0);
+    const std::size_t before = test::allocations;
+    for (std::uint64_t f = 1; f < 100; ++f) {
+        for (std::uint32_t i = 0; i < 32; ++i) q.push(job(i, 5, std::uint32_t(f % 7)), f);
+        (void)q.next_slice({.max_builds = 8}, f);
+        (void)q.cancel({3, 0});
+    }
+    CHECK(test::allocations == before);
+}

@@ -1,0 +1,281 @@
+// tlas_packer.hpp: record layout, typed packing over the three families through a real cache, coalescing,
+// not-ready skipping, rejection, overflow, Morton order, allocation-free steady state, 1M instances.
+#include <doctest/doctest.h>
+
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <vector>
+
+#include "cpu/alloc_counter.hpp"
+#include "cpu/test_types.hpp"
+#include "rtas/blas_cache.hpp"
+#include "rtas/tlas_packer.hpp"
+
+namespace {
+struct payload { int id = 0; };
+struct no_retire { void operator()(payload&&) const {} };
+// Clears itself: the cache asserts that no payload is left at destruction.
+struct cache : rtas::basic_blas_cache<payload> {
+    ~cache() { clear(no_retire{}); }
+};
+
+// The backend's lookup: request (queues on miss) and answer ready + address.
+struct cache_lookup {
+    cache* c;
+    std::uint64_t frame;
+    std::size_t queued = 0;
+    template <class M>
+    rtas::blas_ref operator()(const M& mesh) {
+        auto r = c->request(mesh, frame, no_retire{});
+        if (!r) return {};
+        queued += r->queued_now;
+        return *r;
+    }
+};
+void build_all(cache& c) {
+    std::vector<rtas::blas_handle> hs;
+    c.for_each([&](rtas::blas_handle h, const cache::entry_type& e) { if (e.state == rtas::blas_state::queued) hs.push_back(h); });
+    for (auto h : hs) {
+        REQUIRE(c.mark_building(h));
+        REQUIRE(c.mark_built(h, payload{int(h.index)}, 0x10000ull * (h.index + 1), 10));
+    }
+}
+} // namespace
+
+TEST_CASE("instance_record is bit-for-bit VkAccelerationStructureInstanceKHR") {
+    rtas::instance_record r{};
+    r.transform = test::translation(1, 2, 3);
+    r.custom_index = 0xABCDEF;
+    r.mask = 0x5A;
+    r.sbt_offset = 0x123456;
+    r.flags = VK_GEOMETRY_INSTANCE_TRIANGLE_FLIP_FACING_BIT_KHR;
+    r.blas_address = 0x1122334455667788ull;
+    VkAccelerationStructureInstanceKHR v{};
+    std::memcpy(&v, &r, sizeof r);
+    CHECK(std::uint32_t(v.instanceCustomIndex) == 0xABCDEF);
+    CHECK(std::uint32_t(v.mask) == 0x5A);
+    CHECK(std::uint32_t(v.instanceShaderBindingTableRecordOffset) == 0x123456);
+    CHECK(std::uint32_t(v.flags) == VK_GEOMETRY_INSTANCE_TRIANGLE_FLIP_FACING_BIT_KHR);
+    CHECK(v.accelerationStructureReference == 0x1122334455667788ull);
+    CHECK(v.transform.matrix[1][3] == 2.0f);
+}
+
+TEST_CASE_TEMPLATE("pack: not-ready meshes are skipped and queued, then packed once ready", F, RTAS_TEST_FAMILIES) {
+    cache c;
+    typename F::context dc;
+    auto a = F::make_mesh(1, 3, 2), b = F::make_mesh(2, 1, 2);
+    F::place(dc, a, test::translation(0, 0, 0), 1);
+    F::place(dc, b, test::translation(5, 0, 0), 2);
+    F::place(dc, a, test::translation(9, 0, 0), 3);
+    rtas::tlas_packer p({.coalesce = false});
+    std::vector<rtas::instance_record> out(16);
+    cache_lookup look{&c, 1};
+    auto s = p.pack(dc, out, look);
+    REQUIRE(s);
+    CHECK(s->written == 0);
+    CHECK(s->skipped_not_ready == test::object_count(dc));
+    CHECK(look.queued == 2);
+    CHECK(c.size() == 2);
+    build_all(c);
+    look.frame = 2;
+    s = p.pack(dc, out, look);
+    REQUIRE(s);
+    CHECK(s->written == test::object_count(dc)); // no coalescing: one per render object
+    CHECK(s->skipped_not_ready == 0);
+    for (std::size_t i = 0; i < s->written; ++i) {
+        CHECK(std::uint32_t(out[i].mask) == 0xFF);
+        CHECK(std::uint32_t(out[i].flags) == VK_GEOMETRY_INSTANCE_TRIANGLE_FACING_CULL_DISABLE_BIT_KHR);
+        CHECK(out[i].blas_address != 0);
+    }
+    // Every mesh was touched at frame 2 (pinned while that frame is in flight).
+    c.for_each([](rtas::blas_handle, const cache::entry_type& e) { CHECK(e.last_used == 2); });
+}
+
+TEST_CASE_TEMPLATE("coalescing: one record per mesh placement, adjacent or not (seed defect 8)", F, RTAS_TEST_FAMILIES) {
+    cache c;
+    typename F::context dc;
+    auto a = F::make_mesh(1, 4, 2), b = F::make_mesh(2, 2, 2);
+    F::place(dc, a, test::translation(0, 0, 0));
+    F::place(dc, b, test::translation(1, 0, 0));
+    F::place(dc, a, test::translation(0, 0, 0)); // same placement again, not adjacent
+    F::place(dc, a, test::translation(2, 0, 0)); // other placement
+    cache_lookup look{&c, 1};
+    rtas::tlas_packer p;
+    std::vector<rtas::instance_record> out(32);
+    (void)p.pack(dc, out, look);
+    build_all(c);
+    auto s = p.pack(dc, out, look);
+    REQUIRE(s);
+    CHECK(s->written == 3); // a@0, b@1, a@2
+    CHECK(s->coalesced == test::object_count(dc) - 3);
+    CHECK(out[0].transform.m[0][3] == 0.0f);
+    CHECK(out[1].transform.m[0][3] == 1.0f);
+    CHECK(out[2].transform.m[0][3] == 2.0f);
+    CHECK(out[0].blas_address == out[2].blas_address);
+    CHECK(out[0].blas_address != out[1].blas_address);
+}
+
+TEST_CASE("coalescing keeps records that differ in any field") {
+    flat::mesh m{.id = 1, .surfaces = {test::make_surface(0, 0, 1)}, .buffers = {}};
+    flat::scene sc;
+    flat::object o{.mesh = &m, .transform = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0}};
+    sc.objects = {o, o, o, o, o, o};
+    sc.objects[1].mask = 1;
+    sc.objects[2].custom_index = 7;
+    sc.objects[3].sbt_offset = 2;
+    sc.objects[4].transform[11] = 0.5f;
+    rtas::tlas_packer p;
+    std::vector<rtas::instance_record> out(8);
+    auto s = p.pack(sc, out, [](const flat::mesh*) { return rtas::blas_ref{true, 0x100}; });
+    REQUIRE(s);
+    CHECK(s->written == 5);
+    CHECK(s->coalesced == 1);
+}
+
+TEST_CASE("rejection: non-finite transforms and out-of-range fields are skipped, counted, first message kept") {
+    flat::mesh m{.id = 1, .surfaces = {test::make_surface(0, 0, 1)}, .buffers = {}};
+    flat::scene sc;
+    flat::object o{.mesh = &m, .transform = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0}};
+    sc.objects = {o, o, o, o, o};
+    sc.objects[0].transform[3] = std::numeric_limits<float>::quiet_NaN();
+    sc.objects[1].custom_index = 1u << 24;
+    sc.objects[2].sbt_offset = 1u << 24;
+    sc.objects[3].mask = 0x100;
+    sc.objects[4].custom_index = (1u << 24) - 1; // the largest legal value
+    rtas::tlas_packer p;
+    std::vector<rtas::instance_record> out(8);
+    std::size_t lookups = 0;
+    auto s = p.pack(sc, out, [&](const flat::mesh*) { ++lookups; return rtas::blas_ref{true, 0x100}; });
+    REQUIRE(s);
+    CHECK(s->rejected == 4);
+    CHECK(s->written == 1);
+    CHECK(lookups == 1); // rejected objects are not looked up (not queued)
+    CHECK(std::uint32_t(out[0].custom_index) == (1u << 24) - 1);
+    CHECK(p.first_rejection().code == rtas::errc::non_finite_transform);
+    CHECK(p.first_rejection().message.find("render object 0") != std::string::npos);
+    sc.objects[0].transform[3] = std::numeric_limits<float>::infinity();
+    s = p.pack(sc, out, [](const flat::mesh*) { return rtas::blas_ref{true, 0x100}; });
+    CHECK(s->rejected == 4);
+    sc.objects.erase(sc.objects.begin());
+    s = p.pack(sc, out, [](const flat::mesh*) { return rtas::blas_ref{true, 0x100}; });
+    CHECK(p.first_rejection().code == rtas::errc::out_of_range);
+    // ready with address 0 is rejected, not written.
+    sc.objects = {o};
+    s = p.pack(sc, out, [](const flat::mesh*) { return rtas::blas_ref{true, 0}; });
+    CHECK(s->written == 0);
+    CHECK(p.first_rejection().code == rtas::errc::invalid_argument);
+}
+
+TEST_CASE("overflow: capacity_exceeded, exact required count, nothing written past the span") {
+    std::vector<flat::mesh> ms(10);
+    flat::scene sc;
+    for (std::uint64_t i = 0; i < 10; ++i) {
+        ms[i] = flat::mesh{.id = i + 1, .surfaces = {test::make_surface(i, 0, 1)}, .buffers = {}};
+        flat::object o{.mesh = &ms[i], .transform = {1, 0, 0, float(i), 0, 1, 0, 0, 0, 0, 1, 0}};
+        sc.objects.push_back(o);
+        sc.objects.push_back(o); // duplicate: coalesced, not counted twice
+    }
+    auto look = [](const flat::mesh* m) { return rtas::blas_ref{true, m->id << 8}; };
+    for (bool coalesce : {true, false}) {
+        for (bool order : {false, true}) {
+            rtas::tlas_packer p({.coalesce = coalesce, .spatial_order = order});
+            std::vector<rtas::instance_record> buf(8);
+            std::memset(buf.data(), 0xCD, buf.size() * sizeof(rtas::instance_record));
+            auto s = p.pack(sc, std::span(buf).first(6), look);
+            REQUIRE_FALSE(s);
+            CHECK(s.code() == rtas::errc::capacity_exceeded);
+            CHECK(p.stats().written == 6);
+            CHECK(p.stats().required == (coalesce ? 10u : 20u));
+            CHECK(p.stats().overflow == p.stats().required - 6);
+            const unsigned char* guard = reinterpret_cast<const unsigned char*>(&buf[6]);
+            for (std::size_t k = 0; k < 2 * sizeof(rtas::instance_record); ++k) CHECK(guard[k] == 0xCD);
+        }
+    }
+}
+
+TEST_CASE("spatial order: records follow the Morton curve and keep their custom index") {
+    std::vector<flat::mesh> ms(1);
+    ms[0] = flat::mesh{.id = 1, .surfaces = {test::make_surface(0, 0, 1)}, .buffers = {}};
+    flat::scene sc;
+    std::uint64_t st = 7;
+    auto rnd = [&] { st = st * 6364136223846793005ull + 1442695040888963407ull; return float((st >> 40) % 1000); };
+    for (std::uint32_t i = 0; i < 2000; ++i) {
+        flat::object o{.mesh = &ms[0], .transform = {1, 0, 0, rnd(), 0, 1, 0, rnd(), 0, 0, 1, rnd()}, .custom_index = i};
+        sc.objects.push_back(o);
+    }
+    rtas::tlas_packer p({.coalesce = true, .spatial_order = true});
+    std::vector<rtas::instance_record> out(sc.objects.size());
+    auto s = p.pack(sc, out, [](const flat::mesh*) { return rtas::blas_ref{true, 0x100}; });
+    REQUIRE(s);
+    // Recompute the codes from the written records: non-decreasing; each record's custom index still names the
+    // object whose translation it carries.
+    float lo[3] = {1e30f, 1e30f, 1e30f}, hi[3] = {-1e30f, -1e30f, -1e30f};
+    for (std::size_t i = 0; i < s->written; ++i)
+        for (int a = 0; a < 3; ++a) {
+            lo[a] = std::min(lo[a], out[i].transform.m[a][3]);
+            hi[a] = std::max(hi[a], out[i].transform.m[a][3]);
+        }
+    std::uint64_t prev = 0;
+    std::size_t unsorted_input = 0;
+    for (std::size_t i = 0; i < s->written; ++i) {
+        std::uint32_t q[3];
+        for (int a = 0; a < 3; ++a)
+            q[a] = std::uint32_t((double(out[i].transform.m[a][3]) - lo[a]) * (double((1u << 21) - 1) / (double(hi[a]) - lo[a])));
+        const std::uint64_t code = rtas::detail::morton3(q[0], q[1], q[2]);
+        CHECK(code >= prev);
+        prev = code;
+        const auto& src = sc.objects[std::uint32_t(out[i].custom_index)];
+        CHECK(src.transform[3] == out[i].transform.m[0][3]);
+        CHECK(src.transform[7] == out[i].transform.m[1][3]);
+        unsorted_input += out[i].custom_index != i;
+    }
+    CHECK(unsorted_input > 0); // the order did change
+    CHECK(rtas::detail::morton3(1, 0, 0) == 1);
+    CHECK(rtas::detail::morton3(0, 1, 0) == 2);
+    CHECK(rtas::detail::morton3(0, 0, 1) == 4);
+    CHECK(rtas::detail::morton3(0x1FFFFF, 0x1FFFFF, 0x1FFFFF) == 0x7FFFFFFFFFFFFFFFull);
+}
+
+TEST_CASE("steady state is allocation-free (coalescing and Morton order on)") {
+    std::vector<flat::mesh> ms(50);
+    flat::scene sc;
+    for (std::uint64_t i = 0; i < 50; ++i) {
+        ms[i] = flat::mesh{.id = i + 1, .surfaces = {test::make_surface(i, 0, 1)}, .buffers = {}};
+        for (int k = 0; k < 4; ++k)
+            sc.objects.push_back({.mesh = &ms[i], .transform = {1, 0, 0, float(i), 0, 1, 0, float(k % 2), 0, 0, 1, 0}});
+    }
+    rtas::tlas_packer p({.coalesce = true, .spatial_order = true});
+    std::vector<rtas::instance_record> out(sc.objects.size());
+    auto look = [](const flat::mesh* m) { return rtas::blas_ref{true, m->id << 8}; };
+    REQUIRE(p.pack(sc, out, look));
+    const std::size_t before = test::allocations;
+    for (int f = 0; f < 20; ++f) REQUIRE(p.pack(sc, out, look)->written == 100);
+    CHECK(test::allocations == before);
+}
+
+TEST_CASE("1M render objects pack in one pass") {
+    constexpr std::size_t n = 1'000'000;
+    std::vector<flat::mesh> ms(1000);
+    for (std::uint64_t i = 0; i < ms.size(); ++i) ms[i] = flat::mesh{.id = i + 1, .surfaces = {test::make_surface(i, 0, 1)}, .buffers = {}};
+    flat::scene sc;
+    sc.objects.resize(n);
+    for (std::size_t i = 0; i < n; ++i) {
+        sc.objects[i].mesh = &ms[i % ms.size()];
+        sc.objects[i].transform = {1, 0, 0, float(i % 1024), 0, 1, 0, float(i / 1024), 0, 0, 1, float(i % 7)};
+    }
+    rtas::tlas_packer p({.coalesce = true, .spatial_order = true, .initial_capacity = n});
+    std::vector<rtas::instance_record> out(n);
+    const auto t0 = std::chrono::steady_clock::now();
+    auto s = p.pack(sc, out, [](const flat::mesh* m) { return rtas::blas_ref{true, m->id << 8}; });
+    const double ms_taken = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    REQUIRE(s);
+    CHECK(s->written == n);
+    const auto t1 = std::chrono::steady_clock::now();
+    s = p.pack(sc, out, [](const flat::mesh* m) { return rtas::blas_ref{true, m->id << 8}; });
+    const double again = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t1).count();
+    REQUIRE(s);
+    CHECK(s->written == n);
+    MESSAGE("packed 1M instances (coalesce + Morton): first " << ms_taken << " ms, steady " << again << " ms");
+}
