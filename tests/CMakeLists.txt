@@ -9,7 +9,7 @@ target_include_directories(rtas_doctest_main PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}
 
 # The GPU fixture: instance with validation (synchronization validation on), lavapipe device, debug messenger
 # that fails the current test on any message. Loads Vulkan through volk.
-add_library(rtas_gpu_fixture STATIC support/gpu_fixture.cpp support/volk_impl.cpp)
+add_library(rtas_gpu_fixture STATIC support/gpu_fixture.cpp support/volk_impl.cpp support/test_geometry.cpp)
 target_link_libraries(rtas_gpu_fixture PUBLIC doctest::doctest rtas::rtas rtas_warnings ${CMAKE_DL_LIBS})
 target_include_directories(rtas_gpu_fixture PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}")
 target_compile_definitions(rtas_gpu_fixture PUBLIC VK_NO_PROTOTYPES)

@@ -5,8 +5,12 @@
 // other) through the rtas::vk::allocator concept; the default, block_allocator, sub-allocates ranges of a few large
 // VkBuffers so that 1,000 BLAS need a few dozen device allocations, not 1,000 (drivers often allow only 4,096).
 
+#include <algorithm>
 #include <concepts>
 #include <cstdint>
+#include <string>
+#include <utility>
+#include <vector>
 
 #include <vulkan/vulkan_core.h>
 
@@ -78,6 +82,440 @@ struct garbage_deleter {
         if (g.memory) alloc->free(g.memory);
     }
 };
+
+// Something garbage can be retired into: the engine's deferred-delete ring (rtas::basic_deferred_delete<garbage,
+// garbage_deleter<A>> satisfies it) or any type with retire(garbage&&, uint64 value). `value` is the frame (or
+// timeline value) whose completion ends every GPU use of the garbage. rtas components that drop GPU objects take a
+// Ring& and the current frame value; they never destroy anything themselves while it may be in use.
+template <class R>
+concept garbage_ring = requires(R& r, garbage&& g, std::uint64_t value) { r.retire(std::move(g), value); };
+
+// ---------------------------------------------------------------------------------------------------------------
+// block_allocator: the default allocator.
+//
+// Each memory_kind has its own list of blocks; a block is one VkBuffer bound at offset 0 of one VkDeviceMemory
+// (allocated with VkMemoryAllocateFlagsInfo DEVICE_ADDRESS), with the usage flags of its kind:
+//   acceleration_structure  ACCELERATION_STRUCTURE_STORAGE | SHADER_DEVICE_ADDRESS, device-local preferred
+//   scratch                 STORAGE_BUFFER | SHADER_DEVICE_ADDRESS, device-local preferred
+//   upload                  AS_BUILD_INPUT_READ_ONLY | SHADER_DEVICE_ADDRESS | TRANSFER_SRC | STORAGE_BUFFER,
+//                           HOST_VISIBLE | HOST_COHERENT (required), mapped once for the block's lifetime
+//   device_instances        AS_BUILD_INPUT_READ_ONLY | TRANSFER_DST | SHADER_DEVICE_ADDRESS | STORAGE_BUFFER
+//                           (STORAGE so that a compute pass may write instances), device-local preferred
+// Ranges are carved out of a block by first fit over its free list (sorted by offset; freeing coalesces with both
+// neighbours). Offsets of acceleration_structure ranges are multiples of 256 (acceleration_structure_alignment);
+// for the other kinds the device address honours the request's alignment. Range sizes are rounded up to a
+// granule (256 bytes for acceleration structures, 16 otherwise) to limit fragmentation; allocation::size is the
+// rounded size (>= the request; keep the size you asked for separately, seed defect 4).
+//
+// Requests above block_allocator_create_info::dedicated_threshold (or larger than the kind's block size) get a
+// block of their own, freed as soon as the range is freed. Block policy: a shared block that becomes empty is kept
+// while its kind has no more than empty_blocks_kept empty blocks, otherwise it is freed at once; trim() frees every
+// empty block. Memory type: the first type in memoryTypeBits with the required properties and the preferred ones,
+// else the first with the required ones only; on VK_ERROR_OUT_OF_DEVICE_MEMORY the next suitable type is tried.
+//
+// Move-only. The destructor frees every block, so every range it gave out must no longer be in use by the GPU
+// (free ranges through the deferred-delete ring; destroy the allocator after the device-idle wait at shutdown).
+// Not thread-safe. The dispatch table must outlive the allocator (a pointer is kept).
+struct block_allocator_create_info {
+    // Bytes of one shared block of each kind (one VkBuffer and one vkAllocateMemory each).
+    VkDeviceSize acceleration_structure_block_size = VkDeviceSize{32} << 20; // 32 MiB
+    VkDeviceSize scratch_block_size = VkDeviceSize{32} << 20;                // 32 MiB
+    VkDeviceSize upload_block_size = VkDeviceSize{8} << 20;                  // 8 MiB
+    VkDeviceSize device_instances_block_size = VkDeviceSize{8} << 20;        // 8 MiB
+    // A request of more bytes than this gets a dedicated block (its own VkBuffer and VkDeviceMemory). Requests
+    // larger than their kind's block size are always dedicated.
+    VkDeviceSize dedicated_threshold = VkDeviceSize{16} << 20; // 16 MiB
+    // Empty shared blocks kept per kind for reuse instead of being freed.
+    std::uint32_t empty_blocks_kept = 1;
+};
+
+// Counters of a block_allocator. Plain snapshot.
+struct block_allocator_statistics {
+    std::uint32_t device_memory_allocations = 0;     // live VkDeviceMemory objects (= live blocks)
+    std::uint32_t dedicated_allocations = 0;         // of which dedicated
+    std::uint64_t allocate_memory_calls = 0;         // successful vkAllocateMemory calls over the lifetime
+    std::uint64_t failed_allocate_memory_calls = 0;  // vkAllocateMemory calls that failed
+    VkDeviceSize bytes_reserved = 0;                 // sum of live blocks' sizes
+    VkDeviceSize bytes_in_use = 0;                   // sum of live ranges' (rounded) sizes
+    std::uint64_t live_ranges = 0;                   // ranges handed out and not yet freed
+};
+
+class block_allocator {
+public:
+    static constexpr std::uint32_t kind_count = 4;
+
+    // Checks the parameters (every block size and the threshold non-zero) and reads the memory properties. Makes
+    // no allocation: blocks are allocated on the first request of each kind.
+    static result<block_allocator> create(const dispatch& d, const block_allocator_create_info& info = {}) {
+        if (info.acceleration_structure_block_size == 0 || info.scratch_block_size == 0 ||
+            info.upload_block_size == 0 || info.device_instances_block_size == 0)
+            return make_error(errc::invalid_argument, "block_allocator::create: every block size must be non-zero");
+        if (info.dedicated_threshold == 0)
+            return make_error(errc::invalid_argument, "block_allocator::create: dedicated_threshold must be non-zero");
+        if (d.device == VK_NULL_HANDLE || d.AllocateMemory == nullptr || d.GetPhysicalDeviceMemoryProperties == nullptr)
+            return make_error(errc::invalid_argument, "block_allocator::create: the dispatch table is not loaded");
+        block_allocator a;
+        a.d_ = &d;
+        a.info_ = info;
+        d.GetPhysicalDeviceMemoryProperties(d.physical_device, &a.memory_properties_);
+        return a;
+    }
+
+    block_allocator() = default;
+    block_allocator(const block_allocator&) = delete;
+    block_allocator& operator=(const block_allocator&) = delete;
+    block_allocator(block_allocator&& o) noexcept { swap(o); }
+    block_allocator& operator=(block_allocator&& o) noexcept {
+        if (this != &o) {
+            release_all();
+            swap(o);
+        }
+        return *this;
+    }
+    ~block_allocator() { release_all(); }
+
+    // A range of at least request.size bytes (see the class comment for alignment and rounding). Allocates a new
+    // block only when no block of the kind has room. Errors: invalid_argument (zero size, alignment not a power of
+    // two), out_of_device_memory / out_of_host_memory / vulkan_error from vkCreateBuffer or vkAllocateMemory; the
+    // allocator is unchanged by a failed call.
+    result<allocation> allocate(const allocation_request& request) {
+        RTAS_ASSERT(d_ != nullptr, "block_allocator used before create()");
+        if (request.size == 0) return make_error(errc::invalid_argument, "block_allocator::allocate: size is 0");
+        if (request.alignment == 0 || (request.alignment & (request.alignment - 1)) != 0)
+            return make_error(errc::invalid_argument, "block_allocator::allocate: alignment " +
+                                                          std::to_string(request.alignment) + " is not a power of two");
+        const auto k = static_cast<std::uint32_t>(request.kind);
+        if (k >= kind_count) return make_error(errc::invalid_argument, "block_allocator::allocate: unknown memory_kind");
+        const bool as = request.kind == memory_kind::acceleration_structure;
+        const VkDeviceSize granule = as ? acceleration_structure_alignment : small_granule;
+        const VkDeviceSize alignment = std::max(request.alignment, granule);
+        const VkDeviceSize size = align_up(request.size, granule);
+        if (size < request.size) return make_error(errc::invalid_argument, "block_allocator::allocate: size overflows");
+
+        const VkDeviceSize block_size = block_size_of(request.kind);
+        if (size > info_.dedicated_threshold || size > block_size) {
+            // Room for aligning the address too, in case the buffer's base address is less aligned.
+            const VkDeviceSize slack = alignment > granule ? alignment : 0;
+            auto b = create_block(request.kind, size + slack, true);
+            if (!b) return std::move(b).error();
+            VkDeviceSize offset = 0;
+            const bool ok = take(blocks_[*b], size, alignment, as, offset);
+            RTAS_ASSERT(ok, "block_allocator: a dedicated block must hold its request");
+            (void)ok;
+            return finish(*b, offset, size);
+        }
+        // First fit over the existing blocks of this kind.
+        for (std::uint32_t i = 0; i < blocks_.size(); ++i) {
+            block& blk = blocks_[i];
+            if (blk.buffer == VK_NULL_HANDLE || blk.dedicated || blk.kind != request.kind) continue;
+            VkDeviceSize offset = 0;
+            if (take(blk, size, alignment, as, offset)) return finish(i, offset, size);
+        }
+        auto b = create_block(request.kind, block_size, false);
+        if (!b) return std::move(b).error();
+        VkDeviceSize offset = 0;
+        const bool ok = take(blocks_[*b], size, alignment, as, offset);
+        RTAS_ASSERT(ok, "block_allocator: a fresh block must hold the request");
+        (void)ok;
+        return finish(*b, offset, size);
+    }
+
+    // Gives a range back. A null allocation is ignored. Freeing a range twice, or one from another allocator, is a
+    // programmer error (asserted where detectable).
+    void free(const allocation& a) {
+        if (!a) return;
+        RTAS_ASSERT(a.block < blocks_.size() && blocks_[a.block].buffer == a.buffer,
+                    "block_allocator::free: the allocation does not belong to this allocator");
+        block& blk = blocks_[a.block];
+        RTAS_ASSERT(blk.live > 0, "block_allocator::free: double free");
+        --blk.live;
+        --live_ranges_;
+        bytes_in_use_ -= a.size;
+        if (blk.dedicated) {
+            destroy_block(a.block);
+            return;
+        }
+        give_back(blk, a.offset, a.size);
+        if (blk.live == 0) {
+            std::uint32_t empty = 0;
+            for (const block& other : blocks_)
+                if (other.buffer != VK_NULL_HANDLE && !other.dedicated && other.kind == blk.kind && other.live == 0) ++empty;
+            if (empty > info_.empty_blocks_kept) destroy_block(a.block);
+        }
+    }
+
+    // Frees every empty block (kept by the empty_blocks_kept policy). Returns how many were freed.
+    std::uint32_t trim() {
+        std::uint32_t n = 0;
+        for (std::uint32_t i = 0; i < blocks_.size(); ++i)
+            if (blocks_[i].buffer != VK_NULL_HANDLE && blocks_[i].live == 0) {
+                destroy_block(i);
+                ++n;
+            }
+        return n;
+    }
+
+    block_allocator_statistics statistics() const noexcept {
+        block_allocator_statistics s{};
+        for (const block& b : blocks_) {
+            if (b.buffer == VK_NULL_HANDLE) continue;
+            ++s.device_memory_allocations;
+            if (b.dedicated) ++s.dedicated_allocations;
+            s.bytes_reserved += b.size;
+        }
+        s.allocate_memory_calls = allocate_calls_;
+        s.failed_allocate_memory_calls = failed_allocate_calls_;
+        s.bytes_in_use = bytes_in_use_;
+        s.live_ranges = live_ranges_;
+        return s;
+    }
+
+    const block_allocator_create_info& create_info() const noexcept { return info_; }
+
+    // Buffer usage flags of the blocks of kind k.
+    static constexpr VkBufferUsageFlags usage_of(memory_kind k) noexcept {
+        switch (k) {
+        case memory_kind::acceleration_structure:
+            return VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_STORAGE_BIT_KHR | VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT;
+        case memory_kind::scratch: return VK_BUFFER_USAGE_STORAGE_BUFFER_BIT | VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT;
+        case memory_kind::upload:
+            return VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR |
+                   VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT | VK_BUFFER_USAGE_TRANSFER_SRC_BIT |
+                   VK_BUFFER_USAGE_STORAGE_BUFFER_BIT;
+        case memory_kind::device_instances:
+            return VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR | VK_BUFFER_USAGE_TRANSFER_DST_BIT |
+                   VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT | VK_BUFFER_USAGE_STORAGE_BUFFER_BIT;
+        }
+        return 0;
+    }
+
+private:
+    static constexpr VkDeviceSize small_granule = 16;
+
+    struct free_range {
+        VkDeviceSize offset;
+        VkDeviceSize size;
+    };
+    struct block {
+        VkBuffer buffer = VK_NULL_HANDLE;
+        VkDeviceMemory memory = VK_NULL_HANDLE;
+        VkDeviceSize size = 0;
+        VkDeviceAddress address = 0;
+        void* mapped = nullptr;
+        memory_kind kind = memory_kind::acceleration_structure;
+        bool dedicated = false;
+        std::uint32_t live = 0;
+        std::vector<free_range> free_ranges; // sorted by offset, never adjacent (coalesced)
+    };
+
+    static constexpr VkDeviceSize align_up(VkDeviceSize v, VkDeviceSize a) noexcept { return (v + a - 1) & ~(a - 1); }
+
+    VkDeviceSize block_size_of(memory_kind k) const noexcept {
+        switch (k) {
+        case memory_kind::acceleration_structure: return info_.acceleration_structure_block_size;
+        case memory_kind::scratch: return info_.scratch_block_size;
+        case memory_kind::upload: return info_.upload_block_size;
+        case memory_kind::device_instances: return info_.device_instances_block_size;
+        }
+        return info_.acceleration_structure_block_size;
+    }
+
+    // First fit in one block: the range's offset (acceleration structures) or address (other kinds) is aligned.
+    static bool take(block& blk, VkDeviceSize size, VkDeviceSize alignment, bool align_offset, VkDeviceSize& out) {
+        for (std::size_t i = 0; i < blk.free_ranges.size(); ++i) {
+            free_range& f = blk.free_ranges[i];
+            const VkDeviceSize start =
+                align_offset ? align_up(f.offset, alignment) : align_up(blk.address + f.offset, alignment) - blk.address;
+            if (start < f.offset || start - f.offset > f.size || f.size - (start - f.offset) < size) continue;
+            const VkDeviceSize head = start - f.offset;
+            const VkDeviceSize tail = f.size - head - size;
+            const VkDeviceSize tail_offset = start + size;
+            if (head == 0 && tail == 0) {
+                blk.free_ranges.erase(blk.free_ranges.begin() + static_cast<std::ptrdiff_t>(i));
+            } else if (head == 0) {
+                f = {tail_offset, tail};
+            } else {
+                f.size = head;
+                if (tail != 0)
+                    blk.free_ranges.insert(blk.free_ranges.begin() + static_cast<std::ptrdiff_t>(i + 1),
+                                           free_range{tail_offset, tail});
+            }
+            out = start;
+            return true;
+        }
+        return false;
+    }
+
+    static void give_back(block& blk, VkDeviceSize offset, VkDeviceSize size) {
+        auto& fr = blk.free_ranges;
+        auto it = std::lower_bound(fr.begin(), fr.end(), offset,
+                                   [](const free_range& f, VkDeviceSize o) { return f.offset < o; });
+        RTAS_ASSERT(it == fr.end() || offset + size <= it->offset, "block_allocator::free: range overlaps a free range");
+        RTAS_ASSERT(it == fr.begin() || std::prev(it)->offset + std::prev(it)->size <= offset,
+                    "block_allocator::free: range overlaps a free range");
+        const bool merge_prev = it != fr.begin() && std::prev(it)->offset + std::prev(it)->size == offset;
+        const bool merge_next = it != fr.end() && offset + size == it->offset;
+        if (merge_prev && merge_next) {
+            std::prev(it)->size += size + it->size;
+            fr.erase(it);
+        } else if (merge_prev) {
+            std::prev(it)->size += size;
+        } else if (merge_next) {
+            it->offset = offset;
+            it->size += size;
+        } else {
+            fr.insert(it, free_range{offset, size});
+        }
+    }
+
+    result<allocation> finish(std::uint32_t index, VkDeviceSize offset, VkDeviceSize size) {
+        block& blk = blocks_[index];
+        ++blk.live;
+        ++live_ranges_;
+        bytes_in_use_ += size;
+        allocation a;
+        a.buffer = blk.buffer;
+        a.offset = offset;
+        a.size = size;
+        a.address = blk.address + offset;
+        a.mapped = blk.mapped != nullptr ? static_cast<char*>(blk.mapped) + offset : nullptr;
+        a.block = index;
+        a.id = ++next_id_;
+        return a;
+    }
+
+    // Creates a block (buffer + memory + address, mapped for upload) in a free slot; returns its index.
+    result<std::uint32_t> create_block(memory_kind kind, VkDeviceSize size, bool dedicated) {
+        const dispatch& d = *d_;
+        auto bci = make_info<VkBufferCreateInfo>(VK_STRUCTURE_TYPE_BUFFER_CREATE_INFO);
+        bci.size = size;
+        bci.usage = usage_of(kind);
+        bci.sharingMode = VK_SHARING_MODE_EXCLUSIVE;
+        VkBuffer buffer = VK_NULL_HANDLE;
+        if (VkResult r = d.CreateBuffer(d.device, &bci, d.allocation_callbacks, &buffer); r != VK_SUCCESS)
+            return make_vk_error(r, "block_allocator: vkCreateBuffer of " + std::to_string(size) + " bytes failed");
+        VkMemoryRequirements req{};
+        d.GetBufferMemoryRequirements(d.device, buffer, &req);
+
+        const bool host = kind == memory_kind::upload;
+        const VkMemoryPropertyFlags required =
+            host ? VkMemoryPropertyFlags(VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT) : 0u;
+        const VkMemoryPropertyFlags preferred = host ? 0u : VkMemoryPropertyFlags(VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT);
+        std::uint32_t candidates[VK_MAX_MEMORY_TYPES];
+        std::uint32_t count = 0;
+        for (int pass = 0; pass < 2; ++pass)
+            for (std::uint32_t t = 0; t < memory_properties_.memoryTypeCount; ++t) {
+                if ((req.memoryTypeBits & (1u << t)) == 0) continue;
+                const VkMemoryPropertyFlags f = memory_properties_.memoryTypes[t].propertyFlags;
+                if ((f & required) != required) continue;
+                const bool pref = (f & preferred) == preferred;
+                if ((pass == 0) == pref) candidates[count++] = t;
+            }
+        if (count == 0) {
+            d.DestroyBuffer(d.device, buffer, d.allocation_callbacks);
+            return make_error(errc::unsupported, "block_allocator: no memory type suits the buffer");
+        }
+
+        auto flags = make_info<VkMemoryAllocateFlagsInfo>(VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_FLAGS_INFO);
+        flags.flags = VK_MEMORY_ALLOCATE_DEVICE_ADDRESS_BIT;
+        auto mai = make_info<VkMemoryAllocateInfo>(VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_INFO);
+        mai.pNext = &flags;
+        mai.allocationSize = req.size;
+        VkDeviceMemory memory = VK_NULL_HANDLE;
+        VkResult r = VK_ERROR_OUT_OF_DEVICE_MEMORY;
+        for (std::uint32_t c = 0; c < count; ++c) {
+            mai.memoryTypeIndex = candidates[c];
+            r = d.AllocateMemory(d.device, &mai, d.allocation_callbacks, &memory);
+            if (r == VK_SUCCESS) break;
+            ++failed_allocate_calls_;
+            memory = VK_NULL_HANDLE;
+            if (r != VK_ERROR_OUT_OF_DEVICE_MEMORY) break;
+        }
+        if (r != VK_SUCCESS) {
+            d.DestroyBuffer(d.device, buffer, d.allocation_callbacks);
+            return make_vk_error(r, "block_allocator: vkAllocateMemory of " + std::to_string(req.size) + " bytes failed");
+        }
+        ++allocate_calls_;
+        auto fail = [&](VkResult e, const char* what) -> rtas::error {
+            d.DestroyBuffer(d.device, buffer, d.allocation_callbacks);
+            d.FreeMemory(d.device, memory, d.allocation_callbacks);
+            return make_vk_error(e, std::string("block_allocator: ") + what + " failed");
+        };
+        if (VkResult rb = d.BindBufferMemory(d.device, buffer, memory, 0); rb != VK_SUCCESS)
+            return fail(rb, "vkBindBufferMemory");
+        void* mapped = nullptr;
+        if (host)
+            if (VkResult rm = d.MapMemory(d.device, memory, 0, VK_WHOLE_SIZE, 0, &mapped); rm != VK_SUCCESS)
+                return fail(rm, "vkMapMemory");
+        auto ai = make_info<VkBufferDeviceAddressInfo>(VK_STRUCTURE_TYPE_BUFFER_DEVICE_ADDRESS_INFO);
+        ai.buffer = buffer;
+        const VkDeviceAddress address = d.GetBufferDeviceAddress(d.device, &ai);
+
+        std::uint32_t index = 0;
+        while (index < blocks_.size() && blocks_[index].buffer != VK_NULL_HANDLE) ++index;
+        if (index == blocks_.size()) blocks_.emplace_back();
+        block& blk = blocks_[index];
+        blk.buffer = buffer;
+        blk.memory = memory;
+        blk.size = size;
+        blk.address = address;
+        blk.mapped = mapped;
+        blk.kind = kind;
+        blk.dedicated = dedicated;
+        blk.live = 0;
+        blk.free_ranges.clear();
+        blk.free_ranges.push_back({0, size});
+        return index;
+    }
+
+    void destroy_block(std::uint32_t index) {
+        block& blk = blocks_[index];
+        if (blk.buffer == VK_NULL_HANDLE) return;
+        const dispatch& d = *d_;
+        d.DestroyBuffer(d.device, blk.buffer, d.allocation_callbacks);
+        if (blk.mapped != nullptr) d.UnmapMemory(d.device, blk.memory);
+        d.FreeMemory(d.device, blk.memory, d.allocation_callbacks);
+        blk.buffer = VK_NULL_HANDLE;
+        blk.memory = VK_NULL_HANDLE;
+        blk.mapped = nullptr;
+        blk.size = 0;
+        blk.address = 0;
+        blk.live = 0;
+        blk.free_ranges.clear();
+    }
+
+    void release_all() {
+        if (d_ == nullptr) return;
+        for (std::uint32_t i = 0; i < blocks_.size(); ++i) destroy_block(i);
+        blocks_.clear();
+        live_ranges_ = 0;
+        bytes_in_use_ = 0;
+    }
+
+    void swap(block_allocator& o) noexcept {
+        std::swap(d_, o.d_);
+        std::swap(info_, o.info_);
+        std::swap(memory_properties_, o.memory_properties_);
+        std::swap(blocks_, o.blocks_);
+        std::swap(next_id_, o.next_id_);
+        std::swap(live_ranges_, o.live_ranges_);
+        std::swap(bytes_in_use_, o.bytes_in_use_);
+        std::swap(allocate_calls_, o.allocate_calls_);
+        std::swap(failed_allocate_calls_, o.failed_allocate_calls_);
+    }
+
+    const dispatch* d_ = nullptr;
+    block_allocator_create_info info_{};
+    VkPhysicalDeviceMemoryProperties memory_properties_{};
+    std::vector<block> blocks_;
+    std::uint64_t next_id_ = 0;
+    std::uint64_t live_ranges_ = 0;
+    VkDeviceSize bytes_in_use_ = 0;
+    std::uint64_t allocate_calls_ = 0;
+    std::uint64_t failed_allocate_calls_ = 0;
+};
+
+static_assert(allocator<block_allocator>, "block_allocator must satisfy rtas::vk::allocator");
 
 } // namespace rtas::vk
 

@@ -1,0 +1,274 @@
+// rtas::vk::block_allocator on lavapipe: alignment and kinds, free-list reuse with coalescing, the empty-block
+// policy, dedicated blocks, an injected vkAllocateMemory failure, and 1,000 BLAS built through it with a handful
+// of device allocations (counted by a trampoline in the dispatch table; real Vulkan underneath).
+#include <doctest/doctest.h>
+
+#include "support/gpu_fixture.hpp"
+#include "support/test_geometry.hpp"
+
+#include <rtas/deferred_delete.hpp>
+#include <rtas/vulkan/blas_builder.hpp>
+#include <rtas/vulkan/memory.hpp>
+
+#include <chrono>
+#include <cstring>
+#include <vector>
+
+using namespace rtas_test;
+namespace rv = rtas::vk;
+using rtas::errc;
+
+namespace {
+rv::block_allocator make(const rv::block_allocator_create_info& ci = {}, const rv::dispatch& d = counting_dispatch()) {
+    auto a = rv::block_allocator::create(d, ci);
+    REQUIRE(a);
+    return std::move(a).value();
+}
+constexpr VkDeviceSize KiB = 1024, MiB = 1024 * 1024;
+} // namespace
+
+static_assert(rv::allocator<rv::block_allocator>);
+static_assert(!std::is_copy_constructible_v<rv::block_allocator>);
+static_assert(std::is_nothrow_move_constructible_v<rv::block_allocator>);
+
+TEST_CASE("create checks its parameters and allocates nothing up front") {
+    auto& c = counts();
+    const int before = c.allocate_memory;
+    auto bad = rv::block_allocator::create(counting_dispatch(), {.acceleration_structure_block_size = 0});
+    CHECK(bad.code() == errc::invalid_argument);
+    auto a = make();
+    CHECK(c.allocate_memory == before);
+    CHECK(a.statistics().device_memory_allocations == 0);
+    CHECK(a.allocate({0, 1, rv::memory_kind::scratch}).code() == errc::invalid_argument);
+    CHECK(a.allocate({64, 3, rv::memory_kind::scratch}).code() == errc::invalid_argument);
+}
+
+TEST_CASE("ranges of every kind: alignment, mapping, usage, statistics") {
+    auto a = make();
+    std::vector<rv::allocation> as;
+    for (VkDeviceSize sz : {VkDeviceSize(100), VkDeviceSize(3000), VkDeviceSize(257), VkDeviceSize(64 * KiB)}) {
+        auto r = a.allocate({sz, 1, rv::memory_kind::acceleration_structure});
+        REQUIRE(r);
+        CHECK(r->offset % 256 == 0);
+        CHECK(r->size >= sz);
+        CHECK(r->mapped == nullptr);
+        CHECK(r->address != 0);
+        as.push_back(*r);
+    }
+    for (std::size_t i = 1; i < as.size(); ++i) CHECK(as[i].buffer == as[0].buffer); // one block
+    auto s = a.allocate({1000, 128, rv::memory_kind::scratch});
+    REQUIRE(s);
+    CHECK(s->address % 128 == 0);
+    auto s2 = a.allocate({1000, 128, rv::memory_kind::scratch});
+    REQUIRE(s2);
+    CHECK(s2->address % 128 == 0);
+    CHECK((s2->offset >= s->offset + s->size || s->offset >= s2->offset + s2->size));
+    auto u = a.allocate({256, 16, rv::memory_kind::upload});
+    REQUIRE(u);
+    REQUIRE(u->mapped != nullptr);
+    CHECK(u->address % 16 == 0);
+    std::memset(u->mapped, 0xAB, 256);
+    auto di = a.allocate({4096, 16, rv::memory_kind::device_instances});
+    REQUIRE(di);
+    CHECK(di->mapped == nullptr);
+
+    // The upload range is host-visible memory of a transfer-source buffer and device_instances a transfer
+    // destination: stage into it (as a TLAS builder would), and read the upload range back through a test buffer.
+    auto readback = make_buffer(256, VK_BUFFER_USAGE_TRANSFER_DST_BIT);
+    VkCommandBuffer cmd = begin_commands();
+    const auto& d = gpu().d;
+    VkBufferCopy c1{u->offset, di->offset, 256};
+    d.CmdCopyBuffer(cmd, u->buffer, di->buffer, 1, &c1);
+    full_barrier(cmd);
+    VkBufferCopy c3{u->offset, 0, 256};
+    d.CmdCopyBuffer(cmd, u->buffer, readback.handle, 1, &c3);
+    submit_and_wait(cmd);
+    CHECK(static_cast<unsigned char*>(readback.mapped)[255] == 0xAB);
+    destroy(readback);
+
+    const auto st = a.statistics();
+    CHECK(st.device_memory_allocations == 4); // one block per kind
+    CHECK(st.live_ranges == 8);
+    CHECK(st.bytes_reserved >= 32 * MiB + 32 * MiB + 8 * MiB + 8 * MiB);
+    VkDeviceSize in_use = 0;
+    for (auto& r : as) in_use += r.size;
+    in_use += s->size + s2->size + u->size + di->size;
+    CHECK(st.bytes_in_use == in_use);
+    for (auto& r : as) a.free(r);
+    for (auto* r : {&*s, &*s2, &*u, &*di}) a.free(*r);
+    CHECK(a.statistics().live_ranges == 0);
+    CHECK(a.statistics().bytes_in_use == 0);
+    CHECK(a.statistics().device_memory_allocations == 4); // empty blocks kept (empty_blocks_kept = 1 per kind)
+}
+
+TEST_CASE("freed ranges are reused, neighbours coalesce, empty blocks follow the policy") {
+    auto& c = counts();
+    auto a = make({.acceleration_structure_block_size = 1 * MiB, .dedicated_threshold = 512 * KiB, .empty_blocks_kept = 1});
+    const int before = c.allocate_memory;
+    auto get = [&](VkDeviceSize sz) {
+        auto r = a.allocate({sz, 256, rv::memory_kind::acceleration_structure});
+        REQUIRE(r);
+        return *r;
+    };
+    auto x = get(4096), y = get(4096), z = get(4096);
+    CHECK(y.offset == x.offset + 4096);
+    a.free(y);
+    auto y2 = get(4096);
+    CHECK(y2.buffer == y.buffer);
+    CHECK(y2.offset == y.offset); // the hole is reused
+    a.free(x);
+    a.free(y2);
+    auto xy = get(8192); // x and y coalesced into one 8 KiB hole at x
+    CHECK(xy.offset == x.offset);
+    CHECK(c.allocate_memory - before == 1);
+
+    // Fill several blocks, then free everything: one empty block is kept, the others are freed.
+    std::vector<rv::allocation> many;
+    for (int i = 0; i < 12; ++i) many.push_back(get(256 * KiB)); // 4 per 1 MiB block
+    CHECK(a.statistics().device_memory_allocations >= 3);
+    a.free(xy);
+    a.free(z);
+    for (auto& m : many) a.free(m);
+    CHECK(a.statistics().live_ranges == 0);
+    CHECK(a.statistics().device_memory_allocations == 1);
+    CHECK(a.trim() == 1);
+    CHECK(a.statistics().device_memory_allocations == 0);
+
+    // Above the threshold: a dedicated block, freed with its range.
+    auto big = get(700 * KiB);
+    CHECK(a.statistics().dedicated_allocations == 1);
+    a.free(big);
+    CHECK(a.statistics().device_memory_allocations == 0);
+}
+
+TEST_CASE("an injected vkAllocateMemory failure returns out_of_device_memory and leaves the allocator intact") {
+    auto& c = counts();
+    auto a = make({.scratch_block_size = 1 * MiB});
+    auto first = a.allocate({512 * KiB, 256, rv::memory_kind::scratch});
+    REQUIRE(first);
+    const auto st = a.statistics();
+    c.fail_allocate_memory = 1;
+    auto fail = a.allocate({768 * KiB, 256, rv::memory_kind::scratch}); // needs a new block
+    CHECK(c.fail_allocate_memory == 0);
+    REQUIRE_FALSE(fail);
+    CHECK(fail.code() == errc::out_of_device_memory);
+    CHECK(fail.vk_result() == VK_ERROR_OUT_OF_DEVICE_MEMORY);
+    CHECK(fail.error().message.find("vkAllocateMemory") != std::string::npos);
+    const auto st2 = a.statistics();
+    CHECK(st2.device_memory_allocations == st.device_memory_allocations);
+    CHECK(st2.live_ranges == st.live_ranges);
+    CHECK(st2.bytes_in_use == st.bytes_in_use);
+    CHECK(st2.bytes_reserved == st.bytes_reserved);
+    CHECK(st2.failed_allocate_memory_calls >= 1);
+    // Still works: a range in the existing block, then the new block.
+    auto small = a.allocate({1024, 256, rv::memory_kind::scratch});
+    REQUIRE(small);
+    CHECK(small->buffer == first->buffer);
+    auto again = a.allocate({768 * KiB, 256, rv::memory_kind::scratch});
+    REQUIRE(again);
+    CHECK(again->buffer != first->buffer);
+    a.free(*first);
+    a.free(*small);
+    a.free(*again);
+    CHECK(a.statistics().live_ranges == 0);
+
+    // Through the BLAS builder: every input fails with the same code, nothing is recorded, the next batch works.
+    using ring_t = rtas::basic_deferred_delete<rv::garbage, rv::garbage_deleter<rv::block_allocator>>;
+    auto b = make();
+    auto builder_r = rv::blas_builder::create(counting_dispatch(), b);
+    REQUIRE(builder_r);
+    auto builder = std::move(builder_r).value();
+    ring_t ring({}, {&counting_dispatch(), &b});
+    std::vector<surface_data> s{quad_grid(0, 0, 1, 1, 0, 2, rtas::index_type::u32)};
+    auto mesh = upload_mesh(s);
+    std::vector<rv::blas_build_input> inputs(3, rv::blas_build_input{mesh.surfaces});
+    VkCommandBuffer cmd = begin_commands();
+    const int builds = c.cmd_build;
+    c.fail_allocate_memory = 100;
+    auto res = builder.record_builds(cmd, inputs, 1, ring);
+    c.fail_allocate_memory = 0;
+    CHECK(c.cmd_build == builds);
+    for (auto& r : res) CHECK(r.code() == errc::out_of_device_memory);
+    CHECK(b.statistics().live_ranges == 0);
+    auto res2 = builder.record_builds(cmd, inputs, 1, ring);
+    for (auto& r : res2) CHECK(r.has_value());
+    submit_and_wait(cmd);
+    for (auto& r : res2) builder.retire(*r, 1, ring);
+    ring.flush();
+    destroy(mesh);
+}
+
+TEST_CASE("1,000 BLAS through block_allocator: a few device allocations, ranges reused after retirement") {
+    auto& c = counts();
+    using ring_t = rtas::basic_deferred_delete<rv::garbage, rv::garbage_deleter<rv::block_allocator>>;
+    auto a = make();
+    auto builder_r = rv::blas_builder::create(counting_dispatch(), a);
+    REQUIRE(builder_r);
+    auto builder = std::move(builder_r).value();
+    ring_t ring({}, {&counting_dispatch(), &a});
+
+    // One tiny mesh (two triangles, u16) shared by all 1,000 BLAS; instance k sits at grid cell k.
+    std::vector<surface_data> s{quad_grid(0, 0, 0.8f, 0.8f, 0, 1, rtas::index_type::u16)};
+    auto mesh = upload_mesh(s, 64, 16);
+    constexpr int count = 1000, side = 40;
+    std::vector<rv::blas_build_input> inputs(count, rv::blas_build_input{mesh.surfaces});
+
+    const int before = c.allocate_memory;
+    const auto t0 = std::chrono::steady_clock::now();
+    VkCommandBuffer cmd = begin_commands();
+    std::vector<rv::blas_object> objs;
+    for (int batch = 0; batch < 4; ++batch) {
+        auto res = builder.record_builds(cmd, std::span(inputs).subspan(std::size_t(batch) * 250, 250), 1, ring);
+        for (auto& r : res) {
+            REQUIRE(r);
+            objs.push_back(*r);
+        }
+    }
+    std::vector<tlas_instance> inst;
+    for (int k = 0; k < count; ++k) {
+        tlas_instance t;
+        t.blas = objs[std::size_t(k)].address;
+        t.transform[3] = float(k % side);
+        t.transform[7] = float(k / side);
+        t.custom_index = std::uint32_t(k);
+        inst.push_back(t);
+    }
+    traced_tlas tlas = record_tlas(cmd, inst);
+    submit_and_wait(cmd);
+    const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    const int allocations = c.allocate_memory - before;
+    const auto st = a.statistics();
+    MESSAGE("1,000 BLAS: " << allocations << " vkAllocateMemory calls, " << st.device_memory_allocations << " blocks, "
+                           << st.bytes_in_use << " bytes in use of " << st.bytes_reserved << " reserved, "
+                           << objs[0].size << " bytes per BLAS, " << ms << " ms recorded+executed");
+    CHECK(allocations <= 32);
+    CHECK(st.live_ranges == count + 1); // + the scratch
+
+    // One ray per cell centre hits its own instance.
+    std::vector<ray> rays;
+    for (int k = 0; k < count; ++k)
+        rays.push_back({{float(k % side) + 0.4f, float(k / side) + 0.37f, 5.0f}, 0.0f, {0, 0, -1}, 100.0f});
+    tracer tr;
+    auto hits = tr.trace(tlas.handle, rays);
+    int wrong = 0;
+    for (int k = 0; k < count; ++k)
+        if (!hits[std::size_t(k)].committed || hits[std::size_t(k)].custom_index != k) ++wrong;
+    CHECK(wrong == 0);
+
+    // Retire all of them (frame 1 completed): their ranges are reused by the next 1,000 with no new allocation.
+    for (auto& o : objs) builder.retire(o, 1, ring);
+    ring.collect(1);
+    CHECK(a.statistics().live_ranges == 1);
+    const int before2 = c.allocate_memory;
+    cmd = begin_commands();
+    auto res = builder.record_builds(cmd, inputs, 2, ring);
+    submit_and_wait(cmd);
+    CHECK(c.allocate_memory == before2);
+    for (auto& r : res) {
+        REQUIRE(r);
+        builder.retire(*r, 2, ring);
+    }
+    ring.flush();
+    destroy(tlas);
+    destroy(mesh);
+}

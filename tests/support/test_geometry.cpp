@@ -1,0 +1,277 @@
+#include "support/test_geometry.hpp"
+
+#include <doctest/doctest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <utility>
+#include <cstring>
+
+namespace rtas_test {
+
+surface_data quad_grid(float x0, float y0, float x1, float y1, float z, int n, rtas::index_type index, bool opaque) {
+    surface_data s;
+    s.index = index;
+    s.opaque = opaque;
+    auto p = [&](int i, int j) {
+        return vec3{x0 + (x1 - x0) * float(i) / float(n), y0 + (y1 - y0) * float(j) / float(n), z};
+    };
+    if (index == rtas::index_type::none) {
+        static constexpr std::pair<int, int> corners[] = {{0, 0}, {1, 0}, {1, 1}, {0, 0}, {1, 1}, {0, 1}};
+        for (int j = 0; j < n; ++j)
+            for (int i = 0; i < n; ++i)
+                for (const auto& [a, b] : corners) s.positions.push_back(p(i + a, j + b));
+        return s;
+    }
+    for (int j = 0; j <= n; ++j)
+        for (int i = 0; i <= n; ++i) s.positions.push_back(p(i, j));
+    for (int j = 0; j < n; ++j)
+        for (int i = 0; i < n; ++i) {
+            const auto a = std::uint32_t(j * (n + 1) + i), b = a + 1, c = a + std::uint32_t(n + 1), d = c + 1;
+            for (std::uint32_t idx : {a, b, d, a, d, c}) s.indices.push_back(idx);
+        }
+    return s;
+}
+
+static std::uint32_t triangle_count(const surface_data& s) {
+    return static_cast<std::uint32_t>((s.index == rtas::index_type::none ? s.positions.size() : s.indices.size()) / 3);
+}
+
+static void write_positions(uploaded_mesh& m, std::span<const surface_data> surfaces) {
+    auto* base = static_cast<unsigned char*>(m.vertices.mapped);
+    for (std::size_t s = 0; s < surfaces.size(); ++s)
+        for (std::size_t v = 0; v < surfaces[s].positions.size(); ++v)
+            std::memcpy(base + (m.first_vertex[s] + v) * m.stride + m.offset, &surfaces[s].positions[v], sizeof(vec3));
+}
+
+uploaded_mesh upload_mesh(std::span<const surface_data> surfaces, std::uint64_t stride, std::uint64_t offset) {
+    uploaded_mesh m;
+    m.stride = stride;
+    m.offset = offset;
+    std::uint64_t vertices = 0, index_bytes = 0;
+    std::vector<std::uint64_t> index_offset;
+    for (const auto& s : surfaces) {
+        m.first_vertex.push_back(vertices);
+        vertices += s.positions.size();
+        index_offset.push_back(index_bytes);
+        index_bytes += s.indices.size() * rtas::index_size(s.index);
+        index_bytes = (index_bytes + 3) & ~std::uint64_t(3);
+    }
+    m.vertices = make_buffer(std::max<std::uint64_t>(vertices * stride, 16), geometry_usage);
+    std::memset(m.vertices.mapped, 0xCD, m.vertices.size); // garbage around the positions
+    m.indices = make_buffer(std::max<std::uint64_t>(index_bytes, 16), geometry_usage);
+    write_positions(m, surfaces);
+    auto* ib = static_cast<unsigned char*>(m.indices.mapped);
+    for (std::size_t s = 0; s < surfaces.size(); ++s) {
+        const auto& sd = surfaces[s];
+        for (std::size_t k = 0; k < sd.indices.size(); ++k) {
+            if (sd.index == rtas::index_type::u16) {
+                const auto v = static_cast<std::uint16_t>(sd.indices[k]);
+                std::memcpy(ib + index_offset[s] + 2 * k, &v, 2);
+            } else if (sd.index == rtas::index_type::u32) {
+                std::memcpy(ib + index_offset[s] + 4 * k, &sd.indices[k], 4);
+            }
+        }
+        rtas::surface_desc d{};
+        d.vertex_address = m.vertices.address + m.first_vertex[s] * stride + offset;
+        d.vertex_format = VK_FORMAT_R32G32B32_SFLOAT;
+        d.vertex_stride = stride;
+        d.max_vertex = sd.positions.empty() ? 0 : static_cast<std::uint32_t>(sd.positions.size() - 1);
+        d.index = sd.index;
+        d.index_address = sd.index == rtas::index_type::none ? 0 : m.indices.address + index_offset[s];
+        d.triangle_count = triangle_count(sd);
+        d.opaque = sd.opaque;
+        m.surfaces.push_back(d);
+    }
+    return m;
+}
+
+void rewrite_positions(uploaded_mesh& m, std::span<const surface_data> surfaces) { write_positions(m, surfaces); }
+
+void destroy(uploaded_mesh& m) {
+    destroy(m.vertices);
+    destroy(m.indices);
+    m.surfaces.clear();
+}
+
+std::vector<cpu_triangle> reference_triangles(std::span<const surface_data> surfaces) {
+    std::vector<cpu_triangle> out;
+    std::int32_t geometry = 0;
+    for (const auto& s : surfaces) {
+        const std::uint32_t n = triangle_count(s);
+        if (n == 0) continue;
+        for (std::uint32_t p = 0; p < n; ++p) {
+            auto v = [&](std::uint32_t i) {
+                return s.index == rtas::index_type::none ? s.positions[p * 3 + i] : s.positions[s.indices[p * 3 + i]];
+            };
+            out.push_back({v(0), v(1), v(2), 0, 0, std::int32_t(p), geometry, s.opaque});
+        }
+        ++geometry;
+    }
+    return out;
+}
+
+void append_world(std::vector<cpu_triangle>& out, std::span<const cpu_triangle> local, const float m[12],
+                  std::int32_t custom_index, std::int32_t instance_id) {
+    for (cpu_triangle t : local) {
+        t.a = transform_point(m, t.a);
+        t.b = transform_point(m, t.b);
+        t.c = transform_point(m, t.c);
+        t.custom_index = custom_index;
+        t.instance_id = instance_id;
+        out.push_back(t);
+    }
+}
+
+traced_tlas record_tlas(VkCommandBuffer cmd, std::span<const tlas_instance> instances) {
+    const auto& d = gpu().d;
+    traced_tlas t;
+    std::vector<VkAccelerationStructureInstanceKHR> records(instances.size());
+    for (std::size_t k = 0; k < instances.size(); ++k) {
+        auto& r = records[k];
+        std::memcpy(&r.transform, instances[k].transform, sizeof(r.transform));
+        r.instanceCustomIndex = instances[k].custom_index & 0xFFFFFFu;
+        r.mask = 0xFF;
+        r.instanceShaderBindingTableRecordOffset = 0;
+        r.flags = VK_GEOMETRY_INSTANCE_TRIANGLE_FACING_CULL_DISABLE_BIT_KHR;
+        r.accelerationStructureReference = instances[k].blas;
+    }
+    t.instances = make_buffer(std::max<std::size_t>(sizeof(VkAccelerationStructureInstanceKHR) * records.size(), 64),
+                              geometry_usage);
+    std::memcpy(t.instances.mapped, records.data(), sizeof(VkAccelerationStructureInstanceKHR) * records.size());
+    VkAccelerationStructureGeometryKHR geom{VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR};
+    geom.geometryType = VK_GEOMETRY_TYPE_INSTANCES_KHR;
+    geom.geometry.instances.sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_INSTANCES_DATA_KHR;
+    geom.geometry.instances.data.deviceAddress = t.instances.address;
+    VkAccelerationStructureBuildGeometryInfoKHR info{VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR};
+    info.type = VK_ACCELERATION_STRUCTURE_TYPE_TOP_LEVEL_KHR;
+    info.flags = VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_TRACE_BIT_KHR;
+    info.mode = VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR;
+    info.geometryCount = 1;
+    info.pGeometries = &geom;
+    const auto count = static_cast<std::uint32_t>(instances.size());
+    VkAccelerationStructureBuildSizesInfoKHR sizes{VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_SIZES_INFO_KHR};
+    d.GetAccelerationStructureBuildSizesKHR(d.device, VK_ACCELERATION_STRUCTURE_BUILD_TYPE_DEVICE_KHR, &info, &count, &sizes);
+    t.storage = make_buffer(sizes.accelerationStructureSize, VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_STORAGE_BIT_KHR, false);
+    VkAccelerationStructureCreateInfoKHR ci{VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_CREATE_INFO_KHR};
+    ci.buffer = t.storage.handle;
+    ci.size = sizes.accelerationStructureSize;
+    ci.type = VK_ACCELERATION_STRUCTURE_TYPE_TOP_LEVEL_KHR;
+    REQUIRE(d.CreateAccelerationStructureKHR(d.device, &ci, nullptr, &t.handle) == VK_SUCCESS);
+    t.scratch = make_buffer(std::max<VkDeviceSize>(sizes.buildScratchSize, 16), VK_BUFFER_USAGE_STORAGE_BUFFER_BIT, false);
+    info.dstAccelerationStructure = t.handle;
+    info.scratchData.deviceAddress = t.scratch.address;
+    VkAccelerationStructureBuildRangeInfoKHR range{count, 0, 0, 0};
+    const VkAccelerationStructureBuildRangeInfoKHR* ranges = &range;
+    d.CmdBuildAccelerationStructuresKHR(cmd, 1, &info, &ranges);
+    return t;
+}
+
+void destroy(traced_tlas& t) {
+    const auto& d = gpu().d;
+    if (t.handle) d.DestroyAccelerationStructureKHR(d.device, t.handle, nullptr);
+    destroy(t.storage);
+    destroy(t.scratch);
+    destroy(t.instances);
+    t.handle = VK_NULL_HANDLE;
+}
+
+std::vector<ray> ray_grid(float x0, float y0, float x1, float y1, int nx, int ny, float z) {
+    std::vector<ray> rays;
+    for (int y = 0; y < ny; ++y)
+        for (int x = 0; x < nx; ++x)
+            rays.push_back({{x0 + (x1 - x0) * (float(x) + 0.5f) / float(nx), y0 + (y1 - y0) * (float(y) + 0.5f) / float(ny), z},
+                            0.0f, {0.0f, 0.0f, -1.0f}, 100.0f});
+    return rays;
+}
+
+int compare_hits(std::span<const hit> got, std::span<const ray> rays, std::span<const cpu_triangle> tris, bool confirm,
+                 int* hits_out) {
+    REQUIRE(got.size() == rays.size());
+    int mismatches = 0, hits = 0;
+    for (std::size_t i = 0; i < rays.size(); ++i) {
+        const hit ref = cpu_trace(tris, rays[i], confirm);
+        const hit& g = got[i];
+        const bool same = g.committed == ref.committed &&
+                          (ref.committed == 0 ||
+                           (std::fabs(g.t - ref.t) < 1e-4f && g.custom_index == ref.custom_index &&
+                            g.instance_id == ref.instance_id && g.primitive_id == ref.primitive_id &&
+                            g.geometry_index == ref.geometry_index));
+        if (!same && ++mismatches <= 5)
+            FAIL_CHECK("ray " << i << ": gpu committed=" << g.committed << " t=" << g.t << " ci=" << g.custom_index
+                              << " inst=" << g.instance_id << " prim=" << g.primitive_id << " geom=" << g.geometry_index
+                              << " vs cpu committed=" << ref.committed << " t=" << ref.t << " ci=" << ref.custom_index
+                              << " inst=" << ref.instance_id << " prim=" << ref.primitive_id << " geom=" << ref.geometry_index);
+        if (ref.committed) ++hits;
+    }
+    if (hits_out) *hits_out = hits;
+    return mismatches;
+}
+
+// ---- counting dispatch ----
+namespace {
+call_counts g_counts;
+rtas::vk::dispatch g_real{};
+rtas::vk::dispatch g_counting{};
+bool g_ready = false;
+
+VKAPI_ATTR VkResult VKAPI_CALL count_allocate_memory(VkDevice device, const VkMemoryAllocateInfo* info,
+                                                     const VkAllocationCallbacks* cb, VkDeviceMemory* out) {
+    if (g_counts.fail_allocate_memory > 0) {
+        --g_counts.fail_allocate_memory;
+        ++g_counts.failed_allocate_memory;
+        return VK_ERROR_OUT_OF_DEVICE_MEMORY;
+    }
+    const VkResult r = g_real.AllocateMemory(device, info, cb, out);
+    if (r == VK_SUCCESS) ++g_counts.allocate_memory;
+    return r;
+}
+VKAPI_ATTR VkResult VKAPI_CALL count_create_buffer(VkDevice device, const VkBufferCreateInfo* info,
+                                                   const VkAllocationCallbacks* cb, VkBuffer* out) {
+    ++g_counts.create_buffer;
+    return g_real.CreateBuffer(device, info, cb, out);
+}
+VKAPI_ATTR VkResult VKAPI_CALL count_create_query_pool(VkDevice device, const VkQueryPoolCreateInfo* info,
+                                                       const VkAllocationCallbacks* cb, VkQueryPool* out) {
+    ++g_counts.create_query_pool;
+    return g_real.CreateQueryPool(device, info, cb, out);
+}
+VKAPI_ATTR VkResult VKAPI_CALL count_create_as(VkDevice device, const VkAccelerationStructureCreateInfoKHR* info,
+                                               const VkAllocationCallbacks* cb, VkAccelerationStructureKHR* out) {
+    ++g_counts.create_acceleration_structure;
+    return g_real.CreateAccelerationStructureKHR(device, info, cb, out);
+}
+VKAPI_ATTR void VKAPI_CALL count_cmd_build(VkCommandBuffer cmd, std::uint32_t count,
+                                           const VkAccelerationStructureBuildGeometryInfoKHR* infos,
+                                           const VkAccelerationStructureBuildRangeInfoKHR* const* ranges) {
+    ++g_counts.cmd_build;
+    g_counts.cmd_build_infos += static_cast<int>(count);
+    g_real.CmdBuildAccelerationStructuresKHR(cmd, count, infos, ranges);
+}
+VKAPI_ATTR void VKAPI_CALL count_cmd_barrier(VkCommandBuffer cmd, VkPipelineStageFlags src, VkPipelineStageFlags dst,
+                                             VkDependencyFlags flags, std::uint32_t nm, const VkMemoryBarrier* m,
+                                             std::uint32_t nb, const VkBufferMemoryBarrier* b, std::uint32_t ni,
+                                             const VkImageMemoryBarrier* im) {
+    ++g_counts.cmd_barrier;
+    g_real.CmdPipelineBarrier(cmd, src, dst, flags, nm, m, nb, b, ni, im);
+}
+} // namespace
+
+call_counts& counts() { return g_counts; }
+
+const rtas::vk::dispatch& counting_dispatch() {
+    if (!g_ready) {
+        g_real = gpu().d;
+        g_counting = g_real;
+        g_counting.AllocateMemory = count_allocate_memory;
+        g_counting.CreateBuffer = count_create_buffer;
+        g_counting.CreateQueryPool = count_create_query_pool;
+        g_counting.CreateAccelerationStructureKHR = count_create_as;
+        g_counting.CmdBuildAccelerationStructuresKHR = count_cmd_build;
+        g_counting.CmdPipelineBarrier = count_cmd_barrier;
+        g_ready = true;
+    }
+    return g_counting;
+}
+
+} // namespace rtas_test

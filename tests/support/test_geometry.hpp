@@ -1,0 +1,90 @@
+// Shared helpers of the memory and BLAS-builder GPU tests: meshes uploaded with any vertex layout and index type,
+// a TLAS built by hand over given BLAS addresses (independent of rtas's TLAS builder), ray grids, a GPU-vs-CPU
+// comparison, and a counting / fault-injecting copy of the dispatch table (real Vulkan underneath, no mocks).
+#pragma once
+
+#include "support/gpu_fixture.hpp"
+
+#include <cstdint>
+#include <span>
+#include <vector>
+
+#include <rtas/traits.hpp>
+#include <rtas/vulkan/dispatch.hpp>
+
+namespace rtas_test {
+
+// One surface of a test mesh in object space. indices empty: non-indexed (3 vertices per triangle).
+struct surface_data {
+    std::vector<vec3> positions;
+    std::vector<std::uint32_t> indices;
+    rtas::index_type index = rtas::index_type::u32;
+    bool opaque = true;
+};
+
+// An n x n grid of quads (2 n^2 triangles) on z in [x0, x1] x [y0, y1]; index none gives a non-indexed soup.
+surface_data quad_grid(float x0, float y0, float x1, float y1, float z, int n, rtas::index_type index, bool opaque = true);
+
+// A mesh in host-visible buffers: every surface's vertices in one vertex buffer with `stride` bytes per vertex and
+// the position at byte `offset` of each vertex, indices (u16 or u32) in one index buffer.
+struct uploaded_mesh {
+    buffer vertices{};
+    buffer indices{};
+    std::uint64_t stride = 12;
+    std::uint64_t offset = 0;
+    std::vector<std::uint64_t> first_vertex; // per surface
+    std::vector<rtas::surface_desc> surfaces;
+};
+uploaded_mesh upload_mesh(std::span<const surface_data> surfaces, std::uint64_t stride = 12, std::uint64_t offset = 0);
+// Overwrites the positions in place (same counts as at upload), e.g. to deform a mesh before a refit.
+void rewrite_positions(uploaded_mesh& m, std::span<const surface_data> surfaces);
+void destroy(uploaded_mesh& m);
+
+// Object-space reference triangles: primitive_id within its geometry, geometry_index = ordinal among surfaces with
+// triangles (as the builder numbers geometries).
+std::vector<cpu_triangle> reference_triangles(std::span<const surface_data> surfaces);
+// World-space copies under a row-major 3x4 transform, with the instance's custom index and id.
+void append_world(std::vector<cpu_triangle>& out, std::span<const cpu_triangle> local, const float m[12],
+                  std::int32_t custom_index, std::int32_t instance_id);
+
+struct tlas_instance {
+    VkDeviceAddress blas = 0;
+    float transform[12] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0};
+    std::uint32_t custom_index = 0;
+};
+
+// A TLAS built by hand (own buffers, PREFER_FAST_TRACE, CULL_DISABLE instances, mask 0xFF).
+struct traced_tlas {
+    buffer storage{}, scratch{}, instances{};
+    VkAccelerationStructureKHR handle = VK_NULL_HANDLE;
+};
+// Records the build into cmd; the caller ordered the BLAS writes before it (the BLAS builder's barrier does).
+traced_tlas record_tlas(VkCommandBuffer cmd, std::span<const tlas_instance> instances);
+void destroy(traced_tlas& t);
+
+// nx x ny rays straight down (-z) from height z over [x0, x1] x [y0, y1] (cell centres).
+std::vector<ray> ray_grid(float x0, float y0, float x1, float y1, int nx, int ny, float z = 5.0f);
+
+// Compares GPU hits with cpu_trace(tris, ray, confirm): committed, t, custom index, instance, primitive and geometry
+// index. FAIL_CHECKs the first few mismatches; returns the number of mismatches. hits_out counts CPU hits.
+int compare_hits(std::span<const hit> got, std::span<const ray> rays, std::span<const cpu_triangle> tris, bool confirm,
+                 int* hits_out = nullptr);
+
+// Calls counted through counting_dispatch(), and fault injection.
+struct call_counts {
+    int allocate_memory = 0;        // successful vkAllocateMemory
+    int failed_allocate_memory = 0; // injected failures
+    int create_buffer = 0;
+    int create_query_pool = 0;
+    int create_acceleration_structure = 0;
+    int cmd_build = 0;              // vkCmdBuildAccelerationStructuresKHR calls
+    int cmd_build_infos = 0;        // infoCount summed
+    int cmd_barrier = 0;            // vkCmdPipelineBarrier calls
+    int fail_allocate_memory = 0;   // the next this-many vkAllocateMemory calls return VK_ERROR_OUT_OF_DEVICE_MEMORY
+};
+call_counts& counts();
+// A copy of gpu().d whose AllocateMemory, CreateBuffer, CreateQueryPool, CreateAccelerationStructureKHR,
+// CmdBuildAccelerationStructuresKHR and CmdPipelineBarrier count into counts() and forward to the driver.
+const rtas::vk::dispatch& counting_dispatch();
+
+} // namespace rtas_test
