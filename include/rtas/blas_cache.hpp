@@ -296,6 +296,42 @@ public:
         return {};
     }
 
+    // The payload of a ready entry, for the backend to update in place (a refit's counters, a compaction swapped
+    // into it). The device address and bytes the cache reports are changed only through mark_compacted or
+    // set_address. nullptr when h is stale or the entry is not ready.
+    Payload* payload(blas_handle h) noexcept {
+        if (!live(h)) return nullptr;
+        entry_type& e = slots_[h.index].e;
+        return is_ready(e.state) && e.payload ? &*e.payload : nullptr;
+    }
+
+    // built|compacting -> compacted, after the backend swapped the compacted structure into payload(h) in place
+    // (and retired the original itself). Counts as a use in the current frame (the copy).
+    result<void> mark_compacted(blas_handle h, std::uint64_t device_address, std::uint64_t bytes) {
+        if (!live(h)) return stale("mark_compacted");
+        entry_type& e = slots_[h.index].e;
+        if (e.state != blas_state::built && e.state != blas_state::compacting)
+            return make_error(errc::invalid_argument, std::string("mark_compacted: entry is ") + to_string(e.state));
+        if (auto r = set_address(h, device_address, bytes); !r) return r;
+        e.state = blas_state::compacted;
+        return {};
+    }
+
+    // A ready entry's structure moved (an in-place rebuild into new storage): new address and bytes. Counts as a
+    // use in the current frame. State unchanged.
+    result<void> set_address(blas_handle h, std::uint64_t device_address, std::uint64_t bytes) {
+        if (!live(h)) return stale("set_address");
+        entry_type& e = slots_[h.index].e;
+        if (!is_ready(e.state))
+            return make_error(errc::not_ready, std::string("set_address: entry is ") + to_string(e.state));
+        if (device_address == 0) return make_error(errc::invalid_argument, "set_address: device address 0");
+        resident_ = resident_ - e.bytes + bytes;
+        e.bytes = bytes;
+        e.device_address = device_address;
+        touch_slot(h.index, frame_);
+        return {};
+    }
+
     // ---- removal (never dereferences a mesh) --------------------------------------------------------------------
     // Removes the entry under key; its payload (if any) goes to retire; its handle becomes stale (so the build queue
     // drops a queued job). Returns the removed handle, or an invalid handle if there was none.

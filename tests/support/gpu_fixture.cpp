@@ -45,7 +45,7 @@ VKAPI_ATTR VkBool32 VKAPI_CALL on_message(VkDebugUtilsMessageSeverityFlagBitsEXT
     ++g_messages;
     std::fprintf(stderr, "VALIDATION %s: %s\n",
                  severity >= VK_DEBUG_UTILS_MESSAGE_SEVERITY_ERROR_BIT_EXT ? "ERROR" : "WARNING", text);
-    if (doctest::is_running_in_test) FAIL_CHECK("validation message: " << text);
+    if (doctest::is_running_in_test) FAIL_CHECK("validation message: " << std::string(text));
     else ++g_outside_test;
     return VK_FALSE;
 }

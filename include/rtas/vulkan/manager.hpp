@@ -1,0 +1,485 @@
+#ifndef RTAS_VULKAN_MANAGER_HPP
+#define RTAS_VULKAN_MANAGER_HPP
+
+// The seed's RayTracingManager, done right: a BLAS cache per mesh, a build queue sliced across frames, non-blocking
+// compaction and refit, a TLAS packed every frame from the engine's own draw context, and a deferred-delete ring
+// that honours every frame in flight. Assembled from the generic core (blas_cache, build_queue, tlas_packer,
+// deferred_delete) and the Vulkan pieces (block_allocator, blas_builder, tlas_builder).
+//
+// A frame, on the render thread:
+//   ctx.wait_fence(frame - frames_in_flight);          // the engine's own fence wait
+//   rt.begin_frame(frame, frame - frames_in_flight);    // destroys what completed frames retired; cache policy
+//   rt.request(mesh);                                   // optional: ask ahead; answers "not ready" on a miss
+//   rt.pump(cmd);                                       // compactions, refits, the next slice of BLAS builds
+//   rt.build_tlas(cmd, draw_context);                   // pack instances (skipping not-ready meshes), build or
+//                                                       // update, barrier for this frame's ray-query readers
+//   write_tlas_descriptor(d, frame_set, rt.tlas(), 1);  // the seed binds it at set 0, binding 1
+//   ... record the passes that trace, submit with the engine's own fence ...
+//   rt.remove(mesh) / rt.remove_by_buffer(buffer)       // whenever the engine frees geometry
+//
+// Never submits, never waits on a fence, never idles a queue (seed defect 1). All commands go into the engine's
+// command buffer, which must be submitted to one queue in frame order. Shut down after the engine's own idle
+// wait with shutdown() (the destructor does the same, assuming the device is idle by then).
+//
+// Generic over mesh and draw-context types: request/remove/build_tlas are templates checked by rtas::mesh_type and
+// rtas::draw_context_type. Meshes are identified by their key (mesh_traits::key) or, for meshes without one, by
+// shared_ptr ownership (a new mesh at a freed mesh's address never gets the old BLAS: seed defect 7). Not
+// thread-safe: one render thread.
+
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <span>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include <vulkan/vulkan_core.h>
+
+#include "rtas/blas_cache.hpp"
+#include "rtas/build_queue.hpp"
+#include "rtas/config.hpp"
+#include "rtas/deferred_delete.hpp"
+#include "rtas/detail/hash.hpp"
+#include "rtas/result.hpp"
+#include "rtas/tlas_packer.hpp"
+#include "rtas/traits.hpp"
+#include "rtas/vulkan/blas_builder.hpp"
+#include "rtas/vulkan/descriptors.hpp"
+#include "rtas/vulkan/dispatch.hpp"
+#include "rtas/vulkan/memory.hpp"
+#include "rtas/vulkan/tlas_builder.hpp"
+
+namespace rtas::vk {
+
+// Everything the manager is made of, each with its own documented defaults.
+struct manager_create_info {
+    // Frames the engine has in flight; the TLAS builder keeps one TLAS and instance buffer per frame in flight.
+    std::uint32_t frames_in_flight = default_frames_in_flight;
+    // The default per-pump() budget. The seed built one mesh per frame; rtas budgets by triangles and bytes too,
+    // so one huge mesh cannot hitch more than the budget allows (a job larger than the budget still goes alone).
+    build_budget budget{.max_builds = 64, .max_triangles = 1u << 20, .max_bytes = 128ull << 20};
+    // Build static meshes with ALLOW_COMPACTION and compact them a few frames later without waiting.
+    bool compaction = true;
+    // Priority of a mesh requested by build_tlas (it is on screen) against one requested ahead by request().
+    std::uint32_t visible_priority = 1;
+    blas_cache_create_info cache{};
+    build_queue_create_info queue{};
+    blas_builder_create_info blas{};
+    tlas_builder_create_info tlas{};      // frames_in_flight is taken from above
+    // Morton order is on: lavapipe's builder keeps input order and traces unordered instances 600-1000x slower.
+    tlas_packer_create_info packer{.coalesce = true, .spatial_order = true};
+    block_allocator_create_info memory{}; // used when the manager owns its allocator
+    deferred_delete_create_info deletes{};
+};
+
+// What one pump() recorded.
+struct pump_report {
+    std::uint32_t built = 0;            // BLAS builds recorded (one vkCmdBuildAccelerationStructuresKHR)
+    std::uint32_t failed = 0;           // builds that failed this frame (re-queued, or given up)
+    std::uint32_t gave_up = 0;          // of which the queue gave up on (entry marked failed)
+    std::uint32_t refit = 0;            // deformable BLAS refit (MODE_UPDATE) or rebuilt
+    std::uint64_t triangles = 0;        // triangles of the builds recorded
+    blas_compaction_report compaction{}; // compaction copies recorded this frame
+    std::optional<error> first_error;   // the first failure's error, if any
+};
+
+// What one build_tlas() recorded.
+struct tlas_report {
+    VkAccelerationStructureKHR tlas = VK_NULL_HANDLE;
+    VkDeviceAddress address = 0;
+    bool updated = false;               // refit of the previous frame's TLAS rather than a full build
+    pack_stats pack{};                  // written, coalesced, skipped_not_ready, rejected, ...
+    std::uint32_t bad_meshes = 0;       // objects whose mesh the cache rejected (invalid geometry)
+    std::optional<error> first_error;   // the first rejected object's or mesh's error
+};
+
+// Counters over the manager's lifetime.
+struct manager_stats {
+    std::uint64_t frames = 0;
+    std::uint64_t blas_built = 0;
+    std::uint64_t blas_failed = 0;
+    std::uint64_t blas_refit = 0;
+    std::uint64_t blas_compacted = 0;
+    std::uint64_t blas_removed = 0;
+    std::uint64_t blas_evicted = 0;
+    std::uint64_t objects_destroyed = 0; // garbage destroyed by the deferred-delete ring
+    std::uint64_t tlas_builds = 0;
+    std::uint64_t tlas_updates = 0;
+};
+
+// basic_manager<Policy, Allocator>: see the header comment. Policy is a blas_cache_policy (keep_all_policy: the
+// seed's; lru_policy: evict under a byte budget). Allocator satisfies rtas::vk::allocator; with the default
+// block_allocator the manager owns one, otherwise pass the engine's (it must outlive the manager).
+template <blas_cache_policy Policy = keep_all_policy, allocator Allocator = block_allocator>
+class basic_manager {
+public:
+    using cache_type = basic_blas_cache<blas_object, Policy>;
+    using ring_type = basic_deferred_delete<garbage, garbage_deleter<Allocator>>;
+
+    // Creates the manager on a device that has the extensions and features of rtas::vk::query_features. `d` must
+    // outlive the manager. With external_allocator null the manager creates and owns an Allocator (only for
+    // Allocator types with a create(const dispatch&, create_info) factory, such as block_allocator).
+    static result<std::unique_ptr<basic_manager>> create(const dispatch& d, const manager_create_info& info = {},
+                                                         Allocator* external_allocator = nullptr,
+                                                         Policy policy = Policy{}) {
+        if (info.frames_in_flight == 0)
+            return make_error(errc::invalid_argument, "manager: frames_in_flight must be at least 1");
+        std::unique_ptr<basic_manager> m(new basic_manager(d, info, std::move(policy)));
+        if (external_allocator != nullptr) {
+            m->alloc_ = external_allocator;
+        } else {
+            if constexpr (requires { Allocator::create(d, info.memory); }) {
+                auto a = Allocator::create(d, info.memory);
+                if (!a) return std::move(a).error();
+                m->owned_alloc_.emplace(std::move(*a));
+                m->alloc_ = &*m->owned_alloc_;
+            } else {
+                return make_error(errc::invalid_argument, "manager: this Allocator type needs external_allocator");
+            }
+        }
+        m->ring_.emplace(info.deletes, garbage_deleter<Allocator>{&d, m->alloc_});
+        auto b = basic_blas_builder<Allocator>::create(d, *m->alloc_, info.blas);
+        if (!b) return std::move(b).error();
+        m->blas_.emplace(std::move(*b));
+        tlas_builder_create_info ti = info.tlas;
+        ti.frames_in_flight = info.frames_in_flight;
+        auto t = basic_tlas_builder<Allocator>::create(d, *m->alloc_, ti);
+        if (!t) return std::move(t).error();
+        m->tlas_.emplace(std::move(*t));
+        return m;
+    }
+
+    basic_manager(const basic_manager&) = delete;
+    basic_manager& operator=(const basic_manager&) = delete;
+
+    // Destroys everything, assuming the device is idle (call shutdown() after your own vkDeviceWaitIdle).
+    ~basic_manager() { shutdown(); }
+
+    // ---- frame ------------------------------------------------------------------------------------------------
+    // Starts `frame` (monotonically increasing). `completed` is the newest frame whose GPU work is known complete
+    // (after the engine's fence wait: frame - frames_in_flight); everything retired at or before it is destroyed
+    // now. Runs the cache policy (evictions go through the ring). Call before any other call of the frame.
+    void begin_frame(std::uint64_t frame, std::uint64_t completed) {
+        RTAS_ASSERT(!started_ || frame > frame_, "manager::begin_frame: frames must increase");
+        frame_ = frame;
+        completed_ = completed;
+        started_ = true;
+        stats_.frames++;
+        stats_.objects_destroyed += ring_->collect(completed);
+        stats_.blas_evicted += cache_.begin_frame(frame, completed, retire_payload());
+    }
+
+    // ---- BLAS ---------------------------------------------------------------------------------------------------
+    // The BLAS of `mesh`: ready with its device address, or "not ready" (queued, building) — the seed's contract:
+    // skip the instance this frame. A miss captures the mesh's surfaces and queues a build. Errors: the mesh's
+    // geometry is invalid (errc::invalid_argument / out_of_range, with a message naming the surface); the cache is
+    // unchanged. Accepts const Mesh& / const Mesh* for keyed meshes, std::shared_ptr<Mesh> for any mesh.
+    template <class MeshRef>
+    result<blas_lookup> request(const MeshRef& mesh, std::uint32_t priority = 0) {
+        RTAS_ASSERT(started_, "manager: begin_frame first");
+        auto r = cache_.request(mesh, frame_, retire_payload());
+        if (r && r->queued_now) queue_.push(build_job{r->handle, r->triangles, r->bytes, priority, 0, frame_}, frame_);
+        return r;
+    }
+
+    // Removes the BLAS of `mesh` (by key or pointer identity; never dereferences a mesh that may be gone: pass the
+    // same pointer the engine used). A queued build is cancelled; a built BLAS is destroyed once every frame in
+    // flight that may reference it has completed. Returns whether there was an entry.
+    template <class MeshRef>
+    bool remove(const MeshRef& mesh) {
+        const blas_handle h = cache_.remove(mesh, retire_payload());
+        if (!h.valid()) return false;
+        queue_.cancel(h);
+        forget(h);
+        stats_.blas_removed++;
+        return true;
+    }
+
+    // Removes every BLAS whose mesh uses `buffer` (as listed by mesh_traits buffers), e.g. before the engine
+    // destroys that vertex buffer. Queued builds of those meshes are dropped. Returns how many were removed.
+    std::size_t remove_by_buffer(VkBuffer buffer) { return remove_by_buffer(detail_handle(buffer)); }
+    std::size_t remove_by_buffer(std::uint64_t buffer) {
+        const std::size_t n = cache_.remove_by_buffer(buffer, retire_payload());
+        stats_.blas_removed += n;
+        return n; // queue entries of removed handles are dropped by next_slice's liveness check
+    }
+
+    // Marks a deformable mesh's vertices as changed this frame: the next pump() refits its BLAS (MODE_UPDATE), with
+    // a full rebuild every blas.rebuild_after_updates refits. The mesh's current surfaces are read now (same
+    // topology required; a different topology gets errc::update_not_allowed: remove and re-request instead).
+    template <class Mesh>
+    result<void> mark_deformed(const Mesh& mesh) {
+        using A = mesh_access<Mesh>;
+        static_assert(A::keyed, "rtas::manager::mark_deformed: deformable meshes need a key (mesh_traits::key)");
+        const blas_handle h = cache_.find(A::key(mesh));
+        if (!h.valid()) return make_error(errc::not_found, "mark_deformed: mesh " + std::to_string(A::key(mesh)) +
+                                                               " has no BLAS");
+        const auto* e = cache_.get(h);
+        if (!is_ready(e->state)) return {}; // its pending build reads the current vertices anyway
+        if (!e->deformable)
+            return make_error(errc::update_not_allowed, "mark_deformed: mesh " + std::to_string(A::key(mesh)) +
+                                                            " is not deformable (mesh_traits::deformable)");
+        if (refit_count_ == refits_.size()) refits_.emplace_back();
+        refit& r = refits_[refit_count_++];
+        r.handle = h;
+        r.surfaces.clear();
+        for (std::size_t i = 0; i < A::surface_count(mesh); ++i) r.surfaces.push_back(A::surface(mesh, i));
+        return {};
+    }
+
+    // Records this frame's BLAS work into cmd: compaction copies of BLAS whose compacted size is known (polled,
+    // never waited on), refits of meshes marked deformed, then one batched build of the next slice of the queue
+    // within `budget`. Ends with the barrier that makes the results visible to the TLAS build. Call once per
+    // frame, before build_tlas.
+    pump_report pump(VkCommandBuffer cmd) { return pump(cmd, info_.budget); }
+    pump_report pump(VkCommandBuffer cmd, const build_budget& budget) {
+        RTAS_ASSERT(started_, "manager: begin_frame first");
+        pump_report rep;
+        record_compactions(cmd, rep);
+        record_refits(cmd, rep);
+        record_builds(cmd, budget, rep);
+        return rep;
+    }
+
+    // ---- TLAS ---------------------------------------------------------------------------------------------------
+    // Packs `dc` into this frame's instance buffer (one instance per mesh placement; objects whose BLAS is not
+    // ready are skipped and their mesh is queued), then records the TLAS build — or an update, when the instance
+    // count and BLAS set are unchanged — and the barrier for this frame's ray-query readers (tlas.reader_stages).
+    // Errors leave the previous TLAS state intact; objects with bad transforms or fields are skipped and counted.
+    template <class DrawContext>
+    result<tlas_report> build_tlas(VkCommandBuffer cmd, const DrawContext& dc) {
+        RTAS_ASSERT(started_, "manager: begin_frame first");
+        using D = draw_access<DrawContext>;
+        tlas_report rep;
+        const std::size_t objects = std::ranges::size(D::objects(dc));
+        if (objects > max_instance_count)
+            return make_error(errc::capacity_exceeded, "build_tlas: " + std::to_string(objects) +
+                                                           " render objects, more than " +
+                                                           std::to_string(max_instance_count));
+        auto view = tlas_->instances(frame_, static_cast<std::uint32_t>(objects));
+        if (!view) return std::move(view).error();
+        std::uint64_t key = 0;
+        auto lookup = [&](const auto& mesh) -> blas_ref {
+            auto r = request(mesh, info_.visible_priority);
+            if (!r) {
+                if (!rep.first_error) rep.first_error = r.error();
+                ++rep.bad_meshes;
+                return {};
+            }
+            if (!r->ready()) return {};
+            // Order-independent: the same set of placed BLAS gives the same key, whatever the packer's order.
+            key += rtas::detail::mix64(r->device_address);
+            return r->ref();
+        };
+        auto packed = packer_.pack(dc, view->template as<instance_record>().first(objects), lookup);
+        if (!packed) return std::move(packed).error();
+        rep.pack = *packed;
+        if (rep.pack.rejected != 0 && !rep.first_error) rep.first_error = packer_.first_rejection();
+        auto built = tlas_->record(cmd, frame_, static_cast<std::uint32_t>(rep.pack.written),
+                                   key ^ rep.pack.written, *ring_);
+        if (!built) return std::move(built).error();
+        rep.tlas = built->tlas;
+        rep.address = built->address;
+        rep.updated = built->updated;
+        (built->updated ? stats_.tlas_updates : stats_.tlas_builds)++;
+        current_tlas_ = built->tlas;
+        return rep;
+    }
+
+    // This frame's TLAS (after build_tlas), for the descriptor write. One TLAS per frame in flight: rewrite the
+    // frame's descriptor each frame (write_tlas_descriptor) — the seed binds it at set 0, binding 1.
+    VkAccelerationStructureKHR tlas() const noexcept { return current_tlas_; }
+
+    // Writes this frame's TLAS into `set` at `binding`.
+    void write_descriptor(VkDescriptorSet set, std::uint32_t binding = tlas_binding{}.binding) const {
+        write_tlas_descriptor(*d_, set, current_tlas_, binding);
+    }
+
+    // ---- shutdown -----------------------------------------------------------------------------------------------
+    // Destroys every BLAS, TLAS, buffer and pending garbage. The engine must have waited for the device to idle.
+    // The manager is unusable afterwards. Idempotent.
+    void shutdown() {
+        if (!ring_) return;
+        cache_.clear(retire_payload());
+        queue_.clear();
+        refit_count_ = 0;
+        compacting_.clear();
+        tlas_.reset();
+        blas_.reset();
+        stats_.objects_destroyed += ring_->flush();
+        ring_.reset();
+        owned_alloc_.reset();
+    }
+
+    // ---- introspection ------------------------------------------------------------------------------------------
+    const cache_type& cache() const noexcept { return cache_; }
+    const build_queue& queue() const noexcept { return queue_; }
+    const ring_type& deletes() const noexcept { return *ring_; }
+    const manager_stats& stats() const noexcept { return stats_; }
+    const basic_blas_builder<Allocator>& blas_builder() const noexcept { return *blas_; }
+    const basic_tlas_builder<Allocator>& tlas_builder() const noexcept { return *tlas_; }
+    Allocator& memory() noexcept { return *alloc_; }
+    std::uint64_t frame() const noexcept { return frame_; }
+    std::uint64_t completed_frame() const noexcept { return completed_; }
+
+    // Vulkan's limit for instances in a TLAS is at least 2^24; the packer's span is sized by render objects.
+    static constexpr std::size_t max_instance_count = std::size_t{1} << 24;
+
+private:
+    struct refit {
+        blas_handle handle{};
+        std::vector<surface_desc> surfaces;
+    };
+
+    basic_manager(const dispatch& d, const manager_create_info& info, Policy policy)
+        : d_(&d), info_(info), cache_(info.cache, std::move(policy)), queue_(info.queue), packer_(info.packer) {}
+
+    static std::uint64_t detail_handle(VkBuffer b) noexcept {
+        return static_cast<std::uint64_t>(reinterpret_cast<std::uintptr_t>(b));
+    }
+
+    // The cache hands evicted and removed payloads here; they are destroyed once this frame completes.
+    auto retire_payload() {
+        return [this](blas_object&& o) { blas_->retire(o, frame_, *ring_); };
+    }
+
+    void forget(blas_handle h) {
+        for (std::size_t i = 0; i < refit_count_; ++i)
+            if (refits_[i].handle.index == h.index) refits_[i].handle = blas_handle{};
+        std::erase_if(compacting_, [&](blas_handle c) { return c.index == h.index; });
+    }
+
+    void note_error(pump_report& rep, const error& e) {
+        if (!rep.first_error) rep.first_error = e;
+    }
+
+    void record_compactions(VkCommandBuffer cmd, pump_report& rep) {
+        if (compacting_.empty()) return;
+        compact_objects_.clear();
+        for (blas_handle h : compacting_) compact_objects_.push_back(cache_.payload(h)); // null if stale: ignored
+        rep.compaction = blas_->record_compactions(cmd, compact_objects_, frame_, completed_, *ring_);
+        // Swapped in place: tell the cache the new address; drop entries whose query is done (compacted or not).
+        std::size_t keep = 0;
+        for (std::size_t i = 0; i < compacting_.size(); ++i) {
+            blas_object* o = compact_objects_[i];
+            if (o == nullptr) continue;
+            if (o->compaction_query >= 0) {
+                compacting_[keep++] = compacting_[i];
+                continue;
+            }
+            if (o->compacted && o->built_frame == frame_) {
+                if (auto r = cache_.mark_compacted(compacting_[i], o->address, o->size); !r) note_error(rep, r.error());
+                stats_.blas_compacted++;
+            }
+        }
+        compacting_.resize(keep);
+        if (rep.compaction.failed != 0) note_error(rep, rep.compaction.last_error);
+    }
+
+    void record_refits(VkCommandBuffer cmd, pump_report& rep) {
+        if (refit_count_ == 0) return;
+        refit_inputs_.clear();
+        refit_handles_.clear();
+        for (std::size_t i = 0; i < refit_count_; ++i) {
+            blas_object* o = cache_.payload(refits_[i].handle); // null once removed or evicted: skipped
+            if (o == nullptr) continue;
+            refit_inputs_.push_back({o, refits_[i].surfaces});
+            refit_handles_.push_back(refits_[i].handle);
+        }
+        refit_count_ = 0;
+        if (refit_inputs_.empty()) return;
+        auto results = blas_->record_refits(cmd, refit_inputs_, frame_, *ring_);
+        for (std::size_t i = 0; i < results.size(); ++i) {
+            if (!results[i]) {
+                note_error(rep, results[i].error());
+                continue;
+            }
+            const blas_object* o = refit_inputs_[i].object;
+            if (auto r = cache_.set_address(refit_handles_[i], o->address, o->size); !r) note_error(rep, r.error());
+            ++rep.refit;
+        }
+        stats_.blas_refit += rep.refit;
+    }
+
+    void record_builds(VkCommandBuffer cmd, const build_budget& budget, pump_report& rep) {
+        if (queue_.empty()) return;
+        auto slice = queue_.next_slice(budget, frame_, [this](blas_handle h) { return cache_.wants_build(h); });
+        if (slice.empty()) return;
+        slice_.assign(slice.begin(), slice.end());
+        build_inputs_.clear();
+        for (const build_job& j : slice_) {
+            const auto* e = cache_.get(j.handle);
+            (void)cache_.mark_building(j.handle);
+            blas_build_input in;
+            in.surfaces = e->surfaces;
+            in.allow_update = e->deformable;
+            in.prefer_fast_build = e->deformable;
+            in.allow_compaction = info_.compaction && !e->deformable;
+            build_inputs_.push_back(in);
+        }
+        auto results = blas_->record_builds(cmd, build_inputs_, frame_, *ring_);
+        for (std::size_t i = 0; i < results.size(); ++i) {
+            const build_job& j = slice_[i];
+            if (results[i]) {
+                blas_object& o = results[i].value();
+                const VkDeviceAddress address = o.address;
+                const VkDeviceSize size = o.size;
+                const bool compacts = o.compaction_query >= 0;
+                if (auto r = cache_.mark_built(j.handle, std::move(o), address, size); !r) {
+                    note_error(rep, r.error());
+                    blas_->retire(results[i].value(), frame_, *ring_);
+                    continue;
+                }
+                if (compacts) compacting_.push_back(j.handle);
+                ++rep.built;
+                rep.triangles += j.triangles;
+                continue;
+            }
+            note_error(rep, results[i].error());
+            ++rep.failed;
+            (void)cache_.mark_queued(j.handle);
+            if (queue_.report_failure(j, frame_) == failure_result::gave_up) {
+                (void)cache_.mark_building(j.handle);
+                (void)cache_.mark_failed(j.handle);
+                ++rep.gave_up;
+            }
+        }
+        stats_.blas_built += rep.built;
+        stats_.blas_failed += rep.failed;
+    }
+
+    const dispatch* d_ = nullptr;
+    manager_create_info info_{};
+    std::optional<Allocator> owned_alloc_;
+    Allocator* alloc_ = nullptr;
+    std::optional<ring_type> ring_;
+    cache_type cache_;
+    build_queue queue_;
+    tlas_packer packer_;
+    std::optional<basic_blas_builder<Allocator>> blas_;
+    std::optional<basic_tlas_builder<Allocator>> tlas_;
+    std::uint64_t frame_ = 0;
+    std::uint64_t completed_ = 0;
+    bool started_ = false;
+    VkAccelerationStructureKHR current_tlas_ = VK_NULL_HANDLE;
+    manager_stats stats_{};
+
+    // Scratch reused across frames (no steady-state allocation).
+    std::vector<blas_handle> compacting_;
+    std::vector<blas_object*> compact_objects_;
+    std::vector<refit> refits_; // the first refit_count_ are pending; the rest keep their storage for reuse
+    std::size_t refit_count_ = 0;
+    std::vector<blas_refit_input> refit_inputs_;
+    std::vector<blas_handle> refit_handles_;
+    std::vector<build_job> slice_;
+    std::vector<blas_build_input> build_inputs_;
+};
+
+// The common case: keep every BLAS (the seed's policy), rtas's own sub-allocator.
+using manager = basic_manager<>;
+
+} // namespace rtas::vk
+
+#endif // RTAS_VULKAN_MANAGER_HPP

@@ -1,0 +1,559 @@
+// rtas::vk::manager end to end on lavapipe, with an engine shaped like the seed's (MeshAsset with GeoSurfaces, one
+// RenderObject per surface, DrawContext::OpaqueSurfaces, glm transforms): meshes stream in under a per-frame
+// budget while two frames are in flight, the TLAS comes from the draw context, and ray queries match the CPU.
+#include <doctest/doctest.h>
+
+#include "support/gpu_fixture.hpp"
+
+#include <rtas/glm.hpp>
+#include <rtas/vulkan/manager.hpp>
+
+#include <glm/gtc/matrix_transform.hpp>
+
+#include <atomic>
+#include <cmath>
+#include <cstring>
+#include <memory>
+#include <vector>
+
+using namespace rtas_test;
+
+// ---- the engine's own types ---------------------------------------------------------------------------------
+namespace engine {
+struct GeoSurface {
+    std::uint32_t startIndex = 0;
+    std::uint32_t count = 0; // indices
+    bool alphaTested = false;
+};
+struct MeshAsset {
+    std::uint64_t id = 0;
+    std::vector<GeoSurface> surfaces;
+    buffer* vertexBuffer = nullptr; // 64-byte vertices, position at offset 0 (the seed's layout)
+    buffer* indexBuffer = nullptr;  // u32
+    std::uint32_t vertexCount = 0;
+    bool deformable = false;
+};
+struct RenderObject {
+    std::uint32_t indexCount = 0;
+    std::uint32_t firstIndex = 0;
+    MeshAsset* sourceMesh = nullptr;
+    glm::mat4 transform{1.0f};
+    std::uint32_t objectId = 0;
+};
+struct DrawContext {
+    std::vector<RenderObject> OpaqueSurfaces;
+};
+} // namespace engine
+
+template <>
+struct rtas::mesh_traits<engine::MeshAsset> {
+    static std::uint64_t key(const engine::MeshAsset& m) { return m.id; }
+    static std::size_t surface_count(const engine::MeshAsset& m) { return m.surfaces.size(); }
+    static rtas::surface_desc surface(const engine::MeshAsset& m, std::size_t i) {
+        const auto& s = m.surfaces[i];
+        rtas::surface_desc d;
+        d.vertex_address = m.vertexBuffer ? m.vertexBuffer->address : 0;
+        d.vertex_stride = 64;
+        d.max_vertex = m.vertexCount - 1;
+        d.index_address = m.indexBuffer->address + std::uint64_t(s.startIndex) * 4;
+        d.index = rtas::index_type::u32;
+        d.triangle_count = s.count / 3;
+        d.opaque = !s.alphaTested;
+        return d;
+    }
+    static std::size_t buffer_count(const engine::MeshAsset&) { return 2; }
+    static std::uint64_t buffer(const engine::MeshAsset& m, std::size_t i) {
+        const rtas_test::buffer* b = i == 0 ? m.vertexBuffer : m.indexBuffer;
+        return b ? reinterpret_cast<std::uint64_t>(b->handle) : 0;
+    }
+    static bool deformable(const engine::MeshAsset& m) { return m.deformable; }
+};
+
+template <>
+struct rtas::draw_traits<engine::DrawContext> {
+    static const std::vector<engine::RenderObject>& objects(const engine::DrawContext& dc) { return dc.OpaqueSurfaces; }
+    static const engine::MeshAsset& mesh(const engine::RenderObject& o) { return *o.sourceMesh; }
+    static const glm::mat4& transform(const engine::RenderObject& o) { return o.transform; }
+    static std::uint32_t custom_index(const engine::RenderObject& o) { return o.objectId; }
+};
+
+namespace {
+
+// ---- a counting dispatch table (fault injection and call counting; the driver underneath is real) -------------
+struct counts {
+    std::atomic<int> submit{0}, wait{0}, queue_idle{0}, device_idle{0};
+    std::atomic<int> alloc_memory{0}, create_buffer{0}, create_as{0}, create_query_pool{0};
+};
+counts g_counts;
+rtas::vk::dispatch g_real;
+VKAPI_ATTR VkResult VKAPI_CALL count_submit(VkQueue q, uint32_t n, const VkSubmitInfo* s, VkFence f) {
+    ++g_counts.submit;
+    return g_real.QueueSubmit(q, n, s, f);
+}
+VKAPI_ATTR VkResult VKAPI_CALL count_wait(VkDevice d, uint32_t n, const VkFence* f, VkBool32 all, uint64_t t) {
+    ++g_counts.wait;
+    return g_real.WaitForFences(d, n, f, all, t);
+}
+VKAPI_ATTR VkResult VKAPI_CALL count_queue_idle(VkQueue q) {
+    ++g_counts.queue_idle;
+    return g_real.QueueWaitIdle(q);
+}
+VKAPI_ATTR VkResult VKAPI_CALL count_device_idle(VkDevice d) {
+    ++g_counts.device_idle;
+    return g_real.DeviceWaitIdle(d);
+}
+VKAPI_ATTR VkResult VKAPI_CALL count_alloc(VkDevice d, const VkMemoryAllocateInfo* i, const VkAllocationCallbacks* a,
+                                           VkDeviceMemory* m) {
+    ++g_counts.alloc_memory;
+    return g_real.AllocateMemory(d, i, a, m);
+}
+VKAPI_ATTR VkResult VKAPI_CALL count_buffer(VkDevice d, const VkBufferCreateInfo* i, const VkAllocationCallbacks* a,
+                                            VkBuffer* b) {
+    ++g_counts.create_buffer;
+    return g_real.CreateBuffer(d, i, a, b);
+}
+VKAPI_ATTR VkResult VKAPI_CALL count_as(VkDevice d, const VkAccelerationStructureCreateInfoKHR* i,
+                                        const VkAllocationCallbacks* a, VkAccelerationStructureKHR* s) {
+    ++g_counts.create_as;
+    return g_real.CreateAccelerationStructureKHR(d, i, a, s);
+}
+VKAPI_ATTR VkResult VKAPI_CALL count_query_pool(VkDevice d, const VkQueryPoolCreateInfo* i,
+                                                const VkAllocationCallbacks* a, VkQueryPool* p) {
+    ++g_counts.create_query_pool;
+    return g_real.CreateQueryPool(d, i, a, p);
+}
+
+rtas::vk::dispatch counting_table() {
+    g_real = gpu().d;
+    rtas::vk::dispatch d = g_real;
+    d.QueueSubmit = count_submit;
+    d.WaitForFences = count_wait;
+    d.QueueWaitIdle = count_queue_idle;
+    d.DeviceWaitIdle = count_device_idle;
+    d.AllocateMemory = count_alloc;
+    d.CreateBuffer = count_buffer;
+    d.CreateAccelerationStructureKHR = count_as;
+    d.CreateQueryPool = count_query_pool;
+    d.CmdPipelineBarrier2 = nullptr; // Vulkan 1.2 is the minimum: rtas must never need synchronization2
+    return d;
+}
+
+// ---- two frames in flight, test-side (the engine's job; rtas never submits or waits) ----------------------------
+struct frame_loop {
+    static constexpr std::uint32_t in_flight = 2;
+    VkCommandBuffer cmd[in_flight]{};
+    VkFence fence[in_flight]{};
+    bool pending[in_flight]{};
+    std::uint64_t frame = 0; // the frame being recorded; frames start at 1
+
+    frame_loop() {
+        auto& c = gpu();
+        VkCommandBufferAllocateInfo ai{VK_STRUCTURE_TYPE_COMMAND_BUFFER_ALLOCATE_INFO};
+        ai.commandPool = c.pool;
+        ai.level = VK_COMMAND_BUFFER_LEVEL_PRIMARY;
+        ai.commandBufferCount = in_flight;
+        vkAllocateCommandBuffers(c.device, &ai, cmd);
+        for (auto& f : fence) {
+            VkFenceCreateInfo fci{VK_STRUCTURE_TYPE_FENCE_CREATE_INFO};
+            vkCreateFence(c.device, &fci, nullptr, &f);
+        }
+    }
+    ~frame_loop() {
+        auto& c = gpu();
+        wait_all();
+        for (auto f : fence) vkDestroyFence(c.device, f, nullptr);
+        vkFreeCommandBuffers(c.device, c.pool, in_flight, cmd);
+    }
+    // Waits for the frame that used this slot (frame - 2), then begins the slot's command buffer.
+    VkCommandBuffer begin() {
+        auto& c = gpu();
+        ++frame;
+        const auto s = frame % in_flight;
+        if (pending[s]) {
+            vkWaitForFences(c.device, 1, &fence[s], VK_TRUE, UINT64_MAX);
+            vkResetFences(c.device, 1, &fence[s]);
+            pending[s] = false;
+        }
+        vkResetCommandBuffer(cmd[s], 0);
+        VkCommandBufferBeginInfo bi{VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO};
+        vkBeginCommandBuffer(cmd[s], &bi);
+        return cmd[s];
+    }
+    // The newest frame known complete after begin(): frame - 2 (0: none).
+    std::uint64_t completed() const { return frame > in_flight ? frame - in_flight : 0; }
+    void submit() {
+        const auto s = frame % in_flight;
+        vkEndCommandBuffer(cmd[s]);
+        VkSubmitInfo si{VK_STRUCTURE_TYPE_SUBMIT_INFO};
+        si.commandBufferCount = 1;
+        si.pCommandBuffers = &cmd[s];
+        vkQueueSubmit(gpu().queue, 1, &si, fence[s]);
+        pending[s] = true;
+    }
+    void wait_all() {
+        auto& c = gpu();
+        for (std::uint32_t s = 0; s < in_flight; ++s)
+            if (pending[s]) {
+                vkWaitForFences(c.device, 1, &fence[s], VK_TRUE, UINT64_MAX);
+                vkResetFences(c.device, 1, &fence[s]);
+                pending[s] = false;
+            }
+    }
+};
+
+// ---- a scene of seed-shaped meshes: three quads (surfaces) side by side per mesh ------------------------------
+constexpr std::uint32_t surfaces_per_mesh = 3;
+
+struct scene {
+    std::vector<buffer> vertex_buffers, index_buffers;
+    std::vector<std::unique_ptr<engine::MeshAsset>> meshes;
+    std::vector<glm::mat4> placements;
+    engine::DrawContext dc;
+
+    // Vertices of mesh m's surface s, quad q corner k, in mesh space.
+    static glm::vec3 corner(std::uint32_t s, std::uint32_t k, float z = 0.0f) {
+        const float x0 = float(s) * 1.0f - 1.4f, y0 = -0.4f;
+        const float xs[4] = {0, 0.8f, 0.8f, 0}, ys[4] = {0, 0, 0.8f, 0.8f};
+        return {x0 + xs[k], y0 + ys[k], z};
+    }
+
+    // n meshes; meshes 2 and 3 share one vertex buffer and one index buffer (the removal-by-buffer case).
+    explicit scene(std::uint32_t n, bool deformable_first = false) {
+        for (std::uint32_t m = 0; m < n; ++m) {
+            auto mesh = std::make_unique<engine::MeshAsset>();
+            mesh->id = 1000 + m;
+            mesh->deformable = deformable_first && m == 0;
+            const bool shares = m == 3;
+            if (!shares) {
+                std::vector<std::uint8_t> vbytes(64 * 4 * surfaces_per_mesh * 2, 0xCD); // stride 64, two copies
+                std::vector<std::uint32_t> idx;
+                for (std::uint32_t s = 0; s < surfaces_per_mesh; ++s) {
+                    for (std::uint32_t k = 0; k < 4; ++k) {
+                        const glm::vec3 p = corner(s, k);
+                        std::memcpy(&vbytes[(s * 4 + k) * 64], &p, sizeof(p));
+                    }
+                    for (std::uint32_t i : {0u, 1u, 2u, 0u, 2u, 3u}) idx.push_back(s * 4 + i);
+                }
+                vertex_buffers.push_back(make_buffer(vbytes.size(), geometry_usage));
+                index_buffers.push_back(make_buffer(idx.size() * 4, geometry_usage));
+                std::memcpy(vertex_buffers.back().mapped, vbytes.data(), vbytes.size());
+                std::memcpy(index_buffers.back().mapped, idx.data(), idx.size() * 4);
+            }
+            meshes.push_back(std::move(mesh));
+        }
+        // Pointers into vertex_buffers are stable once all are made.
+        std::size_t b = 0;
+        for (std::uint32_t m = 0; m < n; ++m) {
+            auto& mesh = *meshes[m];
+            const std::size_t use = m == 3 ? b - 1 : b++;
+            mesh.vertexBuffer = &vertex_buffers[use];
+            mesh.indexBuffer = &index_buffers[use];
+            mesh.vertexCount = 4 * surfaces_per_mesh;
+            for (std::uint32_t s = 0; s < surfaces_per_mesh; ++s) mesh.surfaces.push_back({s * 6, 6, false});
+            const float x = float(m % 4) * 3.5f - 5.25f, y = float(m / 4) * 2.0f - 2.0f;
+            placements.push_back(glm::translate(glm::mat4(1.0f), glm::vec3(x, y, -0.05f * float(m))));
+        }
+        rebuild_draw_context();
+    }
+    ~scene() {
+        for (auto& v : vertex_buffers) destroy(v);
+        for (auto& i : index_buffers) destroy(i);
+    }
+
+    // One render object per surface, as the seed emits them.
+    void rebuild_draw_context(const std::vector<bool>* drawn = nullptr) {
+        dc.OpaqueSurfaces.clear();
+        for (std::uint32_t m = 0; m < meshes.size(); ++m) {
+            if (drawn && !(*drawn)[m]) continue;
+            for (std::uint32_t s = 0; s < surfaces_per_mesh; ++s)
+                dc.OpaqueSurfaces.push_back({6, s * 6, meshes[m].get(), placements[m], 100 + m});
+        }
+    }
+
+    // World-space triangles of the drawn meshes, for the CPU reference.
+    std::vector<cpu_triangle> world(const std::vector<bool>& drawn, float z = 0.0f, std::uint32_t moved = UINT32_MAX) const {
+        std::vector<cpu_triangle> out;
+        for (std::uint32_t m = 0; m < meshes.size(); ++m) {
+            if (!drawn[m]) continue;
+            const auto t = rtas::to_transform3x4(placements[m]);
+            for (std::uint32_t s = 0; s < surfaces_per_mesh; ++s) {
+                const std::uint32_t tri[2][3] = {{0, 1, 2}, {0, 2, 3}};
+                for (std::uint32_t p = 0; p < 2; ++p) {
+                    vec3 v[3];
+                    for (int k = 0; k < 3; ++k) {
+                        const glm::vec3 c = corner(s, tri[p][k], m == moved ? z : 0.0f);
+                        v[k] = transform_point(&t.m[0][0], {c.x, c.y, c.z});
+                    }
+                    out.push_back({v[0], v[1], v[2], std::int32_t(100 + m), -1, std::int32_t(p), std::int32_t(s), true});
+                }
+            }
+        }
+        return out;
+    }
+};
+
+std::vector<ray> ray_grid() {
+    std::vector<ray> rays;
+    for (int y = 0; y < 24; ++y)
+        for (int x = 0; x < 64; ++x)
+            rays.push_back({{-7.5f + 15.0f * (float(x) + 0.5f) / 64.0f, -3.0f + 6.0f * (float(y) + 0.5f) / 24.0f, 5.0f},
+                            0.0f, {0.0f, 0.0f, -1.0f}, 100.0f});
+    return rays;
+}
+
+// Compares GPU hits with the CPU reference (instance ids are not compared: the packer orders instances spatially).
+int mismatches(const std::vector<hit>& got, const std::vector<ray>& rays, const std::vector<cpu_triangle>& world,
+               int* hits_out = nullptr) {
+    int bad = 0, hits = 0;
+    for (std::size_t i = 0; i < rays.size(); ++i) {
+        const hit ref = cpu_trace(world, rays[i]);
+        const hit& g = got[i];
+        const bool same = g.committed == ref.committed &&
+                          (!ref.committed || (std::fabs(g.t - ref.t) < 1e-4f && g.custom_index == ref.custom_index &&
+                                              g.geometry_index == ref.geometry_index && g.primitive_id == ref.primitive_id));
+        if (!same && ++bad <= 3)
+            MESSAGE("ray " << i << ": gpu " << g.committed << " t=" << g.t << " ci=" << g.custom_index << " geom="
+                           << g.geometry_index << " prim=" << g.primitive_id << " | cpu " << ref.committed << " t="
+                           << ref.t << " ci=" << ref.custom_index << " geom=" << ref.geometry_index
+                           << " prim=" << ref.primitive_id);
+        hits += ref.committed ? 1 : 0;
+    }
+    if (hits_out) *hits_out = hits;
+    return bad;
+}
+
+std::unique_ptr<rtas::vk::manager> make_manager(const rtas::vk::dispatch& d, rtas::vk::manager_create_info info = {}) {
+    info.tlas.reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
+    auto m = rtas::vk::manager::create(d, info);
+    REQUIRE_MESSAGE(m.has_value(), (m ? "" : m.error().message));
+    return std::move(*m);
+}
+
+} // namespace
+
+TEST_CASE("meshes stream in under the per-frame budget; the TLAS from the draw context traces like the CPU") {
+    scene sc(8);
+    rtas::vk::manager_create_info info;
+    info.budget = {.max_builds = 2, .max_triangles = 0, .max_bytes = 0}; // two meshes a frame
+    auto mgr = make_manager(gpu().d, info);
+    frame_loop loop;
+    tracer tracers[frame_loop::in_flight]; // one per frame in flight: a tracer's set is in use while pending
+    const auto rays = ray_grid();
+    std::vector<bool> all(sc.meshes.size(), true);
+
+    for (int f = 0; f < 8; ++f) {
+        VkCommandBuffer cmd = loop.begin();
+        mgr->begin_frame(loop.frame, loop.completed());
+        auto pumped = mgr->pump(cmd);
+        CHECK_FALSE(pumped.first_error.has_value());
+        auto t = mgr->build_tlas(cmd, sc.dc);
+        REQUIRE_MESSAGE(t.has_value(), (t ? "" : t.error().message));
+        // Frame 1 requests everything (all not ready); each later frame builds two more, ready the frame after.
+        const std::size_t ready = std::min<std::size_t>(2u * std::size_t(f), sc.meshes.size());
+        CHECK(pumped.built == (f == 0 ? 0u : (2u * std::size_t(f) <= sc.meshes.size() ? 2u : 0u)));
+        CHECK(t->pack.written == ready);                        // one instance per mesh placement (defect 8)
+        CHECK(t->pack.coalesced == ready * (surfaces_per_mesh - 1));
+        CHECK(t->pack.skipped_not_ready == (sc.meshes.size() - ready) * surfaces_per_mesh);
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays); // same command buffer: only the manager's barrier orders the build
+        loop.submit();
+        if (f == 7) {
+            loop.wait_all();
+            int hits = 0;
+            CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all), &hits) == 0);
+            CHECK(hits > 300);
+        }
+    }
+    CHECK(mgr->stats().blas_built == sc.meshes.size());
+    loop.wait_all();
+}
+
+TEST_CASE("removal by mesh and by buffer waits for every frame in flight, and the TLAS drops the meshes") {
+    scene sc(6);
+    auto mgr = make_manager(gpu().d);
+    frame_loop loop;
+    tracer tracers[frame_loop::in_flight]; // one per frame in flight: a tracer's set is in use while pending
+    const auto rays = ray_grid();
+    std::vector<bool> drawn(sc.meshes.size(), true);
+    auto frame = [&](bool trace) {
+        VkCommandBuffer cmd = loop.begin();
+        mgr->begin_frame(loop.frame, loop.completed());
+        (void)mgr->pump(cmd);
+        auto t = mgr->build_tlas(cmd, sc.dc);
+        REQUIRE(t.has_value());
+        if (trace) tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        loop.submit();
+    };
+    for (int f = 0; f < 4; ++f) frame(false); // everything built and compacted-or-not by now
+    const auto destroyed_before = mgr->stats().objects_destroyed;
+
+    // Remove mesh 0 while the frame that just referenced it may still run; stop drawing it.
+    const std::uint64_t removed_at = loop.frame + 1;
+    drawn[0] = false;
+    sc.rebuild_draw_context(&drawn);
+    VkCommandBuffer cmd = loop.begin();
+    mgr->begin_frame(loop.frame, loop.completed());
+    CHECK(mgr->remove(*sc.meshes[0]));
+    CHECK_FALSE(mgr->remove(*sc.meshes[0])); // already gone
+    CHECK(mgr->cache().find(sc.meshes[0]->id).valid() == false);
+    (void)mgr->pump(cmd);
+    REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+    loop.submit();
+    // Nothing destroyed until frame `removed_at` completes: two more frames with two in flight.
+    frame(false);
+    CHECK(loop.completed() < removed_at);
+    CHECK(mgr->stats().objects_destroyed == destroyed_before);
+    frame(false);
+    frame(false);
+    CHECK(loop.completed() >= removed_at);
+    CHECK(mgr->stats().objects_destroyed > destroyed_before);
+
+    // Meshes 2 and 3 share buffers: removing by that vertex buffer takes both, never touching the mesh objects.
+    drawn[2] = drawn[3] = false;
+    sc.rebuild_draw_context(&drawn);
+    cmd = loop.begin();
+    mgr->begin_frame(loop.frame, loop.completed());
+    CHECK(mgr->remove_by_buffer(sc.meshes[2]->vertexBuffer->handle) == 2);
+    CHECK(mgr->remove_by_buffer(sc.meshes[2]->vertexBuffer->handle) == 0);
+    (void)mgr->pump(cmd);
+    auto t = mgr->build_tlas(cmd, sc.dc);
+    REQUIRE(t.has_value());
+    CHECK(t->pack.written == 3);
+    tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+    loop.submit();
+    loop.wait_all();
+    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(drawn)) == 0);
+}
+
+TEST_CASE("100 frames: the library never submits or waits, and steady-state frames create nothing") {
+    scene sc(6);
+    rtas::vk::dispatch table = counting_table();
+    rtas::vk::manager_create_info info;
+    info.blas.min_compaction_saving = 0; // lavapipe's compaction saves nothing: copy anyway, to exercise it
+    auto mgr = make_manager(table, info);
+    frame_loop loop;
+    int alloc_at_20 = 0, buffers_at_20 = 0, as_at_20 = 0, pools_at_20 = 0;
+    for (int f = 0; f < 100; ++f) {
+        if (f == 20) {
+            alloc_at_20 = g_counts.alloc_memory;
+            buffers_at_20 = g_counts.create_buffer;
+            as_at_20 = g_counts.create_as;
+            pools_at_20 = g_counts.create_query_pool;
+        }
+        VkCommandBuffer cmd = loop.begin(); // the test's own waits go through volk, not the library's table
+        mgr->begin_frame(loop.frame, loop.completed());
+        (void)mgr->pump(cmd);
+        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+        loop.submit();
+    }
+    loop.wait_all();
+    CHECK(g_counts.submit == 0);
+    CHECK(g_counts.wait == 0);
+    CHECK(g_counts.queue_idle == 0);
+    CHECK(g_counts.device_idle == 0);
+    CHECK(g_counts.alloc_memory == alloc_at_20);
+    CHECK(g_counts.create_buffer == buffers_at_20);
+    CHECK(g_counts.create_as == as_at_20);
+    CHECK(g_counts.create_query_pool == pools_at_20);
+    CHECK(alloc_at_20 > 0); // it did allocate while streaming in
+    CHECK(mgr->stats().blas_compacted == sc.meshes.size());
+    CHECK(mgr->stats().tlas_updates > 50); // a static scene refits the TLAS, with a rebuild every few frames
+    MESSAGE("device allocations: " << alloc_at_20 << ", AS created: " << as_at_20 << ", TLAS builds "
+                                   << mgr->stats().tlas_builds << " / updates " << mgr->stats().tlas_updates);
+}
+
+TEST_CASE("compacted BLAS trace correctly after the originals were destroyed") {
+    scene sc(4);
+    rtas::vk::manager_create_info info;
+    info.blas.min_compaction_saving = 0;
+    auto mgr = make_manager(gpu().d, info);
+    frame_loop loop;
+    tracer tracers[frame_loop::in_flight]; // one per frame in flight: a tracer's set is in use while pending
+    const auto rays = ray_grid();
+    const std::vector<bool> all(sc.meshes.size(), true);
+    for (int f = 0; f < 8; ++f) {
+        VkCommandBuffer cmd = loop.begin();
+        mgr->begin_frame(loop.frame, loop.completed());
+        (void)mgr->pump(cmd);
+        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        loop.submit();
+    }
+    loop.wait_all();
+    for (auto& m : sc.meshes) {
+        const auto* e = mgr->cache().get(mgr->cache().find(m->id));
+        REQUIRE(e != nullptr);
+        CHECK(e->state == rtas::blas_state::compacted);
+    }
+    CHECK(mgr->stats().objects_destroyed >= sc.meshes.size()); // the originals
+    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
+}
+
+TEST_CASE("a deformable mesh is refit after its vertices moved") {
+    scene sc(3, /*deformable_first=*/true);
+    auto mgr = make_manager(gpu().d);
+    frame_loop loop;
+    tracer tracers[frame_loop::in_flight]; // one per frame in flight: a tracer's set is in use while pending
+    const auto rays = ray_grid();
+    const std::vector<bool> all(sc.meshes.size(), true);
+    auto frame = [&](bool deform) {
+        VkCommandBuffer cmd = loop.begin();
+        mgr->begin_frame(loop.frame, loop.completed());
+        if (deform) CHECK(mgr->mark_deformed(*sc.meshes[0]).has_value());
+        auto p = mgr->pump(cmd);
+        if (deform) CHECK(p.refit == 1);
+        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        loop.submit();
+    };
+    for (int f = 0; f < 3; ++f) frame(false);
+    loop.wait_all();
+    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
+
+    // Move mesh 0's vertices towards the rays (the GPU is idle: the engine would double-buffer instead).
+    const float lift = 1.5f;
+    auto& vb = *sc.meshes[0]->vertexBuffer;
+    for (std::uint32_t s = 0; s < surfaces_per_mesh; ++s)
+        for (std::uint32_t k = 0; k < 4; ++k) {
+            const glm::vec3 p = scene::corner(s, k, lift);
+            std::memcpy(static_cast<char*>(vb.mapped) + (s * 4 + k) * 64, &p, sizeof(p));
+        }
+    frame(true);
+    loop.wait_all();
+    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all, lift, 0)) == 0);
+    CHECK(mgr->stats().blas_refit == 1);
+
+    // A mesh that is not deformable cannot be refit.
+    auto r = mgr->mark_deformed(*sc.meshes[1]);
+    CHECK(r.code() == rtas::errc::update_not_allowed);
+}
+
+TEST_CASE("a mesh with bad geometry gets an error and leaves the cache and the other meshes intact") {
+    scene sc(3);
+    auto mgr = make_manager(gpu().d);
+    frame_loop loop;
+    engine::MeshAsset bad = *sc.meshes[0];
+    bad.id = 7777;
+    bad.vertexBuffer = nullptr; // null vertex address
+    sc.dc.OpaqueSurfaces.push_back({6, 0, &bad, glm::mat4(1.0f), 99});
+    tracer tracers[frame_loop::in_flight]; // one per frame in flight: a tracer's set is in use while pending
+    const auto rays = ray_grid();
+    for (int f = 0; f < 4; ++f) {
+        VkCommandBuffer cmd = loop.begin();
+        mgr->begin_frame(loop.frame, loop.completed());
+        auto direct = mgr->request(bad);
+        CHECK(direct.code() == rtas::errc::invalid_argument);
+        CHECK(direct.error().message.find("vertex address") != std::string::npos);
+        (void)mgr->pump(cmd);
+        auto t = mgr->build_tlas(cmd, sc.dc);
+        REQUIRE(t.has_value());
+        CHECK(t->bad_meshes == 1);
+        REQUIRE(t->first_error.has_value());
+        CHECK(t->first_error->code == rtas::errc::invalid_argument);
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        loop.submit();
+    }
+    loop.wait_all();
+    CHECK_FALSE(mgr->cache().find(7777).valid());
+    CHECK(mgr->stats().blas_built == 3);
+    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(std::vector<bool>(3, true))) == 0);
+}
