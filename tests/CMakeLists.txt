@@ -19,6 +19,22 @@ rtas_embed_shaders(rtas_gpu_fixture ${CMAKE_CURRENT_SOURCE_DIR}/support/trace.co
 
 set(RTAS_LVP_ICD "/usr/share/vulkan/icd.d/lvp_icd.json" CACHE FILEPATH "lavapipe ICD manifest used by GPU tests")
 
+# Every public header compiles alone, twice in a row (its include guard, named RTAS_<PATH>_HPP, works), under the
+# project's warnings: one generated translation unit per header, built into an object library. A header that is
+# not self-contained breaks the build.
+foreach(header IN LISTS rtas_headers)
+  file(RELATIVE_PATH rel "${PROJECT_SOURCE_DIR}/include" "${header}")
+  string(REGEX REPLACE "^rtas/" "" guard "${rel}")
+  string(REGEX REPLACE "[/.]" "_" guard "${guard}")
+  string(TOUPPER "RTAS_${guard}" guard)
+  string(MAKE_C_IDENTIFIER "${rel}" stem)
+  set(tu "${CMAKE_CURRENT_BINARY_DIR}/header_alone/${stem}.cpp")
+  file(CONFIGURE OUTPUT "${tu}" CONTENT "#include <${rel}>\n#include <${rel}>\n#ifndef ${guard}\n#error \"${rel}: include guard must be ${guard}\"\n#endif\n")
+  list(APPEND header_alone_sources "${tu}")
+endforeach()
+add_library(rtas_header_alone OBJECT ${header_alone_sources})
+target_link_libraries(rtas_header_alone PRIVATE rtas::rtas rtas_warnings)
+
 file(GLOB cpu_tests CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/cpu/test_*.cpp")
 file(GLOB gpu_tests CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/gpu/test_*.cpp")
 
