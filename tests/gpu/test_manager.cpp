@@ -557,3 +557,54 @@ TEST_CASE("a mesh with bad geometry gets an error and leaves the cache and the o
     CHECK(mgr->stats().blas_built == 3);
     CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(std::vector<bool>(3, true))) == 0);
 }
+
+TEST_CASE("LRU under a byte budget evicts idle BLAS through the ring, never one a frame in flight uses") {
+    scene sc(6);
+    using lru_manager = rtas::vk::basic_manager<rtas::lru_policy>;
+    rtas::vk::manager_create_info info;
+    info.tlas.reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
+    info.compaction = false;
+    auto created = lru_manager::create(gpu().d, info, nullptr, rtas::lru_policy{.byte_budget = 1, .min_idle_frames = 3});
+    REQUIRE(created.has_value());
+    auto& mgr = **created;
+    frame_loop loop;
+    tracer tracers[frame_loop::in_flight];
+    const auto rays = ray_grid();
+    std::vector<bool> drawn(sc.meshes.size(), true);
+    auto frame = [&] {
+        VkCommandBuffer cmd = loop.begin();
+        mgr.begin_frame(loop.frame, loop.completed());
+        (void)mgr.pump(cmd);
+        auto t = mgr.build_tlas(cmd, sc.dc);
+        REQUIRE(t.has_value());
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
+        loop.submit();
+        return *t;
+    };
+    for (int f = 0; f < 3; ++f) frame();
+    // Over budget from the start, but every BLAS is drawn every frame: pinned, nothing evicted.
+    CHECK(mgr.stats().blas_evicted == 0);
+    CHECK(mgr.stats().blas_built == 6);
+
+    // Stop drawing meshes 0..2: once idle for min_idle_frames (and not used by a frame in flight), they go.
+    drawn[0] = drawn[1] = drawn[2] = false;
+    sc.rebuild_draw_context(&drawn);
+    for (int f = 0; f < 8; ++f) frame();
+    CHECK(mgr.stats().blas_evicted == 3);
+    for (std::uint32_t m = 0; m < 3; ++m) CHECK_FALSE(mgr.cache().find(sc.meshes[m]->id).valid());
+    for (std::uint32_t m = 3; m < 6; ++m) CHECK(mgr.cache().find(sc.meshes[m]->id).valid());
+    loop.wait_all();
+    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(drawn)) == 0);
+
+    // Drawn again: requested again, rebuilt, traced.
+    std::fill(drawn.begin(), drawn.end(), true);
+    sc.rebuild_draw_context(&drawn);
+    auto t = frame();
+    CHECK(t.pack.skipped_not_ready == 3 * surfaces_per_mesh);
+    frame();
+    t = frame();
+    CHECK(t.pack.written == 6);
+    loop.wait_all();
+    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(drawn)) == 0);
+    CHECK(mgr.stats().blas_built == 9);
+}

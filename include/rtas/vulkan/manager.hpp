@@ -32,6 +32,7 @@
 #include <optional>
 #include <span>
 #include <string>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
@@ -198,10 +199,15 @@ public:
     }
 
     // Removes every BLAS whose mesh uses `buffer` (as listed by mesh_traits buffers), e.g. before the engine
-    // destroys that vertex buffer. Queued builds of those meshes are dropped. Returns how many were removed.
-    std::size_t remove_by_buffer(VkBuffer buffer) { return remove_by_buffer(detail_handle(buffer)); }
-    std::size_t remove_by_buffer(std::uint64_t buffer) {
-        const std::size_t n = cache_.remove_by_buffer(buffer, retire_payload());
+    // destroys that vertex buffer: a VkBuffer, or the uint64 value mesh_traits::buffer reports. Queued builds of
+    // those meshes are dropped. Returns how many were removed.
+    template <class Buffer>
+        requires(std::is_pointer_v<Buffer> || std::is_integral_v<Buffer>)
+    std::size_t remove_by_buffer(Buffer buffer) {
+        std::uint64_t bits = 0;
+        if constexpr (std::is_pointer_v<Buffer>) bits = static_cast<std::uint64_t>(reinterpret_cast<std::uintptr_t>(buffer));
+        else bits = static_cast<std::uint64_t>(buffer); // VkBuffer is a uint64_t on 32-bit targets
+        const std::size_t n = cache_.remove_by_buffer(bits, retire_payload());
         stats_.blas_removed += n;
         return n; // queue entries of removed handles are dropped by next_slice's liveness check
     }
@@ -335,10 +341,6 @@ private:
 
     basic_manager(const dispatch& d, const manager_create_info& info, Policy policy)
         : d_(&d), info_(info), cache_(info.cache, std::move(policy)), queue_(info.queue), packer_(info.packer) {}
-
-    static std::uint64_t detail_handle(VkBuffer b) noexcept {
-        return static_cast<std::uint64_t>(reinterpret_cast<std::uintptr_t>(b));
-    }
 
     // The cache hands evicted and removed payloads here; they are destroyed once this frame completes.
     auto retire_payload() {
