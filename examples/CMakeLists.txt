@@ -1,1 +1,39 @@
-# examples
+# The rtas examples. They load Vulkan through the PLAIN LOADER (Vulkan::Vulkan; the tests use volk), enable
+# validation with synchronization validation when the layer is installed, and exit non-zero on any message.
+#   rtas_hello              the minimal story: member-detected meshes, two frames in flight, a 4x4 ray grid
+#   rtas_streaming_shadows  the main demo: hundreds of meshes stream in under a budget, the three shadow modes
+#   rtas_engine_adapter     a seed-shaped engine plugged in by specialising mesh_traits / draw_traits from outside
+find_package(glm QUIET CONFIG)
+find_path(RTAS_STB_INCLUDE_DIR stb_image_write.h PATH_SUFFIXES stb REQUIRED)
+
+function(rtas_example name src)
+  add_executable(${name} ${src})
+  target_link_libraries(${name} PRIVATE rtas::rtas rtas_warnings Vulkan::Vulkan)
+  target_include_directories(${name} PRIVATE "${CMAKE_CURRENT_SOURCE_DIR}")
+  if(TARGET glm::glm)
+    target_link_libraries(${name} PRIVATE glm::glm)
+  endif()
+  if(ARGN)
+    rtas_embed_shaders(${name} ${ARGN})
+  endif()
+endfunction()
+
+rtas_example(rtas_hello hello.cpp ${CMAKE_CURRENT_SOURCE_DIR}/shaders/hello.comp)
+rtas_example(rtas_streaming_shadows streaming_shadows.cpp ${CMAKE_CURRENT_SOURCE_DIR}/shaders/render.comp)
+target_include_directories(rtas_streaming_shadows SYSTEM PRIVATE "${RTAS_STB_INCLUDE_DIR}")
+rtas_example(rtas_engine_adapter engine_adapter/engine_adapter.cpp)
+
+# Each example under ctest on lavapipe, small enough to finish in seconds; any validation message fails it.
+if(RTAS_BUILD_TESTS)
+  if(NOT RTAS_LVP_ICD)
+    set(RTAS_LVP_ICD "/usr/share/vulkan/icd.d/lvp_icd.json" CACHE FILEPATH "lavapipe ICD manifest used by GPU tests")
+  endif()
+  add_test(NAME example.hello COMMAND rtas_hello)
+  add_test(NAME example.streaming_shadows
+    COMMAND rtas_streaming_shadows --out "${CMAKE_CURRENT_BINARY_DIR}/streaming_shadows_out"
+            --width 160 --height 90 --frames 30)
+  add_test(NAME example.engine_adapter COMMAND rtas_engine_adapter)
+  set_tests_properties(example.hello example.streaming_shadows example.engine_adapter PROPERTIES
+    LABELS "gpu;example" TIMEOUT 60
+    ENVIRONMENT "VK_DRIVER_FILES=${RTAS_LVP_ICD};VK_ICD_FILENAMES=${RTAS_LVP_ICD}")
+endif()

@@ -7,9 +7,14 @@
 
 // RTAS_ASSERT(cond, msg): checks programmer errors (misuse of the API), never bad runtime input, which gets an
 // error code instead. Defaults to assert(); define it to route into the engine's own assert.
+// Under NDEBUG the condition is still named (unevaluated), so variables used only in asserts raise no warnings.
 #ifndef RTAS_ASSERT
-#  include <cassert>
-#  define RTAS_ASSERT(cond, msg) assert((cond) && (msg))
+#  ifdef NDEBUG
+#    define RTAS_ASSERT(cond, msg) ((void)sizeof((cond) ? 1 : 0))
+#  else
+#    include <cassert>
+#    define RTAS_ASSERT(cond, msg) assert((cond) && (msg))
+#  endif
 #endif
 
 namespace rtas {

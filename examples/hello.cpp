@@ -1,0 +1,135 @@
+// hello: the smallest complete use of rtas. Two meshes described by plain members (a `surfaces` range of
+// rtas::surface_desc and an `id`; no traits to write), a draw list with `objects`, two frames in flight. Each frame:
+// begin_frame, pump (builds under a budget of ONE mesh per frame, like the seed), build_tlas from the draw list,
+// bind the TLAS and trace a 4x4 grid of rays. Meshes whose BLAS is not built yet are simply absent from that
+// frame's TLAS, so the hit pattern fills in over the first frames. Exits non-zero if the final pattern is wrong
+// or validation said anything.
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <vector>
+
+#include "common/example_context.hpp" // first: it routes RTAS_ASSERT
+#include "common/compute_pass.hpp"
+
+#include <rtas/vulkan/manager.hpp>
+
+#include "rtas_hello_shaders.hpp"
+
+namespace {
+
+// ---- the application's own types: rtas detects these members ----------------------------------------------------
+struct Mesh {
+    std::uint64_t id = 0;                       // stable key: copies with one id share a BLAS
+    std::vector<rtas::surface_desc> surfaces;   // one triangle geometry each
+};
+struct Object {
+    const Mesh* mesh = nullptr;
+    rtas::transform3x4 transform = rtas::identity_transform;
+    std::uint32_t custom_index = 0;             // gl_InstanceCustomIndexEXT
+};
+struct DrawList {
+    std::vector<Object> objects;
+};
+
+rtas::transform3x4 translate(float x, float y, float z) {
+    rtas::transform3x4 t = rtas::identity_transform;
+    t.m[0][3] = x, t.m[1][3] = y, t.m[2][3] = z;
+    return t;
+}
+
+constexpr std::uint64_t frames = 6;
+// What the 4x4 grid must see once everything is built: g = ground (t 5), A = tile at z 1 (t 4), B = tile at z 2 (t 3).
+constexpr const char* expected[4] = {"ggAA", "ggAA", "BBgg", "BBgg"};
+
+} // namespace
+
+int main(int argc, char** argv) {
+    example::context ctx(argc, argv);
+
+    // Geometry: a ground square [-2,2]^2 (one surface) and a tile [0,2]^2 (two surfaces, one triangle each), z = 0.
+    const float positions[] = {-2, -2, 0, 2, -2, 0, 2, 2, 0, -2, 2, 0,   // ground
+                               0, 0, 0,  2, 0, 0,  2, 2, 0, 0, 2, 0};   // tile
+    const std::uint32_t indices[] = {0, 1, 2, 0, 2, 3, /* tile */ 0, 1, 3, 1, 2, 3};
+    const VkBufferUsageFlags geometry = VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR;
+    example::buffer vb = ctx.make_buffer(sizeof positions, geometry, true);
+    example::buffer ib = ctx.make_buffer(sizeof indices, geometry, true);
+    std::memcpy(vb.mapped, positions, sizeof positions);
+    std::memcpy(ib.mapped, indices, sizeof indices);
+    auto surface = [&](std::uint32_t first_vertex, std::uint32_t first_index, std::uint32_t triangles) {
+        return rtas::surface_desc{.vertex_address = vb.address + first_vertex * 12u,
+                                  .vertex_stride = 12,
+                                  .max_vertex = 3,
+                                  .index_address = ib.address + first_index * 4u,
+                                  .triangle_count = triangles};
+    };
+    const Mesh ground{1, {surface(0, 0, 2)}};
+    const Mesh tile{2, {surface(4, 6, 1), surface(4, 9, 1)}};
+    const DrawList draw{{{&ground, translate(0, 0, 0), 'g'}, {&tile, translate(0, 0, 1), 'A'},
+                         {&tile, translate(-2, -2, 2), 'B'}}};
+
+    // The manager: two frames in flight, the seed's budget of one BLAS build per frame.
+    rtas::vk::manager_create_info info;
+    info.frames_in_flight = ctx.frames_in_flight;
+    info.budget = {.max_builds = 1};
+    info.tlas.reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
+    auto created = rtas::vk::manager::create(ctx.d, info);
+    if (!created) example::fail(created.error().message);
+    auto& rt = **created;
+
+    const std::uint32_t storage[] = {2};
+    example::compute_pass trace(ctx, hello_comp, 1, storage, 0);
+    std::vector<example::buffer> hits;
+    for (std::uint32_t s = 0; s < ctx.frames_in_flight; ++s) {
+        hits.push_back(ctx.make_buffer(16 * 8, VK_BUFFER_USAGE_STORAGE_BUFFER_BIT, true));
+        trace.write_buffer(s, 2, hits.back());
+    }
+
+    // A frame's hits are read once its fence has been waited on (two frames later, or at the end).
+    int wrong = 0;
+    auto report = [&](std::uint64_t frame) {
+        const auto* h = static_cast<const float*>(hits[frame % ctx.frames_in_flight].mapped);
+        std::printf("frame %llu saw:", static_cast<unsigned long long>(frame));
+        for (int row = 0; row < 4; ++row) {
+            char line[5] = {};
+            for (int col = 0; col < 4; ++col) {
+                const float t = h[(row * 4 + col) * 2], ci = h[(row * 4 + col) * 2 + 1];
+                line[col] = t < 0 ? '.' : static_cast<char>(ci);
+                const float want_t = expected[row][col] == 'g' ? 5.0f : expected[row][col] == 'A' ? 4.0f : 3.0f;
+                if (frame == frames && (line[col] != expected[row][col] || std::fabs(t - want_t) > 1e-4f)) ++wrong;
+                if (frame == 1 && t >= 0) ++wrong; // nothing is built before the first pump
+            }
+            std::printf(" %s", line);
+        }
+        std::printf("\n");
+    };
+
+    for (std::uint64_t f = 1; f <= frames; ++f) {
+        VkCommandBuffer cmd = ctx.begin_frame(f); // waits for frame f - 2
+        if (f > ctx.frames_in_flight) report(f - ctx.frames_in_flight);
+        rt.begin_frame(f, ctx.completed_before(f));
+        const auto built = rt.pump(cmd);
+        auto tlas = rt.build_tlas(cmd, draw);
+        if (!tlas) example::fail(tlas.error().message);
+        std::printf("frame %llu: built %u BLAS, %zu instances (%zu render objects, %zu not ready), TLAS %s\n",
+                    static_cast<unsigned long long>(f), built.built, tlas->pack.written, tlas->pack.visited,
+                    tlas->pack.skipped_not_ready, tlas->updated ? "update" : "build");
+        const auto slot = static_cast<std::uint32_t>(f % ctx.frames_in_flight);
+        rt.write_descriptor(trace.sets[slot], 1);
+        trace.dispatch(cmd, slot, nullptr, 0, 1);
+        ctx.compute_to_host_barrier(cmd);
+        ctx.end_frame(f);
+    }
+    ctx.wait_idle();
+    for (std::uint64_t f = frames - ctx.frames_in_flight + 1; f <= frames; ++f) report(f);
+
+    rt.shutdown();
+    trace.destroy();
+    for (auto& b : hits) ctx.destroy(b);
+    ctx.destroy(vb);
+    ctx.destroy(ib);
+    if (wrong) std::fprintf(stderr, "hello: %d ray(s) saw the wrong thing\n", wrong);
+    else std::printf("hello: the final frame's hits match (g ground, A/B tiles, . miss)\n");
+    const int rc = ctx.finish();
+    return wrong ? 1 : rc;
+}
