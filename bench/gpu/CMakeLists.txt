@@ -1,0 +1,41 @@
+# bench/gpu: bench_gpu, the GPU benchmark (BLAS batching, TLAS rebuild vs update, compaction, ray-query throughput).
+# Works as a subdirectory of the rtas project (add_subdirectory(gpu) from bench/) and standalone:
+#   cmake -S bench/gpu -B build/bench-gpu-cmake && cmake --build build/bench-gpu-cmake -j2
+# Vulkan is loaded at run time through volk (header-only, VOLK_IMPLEMENTATION in bench_gpu.cpp): no link-time
+# dependency on libvulkan. For a binary to carry to another machine, use bench/gpu/build_portable.sh (or set
+# RTAS_BENCH_GPU_PORTABLE=ON: static libstdc++/libgcc).
+cmake_minimum_required(VERSION 3.25)
+
+if(NOT TARGET rtas::rtas)
+  project(rtas_bench_gpu LANGUAGES CXX)
+  find_package(Vulkan REQUIRED)
+  add_library(rtas_bench_gpu_rtas INTERFACE)
+  add_library(rtas::rtas ALIAS rtas_bench_gpu_rtas)
+  target_compile_features(rtas_bench_gpu_rtas INTERFACE cxx_std_20)
+  target_include_directories(rtas_bench_gpu_rtas INTERFACE "${CMAKE_CURRENT_SOURCE_DIR}/../../include")
+  target_link_libraries(rtas_bench_gpu_rtas INTERFACE Vulkan::Headers)
+endif()
+
+option(RTAS_BENCH_GPU_PORTABLE "Link bench_gpu with -static-libstdc++ -static-libgcc" OFF)
+
+find_path(RTAS_VOLK_INCLUDE_DIR volk.h REQUIRED)
+find_program(RTAS_BENCH_GLSLANG NAMES glslangValidator glslang REQUIRED)
+
+set(gen_dir "${CMAKE_CURRENT_BINARY_DIR}/bench_gpu_gen")
+add_custom_command(OUTPUT "${gen_dir}/bench_trace_spv.h"
+  COMMAND "${CMAKE_COMMAND}" -E make_directory "${gen_dir}"
+  COMMAND "${RTAS_BENCH_GLSLANG}" -V --target-env vulkan1.2 --quiet --vn bench_trace_spv
+          -o "${gen_dir}/bench_trace_spv.h" "${CMAKE_CURRENT_SOURCE_DIR}/trace.comp"
+  DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/trace.comp"
+  COMMENT "glslang bench/gpu/trace.comp" VERBATIM)
+
+add_executable(bench_gpu bench_gpu.cpp "${gen_dir}/bench_trace_spv.h")
+target_include_directories(bench_gpu PRIVATE "${gen_dir}" "${RTAS_VOLK_INCLUDE_DIR}")
+target_link_libraries(bench_gpu PRIVATE rtas::rtas ${CMAKE_DL_LIBS})
+if(TARGET rtas_warnings)
+  target_link_libraries(bench_gpu PRIVATE rtas_warnings)
+endif()
+if(RTAS_BENCH_GPU_PORTABLE)
+  target_compile_definitions(bench_gpu PRIVATE RTAS_BENCH_PORTABLE)
+  target_link_options(bench_gpu PRIVATE -static-libstdc++ -static-libgcc)
+endif()
