@@ -23,8 +23,9 @@ function(rtas_embed_shaders target)
     set(spv "${gen_dir}/${name}.spv")
     add_custom_command(OUTPUT "${spv}"
       COMMAND "${GLSLANG_VALIDATOR}" -V --target-env vulkan1.2 -I${PROJECT_SOURCE_DIR}/shaders
-              --quiet -o "${spv}" "${abs}"
+              --quiet --depfile "${spv}.d" -o "${spv}" "${abs}"
       DEPENDS "${abs}" ${rtas_shader_includes}
+      DEPFILE "${spv}.d"
       COMMENT "glslang ${name}" VERBATIM)
     list(APPEND spvs "${spv}")
     list(APPEND idents "${ident}")

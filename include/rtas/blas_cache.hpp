@@ -18,6 +18,7 @@
 // Not thread-safe: one owner thread.
 
 #include <concepts>
+#include <algorithm>
 #include <cstddef>
 #include <cstdint>
 #include <memory>
@@ -303,6 +304,22 @@ public:
         if (!live(h)) return nullptr;
         entry_type& e = slots_[h.index].e;
         return is_ready(e.state) && e.payload ? &*e.payload : nullptr;
+    }
+
+    // Replaces the captured surfaces of a queued entry (its build has not been recorded yet), e.g. a deformable mesh
+    // whose vertices moved to another buffer before its first build. Same surface count required.
+    result<void> set_surfaces(blas_handle h, std::span<const surface_desc> surfaces) {
+        if (!live(h)) return stale("set_surfaces");
+        entry_type& e = slots_[h.index].e;
+        if (e.state != blas_state::queued)
+            return make_error(errc::invalid_argument, std::string("set_surfaces: entry is ") + to_string(e.state));
+        if (surfaces.size() != e.surfaces.size())
+            return make_error(errc::update_not_allowed, "set_surfaces: " + std::to_string(surfaces.size()) +
+                                                            " surfaces, the entry has " + std::to_string(e.surfaces.size()));
+        for (std::size_t s = 0; s < surfaces.size(); ++s)
+            if (result<void> v = validate_surface(surfaces[s], e.key, s); !v) return v;
+        std::copy(surfaces.begin(), surfaces.end(), e.surfaces.begin());
+        return {};
     }
 
     // built|compacting -> compacted, after the backend swapped the compacted structure into payload(h) in place

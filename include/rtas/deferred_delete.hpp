@@ -68,8 +68,12 @@ public:
     basic_deferred_delete(basic_deferred_delete&& o) noexcept
         : ring_(std::move(o.ring_)), head_(o.head_), size_(o.size_), newest_(o.newest_),
           deleter_(std::move(o.deleter_)), assert_empty_(o.assert_empty_) {
+        // The moved-from ring stays usable (retire into it works): an empty ring of capacity 1.
+        o.ring_ = std::vector<node>(1);
         o.head_ = o.size_ = 0;
+        o.newest_ = 0;
     }
+    basic_deferred_delete& operator=(basic_deferred_delete&&) = delete;
     // Destroys everything still pending (or asserts it is empty, see deferred_delete_create_info).
     ~basic_deferred_delete() {
         if (assert_empty_) RTAS_ASSERT(size_ == 0, "rtas::deferred_delete destroyed with pending objects");

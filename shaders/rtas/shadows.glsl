@@ -7,9 +7,16 @@
 //
 // Include after `#extension GL_EXT_ray_query : require` and the TLAS declaration (the seed binds it at set 0,
 // binding 1; rtas::vk::tlas_layout_binding makes that binding). Functions take the TLAS as a parameter.
-// Shadow rays: gl_RayFlagsTerminateOnFirstHitEXT | gl_RayFlagsOpaqueEXT, cull mask configurable (0xFF by default);
-// origin offset along the normal by max(0.01, 8 ulp(p)) and tmin max(0.02, 16 ulp(p)), both growing with the float
-// spacing at |p| so that large worlds do not self-shadow.
+// Shadow rays: gl_RayFlagsTerminateOnFirstHitEXT, cull mask configurable (0xFF by default); origin offset along the
+// normal by max(0.01, 8 ulp(p)) and tmin max(0.02, 16 ulp(p)), both growing with the float spacing at |p| so that
+// large worlds do not self-shadow.
+//
+// Alpha-tested surfaces (built non-opaque by rtas: surface_desc::opaque = false). Without a hook every surface
+// occludes (gl_RayFlagsOpaqueEXT). To let cut-outs cast cut-out shadows, define before including this file
+//   #define RTAS_SHADOW_ALPHA_TEST my_alpha_test
+//   bool my_alpha_test(int custom_index, int geometry_index, int primitive_index, vec2 barycentrics);
+// returning true where the surface is solid: non-opaque candidates are then confirmed only where it says so
+// (opaque geometry always occludes).
 #ifndef RTAS_SHADOWS_GLSL
 #define RTAS_SHADOWS_GLSL
 
@@ -39,16 +46,31 @@ float rtas_shadow_tmin(vec3 p) { return max(RTAS_MIN_TMIN, 16.0 * rtas_ulp3(p));
 
 // True when anything in `tlas` (instances passing cull_mask) lies between p (offset along the unit normal n) and
 // tmax along the unit direction l.
-bool rtas_occluded(accelerationStructureEXT tlas, vec3 p, vec3 n, vec3 l, float tmax, uint cull_mask) {
-    vec3 origin = p + n * rtas_shadow_origin_bias(p);
-    float tmin = rtas_shadow_tmin(p);
+// tmax along the unit direction l. Shadow rays stop at the first hit.
+bool rtas_occluded_from(accelerationStructureEXT tlas, vec3 origin, float tmin, vec3 l, float tmax, uint cull_mask) {
     if (tmax <= tmin) return false;
+#ifdef RTAS_SHADOW_ALPHA_TEST
+    const uint flags = gl_RayFlagsTerminateOnFirstHitEXT;
+#else
+    const uint flags = gl_RayFlagsTerminateOnFirstHitEXT | gl_RayFlagsOpaqueEXT;
+#endif
     rayQueryEXT q;
-    rayQueryInitializeEXT(q, tlas, gl_RayFlagsTerminateOnFirstHitEXT | gl_RayFlagsOpaqueEXT, cull_mask, origin, tmin, l,
-                          tmax);
+    rayQueryInitializeEXT(q, tlas, flags, cull_mask, origin, tmin, l, tmax);
     while (rayQueryProceedEXT(q)) {
+#ifdef RTAS_SHADOW_ALPHA_TEST
+        if (rayQueryGetIntersectionTypeEXT(q, false) == gl_RayQueryCandidateIntersectionTriangleEXT &&
+            RTAS_SHADOW_ALPHA_TEST(rayQueryGetIntersectionInstanceCustomIndexEXT(q, false),
+                                   rayQueryGetIntersectionGeometryIndexEXT(q, false),
+                                   rayQueryGetIntersectionPrimitiveIndexEXT(q, false),
+                                   rayQueryGetIntersectionBarycentricsEXT(q, false)))
+            rayQueryConfirmIntersectionEXT(q);
+#endif
     }
     return rayQueryGetIntersectionTypeEXT(q, true) != gl_RayQueryCommittedIntersectionNoneEXT;
+}
+
+bool rtas_occluded(accelerationStructureEXT tlas, vec3 p, vec3 n, vec3 l, float tmax, uint cull_mask) {
+    return rtas_occluded_from(tlas, p + n * rtas_shadow_origin_bias(p), rtas_shadow_tmin(p), l, tmax, cull_mask);
 }
 
 // Directional light (the sun), l = unit direction towards the light. shadow_map_visibility is what the cascade
@@ -69,12 +91,16 @@ float rtas_directional_shadow(accelerationStructureEXT tlas, uint mode, uint cas
     return shadow_map_visibility;
 }
 
-// Punctual light (point or spot) at light_pos: the ray stops at the light.
+// Punctual light (point or spot) at light_pos: the ray runs from the biased origin towards the light and stops
+// tmin short of it, so geometry at the light itself (a bulb) does not shadow; give emitters their own cull-mask bit
+// to exclude larger light proxies.
 float rtas_punctual_shadow(accelerationStructureEXT tlas, vec3 p, vec3 n, vec3 light_pos, uint cull_mask) {
-    vec3 to_light = light_pos - p;
+    vec3 origin = p + n * rtas_shadow_origin_bias(p);
+    float tmin = rtas_shadow_tmin(p);
+    vec3 to_light = light_pos - origin;
     float dist = length(to_light);
-    if (dist <= 0.0) return 1.0;
-    return rtas_occluded(tlas, p, n, to_light / dist, dist, cull_mask) ? 0.0 : 1.0;
+    if (dist <= 2.0 * tmin) return 1.0;
+    return rtas_occluded_from(tlas, origin, tmin, to_light / dist, dist - tmin, cull_mask) ? 0.0 : 1.0;
 }
 
 #endif // RTAS_SHADOWS_GLSL

@@ -460,10 +460,14 @@ TEST_CASE("refit: MODE_UPDATE after the vertices moved, a full rebuild every N u
     rv::blas_object fixed = built(fixed_res[0]);
     e.finish(cmd);
     cmd = begin_commands();
-    const rv::blas_refit_input refits[] = {{&obj, other.surfaces}, {&fixed, other.surfaces}, {&obj, mesh.surfaces}, {nullptr, {}}};
+    const rv::blas_refit_input refits[] = {{&obj, other.surfaces}, {&fixed, other.surfaces}, {&obj, mesh.surfaces},
+                                           {nullptr, {}}, {&obj, mesh.surfaces}};
     auto out = e.builder.record_refits(cmd, refits, e.frame, e.ring);
     e.finish(cmd);
-    REQUIRE(out.size() == 4);
+    REQUIRE(out.size() == 5);
+    // The same BLAS twice in one build call is invalid usage (VUID-...-dstAccelerationStructure-03698): refused.
+    CHECK(out[4].code() == errc::invalid_argument);
+    CHECK(out[4].error().message.find("twice") != std::string::npos);
     CHECK(out[0].code() == errc::update_not_allowed);
     CHECK(out[1].code() == errc::update_not_allowed);
     CHECK(out[1].error().message.find("allow_update") != std::string::npos);

@@ -522,9 +522,37 @@ TEST_CASE("a deformable mesh is refit after its vertices moved") {
     CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all, lift, 0)) == 0);
     CHECK(mgr->stats().blas_refit == 1);
 
+    // Marked twice in one frame (say, once per skinned instance): refit once, with the newest vertices — one build
+    // call may not write one BLAS twice.
+    for (std::uint32_t s = 0; s < surfaces_per_mesh; ++s)
+        for (std::uint32_t k = 0; k < 4; ++k) {
+            const glm::vec3 p = scene::corner(s, k, 2.0f * lift);
+            std::memcpy(static_cast<char*>(vb.mapped) + (s * 4 + k) * 64, &p, sizeof(p));
+        }
+    {
+        VkCommandBuffer cmd = loop.begin();
+        mgr->begin_frame(loop.frame, loop.completed());
+        CHECK(mgr->mark_deformed(*sc.meshes[0]).has_value());
+        CHECK(mgr->mark_deformed(*sc.meshes[0]).has_value());
+        auto p = mgr->pump(cmd);
+        CHECK(p.refit == 1);
+        CHECK_FALSE(p.first_error.has_value());
+        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        loop.submit();
+    }
+    loop.wait_all();
+    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all, 2.0f * lift, 0)) == 0);
+    CHECK(mgr->stats().blas_refit == 2);
+
     // A mesh that is not deformable cannot be refit.
     auto r = mgr->mark_deformed(*sc.meshes[1]);
     CHECK(r.code() == rtas::errc::update_not_allowed);
+
+    // remove_key needs no mesh object at all.
+    CHECK(mgr->remove_key(sc.meshes[1]->id));
+    CHECK_FALSE(mgr->remove_key(sc.meshes[1]->id));
+    CHECK_FALSE(mgr->cache().find(sc.meshes[1]->id).valid());
 }
 
 TEST_CASE("a mesh with bad geometry gets an error and leaves the cache and the other meshes intact") {

@@ -35,15 +35,17 @@ float ulp(float x) {
 float ulp3(const float p[3]) { return ulp(std::max({std::fabs(p[0]), std::fabs(p[1]), std::fabs(p[2])})); }
 
 // Analytic occlusion of a floor point by the occluder along unit l (l.y > 0): +1 surely occluded, -1 surely not,
-// 0 too close to the occluder's edge to call.
-int occluded(const float p[3], const float l[3], float tmax) {
+// 0 too close to an edge to call. only_first_triangle: only the occluder's primitive 0 (the half z < x) is solid.
+int occluded(const float p[3], const float l[3], float tmax, bool only_first_triangle = false) {
     const float t = (occluder_y - p[1]) / l[1];
     if (t > tmax) return -1;
     const float x = p[0] + l[0] * t, z = p[2] + l[2] * t;
     const float m = std::max(std::fabs(x), std::fabs(z));
-    if (m < 0.98f) return 1;
     if (m > 1.02f) return -1;
-    return 0;
+    if (m > 0.98f) return 0;
+    if (!only_first_triangle) return 1;
+    if (std::fabs(x - z) < 0.03f) return 0;
+    return z < x ? 1 : -1;
 }
 
 void normalize(float v[3]) {
@@ -53,7 +55,7 @@ void normalize(float v[3]) {
 
 struct scene {
     hand_as floor, occluder, far_floor, tlas;
-    scene() {
+    explicit scene(bool alpha_tested_occluder = false) {
         const float floor_xyz[] = {-50, 0, -50, 50, 0, -50, 50, 0, 50, -50, 0, 50};
         const float occ_xyz[] = {-1, occluder_y, -1, 1, occluder_y, -1, 1, occluder_y, 1, -1, occluder_y, 1};
         const float far_xyz[] = {far_offset - 10, 0, -10, far_offset + 10, 0, -10, far_offset + 10, 0, 10,
@@ -61,7 +63,7 @@ struct scene {
         const std::uint32_t quad[] = {0, 1, 2, 0, 2, 3};
         VkCommandBuffer cmd = begin_commands();
         floor = hand_triangle_blas(cmd, floor_xyz, quad);
-        occluder = hand_triangle_blas(cmd, occ_xyz, quad);
+        occluder = hand_triangle_blas(cmd, occ_xyz, quad, /*opaque=*/!alpha_tested_occluder);
         far_floor = hand_triangle_blas(cmd, far_xyz, quad);
         std::vector<VkAccelerationStructureInstanceKHR> inst(3);
         const VkDeviceAddress blas[3] = {floor.address, occluder.address, far_floor.address};
@@ -81,9 +83,10 @@ struct scene {
     }
 };
 
-std::vector<out> run(scene& s, const std::vector<item>& items) {
-    tracer t(std::span<const std::uint32_t>(test_shadows_comp, sizeof(test_shadows_comp) / 4), 4096, sizeof(item),
-             sizeof(out), /*tlas_binding=*/1);
+std::vector<out> run(scene& s, const std::vector<item>& items, bool alpha_hook = false) {
+    const auto spirv = alpha_hook ? std::span<const std::uint32_t>(test_shadows_alpha_comp, sizeof(test_shadows_alpha_comp) / 4)
+                                  : std::span<const std::uint32_t>(test_shadows_comp, sizeof(test_shadows_comp) / 4);
+    tracer t(spirv, 4096, sizeof(item), sizeof(out), /*tlas_binding=*/1);
     VkCommandBuffer cmd = begin_commands();
     const std::uint32_t push[4] = {static_cast<std::uint32_t>(items.size()), 0, 0, 0};
     t.record_items(cmd, s.tlas.handle, items.data(), static_cast<std::uint32_t>(items.size()), push);
@@ -230,4 +233,28 @@ TEST_CASE("the ray origin bias and tmin grow with the float spacing at p, so far
         CHECK_MESSAGE(res[i].visibility == 1.0f, "self-shadowed at x = " << items[i].p[0]);
     }
     CHECK(res[2].bias > 0.05f); // at 1e5 the bias is 8 ulp = 0.0625, not the 0.01 floor
+}
+
+TEST_CASE("alpha-tested occluders: solid without a hook, cut out where the RTAS_SHADOW_ALPHA_TEST hook says so") {
+    scene s(/*alpha_tested_occluder=*/true);
+    float l[3] = {0.5f, 1.0f, 0.2f};
+    normalize(l);
+    auto items = floor_grid(2.0f, l, 1000.0f, 1.0f, 0);
+    // Without a hook the shadow ray is opaque: the non-opaque occluder casts its full shadow.
+    auto plain = run(s, items, false);
+    // With the hook, only primitive 0 (the half z < x of the quad) is solid.
+    auto cut = run(s, items, true);
+    int full_dark = 0, cut_dark = 0, cut_lit_under = 0;
+    for (std::size_t i = 0; i < items.size(); ++i) {
+        const int whole = occluded(items[i].p, l, 1000.0f);
+        const int half = occluded(items[i].p, l, 1000.0f, true);
+        if (whole != 0) CHECK_MESSAGE(plain[i].visibility == (whole > 0 ? 0.0f : 1.0f), "no hook, point " << i);
+        if (half != 0) CHECK_MESSAGE(cut[i].visibility == (half > 0 ? 0.0f : 1.0f), "hook, point " << i);
+        full_dark += whole > 0;
+        cut_dark += half > 0;
+        cut_lit_under += whole > 0 && half < 0;
+    }
+    CHECK(cut_dark > 5);
+    CHECK(cut_lit_under > 5); // under the quad, but where the cut-out half lets the sun through
+    CHECK(full_dark > cut_dark);
 }

@@ -455,13 +455,14 @@ hand_as hand_build(VkCommandBuffer cmd, VkAccelerationStructureTypeKHR type, con
     return out;
 }
 
-hand_as hand_triangle_blas(VkCommandBuffer cmd, std::span<const float> xyz, std::span<const std::uint32_t> indices) {
+hand_as hand_triangle_blas(VkCommandBuffer cmd, std::span<const float> xyz, std::span<const std::uint32_t> indices,
+                           bool opaque) {
     buffer input = make_buffer(xyz.size_bytes() + indices.size_bytes(), geometry_usage);
     std::memcpy(input.mapped, xyz.data(), xyz.size_bytes());
     std::memcpy(static_cast<char*>(input.mapped) + xyz.size_bytes(), indices.data(), indices.size_bytes());
     VkAccelerationStructureGeometryKHR g{VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR};
     g.geometryType = VK_GEOMETRY_TYPE_TRIANGLES_KHR;
-    g.flags = VK_GEOMETRY_OPAQUE_BIT_KHR;
+    g.flags = opaque ? VK_GEOMETRY_OPAQUE_BIT_KHR : 0;
     auto& t = g.geometry.triangles;
     t.sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_TRIANGLES_DATA_KHR;
     t.vertexFormat = VK_FORMAT_R32G32B32_SFLOAT;

@@ -159,8 +159,9 @@ struct hand_as {
 // Records one build of one geometry into cmd (own storage and scratch). The caller orders BLAS before TLAS builds.
 hand_as hand_build(VkCommandBuffer cmd, VkAccelerationStructureTypeKHR type, const VkAccelerationStructureGeometryKHR& geom,
                    std::uint32_t primitives);
-// A BLAS of one opaque triangle geometry from xyz float vertices and u32 indices.
-hand_as hand_triangle_blas(VkCommandBuffer cmd, std::span<const float> xyz, std::span<const std::uint32_t> indices);
+// A BLAS of one triangle geometry (opaque unless told otherwise) from xyz float vertices and u32 indices.
+hand_as hand_triangle_blas(VkCommandBuffer cmd, std::span<const float> xyz, std::span<const std::uint32_t> indices,
+                           bool opaque = true);
 // A TLAS over instances (copied into its own host-visible buffer).
 hand_as hand_tlas(VkCommandBuffer cmd, std::span<const VkAccelerationStructureInstanceKHR> instances);
 // AS build write -> AS build read, for a BLAS build followed by a TLAS build in one command buffer.

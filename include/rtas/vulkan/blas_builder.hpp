@@ -95,9 +95,10 @@ struct blas_builder_create_info {
     // its compaction is recorded or skipped, or the object is retired. When all are in use, further
     // allow_compaction builds get no query (compaction_query = -1) and are counted in
     // statistics().compaction_queries_exhausted. 0: no query pool, compaction disabled.
-    std::uint32_t compaction_query_capacity = 256;
-    // Compaction copies one record_compactions call records at most (call it once per frame).
-    std::uint32_t max_compactions_per_frame = 16;
+    std::uint32_t compaction_query_capacity = 1024;
+    // Compaction copies one record_compactions call records at most (call it once per frame). Keep it at least the
+    // builds per frame, or query slots fill up while meshes stream in and later builds are never compacted.
+    std::uint32_t max_compactions_per_frame = 64;
     // A compaction that would save fewer bytes than this is skipped (no copy, the original stays). Lavapipe's
     // compacted size equals the original; set 0 to copy regardless.
     VkDeviceSize min_compaction_saving = acceleration_structure_alignment;
@@ -107,9 +108,15 @@ struct blas_builder_create_info {
     // at least doubling each time.
     VkDeviceSize initial_scratch_size = 0;
     // What a refit batch waits for before writing the BLAS in place: earlier work on the queue that reads it
-    // (shaders of frames in flight, TLAS builds) or writes its vertices (compute skinning, transfers).
+    // (shaders of frames in flight, TLAS builds) or writes its vertices (compute skinning, transfers). The default
+    // is safe for any engine on one queue but drains all earlier work first; an engine that knows its readers and
+    // writers (e.g. fragment shaders and a compute skinning pass) narrows it.
     VkPipelineStageFlags refit_src_stages = VK_PIPELINE_STAGE_ALL_COMMANDS_BIT;
     VkAccessFlags refit_src_access = VK_ACCESS_MEMORY_WRITE_BIT;
+    // What a build batch waits for before reading its vertex and index data: GPU writes of that data earlier on the
+    // queue (uploads with vkCmdCopyBuffer, compute). Host writes before the submit need nothing. 0: no such wait.
+    VkPipelineStageFlags input_src_stages = VK_PIPELINE_STAGE_TRANSFER_BIT | VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
+    VkAccessFlags input_src_access = VK_ACCESS_TRANSFER_WRITE_BIT | VK_ACCESS_SHADER_WRITE_BIT;
 };
 
 struct blas_compaction_report {
@@ -318,6 +325,14 @@ public:
                 continue;
             }
             blas_object& obj = *in.object;
+            // One build call may not write one structure twice (VUID-vkCmdBuildAccelerationStructuresKHR-
+            // dstAccelerationStructure-03698): a repeated object is rejected, the first one is refit.
+            bool repeated = false;
+            for (const job& earlier : jobs_) repeated |= earlier.object == &obj;
+            if (repeated) {
+                out.emplace_back(make_error(errc::invalid_argument, what + ": the same BLAS appears twice in one batch"));
+                continue;
+            }
             if ((obj.flags & VK_BUILD_ACCELERATION_STRUCTURE_ALLOW_UPDATE_BIT_KHR) == 0) {
                 out.emplace_back(make_error(errc::update_not_allowed, what + ": the BLAS was built without allow_update"));
                 continue;
@@ -736,12 +751,15 @@ private:
         if (infos_.empty()) return;
         // Scratch reuse across batches and frames (build writes -> build writes), and for refits whatever earlier
         // work reads the BLAS or writes its vertices.
+        // Builds also wait for GPU writes of their input data (input_src_*): build inputs are read as SHADER_READ at
+        // the AS-build stage.
         auto pre = make_info<VkMemoryBarrier>(VK_STRUCTURE_TYPE_MEMORY_BARRIER);
-        pre.srcAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR | (refit ? info_.refit_src_access : 0u);
+        pre.srcAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR |
+                            (refit ? info_.refit_src_access : info_.input_src_access);
         pre.dstAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_READ_BIT_KHR | VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR |
-                            (refit ? VkAccessFlags(VK_ACCESS_SHADER_READ_BIT) : 0u);
+                            VK_ACCESS_SHADER_READ_BIT;
         const VkPipelineStageFlags src_stage =
-            VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR | (refit ? info_.refit_src_stages : 0u);
+            VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR | (refit ? info_.refit_src_stages : info_.input_src_stages);
         d.CmdPipelineBarrier(cmd, src_stage, VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR, 0, 1, &pre, 0,
                              nullptr, 0, nullptr);
         d.CmdBuildAccelerationStructuresKHR(cmd, static_cast<std::uint32_t>(infos_.size()), infos_.data(), range_ptrs_.data());

@@ -93,6 +93,7 @@ struct tlas_report {
     bool updated = false;               // refit of the previous frame's TLAS rather than a full build
     pack_stats pack{};                  // written, coalesced, skipped_not_ready, rejected, ...
     std::uint32_t bad_meshes = 0;       // objects whose mesh the cache rejected (invalid geometry)
+    std::uint32_t failed_meshes = 0;    // objects whose BLAS build was given up on (remove and request again)
     std::optional<error> first_error;   // the first rejected object's or mesh's error
 };
 
@@ -159,11 +160,17 @@ public:
     ~basic_manager() { shutdown(); }
 
     // ---- frame ------------------------------------------------------------------------------------------------
-    // Starts `frame` (monotonically increasing). `completed` is the newest frame whose GPU work is known complete
-    // (after the engine's fence wait: frame - frames_in_flight); everything retired at or before it is destroyed
-    // now. Runs the cache policy (evictions go through the ring). Call before any other call of the frame.
+    // Starts `frame`. Frames are numbered from 1 and increase; `completed` is the newest frame whose GPU work is
+    // known complete (after the engine's fence wait: frame - frames_in_flight), 0 while none has. Everything retired
+    // at or before `completed` is destroyed now. Runs the cache policy (evictions go through the ring). Call
+    // before any other call of the frame. A `completed` that is not below `frame` is a misuse (asserted) and is
+    // clamped to frame - 1, so nothing recorded in this frame is ever destroyed early.
     void begin_frame(std::uint64_t frame, std::uint64_t completed) {
+        RTAS_ASSERT(frame >= 1, "manager::begin_frame: frames are numbered from 1 (completed 0 means none)");
         RTAS_ASSERT(!started_ || frame > frame_, "manager::begin_frame: frames must increase");
+        RTAS_ASSERT(completed < frame, "manager::begin_frame: completed must be below frame");
+        if (frame == 0) frame = 1;
+        if (completed >= frame) completed = frame - 1;
         frame_ = frame;
         completed_ = completed;
         started_ = true;
@@ -185,22 +192,25 @@ public:
         return r;
     }
 
-    // Removes the BLAS of `mesh` (by key or pointer identity; never dereferences a mesh that may be gone: pass the
-    // same pointer the engine used). A queued build is cancelled; a built BLAS is destroyed once every frame in
-    // flight that may reference it has completed. Returns whether there was an entry.
+    // Removes the BLAS of `mesh`. A queued build is cancelled; a built BLAS is destroyed once every frame in flight
+    // that may reference it has completed. Returns whether there was an entry. A keyed mesh is read for its key:
+    // pass a live mesh, or use remove_key once it is gone. A mesh identified by pointer (no key) is never
+    // dereferenced: pass the same pointer the engine used, even after freeing it.
+    //
+    // The mesh's own buffers are not rtas's: builds recorded this frame or in frames still in flight may read them,
+    // so destroy them only once frame() (the current frame at removal) has completed.
     template <class MeshRef>
     bool remove(const MeshRef& mesh) {
-        const blas_handle h = cache_.remove(mesh, retire_payload());
-        if (!h.valid()) return false;
-        queue_.cancel(h);
-        forget(h);
-        stats_.blas_removed++;
-        return true;
+        return forget(cache_.remove(mesh, retire_payload()));
     }
 
-    // Removes every BLAS whose mesh uses `buffer` (as listed by mesh_traits buffers), e.g. before the engine
-    // destroys that vertex buffer: a VkBuffer, or the uint64 value mesh_traits::buffer reports. Queued builds of
-    // those meshes are dropped. Returns how many were removed.
+    // Removes the BLAS under `key` (mesh_traits::key) without touching any mesh.
+    bool remove_key(std::uint64_t key) { return forget(cache_.remove_key(key, retire_payload())); }
+
+    // Removes every BLAS whose mesh uses `buffer` (as listed by mesh_traits buffers), e.g. when the engine retires
+    // that vertex buffer: a VkBuffer, or the uint64 value mesh_traits::buffer reports. Queued builds of those meshes
+    // are dropped. Returns how many were removed. Builds recorded this frame or in frames still in flight may read
+    // the buffer: destroy it only once frame() has completed.
     template <class Buffer>
         requires(std::is_pointer_v<Buffer> || std::is_integral_v<Buffer>)
     std::size_t remove_by_buffer(Buffer buffer) {
@@ -223,15 +233,27 @@ public:
         if (!h.valid()) return make_error(errc::not_found, "mark_deformed: mesh " + std::to_string(A::key(mesh)) +
                                                                " has no BLAS");
         const auto* e = cache_.get(h);
-        if (!is_ready(e->state)) return {}; // its pending build reads the current vertices anyway
         if (!e->deformable)
             return make_error(errc::update_not_allowed, "mark_deformed: mesh " + std::to_string(A::key(mesh)) +
                                                             " is not deformable (mesh_traits::deformable)");
-        if (refit_count_ == refits_.size()) refits_.emplace_back();
-        refit& r = refits_[refit_count_++];
-        r.handle = h;
-        r.surfaces.clear();
-        for (std::size_t i = 0; i < A::surface_count(mesh); ++i) r.surfaces.push_back(A::surface(mesh, i));
+        const std::size_t n = A::surface_count(mesh);
+        if (e->state == blas_state::queued) { // not built yet: its build reads the current surfaces
+            deformed_.clear();
+            for (std::size_t i = 0; i < n; ++i) deformed_.push_back(A::surface(mesh, i));
+            return cache_.set_surfaces(h, deformed_);
+        }
+        if (!is_ready(e->state)) return {}; // building this frame: the next mark_deformed refits it
+        // Once per frame per BLAS: a second mark replaces the first (one build call may not write a BLAS twice).
+        refit* r = nullptr;
+        for (std::size_t i = 0; i < refit_count_ && r == nullptr; ++i)
+            if (refits_[i].handle == h) r = &refits_[i];
+        if (r == nullptr) {
+            if (refit_count_ == refits_.size()) refits_.emplace_back();
+            r = &refits_[refit_count_++];
+            r->handle = h;
+        }
+        r->surfaces.clear();
+        for (std::size_t i = 0; i < n; ++i) r->surfaces.push_back(A::surface(mesh, i));
         return {};
     }
 
@@ -274,6 +296,7 @@ public:
                 ++rep.bad_meshes;
                 return {};
             }
+            if (r->state == blas_state::failed) ++rep.failed_meshes;
             if (!r->ready()) return {};
             // Order-independent: the same set of placed BLAS gives the same key, whatever the packer's order.
             key += rtas::detail::mix64(r->device_address);
@@ -347,10 +370,15 @@ private:
         return [this](blas_object&& o) { blas_->retire(o, frame_, *ring_); };
     }
 
-    void forget(blas_handle h) {
+    // After a removal: cancels the queued build and forgets pending refits and compactions of h.
+    bool forget(blas_handle h) {
+        if (!h.valid()) return false;
+        queue_.cancel(h);
         for (std::size_t i = 0; i < refit_count_; ++i)
-            if (refits_[i].handle.index == h.index) refits_[i].handle = blas_handle{};
-        std::erase_if(compacting_, [&](blas_handle c) { return c.index == h.index; });
+            if (refits_[i].handle == h) refits_[i].handle = blas_handle{};
+        std::erase_if(compacting_, [&](blas_handle c) { return c == h; });
+        stats_.blas_removed++;
+        return true;
     }
 
     void note_error(pump_report& rep, const error& e) {
@@ -475,6 +503,7 @@ private:
     std::size_t refit_count_ = 0;
     std::vector<blas_refit_input> refit_inputs_;
     std::vector<blas_handle> refit_handles_;
+    std::vector<surface_desc> deformed_;
     std::vector<build_job> slice_;
     std::vector<blas_build_input> build_inputs_;
 };

@@ -196,8 +196,9 @@ public:
             d.GetPhysicalDeviceProperties2(d.physical_device, &p2);
         }
         b.max_instances_ = props.maxInstanceCount != 0 ? props.maxInstanceCount : std::numeric_limits<std::uint64_t>::max();
-        b.scratch_alignment_ = info.scratch_alignment != 0 ? info.scratch_alignment
-                                                           : std::max<std::uint32_t>(props.minAccelerationStructureScratchOffsetAlignment, 1);
+        // Never below the device's minimum (VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03710), whatever was asked.
+        b.scratch_alignment_ = std::max<std::uint32_t>({info.scratch_alignment,
+                                                        props.minAccelerationStructureScratchOffsetAlignment, 1u});
         if (info.initial_instance_capacity > b.max_instances_)
             return make_error(errc::capacity_exceeded, "tlas_builder: initial_instance_capacity exceeds maxInstanceCount");
 
