@@ -11,12 +11,22 @@
 // ordered along a Morton curve of their translations (lavapipe traces unordered instances 600-1000x slower); each
 // record keeps its own custom index, so shaders still find their object.
 //
-// Memory: with coalescing or ordering on, records are staged in host memory owned by the packer and then written
-// to the span in one sequential pass (mapped write-combined memory is never read back); with both off they are
-// written straight into the span. All scratch is reused: no allocation once the peak object count is reached.
-// No virtual calls; the lookup and traits are inlined. Not thread-safe: one packer per packing thread.
+// Memory and passes (see docs/PERFORMANCE.md for measurements):
+//  - both off: records are written straight into the span, one sequential pass.
+//  - coalescing: still one pass. A record equal to the previous candidate is dropped at once (the seed's
+//    per-surface objects are adjacent); the others are batched (coalesce_batch at a time), hashed, their table
+//    slots prefetched, then probed in an open-addressing table of (hash tag, index) pairs. New records are kept in
+//    a packer-owned host copy (the exact compare on a tag match reads that copy, never the span) and written to the
+//    span in the same pass, in first-occurrence order.
+//  - Morton order: records (deduplicated first when coalescing) and their translations are staged in host memory,
+//    the codes radix-sorted, and the span written in one sequential gather pass.
+// Mapped write-combined memory is only ever written, sequentially, and never past its end. All scratch is reused:
+// no allocation once the peak object count is reached. No virtual calls; the lookup and traits are inlined.
+// Not thread-safe: one packer per packing thread.
 
 #include <algorithm>
+#include <array>
+#include <bit>
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
@@ -37,6 +47,15 @@
 #include "rtas/fwd.hpp"
 #include "rtas/result.hpp"
 #include "rtas/traits.hpp"
+
+// Marks the packer's rare paths (rejection messages, table growth) out of line and cold.
+#if defined(__GNUC__) || defined(__clang__)
+#  define RTAS_PACKER_COLD [[gnu::cold, gnu::noinline]]
+#  define RTAS_PACKER_INLINE [[gnu::always_inline]] inline
+#else
+#  define RTAS_PACKER_COLD
+#  define RTAS_PACKER_INLINE inline
+#endif
 
 namespace rtas {
 
@@ -66,6 +85,17 @@ static_assert(offsetof(instance_record, transform) == offsetof(VkAccelerationStr
 static_assert(offsetof(instance_record, blas_address) ==
               offsetof(VkAccelerationStructureInstanceKHR, accelerationStructureReference));
 static_assert(std::is_trivially_copyable_v<instance_record> && std::is_standard_layout_v<instance_record>);
+#if defined(__GNUC__) && !defined(__clang__) // constexpr bit_cast of bit-fields (the packer writes them as one word)
+static_assert([] {
+    instance_record r{};
+    r.custom_index = 1;
+    r.mask = 2;
+    r.sbt_offset = 3;
+    r.flags = 4;
+    const auto w = std::bit_cast<std::array<std::uint64_t, 8>>(r);
+    return w[6] == (1ull | 2ull << 24 | 3ull << 32 | 4ull << 56);
+}(), "instance_record bit-fields: first declared must be the low bits");
+#endif
 
 // Outcome of one pack. Every visited object lands in exactly one of written-or-coalesced, skipped_not_ready,
 // rejected; overflow counts unique records that did not fit the span (part of `required`).
@@ -101,11 +131,17 @@ public:
     void set_coalesce(bool on) noexcept { info_.coalesce = on; }
     void set_spatial_order(bool on) noexcept { info_.spatial_order = on; }
     void reserve(std::size_t objects) {
-        stage_.reserve(objects);
-        std::size_t cap = detail::flat_u64_map::min_capacity;
-        while (cap < objects * 2) cap *= 2;
+        if (stage_.size() < objects) stage_.resize(objects);
+        if (info_.spatial_order) {
+            if (pos_.size() < objects) pos_.resize(objects);
+            keys_.reserve(objects);
+            order_.reserve(objects);
+            tmp_keys_.reserve(objects);
+            tmp_order_.reserve(objects);
+        }
+        const std::size_t cap = table_capacity_for(objects);
         if (slots_.size() < cap) slots_.assign(cap, slot{});
-        if (objects > last_unique_) last_unique_ = objects;
+        if (objects > table_hint_) table_hint_ = objects;
     }
 
     // Packs dc into out. lookup(mesh) is called once per valid object with what draw_traits::mesh returns (const
@@ -131,72 +167,70 @@ public:
     const error& first_rejection() const noexcept { return rejection_; }
 
 private:
+    // Records hashed and prefetched together when coalescing (enough to cover the table's memory latency).
+    static constexpr std::size_t coalesce_batch = 32;
+    // Records ahead that the Morton gather prefetches.
+    static constexpr std::size_t gather_prefetch_distance = 16;
+    // Runs of equal Morton codes up to this length are deduplicated by pairwise compares, longer ones by hashing.
+    static constexpr std::size_t small_run = 16;
+
     template <class DrawContext, class Lookup>
     result<pack_stats> pack_impl(const DrawContext& dc, std::span<instance_record> out, Lookup& lookup) {
         using D = draw_access<DrawContext>;
         stats_ = pack_stats{};
         has_rejection_ = false;
         rejection_ = error{};
-        const bool staged = info_.coalesce || info_.spatial_order;
-        stage_.clear();
-        if (info_.coalesce) begin_coalesce();
+        const bool coalesce = info_.coalesce, order = info_.spatial_order;
+        instance_record r;
 
-        for (const auto& obj : D::objects(dc)) {
-            ++stats_.visited;
-            instance_record r;
-            r.transform = D::transform(obj);
-            const std::uint64_t mask = D::mask(obj), flags = D::flags(obj), custom = D::custom_index(obj),
-                                sbt = D::sbt_offset(obj);
-            if (!finite(r.transform)) {
-                reject(errc::non_finite_transform, "render object " + std::to_string(stats_.visited - 1) +
-                                                       ": transform holds NaN or infinity");
-                continue;
-            }
-            if (custom > max_instance_custom_index || sbt > max_instance_sbt_offset || mask > max_instance_mask ||
-                flags > max_instance_flags) {
-                reject(errc::out_of_range, "render object " + std::to_string(stats_.visited - 1) + ": custom index " +
-                                               std::to_string(custom) + ", SBT offset " + std::to_string(sbt) +
-                                               ", mask " + std::to_string(mask) + ", flags " + std::to_string(flags) +
-                                               " (custom index and SBT offset have 24 bits, mask and flags 8)");
-                continue;
-            }
-            const blas_ref ref = static_cast<blas_ref>(lookup(D::mesh_of(obj)));
-            if (!ref.ready) {
-                ++stats_.skipped_not_ready;
-                continue;
-            }
-            if (ref.address == 0) {
-                reject(errc::invalid_argument, "render object " + std::to_string(stats_.visited - 1) +
-                                                   ": lookup answered ready with BLAS address 0");
-                continue;
-            }
-            r.custom_index = static_cast<std::uint32_t>(custom & max_instance_custom_index);
-            r.mask = static_cast<std::uint32_t>(mask & max_instance_mask);
-            r.sbt_offset = static_cast<std::uint32_t>(sbt & max_instance_sbt_offset);
-            r.flags = static_cast<std::uint32_t>(flags & max_instance_flags);
-            r.blas_address = ref.address;
-            if (!staged) {
+        if (!coalesce && !order) {
+            for (const auto& obj : D::objects(dc)) {
+                if (!make_record<D>(obj, lookup, r)) continue;
                 if (stats_.written < out.size()) out[stats_.written++] = r;
                 else ++stats_.overflow;
-                continue;
             }
-            if (info_.coalesce && !insert_unique(r)) {
-                ++stats_.coalesced;
-                continue;
+        } else if (!order) {
+            // Coalescing, first-occurrence order, written to the span as it goes.
+            staged_ = 0;
+            begin_coalesce(table_hint_);
+            std::size_t batched = 0;
+            bool have_prev = false;
+            for (const auto& obj : D::objects(dc)) {
+                if (!make_record<D>(obj, lookup, r)) continue;
+                // Fast path: equal to the previous candidate (the seed emits one object per surface back to back).
+                if (have_prev && same(batch_[batched ? batched - 1 : coalesce_batch - 1], r)) {
+                    ++stats_.coalesced;
+                    continue;
+                }
+                have_prev = true;
+                // Hash now and prefetch the home slot, so the probe at the flush finds it in cache.
+                batch_hash_[batched] = hash_record(r);
+                prefetch(&slots_[batch_hash_[batched] & (table_cap_ - 1)]);
+                batch_[batched++] = r;
+                if (batched == coalesce_batch) {
+                    flush_batch(batched, out);
+                    batched = 0;
+                }
             }
-            stage_.push_back(r);
-        }
-
-        if (staged) {
-            const std::size_t n = stage_.size();
-            if (n > last_unique_) last_unique_ = n;
+            if (batched) flush_batch(batched, out);
+            table_hint_ = staged_;
+        } else {
+            // Morton order: stage (dropping adjacent duplicates when coalescing), sort, then drop the other
+            // duplicates, which share their Morton code and so sit in the same run of equal codes.
+            staged_ = 0;
+            for (const auto& obj : D::objects(dc)) {
+                if (!make_record<D>(obj, lookup, r)) continue;
+                if (coalesce && staged_ && same(stage_[staged_ - 1], r)) {
+                    ++stats_.coalesced;
+                    continue;
+                }
+                stage_ordered(r);
+            }
+            std::size_t n = staged_;
+            sort_spatially();
+            if (coalesce && n > 1) n = drop_sorted_duplicates();
             const std::size_t w = n < out.size() ? n : out.size();
-            if (info_.spatial_order && n > 1) {
-                sort_spatially();
-                for (std::size_t i = 0; i < w; ++i) out[i] = stage_[order_[i]];
-            } else {
-                if (w) std::memcpy(out.data(), stage_.data(), w * sizeof(instance_record));
-            }
+            gather(out.first(w));
             stats_.written = w;
             stats_.overflow = n - w;
         }
@@ -208,17 +242,72 @@ private:
         return stats_;
     }
 
+    // Validates obj, looks its mesh up and fills r; false (counted in the stats) when obj yields no record.
+    template <class D, class Object, class Lookup>
+    RTAS_PACKER_INLINE bool make_record(const Object& obj, Lookup& lookup, instance_record& r) {
+        ++stats_.visited;
+        r.transform = D::transform(obj);
+        const std::uint64_t mask = D::mask(obj), flags = D::flags(obj), custom = D::custom_index(obj),
+                            sbt = D::sbt_offset(obj);
+        if (!finite(r.transform)) {
+            reject_non_finite();
+            return false;
+        }
+        if (custom > max_instance_custom_index || sbt > max_instance_sbt_offset || mask > max_instance_mask ||
+            flags > max_instance_flags) {
+            reject_out_of_range(custom, sbt, mask, flags);
+            return false;
+        }
+        const blas_ref ref = static_cast<blas_ref>(lookup(D::mesh_of(obj)));
+        if (!ref.ready) {
+            ++stats_.skipped_not_ready;
+            return false;
+        }
+        if (ref.address == 0) {
+            reject_null_address();
+            return false;
+        }
+        // The four bitfields as one 8-byte store (no partial-word writes for later 16-byte loads to stall on).
+        // Bitfield order on the ABIs Vulkan supports: first declared in the low bits.
+        const std::uint64_t fields = custom | mask << instance_custom_index_bits |
+                                     (sbt | flags << instance_sbt_offset_bits) << 32;
+        std::memcpy(reinterpret_cast<unsigned char*>(&r) + offsetof(instance_record, blas_address) - sizeof fields,
+                    &fields, sizeof fields);
+        r.blas_address = ref.address;
+        return true;
+    }
+
     // Coalescing table slot: 0 = empty, else staged index + 1; tag = high hash bits (cheap pre-compare).
     struct slot {
         std::uint32_t index_plus_one = 0;
         std::uint32_t tag = 0;
     };
 
+    // A float is not finite when its exponent bits are all set; branch-free over the 12 values.
     static bool finite(const transform3x4& t) noexcept {
-        for (const auto& row : t.m)
-            for (float v : row)
-                if (!std::isfinite(v)) return false;
-        return true;
+        std::uint32_t bits[12];
+        std::memcpy(bits, &t, sizeof bits);
+        constexpr std::uint32_t exponent = 0x7f800000u;
+        std::uint32_t bad = 0;
+        for (std::uint32_t b : bits) bad |= static_cast<std::uint32_t>((b & exponent) == exponent);
+        return bad == 0;
+    }
+
+    // The rejection paths build messages; kept out of line so the per-object path stays small and inlined.
+    RTAS_PACKER_COLD void reject_non_finite() {
+        reject(errc::non_finite_transform,
+               "render object " + std::to_string(stats_.visited - 1) + ": transform holds NaN or infinity");
+    }
+    RTAS_PACKER_COLD void reject_out_of_range(std::uint64_t custom, std::uint64_t sbt, std::uint64_t mask,
+                                              std::uint64_t flags) {
+        reject(errc::out_of_range, "render object " + std::to_string(stats_.visited - 1) + ": custom index " +
+                                       std::to_string(custom) + ", SBT offset " + std::to_string(sbt) + ", mask " +
+                                       std::to_string(mask) + ", flags " + std::to_string(flags) +
+                                       " (custom index and SBT offset have 24 bits, mask and flags 8)");
+    }
+    RTAS_PACKER_COLD void reject_null_address() {
+        reject(errc::invalid_argument,
+               "render object " + std::to_string(stats_.visited - 1) + ": lookup answered ready with BLAS address 0");
     }
 
     void reject(errc code, std::string message) {
@@ -232,40 +321,87 @@ private:
     static std::uint64_t hash_record(const instance_record& r) noexcept {
         std::uint64_t w[8];
         std::memcpy(w, &r, sizeof w);
-        std::uint64_t h = 0x9e3779b97f4a7c15ull;
-        for (std::uint64_t v : w) h = detail::mix64(h ^ v) + 0x9e3779b97f4a7c15ull;
-        return h;
+        return detail::hash_words8(w);
     }
 
-    void begin_coalesce() {
+    // Slots for `records` unique records at most 50% full.
+    static std::size_t table_capacity_for(std::size_t records) noexcept {
         std::size_t cap = detail::flat_u64_map::min_capacity;
-        while (cap < last_unique_ * 2) cap *= 2;
-        if (slots_.size() < cap) slots_.resize(cap);
-        std::fill(slots_.begin(), slots_.end(), slot{}); // sequential clear, about 1 ms per 1M slots
+        while (cap < records * 2) cap *= 2;
+        return cap;
     }
 
-    // True if r is new (the caller stages it at index stage_.size()).
-    bool insert_unique(const instance_record& r) {
-        // Fast path: the seed emits one render object per surface back to back.
-        if (!stage_.empty() && std::memcmp(&stage_.back(), &r, sizeof r) == 0) return false;
-        if ((stage_.size() + 1) * 2 > slots_.size()) rehash();
-        const std::uint64_t h = hash_record(r);
-        const std::uint32_t tag = static_cast<std::uint32_t>(h >> 32);
-        const std::size_t mask = slots_.size() - 1;
-        for (std::size_t i = h & mask;; i = (i + 1) & mask) {
-            slot& sl = slots_[i];
-            if (sl.index_plus_one == 0) {
-                sl = slot{static_cast<std::uint32_t>(stage_.size() + 1), tag};
-                return true;
+    static bool same(const instance_record& a, const instance_record& b) noexcept {
+        return std::memcmp(&a, &b, sizeof a) == 0;
+    }
+
+    // Activates (allocating only past the peak) and clears a table for `records` unique records.
+    void begin_coalesce(std::size_t records) {
+        table_cap_ = table_capacity_for(records);
+        if (slots_.size() < table_cap_) slots_.resize(table_cap_);
+        std::fill_n(slots_.begin(), table_cap_, slot{}); // sequential clear, about 1 ms per 1M slots
+    }
+
+    // Stages r and its translation (Morton order), keeping the translation bounds.
+    RTAS_PACKER_INLINE void stage_ordered(const instance_record& r) {
+        const position p{{r.transform.m[0][3], r.transform.m[1][3], r.transform.m[2][3]}};
+        if (staged_ == 0) {
+            for (int a = 0; a < 3; ++a) lo_[a] = hi_[a] = p.v[a];
+        } else {
+            for (int a = 0; a < 3; ++a) {
+                lo_[a] = p.v[a] < lo_[a] ? p.v[a] : lo_[a];
+                hi_[a] = p.v[a] > hi_[a] ? p.v[a] : hi_[a];
             }
-            if (sl.tag == tag && std::memcmp(&stage_[sl.index_plus_one - 1], &r, sizeof r) == 0) return false;
+        }
+        if (staged_ == stage_.size() || staged_ == pos_.size()) grow_stage();
+        pos_[staged_] = p;
+        stage_[staged_++] = r;
+    }
+
+    // Staging grows by doubling (only past the peak); its size is the capacity, staged_ the count.
+    RTAS_PACKER_COLD void grow_stage() {
+        const std::size_t cap = staged_ < 16 ? 32 : staged_ * 2;
+        if (stage_.size() < cap) stage_.resize(cap);
+        if (info_.spatial_order && pos_.size() < cap) pos_.resize(cap);
+    }
+
+    // Deduplicates batch_[0, count) (hashed, home slots prefetched as they were batched) in order. New records
+    // are staged and written to the span while it has room.
+    void flush_batch(std::size_t count, std::span<instance_record> out) {
+        const std::uint64_t* h = batch_hash_;
+        for (std::size_t i = 0; i < count; ++i) {
+            const instance_record& r = batch_[i];
+            if ((staged_ + 1) * 2 > table_cap_) grow_table(staged_);
+            if (!insert_unique(r, h[i], static_cast<std::uint32_t>(staged_))) {
+                ++stats_.coalesced;
+                continue;
+            }
+            if (staged_ == stage_.size()) grow_stage();
+            stage_[staged_++] = r;
+            if (stats_.written < out.size()) out[stats_.written++] = r;
+            else ++stats_.overflow;
         }
     }
 
-    void rehash() {
-        slots_.assign(slots_.size() * 2, slot{});
-        const std::size_t mask = slots_.size() - 1;
-        for (std::size_t k = 0; k < stage_.size(); ++k) {
+    // True if no record equal to r (hash h) is in the table; then r is entered as staged record `index`.
+    bool insert_unique(const instance_record& r, std::uint64_t h, std::uint32_t index) {
+        const std::uint32_t tag = static_cast<std::uint32_t>(h >> 32);
+        const std::size_t mask = table_cap_ - 1;
+        for (std::size_t i = h & mask;; i = (i + 1) & mask) {
+            slot& sl = slots_[i];
+            if (sl.index_plus_one == 0) {
+                sl = slot{index + 1, tag};
+                return true;
+            }
+            if (sl.tag == tag && same(stage_[sl.index_plus_one - 1], r)) return false;
+        }
+    }
+
+    // Doubles the active table (allocating only past the peak) and re-enters stage_[0, staged).
+    RTAS_PACKER_COLD void grow_table(std::size_t staged) {
+        begin_coalesce(table_cap_);
+        const std::size_t mask = table_cap_ - 1;
+        for (std::size_t k = 0; k < staged; ++k) {
             const std::uint64_t h = hash_record(stage_[k]);
             std::size_t i = h & mask;
             while (slots_[i].index_plus_one != 0) i = (i + 1) & mask;
@@ -273,40 +409,103 @@ private:
         }
     }
 
-    void sort_spatially() {
-        const std::size_t n = stage_.size();
-        float lo[3], hi[3];
-        for (int a = 0; a < 3; ++a) lo[a] = hi[a] = stage_[0].transform.m[a][3];
-        for (const instance_record& r : stage_)
-            for (int a = 0; a < 3; ++a) {
-                const float v = r.transform.m[a][3];
-                lo[a] = v < lo[a] ? v : lo[a];
-                hi[a] = v > hi[a] ? v : hi[a];
+    // After sort_spatially: drops from order_ every record equal to an earlier one. Equal records have equal
+    // codes, so only runs of equal codes are compared; within a run the sort kept staging (= input) order, so the
+    // first occurrence survives, as when deduplicating before the sort. Returns the unique count (order_'s size).
+    std::size_t drop_sorted_duplicates() {
+        const std::size_t n = keys_.size();
+        std::uint32_t* ord = order_.data();
+        const std::uint64_t* key = keys_.data();
+        std::size_t u = 0;
+        for (std::size_t i = 0; i < n;) {
+            std::size_t j = i + 1;
+            while (j < n && key[j] == key[i]) ++j;
+            if (j - i == 1) {
+                ord[u++] = ord[i];
+            } else if (j - i <= small_run) {
+                const std::size_t first = u;
+                for (std::size_t k = i; k < j; ++k) {
+                    const std::uint32_t s = ord[k];
+                    bool dup = false;
+                    for (std::size_t m = first; m < u && !dup; ++m) dup = same(stage_[ord[m]], stage_[s]);
+                    if (dup) ++stats_.coalesced;
+                    else ord[u++] = s;
+                }
+            } else {
+                // Many records in one cell (e.g. everything at one position): hash them.
+                begin_coalesce(j - i);
+                for (std::size_t k = i; k < j; ++k) {
+                    const std::uint32_t s = ord[k];
+                    if (insert_unique(stage_[s], hash_record(stage_[s]), s)) ord[u++] = s;
+                    else ++stats_.coalesced;
+                }
             }
+            i = j;
+        }
+        order_.resize(u);
+        return u;
+    }
+
+    static void prefetch(const void* p) noexcept {
+#if defined(__GNUC__) || defined(__clang__)
+        __builtin_prefetch(p);
+#else
+        (void)p;
+#endif
+    }
+
+    // Morton codes of the staged translations (quantised over their bounds), radix-sorted with their indices.
+    void sort_spatially() {
+        const std::size_t n = staged_;
         constexpr double cells = double((1u << detail::morton_bits_per_axis) - 1);
-        double scale[3];
+        double lo[3], scale[3];
         for (int a = 0; a < 3; ++a) {
-            const double extent = double(hi[a]) - double(lo[a]);
+            lo[a] = double(lo_[a]);
+            const double extent = double(hi_[a]) - double(lo_[a]);
             scale[a] = extent > 0 ? cells / extent : 0.0;
         }
         keys_.resize(n);
         order_.resize(n);
         for (std::size_t i = 0; i < n; ++i) {
-            std::uint32_t q[3];
-            for (int a = 0; a < 3; ++a)
-                q[a] = static_cast<std::uint32_t>((double(stage_[i].transform.m[a][3]) - double(lo[a])) * scale[a]);
-            keys_[i] = detail::morton3(q[0], q[1], q[2]);
+            const float* p = pos_[i].v;
+            const auto qx = static_cast<std::uint32_t>((double(p[0]) - lo[0]) * scale[0]);
+            const auto qy = static_cast<std::uint32_t>((double(p[1]) - lo[1]) * scale[1]);
+            const auto qz = static_cast<std::uint32_t>((double(p[2]) - lo[2]) * scale[2]);
+            keys_[i] = detail::morton3_lut(qx, qy, qz);
             order_[i] = static_cast<std::uint32_t>(i);
         }
         detail::radix_sort_pairs(keys_, order_, tmp_keys_, tmp_order_);
     }
 
+    // out[i] = stage_[order_[i]], sequential writes, random reads prefetched ahead.
+    void gather(std::span<instance_record> out) {
+        const std::size_t w = out.size();
+        const instance_record* src = stage_.data();
+        const std::uint32_t* ord = order_.data();
+        const std::size_t ahead = w > gather_prefetch_distance ? w - gather_prefetch_distance : 0;
+        std::size_t i = 0;
+        for (; i < ahead; ++i) {
+            prefetch(&src[ord[i + gather_prefetch_distance]]);
+            out[i] = src[ord[i]];
+        }
+        for (; i < w; ++i) out[i] = src[ord[i]];
+    }
+
     using record_alloc = typename std::allocator_traits<Allocator>::template rebind_alloc<instance_record>;
 
     tlas_packer_create_info info_;
-    std::vector<instance_record, record_alloc> stage_;
-    std::vector<slot> slots_;
-    std::size_t last_unique_ = 0; // sizes the coalescing table
+    std::vector<instance_record, record_alloc> stage_;        // staged records [0, staged_), input order
+    std::size_t staged_ = 0;
+    std::vector<slot> slots_;                                 // coalescing table; the first table_cap_ are in use
+    std::size_t table_cap_ = 0;
+    std::size_t table_hint_ = 0;                              // unique records expected (last frame's count)
+    instance_record batch_[coalesce_batch]{};                 // coalescing candidates awaiting their probe
+    std::uint64_t batch_hash_[coalesce_batch]{};              // and their hashes
+    struct position {
+        float v[3];
+    };
+    std::vector<position> pos_;                               // staged translations, Morton order only
+    float lo_[3]{}, hi_[3]{};                                 // their bounds
     std::vector<std::uint64_t> keys_, tmp_keys_;
     std::vector<std::uint32_t> order_, tmp_order_;
     pack_stats stats_{};
@@ -315,5 +514,8 @@ private:
 };
 
 } // namespace rtas
+
+#undef RTAS_PACKER_COLD
+#undef RTAS_PACKER_INLINE
 
 #endif // RTAS_TLAS_PACKER_HPP

@@ -12,19 +12,21 @@ namespace test {
 inline std::size_t allocations = 0;
 } // namespace test
 
-void* operator new(std::size_t n) {
+// noinline: GCC 12 at -O2 and above otherwise inlines these pairs into callers and reports free() of an
+// operator-new pointer (-Wmismatched-new-delete), which is exactly what a malloc-backed replacement does.
+[[gnu::noinline]] void* operator new(std::size_t n) {
     ++test::allocations;
     if (void* p = std::malloc(n ? n : 1)) return p;
     throw std::bad_alloc{};
 }
-void* operator new[](std::size_t n) {
+[[gnu::noinline]] void* operator new[](std::size_t n) {
     ++test::allocations;
     if (void* p = std::malloc(n ? n : 1)) return p;
     throw std::bad_alloc{};
 }
-void operator delete(void* p) noexcept { std::free(p); }
-void operator delete[](void* p) noexcept { std::free(p); }
-void operator delete(void* p, std::size_t) noexcept { std::free(p); }
-void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
+[[gnu::noinline]] void operator delete(void* p) noexcept { std::free(p); }
+[[gnu::noinline]] void operator delete[](void* p) noexcept { std::free(p); }
+[[gnu::noinline]] void operator delete(void* p, std::size_t) noexcept { std::free(p); }
+[[gnu::noinline]] void operator delete[](void* p, std::size_t) noexcept { std::free(p); }
 
 #endif // RTAS_TESTS_CPU_ALLOC_COUNTER_HPP

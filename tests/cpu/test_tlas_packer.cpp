@@ -2,6 +2,7 @@
 // not-ready skipping, rejection, overflow, Morton order, allocation-free steady state, 1M instances.
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstring>
@@ -278,4 +279,87 @@ TEST_CASE("1M render objects pack in one pass") {
     REQUIRE(s);
     CHECK(s->written == n);
     MESSAGE("packed 1M instances (coalesce + Morton): first " << ms_taken << " ms, steady " << again << " ms");
+}
+
+// Reference for the coalescing and ordering contract: first occurrences in input order, then (Morton) a stable
+// sort of those by code. Checked against every mode on inputs with non-adjacent duplicates, many records per
+// Morton cell (short runs compared pairwise, long runs hashed) and a table that grows within one pack.
+TEST_CASE("coalescing and Morton order match a naive reference (non-adjacent duplicates, shared cells, growth)") {
+    std::vector<flat::mesh> ms(40);
+    for (std::uint64_t i = 0; i < ms.size(); ++i) ms[i] = flat::mesh{.id = i + 1, .surfaces = {test::make_surface(i, 0, 1)}, .buffers = {}};
+    auto look = [](const flat::mesh* m) { return rtas::blas_ref{true, m->id << 8}; };
+    auto make_scene = [&](std::size_t placements, std::uint64_t seed) {
+        flat::scene sc;
+        std::uint64_t st = seed;
+        auto rnd = [&](std::uint64_t mod) { st = st * 6364136223846793005ull + 1442695040888963407ull; return (st >> 33) % mod; };
+        for (std::size_t i = 0; i < placements; ++i) {
+            flat::object o{.mesh = &ms[rnd(ms.size())], .transform = {1, 0, 0, float(rnd(8)), 0, 1, 0, float(rnd(4)), 0, 0, 1, 0}};
+            o.mask = 0xF0u | std::uint32_t(rnd(2));
+            const std::size_t copies = 1 + rnd(3); // adjacent duplicates (the seed's surfaces)
+            for (std::size_t k = 0; k < copies; ++k) sc.objects.push_back(o);
+        }
+        // Everything at one spot with many meshes: one long run of equal Morton codes.
+        for (std::size_t i = 0; i < 100; ++i)
+            sc.objects.push_back({.mesh = &ms[i % ms.size()], .transform = {1, 0, 0, 3, 0, 1, 0, 2, 0, 0, 1, 0}});
+        return sc;
+    };
+    auto reference = [](const flat::scene& sc, bool coalesce, bool order) {
+        std::vector<rtas::instance_record> u;
+        for (const auto& o : sc.objects) {
+            rtas::instance_record r{};
+            for (int i = 0; i < 12; ++i) r.transform.m[i / 4][i % 4] = o.transform[std::size_t(i)];
+            r.custom_index = o.custom_index & 0xFFFFFFu;
+            r.mask = o.mask & 0xFFu;
+            r.sbt_offset = o.sbt_offset & 0xFFFFFFu;
+            r.flags = rtas::default_instance_flags;
+            r.blas_address = o.mesh->id << 8;
+            bool dup = false;
+            if (coalesce)
+                for (const auto& e : u) dup = dup || std::memcmp(&e, &r, sizeof r) == 0;
+            if (!dup) u.push_back(r);
+        }
+        if (order && u.size() > 1) {
+            float lo[3], hi[3];
+            for (int a = 0; a < 3; ++a) lo[a] = hi[a] = u[0].transform.m[a][3];
+            for (const auto& r : u)
+                for (int a = 0; a < 3; ++a) lo[a] = std::min(lo[a], r.transform.m[a][3]), hi[a] = std::max(hi[a], r.transform.m[a][3]);
+            auto code = [&](const rtas::instance_record& r) {
+                std::uint32_t q[3];
+                for (int a = 0; a < 3; ++a) {
+                    const double ext = double(hi[a]) - double(lo[a]);
+                    const double scale = ext > 0 ? double((1u << 21) - 1) / ext : 0.0;
+                    q[a] = std::uint32_t((double(r.transform.m[a][3]) - double(lo[a])) * scale);
+                }
+                return rtas::detail::morton3(q[0], q[1], q[2]);
+            };
+            std::stable_sort(u.begin(), u.end(), [&](const auto& a, const auto& b) { return code(a) < code(b); });
+        }
+        return u;
+    };
+    for (bool coalesce : {false, true})
+        for (bool order : {false, true}) {
+            CAPTURE(coalesce);
+            CAPTURE(order);
+            rtas::tlas_packer p({.coalesce = coalesce, .spatial_order = order});
+            // Small frame first, then a larger one: the coalescing table and the staging grow mid-pack.
+            for (std::size_t placements : {10u, 700u, 700u}) {
+                const flat::scene sc = make_scene(placements, 11);
+                const auto ref = reference(sc, coalesce, order);
+                std::vector<rtas::instance_record> out(sc.objects.size());
+                auto s = p.pack(sc, out, look);
+                REQUIRE(s);
+                REQUIRE(s->written == ref.size());
+                CHECK(s->coalesced == sc.objects.size() - ref.size());
+                CHECK(std::memcmp(out.data(), ref.data(), ref.size() * sizeof(rtas::instance_record)) == 0);
+                // Too small a span: the first records of the same sequence, nothing past the end.
+                std::vector<rtas::instance_record> small(ref.size() / 2 + 1);
+                std::memset(small.data(), 0xCD, small.size() * sizeof(rtas::instance_record));
+                auto o = p.pack(sc, std::span(small).first(small.size() - 1), look);
+                REQUIRE_FALSE(o);
+                CHECK(p.stats().required == ref.size());
+                CHECK(std::memcmp(small.data(), ref.data(), (small.size() - 1) * sizeof(rtas::instance_record)) == 0);
+                const auto* guard = reinterpret_cast<const unsigned char*>(&small.back());
+                for (std::size_t k = 0; k < sizeof(rtas::instance_record); ++k) CHECK(guard[k] == 0xCD);
+            }
+        }
 }

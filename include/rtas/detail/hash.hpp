@@ -21,6 +21,27 @@ constexpr std::uint64_t mix64(std::uint64_t x) noexcept {
     return x;
 }
 
+// Hash of 64 bytes (8 words), e.g. one TLAS instance record: four independent 64x64->128-bit multiply-folds
+// (a multiply per word pair, no dependent chain), summed, then mix64. Pure function, thread-safe.
+inline std::uint64_t hash_words8(const std::uint64_t (&w)[8]) noexcept {
+#if defined(__SIZEOF_INT128__)
+    __extension__ typedef unsigned __int128 u128;
+    const auto fold = [](std::uint64_t a, std::uint64_t b) noexcept {
+        const u128 p = static_cast<u128>(a) * b;
+        return static_cast<std::uint64_t>(p) ^ static_cast<std::uint64_t>(p >> 64);
+    };
+    const std::uint64_t h = fold(w[0] ^ 0xa0761d6478bd642full, w[1] ^ 0xe7037ed1a0b428dbull) +
+                            fold(w[2] ^ 0x8ebc6af09c88c6e3ull, w[3] ^ 0x589965cc75374cc3ull) +
+                            fold(w[4] ^ 0x1d8e4e27c47d124full, w[5] ^ 0x9e3779b97f4a7c15ull) +
+                            fold(w[6] ^ 0xbf58476d1ce4e5b9ull, w[7] ^ 0x94d049bb133111ebull);
+    return mix64(h);
+#else
+    std::uint64_t h = 0x9e3779b97f4a7c15ull;
+    for (std::uint64_t v : w) h = mix64(h ^ v) + 0x9e3779b97f4a7c15ull;
+    return h;
+#endif
+}
+
 // Open-addressing map from uint64 keys to uint32 values with linear probing and backward-shift deletion (no
 // tombstones, so lookups never degrade). find() never allocates; insert() allocates only when the table grows past
 // max_load_percent. Capacity is a power of two. Not thread-safe; one writer, no concurrent readers.

@@ -1,0 +1,107 @@
+// TLAS instance packing: the seed's loop (one VkAccelerationStructureInstanceKHR per render object, into a
+// std::vector sized to exactly the count every frame, then copied to the mapped buffer; REFERENCE.md section 1,
+// defects 3 and 8) against rtas::tlas_packer in its four modes, over the same draw context in the same run.
+// Items are render objects; instances/s = items_per_second.
+#include <benchmark/benchmark.h>
+
+#include <cstring>
+#include <span>
+#include <vector>
+
+#include <vulkan/vulkan_core.h>
+
+#include "bench_scene.hpp"
+#include "rtas/tlas_packer.hpp"
+
+namespace {
+
+enum class scene_kind { seed, unique };
+
+const bench::scene& get_scene(scene_kind k, std::size_t n) {
+    // Built once per (kind, size) and kept for the process (benchmarks of one size reuse it).
+    static std::vector<std::pair<std::pair<int, std::size_t>, bench::scene>> scenes;
+    for (const auto& s : scenes)
+        if (s.first == std::pair<int, std::size_t>{int(k), n}) return s.second;
+    scenes.emplace_back(std::pair<int, std::size_t>{int(k), n},
+                        k == scene_kind::seed ? bench::make_seed_scene(n) : bench::make_unique_scene(n));
+    return scenes.back().second;
+}
+
+// The destination: stands in for the frame's persistently mapped instance buffer (written, never read).
+std::vector<VkAccelerationStructureInstanceKHR>& mapped(std::size_t n) {
+    static std::vector<VkAccelerationStructureInstanceKHR> buf;
+    if (buf.size() < n) buf.resize(n);
+    return buf;
+}
+
+// The seed (QuaternionEngine src/core/raytracing): a vector built per frame, one instance per render object,
+// transform[row][col] = m[col][row], customIndex 0, mask 0xFF, SBT 0, TRIANGLE_FACING_CULL_DISABLE; then memcpy into
+// the instance buffer. The vector is sized to exactly this frame's count (reallocated every frame).
+void seed_pack(const bench::DrawContext& dc, VkAccelerationStructureInstanceKHR* dst) {
+    std::vector<VkAccelerationStructureInstanceKHR> instances;
+    instances.reserve(dc.OpaqueSurfaces.size());
+    for (const bench::RenderObject& ro : dc.OpaqueSurfaces) {
+        const std::uint64_t address = ro.sourceMesh->blas_address; // the BLAS lookup (a hit)
+        if (address == 0) continue;                                // not ready: skipped
+        VkAccelerationStructureInstanceKHR inst{};
+        for (int row = 0; row < 3; ++row)
+            for (int col = 0; col < 4; ++col) inst.transform.matrix[row][col] = ro.transform[col][row];
+        inst.instanceCustomIndex = 0;
+        inst.mask = 0xFF;
+        inst.instanceShaderBindingTableRecordOffset = 0;
+        inst.flags = VK_GEOMETRY_INSTANCE_TRIANGLE_FACING_CULL_DISABLE_BIT_KHR;
+        inst.accelerationStructureReference = address;
+        instances.push_back(inst);
+    }
+    std::memcpy(dst, instances.data(), instances.size() * sizeof(VkAccelerationStructureInstanceKHR));
+    benchmark::DoNotOptimize(dst);
+    benchmark::ClobberMemory();
+}
+
+void BM_seed_baseline(benchmark::State& state, scene_kind k) {
+    const std::size_t n = std::size_t(state.range(0));
+    const bench::scene& sc = get_scene(k, n);
+    auto& dst = mapped(n);
+    for (auto _ : state) seed_pack(sc.dc, dst.data());
+    state.SetItemsProcessed(std::int64_t(state.iterations()) * std::int64_t(n));
+    state.counters["instances_written"] = double(n);
+}
+
+void BM_rtas(benchmark::State& state, scene_kind k, bool coalesce, bool order) {
+    const std::size_t n = std::size_t(state.range(0));
+    const bench::scene& sc = get_scene(k, n);
+    auto& dst = mapped(n);
+    const std::span<rtas::instance_record> out(reinterpret_cast<rtas::instance_record*>(dst.data()), n);
+    rtas::tlas_packer packer({.coalesce = coalesce, .spatial_order = order, .initial_capacity = n});
+    auto lookup = [](const std::shared_ptr<bench::MeshAsset>& m) { return rtas::blas_ref{m->blas_address != 0, m->blas_address}; };
+    std::size_t written = 0;
+    if (!packer.pack(sc.dc, out, lookup)) state.SkipWithError("pack failed"); // warm-up: scratch reaches its peak
+    for (auto _ : state) {
+        auto s = packer.pack(sc.dc, out, lookup);
+        written = s ? s->written : 0;
+        benchmark::DoNotOptimize(out.data());
+        benchmark::ClobberMemory();
+    }
+    state.SetItemsProcessed(std::int64_t(state.iterations()) * std::int64_t(n));
+    state.counters["instances_written"] = double(written);
+}
+
+void sizes(benchmark::internal::Benchmark* b) {
+    b->Arg(10'000)->Arg(100'000)->Arg(1'000'000)->Unit(benchmark::kMillisecond)->UseRealTime();
+}
+
+} // namespace
+
+BENCHMARK_CAPTURE(BM_seed_baseline, seed, scene_kind::seed)->Apply(sizes);
+BENCHMARK_CAPTURE(BM_rtas, seed/plain, scene_kind::seed, false, false)->Apply(sizes);
+BENCHMARK_CAPTURE(BM_rtas, seed/coalesce, scene_kind::seed, true, false)->Apply(sizes);
+BENCHMARK_CAPTURE(BM_rtas, seed/morton, scene_kind::seed, false, true)->Apply(sizes);
+BENCHMARK_CAPTURE(BM_rtas, seed/both, scene_kind::seed, true, true)->Apply(sizes);
+
+BENCHMARK_CAPTURE(BM_seed_baseline, unique, scene_kind::unique)->Apply(sizes);
+BENCHMARK_CAPTURE(BM_rtas, unique/plain, scene_kind::unique, false, false)->Apply(sizes);
+BENCHMARK_CAPTURE(BM_rtas, unique/coalesce, scene_kind::unique, true, false)->Apply(sizes);
+BENCHMARK_CAPTURE(BM_rtas, unique/morton, scene_kind::unique, false, true)->Apply(sizes);
+BENCHMARK_CAPTURE(BM_rtas, unique/both, scene_kind::unique, true, true)->Apply(sizes);
+
+BENCHMARK_MAIN();
