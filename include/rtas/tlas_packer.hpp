@@ -107,6 +107,10 @@ struct pack_stats {
     std::size_t skipped_not_ready = 0; // BLAS not ready (the lookup queued it)
     std::size_t rejected = 0;          // non-finite transform or a field out of range; see first_rejection()
     std::size_t overflow = 0;          // unique records that did not fit: required - written
+    // Order-dependent key of the written records: which BLAS sits at which position, and which staged object it
+    // came from. Equal keys and counts from one frame to the next mean the same structures in the same slots --
+    // the condition under which a TLAS update (refit) keeps its quality. A Morton reorder changes the key.
+    std::uint64_t order_key = 0;
 };
 
 struct tlas_packer_create_info {
@@ -186,8 +190,12 @@ private:
         if (!coalesce && !order) {
             for (const auto& obj : D::objects(dc)) {
                 if (!make_record<D>(obj, lookup, r)) continue;
-                if (stats_.written < out.size()) out[stats_.written++] = r;
-                else ++stats_.overflow;
+                if (stats_.written < out.size()) {
+                    stats_.order_key += slot_key(r.blas_address, stats_.written, stats_.written);
+                    out[stats_.written++] = r;
+                } else {
+                    ++stats_.overflow;
+                }
             }
         } else if (!order) {
             // Coalescing, first-occurrence order, written to the span as it goes.
@@ -378,8 +386,12 @@ private:
             }
             if (staged_ == stage_.size()) grow_stage();
             stage_[staged_++] = r;
-            if (stats_.written < out.size()) out[stats_.written++] = r;
-            else ++stats_.overflow;
+            if (stats_.written < out.size()) {
+                stats_.order_key += slot_key(r.blas_address, stats_.written, stats_.written);
+                out[stats_.written++] = r;
+            } else {
+                ++stats_.overflow;
+            }
         }
     }
 
@@ -484,11 +496,23 @@ private:
         const std::uint32_t* ord = order_.data();
         const std::size_t ahead = w > gather_prefetch_distance ? w - gather_prefetch_distance : 0;
         std::size_t i = 0;
+        std::uint64_t key = 0;
         for (; i < ahead; ++i) {
             prefetch(&src[ord[i + gather_prefetch_distance]]);
             out[i] = src[ord[i]];
+            key += slot_key(src[ord[i]].blas_address, ord[i], i);
         }
-        for (; i < w; ++i) out[i] = src[ord[i]];
+        for (; i < w; ++i) {
+            out[i] = src[ord[i]];
+            key += slot_key(src[ord[i]].blas_address, ord[i], i);
+        }
+        stats_.order_key = key;
+    }
+
+    // One term of pack_stats::order_key: BLAS `address` from staged object `source` at position `position`.
+    static std::uint64_t slot_key(std::uint64_t address, std::size_t source, std::size_t position) noexcept {
+        return detail::mix64(address ^ (std::uint64_t(source) * 0x9e3779b97f4a7c15ull) ^
+                             (std::uint64_t(position) * 0xc2b2ae3d27d4eb4full));
     }
 
     using record_alloc = typename std::allocator_traits<Allocator>::template rebind_alloc<instance_record>;

@@ -363,3 +363,39 @@ TEST_CASE("coalescing and Morton order match a naive reference (non-adjacent dup
             }
         }
 }
+
+TEST_CASE("order_key: same BLAS in the same slots keeps it; a reorder or a swapped BLAS changes it, in every mode") {
+    std::vector<flat::mesh> ms(1);
+    ms[0] = flat::mesh{.id = 1, .surfaces = {test::make_surface(0, 0, 1)}, .buffers = {}};
+    auto scene_at = [&](float x0, float x1, float x2) {
+        flat::scene sc;
+        const float xs[3] = {x0, x1, x2};
+        for (std::uint32_t i = 0; i < 3; ++i)
+            sc.objects.push_back(flat::object{.mesh = &ms[0], .transform = {1, 0, 0, xs[i], 0, 1, 0, 0, 0, 0, 1, 0},
+                                              .custom_index = i});
+        return sc;
+    };
+    std::uint64_t address = 0x100;
+    auto key_of = [&](rtas::tlas_packer& p, const flat::scene& sc) {
+        std::vector<rtas::instance_record> out(sc.objects.size());
+        auto s = p.pack(sc, out, [&](const flat::mesh*) { return rtas::blas_ref{true, address}; });
+        REQUIRE(s);
+        REQUIRE(s->written == 3);
+        return s->order_key;
+    };
+    for (bool coalesce : {false, true}) {
+        for (bool order : {false, true}) {
+            CAPTURE(coalesce);
+            CAPTURE(order);
+            rtas::tlas_packer p({.coalesce = coalesce, .spatial_order = order});
+            address = 0x100;
+            const auto base = key_of(p, scene_at(0, 10, 20));
+            CHECK(key_of(p, scene_at(0, 10, 20)) == base);   // deterministic
+            CHECK(key_of(p, scene_at(0.5f, 10, 20)) == base); // moved, same slots: an update keeps its quality
+            address = 0x200;
+            CHECK(key_of(p, scene_at(0, 10, 20)) != base);   // another BLAS: rebuild
+            address = 0x100;
+            if (order) CHECK(key_of(p, scene_at(30, 10, 20)) != base); // object 0 moved past the others: reordered
+        }
+    }
+}

@@ -636,3 +636,43 @@ TEST_CASE("LRU under a byte budget evicts idle BLAS through the ring, never one 
     CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(drawn)) == 0);
     CHECK(mgr.stats().blas_built == 9);
 }
+
+TEST_CASE("moving objects: the TLAS is updated while the instance order holds, rebuilt when Morton order changes") {
+    scene sc(4);
+    auto mgr = make_manager(gpu().d);
+    frame_loop loop;
+    tracer tracers[frame_loop::in_flight];
+    const auto rays = ray_grid();
+    const std::vector<bool> all(sc.meshes.size(), true);
+    auto frame = [&] {
+        VkCommandBuffer cmd = loop.begin();
+        mgr->begin_frame(loop.frame, loop.completed());
+        (void)mgr->pump(cmd);
+        auto t = mgr->build_tlas(cmd, sc.dc);
+        REQUIRE(t.has_value());
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        loop.submit();
+        return *t;
+    };
+    auto check_trace = [&] {
+        loop.wait_all();
+        CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
+    };
+    for (int f = 0; f < 3; ++f) frame(); // built, then an update of the unchanged scene
+    CHECK(frame().updated);
+
+    // Mesh 0 moves a little (still left of the others): same instances in the same slots, so an update.
+    sc.placements[0] = glm::translate(sc.placements[0], glm::vec3(0.3f, 0.2f, 0.0f));
+    sc.rebuild_draw_context();
+    auto moved = frame();
+    CHECK(moved.updated);
+    check_trace();
+
+    // Mesh 0 jumps to the far right: the Morton order of the instances changes, so a refit would put other
+    // objects in its slots: a rebuild instead.
+    sc.placements[0] = glm::translate(glm::mat4(1.0f), glm::vec3(7.0f, 2.0f, 0.0f));
+    sc.rebuild_draw_context();
+    auto jumped = frame();
+    CHECK_FALSE(jumped.updated);
+    check_trace();
+}

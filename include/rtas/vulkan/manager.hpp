@@ -288,7 +288,6 @@ public:
                                                            std::to_string(max_instance_count));
         auto view = tlas_->instances(frame_, static_cast<std::uint32_t>(objects));
         if (!view) return std::move(view).error();
-        std::uint64_t key = 0;
         auto lookup = [&](const auto& mesh) -> blas_ref {
             auto r = request(mesh, info_.visible_priority);
             if (!r) {
@@ -298,16 +297,16 @@ public:
             }
             if (r->state == blas_state::failed) ++rep.failed_meshes;
             if (!r->ready()) return {};
-            // Order-independent: the same set of placed BLAS gives the same key, whatever the packer's order.
-            key += rtas::detail::mix64(r->device_address);
             return r->ref();
         };
         auto packed = packer_.pack(dc, view->template as<instance_record>().first(objects), lookup);
         if (!packed) return std::move(packed).error();
         rep.pack = *packed;
         if (rep.pack.rejected != 0 && !rep.first_error) rep.first_error = packer_.first_rejection();
-        auto built = tlas_->record(cmd, frame_, static_cast<std::uint32_t>(rep.pack.written),
-                                   key ^ rep.pack.written, *ring_);
+        // An update needs the same BLAS in the same instance slots as the build it refits: the packer's order key
+        // (a Morton reorder or a swapped BLAS forces a rebuild; moved transforms alone do not).
+        auto built = tlas_->record(cmd, frame_, static_cast<std::uint32_t>(rep.pack.written), rep.pack.order_key,
+                                   *ring_);
         if (!built) return std::move(built).error();
         rep.tlas = built->tlas;
         rep.address = built->address;
