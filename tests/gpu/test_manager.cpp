@@ -4,13 +4,13 @@
 #include <doctest/doctest.h>
 
 #include "support/gpu_fixture.hpp"
+#include "support/test_geometry.hpp" // counting_dispatch, counts
 
 #include <rtas/glm.hpp>
 #include <rtas/vulkan/manager.hpp>
 
 #include <glm/gtc/matrix_transform.hpp>
 
-#include <atomic>
 #include <cmath>
 #include <cstring>
 #include <memory>
@@ -78,65 +78,6 @@ struct rtas::draw_traits<engine::DrawContext> {
 };
 
 namespace {
-
-// ---- a counting dispatch table (fault injection and call counting; the driver underneath is real) -------------
-struct counts {
-    std::atomic<int> submit{0}, wait{0}, queue_idle{0}, device_idle{0};
-    std::atomic<int> alloc_memory{0}, create_buffer{0}, create_as{0}, create_query_pool{0};
-};
-counts g_counts;
-rtas::vk::dispatch g_real;
-VKAPI_ATTR VkResult VKAPI_CALL count_submit(VkQueue q, uint32_t n, const VkSubmitInfo* s, VkFence f) {
-    ++g_counts.submit;
-    return g_real.QueueSubmit(q, n, s, f);
-}
-VKAPI_ATTR VkResult VKAPI_CALL count_wait(VkDevice d, uint32_t n, const VkFence* f, VkBool32 all, uint64_t t) {
-    ++g_counts.wait;
-    return g_real.WaitForFences(d, n, f, all, t);
-}
-VKAPI_ATTR VkResult VKAPI_CALL count_queue_idle(VkQueue q) {
-    ++g_counts.queue_idle;
-    return g_real.QueueWaitIdle(q);
-}
-VKAPI_ATTR VkResult VKAPI_CALL count_device_idle(VkDevice d) {
-    ++g_counts.device_idle;
-    return g_real.DeviceWaitIdle(d);
-}
-VKAPI_ATTR VkResult VKAPI_CALL count_alloc(VkDevice d, const VkMemoryAllocateInfo* i, const VkAllocationCallbacks* a,
-                                           VkDeviceMemory* m) {
-    ++g_counts.alloc_memory;
-    return g_real.AllocateMemory(d, i, a, m);
-}
-VKAPI_ATTR VkResult VKAPI_CALL count_buffer(VkDevice d, const VkBufferCreateInfo* i, const VkAllocationCallbacks* a,
-                                            VkBuffer* b) {
-    ++g_counts.create_buffer;
-    return g_real.CreateBuffer(d, i, a, b);
-}
-VKAPI_ATTR VkResult VKAPI_CALL count_as(VkDevice d, const VkAccelerationStructureCreateInfoKHR* i,
-                                        const VkAllocationCallbacks* a, VkAccelerationStructureKHR* s) {
-    ++g_counts.create_as;
-    return g_real.CreateAccelerationStructureKHR(d, i, a, s);
-}
-VKAPI_ATTR VkResult VKAPI_CALL count_query_pool(VkDevice d, const VkQueryPoolCreateInfo* i,
-                                                const VkAllocationCallbacks* a, VkQueryPool* p) {
-    ++g_counts.create_query_pool;
-    return g_real.CreateQueryPool(d, i, a, p);
-}
-
-rtas::vk::dispatch counting_table() {
-    g_real = gpu().d;
-    rtas::vk::dispatch d = g_real;
-    d.QueueSubmit = count_submit;
-    d.WaitForFences = count_wait;
-    d.QueueWaitIdle = count_queue_idle;
-    d.DeviceWaitIdle = count_device_idle;
-    d.AllocateMemory = count_alloc;
-    d.CreateBuffer = count_buffer;
-    d.CreateAccelerationStructureKHR = count_as;
-    d.CreateQueryPool = count_query_pool;
-    d.CmdPipelineBarrier2 = nullptr; // Vulkan 1.2 is the minimum: rtas must never need synchronization2
-    return d;
-}
 
 // ---- two frames in flight, test-side (the engine's job; rtas never submits or waits) ----------------------------
 struct frame_loop {
@@ -426,39 +367,39 @@ TEST_CASE("removal by mesh and by buffer waits for every frame in flight, and th
 
 TEST_CASE("100 frames: the library never submits or waits, and steady-state frames create nothing") {
     scene sc(6);
-    rtas::vk::dispatch table = counting_table();
+    // Every call through this table is the library's: the test's own submits and waits go through volk.
+    const rtas::vk::dispatch& table = counting_dispatch();
+    auto& calls = counts();
+    calls.reset();
     rtas::vk::manager_create_info info;
     info.blas.min_compaction_saving = 0; // lavapipe's compaction saves nothing: copy anyway, to exercise it
     auto mgr = make_manager(table, info);
     frame_loop loop;
-    int alloc_at_20 = 0, buffers_at_20 = 0, as_at_20 = 0, pools_at_20 = 0;
+    auto creations = [&] {
+        return calls[vk_fn::AllocateMemory] + calls[vk_fn::CreateBuffer] + calls[vk_fn::CreateAccelerationStructureKHR] +
+               calls[vk_fn::CreateQueryPool];
+    };
+    int at_20 = 0;
     for (int f = 0; f < 100; ++f) {
-        if (f == 20) {
-            alloc_at_20 = g_counts.alloc_memory;
-            buffers_at_20 = g_counts.create_buffer;
-            as_at_20 = g_counts.create_as;
-            pools_at_20 = g_counts.create_query_pool;
-        }
-        VkCommandBuffer cmd = loop.begin(); // the test's own waits go through volk, not the library's table
+        if (f == 20) at_20 = creations();
+        VkCommandBuffer cmd = loop.begin();
         mgr->begin_frame(loop.frame, loop.completed());
         (void)mgr->pump(cmd);
         REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
         loop.submit();
     }
     loop.wait_all();
-    CHECK(g_counts.submit == 0);
-    CHECK(g_counts.wait == 0);
-    CHECK(g_counts.queue_idle == 0);
-    CHECK(g_counts.device_idle == 0);
-    CHECK(g_counts.alloc_memory == alloc_at_20);
-    CHECK(g_counts.create_buffer == buffers_at_20);
-    CHECK(g_counts.create_as == as_at_20);
-    CHECK(g_counts.create_query_pool == pools_at_20);
-    CHECK(alloc_at_20 > 0); // it did allocate while streaming in
+    CHECK(calls[vk_fn::QueueSubmit] == 0);
+    CHECK(calls[vk_fn::WaitForFences] == 0);
+    CHECK(calls[vk_fn::QueueWaitIdle] == 0);
+    CHECK(calls[vk_fn::DeviceWaitIdle] == 0);
+    CHECK(creations() == at_20); // frames 20..100: no allocation, no buffer, no AS, no query pool
+    CHECK(calls.allocate_memory > 0); // it did allocate while streaming in
     CHECK(mgr->stats().blas_compacted == sc.meshes.size());
     CHECK(mgr->stats().tlas_updates > 50); // a static scene refits the TLAS, with a rebuild every few frames
-    MESSAGE("device allocations: " << alloc_at_20 << ", AS created: " << as_at_20 << ", TLAS builds "
-                                   << mgr->stats().tlas_builds << " / updates " << mgr->stats().tlas_updates);
+    MESSAGE("device allocations: " << calls.allocate_memory << ", AS created: " << calls.create_acceleration_structure
+                                   << ", TLAS builds " << mgr->stats().tlas_builds << " / updates "
+                                   << mgr->stats().tlas_updates);
 }
 
 TEST_CASE("compacted BLAS trace correctly after the originals were destroyed") {

@@ -5,6 +5,7 @@
 #include <doctest/doctest.h>
 
 #include "support/gpu_fixture.hpp"
+#include "support/test_geometry.hpp" // counting_dispatch, counts
 #include "support/tlas_test_util.hpp"
 
 #include <cmath>
@@ -26,39 +27,6 @@ static_assert(rtas::vk::allocator<simple_allocator>);
 static_assert(rtas::vk::retire_sink<retire_ring>);
 
 namespace {
-
-// ---- counting dispatch table: every device function wrapped by a trampoline that counts calls while a builder
-// call is running ----
-enum fn_id : std::size_t {
-#define RTAS_TEST_ID(name) id_##name,
-    RTAS_VK_DEVICE_FUNCTIONS(RTAS_TEST_ID)
-#undef RTAS_TEST_ID
-    fn_count
-};
-PFN_vkVoidFunction g_real[fn_count] = {};
-int g_calls[fn_count] = {};
-bool g_in_builder = false;
-
-template <std::size_t Id, class PFN>
-struct trampoline;
-template <std::size_t Id, class R, class... A>
-struct trampoline<Id, R(VKAPI_PTR*)(A...)> {
-    static R VKAPI_CALL call(A... a) {
-        if (g_in_builder) ++g_calls[Id];
-        return reinterpret_cast<R(VKAPI_PTR*)(A...)>(g_real[Id])(a...);
-    }
-};
-
-rtas::vk::dispatch counting_dispatch(const rtas::vk::dispatch& in) {
-    rtas::vk::dispatch out = in;
-#define RTAS_TEST_WRAP(name)                                                                                        \
-    g_real[id_##name] = reinterpret_cast<PFN_vkVoidFunction>(in.name);                                              \
-    out.name = &trampoline<id_##name, PFN_vk##name>::call;
-    RTAS_VK_DEVICE_FUNCTIONS(RTAS_TEST_WRAP)
-#undef RTAS_TEST_WRAP
-    out.CmdPipelineBarrier2 = nullptr; // the builder must never need synchronization2
-    return out;
-}
 
 // The commands the builder records, in order, with the barrier masks (captured through the dispatch table).
 struct recorded_command {
@@ -109,9 +77,10 @@ rtas::vk::dispatch logging_dispatch(const rtas::vk::dispatch& in) {
 }
 bool has(VkFlags set, VkFlags bits) { return (set & bits) == bits; }
 
+// Counts only the builder's own calls (the test's submits and waits go through volk, not the table).
 struct in_builder {
-    in_builder() { g_in_builder = true; }
-    ~in_builder() { g_in_builder = false; }
+    in_builder() { counts().counting = true; }
+    ~in_builder() { counts().counting = false; }
 };
 
 // One frame: write the scene into the builder's view and record the build.
@@ -405,7 +374,8 @@ TEST_CASE("counting dispatch: no submit or wait by the builder, no allocation in
     simple_allocator alloc(&cd); // the allocator goes through the counting table too
     retire_ring retire({}, garbage_deleter<simple_allocator>{&cd, &alloc});
     test_blas blas;
-    for (auto& n : g_calls) n = 0;
+    counts().reset();
+    counts().counting = false;
     auto made = [&] {
         in_builder guard;
         return builder_t::create(cd, alloc, {.frames_in_flight = 2, .initial_instance_capacity = 8});
@@ -415,8 +385,8 @@ TEST_CASE("counting dispatch: no submit or wait by the builder, no allocation in
     frame_ring frames(2);
 
     auto allocs = [] {
-        return g_calls[id_AllocateMemory] + g_calls[id_CreateBuffer] + g_calls[id_CreateAccelerationStructureKHR] +
-               g_calls[id_CreateQueryPool];
+        return counts()[vk_fn::AllocateMemory] + counts()[vk_fn::CreateBuffer] + counts()[vk_fn::CreateAccelerationStructureKHR] +
+               counts()[vk_fn::CreateQueryPool];
     };
     int steady_frames = 0, steady_allocs = 0, growth_allocs = 0;
     std::vector<scene_instance> scene;
@@ -443,20 +413,21 @@ TEST_CASE("counting dispatch: no submit or wait by the builder, no allocation in
         frames.submit(f);
     }
     frames.wait_all();
-    CHECK(g_calls[id_QueueSubmit] == 0);
-    CHECK(g_calls[id_WaitForFences] == 0);
-    CHECK(g_calls[id_QueueWaitIdle] == 0);
-    CHECK(g_calls[id_DeviceWaitIdle] == 0);
+    CHECK(counts()[vk_fn::QueueSubmit] == 0);
+    CHECK(counts()[vk_fn::WaitForFences] == 0);
+    CHECK(counts()[vk_fn::QueueWaitIdle] == 0);
+    CHECK(counts()[vk_fn::DeviceWaitIdle] == 0);
     CHECK(steady_allocs == 0);
     CHECK(steady_frames >= 60);
     CHECK(growth_allocs > 0); // the counters do see the builder's allocations
-    CHECK(g_calls[id_CmdBuildAccelerationStructuresKHR] == 100);
-    CHECK(g_calls[id_CmdPipelineBarrier] == 200); // host-visible mode: one before, one after each build
+    CHECK(counts()[vk_fn::CmdBuildAccelerationStructuresKHR] == 100);
+    CHECK(counts()[vk_fn::CmdPipelineBarrier] == 200); // host-visible mode: one before, one after each build
     CHECK(b.stats().updates > 0);
+    counts().counting = true;
     MESSAGE("100 frames: " << steady_frames << " steady frames with 0 allocations; growth frames made " << growth_allocs
                            << " Vulkan allocations/creations; builds " << b.stats().builds << ", updates "
                            << b.stats().updates << "; GetAccelerationStructureBuildSizesKHR calls "
-                           << g_calls[id_GetAccelerationStructureBuildSizesKHR]);
+                           << counts()[vk_fn::GetAccelerationStructureBuildSizesKHR]);
 }
 
 TEST_CASE("errors, not crashes: bad create-info, misuse and allocation failure leave the state unchanged") {

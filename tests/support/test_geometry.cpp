@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <tuple>
 #include <utility>
 #include <cstring>
 
@@ -208,70 +209,70 @@ int compare_hits(std::span<const hit> got, std::span<const ray> rays, std::span<
     return mismatches;
 }
 
-// ---- counting dispatch ----
+// ---- counting dispatch: one trampoline per device function, counting and forwarding ----
 namespace {
 call_counts g_counts;
-rtas::vk::dispatch g_real{};
-rtas::vk::dispatch g_counting{};
-bool g_ready = false;
+PFN_vkVoidFunction g_real[static_cast<std::size_t>(vk_fn::count_)] = {};
 
-VKAPI_ATTR VkResult VKAPI_CALL count_allocate_memory(VkDevice device, const VkMemoryAllocateInfo* info,
-                                                     const VkAllocationCallbacks* cb, VkDeviceMemory* out) {
-    if (g_counts.fail_allocate_memory > 0) {
-        --g_counts.fail_allocate_memory;
-        ++g_counts.failed_allocate_memory;
-        return VK_ERROR_OUT_OF_DEVICE_MEMORY;
+template <vk_fn Id, class R, class... A>
+R forward(A... a) {
+    return reinterpret_cast<R(VKAPI_PTR*)(A...)>(g_real[static_cast<std::size_t>(Id)])(a...);
+}
+
+template <vk_fn Id, class PFN>
+struct trampoline;
+template <vk_fn Id, class R, class... A>
+struct trampoline<Id, R(VKAPI_PTR*)(A...)> {
+    static R VKAPI_CALL call(A... a) {
+        if (g_counts.counting) ++g_counts.calls[static_cast<std::size_t>(Id)];
+        if constexpr (Id == vk_fn::AllocateMemory) {
+            if (g_counts.fail_allocate_memory > 0) {
+                --g_counts.fail_allocate_memory;
+                ++g_counts.failed_allocate_memory;
+                return VK_ERROR_OUT_OF_DEVICE_MEMORY;
+            }
+            const VkResult r = forward<Id, R>(a...);
+            if (r == VK_SUCCESS) ++g_counts.allocate_memory;
+            return r;
+        } else {
+            if constexpr (Id == vk_fn::CreateBuffer) ++g_counts.create_buffer;
+            if constexpr (Id == vk_fn::CreateQueryPool) ++g_counts.create_query_pool;
+            if constexpr (Id == vk_fn::CreateAccelerationStructureKHR) ++g_counts.create_acceleration_structure;
+            if constexpr (Id == vk_fn::CmdPipelineBarrier) ++g_counts.cmd_barrier;
+            if constexpr (Id == vk_fn::CmdBuildAccelerationStructuresKHR) {
+                ++g_counts.cmd_build;
+                g_counts.cmd_build_infos += static_cast<int>(std::get<1>(std::tuple<A...>(a...)));
+            }
+            return forward<Id, R>(a...);
+        }
     }
-    const VkResult r = g_real.AllocateMemory(device, info, cb, out);
-    if (r == VK_SUCCESS) ++g_counts.allocate_memory;
-    return r;
-}
-VKAPI_ATTR VkResult VKAPI_CALL count_create_buffer(VkDevice device, const VkBufferCreateInfo* info,
-                                                   const VkAllocationCallbacks* cb, VkBuffer* out) {
-    ++g_counts.create_buffer;
-    return g_real.CreateBuffer(device, info, cb, out);
-}
-VKAPI_ATTR VkResult VKAPI_CALL count_create_query_pool(VkDevice device, const VkQueryPoolCreateInfo* info,
-                                                       const VkAllocationCallbacks* cb, VkQueryPool* out) {
-    ++g_counts.create_query_pool;
-    return g_real.CreateQueryPool(device, info, cb, out);
-}
-VKAPI_ATTR VkResult VKAPI_CALL count_create_as(VkDevice device, const VkAccelerationStructureCreateInfoKHR* info,
-                                               const VkAllocationCallbacks* cb, VkAccelerationStructureKHR* out) {
-    ++g_counts.create_acceleration_structure;
-    return g_real.CreateAccelerationStructureKHR(device, info, cb, out);
-}
-VKAPI_ATTR void VKAPI_CALL count_cmd_build(VkCommandBuffer cmd, std::uint32_t count,
-                                           const VkAccelerationStructureBuildGeometryInfoKHR* infos,
-                                           const VkAccelerationStructureBuildRangeInfoKHR* const* ranges) {
-    ++g_counts.cmd_build;
-    g_counts.cmd_build_infos += static_cast<int>(count);
-    g_real.CmdBuildAccelerationStructuresKHR(cmd, count, infos, ranges);
-}
-VKAPI_ATTR void VKAPI_CALL count_cmd_barrier(VkCommandBuffer cmd, VkPipelineStageFlags src, VkPipelineStageFlags dst,
-                                             VkDependencyFlags flags, std::uint32_t nm, const VkMemoryBarrier* m,
-                                             std::uint32_t nb, const VkBufferMemoryBarrier* b, std::uint32_t ni,
-                                             const VkImageMemoryBarrier* im) {
-    ++g_counts.cmd_barrier;
-    g_real.CmdPipelineBarrier(cmd, src, dst, flags, nm, m, nb, b, ni, im);
-}
+};
 } // namespace
+
+void call_counts::reset() {
+    const int fail = fail_allocate_memory;
+    const bool on = counting;
+    *this = call_counts{};
+    fail_allocate_memory = fail;
+    counting = on;
+}
 
 call_counts& counts() { return g_counts; }
 
+rtas::vk::dispatch counting_dispatch(const rtas::vk::dispatch& real) {
+    rtas::vk::dispatch out = real;
+#define RTAS_TEST_WRAP(name)                                                                                        \
+    g_real[static_cast<std::size_t>(vk_fn::name)] = reinterpret_cast<PFN_vkVoidFunction>(real.name);                \
+    out.name = &trampoline<vk_fn::name, PFN_vk##name>::call;
+    RTAS_VK_DEVICE_FUNCTIONS(RTAS_TEST_WRAP)
+#undef RTAS_TEST_WRAP
+    out.CmdPipelineBarrier2 = nullptr;
+    return out;
+}
+
 const rtas::vk::dispatch& counting_dispatch() {
-    if (!g_ready) {
-        g_real = gpu().d;
-        g_counting = g_real;
-        g_counting.AllocateMemory = count_allocate_memory;
-        g_counting.CreateBuffer = count_create_buffer;
-        g_counting.CreateQueryPool = count_create_query_pool;
-        g_counting.CreateAccelerationStructureKHR = count_create_as;
-        g_counting.CmdBuildAccelerationStructuresKHR = count_cmd_build;
-        g_counting.CmdPipelineBarrier = count_cmd_barrier;
-        g_ready = true;
-    }
-    return g_counting;
+    static const rtas::vk::dispatch table = counting_dispatch(gpu().d);
+    return table;
 }
 
 } // namespace rtas_test

@@ -70,8 +70,18 @@ std::vector<ray> ray_grid(float x0, float y0, float x1, float y1, int nx, int ny
 int compare_hits(std::span<const hit> got, std::span<const ray> rays, std::span<const cpu_triangle> tris, bool confirm,
                  int* hits_out = nullptr);
 
-// Calls counted through counting_dispatch(), and fault injection.
+// Every device function of rtas::vk::dispatch, by name: vk_fn::AllocateMemory, vk_fn::QueueSubmit, ...
+enum class vk_fn : std::size_t {
+#define RTAS_TEST_FN_ID(name) name,
+    RTAS_VK_DEVICE_FUNCTIONS(RTAS_TEST_FN_ID)
+#undef RTAS_TEST_FN_ID
+    count_
+};
+
+// Calls counted through counting_dispatch() (the real driver underneath), and fault injection.
 struct call_counts {
+    int calls[static_cast<std::size_t>(vk_fn::count_)] = {}; // per function, while `counting` is on
+    bool counting = true;           // turn off around the test's own calls to count only the library's
     int allocate_memory = 0;        // successful vkAllocateMemory
     int failed_allocate_memory = 0; // injected failures
     int create_buffer = 0;
@@ -81,10 +91,15 @@ struct call_counts {
     int cmd_build_infos = 0;        // infoCount summed
     int cmd_barrier = 0;            // vkCmdPipelineBarrier calls
     int fail_allocate_memory = 0;   // the next this-many vkAllocateMemory calls return VK_ERROR_OUT_OF_DEVICE_MEMORY
+
+    int operator[](vk_fn f) const { return calls[static_cast<std::size_t>(f)]; }
+    // Zeroes every counter (not the fault injection).
+    void reset();
 };
 call_counts& counts();
-// A copy of gpu().d whose AllocateMemory, CreateBuffer, CreateQueryPool, CreateAccelerationStructureKHR,
-// CmdBuildAccelerationStructuresKHR and CmdPipelineBarrier count into counts() and forward to the driver.
+// A copy of `real` (by default gpu().d) whose every device function counts into counts() and forwards to the
+// driver; CmdPipelineBarrier2 is null (rtas must never need synchronization2). One real table at a time.
+rtas::vk::dispatch counting_dispatch(const rtas::vk::dispatch& real);
 const rtas::vk::dispatch& counting_dispatch();
 
 } // namespace rtas_test
