@@ -16,9 +16,12 @@ if(MODE STREQUAL "find_package")
   run(${CMAKE_COMMAND} -S "${RTAS_SOURCE_DIR}" -B "${rtas_build}" -G "${GENERATOR}" -DCMAKE_CXX_COMPILER=${CXX}
       -DRTAS_BUILD_TESTS=OFF -DRTAS_BUILD_EXAMPLES=OFF -DRTAS_BUILD_BENCH=OFF -DRTAS_INSTALL=ON)
   run(${CMAKE_COMMAND} --install "${rtas_build}" --prefix "${WORK_DIR}/prefix")
-  if(NOT EXISTS "${WORK_DIR}/prefix/share/cmake/rtas/rtasConfigVersion.cmake")
-    message(FATAL_ERROR "install did not write rtasConfigVersion.cmake")
-  endif()
+  foreach(f share/cmake/rtas/rtasConfigVersion.cmake share/rtas/shaders/rtas/shadows.glsl include/rtas/rtas.hpp
+            include/rtas/vulkan/manager.hpp)
+    if(NOT EXISTS "${WORK_DIR}/prefix/${f}")
+      message(FATAL_ERROR "install did not write ${f}")
+    endif()
+  endforeach()
   set(extra "-DCMAKE_PREFIX_PATH=${WORK_DIR}/prefix")
 endif()
 

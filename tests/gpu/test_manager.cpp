@@ -13,6 +13,7 @@
 
 #include <cmath>
 #include <cstring>
+#include <limits>
 #include <memory>
 #include <vector>
 
@@ -504,6 +505,11 @@ TEST_CASE("a mesh with bad geometry gets an error and leaves the cache and the o
     bad.id = 7777;
     bad.vertexBuffer = nullptr; // null vertex address
     sc.dc.OpaqueSurfaces.push_back({6, 0, &bad, glm::mat4(1.0f), 99});
+    // A good mesh placed with a NaN transform, and one with a custom index beyond 24 bits: skipped and counted.
+    glm::mat4 nan_transform(1.0f);
+    nan_transform[3][0] = std::numeric_limits<float>::quiet_NaN();
+    sc.dc.OpaqueSurfaces.push_back({6, 0, sc.meshes[1].get(), nan_transform, 98});
+    sc.dc.OpaqueSurfaces.push_back({6, 0, sc.meshes[2].get(), glm::mat4(1.0f), 1u << 24});
     tracer tracers[frame_loop::in_flight]; // one per frame in flight: a tracer's set is in use while pending
     const auto rays = ray_grid();
     for (int f = 0; f < 4; ++f) {
@@ -518,6 +524,9 @@ TEST_CASE("a mesh with bad geometry gets an error and leaves the cache and the o
         CHECK(t->bad_meshes == 1);
         REQUIRE(t->first_error.has_value());
         CHECK(t->first_error->code == rtas::errc::invalid_argument);
+        CHECK(t->pack.rejected == 2u); // checked before the lookup: never requested, never packed
+        REQUIRE(t->first_rejection.has_value());
+        CHECK(t->first_rejection->code == rtas::errc::non_finite_transform);
         tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
         loop.submit();
     }

@@ -94,7 +94,8 @@ struct tlas_report {
     pack_stats pack{};                  // written, coalesced, skipped_not_ready, rejected, ...
     std::uint32_t bad_meshes = 0;       // objects whose mesh the cache rejected (invalid geometry)
     std::uint32_t failed_meshes = 0;    // objects whose BLAS build was given up on (remove and request again)
-    std::optional<error> first_error;   // the first rejected object's or mesh's error
+    std::optional<error> first_error;   // the first bad mesh's error (invalid geometry)
+    std::optional<error> first_rejection; // the first rejected object's error (bad transform or field)
 };
 
 // Counters over the manager's lifetime.
@@ -302,7 +303,7 @@ public:
         auto packed = packer_.pack(dc, view->template as<instance_record>().first(objects), lookup);
         if (!packed) return std::move(packed).error();
         rep.pack = *packed;
-        if (rep.pack.rejected != 0 && !rep.first_error) rep.first_error = packer_.first_rejection();
+        if (rep.pack.rejected != 0) rep.first_rejection = packer_.first_rejection();
         // An update needs the same BLAS in the same instance slots as the build it refits: the packer's order key
         // (a Morton reorder or a swapped BLAS forces a rebuild; moved transforms alone do not).
         auto built = tlas_->record(cmd, frame_, static_cast<std::uint32_t>(rep.pack.written), rep.pack.order_key,
