@@ -289,16 +289,37 @@ public:
                                                            std::to_string(max_instance_count));
         auto view = tlas_->instances(frame_, static_cast<std::uint32_t>(objects));
         if (!view) return std::move(view).error();
+        // Render objects of one mesh usually come in a row (the seed emits one per surface): the answer for the
+        // previous object's mesh is reused while the mesh object is the same. Within this call a mesh address
+        // names one mesh (the engine frees nothing while it packs) -- unless draw_traits::mesh returns a mesh by
+        // value, whose temporaries may share an address: then every object is looked up.
+        using mesh_answer = decltype(D::mesh_of(std::declval<const typename D::object&>()));
+        constexpr bool memoize = std::is_lvalue_reference_v<mesh_answer> ||
+                                 std::is_pointer_v<std::remove_cvref_t<mesh_answer>> ||
+                                 requires(std::remove_cvref_t<mesh_answer> m) { m.get(); };
+        const void* last_mesh = nullptr;
+        blas_ref last_ref{};
+        enum class answer : std::uint8_t { ok, bad, failed } last_answer = answer::ok;
         auto lookup = [&](const auto& mesh) -> blas_ref {
+            const void* id = memoize ? mesh_address(mesh) : nullptr;
+            if (id != nullptr && id == last_mesh) {
+                rep.bad_meshes += last_answer == answer::bad;
+                rep.failed_meshes += last_answer == answer::failed;
+                return last_ref;
+            }
+            last_mesh = id;
+            last_ref = {};
             auto r = request(mesh, info_.visible_priority);
             if (!r) {
                 if (!rep.first_error) rep.first_error = r.error();
                 ++rep.bad_meshes;
+                last_answer = answer::bad;
                 return {};
             }
-            if (r->state == blas_state::failed) ++rep.failed_meshes;
-            if (!r->ready()) return {};
-            return r->ref();
+            last_answer = r->state == blas_state::failed ? answer::failed : answer::ok;
+            rep.failed_meshes += last_answer == answer::failed;
+            if (r->ready()) last_ref = r->ref();
+            return last_ref;
         };
         auto packed = packer_.pack(dc, view->template as<instance_record>().first(objects), lookup);
         if (!packed) return std::move(packed).error();
@@ -364,6 +385,14 @@ private:
 
     basic_manager(const dispatch& d, const manager_create_info& info, Policy policy)
         : d_(&d), info_(info), cache_(info.cache, std::move(policy)), queue_(info.queue), packer_(info.packer) {}
+
+    // The address of the mesh object a draw_traits::mesh answer names (reference, pointer or shared_ptr).
+    template <class MeshRef>
+    static const void* mesh_address(const MeshRef& mesh) noexcept {
+        if constexpr (std::is_pointer_v<MeshRef>) return static_cast<const void*>(mesh);
+        else if constexpr (requires { mesh.get(); }) return static_cast<const void*>(mesh.get());
+        else return static_cast<const void*>(std::addressof(mesh));
+    }
 
     // The cache hands evicted and removed payloads here; they are destroyed once this frame completes.
     auto retire_payload() {
