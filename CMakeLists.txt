@@ -7,7 +7,12 @@ option(RTAS_BUILD_BENCH "Build the rtas benchmarks" ${PROJECT_IS_TOP_LEVEL})
 option(RTAS_INSTALL "Generate the rtas install target" ${PROJECT_IS_TOP_LEVEL})
 option(RTAS_WERROR "Treat warnings as errors in tests, examples and benchmarks" OFF)
 
-find_package(Vulkan REQUIRED)   # headers only are linked: Vulkan::Headers
+# rtas::rtas links the Vulkan headers and nothing else: VulkanHeadersConfig (Vulkan-Headers' own package) when it is
+# installed, else FindVulkan's Vulkan::Headers (which also wants the loader library to be present).
+find_package(VulkanHeaders CONFIG QUIET)
+if(NOT TARGET Vulkan::Headers)
+  find_package(Vulkan REQUIRED)
+endif()
 
 add_library(rtas INTERFACE)
 add_library(rtas::rtas ALIAS rtas)

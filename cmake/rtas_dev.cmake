@@ -39,4 +39,11 @@ function(rtas_embed_shaders target)
   target_include_directories(${target} PRIVATE "${gen_dir}")
 endfunction()
 
+# The lavapipe ICD manifest GPU tests and examples run on (Debian: lvp_icd.json; some distributions add the arch).
+set(_rtas_lvp_default "/usr/share/vulkan/icd.d/lvp_icd.json")
+if(NOT EXISTS "${_rtas_lvp_default}" AND EXISTS "/usr/share/vulkan/icd.d/lvp_icd.x86_64.json")
+  set(_rtas_lvp_default "/usr/share/vulkan/icd.d/lvp_icd.x86_64.json")
+endif()
+set(RTAS_LVP_ICD "${_rtas_lvp_default}" CACHE FILEPATH "lavapipe ICD manifest used by GPU tests and examples")
+
 file(GLOB rtas_shader_includes CONFIGURE_DEPENDS "${PROJECT_SOURCE_DIR}/shaders/rtas/*.glsl")

@@ -3,6 +3,7 @@
 #   rtas_hello              the minimal story: member-detected meshes, two frames in flight, a 4x4 ray grid
 #   rtas_streaming_shadows  the main demo: hundreds of meshes stream in under a budget, the three shadow modes
 #   rtas_engine_adapter     a seed-shaped engine plugged in by specialising mesh_traits / draw_traits from outside
+find_package(Vulkan REQUIRED) # the plain loader (Vulkan::Vulkan)
 find_package(glm QUIET CONFIG)
 find_path(RTAS_STB_INCLUDE_DIR stb_image_write.h PATH_SUFFIXES stb REQUIRED)
 
@@ -25,9 +26,6 @@ rtas_example(rtas_engine_adapter engine_adapter/engine_adapter.cpp)
 
 # Each example under ctest on lavapipe, small enough to finish in seconds; any validation message fails it.
 if(RTAS_BUILD_TESTS)
-  if(NOT RTAS_LVP_ICD)
-    set(RTAS_LVP_ICD "/usr/share/vulkan/icd.d/lvp_icd.json" CACHE FILEPATH "lavapipe ICD manifest used by GPU tests")
-  endif()
   add_test(NAME example.hello COMMAND rtas_hello)
   add_test(NAME example.streaming_shadows
     COMMAND rtas_streaming_shadows --out "${CMAKE_CURRENT_BINARY_DIR}/streaming_shadows_out"

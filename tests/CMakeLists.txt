@@ -17,7 +17,6 @@ target_compile_definitions(rtas_gpu_fixture PUBLIC VK_NO_PROTOTYPES)
 target_compile_options(rtas_gpu_fixture PUBLIC $<$<CXX_COMPILER_ID:GNU,Clang>:-Wno-missing-field-initializers>)
 rtas_embed_shaders(rtas_gpu_fixture ${CMAKE_CURRENT_SOURCE_DIR}/support/trace.comp)
 
-set(RTAS_LVP_ICD "/usr/share/vulkan/icd.d/lvp_icd.json" CACHE FILEPATH "lavapipe ICD manifest used by GPU tests")
 
 # Every public header compiles alone, twice in a row (its include guard, named RTAS_<PATH>_HPP, works), under the
 # project's warnings: one generated translation unit per header, built into an object library. A header that is

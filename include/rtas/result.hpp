@@ -107,11 +107,11 @@ public:
     bool has_value() const noexcept { return storage_.index() == 0; }
     explicit operator bool() const noexcept { return has_value(); }
 
-    T& value() & { return *std::get_if<0>(&storage_); }
-    const T& value() const& { return *std::get_if<0>(&storage_); }
-    T&& value() && { return std::move(*std::get_if<0>(&storage_)); }
-    T* operator->() { return std::get_if<0>(&storage_); }
-    const T* operator->() const { return std::get_if<0>(&storage_); }
+    T& value() & { return *checked(); }
+    const T& value() const& { return *checked(); }
+    T&& value() && { return std::move(*checked()); }
+    T* operator->() { return checked(); }
+    const T* operator->() const { return checked(); }
     T& operator*() & { return value(); }
     const T& operator*() const& { return value(); }
 
@@ -121,6 +121,15 @@ public:
     VkResult vk_result() const noexcept { return has_value() ? VK_SUCCESS : std::get_if<1>(&storage_)->vk_result; }
 
 private:
+    T* checked() {
+        RTAS_ASSERT(has_value(), "rtas::result: value() on an error");
+        return std::get_if<0>(&storage_);
+    }
+    const T* checked() const {
+        RTAS_ASSERT(has_value(), "rtas::result: value() on an error");
+        return std::get_if<0>(&storage_);
+    }
+
     std::variant<T, rtas::error> storage_;
 };
 

@@ -21,6 +21,8 @@ int g_messages = 0;
 int g_outside_test = 0;
 struct expectation { std::string needle; int matched = 0; };
 std::vector<expectation*> g_expectations;
+bool g_deliberate = false;
+int g_deliberate_count = 0;
 gpu_context* g_context = nullptr;
 
 void check(VkResult r, const char* what) {
@@ -42,8 +44,9 @@ VKAPI_ATTR VkBool32 VKAPI_CALL on_message(VkDebugUtilsMessageSeverityFlagBitsEXT
             return VK_FALSE;
         }
     }
-    ++g_messages;
-    std::fprintf(stderr, "VALIDATION %s: %s\n",
+    if (g_deliberate) ++g_deliberate_count;
+    else ++g_messages;
+    std::fprintf(stderr, "%sVALIDATION %s: %s\n", g_deliberate ? "(deliberate) " : "",
                  severity >= VK_DEBUG_UTILS_MESSAGE_SEVERITY_ERROR_BIT_EXT ? "ERROR" : "WARNING", text);
     if (doctest::is_running_in_test) FAIL_CHECK("validation message: " << std::string(text));
     else ++g_outside_test;
@@ -103,7 +106,9 @@ gpu_context* create_context() {
     ici.ppEnabledLayerNames = &layer;
     ici.enabledExtensionCount = 1;
     ici.ppEnabledExtensionNames = &ext;
-    check(vkCreateInstance(&ici, nullptr, &c->instance), "vkCreateInstance");
+    const VkResult ir = vkCreateInstance(&ici, nullptr, &c->instance);
+    if (ir == VK_ERROR_INCOMPATIBLE_DRIVER) no_device("no Vulkan driver (vkCreateInstance: VK_ERROR_INCOMPATIBLE_DRIVER)");
+    check(ir, "vkCreateInstance");
     volkLoadInstanceOnly(c->instance);
     mci.pNext = nullptr;
     check(vkCreateDebugUtilsMessengerEXT(c->instance, &mci, nullptr, &c->messenger), "vkCreateDebugUtilsMessengerEXT");
@@ -201,6 +206,20 @@ std::uint32_t find_memory_type(std::uint32_t bits, VkMemoryPropertyFlags want) {
 gpu_context& gpu() {
     if (g_context == nullptr) g_context = create_context();
     return *g_context;
+}
+
+deliberate_validation_failure::deliberate_validation_failure() {
+    std::lock_guard lock(g_mutex);
+    g_deliberate = true;
+    g_deliberate_count = 0;
+}
+deliberate_validation_failure::~deliberate_validation_failure() {
+    std::lock_guard lock(g_mutex);
+    g_deliberate = false;
+}
+int deliberate_validation_failure::count() const {
+    std::lock_guard lock(g_mutex);
+    return g_deliberate_count;
 }
 
 int validation_message_count() {
@@ -557,7 +576,12 @@ int main(int argc, char** argv) {
         std::fprintf(stderr, "rtas_test: %d validation message(s) outside any test case\n", rtas_test::g_outside_test);
         if (rc == 0) rc = 1;
     }
-    if (rc == 0 && rtas_test::g_messages == 0)
-        std::fprintf(stderr, "rtas_test: zero validation messages\n");
+    if (rc == 0 && rtas_test::g_messages == 0) {
+        if (rtas_test::g_deliberate_count > 0)
+            std::fprintf(stderr, "rtas_test: zero validation messages (besides %d provoked on purpose)\n",
+                         rtas_test::g_deliberate_count);
+        else
+            std::fprintf(stderr, "rtas_test: zero validation messages\n");
+    }
     return rc;
 }

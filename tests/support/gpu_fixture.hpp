@@ -51,6 +51,17 @@ private:
     std::string needle_;
 };
 
+// While alive, validation messages still fail the running test (that is the point), but count as deliberate: for a
+// test marked doctest::should_fail that proves the messenger fails tests. They are not reported as unexpected.
+class deliberate_validation_failure {
+public:
+    deliberate_validation_failure();
+    ~deliberate_validation_failure();
+    deliberate_validation_failure(const deliberate_validation_failure&) = delete;
+    deliberate_validation_failure& operator=(const deliberate_validation_failure&) = delete;
+    int count() const; // messages seen in this scope
+};
+
 struct buffer {
     VkBuffer handle = VK_NULL_HANDLE;
     VkDeviceMemory memory = VK_NULL_HANDLE;

@@ -49,7 +49,7 @@ struct feature_report {
 
 // Feature structs to enable, chained together. Append with `chain.link(existing_pNext)` and put `chain.head()`
 // into VkDeviceCreateInfo::pNext (or into VkPhysicalDeviceFeatures2::pNext). If the engine already chains a
-// VkPhysicalDeviceVulkan12Features, set `use_vulkan12_struct = false` in enable() and call apply_to() on it instead:
+// VkPhysicalDeviceVulkan12Features, set `include_vulkan12 = false` before link() and call apply_to() on it instead:
 // Vulkan forbids both it and VkPhysicalDeviceBufferDeviceAddressFeatures in one chain. The object must stay alive
 // (and not move after link()) until vkCreateDevice returns.
 struct feature_chain {

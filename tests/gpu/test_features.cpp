@@ -1,0 +1,126 @@
+// rtas/vulkan/features.hpp: what the seed enabled, as a library: extensions, the pNext chain, and a report that
+// names what is missing (proved with a dispatch table that hides an extension or a feature of the real device).
+#include <doctest/doctest.h>
+
+#include "support/gpu_fixture.hpp"
+
+#include <algorithm>
+#include <cstring>
+#include <vector>
+
+using namespace rtas_test;
+
+TEST_CASE("the device has the ray-tracing features rtas asked for") {
+    auto& c = gpu();
+    CHECK(c.features.supported);
+    CHECK(c.features.missing_extensions.empty());
+    CHECK(c.features.missing_features.empty());
+    bool as = false, rq = false, dho = false;
+    for (const char* e : c.features.extensions) {
+        as |= std::strcmp(e, VK_KHR_ACCELERATION_STRUCTURE_EXTENSION_NAME) == 0;
+        rq |= std::strcmp(e, VK_KHR_RAY_QUERY_EXTENSION_NAME) == 0;
+        dho |= std::strcmp(e, VK_KHR_DEFERRED_HOST_OPERATIONS_EXTENSION_NAME) == 0;
+    }
+    CHECK(as);
+    CHECK(rq);
+    CHECK(dho);
+    CHECK(c.features.as_properties.minAccelerationStructureScratchOffsetAlignment > 0);
+    MESSAGE("device: " << c.device_name << ", scratch alignment "
+                       << c.features.as_properties.minAccelerationStructureScratchOffsetAlignment);
+}
+
+namespace {
+// A failing table for fault injection: hides one extension and reports a feature as absent.
+PFN_vkEnumerateDeviceExtensionProperties real_enumerate = nullptr;
+PFN_vkGetPhysicalDeviceFeatures2 real_features2 = nullptr;
+const char* hidden_extension = nullptr;
+
+VKAPI_ATTR VkResult VKAPI_CALL enumerate_hiding(VkPhysicalDevice pd, const char* layer, uint32_t* count,
+                                                VkExtensionProperties* props) {
+    uint32_t n = 0;
+    real_enumerate(pd, layer, &n, nullptr);
+    std::vector<VkExtensionProperties> all(n);
+    real_enumerate(pd, layer, &n, all.data());
+    std::vector<VkExtensionProperties> kept;
+    for (auto& e : all)
+        if (std::strcmp(e.extensionName, hidden_extension) != 0) kept.push_back(e);
+    if (props == nullptr) { *count = static_cast<uint32_t>(kept.size()); return VK_SUCCESS; }
+    const uint32_t m = std::min<uint32_t>(*count, static_cast<uint32_t>(kept.size()));
+    std::memcpy(props, kept.data(), m * sizeof(VkExtensionProperties));
+    *count = m;
+    return m < kept.size() ? VK_INCOMPLETE : VK_SUCCESS;
+}
+
+VKAPI_ATTR void VKAPI_CALL features_without_bda(VkPhysicalDevice pd, VkPhysicalDeviceFeatures2* f) {
+    real_features2(pd, f);
+    for (auto* s = static_cast<VkBaseOutStructure*>(f->pNext); s; s = s->pNext)
+        if (s->sType == VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_2_FEATURES)
+            reinterpret_cast<VkPhysicalDeviceVulkan12Features*>(s)->bufferDeviceAddress = VK_FALSE;
+}
+} // namespace
+
+TEST_CASE("query_features names each missing extension and feature") {
+    auto& c = gpu();
+    rtas::vk::dispatch d = c.d;
+    real_enumerate = d.EnumerateDeviceExtensionProperties;
+    real_features2 = d.GetPhysicalDeviceFeatures2;
+
+    SUBCASE("missing VK_KHR_ray_query") {
+        hidden_extension = VK_KHR_RAY_QUERY_EXTENSION_NAME;
+        d.EnumerateDeviceExtensionProperties = enumerate_hiding;
+        auto rep = rtas::vk::query_features(d, c.physical_device, {.ray_query = true});
+        REQUIRE(rep);
+        CHECK_FALSE(rep->supported);
+        REQUIRE(rep->missing_extensions.size() == 1);
+        CHECK(rep->missing_extensions[0] == VK_KHR_RAY_QUERY_EXTENSION_NAME);
+        CHECK(rep->missing_features.size() == 1); // rayQuery cannot be queried without the extension
+        CHECK(rep->message().find(VK_KHR_RAY_QUERY_EXTENSION_NAME) != std::string::npos);
+        // Without ray query asked for, the same device is fine.
+        auto rep2 = rtas::vk::query_features(d, c.physical_device, {.ray_query = false});
+        REQUIRE(rep2);
+        CHECK(rep2->supported);
+    }
+    SUBCASE("missing VK_KHR_acceleration_structure") {
+        hidden_extension = VK_KHR_ACCELERATION_STRUCTURE_EXTENSION_NAME;
+        d.EnumerateDeviceExtensionProperties = enumerate_hiding;
+        auto rep = rtas::vk::query_features(d, c.physical_device);
+        REQUIRE(rep);
+        CHECK_FALSE(rep->supported);
+        CHECK(rep->message().find("VK_KHR_acceleration_structure") != std::string::npos);
+        CHECK(rep->message().find("accelerationStructure") != std::string::npos);
+    }
+    SUBCASE("missing bufferDeviceAddress") {
+        d.GetPhysicalDeviceFeatures2 = features_without_bda;
+        auto rep = rtas::vk::query_features(d, c.physical_device);
+        REQUIRE(rep);
+        CHECK_FALSE(rep->supported);
+        CHECK(rep->missing_extensions.empty());
+        REQUIRE(rep->missing_features.size() == 1);
+        CHECK(rep->missing_features[0] == "VkPhysicalDeviceVulkan12Features.bufferDeviceAddress");
+    }
+}
+
+TEST_CASE("feature_chain links the structs it was asked for") {
+    auto chain = rtas::vk::make_feature_chain({.ray_query = true, .ray_tracing_pipeline = false});
+    int tail_marker = 0;
+    chain.link(&tail_marker);
+    auto* s = static_cast<VkBaseOutStructure*>(chain.head());
+    std::vector<VkStructureType> types;
+    void* last_next = nullptr;
+    while (s) {
+        types.push_back(s->sType);
+        last_next = s->pNext;
+        if (s->pNext == static_cast<void*>(&tail_marker)) break;
+        s = s->pNext;
+    }
+    CHECK(last_next == static_cast<void*>(&tail_marker));
+    REQUIRE(types.size() == 3);
+    CHECK(types[0] == VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_FEATURES_KHR);
+    CHECK(types[1] == VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_RAY_QUERY_FEATURES_KHR);
+    CHECK(types[2] == VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_2_FEATURES);
+    CHECK(chain.acceleration_structure.accelerationStructure == VK_TRUE);
+    CHECK(chain.vulkan12.bufferDeviceAddress == VK_TRUE);
+    VkPhysicalDeviceVulkan12Features mine{VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_2_FEATURES};
+    chain.apply_to(mine);
+    CHECK(mine.bufferDeviceAddress == VK_TRUE);
+}
