@@ -1,6 +1,10 @@
 // blas_cache.hpp: identity, state machine, stale handles, removal, bad input, policies, allocation-free hits.
+// Typed over the three families of test_types.hpp (RTAS_TEST_FAMILIES), except the few cases about one identity
+// route (stable ids of keyed meshes, shared_ptr ABA) or one family's surface checks.
 #include <doctest/doctest.h>
 
+#include <memory>
+#include <type_traits>
 #include <vector>
 
 #include "cpu/alloc_counter.hpp"
@@ -24,6 +28,28 @@ void build(C& c, rtas::blas_handle h, int id, std::uint64_t bytes = 100) {
     REQUIRE(c.mark_building(h));
     payload p{id};
     REQUIRE(c.mark_built(h, std::move(p), 0x1000u * std::uint64_t(id), bytes));
+}
+
+// Identity routes differ by family: keyed meshes (flat, ext) are found by mesh_traits::key, the seed's meshes by
+// address (shared_ptr route). These helpers give the typed tests one spelling for all three.
+template <class F>
+std::uint64_t key_of(const typename F::holder& m) {
+    if constexpr (F::keyed) return rtas::mesh_access<typename F::mesh>::key(*m);
+    else return cache::pointer_key(m.get());
+}
+// Makes dst also read src's vertex buffer, so dst's captured buffer handles include it.
+template <class F>
+void share_vertex_buffer(typename F::holder& dst, const typename F::holder& src) {
+    const std::uint64_t vb = F::vertex_buffer(src);
+    if constexpr (std::is_same_v<F, test::flat_family>) {
+        dst->buffers.push_back(vb);
+    } else if constexpr (std::is_same_v<F, test::seed_family>) {
+        dst->meshBuffers.indexBuffer.buffer = vb; // its own vertex buffer, its indices in src's buffer
+    } else { // ext::Geometry names one buffer, fixed at construction: rebuild it over src's buffer
+        std::vector<rtas::surface_desc> parts;
+        for (std::size_t i = 0; i < dst->PartCount(); ++i) parts.push_back(dst->Part(i));
+        dst = std::make_shared<typename F::mesh>(dst->GetUid(), std::move(parts), vb);
+    }
 }
 } // namespace
 
@@ -167,11 +193,11 @@ TEST_CASE("shared_ptr route: address reuse by a new owner never returns the old 
     c.clear(r);
 }
 
-TEST_CASE("state machine: legal transitions, illegal ones answer errors, stale handles detected") {
+TEST_CASE_TEMPLATE("state machine: legal transitions, illegal ones answer errors, stale handles detected", F, RTAS_TEST_FAMILIES) {
     cache c;
     retire_log r;
-    auto m = test::flat_family::make_mesh(1, 1, 2);
-    auto h = c.request(*m, 1, r)->handle;
+    auto m = F::make_mesh(1, 1, 2);
+    auto h = c.request(F::arg(m), 1, r)->handle;
     CHECK(c.wants_build(h));
     CHECK(c.mark_failed(h).code() == rtas::errc::invalid_argument); // queued -> failed is not legal
     CHECK(c.mark_compacting(h).code() == rtas::errc::invalid_argument);
@@ -186,15 +212,15 @@ TEST_CASE("state machine: legal transitions, illegal ones answer errors, stale h
     REQUIRE(c.mark_built(h, std::move(p), 0x5000, 10));
     CHECK(c.get(h)->state == rtas::blas_state::built);
     REQUIRE(c.mark_compacting(h));
-    CHECK(c.request(*m, 2, r)->ready()); // compacting is still ready
+    CHECK(c.request(F::arg(m), 2, r)->ready()); // compacting is still ready
     payload small{6};
     REQUIRE(c.replace_payload(h, std::move(small), 0x6000, 4, r));
     CHECK(r.ids == std::vector<int>{5});
     CHECK(c.get(h)->state == rtas::blas_state::compacted);
     CHECK(c.get(h)->device_address == 0x6000);
     CHECK(c.resident_bytes() == 4);
-    CHECK(c.request(*m, 3, r)->device_address == 0x6000);
-    const rtas::blas_handle removed = c.remove(*m, r);
+    CHECK(c.request(F::arg(m), 3, r)->device_address == 0x6000);
+    const rtas::blas_handle removed = c.remove(F::arg(m), r);
     CHECK(removed == h);
     CHECK(r.ids == std::vector<int>{5, 6});
     CHECK(c.resident_bytes() == 0);
@@ -207,125 +233,176 @@ TEST_CASE("state machine: legal transitions, illegal ones answer errors, stale h
     CHECK(c.get(h) == nullptr);
     CHECK_FALSE(c.contains(h));
     // Re-request: same slot, new generation; the old handle stays stale.
-    auto h2 = c.request(*m, 5, r)->handle;
+    auto h2 = c.request(F::arg(m), 5, r)->handle;
     CHECK(h2.index == h.index);
     CHECK(h2.generation != h.generation);
     CHECK(c.get(h) == nullptr);
     // Failed entries stay failed until removed.
     REQUIRE(c.mark_building(h2));
     REQUIRE(c.mark_failed(h2));
-    auto f = c.request(*m, 6, r);
+    auto f = c.request(F::arg(m), 6, r);
     CHECK(f->state == rtas::blas_state::failed);
     CHECK_FALSE(f->queued_now);
-    CHECK(c.remove_key(m->id, r) == h2);
-    CHECK_FALSE(c.remove_key(m->id, r).valid());
+    CHECK(c.remove_key(key_of<F>(m), r) == h2);
+    CHECK_FALSE(c.remove_key(key_of<F>(m), r).valid());
+    CHECK(c.empty());
 }
 
-TEST_CASE("remove by pointer never dereferences: a freed mesh pointer is fine") {
+TEST_CASE_TEMPLATE("remove(mesh): by each route, only that entry; a freed mesh is never dereferenced", F, RTAS_TEST_FAMILIES) {
     cache c;
     retire_log r;
-    auto m = test::seed_family::make_mesh(1, 1, 2);
-    auto h = c.request(m, 1, r)->handle;
+    auto m = F::make_mesh(1, 1, 2);
+    auto other = F::make_mesh(2, 1, 2);
+    auto h = c.request(F::arg(m), 1, r)->handle;
+    const rtas::blas_handle ho = c.request(F::arg(other), 1, r)->handle;
     build(c, h, 3);
-    const seedlike::MeshAsset* raw = m.get();
-    m.reset(); // freed
-    CHECK(c.remove(raw, r) == h);
+    build(c, ho, 4);
+    // The family's own route (reference for keyed meshes, shared_ptr for the seed's).
+    CHECK(c.remove(F::arg(m), r) == h);
     CHECK(r.ids == std::vector<int>{3});
+    CHECK_FALSE(c.contains(h));
+    CHECK(c.contains(ho));
+    CHECK(c.resident_bytes() == 100);
+    CHECK_FALSE(c.remove(F::arg(m), r).valid()); // nothing left under that mesh
+    CHECK(r.ids == std::vector<int>{3});
+    // By shared_ptr and by raw pointer: every family accepts both.
+    h = c.request(F::arg(m), 2, r)->handle;
+    CHECK(c.remove(m, r) == h);
+    h = c.request(F::arg(m), 2, r)->handle;
+    const typename F::mesh* raw = m.get();
+    CHECK(c.remove(raw, r) == h);
+    CHECK(c.size() == 1);
+    // The mesh dies before its entry is removed: the seed's meshes go by their (freed) address, keyed meshes by
+    // their key; neither touches the mesh.
+    h = c.request(F::arg(m), 3, r)->handle;
+    build(c, h, 5);
+    const std::uint64_t key = key_of<F>(m);
+    m.reset(); // freed
+    if constexpr (F::keyed) {
+        (void)raw;
+        CHECK(c.remove_key(key, r) == h);
+    } else {
+        (void)key;
+        CHECK(c.remove(raw, r) == h);
+    }
+    CHECK(r.ids == std::vector<int>{3, 5});
+    CHECK(c.contains(ho));
+    CHECK(c.size() == 1);
+    c.clear(r);
+    CHECK(r.ids == std::vector<int>{3, 5, 4});
 }
 
-TEST_CASE("remove_by_buffer removes exactly the entries capturing that buffer") {
+TEST_CASE_TEMPLATE("remove_by_buffer removes exactly the entries capturing that buffer", F, RTAS_TEST_FAMILIES) {
     cache c;
     retire_log r;
-    std::vector<std::shared_ptr<flat::mesh>> ms;
-    for (int i = 0; i < 5; ++i) ms.push_back(test::flat_family::make_mesh(std::uint64_t(i), 1, 1));
-    ms[3]->buffers.push_back(ms[1]->buffers[0]); // mesh 3 also reads mesh 1's vertex buffer
-    for (int i = 0; i < 5; ++i) build(c, c.request(*ms[std::size_t(i)], 1, r)->handle, i + 1);
-    CHECK(c.remove_by_buffer(ms[1]->buffers[0], r) == 2);
-    CHECK(r.ids.size() == 2);
+    std::vector<typename F::holder> ms;
+    for (int i = 0; i < 5; ++i) ms.push_back(F::make_mesh(std::uint64_t(i), 1, 1));
+    share_vertex_buffer<F>(ms[3], ms[1]); // mesh 3 also reads mesh 1's vertex buffer
+    for (int i = 0; i < 5; ++i) build(c, c.request(F::arg(ms[std::size_t(i)]), 1, r)->handle, i + 1);
+    CHECK(c.remove_by_buffer(F::vertex_buffer(ms[1]), r) == 2);
+    CHECK(r.ids == std::vector<int>{2, 4}); // ms[1] and ms[3]
     CHECK(c.size() == 3);
-    CHECK_FALSE(c.find(ms[1]->id).valid());
-    CHECK_FALSE(c.find(ms[3]->id).valid());
-    CHECK(c.find(ms[0]->id).valid());
+    CHECK_FALSE(c.find(key_of<F>(ms[1])).valid());
+    CHECK_FALSE(c.find(key_of<F>(ms[3])).valid());
+    CHECK(c.find(key_of<F>(ms[0])).valid());
+    CHECK(c.find(key_of<F>(ms[2])).valid());
+    CHECK(c.find(key_of<F>(ms[4])).valid());
     CHECK(c.remove_by_buffer(0xDEAD, r) == 0);
+    CHECK(c.size() == 3);
     c.clear(r);
     CHECK(r.ids.size() == 5);
 }
 
-TEST_CASE("keep_all_policy never evicts") {
+TEST_CASE_TEMPLATE("keep_all_policy never evicts", F, RTAS_TEST_FAMILIES) {
     cache c;
     retire_log r;
-    auto m = test::flat_family::make_mesh(1, 1, 1);
-    build(c, c.request(*m, 1, r)->handle, 1, 1ull << 40);
+    auto m = F::make_mesh(1, 1, 1);
+    build(c, c.request(F::arg(m), 1, r)->handle, 1, 1ull << 40);
     CHECK(c.begin_frame(1000, 999, r) == 0);
     CHECK(c.size() == 1);
     c.clear(r);
 }
 
-TEST_CASE("lru_policy: evicts least recently used over budget, honours min idle age and pins frames in flight") {
+TEST_CASE_TEMPLATE("lru_policy: evicts least recently used over budget, honours min idle age and pins frames in flight", F, RTAS_TEST_FAMILIES) {
+    // Frames only increase and completed never decreases, as the contract requires.
     lru_cache c({}, rtas::lru_policy{.byte_budget = 250, .min_idle_frames = 3});
     retire_log r;
-    std::vector<std::shared_ptr<flat::mesh>> ms;
-    for (int i = 0; i < 4; ++i) ms.push_back(test::flat_family::make_mesh(std::uint64_t(i), 1, 1));
-    for (int i = 0; i < 4; ++i) build(c, c.request(*ms[std::size_t(i)], 10, r)->handle, i + 1, 100);
+    std::vector<typename F::holder> ms;
+    for (int i = 0; i < 4; ++i) ms.push_back(F::make_mesh(std::uint64_t(i), 1, 1));
+    CHECK(c.begin_frame(10, 8, r) == 0);
+    // ms[i] carries payload i + 1, 100 bytes; all used (and built) at frame 10, LRU order ms[0] .. ms[3].
+    for (int i = 0; i < 4; ++i) build(c, c.request(F::arg(ms[std::size_t(i)]), 10, r)->handle, i + 1, 100);
     CHECK(c.resident_bytes() == 400);
-    // Frame 12, completed 11: all idle < 3 frames -> nothing.
-    CHECK(c.begin_frame(12, 11, r) == 0);
-    // Mesh 0 and 2 used again at frame 12.
-    (void)c.request(*ms[0], 12, r);
-    (void)c.touch(c.find(ms[2]->id), 12);
-    // Frame 13, completed 10: everything was used at frame >= 10 -> pinned (last_used 10 <= 10 is not pinned).
-    CHECK(c.begin_frame(13, 9, r) == 0); // last_used 10 > 9: pinned
-    // Frame 14, completed 12: 1 and 3 idle for 4 frames: evict the LRU first (mesh 1), then 3 -> 200 <= 250 stops.
-    CHECK(c.begin_frame(14, 12, r) == 2);
+    // Frame 11, completed 9: over budget, but frame 10 is in flight: every entry is pinned.
+    CHECK(c.begin_frame(11, 9, r) == 0);
+    // Frame 12, completed 10: nothing pinned any more, but every entry has been idle 2 < 3 frames.
+    CHECK(c.begin_frame(12, 10, r) == 0);
+    CHECK(r.ids.empty());
+    // ms[0] and ms[2] used again at frame 12 (a request and a touch). LRU order now ms[1], ms[3], ms[0], ms[2].
+    REQUIRE(c.request(F::arg(ms[0]), 12, r));
+    REQUIRE(c.touch(c.find(key_of<F>(ms[2])), 12));
+    // Frame 13, completed 11: ms[1] and ms[3] idle for 3 frames. Evict the LRU first, ms[1] (payload 2), then
+    // ms[3] (payload 4): 200 <= 250 stops the walk before the pinned ms[0] and ms[2].
+    CHECK(c.begin_frame(13, 11, r) == 2);
     CHECK(r.ids == std::vector<int>{2, 4});
     CHECK(c.resident_bytes() == 200);
-    // Still over? no. Make budget tiny: 0 and 2 used at 12, pinned until completed >= 12, idle >= 3 at 15.
+    // Budget 0: ms[0] and ms[2] (last used 12) are pinned until completed >= 12, whatever their idle age.
     c.policy().byte_budget = 0;
-    CHECK(c.begin_frame(14, 11, r) == 0); // pinned by frame 12 in flight
-    CHECK(c.begin_frame(15, 12, r) == 2);
+    CHECK(c.begin_frame(14, 11, r) == 0); // idle 2 frames, and frame 12 in flight
+    CHECK(c.begin_frame(15, 11, r) == 0); // idle 3 frames, but frame 12 still in flight: pinned
+    CHECK(c.size() == 2);
+    CHECK(c.begin_frame(16, 12, r) == 2); // frame 12 completed: LRU first, ms[0] (payload 1) then ms[2] (payload 3)
+    CHECK(r.ids == std::vector<int>{2, 4, 1, 3});
     CHECK(c.empty());
-    // Not-ready entries are never evicted.
-    auto q = c.request(*ms[1], 16, r);
-    CHECK(c.begin_frame(100, 99, r) == 0);
+    // Not-ready entries are never evicted, even as the least recently used entry of a cache over budget.
+    auto q = c.request(F::arg(ms[1]), 16, r); // queued
+    REQUIRE(q);
+    CHECK(q->queued_now);
+    build(c, c.request(F::arg(ms[0]), 16, r)->handle, 5, 100); // ready, more recently used than q
+    CHECK(c.begin_frame(100, 99, r) == 1); // the walk skips q and evicts ms[0]
+    CHECK(r.ids == std::vector<int>{2, 4, 1, 3, 5});
     CHECK(c.contains(q->handle));
+    CHECK(c.get(q->handle)->state == rtas::blas_state::queued);
     c.clear(r);
 }
 
-TEST_CASE("per-frame path is allocation-free: request hit, find, get, touch, begin_frame") {
+TEST_CASE_TEMPLATE("per-frame path is allocation-free: request hit, find, get, touch, begin_frame", F, RTAS_TEST_FAMILIES) {
     cache c({.initial_capacity = 64});
     retire_log r;
     r.ids.reserve(16);
-    std::vector<std::shared_ptr<flat::mesh>> ms;
-    auto sm = test::seed_family::make_mesh(99, 2, 2);
-    for (int i = 0; i < 32; ++i) ms.push_back(test::flat_family::make_mesh(std::uint64_t(i), 2, 2));
-    for (auto& m : ms) build(c, c.request(*m, 1, r)->handle, 1);
-    (void)c.request(sm, 1, r);
+    std::vector<typename F::holder> ms;
+    auto queued = F::make_mesh(99, 2, 2); // never built: hits on a queued entry
+    for (int i = 0; i < 32; ++i) ms.push_back(F::make_mesh(std::uint64_t(i), 2, 2));
+    for (auto& m : ms) build(c, c.request(F::arg(m), 1, r)->handle, 1);
+    REQUIRE(c.request(F::arg(queued), 1, r));
     const std::size_t before = test::allocations;
     std::uint64_t sum = 0;
     for (std::uint64_t f = 2; f < 50; ++f) {
         (void)c.begin_frame(f, f - 2, r);
         for (auto& m : ms) {
-            auto a = c.request(*m, f, r);
+            auto a = c.request(F::arg(m), f, r);
             sum += a->device_address;
-            (void)c.touch(c.find(m->id), f);
+            (void)c.touch(c.find(key_of<F>(m)), f);
             sum += c.get(a->handle)->bytes;
         }
-        sum += c.request(sm, f, r)->triangles;
+        sum += c.request(F::arg(queued), f, r)->triangles;
     }
     CHECK(test::allocations == before);
     CHECK(sum > 0);
     c.clear(r);
 }
 
-TEST_CASE("a build recorded in the current frame pins the entry until that frame completes") {
+TEST_CASE_TEMPLATE("a build recorded in the current frame pins the entry until that frame completes", F, RTAS_TEST_FAMILIES) {
     lru_cache c({}, rtas::lru_policy{.byte_budget = 0, .min_idle_frames = 0});
     retire_log r;
-    auto m = test::flat_family::make_mesh(1, 1, 1);
-    auto h = c.request(*m, 1, r)->handle; // requested at frame 1 only
+    auto m = F::make_mesh(1, 1, 1);
+    auto h = c.request(F::arg(m), 1, r)->handle; // requested at frame 1 only
     CHECK(c.begin_frame(10, 8, r) == 0);
     build(c, h, 1); // recorded into frame 10's command buffer
     CHECK(c.get(h)->last_used == 10);
     CHECK(c.begin_frame(11, 9, r) == 0);  // frame 10 still in flight
+    CHECK(c.contains(h));
     CHECK(c.begin_frame(12, 10, r) == 1); // now it may go
     CHECK(r.ids == std::vector<int>{1});
+    CHECK_FALSE(c.contains(h));
 }

@@ -227,5 +227,8 @@ void run_model(std::uint64_t seed, std::uint64_t frames_in_flight, std::size_t o
 
 } // namespace
 
-TEST_CASE("model: 2 frames in flight, 60k operations") { run_model(0xC0FFEE, 2, 60'000); }
-TEST_CASE("model: 3 frames in flight, 60k operations") { run_model(0xBADC0DE, 3, 60'000); }
+// The issue asks for at least 100,000 operations per run; each run below does exactly that.
+constexpr std::size_t model_ops = 100'000;
+static_assert(model_ops >= 100'000);
+TEST_CASE("model: 2 frames in flight, 100k operations") { run_model(0xC0FFEE, 2, model_ops); }
+TEST_CASE("model: 3 frames in flight, 100k operations") { run_model(0xBADC0DE, 3, model_ops); }

@@ -164,6 +164,22 @@ TEST_CASE("a batch is one build call between two barriers, with disjoint aligned
 
     std::vector<rv::blas_object> objs;
     for (auto& r : res) objs.push_back(built(r));
+    // What the build call really received (captured by the counting table, sizes asked of the driver): each build's
+    // scratch is aligned, inside the builder's scratch buffer, and overlaps no other build's. The validation layers
+    // do not track AS scratch, so this is the only proof.
+    REQUIRE(c.last_build_scratch.size() == 6);
+    for (std::size_t i = 0; i < 6; ++i) {
+        const auto& u = c.last_build_scratch[i];
+        CHECK(u.size > 0);
+        CHECK(u.address % align == 0);
+        CHECK(u.address >= e.builder.scratch().address);
+        CHECK(u.address + u.size <= e.builder.scratch().address + e.builder.scratch().size);
+        for (std::size_t j = 0; j < i; ++j) {
+            const auto& v = c.last_build_scratch[j];
+            CHECK_MESSAGE((u.address + u.size <= v.address || v.address + v.size <= u.address),
+                          "builds " << j << " and " << i << " share scratch");
+        }
+    }
     auto ranges = e.builder.last_scratch_ranges();
     REQUIRE(ranges.size() == 6);
     const rv::allocation& scratch = e.builder.scratch();

@@ -201,14 +201,16 @@ TEST_CASE("an injected vkAllocateMemory failure returns out_of_device_memory and
 TEST_CASE("1,000 BLAS through block_allocator: a few device allocations, ranges reused after retirement") {
     auto& c = counts();
     using ring_t = rtas::basic_deferred_delete<rv::garbage, rv::garbage_deleter<rv::block_allocator>>;
-    auto a = make();
+    // Keep emptied blocks (the default keeps one per kind) so the second thousand can reuse the first's ranges.
+    auto a = make({.empty_blocks_kept = 8});
     auto builder_r = rv::blas_builder::create(counting_dispatch(), a);
     REQUIRE(builder_r);
     auto builder = std::move(builder_r).value();
     ring_t ring({}, {&counting_dispatch(), &a});
 
-    // One tiny mesh (two triangles, u16) shared by all 1,000 BLAS; instance k sits at grid cell k.
-    std::vector<surface_data> s{quad_grid(0, 0, 0.8f, 0.8f, 0, 1, rtas::index_type::u16)};
+    // One mesh of 968 triangles (22 x 22 quads, u16) shared by all 1,000 BLAS, about 100 MB of BLAS storage in all,
+    // so several blocks are needed; instance k sits at grid cell k.
+    std::vector<surface_data> s{quad_grid(0, 0, 0.8f, 0.8f, 0, 22, rtas::index_type::u16)};
     auto mesh = upload_mesh(s, 64, 16);
     constexpr int count = 1000, side = 40;
     std::vector<rv::blas_build_input> inputs(count, rv::blas_build_input{mesh.surfaces});
@@ -242,6 +244,7 @@ TEST_CASE("1,000 BLAS through block_allocator: a few device allocations, ranges 
                            << st.bytes_in_use << " bytes in use of " << st.bytes_reserved << " reserved, "
                            << objs[0].size << " bytes per BLAS, " << ms << " ms recorded+executed");
     CHECK(allocations <= 32);
+    CHECK(st.device_memory_allocations >= 3); // more than one block's worth: the block growth path ran
     CHECK(st.live_ranges == count + 1); // + the scratch
 
     // One ray per cell centre hits its own instance.
@@ -261,13 +264,15 @@ TEST_CASE("1,000 BLAS through block_allocator: a few device allocations, ranges 
     CHECK(a.statistics().live_ranges == 1);
     const int before2 = c.allocate_memory;
     cmd = begin_commands();
-    auto res = builder.record_builds(cmd, inputs, 2, ring);
+    for (int batch = 0; batch < 4; ++batch) {
+        auto res = builder.record_builds(cmd, std::span(inputs).subspan(std::size_t(batch) * 250, 250), 2, ring);
+        for (auto& r : res) {
+            REQUIRE(r);
+            builder.retire(*r, 2, ring);
+        }
+    }
     submit_and_wait(cmd);
     CHECK(c.allocate_memory == before2);
-    for (auto& r : res) {
-        REQUIRE(r);
-        builder.retire(*r, 2, ring);
-    }
     ring.flush();
     destroy(tlas);
     destroy(mesh);

@@ -213,6 +213,24 @@ int compare_hits(std::span<const hit> got, std::span<const ray> rays, std::span<
 namespace {
 call_counts g_counts;
 PFN_vkVoidFunction g_real[static_cast<std::size_t>(vk_fn::count_)] = {};
+VkDevice g_device = VK_NULL_HANDLE;
+
+// Records the scratch range each build of one vkCmdBuildAccelerationStructuresKHR really uses.
+void capture_scratch(std::uint32_t count, const VkAccelerationStructureBuildGeometryInfoKHR* infos,
+                     const VkAccelerationStructureBuildRangeInfoKHR* const* ranges) {
+    auto sizes_fn = reinterpret_cast<PFN_vkGetAccelerationStructureBuildSizesKHR>(
+        g_real[static_cast<std::size_t>(vk_fn::GetAccelerationStructureBuildSizesKHR)]);
+    g_counts.last_build_scratch.clear();
+    for (std::uint32_t i = 0; i < count; ++i) {
+        std::vector<std::uint32_t> prims(infos[i].geometryCount);
+        for (std::uint32_t g = 0; g < infos[i].geometryCount; ++g) prims[g] = ranges[i][g].primitiveCount;
+        VkAccelerationStructureBuildSizesInfoKHR sz{VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_SIZES_INFO_KHR};
+        sizes_fn(g_device, VK_ACCELERATION_STRUCTURE_BUILD_TYPE_DEVICE_KHR, &infos[i], prims.data(), &sz);
+        const bool update = infos[i].mode == VK_BUILD_ACCELERATION_STRUCTURE_MODE_UPDATE_KHR;
+        g_counts.last_build_scratch.push_back({infos[i].scratchData.deviceAddress,
+                                               update ? sz.updateScratchSize : sz.buildScratchSize});
+    }
+}
 
 template <vk_fn Id, class R, class... A>
 R forward(A... a) {
@@ -241,7 +259,9 @@ struct trampoline<Id, R(VKAPI_PTR*)(A...)> {
             if constexpr (Id == vk_fn::CmdPipelineBarrier) ++g_counts.cmd_barrier;
             if constexpr (Id == vk_fn::CmdBuildAccelerationStructuresKHR) {
                 ++g_counts.cmd_build;
-                g_counts.cmd_build_infos += static_cast<int>(std::get<1>(std::tuple<A...>(a...)));
+                const auto args = std::tuple<A...>(a...);
+                g_counts.cmd_build_infos += static_cast<int>(std::get<1>(args));
+                capture_scratch(std::get<1>(args), std::get<2>(args), std::get<3>(args));
             }
             return forward<Id, R>(a...);
         }
@@ -261,6 +281,7 @@ call_counts& counts() { return g_counts; }
 
 rtas::vk::dispatch counting_dispatch(const rtas::vk::dispatch& real) {
     rtas::vk::dispatch out = real;
+    g_device = real.device;
 #define RTAS_TEST_WRAP(name)                                                                                        \
     g_real[static_cast<std::size_t>(vk_fn::name)] = reinterpret_cast<PFN_vkVoidFunction>(real.name);                \
     out.name = &trampoline<vk_fn::name, PFN_vk##name>::call;

@@ -91,6 +91,13 @@ struct call_counts {
     int cmd_build_infos = 0;        // infoCount summed
     int cmd_barrier = 0;            // vkCmdPipelineBarrier calls
     int fail_allocate_memory = 0;   // the next this-many vkAllocateMemory calls return VK_ERROR_OUT_OF_DEVICE_MEMORY
+    // What the last vkCmdBuildAccelerationStructuresKHR really passed, one entry per pInfos[i]: the scratch
+    // address and the scratch bytes the driver says that build needs (build or update size, by mode).
+    struct scratch_use {
+        VkDeviceAddress address = 0;
+        VkDeviceSize size = 0;
+    };
+    std::vector<scratch_use> last_build_scratch;
 
     int operator[](vk_fn f) const { return calls[static_cast<std::size_t>(f)]; }
     // Zeroes every counter (not the fault injection).
