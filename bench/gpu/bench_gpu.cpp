@@ -317,7 +317,7 @@ void create_context(context& c, const options& opt) {
     qci.queueFamilyIndex = c.family;
     qci.queueCount = 1;
     qci.pQueuePriorities = &priority;
-    auto chain = rtas::vk::make_feature_chain({.ray_query = c.ray_query});
+    auto chain = rtas::vk::make_feature_chain(report); // ray query, or the RT pipeline it picked (VUID-03617)
     chain.link();
     auto f2 = make_info<VkPhysicalDeviceFeatures2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_FEATURES_2);
     f2.pNext = chain.head();

@@ -34,6 +34,7 @@ namespace {
 PFN_vkEnumerateDeviceExtensionProperties real_enumerate = nullptr;
 PFN_vkGetPhysicalDeviceFeatures2 real_features2 = nullptr;
 const char* hidden_extension = nullptr;
+const char* hidden_extension2 = "";
 
 VKAPI_ATTR VkResult VKAPI_CALL enumerate_hiding(VkPhysicalDevice pd, const char* layer, uint32_t* count,
                                                 VkExtensionProperties* props) {
@@ -43,7 +44,8 @@ VKAPI_ATTR VkResult VKAPI_CALL enumerate_hiding(VkPhysicalDevice pd, const char*
     real_enumerate(pd, layer, &n, all.data());
     std::vector<VkExtensionProperties> kept;
     for (auto& e : all)
-        if (std::strcmp(e.extensionName, hidden_extension) != 0) kept.push_back(e);
+        if (std::strcmp(e.extensionName, hidden_extension) != 0 && std::strcmp(e.extensionName, hidden_extension2) != 0)
+            kept.push_back(e);
     if (props == nullptr) { *count = static_cast<uint32_t>(kept.size()); return VK_SUCCESS; }
     const uint32_t m = std::min<uint32_t>(*count, static_cast<uint32_t>(kept.size()));
     std::memcpy(props, kept.data(), m * sizeof(VkExtensionProperties));
@@ -123,4 +125,46 @@ TEST_CASE("feature_chain links the structs it was asked for") {
     VkPhysicalDeviceVulkan12Features mine{VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_2_FEATURES};
     chain.apply_to(mine);
     CHECK(mine.bufferDeviceAddress == VK_TRUE);
+}
+
+TEST_CASE("with neither ray query nor the RT pipeline asked for, query_features picks one (VUID-03617)") {
+    auto& c = gpu();
+    rtas::vk::dispatch d = c.d;
+    real_enumerate = d.EnumerateDeviceExtensionProperties;
+    auto has = [](const rtas::vk::feature_report& r, const char* ext) {
+        return std::any_of(r.extensions.begin(), r.extensions.end(), [&](const char* e) { return std::strcmp(e, ext) == 0; });
+    };
+    SUBCASE("the pipeline when the device has it") {
+        auto rep = rtas::vk::query_features(d, c.physical_device, {.ray_query = false});
+        REQUIRE(rep);
+        CHECK(rep->supported);
+        CHECK(rep->ray_tracing_pipeline);
+        CHECK_FALSE(rep->ray_query);
+        CHECK(has(*rep, VK_KHR_RAY_TRACING_PIPELINE_EXTENSION_NAME));
+        auto chain = rtas::vk::make_feature_chain(*rep);
+        CHECK(chain.include_ray_tracing_pipeline);
+        CHECK(chain.ray_tracing_pipeline.rayTracingPipeline == VK_TRUE);
+        CHECK_FALSE(chain.include_ray_query);
+    }
+    SUBCASE("ray query when the pipeline is missing") {
+        hidden_extension = VK_KHR_RAY_TRACING_PIPELINE_EXTENSION_NAME;
+        hidden_extension2 = "";
+        d.EnumerateDeviceExtensionProperties = enumerate_hiding;
+        auto rep = rtas::vk::query_features(d, c.physical_device, {.ray_query = false});
+        REQUIRE(rep);
+        CHECK(rep->supported);
+        CHECK(rep->ray_query);
+        CHECK(has(*rep, VK_KHR_RAY_QUERY_EXTENSION_NAME));
+        CHECK(rtas::vk::make_feature_chain(*rep).ray_query.rayQuery == VK_TRUE);
+    }
+    SUBCASE("reported missing when the device has neither") {
+        hidden_extension = VK_KHR_RAY_TRACING_PIPELINE_EXTENSION_NAME;
+        hidden_extension2 = VK_KHR_RAY_QUERY_EXTENSION_NAME;
+        d.EnumerateDeviceExtensionProperties = enumerate_hiding;
+        auto rep = rtas::vk::query_features(d, c.physical_device, {.ray_query = false});
+        REQUIRE(rep);
+        CHECK_FALSE(rep->supported);
+        CHECK(rep->message().find("VUID-03617") != std::string::npos);
+    }
+    hidden_extension2 = "";
 }

@@ -17,7 +17,10 @@
 
 namespace rtas::vk {
 
-// What the engine wants. Acceleration structures and buffer device address are always required.
+// What the engine wants. Acceleration structures and buffer device address are always required, and so is one of
+// rayQuery or rayTracingPipeline: Vulkan allows acceleration-structure commands only with one of them enabled
+// (VUID-vkGetAccelerationStructureBuildSizesKHR-rayTracingPipeline-03617). With neither requested (a device that
+// only builds, like an NVIDIA H200, which has no ray query), query_features picks the one the device has.
 struct feature_request {
     bool ray_query = true;                   // VK_KHR_ray_query + rayQuery (the seed's shadows)
     bool ray_tracing_pipeline = false;       // VK_KHR_ray_tracing_pipeline + rayTracingPipeline
@@ -29,11 +32,16 @@ struct feature_request {
 // put in VkDeviceCreateInfo::ppEnabledExtensionNames (pointers to static strings). Feature names are spelled as
 // in the Vulkan spec (struct.member).
 struct feature_report {
+    // Not an aggregate (so `make_feature_chain({.ray_query = true})` means a feature_request); made by query_features.
+    feature_report() = default;
+
     bool supported = false;
     std::uint32_t api_version = 0;
     std::vector<const char*> extensions;
     std::vector<std::string> missing_extensions;
     std::vector<std::string> missing_features;
+    bool ray_query = false;            // rayQuery will be enabled (asked for, or picked when neither was)
+    bool ray_tracing_pipeline = false; // rayTracingPipeline will be enabled (likewise)
     VkPhysicalDeviceAccelerationStructurePropertiesKHR as_properties = make_info<VkPhysicalDeviceAccelerationStructurePropertiesKHR>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR);
 
     // One line for people: "missing: VK_KHR_ray_query, VkPhysicalDeviceRayQueryFeaturesKHR.rayQuery".
@@ -144,6 +152,22 @@ inline result<feature_report> query_features(const dispatch& d, VkPhysicalDevice
     if (request.ray_query) need(rq.rayQuery, "VkPhysicalDeviceRayQueryFeaturesKHR.rayQuery");
     if (request.ray_tracing_pipeline)
         need(rtp.rayTracingPipeline, "VkPhysicalDeviceRayTracingPipelineFeaturesKHR.rayTracingPipeline");
+    report.ray_query = request.ray_query && rq.rayQuery;
+    report.ray_tracing_pipeline = request.ray_tracing_pipeline && rtp.rayTracingPipeline;
+    if (!request.ray_query && !request.ray_tracing_pipeline) {
+        // Neither asked for: acceleration structures still need one of them enabled (VUID-03617).
+        if (rtp.rayTracingPipeline) {
+            report.ray_tracing_pipeline = true;
+            report.extensions.push_back(VK_KHR_RAY_TRACING_PIPELINE_EXTENSION_NAME);
+        } else if (rq.rayQuery) {
+            report.ray_query = true;
+            report.extensions.push_back(VK_KHR_RAY_QUERY_EXTENSION_NAME);
+        } else {
+            report.missing_features.emplace_back(
+                "VkPhysicalDeviceRayQueryFeaturesKHR.rayQuery or VkPhysicalDeviceRayTracingPipelineFeaturesKHR."
+                "rayTracingPipeline (acceleration-structure commands need one, VUID-03617)");
+        }
+    }
     if (request.host_query_reset) need(v12.hostQueryReset, "VkPhysicalDeviceVulkan12Features.hostQueryReset");
     if (request.update_after_bind)
         need(as.descriptorBindingAccelerationStructureUpdateAfterBind,
@@ -154,7 +178,9 @@ inline result<feature_report> query_features(const dispatch& d, VkPhysicalDevice
 }
 
 // The feature structs to chain for `request`. Only what was asked is switched on. The result is not yet linked:
-// call link(next) once it sits at its final address (linking stores pointers into the object).
+// call link(next) once it sits at its final address (linking stores pointers into the object). Asking for neither
+// ray_query nor ray_tracing_pipeline enables neither, which leaves acceleration-structure commands invalid: use the
+// overload below, which takes what query_features picked.
 inline feature_chain make_feature_chain(const feature_request& request = {}) {
     feature_chain c{};
     c.acceleration_structure.accelerationStructure = VK_TRUE;
@@ -167,6 +193,15 @@ inline feature_chain make_feature_chain(const feature_request& request = {}) {
     c.vulkan12.bufferDeviceAddress = VK_TRUE;
     c.vulkan12.hostQueryReset = request.host_query_reset ? VK_TRUE : VK_FALSE;
     return c;
+}
+
+// The feature structs for a supported report: ray query and the ray-tracing pipeline as query_features decided
+// (asked for, or the one picked when neither was), the rest as requested. Not yet linked (see above).
+inline feature_chain make_feature_chain(const feature_report& report, const feature_request& request = {}) {
+    feature_request r = request;
+    r.ray_query = report.ray_query;
+    r.ray_tracing_pipeline = report.ray_tracing_pipeline;
+    return make_feature_chain(r);
 }
 
 } // namespace rtas::vk

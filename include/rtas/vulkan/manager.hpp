@@ -279,6 +279,66 @@ public:
     // Errors leave the previous TLAS state intact; objects with bad transforms or fields are skipped and counted.
     template <class DrawContext>
     result<tlas_report> build_tlas(VkCommandBuffer cmd, const DrawContext& dc) {
+        if constexpr (!draw_context_type<DrawContext>) {
+            // One readable error for a wrong type (draw_access's static_assert), nothing after it.
+            (void)sizeof(draw_access<DrawContext>);
+            return make_error(errc::invalid_argument, "not a draw context type");
+        } else {
+            return build_tlas_impl(cmd, dc);
+        }
+    }
+
+
+    // This frame's TLAS (after build_tlas), for the descriptor write. One TLAS per frame in flight: rewrite the
+    // frame's descriptor each frame (write_tlas_descriptor) — the seed binds it at set 0, binding 1.
+    VkAccelerationStructureKHR tlas() const noexcept { return current_tlas_; }
+
+    // Writes this frame's TLAS into `set` at `binding`.
+    void write_descriptor(VkDescriptorSet set, std::uint32_t binding = tlas_binding{}.binding) const {
+        write_tlas_descriptor(*d_, set, current_tlas_, binding);
+    }
+
+    // ---- shutdown -----------------------------------------------------------------------------------------------
+    // Destroys every BLAS, TLAS, buffer and pending garbage. The engine must have waited for the device to idle.
+    // The manager is unusable afterwards. Idempotent.
+    void shutdown() {
+        if (!ring_) return;
+        cache_.clear(retire_payload());
+        queue_.clear();
+        refit_count_ = 0;
+        compacting_.clear();
+        tlas_.reset();
+        blas_.reset();
+        stats_.objects_destroyed += ring_->flush();
+        ring_.reset();
+        owned_alloc_.reset();
+    }
+
+    // ---- introspection ------------------------------------------------------------------------------------------
+    const cache_type& cache() const noexcept { return cache_; }
+    const build_queue& queue() const noexcept { return queue_; }
+    const ring_type& deletes() const noexcept { return *ring_; }
+    const manager_stats& stats() const noexcept { return stats_; }
+    const basic_blas_builder<Allocator>& blas_builder() const noexcept { return *blas_; }
+    const basic_tlas_builder<Allocator>& tlas_builder() const noexcept { return *tlas_; }
+    Allocator& memory() noexcept { return *alloc_; }
+    std::uint64_t frame() const noexcept { return frame_; }
+    std::uint64_t completed_frame() const noexcept { return completed_; }
+
+    // Vulkan's limit for instances in a TLAS is at least 2^24; the packer's span is sized by render objects.
+    static constexpr std::size_t max_instance_count = std::size_t{1} << 24;
+
+private:
+    struct refit {
+        blas_handle handle{};
+        std::vector<surface_desc> surfaces;
+    };
+
+    basic_manager(const dispatch& d, const manager_create_info& info, Policy policy)
+        : d_(&d), info_(info), cache_(info.cache, std::move(policy)), queue_(info.queue), packer_(info.packer) {}
+
+    template <class DrawContext>
+    result<tlas_report> build_tlas_impl(VkCommandBuffer cmd, const DrawContext& dc) {
         RTAS_ASSERT(started_, "manager: begin_frame first");
         using D = draw_access<DrawContext>;
         tlas_report rep;
@@ -337,54 +397,6 @@ public:
         current_tlas_ = built->tlas;
         return rep;
     }
-
-    // This frame's TLAS (after build_tlas), for the descriptor write. One TLAS per frame in flight: rewrite the
-    // frame's descriptor each frame (write_tlas_descriptor) — the seed binds it at set 0, binding 1.
-    VkAccelerationStructureKHR tlas() const noexcept { return current_tlas_; }
-
-    // Writes this frame's TLAS into `set` at `binding`.
-    void write_descriptor(VkDescriptorSet set, std::uint32_t binding = tlas_binding{}.binding) const {
-        write_tlas_descriptor(*d_, set, current_tlas_, binding);
-    }
-
-    // ---- shutdown -----------------------------------------------------------------------------------------------
-    // Destroys every BLAS, TLAS, buffer and pending garbage. The engine must have waited for the device to idle.
-    // The manager is unusable afterwards. Idempotent.
-    void shutdown() {
-        if (!ring_) return;
-        cache_.clear(retire_payload());
-        queue_.clear();
-        refit_count_ = 0;
-        compacting_.clear();
-        tlas_.reset();
-        blas_.reset();
-        stats_.objects_destroyed += ring_->flush();
-        ring_.reset();
-        owned_alloc_.reset();
-    }
-
-    // ---- introspection ------------------------------------------------------------------------------------------
-    const cache_type& cache() const noexcept { return cache_; }
-    const build_queue& queue() const noexcept { return queue_; }
-    const ring_type& deletes() const noexcept { return *ring_; }
-    const manager_stats& stats() const noexcept { return stats_; }
-    const basic_blas_builder<Allocator>& blas_builder() const noexcept { return *blas_; }
-    const basic_tlas_builder<Allocator>& tlas_builder() const noexcept { return *tlas_; }
-    Allocator& memory() noexcept { return *alloc_; }
-    std::uint64_t frame() const noexcept { return frame_; }
-    std::uint64_t completed_frame() const noexcept { return completed_; }
-
-    // Vulkan's limit for instances in a TLAS is at least 2^24; the packer's span is sized by render objects.
-    static constexpr std::size_t max_instance_count = std::size_t{1} << 24;
-
-private:
-    struct refit {
-        blas_handle handle{};
-        std::vector<surface_desc> surfaces;
-    };
-
-    basic_manager(const dispatch& d, const manager_create_info& info, Policy policy)
-        : d_(&d), info_(info), cache_(info.cache, std::move(policy)), queue_(info.queue), packer_(info.packer) {}
 
     // The address of the mesh object a draw_traits::mesh answer names (reference, pointer or shared_ptr).
     template <class MeshRef>
