@@ -1,22 +1,11 @@
 # One doctest executable per test file. tests/cpu/test_*.cpp run on the CPU alone (label cpu);
 # tests/gpu/test_*.cpp build real acceleration structures on lavapipe under validation (label gpu).
+option(RTAS_BUILD_GPU_TESTS "Build the GPU tests (lavapipe, validation layers)" ON)
 find_package(doctest REQUIRED)
-find_package(PkgConfig REQUIRED)
 
 add_library(rtas_doctest_main STATIC support/doctest_main.cpp)
 target_link_libraries(rtas_doctest_main PUBLIC doctest::doctest rtas::rtas rtas_warnings)
 target_include_directories(rtas_doctest_main PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}")
-
-# The GPU fixture: instance with validation (synchronization validation on), lavapipe device, debug messenger
-# that fails the current test on any message. Loads Vulkan through volk.
-add_library(rtas_gpu_fixture STATIC support/gpu_fixture.cpp support/volk_impl.cpp support/test_geometry.cpp)
-target_link_libraries(rtas_gpu_fixture PUBLIC doctest::doctest rtas::rtas rtas_warnings ${CMAKE_DL_LIBS})
-target_include_directories(rtas_gpu_fixture PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}")
-target_compile_definitions(rtas_gpu_fixture PUBLIC VK_NO_PROTOTYPES)
-# Test code uses the `VkFoo x{VK_STRUCTURE_TYPE_FOO}` idiom; the library headers themselves stay clean of it.
-target_compile_options(rtas_gpu_fixture PUBLIC $<$<CXX_COMPILER_ID:GNU,Clang>:-Wno-missing-field-initializers>)
-rtas_embed_shaders(rtas_gpu_fixture ${CMAKE_CURRENT_SOURCE_DIR}/support/trace.comp)
-
 
 # Every public header compiles alone, twice in a row (its include guard, named RTAS_<PATH>_HPP, works), under the
 # project's warnings: one generated translation unit per header, built into an object library. A header that is
@@ -45,19 +34,31 @@ foreach(src IN LISTS cpu_tests)
   set_tests_properties(cpu.${name} PROPERTIES LABELS cpu)
 endforeach()
 
-foreach(src IN LISTS gpu_tests)
-  get_filename_component(name "${src}" NAME_WE)
-  add_executable(gpu_${name} "${src}")
-  target_link_libraries(gpu_${name} PRIVATE rtas_gpu_fixture)
-  # A test's own compute shaders: tests/gpu/<test name>*.comp, embedded as <file>_comp arrays.
-  file(GLOB test_shaders CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/gpu/${name}*.comp")
-  if(test_shaders)
-    rtas_embed_shaders(gpu_${name} ${test_shaders})
-  endif()
-  add_test(NAME gpu.${name} COMMAND gpu_${name})
-  set_tests_properties(gpu.${name} PROPERTIES LABELS gpu SKIP_RETURN_CODE 77
-    ENVIRONMENT "VK_DRIVER_FILES=${RTAS_LVP_ICD};VK_ICD_FILENAMES=${RTAS_LVP_ICD}")
-endforeach()
+if(RTAS_BUILD_GPU_TESTS)
+  # The GPU fixture: instance with validation (synchronization validation on), lavapipe device, debug messenger
+  # that fails the current test on any message. Loads Vulkan through volk.
+  add_library(rtas_gpu_fixture STATIC support/gpu_fixture.cpp support/volk_impl.cpp support/test_geometry.cpp)
+  target_link_libraries(rtas_gpu_fixture PUBLIC doctest::doctest rtas::rtas rtas_warnings ${CMAKE_DL_LIBS})
+  target_include_directories(rtas_gpu_fixture PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}")
+  target_compile_definitions(rtas_gpu_fixture PUBLIC VK_NO_PROTOTYPES)
+  # Test code uses the `VkFoo x{VK_STRUCTURE_TYPE_FOO}` idiom; the library headers themselves stay clean of it.
+  target_compile_options(rtas_gpu_fixture PUBLIC $<$<CXX_COMPILER_ID:GNU,Clang>:-Wno-missing-field-initializers>)
+  rtas_embed_shaders(rtas_gpu_fixture ${CMAKE_CURRENT_SOURCE_DIR}/support/trace.comp)
+
+  foreach(src IN LISTS gpu_tests)
+    get_filename_component(name "${src}" NAME_WE)
+    add_executable(gpu_${name} "${src}")
+    target_link_libraries(gpu_${name} PRIVATE rtas_gpu_fixture)
+    # A test's own compute shaders: tests/gpu/<test name>*.comp, embedded as <file>_comp arrays.
+    file(GLOB test_shaders CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/gpu/${name}*.comp")
+    if(test_shaders)
+      rtas_embed_shaders(gpu_${name} ${test_shaders})
+    endif()
+    add_test(NAME gpu.${name} COMMAND gpu_${name})
+    set_tests_properties(gpu.${name} PROPERTIES LABELS gpu SKIP_RETURN_CODE 77
+      ENVIRONMENT "VK_DRIVER_FILES=${RTAS_LVP_ICD};VK_ICD_FILENAMES=${RTAS_LVP_ICD}")
+  endforeach()
+endif()
 
 if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/compile_fail/CMakeLists.txt")
   add_subdirectory(compile_fail)
