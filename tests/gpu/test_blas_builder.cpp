@@ -400,9 +400,16 @@ TEST_CASE("compaction: query read without waiting, copy, original destroyed, com
         rv::blas_object* p = &o;
         auto rep = d.builder.record_compactions(c2, std::span(&p, 1), d.frame, d.frame - 1, d.ring);
         d.finish(c2);
+        // Either outcome is legal for a driver; each must mean what it says. (Lavapipe compacts to the same size:
+        // skipped, and the original kept.)
         CHECK(rep.recorded + rep.skipped == 1);
         CHECK(o.compaction_query == -1);
         if (rep.skipped) CHECK_FALSE(o.compacted);
+        if (rep.recorded) {
+            CHECK(o.compacted);
+            CHECK(rep.bytes_saved() >= rv::blas_builder_create_info{}.min_compaction_saving);
+        }
+        MESSAGE("default threshold: " << std::string(rep.skipped ? "skipped (saving below 256 bytes)" : "compacted"));
         d.builder.retire(o, d.frame, d.ring);
     }
 
