@@ -6,16 +6,17 @@
 // that honours every frame in flight. Assembled from the generic core (blas_cache, build_queue, tlas_packer,
 // deferred_delete) and the Vulkan pieces (block_allocator, blas_builder, tlas_builder).
 //
-// A frame, on the render thread:
-//   ctx.wait_fence(frame - frames_in_flight);          // the engine's own fence wait
-//   rt.begin_frame(frame, frame - frames_in_flight);    // destroys what completed frames retired; cache policy
+// A frame, on the render thread (frames count from 1; completed = frame - frames_in_flight, or 0 while none is):
+//   ctx.wait_fence(completed);                          // the engine's own fence wait
+//   rt.begin_frame(frame, completed);                   // destroys what completed frames retired; cache policy
 //   rt.request(mesh);                                   // optional: ask ahead; answers "not ready" on a miss
 //   rt.pump(cmd);                                       // compactions, refits, the next slice of BLAS builds
 //   rt.build_tlas(cmd, draw_context);                   // pack instances (skipping not-ready meshes), build or
 //                                                       // update, barrier for this frame's ray-query readers
 //   write_tlas_descriptor(d, frame_set, rt.tlas(), 1);  // the seed binds it at set 0, binding 1
 //   ... record the passes that trace, submit with the engine's own fence ...
-//   rt.remove(mesh) / rt.remove_by_buffer(buffer)       // whenever the engine frees geometry
+//   rt.remove(mesh) / rt.remove_by_buffer(buffer)       // before the engine frees geometry; its buffers may be
+//                                                       // destroyed once the current frame() has completed
 //
 // Never submits, never waits on a fence, never idles a queue (seed defect 1). All commands go into the engine's
 // command buffer, which must be submitted to one queue in frame order. Shut down after the engine's own idle
