@@ -655,6 +655,9 @@ private:
     tlas_builder_stats stats_{};
 };
 
+// The common case: rtas's own sub-allocator.
+using tlas_builder = basic_tlas_builder<block_allocator>;
+
 } // namespace rtas::vk
 
 #endif // RTAS_VULKAN_TLAS_BUILDER_HPP
