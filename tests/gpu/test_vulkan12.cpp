@@ -91,13 +91,8 @@ struct vulkan12_device {
         REQUIRE(vkCreateBuffer(device, &bci, nullptr, &b) == VK_SUCCESS);
         VkMemoryRequirements req{};
         vkGetBufferMemoryRequirements(device, b, &req);
-        std::uint32_t type = 0;
-        const auto& mem = gpu().memory;
-        const VkMemoryPropertyFlags want = VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT;
-        while (type < mem.memoryTypeCount &&
-               !((req.memoryTypeBits & (1u << type)) && (mem.memoryTypes[type].propertyFlags & want) == want))
-            ++type;
-        REQUIRE(type < mem.memoryTypeCount);
+        const std::uint32_t type = find_memory_type(
+            req.memoryTypeBits, VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT);
         VkMemoryAllocateFlagsInfo fl{VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_FLAGS_INFO};
         fl.flags = VK_MEMORY_ALLOCATE_DEVICE_ADDRESS_BIT;
         VkMemoryAllocateInfo mai{VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_INFO};

@@ -193,6 +193,9 @@ void destroy_context() {
     g_context = nullptr;
 }
 
+
+} // namespace
+
 std::uint32_t find_memory_type(std::uint32_t bits, VkMemoryPropertyFlags want) {
     const auto& m = gpu().memory;
     for (std::uint32_t i = 0; i < m.memoryTypeCount; ++i)
@@ -200,8 +203,6 @@ std::uint32_t find_memory_type(std::uint32_t bits, VkMemoryPropertyFlags want) {
     std::fprintf(stderr, "rtas_test: no memory type for flags %u\n", want);
     std::exit(1);
 }
-
-} // namespace
 
 gpu_context& gpu() {
     if (g_context == nullptr) g_context = create_context();
@@ -462,7 +463,7 @@ hand_as hand_build(VkCommandBuffer cmd, VkAccelerationStructureTypeKHR type, con
     ci.size = sizes.accelerationStructureSize;
     ci.type = type;
     check(d.CreateAccelerationStructureKHR(d.device, &ci, nullptr, &out.handle), "vkCreateAccelerationStructureKHR");
-    out.scratch = make_buffer(sizes.buildScratchSize, VK_BUFFER_USAGE_STORAGE_BUFFER_BIT, false);
+    out.scratch = make_buffer(std::max<VkDeviceSize>(sizes.buildScratchSize, 16), VK_BUFFER_USAGE_STORAGE_BUFFER_BIT, false);
     info.dstAccelerationStructure = out.handle;
     info.scratchData.deviceAddress = out.scratch.address;
     VkAccelerationStructureBuildRangeInfoKHR range{primitives, 0, 0, 0};

@@ -62,6 +62,9 @@ public:
     int count() const; // messages seen in this scope
 };
 
+// The first memory type of the fixture's physical device in `bits` with all of `want` (exits if none).
+std::uint32_t find_memory_type(std::uint32_t bits, VkMemoryPropertyFlags want);
+
 struct buffer {
     VkBuffer handle = VK_NULL_HANDLE;
     VkDeviceMemory memory = VK_NULL_HANDLE;

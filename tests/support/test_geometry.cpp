@@ -125,8 +125,6 @@ void append_world(std::vector<cpu_triangle>& out, std::span<const cpu_triangle> 
 }
 
 traced_tlas record_tlas(VkCommandBuffer cmd, std::span<const tlas_instance> instances) {
-    const auto& d = gpu().d;
-    traced_tlas t;
     std::vector<VkAccelerationStructureInstanceKHR> records(instances.size());
     for (std::size_t k = 0; k < instances.size(); ++k) {
         auto& r = records[k];
@@ -137,44 +135,7 @@ traced_tlas record_tlas(VkCommandBuffer cmd, std::span<const tlas_instance> inst
         r.flags = VK_GEOMETRY_INSTANCE_TRIANGLE_FACING_CULL_DISABLE_BIT_KHR;
         r.accelerationStructureReference = instances[k].blas;
     }
-    t.instances = make_buffer(std::max<std::size_t>(sizeof(VkAccelerationStructureInstanceKHR) * records.size(), 64),
-                              geometry_usage);
-    std::memcpy(t.instances.mapped, records.data(), sizeof(VkAccelerationStructureInstanceKHR) * records.size());
-    VkAccelerationStructureGeometryKHR geom{VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR};
-    geom.geometryType = VK_GEOMETRY_TYPE_INSTANCES_KHR;
-    geom.geometry.instances.sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_INSTANCES_DATA_KHR;
-    geom.geometry.instances.data.deviceAddress = t.instances.address;
-    VkAccelerationStructureBuildGeometryInfoKHR info{VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR};
-    info.type = VK_ACCELERATION_STRUCTURE_TYPE_TOP_LEVEL_KHR;
-    info.flags = VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_TRACE_BIT_KHR;
-    info.mode = VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR;
-    info.geometryCount = 1;
-    info.pGeometries = &geom;
-    const auto count = static_cast<std::uint32_t>(instances.size());
-    VkAccelerationStructureBuildSizesInfoKHR sizes{VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_SIZES_INFO_KHR};
-    d.GetAccelerationStructureBuildSizesKHR(d.device, VK_ACCELERATION_STRUCTURE_BUILD_TYPE_DEVICE_KHR, &info, &count, &sizes);
-    t.storage = make_buffer(sizes.accelerationStructureSize, VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_STORAGE_BIT_KHR, false);
-    VkAccelerationStructureCreateInfoKHR ci{VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_CREATE_INFO_KHR};
-    ci.buffer = t.storage.handle;
-    ci.size = sizes.accelerationStructureSize;
-    ci.type = VK_ACCELERATION_STRUCTURE_TYPE_TOP_LEVEL_KHR;
-    REQUIRE(d.CreateAccelerationStructureKHR(d.device, &ci, nullptr, &t.handle) == VK_SUCCESS);
-    t.scratch = make_buffer(std::max<VkDeviceSize>(sizes.buildScratchSize, 16), VK_BUFFER_USAGE_STORAGE_BUFFER_BIT, false);
-    info.dstAccelerationStructure = t.handle;
-    info.scratchData.deviceAddress = t.scratch.address;
-    VkAccelerationStructureBuildRangeInfoKHR range{count, 0, 0, 0};
-    const VkAccelerationStructureBuildRangeInfoKHR* ranges = &range;
-    d.CmdBuildAccelerationStructuresKHR(cmd, 1, &info, &ranges);
-    return t;
-}
-
-void destroy(traced_tlas& t) {
-    const auto& d = gpu().d;
-    if (t.handle) d.DestroyAccelerationStructureKHR(d.device, t.handle, nullptr);
-    destroy(t.storage);
-    destroy(t.scratch);
-    destroy(t.instances);
-    t.handle = VK_NULL_HANDLE;
+    return hand_tlas(cmd, records);
 }
 
 std::vector<ray> ray_grid(float x0, float y0, float x1, float y1, int nx, int ny, float z) {

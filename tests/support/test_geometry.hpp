@@ -54,13 +54,10 @@ struct tlas_instance {
 };
 
 // A TLAS built by hand (own buffers, PREFER_FAST_TRACE, CULL_DISABLE instances, mask 0xFF).
-struct traced_tlas {
-    buffer storage{}, scratch{}, instances{};
-    VkAccelerationStructureKHR handle = VK_NULL_HANDLE;
-};
+// A TLAS built by hand (the fixture's hand_tlas); destroy() it.
+using traced_tlas = hand_as;
 // Records the build into cmd; the caller ordered the BLAS writes before it (the BLAS builder's barrier does).
 traced_tlas record_tlas(VkCommandBuffer cmd, std::span<const tlas_instance> instances);
-void destroy(traced_tlas& t);
 
 // nx x ny rays straight down (-z) from height z over [x0, x1] x [y0, y1] (cell centres).
 std::vector<ray> ray_grid(float x0, float y0, float x1, float y1, int nx, int ny, float z = 5.0f);

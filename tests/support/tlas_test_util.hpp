@@ -68,11 +68,7 @@ public:
         REQUIRE(req.alignment >= 1);
         const VkMemoryPropertyFlags want = host ? VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT
                                                 : VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT;
-        const auto& mp = gpu().memory;
-        std::uint32_t type = UINT32_MAX;
-        for (std::uint32_t i = 0; i < mp.memoryTypeCount; ++i)
-            if ((req.memoryTypeBits & (1u << i)) && (mp.memoryTypes[i].propertyFlags & want) == want) { type = i; break; }
-        REQUIRE(type != UINT32_MAX);
+        const std::uint32_t type = find_memory_type(req.memoryTypeBits, want);
         VkMemoryAllocateFlagsInfo fl{VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_FLAGS_INFO};
         fl.flags = VK_MEMORY_ALLOCATE_DEVICE_ADDRESS_BIT;
         VkMemoryAllocateInfo mai{VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_INFO};
