@@ -43,7 +43,10 @@ if(RTAS_BUILD_GPU_TESTS)
   target_compile_definitions(rtas_gpu_fixture PUBLIC VK_NO_PROTOTYPES)
   # Test code uses the `VkFoo x{VK_STRUCTURE_TYPE_FOO}` idiom; the library headers themselves stay clean of it.
   target_compile_options(rtas_gpu_fixture PUBLIC $<$<CXX_COMPILER_ID:GNU,Clang>:-Wno-missing-field-initializers>)
-  rtas_embed_shaders(rtas_gpu_fixture ${CMAKE_CURRENT_SOURCE_DIR}/support/trace.comp)
+  # The tracer's two paths: ray query (trace.comp) and a ray-tracing pipeline (devices without ray query).
+  rtas_embed_shaders(rtas_gpu_fixture ${CMAKE_CURRENT_SOURCE_DIR}/support/trace.comp
+    ${CMAKE_CURRENT_SOURCE_DIR}/support/trace.rgen ${CMAKE_CURRENT_SOURCE_DIR}/support/trace.rmiss
+    ${CMAKE_CURRENT_SOURCE_DIR}/support/trace.rchit ${CMAKE_CURRENT_SOURCE_DIR}/support/trace.rahit)
 
   foreach(src IN LISTS gpu_tests)
     get_filename_component(name "${src}" NAME_WE)
@@ -57,6 +60,14 @@ if(RTAS_BUILD_GPU_TESTS)
     add_test(NAME gpu.${name} COMMAND gpu_${name})
     set_tests_properties(gpu.${name} PROPERTIES LABELS gpu SKIP_RETURN_CODE 77
       ENVIRONMENT "VK_DRIVER_FILES=${RTAS_LVP_ICD};VK_ICD_FILENAMES=${RTAS_LVP_ICD}")
+    # Once more with rays traced by the ray-tracing pipeline, the only path on devices without ray query (the
+    # NVIDIA machine): lavapipe has both, so the pipeline tracer is checked here against the same CPU references.
+    file(STRINGS "${src}" uses_tracer REGEX "tracer [a-z_]+[;(]")
+    if(uses_tracer)
+      add_test(NAME gpu.${name}.pipeline COMMAND gpu_${name})
+      set_tests_properties(gpu.${name}.pipeline PROPERTIES LABELS gpu SKIP_RETURN_CODE 77
+        ENVIRONMENT "VK_DRIVER_FILES=${RTAS_LVP_ICD};VK_ICD_FILENAMES=${RTAS_LVP_ICD};RTAS_TEST_TRACE=pipeline")
+    endif()
   endforeach()
 endif()
 

@@ -125,6 +125,7 @@ TEST_CASE("a real vkUpdateDescriptorSets of a builder's TLAS into a set whose la
 }
 
 TEST_CASE("compute shaders read the TLAS at set 0 binding 1 and at binding 4, and trace like the CPU") {
+    if (!require_ray_query("test_descriptors: compute shaders at bindings 1 and 4")) return;
     builder_scene s;
     const auto rays = scene_rays(s.scene, [] {
         std::vector<scene_instance> more;

@@ -1,6 +1,7 @@
 // shaders/rtas/shadows.glsl on lavapipe: the three shadow modes and punctual lights against an analytic CPU
 // reference, the TLAS bound at the seed's set 0, binding 1, and the ulp-scaled bias that keeps large worlds from
-// self-shadowing.
+// self-shadowing. The include is ray-query GLSL: on a device without VK_KHR_ray_query (the NVIDIA
+// machine) every case says so by name and skips (require_ray_query).
 #include <doctest/doctest.h>
 
 #include "support/gpu_fixture.hpp"
@@ -118,6 +119,8 @@ std::vector<item> floor_grid(float mode, const float l[3], float split, float ma
 } // namespace
 
 TEST_CASE("ray-query-only shadows match the analytic occluder shadow") {
+    if (!require_ray_query("test_shadows: ray-query-only shadows match the analytic occluder shadow"))
+        return;
     scene s;
     float l[3] = {0.5f, 1.0f, 0.2f};
     normalize(l);
@@ -135,6 +138,8 @@ TEST_CASE("ray-query-only shadows match the analytic occluder shadow") {
 }
 
 TEST_CASE("ray-query-only rays stop at the farthest cascade split") {
+    if (!require_ray_query("test_shadows: ray-query-only rays stop at the farthest cascade split"))
+        return;
     scene s;
     float l[3] = {0.5f, 1.0f, 0.2f};
     normalize(l);
@@ -144,6 +149,8 @@ TEST_CASE("ray-query-only rays stop at the farthest cascade split") {
 }
 
 TEST_CASE("shadow-map mode passes the map through and traces nothing") {
+    if (!require_ray_query("test_shadows: shadow-map mode passes the map through and traces nothing"))
+        return;
     scene s;
     float l[3] = {0.5f, 1.0f, 0.2f};
     normalize(l);
@@ -153,6 +160,8 @@ TEST_CASE("shadow-map mode passes the map through and traces nothing") {
 }
 
 TEST_CASE("hybrid mode traces only masked cascades at grazing angles, and a hit darkens") {
+    if (!require_ray_query("test_shadows: hybrid mode traces only masked cascades at grazing angles, and a hit darkens"))
+        return;
     scene s;
     SUBCASE("grazing sun: N.L < 0.25") {
         float l[3] = {1.0f, 0.2f, 0.1f};
@@ -184,6 +193,8 @@ TEST_CASE("hybrid mode traces only masked cascades at grazing angles, and a hit 
 }
 
 TEST_CASE("punctual lights: the ray stops at the light, and the cull mask selects instances") {
+    if (!require_ray_query("test_shadows: punctual lights: the ray stops at the light, and the cull mask selects instances"))
+        return;
     scene s;
     std::vector<item> items;
     auto add = [&](float x, float z, float ly, float cull) {
@@ -210,6 +221,8 @@ TEST_CASE("punctual lights: the ray stops at the light, and the cull mask select
 }
 
 TEST_CASE("the ray origin bias and tmin grow with the float spacing at p, so far floors do not self-shadow") {
+    if (!require_ray_query("test_shadows: the ray origin bias and tmin grow with the float spacing at p, so far floors do not self-shadow"))
+        return;
     scene s;
     std::vector<item> items;
     const float xs[] = {0.3f, 1000.3f, far_offset - 3.3f, far_offset + 4.7f};
@@ -236,6 +249,8 @@ TEST_CASE("the ray origin bias and tmin grow with the float spacing at p, so far
 }
 
 TEST_CASE("alpha-tested occluders: solid without a hook, cut out where the RTAS_SHADOW_ALPHA_TEST hook says so") {
+    if (!require_ray_query("test_shadows: alpha-tested occluders: solid without a hook, cut out where the RTAS_SHADOW_ALPHA_TEST hook says so"))
+        return;
     scene s(/*alpha_tested_occluder=*/true);
     float l[3] = {0.5f, 1.0f, 0.2f};
     normalize(l);

@@ -120,15 +120,34 @@ gpu_context* create_context() {
     auto idisp = rtas::vk::load_instance_dispatch(c->instance, VK_NULL_HANDLE, vkGetInstanceProcAddr);
     if (!idisp) no_device(idisp.error().message);
     std::string why = n == 0 ? "no Vulkan device" : "";
+    // Ray query and the ray-tracing pipeline where both exist (lavapipe), else whichever one the device has (the
+    // NVIDIA H100/H200 of the device machine: the pipeline only).
+    const rtas::vk::feature_request wanted[] = {{.ray_query = true, .ray_tracing_pipeline = true},
+                                                {.ray_query = true, .ray_tracing_pipeline = false},
+                                                {.ray_query = false, .ray_tracing_pipeline = true}};
     for (auto pd : pds) {
-        auto rep = rtas::vk::query_features(*idisp, pd, {.ray_query = true});
-        if (!rep) { why = rep.error().message; continue; }
-        if (!rep->supported) { why = rep->message(); continue; }
-        c->physical_device = pd;
-        c->features = std::move(*rep);
-        break;
+        for (const auto& w : wanted) {
+            auto rep = rtas::vk::query_features(*idisp, pd, w);
+            if (!rep) { why = rep.error().message; continue; }
+            if (!rep->supported) { why = rep->message(); continue; }
+            c->physical_device = pd;
+            c->features = std::move(*rep);
+            break;
+        }
+        if (c->physical_device != VK_NULL_HANDLE) break;
     }
     if (c->physical_device == VK_NULL_HANDLE) no_device(why);
+    c->ray_query = c->features.ray_query;
+    c->ray_tracing_pipeline = c->features.ray_tracing_pipeline;
+    const char* trace_env = std::getenv("RTAS_TEST_TRACE");
+    c->trace_with_pipeline = !c->ray_query || (c->ray_tracing_pipeline && trace_env != nullptr &&
+                                               std::strcmp(trace_env, "pipeline") == 0);
+    if (c->ray_tracing_pipeline) {
+        VkPhysicalDeviceProperties2 p2{VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2};
+        p2.pNext = &c->rt_properties;
+        vkGetPhysicalDeviceProperties2(c->physical_device, &p2);
+        c->rt_properties.pNext = nullptr;
+    }
 
     VkPhysicalDeviceProperties props{};
     vkGetPhysicalDeviceProperties(c->physical_device, &props);
@@ -150,7 +169,9 @@ gpu_context* create_context() {
     qci.queueCount = 1;
     qci.pQueuePriorities = &priority;
 
-    auto chain = rtas::vk::make_feature_chain({.ray_query = true, .host_query_reset = true});
+    auto chain = rtas::vk::make_feature_chain({.ray_query = c->ray_query,
+                                               .ray_tracing_pipeline = c->ray_tracing_pipeline,
+                                               .host_query_reset = true});
     VkPhysicalDeviceVulkan13Features v13{VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_3_FEATURES};
     v13.synchronization2 = VK_TRUE;
     chain.link(&v13);
@@ -176,8 +197,9 @@ gpu_context* create_context() {
     pci.flags = VK_COMMAND_POOL_CREATE_RESET_COMMAND_BUFFER_BIT;
     pci.queueFamilyIndex = c->queue_family;
     check(vkCreateCommandPool(c->device, &pci, nullptr, &c->pool), "vkCreateCommandPool");
-    std::fprintf(stderr, "rtas_test: device '%s', Vulkan %u.%u, validation + synchronization validation on\n",
-                 c->device_name.c_str(), VK_API_VERSION_MAJOR(props.apiVersion), VK_API_VERSION_MINOR(props.apiVersion));
+    std::fprintf(stderr, "rtas_test: device '%s', Vulkan %u.%u, validation + synchronization validation on, "
+                 "rays traced by %s\n", c->device_name.c_str(), VK_API_VERSION_MAJOR(props.apiVersion),
+                 VK_API_VERSION_MINOR(props.apiVersion), c->trace_with_pipeline ? "ray-tracing pipeline" : "ray query");
     return c;
 }
 
@@ -221,6 +243,13 @@ deliberate_validation_failure::~deliberate_validation_failure() {
 int deliberate_validation_failure::count() const {
     std::lock_guard lock(g_mutex);
     return g_deliberate_count;
+}
+
+bool require_ray_query(const char* what) {
+    if (gpu().ray_query) return true;
+    std::fprintf(stderr, "rtas_test: SKIP-CASE (needs VK_KHR_ray_query): %s\n", what);
+    MESSAGE("skipped on this device (no VK_KHR_ray_query): " << what);
+    return false;
 }
 
 int validation_message_count() {
@@ -318,7 +347,8 @@ void full_barrier(VkCommandBuffer cmd) {
 // ---- tracer ----
 
 tracer::tracer(std::uint32_t max_rays) : max_rays_(max_rays) {
-    init(std::span<const std::uint32_t>(trace_comp, sizeof(trace_comp) / 4), sizeof(ray), sizeof(hit));
+    if (gpu().trace_with_pipeline) init_pipeline();
+    else init(std::span<const std::uint32_t>(trace_comp, sizeof(trace_comp) / 4), sizeof(ray), sizeof(hit));
 }
 
 tracer::tracer(std::span<const std::uint32_t> spirv, std::uint32_t max_items, std::size_t in_stride,
@@ -327,37 +357,111 @@ tracer::tracer(std::span<const std::uint32_t> spirv, std::uint32_t max_items, st
     init(spirv, in_stride, out_stride);
 }
 
-void tracer::init(std::span<const std::uint32_t> spirv, std::size_t in_stride, std::size_t out_stride) {
-    auto& c = gpu();
-    in_stride_ = in_stride;
-    const std::uint32_t b = tlas_binding_;
-    VkDescriptorSetLayoutBinding bindings[3] = {
-        rtas::vk::tlas_layout_binding({.set = 0, .binding = b, .stages = VK_SHADER_STAGE_COMPUTE_BIT}),
-        {b + 1, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 1, VK_SHADER_STAGE_COMPUTE_BIT, nullptr},
-        {b + 2, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 1, VK_SHADER_STAGE_COMPUTE_BIT, nullptr},
-    };
-    VkDescriptorSetLayoutCreateInfo lci{VK_STRUCTURE_TYPE_DESCRIPTOR_SET_LAYOUT_CREATE_INFO};
-    lci.bindingCount = 3;
-    lci.pBindings = bindings;
-    check(vkCreateDescriptorSetLayout(c.device, &lci, nullptr, &set_layout_), "vkCreateDescriptorSetLayout");
-    VkPushConstantRange pcr{VK_SHADER_STAGE_COMPUTE_BIT, 0, 16};
-    VkPipelineLayoutCreateInfo plci{VK_STRUCTURE_TYPE_PIPELINE_LAYOUT_CREATE_INFO};
-    plci.setLayoutCount = 1;
-    plci.pSetLayouts = &set_layout_;
-    plci.pushConstantRangeCount = 1;
-    plci.pPushConstantRanges = &pcr;
-    check(vkCreatePipelineLayout(c.device, &plci, nullptr, &layout_), "vkCreatePipelineLayout");
+namespace {
+VkShaderModule make_module(std::span<const std::uint32_t> spirv) {
     VkShaderModuleCreateInfo smci{VK_STRUCTURE_TYPE_SHADER_MODULE_CREATE_INFO};
     smci.codeSize = spirv.size_bytes();
     smci.pCode = spirv.data();
     VkShaderModule module = VK_NULL_HANDLE;
-    check(vkCreateShaderModule(c.device, &smci, nullptr, &module), "vkCreateShaderModule");
+    check(vkCreateShaderModule(gpu().device, &smci, nullptr, &module), "vkCreateShaderModule");
+    return module;
+}
+template <std::size_t N>
+std::span<const std::uint32_t> words(const std::uint32_t (&a)[N]) { return {a, N}; }
+VkDeviceSize round_up(VkDeviceSize v, VkDeviceSize a) { return (v + a - 1) / a * a; }
+} // namespace
+
+void tracer::init(std::span<const std::uint32_t> spirv, std::size_t in_stride, std::size_t out_stride) {
+    auto& c = gpu();
+    init_descriptors(VK_SHADER_STAGE_COMPUTE_BIT, in_stride, out_stride);
+    VkShaderModule module = make_module(spirv);
     VkComputePipelineCreateInfo cpci{VK_STRUCTURE_TYPE_COMPUTE_PIPELINE_CREATE_INFO};
     cpci.stage = {VK_STRUCTURE_TYPE_PIPELINE_SHADER_STAGE_CREATE_INFO, nullptr, 0, VK_SHADER_STAGE_COMPUTE_BIT, module,
                   "main", nullptr};
     cpci.layout = layout_;
     check(vkCreateComputePipelines(c.device, VK_NULL_HANDLE, 1, &cpci, nullptr, &pipeline_), "vkCreateComputePipelines");
     vkDestroyShaderModule(c.device, module, nullptr);
+}
+
+// Raygen (group 0), miss (group 1), one triangles hit group of closest hit + any hit (group 2). The SBT is one
+// device-local-or-host buffer: each region starts at shaderGroupBaseAlignment, records are handle size rounded up to
+// shaderGroupHandleAlignment (VUID-VkStridedDeviceAddressRegionKHR-*, VUID-vkCmdTraceRaysKHR-pRayGenShaderBindingTable-03682).
+void tracer::init_pipeline() {
+    auto& c = gpu();
+    const VkShaderStageFlags stages = VK_SHADER_STAGE_RAYGEN_BIT_KHR | VK_SHADER_STAGE_MISS_BIT_KHR |
+                                      VK_SHADER_STAGE_CLOSEST_HIT_BIT_KHR | VK_SHADER_STAGE_ANY_HIT_BIT_KHR;
+    init_descriptors(stages, sizeof(ray), sizeof(hit));
+    VkShaderModule modules[4] = {make_module(words(trace_rgen)), make_module(words(trace_rmiss)),
+                                 make_module(words(trace_rchit)), make_module(words(trace_rahit))};
+    const VkShaderStageFlagBits stage_bits[4] = {VK_SHADER_STAGE_RAYGEN_BIT_KHR, VK_SHADER_STAGE_MISS_BIT_KHR,
+                                                 VK_SHADER_STAGE_CLOSEST_HIT_BIT_KHR, VK_SHADER_STAGE_ANY_HIT_BIT_KHR};
+    VkPipelineShaderStageCreateInfo st[4]{};
+    for (int i = 0; i < 4; ++i)
+        st[i] = {VK_STRUCTURE_TYPE_PIPELINE_SHADER_STAGE_CREATE_INFO, nullptr, 0, stage_bits[i], modules[i], "main", nullptr};
+    VkRayTracingShaderGroupCreateInfoKHR groups[3]{};
+    for (auto& g : groups) {
+        g.sType = VK_STRUCTURE_TYPE_RAY_TRACING_SHADER_GROUP_CREATE_INFO_KHR;
+        g.generalShader = g.closestHitShader = g.anyHitShader = g.intersectionShader = VK_SHADER_UNUSED_KHR;
+    }
+    groups[0].type = VK_RAY_TRACING_SHADER_GROUP_TYPE_GENERAL_KHR;
+    groups[0].generalShader = 0;
+    groups[1].type = VK_RAY_TRACING_SHADER_GROUP_TYPE_GENERAL_KHR;
+    groups[1].generalShader = 1;
+    groups[2].type = VK_RAY_TRACING_SHADER_GROUP_TYPE_TRIANGLES_HIT_GROUP_KHR;
+    groups[2].closestHitShader = 2;
+    groups[2].anyHitShader = 3;
+    VkRayTracingPipelineCreateInfoKHR rci{VK_STRUCTURE_TYPE_RAY_TRACING_PIPELINE_CREATE_INFO_KHR};
+    rci.stageCount = 4;
+    rci.pStages = st;
+    rci.groupCount = 3;
+    rci.pGroups = groups;
+    rci.maxPipelineRayRecursionDepth = 1;
+    rci.layout = layout_;
+    check(vkCreateRayTracingPipelinesKHR(c.device, VK_NULL_HANDLE, VK_NULL_HANDLE, 1, &rci, nullptr, &pipeline_),
+          "vkCreateRayTracingPipelinesKHR");
+    for (auto m : modules) vkDestroyShaderModule(c.device, m, nullptr);
+
+    const auto& p = c.rt_properties;
+    const VkDeviceSize handle = p.shaderGroupHandleSize;
+    const VkDeviceSize stride = round_up(handle, p.shaderGroupHandleAlignment);
+    const VkDeviceSize base = p.shaderGroupBaseAlignment;
+    std::vector<std::uint8_t> handles(3 * handle);
+    check(vkGetRayTracingShaderGroupHandlesKHR(c.device, pipeline_, 0, 3, handles.size(), handles.data()),
+          "vkGetRayTracingShaderGroupHandlesKHR");
+    const VkDeviceSize region = round_up(stride, base);
+    // One extra base alignment: the buffer's device address is only guaranteed to be aligned to its memory
+    // requirements, so the regions start at the first shaderGroupBaseAlignment boundary inside it.
+    sbt_ = make_buffer(3 * region + base, VK_BUFFER_USAGE_SHADER_BINDING_TABLE_BIT_KHR);
+    const VkDeviceAddress start = round_up(sbt_.address, base);
+    auto* bytes = static_cast<std::uint8_t*>(sbt_.mapped) + (start - sbt_.address);
+    for (int g = 0; g < 3; ++g) std::memcpy(bytes + g * region, handles.data() + g * handle, handle);
+    // The raygen region's size must equal its stride (VUID-vkCmdTraceRaysKHR-size-04023).
+    raygen_region_ = {start, stride, stride};
+    miss_region_ = {start + region, stride, stride};
+    hit_region_ = {start + 2 * region, stride, stride};
+    callable_region_ = {0, 0, 0};
+}
+
+void tracer::init_descriptors(VkShaderStageFlags stages, std::size_t in_stride, std::size_t out_stride) {
+    auto& c = gpu();
+    in_stride_ = in_stride;
+    const std::uint32_t b = tlas_binding_;
+    VkDescriptorSetLayoutBinding bindings[3] = {
+        rtas::vk::tlas_layout_binding({.set = 0, .binding = b, .stages = stages}),
+        {b + 1, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 1, stages, nullptr},
+        {b + 2, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 1, stages, nullptr},
+    };
+    VkDescriptorSetLayoutCreateInfo lci{VK_STRUCTURE_TYPE_DESCRIPTOR_SET_LAYOUT_CREATE_INFO};
+    lci.bindingCount = 3;
+    lci.pBindings = bindings;
+    check(vkCreateDescriptorSetLayout(c.device, &lci, nullptr, &set_layout_), "vkCreateDescriptorSetLayout");
+    VkPushConstantRange pcr{stages, 0, 16};
+    VkPipelineLayoutCreateInfo plci{VK_STRUCTURE_TYPE_PIPELINE_LAYOUT_CREATE_INFO};
+    plci.setLayoutCount = 1;
+    plci.pSetLayouts = &set_layout_;
+    plci.pushConstantRangeCount = 1;
+    plci.pPushConstantRanges = &pcr;
+    check(vkCreatePipelineLayout(c.device, &plci, nullptr, &layout_), "vkCreatePipelineLayout");
 
     VkDescriptorPoolSize sizes[2] = {{VK_DESCRIPTOR_TYPE_ACCELERATION_STRUCTURE_KHR, 1},
                                      {VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 2}};
@@ -379,6 +483,7 @@ tracer::~tracer() {
     auto& c = gpu();
     destroy(rays_);
     destroy(hits_);
+    if (sbt_.handle) destroy(sbt_);
     vkDestroyDescriptorPool(c.device, pool_, nullptr);
     vkDestroyPipeline(c.device, pipeline_, nullptr);
     vkDestroyPipelineLayout(c.device, layout_, nullptr);
@@ -389,6 +494,7 @@ void tracer::record(VkCommandBuffer cmd, VkAccelerationStructureKHR tlas, std::s
                     const trace_options& opt) {
     const std::uint32_t push[4] = {static_cast<std::uint32_t>(rays.size()), opt.ray_flags, opt.cull_mask,
                                    opt.confirm_candidates ? 1u : 0u};
+    rt_stage_barrier_ = opt.rt_stage_barrier;
     record_items(cmd, tlas, rays.data(), static_cast<std::uint32_t>(rays.size()), push);
 }
 
@@ -412,6 +518,27 @@ void tracer::record_items(VkCommandBuffer cmd, VkAccelerationStructureKHR tlas, 
     w[0].pBufferInfo = &rinfo;
     w[1].pBufferInfo = &hinfo;
     vkUpdateDescriptorSets(c.device, 2, w, 0, nullptr);
+    if (uses_pipeline()) {
+        if (rt_stage_barrier_) {
+            VkMemoryBarrier mb{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
+            mb.srcAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR;
+            mb.dstAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_READ_BIT_KHR | VK_ACCESS_SHADER_READ_BIT;
+            vkCmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR,
+                                 VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR, 0, 1, &mb, 0, nullptr, 0, nullptr);
+        }
+        const VkShaderStageFlags stages = VK_SHADER_STAGE_RAYGEN_BIT_KHR | VK_SHADER_STAGE_MISS_BIT_KHR |
+                                          VK_SHADER_STAGE_CLOSEST_HIT_BIT_KHR | VK_SHADER_STAGE_ANY_HIT_BIT_KHR;
+        vkCmdBindPipeline(cmd, VK_PIPELINE_BIND_POINT_RAY_TRACING_KHR, pipeline_);
+        vkCmdBindDescriptorSets(cmd, VK_PIPELINE_BIND_POINT_RAY_TRACING_KHR, layout_, 0, 1, &set_, 0, nullptr);
+        vkCmdPushConstants(cmd, layout_, stages, 0, 16, push);
+        vkCmdTraceRaysKHR(cmd, &raygen_region_, &miss_region_, &hit_region_, &callable_region_, count_, 1, 1);
+        VkMemoryBarrier mb{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
+        mb.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
+        mb.dstAccessMask = VK_ACCESS_HOST_READ_BIT;
+        vkCmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR, VK_PIPELINE_STAGE_HOST_BIT, 0, 1, &mb,
+                             0, nullptr, 0, nullptr);
+        return;
+    }
     vkCmdBindPipeline(cmd, VK_PIPELINE_BIND_POINT_COMPUTE, pipeline_);
     vkCmdBindDescriptorSets(cmd, VK_PIPELINE_BIND_POINT_COMPUTE, layout_, 0, 1, &set_, 0, nullptr);
     vkCmdPushConstants(cmd, layout_, VK_SHADER_STAGE_COMPUTE_BIT, 0, 16, push);

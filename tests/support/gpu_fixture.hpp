@@ -1,5 +1,6 @@
 // GPU test fixture: one Vulkan 1.3 instance with VK_LAYER_KHRONOS_validation (synchronization validation on) and a
-// lavapipe device with acceleration structures, ray query, buffer device address and synchronization2. Any
+// device with acceleration structures, buffer device address, synchronization2 and ray query and/or the ray-tracing
+// pipeline (lavapipe has both; the NVIDIA H100/H200 of the device machine has only the pipeline). Any
 // validation warning or error fails the running test (and the process, if it comes outside a test), unless an
 // expect_validation scope is waiting for it. The fixture submits and waits; the library under test never does.
 #pragma once
@@ -29,11 +30,23 @@ struct gpu_context {
     rtas::vk::feature_report features{};
     VkPhysicalDeviceMemoryProperties memory{};
     std::string device_name;
+    bool ray_query = false;            // VK_KHR_ray_query enabled (lavapipe)
+    bool ray_tracing_pipeline = false; // VK_KHR_ray_tracing_pipeline enabled (lavapipe, NVIDIA)
+    // The tracer's path: ray queries in a compute shader when the device has them, else a ray-tracing pipeline.
+    // RTAS_TEST_TRACE=pipeline forces the pipeline where both exist (how lavapipe checks the NVIDIA path).
+    bool trace_with_pipeline = false;
+    VkPhysicalDeviceRayTracingPipelinePropertiesKHR rt_properties{
+        VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_RAY_TRACING_PIPELINE_PROPERTIES_KHR};
 };
 
 // The process-wide context, created on first use. Without a ray-tracing device: exits 77 (ctest: skipped), or
 // fails when CI=true.
 gpu_context& gpu();
+
+// For a test that needs VK_KHR_ray_query itself (its own ray-query shaders, e.g. the shadow include): true when the
+// device has it; otherwise prints "rtas_test: SKIP-CASE (needs VK_KHR_ray_query): <what>" and returns false, and
+// the test returns early. Tests that only trace rays use `tracer`, which runs on either path, and never skip.
+bool require_ray_query(const char* what);
 
 // Validation messages seen so far (warnings and errors), in this process.
 int validation_message_count();
@@ -112,14 +125,23 @@ struct trace_options {
     std::uint32_t ray_flags = 0;     // gl_RayFlags*: 1 = Opaque, 4 = TerminateOnFirstHit, ...
     std::uint32_t cull_mask = 0xFF;
     bool confirm_candidates = false; // confirm non-opaque candidates (an alpha test that passes)
+    // Pipeline path only: record a barrier AS build -> ray-tracing shader before tracing. Tests order their TLAS
+    // builds before the COMPUTE stage (the ray-query path); this carries that order over to the ray-tracing stage.
+    // A test that checks a library's own reader barrier (reader_stages including the ray-tracing stage) sets false.
+    bool rt_stage_barrier = true;
 };
 
-// A compute pipeline that traces rays against a TLAS with ray queries (tests/support/trace.comp).
+// Traces rays against a TLAS: with ray queries in a compute pipeline (tests/support/trace.comp) when the device has
+// them, else with a minimal ray-tracing pipeline (trace.rgen, .rmiss, .rchit, .rahit; SBT laid out from
+// VkPhysicalDeviceRayTracingPipelinePropertiesKHR). Both write the same `hit` records: t, instance custom index,
+// instance id, geometry index, primitive index, front face, and the number of non-opaque candidates (ray query:
+// candidate triangle intersections; pipeline: any-hit invocations). Instances must use SBT record offset 0.
 class tracer {
 public:
     explicit tracer(std::uint32_t max_rays = 1u << 16);
     // Any compute shader of the same shape: TLAS at set 0 `tlas_binding`, a readonly SSBO of input items at
     // tlas_binding + 1, an SSBO of output items at tlas_binding + 2, 16 bytes of push constants, local size 64.
+    // Always the compute path (the shaders use ray queries): guard such tests with require_ray_query().
     tracer(std::span<const std::uint32_t> spirv, std::uint32_t max_items, std::size_t in_stride, std::size_t out_stride,
            std::uint32_t tlas_binding);
     ~tracer();
@@ -146,13 +168,18 @@ public:
     // Convenience: own command buffer with a build->trace barrier, submit, wait, read back.
     std::vector<hit> trace(VkAccelerationStructureKHR tlas, std::span<const ray> rays, const trace_options& opt = {});
 
+    bool uses_pipeline() const { return sbt_.handle != VK_NULL_HANDLE; }
+
 private:
     void init(std::span<const std::uint32_t> spirv, std::size_t in_stride, std::size_t out_stride);
+    void init_pipeline();
+    void init_descriptors(VkShaderStageFlags stages, std::size_t in_stride, std::size_t out_stride);
 
     std::uint32_t max_rays_;
     std::uint32_t count_ = 0;
     std::uint32_t tlas_binding_ = 0;
     std::size_t in_stride_ = 0;
+    bool rt_stage_barrier_ = true;
     VkDescriptorSetLayout set_layout_ = VK_NULL_HANDLE;
     VkPipelineLayout layout_ = VK_NULL_HANDLE;
     VkPipeline pipeline_ = VK_NULL_HANDLE;
@@ -160,6 +187,9 @@ private:
     VkDescriptorSet set_ = VK_NULL_HANDLE;
     buffer rays_{};
     buffer hits_{};
+    // Ray-tracing pipeline path: the shader binding table (raygen, miss, hit group regions) and its regions.
+    buffer sbt_{};
+    VkStridedDeviceAddressRegionKHR raygen_region_{}, miss_region_{}, hit_region_{}, callable_region_{};
 };
 
 // ---- acceleration structures built by hand (test-side reference path, straight through the dispatch table) ----

@@ -2,20 +2,12 @@
 // Test tracer: one ray query per ray, recording the committed hit and how many candidate (non-opaque) triangle
 // intersections the traversal reported. push.confirm != 0 confirms every candidate (an alpha test that passes).
 #extension GL_EXT_ray_query : require
+#extension GL_GOOGLE_include_directive : require
+#include "trace_hit.glsl"
 layout(local_size_x = 64) in;
 
 layout(set = 0, binding = 0) uniform accelerationStructureEXT tlas;
 struct Ray { vec4 origin_tmin; vec4 dir_tmax; };
-struct Hit {
-    float t;
-    int custom_index;
-    int instance_id;
-    int primitive_id;
-    int geometry_index;
-    uint committed;
-    uint candidates;
-    uint front_face;
-};
 layout(std430, set = 0, binding = 1) readonly buffer Rays { Ray rays[]; };
 layout(std430, set = 0, binding = 2) writeonly buffer Hits { Hit hits[]; };
 layout(push_constant) uniform Push { uint count; uint ray_flags; uint cull_mask; uint confirm; } push;
