@@ -151,6 +151,13 @@ gpu_context* create_context() {
 
     VkPhysicalDeviceProperties props{};
     vkGetPhysicalDeviceProperties(c->physical_device, &props);
+    {
+        VkPhysicalDeviceDriverProperties driver{VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_DRIVER_PROPERTIES};
+        VkPhysicalDeviceProperties2 p2{VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2};
+        p2.pNext = &driver;
+        vkGetPhysicalDeviceProperties2(c->physical_device, &p2);
+        c->driver_id = driver.driverID;
+    }
     c->device_name = props.deviceName;
     vkGetPhysicalDeviceMemoryProperties(c->physical_device, &c->memory);
 

@@ -30,6 +30,7 @@ struct gpu_context {
     rtas::vk::feature_report features{};
     VkPhysicalDeviceMemoryProperties memory{};
     std::string device_name;
+    VkDriverId driver_id{};            // VK_DRIVER_ID_MESA_LLVMPIPE, VK_DRIVER_ID_NVIDIA_PROPRIETARY, ...
     bool ray_query = false;            // VK_KHR_ray_query enabled (lavapipe)
     bool ray_tracing_pipeline = false; // VK_KHR_ray_tracing_pipeline enabled (lavapipe, NVIDIA)
     // The tracer's path: ray queries in a compute shader when the device has them, else a ray-tracing pipeline.
