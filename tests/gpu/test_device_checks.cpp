@@ -210,7 +210,7 @@ TEST_CASE("3 frames in flight, overlapping on the GPU: streamed BLAS share scrat
     std::vector<std::vector<cpu_triangle>> expected(F);
     const auto rays = scene_rays();
     int checked = 0, updates = 0, rebuilds = 0, batches = 0, last_hits = 0;
-    std::uint64_t compactions = 0;
+    std::uint64_t compactions = 0, not_ready = 0, saved = 0;
 
     auto check_slot = [&](std::uint32_t s) {
         if (!loop.wait(s)) return;
@@ -231,6 +231,8 @@ TEST_CASE("3 frames in flight, overlapping on the GPU: streamed BLAS share scrat
         const auto pumped = mgr->pump(cmd);
         REQUIRE_FALSE(pumped.first_error.has_value());
         compactions += pumped.compaction.recorded;
+        not_ready += pumped.compaction.not_ready; // query results read without waiting: not there yet
+        saved += pumped.compaction.bytes_saved();
         if (pumped.built > 0) {
             // What this frame's build call received: aligned to the device, disjoint (the validation layers do not
             // track scratch). The previous frame's builds, perhaps still running, used the same buffer: the
@@ -268,7 +270,8 @@ TEST_CASE("3 frames in flight, overlapping on the GPU: streamed BLAS share scrat
     CHECK(last_hits > 500);         // the last frames trace every mesh
     CHECK(updates > frames / 2);    // motion with a stable order refits the TLAS
     MESSAGE("frames " << frames << ": " << loop.overlapped << " begun while the previous frame still ran on the GPU; "
-                      << updates << " TLAS updates, " << rebuilds << " builds; " << compactions << " compactions");
+                      << updates << " TLAS updates, " << rebuilds << " builds; " << compactions << " compactions saving "
+                      << saved << " bytes, " << not_ready << " compaction queries not yet available when asked");
 }
 
 TEST_CASE("a TLAS updated after motion traces exactly like one built from scratch") {
