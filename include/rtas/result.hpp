@@ -32,6 +32,8 @@ enum class errc : int {
     out_of_host_memory,
     out_of_device_memory,
     vulkan_error,         // any other VkResult failure; see error::vk_result
+    out_of_order,         // a call out of the frame order (before begin_frame, twice a frame, after shutdown, ...)
+    slot_in_use,          // a per-frame slot's last user has not completed: more frames in flight than configured
 };
 
 class error_category_impl final : public std::error_category {
@@ -54,6 +56,8 @@ public:
         case errc::out_of_host_memory: return "out of host memory";
         case errc::out_of_device_memory: return "out of device memory";
         case errc::vulkan_error: return "Vulkan error";
+        case errc::out_of_order: return "call out of frame order";
+        case errc::slot_in_use: return "per-frame slot still in use";
         }
         return "unknown rtas error";
     }

@@ -14,6 +14,7 @@
 #include "rtas/blas_cache.hpp"
 #include "rtas/build_queue.hpp"
 #include "rtas/deferred_delete.hpp"
+#include "rtas/frame.hpp"
 #include "rtas/tlas_packer.hpp"
 
 #include "rtas/vulkan/dispatch.hpp"

@@ -29,6 +29,8 @@ constexpr rtas::errc all_errc[] = {
     rtas::errc::out_of_host_memory,
     rtas::errc::out_of_device_memory,
     rtas::errc::vulkan_error,
+    rtas::errc::out_of_order,
+    rtas::errc::slot_in_use,
 };
 constexpr const char* unknown_message = "unknown rtas error";
 
