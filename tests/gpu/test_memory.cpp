@@ -277,3 +277,64 @@ TEST_CASE("1,000 BLAS through block_allocator: a few device allocations, ranges 
     destroy(tlas);
     destroy(mesh);
 }
+
+namespace {
+// Memory types as lavapipe reports them but without HOST_COHERENT (lavapipe has no non-coherent type), and every
+// flush recorded before it goes to the driver (flushing coherent memory is legal, and validation checks the ranges).
+std::vector<VkMappedMemoryRange> g_flushed;
+VKAPI_ATTR void VKAPI_CALL strip_coherent(VkPhysicalDevice pd, VkPhysicalDeviceMemoryProperties* p) {
+    gpu().d.GetPhysicalDeviceMemoryProperties(pd, p);
+    for (std::uint32_t i = 0; i < p->memoryTypeCount; ++i)
+        p->memoryTypes[i].propertyFlags &= ~VkMemoryPropertyFlags(VK_MEMORY_PROPERTY_HOST_COHERENT_BIT);
+}
+VKAPI_ATTR VkResult VKAPI_CALL record_flush(VkDevice dev, std::uint32_t n, const VkMappedMemoryRange* r) {
+    g_flushed.insert(g_flushed.end(), r, r + n);
+    return gpu().d.FlushMappedMemoryRanges(dev, n, r);
+}
+} // namespace
+
+TEST_CASE("flush: nothing for coherent memory; non-coherent ranges rounded out to nonCoherentAtomSize") {
+    VkPhysicalDeviceProperties props{};
+    vkGetPhysicalDeviceProperties(gpu().physical_device, &props);
+    const VkDeviceSize atom = props.limits.nonCoherentAtomSize;
+    g_flushed.clear();
+    {
+        rv::dispatch coherent = gpu().d;
+        coherent.FlushMappedMemoryRanges = &record_flush;
+        auto a = make({}, coherent);
+        CHECK(a.non_coherent_atom_size() == atom);
+        auto up = a.allocate({4 * KiB, 16, rv::memory_kind::upload});
+        REQUIRE(up);
+        CHECK(a.flush(*up, 0, 100));
+        CHECK(g_flushed.empty());
+        CHECK(a.flush(*up, 4 * KiB, 1).code() == errc::invalid_argument); // past the end
+        auto dev = a.allocate({4 * KiB, 16, rv::memory_kind::scratch});
+        REQUIRE(dev);
+        CHECK(a.flush(*dev, 0, 16).code() == errc::invalid_argument); // not mapped
+        a.free(*up);
+        a.free(*dev);
+    }
+    rv::dispatch table = gpu().d;
+    table.GetPhysicalDeviceMemoryProperties = &strip_coherent;
+    table.FlushMappedMemoryRanges = &record_flush;
+    auto a = make({}, table);
+    auto pad = a.allocate({48, 16, rv::memory_kind::upload}); // the next range starts off an atom boundary
+    auto up = a.allocate({4 * KiB, 16, rv::memory_kind::upload});
+    REQUIRE(pad);
+    REQUIRE(up);
+    const int before = validation_message_count();
+    REQUIRE(a.flush(*up, 8, 100));
+    REQUIRE(g_flushed.size() == 1);
+    const VkMappedMemoryRange& r = g_flushed[0];
+    CHECK(r.offset % atom == 0);
+    CHECK(r.offset <= up->offset + 8);
+    REQUIRE(r.size != VK_WHOLE_SIZE);
+    CHECK(r.size % atom == 0);
+    CHECK(r.offset + r.size >= up->offset + 108);
+    CHECK(a.flush_calls() == 1);
+    CHECK(a.flush(*up, 0, 0)); // nothing to flush
+    CHECK(g_flushed.size() == 1);
+    CHECK(validation_message_count() == before);
+    a.free(*pad);
+    a.free(*up);
+}

@@ -689,3 +689,91 @@ TEST_CASE("with the default rtas::vk::block_allocator (sub-allocated, rounded ra
     retire.flush();
     CHECK(alloc.statistics().live_ranges == 0); // everything the builders made came back, through the ring or at destruction
 }
+
+TEST_CASE("a slot from the frame contract: no reader stages before the build, so frame N never waits for N-1's shading") {
+    auto& c = gpu();
+    const rtas::vk::dispatch ld = logging_dispatch(c.d);
+    simple_allocator alloc(&c.d);
+    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
+    test_blas blas;
+    constexpr VkPipelineStageFlags build_stage = VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR;
+    constexpr VkPipelineStageFlags readers = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
+    auto made = builder_t::create(ld, alloc, {.reader_stages = readers});
+    REQUIRE(made);
+    builder_t b = std::move(*made);
+    rtas::frame_contract contract(2);
+    tracer tr;
+    frame_ring frames(2);
+    auto scene = grid(6);
+    std::vector<VkAccelerationStructureKHR> used;
+    // Timeline values stepping by 2 (2, 4, 6, ...): frame % 2 would put every frame in one slot.
+    for (std::uint64_t i = 1; i <= 4; ++i) {
+        const std::uint64_t frame = 2 * i;
+        for (auto& s : scene) s.z += 0.1f;
+        VkCommandBuffer cmd = frames.begin(i);
+        REQUIRE(contract.begin(frame, i > 2 ? 2 * (i - 2) : 0)); // frames.begin waited for frame i - 2
+        retire.collect(contract.completed());
+        auto slot = contract.acquire();
+        REQUIRE(slot);
+        g_log.clear();
+        auto view = b.instances(*slot, static_cast<std::uint32_t>(scene.size()));
+        REQUIRE(view);
+        write_scene(blas, scene, view->records());
+        auto r = b.record(cmd, *slot, static_cast<std::uint32_t>(scene.size()), blas_key(scene, blas), retire);
+        REQUIRE_MESSAGE(r, (r ? "" : r.error().message));
+        REQUIRE(g_log.size() == 3u);
+        CHECK(g_log[0].kind == 'b');
+        CHECK(g_log[0].src_stages == build_stage); // BLAS builds / previous TLAS build only, no readers
+        CHECK(g_log[2].dst_stages == readers);     // this frame's readers still wait for this build
+        CHECK(b.tlas(frame) == r->tlas);
+        used.push_back(r->tlas);
+        auto rays = scene_rays(scene);
+        tr.record(cmd, r->tlas, rays);
+        frames.submit(i);
+        frames.wait(i);
+        CHECK(compare_hits(tr.results(), world_triangles(blas, scene), rays) == 0);
+    }
+    CHECK(used[0] != used[1]); // two slots in rotation
+    CHECK(used[0] == used[2]);
+    CHECK(used[1] == used[3]);
+    CHECK(alloc.flushes == 4); // the records were flushed before each build (coherent here: a no-op)
+
+    // The unchecked (frame-number) route keeps the readers in the first scope: nothing is known about them.
+    frames.wait_all();
+    VkCommandBuffer cmd = frames.begin(5);
+    g_log.clear();
+    (void)build_frame(b, retire, cmd, 11, blas, scene);
+    REQUIRE(g_log.size() == 3u);
+    CHECK(has(g_log[0].src_stages, readers | build_stage));
+    frames.submit(5);
+    frames.wait_all();
+}
+
+TEST_CASE("abandon(frame): the next record is a full build, never an update from the dropped frame's TLAS") {
+    auto& c = gpu();
+    simple_allocator alloc(&c.d);
+    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
+    test_blas blas;
+    auto made = builder_t::create(c.d, alloc, {});
+    REQUIRE(made);
+    builder_t b = std::move(*made);
+    frame_ring frames(2);
+    auto scene = grid(4);
+    VkCommandBuffer cmd = frames.begin(0);
+    CHECK_FALSE(build_frame(b, retire, cmd, 1, blas, scene).updated);
+    frames.submit(0);
+    cmd = frames.begin(1);
+    CHECK(build_frame(b, retire, cmd, 2, blas, scene).updated);
+    REQUIRE(vkEndCommandBuffer(cmd) == VK_SUCCESS); // dropped, never submitted
+    b.abandon(2);
+    frames.wait_all();
+    cmd = frames.begin(0);
+    auto r = build_frame(b, retire, cmd, 3, blas, scene);
+    CHECK_FALSE(r.updated);
+    tracer tr;
+    auto rays = scene_rays(scene);
+    tr.record(cmd, r.tlas, rays);
+    frames.submit(0);
+    frames.wait_all();
+    CHECK(compare_hits(tr.results(), world_triangles(blas, scene), rays) == 0);
+}

@@ -24,6 +24,11 @@ public:
     simple_allocator& operator=(const simple_allocator&) = delete;
     ~simple_allocator() { CHECK(live == 0); }
 
+    // Host-coherent memory only: nothing to flush (counted).
+    rtas::result<void> flush(const rtas::vk::allocation&, VkDeviceSize, VkDeviceSize) {
+        ++flushes;
+        return {};
+    }
     rtas::result<rtas::vk::allocation> allocate(const rtas::vk::allocation_request& r) {
         using rtas::vk::memory_kind;
         if (r.size == 0 || (r.alignment & (r.alignment - 1)) != 0)
@@ -102,6 +107,7 @@ public:
 
     int allocations[4] = {0, 0, 0, 0}; // by memory_kind
     int live = 0;
+    int flushes = 0; // flush() calls
     bool fail_next = false;
     std::uint32_t inflate = 1; // > 1: allocations are that many times larger than asked (and say so)
 

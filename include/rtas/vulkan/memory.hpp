@@ -23,7 +23,8 @@ namespace rtas::vk {
 enum class memory_kind : std::uint8_t {
     acceleration_structure, // device-local, ACCELERATION_STRUCTURE_STORAGE | SHADER_DEVICE_ADDRESS
     scratch,                // device-local, STORAGE_BUFFER | SHADER_DEVICE_ADDRESS
-    upload,                 // host-visible + coherent, persistently mapped; AS build input (instances), transfer src
+    upload,                 // host-visible (coherent or not: rtas flushes), persistently mapped; AS build input
+                            // (instances), transfer src
     device_instances,       // device-local AS build input, transfer dst (staged instance data)
 };
 
@@ -53,10 +54,16 @@ struct allocation {
 // honour request.alignment; free() gives it back (the caller guarantees the GPU no longer uses it: rtas frees only
 // through its deferred-delete ring). Errors: errc::out_of_device_memory with the VkResult, errc::invalid_argument
 // for a zero size or a non-power-of-two alignment. Not required to be thread-safe.
+// flush(a, offset, size) makes host writes to bytes [offset, offset + size) of the mapped range `a` visible to the
+// device: vkFlushMappedMemoryRanges over that range rounded out to nonCoherentAtomSize when the memory is not
+// HOST_COHERENT (VMA: vmaFlushAllocation), nothing (return success) when it is. rtas calls it after writing
+// instance records and before recording the commands that read them. Required, so that an allocator handing out
+// non-coherent upload memory cannot silently give the GPU stale instances.
 template <class A>
-concept allocator = requires(A& a, const allocation_request& r, const allocation& al) {
+concept allocator = requires(A& a, const allocation_request& r, const allocation& al, VkDeviceSize v) {
     { a.allocate(r) } -> std::same_as<result<allocation>>;
     { a.free(al) } -> std::same_as<void>;
+    { a.flush(al, v, v) } -> std::same_as<result<void>>;
 };
 
 // Something the GPU may still be using: an acceleration structure, a memory range, a query pool. Goes into the
@@ -98,7 +105,8 @@ concept garbage_ring = requires(R& r, garbage&& g, std::uint64_t value) { r.reti
 //   acceleration_structure  ACCELERATION_STRUCTURE_STORAGE | SHADER_DEVICE_ADDRESS, device-local preferred
 //   scratch                 STORAGE_BUFFER | SHADER_DEVICE_ADDRESS, device-local preferred
 //   upload                  AS_BUILD_INPUT_READ_ONLY | SHADER_DEVICE_ADDRESS | TRANSFER_SRC | STORAGE_BUFFER,
-//                           HOST_VISIBLE | HOST_COHERENT (required), mapped once for the block's lifetime
+//                           HOST_VISIBLE required, HOST_COHERENT preferred, mapped once for the block's lifetime;
+//                           flush() calls vkFlushMappedMemoryRanges only for a block whose type is not coherent
 //   device_instances        AS_BUILD_INPUT_READ_ONLY | TRANSFER_DST | SHADER_DEVICE_ADDRESS | STORAGE_BUFFER
 //                           (STORAGE so that a compute pass may write instances), device-local preferred
 // Ranges are carved out of a block by first fit over its free list (sorted by offset; freeing coalesces with both
@@ -144,8 +152,9 @@ class block_allocator {
 public:
     static constexpr std::uint32_t kind_count = 4;
 
-    // Checks the parameters (every block size and the threshold non-zero) and reads the memory properties. Makes
-    // no allocation: blocks are allocated on the first request of each kind.
+    // Checks the parameters (every block size and the threshold non-zero) and reads the memory properties and
+    // nonCoherentAtomSize (256, the largest the spec allows, when the table has no GetPhysicalDeviceProperties2).
+    // Makes no allocation: blocks are allocated on the first request of each kind.
     static result<block_allocator> create(const dispatch& d, const block_allocator_create_info& info = {}) {
         if (info.acceleration_structure_block_size == 0 || info.scratch_block_size == 0 ||
             info.upload_block_size == 0 || info.device_instances_block_size == 0)
@@ -158,6 +167,12 @@ public:
         a.d_ = &d;
         a.info_ = info;
         d.GetPhysicalDeviceMemoryProperties(d.physical_device, &a.memory_properties_);
+        if (d.GetPhysicalDeviceProperties2 != nullptr) {
+            auto p2 = make_info<VkPhysicalDeviceProperties2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2);
+            d.GetPhysicalDeviceProperties2(d.physical_device, &p2);
+            const VkDeviceSize atom = p2.properties.limits.nonCoherentAtomSize;
+            if (atom != 0 && (atom & (atom - 1)) == 0) a.atom_size_ = atom;
+        }
         return a;
     }
 
@@ -244,6 +259,33 @@ public:
         }
     }
 
+    // Makes host writes to [offset, offset + size) of the mapped range `a` visible to the device: nothing for a
+    // block in HOST_COHERENT memory; otherwise one vkFlushMappedMemoryRanges over the range rounded out to
+    // nonCoherentAtomSize (VUID-VkMappedMemoryRange-offset-00687, -size-01390; VK_WHOLE_SIZE when it reaches the
+    // end of the memory object). Errors: invalid_argument (not a mapped range of this allocator, or past its end),
+    // the VkResult of the flush.
+    result<void> flush(const allocation& a, VkDeviceSize offset, VkDeviceSize size) {
+        if (!a || a.block >= blocks_.size() || blocks_[a.block].buffer != a.buffer || blocks_[a.block].mapped == nullptr)
+            return make_error(errc::invalid_argument, "block_allocator::flush: not a mapped range of this allocator");
+        if (offset > a.size || size > a.size - offset)
+            return make_error(errc::invalid_argument, "block_allocator::flush: range past the end of the allocation");
+        const block& blk = blocks_[a.block];
+        if (blk.coherent || size == 0) return {};
+        const VkDeviceSize begin = (a.offset + offset) / atom_size_ * atom_size_;
+        const VkDeviceSize end = align_up(a.offset + offset + size, atom_size_);
+        auto range = make_info<VkMappedMemoryRange>(VK_STRUCTURE_TYPE_MAPPED_MEMORY_RANGE);
+        range.memory = blk.memory;
+        range.offset = begin;
+        range.size = end >= blk.memory_size ? VK_WHOLE_SIZE : end - begin;
+        if (VkResult r = d_->FlushMappedMemoryRanges(d_->device, 1, &range); r != VK_SUCCESS)
+            return make_vk_error(r, "block_allocator::flush: vkFlushMappedMemoryRanges failed");
+        ++flush_calls_;
+        return {};
+    }
+    // vkFlushMappedMemoryRanges calls made by flush() (0 while every upload block is coherent).
+    std::uint64_t flush_calls() const noexcept { return flush_calls_; }
+    VkDeviceSize non_coherent_atom_size() const noexcept { return atom_size_; }
+
     // Frees every empty block (kept by the empty_blocks_kept policy). Returns how many were freed.
     std::uint32_t trim() {
         std::uint32_t n = 0;
@@ -302,8 +344,10 @@ private:
         VkDeviceSize size = 0;
         VkDeviceAddress address = 0;
         void* mapped = nullptr;
+        VkDeviceSize memory_size = 0; // allocationSize of memory
         memory_kind kind = memory_kind::acceleration_structure;
         bool dedicated = false;
+        bool coherent = false;        // memory type has HOST_COHERENT
         std::uint32_t live = 0;
         std::vector<free_range> free_ranges; // sorted by offset, never adjacent (coalesced)
     };
@@ -398,9 +442,9 @@ private:
         d.GetBufferMemoryRequirements(d.device, buffer, &req);
 
         const bool host = kind == memory_kind::upload;
-        const VkMemoryPropertyFlags required =
-            host ? VkMemoryPropertyFlags(VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT) : 0u;
-        const VkMemoryPropertyFlags preferred = host ? 0u : VkMemoryPropertyFlags(VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT);
+        const VkMemoryPropertyFlags required = host ? VkMemoryPropertyFlags(VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT) : 0u;
+        const VkMemoryPropertyFlags preferred = VkMemoryPropertyFlags(host ? VK_MEMORY_PROPERTY_HOST_COHERENT_BIT
+                                                                           : VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT);
         std::uint32_t candidates[VK_MAX_MEMORY_TYPES];
         std::uint32_t count = 0;
         for (int pass = 0; pass < 2; ++pass)
@@ -423,9 +467,11 @@ private:
         mai.allocationSize = req.size;
         VkDeviceMemory memory = VK_NULL_HANDLE;
         VkResult r = VK_ERROR_OUT_OF_DEVICE_MEMORY;
+        bool coherent = false;
         for (std::uint32_t c = 0; c < count; ++c) {
             mai.memoryTypeIndex = candidates[c];
             r = d.AllocateMemory(d.device, &mai, d.allocation_callbacks, &memory);
+            coherent = (memory_properties_.memoryTypes[candidates[c]].propertyFlags & VK_MEMORY_PROPERTY_HOST_COHERENT_BIT) != 0;
             if (r == VK_SUCCESS) break;
             ++failed_allocate_calls_;
             memory = VK_NULL_HANDLE;
@@ -460,6 +506,8 @@ private:
         blk.size = size;
         blk.address = address;
         blk.mapped = mapped;
+        blk.memory_size = req.size;
+        blk.coherent = coherent;
         blk.kind = kind;
         blk.dedicated = dedicated;
         blk.live = 0;
@@ -502,6 +550,8 @@ private:
         std::swap(bytes_in_use_, o.bytes_in_use_);
         std::swap(allocate_calls_, o.allocate_calls_);
         std::swap(failed_allocate_calls_, o.failed_allocate_calls_);
+        std::swap(flush_calls_, o.flush_calls_);
+        std::swap(atom_size_, o.atom_size_);
     }
 
     const dispatch* d_ = nullptr;
@@ -513,6 +563,8 @@ private:
     VkDeviceSize bytes_in_use_ = 0;
     std::uint64_t allocate_calls_ = 0;
     std::uint64_t failed_allocate_calls_ = 0;
+    std::uint64_t flush_calls_ = 0;
+    VkDeviceSize atom_size_ = 256; // nonCoherentAtomSize
 };
 
 static_assert(allocator<block_allocator>, "block_allocator must satisfy rtas::vk::allocator");

@@ -12,10 +12,12 @@
 //
 // It never submits, never waits on a fence, never idles a queue: record() only records commands.
 //
-// Frame contract. `frame` is the engine's monotonically increasing frame number; slot = frame % frames_in_flight.
-// Before instances(frame) the engine must have waited for frame - frames_in_flight to complete (its usual fence wait
-// for that frame's command buffer), because frame reuses that frame's instance segment and TLAS. All builds of one
-// builder must be submitted to one queue, in frame order (the barriers below order work within that queue).
+// Frame contract (rtas/frame.hpp). Each frame writes one slot: an instance segment and a TLAS. The checked route
+// takes a rtas::frame_slot from a rtas::frame_contract (the manager's), which hands out a slot only once the frame
+// that used it last has completed. The frame-number overloads keep the unchecked mapping slot = frame %
+// frames_in_flight (rtas::unchecked_slot): before instances(frame) the engine must have waited for frame -
+// frames_in_flight to complete. All builds of one builder must be submitted to one queue, in frame order (the
+// barriers below order work within that queue).
 //
 // Barrier design (seed defect 5). One TLAS per frame in flight: frame N's build writes TLAS[N % F] only, never the
 // structure frame N-1's shaders may still be reading; an update reads the previous frame's TLAS as its source (a
@@ -23,15 +25,22 @@
 // vkCmdPipelineBarrier (Vulkan 1.0; synchronization2 is never used):
 //   [staged only] AS build -> transfer (execution dependency: earlier builds have read the device instance buffer
 //                 before the copy overwrites it), then vkCmdCopyBuffer upload segment -> device instance buffer;
-//   pre-build:    src = reader_stages | AS build (| transfer when staged), access AS write (| transfer write)
+//   pre-build:    src = AS build (| transfer when staged), access AS write (| transfer write)
 //                 dst = AS build, access AS read | AS write | shader read.
-//                 Orders the build after earlier ray-query reads of the TLAS it overwrites (WAR), after BLAS builds
-//                 and copies recorded earlier (RAW on the BLAS), after the previous TLAS build that wrote the
-//                 update source and the shared scratch (RAW/WAW), and after the staged copy.
+//                 Orders the build after BLAS builds and copies recorded earlier (RAW on the BLAS), after the previous
+//                 TLAS build that wrote the update source and the shared scratch (RAW/WAW), and after the staged copy.
+//                 The TLAS it overwrites was last read by the slot's previous frame. With a frame_slot whose previous
+//                 user is known complete, that frame's fence (or timeline) signal, waited on by the host before this
+//                 submit, already orders its reads before everything submitted later: a WAR hazard needs only an
+//                 execution dependency, which the signal-wait gives, so reader_stages stay out of the first scope
+//                 and frame N's build does not wait for frame N-1's shading. With an unchecked slot nothing is
+//                 known, so reader_stages join the first scope (the WAR dependency on the GPU side).
 //   build:        vkCmdBuildAccelerationStructuresKHR, one TLAS.
 //   post-build:   src = AS build, access AS write; dst = reader_stages, access AS read | shader read.
 //                 Makes the TLAS visible to the ray queries that follow in this or any later command buffer.
-// Host writes into the instance view need no barrier: the memory is host-coherent and written before the submit.
+// Host writes into the instance view need no barrier: they happen before the submit, and vkQueueSubmit makes host
+// writes to host-coherent memory visible to the device (the implicit host-write ordering guarantee). record()
+// flushes the written records first through the allocator (vkFlushMappedMemoryRanges for non-coherent memory).
 //
 // Update (refit) is chosen only when it is legal and wise: allow_update, same instance count, same blas_set_key as
 // the build it refits, the previous TLAS still alive, fewer than rebuild_every consecutive updates, and no
@@ -53,6 +62,7 @@
 #include <vulkan/vulkan_core.h>
 
 #include "rtas/config.hpp"
+#include "rtas/frame.hpp"
 #include "rtas/result.hpp"
 #include "rtas/vulkan/dispatch.hpp"
 #include "rtas/vulkan/memory.hpp"
@@ -96,8 +106,9 @@ struct tlas_builder_create_info {
 };
 
 // A writable view of one frame's instance records (VkAccelerationStructureInstanceKHR layout, 64 bytes each; the
-// packer's rtas::instance_record has the same layout). Mapped, host-coherent memory: write `count` records, do not
-// read back. Valid until the next instances() or record() call for a later frame, or a growth.
+// packer's rtas::instance_record has the same layout). Mapped host memory, possibly not coherent: write `count`
+// records, do not read back; record() flushes them. Valid until the next instances() or record() call for a later
+// frame, or a growth.
 struct instance_view {
     void* data = nullptr;         // first record; its device address is 16-byte aligned (VUID-03717)
     std::uint32_t capacity = 0;   // records that fit (>= count); contents are undefined on entry
@@ -248,9 +259,19 @@ public:
     // The instance records of `frame`: a view of at least `count` records in that frame's ring segment. Grows the
     // ring (x growth_factor until it fits) when count exceeds the capacity; the old ring is handed to the retire
     // sink of the next record(). Errors, state unchanged: errc::invalid_argument for a frame older than or equal to
-    // the last recorded one; errc::capacity_exceeded past maxInstanceCount; allocator errors.
+    // the last recorded one, or a slot index out of range; errc::capacity_exceeded past maxInstanceCount;
+    // allocator errors. `slot` comes from a rtas::frame_contract (checked); the frame overload uses
+    // rtas::unchecked_slot(frame, frames_in_flight).
     result<instance_view> instances(std::uint64_t frame, std::uint32_t count) {
+        return instances(unchecked_slot(frame, info_.frames_in_flight), count);
+    }
+    result<instance_view> instances(const frame_slot& slot_info, std::uint32_t count) {
         RTAS_ASSERT(d_ != nullptr, "tlas_builder: used after move");
+        const std::uint64_t frame = slot_info.frame;
+        if (slot_info.index >= slots_.size())
+            return make_error(errc::invalid_argument, "tlas_builder::instances: slot " +
+                                                          std::to_string(slot_info.index) + " of " +
+                                                          std::to_string(slots_.size()));
         if (has_recorded_ && frame <= last_frame_)
             return make_error(errc::invalid_argument, "tlas_builder::instances: frame " + std::to_string(frame) +
                                                           " is not after the last recorded frame " +
@@ -282,15 +303,15 @@ public:
             ++stats_.instance_reallocations;
             stats_.instance_capacity = capacity_;
         }
-        slot& sl = slots_[slot_of(frame)];
+        slot& sl = slots_[slot_info.index];
         sl.prepared_frame = frame;
         sl.prepared_count = count;
         sl.prepared = true;
         instance_view v;
-        v.data = static_cast<std::byte*>(ring_.mapped) + segment_offset(frame);
+        v.data = static_cast<std::byte*>(ring_.mapped) + segment_offset(slot_info.index);
         v.capacity = capacity_;
         v.count = count;
-        v.address = ring_.address + segment_offset(frame);
+        v.address = ring_.address + segment_offset(slot_info.index);
         return v;
     }
 
@@ -299,18 +320,29 @@ public:
     // supports reader_stages). blas_set_key: the caller's hash of the instances' BLAS addresses, in order; an update
     // needs the same key as the build it refits. Grown-out objects go to `retire` with `frame`.
     // Errors, nothing recorded and state unchanged: errc::invalid_argument (null cmd, instances(frame) not called,
-    // frame not after the last recorded one); errc::capacity_exceeded (count > the count asked of instances());
-    // allocator or driver errors on growth.
+    // frame not after the last recorded one, a slot other than instances()'); errc::capacity_exceeded (count > the
+    // count asked of instances()); allocator or driver errors on growth and on the flush of the records.
+    // `slot` must be the one given to instances(); with a checked slot (previous_complete) the pre-build barrier
+    // has no reader stages in its first scope (see the header comment).
     template <retire_sink Sink>
     result<tlas_frame> record(VkCommandBuffer cmd, std::uint64_t frame, std::uint32_t count, std::uint64_t blas_set_key,
                               Sink& retire) {
+        return record(cmd, unchecked_slot(frame, info_.frames_in_flight), count, blas_set_key, retire);
+    }
+    template <retire_sink Sink>
+    result<tlas_frame> record(VkCommandBuffer cmd, const frame_slot& slot_info, std::uint32_t count,
+                              std::uint64_t blas_set_key, Sink& retire) {
         RTAS_ASSERT(d_ != nullptr, "tlas_builder: used after move");
+        const std::uint64_t frame = slot_info.frame;
         if (cmd == VK_NULL_HANDLE) return make_error(errc::invalid_argument, "tlas_builder::record: null command buffer");
         if (has_recorded_ && frame <= last_frame_)
             return make_error(errc::invalid_argument, "tlas_builder::record: frame " + std::to_string(frame) +
                                                           " is not after the last recorded frame " +
                                                           std::to_string(last_frame_));
-        const std::uint32_t si = slot_of(frame);
+        if (slot_info.index >= slots_.size())
+            return make_error(errc::invalid_argument, "tlas_builder::record: slot " + std::to_string(slot_info.index) +
+                                                          " of " + std::to_string(slots_.size()));
+        const std::uint32_t si = slot_info.index;
         slot& sl = slots_[si];
         if (!sl.prepared || sl.prepared_frame != frame)
             return make_error(errc::invalid_argument, "tlas_builder::record: call instances(" + std::to_string(frame) +
@@ -348,6 +380,14 @@ public:
             }
             fresh_scratch = *s;
         }
+        // The records the host wrote become visible to the device (a no-op for coherent memory).
+        if (count != 0) {
+            if (auto f = alloc_->flush(ring_, segment_offset(si), VkDeviceSize{count} * instance_record_size); !f) {
+                if (grow_storage) destroy_tlas(fresh);
+                if (fresh_scratch) alloc_->free(fresh_scratch);
+                return std::move(f).error();
+            }
+        }
 
         // Commit. Everything retired here is last used no later than this frame's commands.
         VkAccelerationStructureKHR src = VK_NULL_HANDLE;
@@ -373,13 +413,13 @@ public:
         // Record.
         const dispatch& d = *d_;
         const bool staged = info_.instance_memory == instance_memory_mode::staged;
-        VkDeviceAddress instance_address = ring_.address + segment_offset(frame);
+        VkDeviceAddress instance_address = ring_.address + segment_offset(si);
         if (staged) {
             d.CmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR,
                                  VK_PIPELINE_STAGE_TRANSFER_BIT, 0, 0, nullptr, 0, nullptr, 0, nullptr);
             if (count != 0) {
                 VkBufferCopy region{};
-                region.srcOffset = ring_.offset + segment_offset(frame);
+                region.srcOffset = ring_.offset + segment_offset(si);
                 region.dstOffset = device_instances_.offset;
                 region.size = VkDeviceSize{count} * instance_record_size;
                 d.CmdCopyBuffer(cmd, ring_.buffer, device_instances_.buffer, 1, &region);
@@ -394,8 +434,10 @@ public:
             mb.srcAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR | copy_access;
             mb.dstAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_READ_BIT_KHR |
                                VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR | VK_ACCESS_SHADER_READ_BIT;
-            const VkPipelineStageFlags src_stages = info_.reader_stages |
-                                                    VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR | copy_stage;
+            // Readers of the slot's previous frame only when its completion is not known (header comment).
+            const VkPipelineStageFlags readers = slot_info.previous_complete ? VkPipelineStageFlags{0} : info_.reader_stages;
+            const VkPipelineStageFlags src_stages = readers | VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR |
+                                                    copy_stage;
             d.CmdPipelineBarrier(cmd, src_stages, VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR, 0, 1, &mb, 0,
                                  nullptr, 0, nullptr);
         }
@@ -420,6 +462,7 @@ public:
         // Bookkeeping.
         ring_used_ = true;
         sl.prepared = false;
+        sl.recorded_frame = frame;
         has_recorded_ = true;
         last_frame_ = frame;
         last_slot_ = si;
@@ -439,8 +482,18 @@ public:
     // The next record() does a full build, whatever else holds (e.g. after large motion degraded the refit).
     void request_rebuild() noexcept { force_rebuild_ = true; }
 
-    // The TLAS of frame's slot as it stands (VK_NULL_HANDLE after a move). Its contents are frame's only after
-    // record(frame).
+    // `frame` was recorded (or prepared) but its command buffer will never be submitted: the next record() does a
+    // full build (an update would read this frame's never-built TLAS as its source) and the slot's prepared records
+    // are forgotten. What record() retired stays retired with `frame` (nothing of it is in use). Frame numbers must
+    // still increase afterwards.
+    void abandon(std::uint64_t frame) noexcept {
+        for (auto& sl : slots_)
+            if (sl.prepared && sl.prepared_frame == frame) sl.prepared = false;
+        if (has_recorded_ && last_frame_ == frame) force_rebuild_ = true;
+    }
+
+    // The TLAS of the slot `frame` recorded into or prepared (else of its unchecked slot frame % frames_in_flight),
+    // as it stands (VK_NULL_HANDLE after a move). Its contents are frame's only after record(frame).
     VkAccelerationStructureKHR tlas(std::uint64_t frame) const noexcept {
         return slots_.empty() ? VK_NULL_HANDLE : slots_[slot_of(frame)].handle;
     }
@@ -460,6 +513,7 @@ private:
         VkDeviceAddress address = 0;
         VkDeviceSize created_size = 0; // the size passed to vkCreateAccelerationStructureKHR
         std::uint64_t prepared_frame = 0;
+        std::uint64_t recorded_frame = 0;
         std::uint32_t prepared_count = 0;
         bool prepared = false;
     };
@@ -479,11 +533,15 @@ private:
         pending_.reserve(8);
     }
 
+    // The slot frame recorded into or prepared, else its unchecked slot (for the observers above).
     std::uint32_t slot_of(std::uint64_t frame) const noexcept {
-        return static_cast<std::uint32_t>(frame % info_.frames_in_flight);
+        for (std::uint32_t i = 0; i < slots_.size(); ++i)
+            if (frame != 0 && (slots_[i].recorded_frame == frame || (slots_[i].prepared && slots_[i].prepared_frame == frame)))
+                return i;
+        return unchecked_slot(frame, info_.frames_in_flight).index;
     }
-    VkDeviceSize segment_offset(std::uint64_t frame) const noexcept {
-        return VkDeviceSize{slot_of(frame)} * capacity_ * instance_record_size;
+    VkDeviceSize segment_offset(std::uint32_t slot_index) const noexcept {
+        return VkDeviceSize{slot_index} * capacity_ * instance_record_size;
     }
 
     VkBuildAccelerationStructureFlagsKHR build_flags() const noexcept {
