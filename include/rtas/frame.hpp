@@ -46,10 +46,13 @@ public:
     explicit frame_contract(std::uint32_t frames_in_flight = default_frames_in_flight)
         : last_user_(frames_in_flight == 0 ? 1u : frames_in_flight, 0) {}
 
-    // Starts `frame`, given that every frame <= completed has finished on the GPU (0: none yet). Errors, state
-    // unchanged (the previous frame, if any, stays current): errc::out_of_order for frame 0, a frame not after the
-    // previous one, completed >= frame, or completed below the previous completed value.
+    // Starts `frame`, given that every frame <= completed has finished on the GPU (0: none yet). Errors:
+    // errc::out_of_order for frame 0, a frame not after the previous one, completed >= frame, or completed below
+    // the previous completed value; frame() and completed() keep their values and no frame is current (acquire
+    // fails until a begin succeeds), so nothing is recorded under a frame number the engine did not mean.
     result<void> begin(std::uint64_t frame, std::uint64_t completed) {
+        in_frame_ = false;
+        acquired_ = npos;
         if (frame == 0) return make_error(errc::out_of_order, "begin_frame: frames are numbered from 1 (completed 0 means none)");
         if (frame_ != 0 && frame <= frame_)
             return make_error(errc::out_of_order, "begin_frame: frame " + std::to_string(frame) +

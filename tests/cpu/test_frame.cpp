@@ -82,7 +82,10 @@ TEST_CASE("frame numbering errors are errc::out_of_order and leave the contract 
     CHECK(c.begin(7, 1).error().code == rtas::errc::out_of_order); // completed went backwards
     CHECK(c.frame() == 5);
     CHECK(c.completed() == 2);
-    CHECK(c.in_frame());
+    CHECK_FALSE(c.in_frame()); // a failed begin leaves no frame current
+    CHECK(c.acquire().error().code == rtas::errc::out_of_order);
+    REQUIRE(c.begin(6, 2));
+    CHECK(c.acquire());
 }
 
 TEST_CASE("abandon gives the slot back to its previous user and ends the frame") {
