@@ -322,6 +322,27 @@ public:
         return {};
     }
 
+    // built|compacting|compacted -> queued: the commands that wrote the payload will never run (the engine dropped
+    // the frame's command buffer). The payload goes to retire, resident bytes drop, and the entry waits for a new
+    // build (push it to the build queue again). Errors (stale handle, entry not ready) leave it unchanged.
+    template <class Retire>
+    result<void> mark_unbuilt(blas_handle h, Retire&& retire) {
+        if (!live(h)) return stale("mark_unbuilt");
+        entry_type& e = slots_[h.index].e;
+        if (!is_ready(e.state))
+            return make_error(errc::invalid_argument, std::string("mark_unbuilt: entry is ") + to_string(e.state));
+        resident_ -= e.bytes;
+        e.bytes = 0;
+        e.device_address = 0;
+        e.state = blas_state::queued;
+        if (e.payload) {
+            Payload p = std::move(*e.payload);
+            e.payload.reset();
+            retire(std::move(p));
+        }
+        return {};
+    }
+
     // built|compacting -> compacted, after the backend swapped the compacted structure into payload(h) in place
     // (and retired the original itself). Counts as a use in the current frame (the copy).
     result<void> mark_compacted(blas_handle h, std::uint64_t device_address, std::uint64_t bytes) {

@@ -406,3 +406,23 @@ TEST_CASE_TEMPLATE("a build recorded in the current frame pins the entry until t
     CHECK(r.ids == std::vector<int>{1});
     CHECK_FALSE(c.contains(h));
 }
+
+TEST_CASE_TEMPLATE("mark_unbuilt: a ready entry goes back to queued, its payload retired, bytes released", F, RTAS_TEST_FAMILIES) {
+    cache c;
+    retire_log r;
+    auto m = F::make_mesh(1, 1, 1);
+    auto h = c.request(F::arg(m), 1, r)->handle;
+    CHECK(c.mark_unbuilt(h, r).error().code == rtas::errc::invalid_argument); // queued: nothing to undo
+    build(c, h, 7, 300);
+    CHECK(c.resident_bytes() == 300);
+    REQUIRE(c.mark_unbuilt(h, r));
+    CHECK(r.ids == std::vector<int>{7});
+    CHECK(c.get(h)->state == rtas::blas_state::queued);
+    CHECK(c.wants_build(h));
+    CHECK(c.resident_bytes() == 0);
+    CHECK_FALSE(c.request(F::arg(m), 2, r)->ready());
+    build(c, h, 8); // builds again
+    CHECK(c.request(F::arg(m), 2, r)->ready());
+    CHECK(c.mark_unbuilt(rtas::blas_handle{}, r).error().code == rtas::errc::stale_handle);
+    c.clear(r);
+}
