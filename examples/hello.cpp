@@ -107,7 +107,7 @@ int main(int argc, char** argv) {
     for (std::uint64_t f = 1; f <= frames; ++f) {
         VkCommandBuffer cmd = ctx.begin_frame(f); // waits for frame f - 2
         if (f > ctx.frames_in_flight) report(f - ctx.frames_in_flight);
-        rt.begin_frame(f, ctx.completed_before(f));
+        if (auto begun = rt.begin_frame(f, ctx.completed_before(f)); !begun) example::fail(begun.error().message);
         const auto built = rt.pump(cmd);
         auto tlas = rt.build_tlas(cmd, draw);
         if (!tlas) example::fail(tlas.error().message);
@@ -115,7 +115,7 @@ int main(int argc, char** argv) {
                     static_cast<unsigned long long>(f), built.built, tlas->pack.written, tlas->pack.visited,
                     tlas->pack.skipped_not_ready, tlas->updated ? "update" : "build");
         const auto slot = static_cast<std::uint32_t>(f % ctx.frames_in_flight);
-        rt.write_descriptor(trace.sets[slot], 1);
+        if (auto w = rt.write_descriptor(trace.sets[slot], 1); !w) example::fail(w.error().message);
         trace.dispatch(cmd, slot, nullptr, 0, 1);
         ctx.compute_to_host_barrier(cmd);
         ctx.end_frame(f);

@@ -339,7 +339,8 @@ int main(int argc, char** argv) {
         VkCommandBuffer cmd = ctx.begin_frame(f); // the engine's fence wait: frame f - 2 is done
         const auto slot = static_cast<std::uint32_t>(f % ctx.frames_in_flight);
         flush_png(slot);
-        rt.begin_frame(f, ctx.completed_before(f)); // destroys what completed frames retired
+        if (auto begun = rt.begin_frame(f, ctx.completed_before(f)); !begun) // destroys what completed frames retired
+            example::fail("begin_frame: " + begun.error().message);
         for (auto& file : files) // the engine's own deferred delete of a dropped file's buffers
             if (file.retired_frame != 0 && file.retired_frame <= ctx.completed_before(f)) {
                 for (auto* b : {&file.vertices, &file.indices}) {
@@ -382,7 +383,8 @@ int main(int argc, char** argv) {
         last = *tlas;
         if (all_ready_frame == 0 && tlas->pack.skipped_not_ready == 0) all_ready_frame = f;
 
-        rt.write_descriptor(render.sets[slot], 1); // this frame's TLAS at the seed's set 0, binding 1
+        if (auto w = rt.write_descriptor(render.sets[slot], 1); !w) // this frame's TLAS at the seed's set 0, binding 1
+            example::fail("write_descriptor: " + w.error().message);
         const bool final_frame = f == frames;
         for (int mode = final_frame ? 0 : 2; mode <= 2; ++mode) {
             const push_constants pc{{eye.x, eye.y, eye.z, static_cast<float>(width)},

@@ -111,7 +111,7 @@ int main(int argc, char** argv) {
     std::uint64_t dropped_at = 0;
     for (std::uint64_t f = 1; f <= frames; ++f) {
         VkCommandBuffer cmd = ctx.begin_frame(f);
-        rt.begin_frame(f, ctx.completed_before(f));
+        if (auto begun = rt.begin_frame(f, ctx.completed_before(f)); !begun) example::fail(begun.error().message);
         if (dropped && dropped_at <= ctx.completed_before(f)) { // the engine's own deferred buffer delete
             ctx.destroy(dropped->vertices), ctx.destroy(dropped->indices);
             dropped = nullptr;

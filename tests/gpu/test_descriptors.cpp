@@ -4,6 +4,7 @@
 #include <doctest/doctest.h>
 
 #include "support/gpu_fixture.hpp"
+#include "support/test_geometry.hpp" // counting_dispatch, counts
 #include "support/tlas_test_util.hpp"
 
 #include "gpu_test_descriptors_shaders.hpp"
@@ -117,7 +118,15 @@ TEST_CASE("a real vkUpdateDescriptorSets of a builder's TLAS into a set whose la
     REQUIRE(vkAllocateDescriptorSets(c.device, &ai, &set) == VK_SUCCESS);
 
     const int before = validation_message_count();
-    rtas::vk::write_tlas_descriptor(c.d, set, s.frame.tlas, 1);
+    CHECK(rtas::vk::write_tlas_descriptor(c.d, set, s.frame.tlas, 1));
+    CHECK(validation_message_count() == before);
+    // A null TLAS (it would need nullDescriptor) or a null set: an error, nothing written.
+    const int updates = counts()[vk_fn::UpdateDescriptorSets];
+    auto null_tlas = rtas::vk::write_tlas_descriptor(counting_dispatch(), set, VK_NULL_HANDLE, 1);
+    CHECK(null_tlas.code() == rtas::errc::invalid_argument);
+    CHECK(rtas::vk::write_tlas_descriptor(counting_dispatch(), VK_NULL_HANDLE, s.frame.tlas, 1).code() ==
+          rtas::errc::invalid_argument);
+    CHECK(counts()[vk_fn::UpdateDescriptorSets] == updates);
     CHECK(validation_message_count() == before);
 
     vkDestroyDescriptorPool(c.device, pool, nullptr);

@@ -5,6 +5,7 @@
 
 #include "support/gpu_fixture.hpp"
 #include "support/test_geometry.hpp" // counting_dispatch, counts
+#include "support/tlas_test_util.hpp" // simple_allocator (fault injection)
 
 #include <rtas/glm.hpp>
 #include <rtas/vulkan/manager.hpp>
@@ -132,6 +133,8 @@ struct frame_loop {
         vkQueueSubmit(gpu().queue, 1, &si, fence[s]);
         pending[s] = true;
     }
+    // The engine drops the frame's command buffer instead of submitting it (resize, minimise).
+    void drop() { vkEndCommandBuffer(cmd[frame % in_flight]); }
     void wait_all() {
         auto& c = gpu();
         for (std::uint32_t s = 0; s < in_flight; ++s)
@@ -285,7 +288,7 @@ TEST_CASE("meshes stream in under the per-frame budget; the TLAS from the draw c
 
     for (int f = 0; f < 8; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        mgr->begin_frame(loop.frame, loop.completed());
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
         auto pumped = mgr->pump(cmd);
         CHECK_FALSE(pumped.first_error.has_value());
         auto t = mgr->build_tlas(cmd, sc.dc);
@@ -318,7 +321,7 @@ TEST_CASE("removal by mesh and by buffer waits for every frame in flight, and th
     std::vector<bool> drawn(sc.meshes.size(), true);
     auto frame = [&](bool trace) {
         VkCommandBuffer cmd = loop.begin();
-        mgr->begin_frame(loop.frame, loop.completed());
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
         (void)mgr->pump(cmd);
         auto t = mgr->build_tlas(cmd, sc.dc);
         REQUIRE(t.has_value());
@@ -333,7 +336,7 @@ TEST_CASE("removal by mesh and by buffer waits for every frame in flight, and th
     drawn[0] = false;
     sc.rebuild_draw_context(&drawn);
     VkCommandBuffer cmd = loop.begin();
-    mgr->begin_frame(loop.frame, loop.completed());
+    REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
     CHECK(mgr->remove(*sc.meshes[0]));
     CHECK_FALSE(mgr->remove(*sc.meshes[0])); // already gone
     CHECK(mgr->cache().find(sc.meshes[0]->id).valid() == false);
@@ -353,7 +356,7 @@ TEST_CASE("removal by mesh and by buffer waits for every frame in flight, and th
     drawn[2] = drawn[3] = false;
     sc.rebuild_draw_context(&drawn);
     cmd = loop.begin();
-    mgr->begin_frame(loop.frame, loop.completed());
+    REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
     CHECK(mgr->remove_by_buffer(sc.meshes[2]->vertexBuffer->handle) == 2);
     CHECK(mgr->remove_by_buffer(sc.meshes[2]->vertexBuffer->handle) == 0);
     (void)mgr->pump(cmd);
@@ -384,7 +387,7 @@ TEST_CASE("100 frames: the library never submits or waits, and steady-state fram
     for (int f = 0; f < 100; ++f) {
         if (f == 20) at_20 = creations();
         VkCommandBuffer cmd = loop.begin();
-        mgr->begin_frame(loop.frame, loop.completed());
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
         (void)mgr->pump(cmd);
         REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
         loop.submit();
@@ -414,7 +417,7 @@ TEST_CASE("compacted BLAS trace correctly after the originals were destroyed") {
     const std::vector<bool> all(sc.meshes.size(), true);
     for (int f = 0; f < 8; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        mgr->begin_frame(loop.frame, loop.completed());
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
         (void)mgr->pump(cmd);
         REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
         tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
@@ -439,7 +442,7 @@ TEST_CASE("a deformable mesh is refit after its vertices moved") {
     const std::vector<bool> all(sc.meshes.size(), true);
     auto frame = [&](bool deform) {
         VkCommandBuffer cmd = loop.begin();
-        mgr->begin_frame(loop.frame, loop.completed());
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
         if (deform) CHECK(mgr->mark_deformed(*sc.meshes[0]).has_value());
         auto p = mgr->pump(cmd);
         if (deform) CHECK(p.refit == 1);
@@ -473,7 +476,7 @@ TEST_CASE("a deformable mesh is refit after its vertices moved") {
         }
     {
         VkCommandBuffer cmd = loop.begin();
-        mgr->begin_frame(loop.frame, loop.completed());
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
         CHECK(mgr->mark_deformed(*sc.meshes[0]).has_value());
         CHECK(mgr->mark_deformed(*sc.meshes[0]).has_value());
         auto p = mgr->pump(cmd);
@@ -514,7 +517,7 @@ TEST_CASE("a mesh with bad geometry gets an error and leaves the cache and the o
     const auto rays = ray_grid();
     for (int f = 0; f < 4; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        mgr->begin_frame(loop.frame, loop.completed());
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
         auto direct = mgr->request(bad);
         CHECK(direct.code() == rtas::errc::invalid_argument);
         CHECK(direct.error().message.find("vertex address") != std::string::npos);
@@ -551,7 +554,7 @@ TEST_CASE("LRU under a byte budget evicts idle BLAS through the ring, never one 
     std::vector<bool> drawn(sc.meshes.size(), true);
     auto frame = [&] {
         VkCommandBuffer cmd = loop.begin();
-        mgr.begin_frame(loop.frame, loop.completed());
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
         (void)mgr.pump(cmd);
         auto t = mgr.build_tlas(cmd, sc.dc);
         REQUIRE(t.has_value());
@@ -596,7 +599,7 @@ TEST_CASE("moving objects: the TLAS is updated while the instance order holds, r
     const std::vector<bool> all(sc.meshes.size(), true);
     auto frame = [&] {
         VkCommandBuffer cmd = loop.begin();
-        mgr->begin_frame(loop.frame, loop.completed());
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
         (void)mgr->pump(cmd);
         auto t = mgr->build_tlas(cmd, sc.dc);
         REQUIRE(t.has_value());
@@ -625,4 +628,347 @@ TEST_CASE("moving objects: the TLAS is updated while the instance order holds, r
     auto jumped = frame();
     CHECK_FALSE(jumped.updated);
     check_trace();
+}
+
+// ---- the frame contract, owned by the manager -------------------------------------------------------------------
+
+TEST_CASE("frame contract: more frames in flight than configured is errc::slot_in_use, never an overwritten slot") {
+    scene sc(2);
+    auto mgr = make_manager(gpu().d); // frames_in_flight 2
+    frame_loop loop;
+    // The engine runs with a third frame in flight but tells the manager nothing completed: frame 3's TLAS slot
+    // would be frame 1's, which may still be building from its instance segment.
+    for (int f = 0; f < 3; ++f) {
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr->begin_frame(loop.frame, 0));
+        CHECK_FALSE(mgr->pump(cmd).first_error.has_value());
+        auto t = mgr->build_tlas(cmd, sc.dc);
+        if (f < 2) {
+            REQUIRE(t.has_value());
+        } else {
+            REQUIRE_FALSE(t.has_value());
+            CHECK(t.code() == rtas::errc::slot_in_use);
+            CHECK(t.error().message.find("frames_in_flight = 2") != std::string::npos);
+            CHECK(mgr->tlas() == VK_NULL_HANDLE);
+        }
+        loop.submit();
+    }
+    // Once frame 1 is known complete, frame 4 reuses its slot.
+    VkCommandBuffer cmd = loop.begin();
+    REQUIRE(mgr->begin_frame(loop.frame, 1));
+    (void)mgr->pump(cmd);
+    CHECK(mgr->build_tlas(cmd, sc.dc).has_value());
+    loop.submit();
+    loop.wait_all();
+}
+
+TEST_CASE("frame contract: timeline values stepping by 2 rotate over both TLAS slots and trace correctly") {
+    scene sc(4);
+    auto mgr = make_manager(gpu().d);
+    frame_loop loop;
+    tracer tracers[frame_loop::in_flight];
+    const auto rays = ray_grid();
+    const std::vector<bool> all(sc.meshes.size(), true);
+    std::vector<VkAccelerationStructureKHR> tlas;
+    for (int f = 0; f < 6; ++f) {
+        VkCommandBuffer cmd = loop.begin();
+        // frame % 2 == 0 for every frame: a slot chosen by frame % frames_in_flight would be the same each time.
+        REQUIRE(mgr->begin_frame(2 * loop.frame, 2 * loop.completed()));
+        (void)mgr->pump(cmd);
+        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+        tlas.push_back(mgr->tlas());
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        loop.submit();
+    }
+    loop.wait_all();
+    for (std::size_t i = 1; i < tlas.size(); ++i) CHECK(tlas[i] != tlas[i - 1]);
+    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
+}
+
+TEST_CASE("frame order: tlas() is none until this frame's build_tlas; pump after build_tlas and a second build_tlas are errors") {
+    scene sc(2);
+    const rtas::vk::dispatch& table = counting_dispatch();
+    auto mgr = make_manager(table);
+    frame_loop loop;
+    for (int f = 0; f < 2; ++f) {
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        CHECK(mgr->tlas() == VK_NULL_HANDLE); // never last frame's
+        auto none = mgr->write_descriptor(VkDescriptorSet(VK_NULL_HANDLE), 1);
+        CHECK(none.code() == rtas::errc::not_ready); // not a null-handle write (that needs nullDescriptor)
+        (void)mgr->pump(cmd);
+        auto t = mgr->build_tlas(cmd, sc.dc);
+        REQUIRE(t.has_value());
+        CHECK(mgr->tlas() == t->tlas);
+
+        // pump after build_tlas would record BLAS work after the TLAS build with no barrier to the readers.
+        counts().reset();
+        auto late = mgr->pump(cmd);
+        REQUIRE(late.first_error.has_value());
+        CHECK(late.first_error->code == rtas::errc::out_of_order);
+        CHECK(late.first_error->message.find("after build_tlas") != std::string::npos);
+        CHECK(late.built == 0);
+        CHECK(counts().cmd_build == 0);
+        CHECK(counts().cmd_barrier == 0);
+        // A second build_tlas says what the caller did, not what an internal component saw.
+        auto twice = mgr->build_tlas(cmd, sc.dc);
+        CHECK(twice.code() == rtas::errc::out_of_order);
+        CHECK(twice.error().message.find("called twice") != std::string::npos);
+        CHECK(mgr->tlas() == t->tlas);
+        loop.submit();
+    }
+    // Frame numbers: not increasing, completed not below frame, completed going back: errors, no frame current.
+    CHECK(mgr->begin_frame(loop.frame, 0).code() == rtas::errc::out_of_order);
+    CHECK(mgr->begin_frame(loop.frame + 1, loop.frame + 1).code() == rtas::errc::out_of_order);
+    CHECK(mgr->pump(VK_NULL_HANDLE).first_error->code == rtas::errc::out_of_order);
+    CHECK(mgr->request(*sc.meshes[0]).code() == rtas::errc::out_of_order);
+    loop.wait_all();
+}
+
+TEST_CASE("abandon_frame: a dropped command buffer's BLAS builds are undone, rebuilt later, and the TLAS traces") {
+    scene sc(4);
+    rtas::vk::manager_create_info info;
+    info.budget = {.max_builds = 2, .max_triangles = 0, .max_bytes = 0};
+    auto mgr = make_manager(gpu().d, info);
+    frame_loop loop;
+    tracer tracers[frame_loop::in_flight];
+    const auto rays = ray_grid();
+    const std::vector<bool> all(sc.meshes.size(), true);
+    auto state = [&](std::uint32_t m) { return mgr->cache().get(mgr->cache().find(sc.meshes[m]->id))->state; };
+    {
+        VkCommandBuffer cmd = loop.begin(); // frame 1: everything requested
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        (void)mgr->pump(cmd);
+        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+        loop.submit();
+    }
+    {
+        VkCommandBuffer cmd = loop.begin(); // frame 2: two BLAS built into a command buffer the engine then drops
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        CHECK(mgr->pump(cmd).built == 2);
+        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+        const std::uint32_t built_now = rtas::is_ready(state(0)) ? 0u : 2u; // which two the queue took
+        CHECK(rtas::is_ready(state(built_now)));
+        loop.drop();
+        REQUIRE(mgr->abandon_frame());
+        CHECK(state(built_now) == rtas::blas_state::queued); // not "built": its build never ran
+        CHECK(mgr->tlas() == VK_NULL_HANDLE);
+        CHECK(mgr->build_tlas(cmd, sc.dc).code() == rtas::errc::out_of_order); // the frame is over
+        CHECK(mgr->abandon_frame().code() == rtas::errc::out_of_order);
+    }
+    // Later frames build all four again and trace them.
+    for (int f = 0; f < 4; ++f) {
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        CHECK_FALSE(mgr->pump(cmd).first_error.has_value());
+        auto t = mgr->build_tlas(cmd, sc.dc);
+        REQUIRE(t.has_value());
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        loop.submit();
+    }
+    loop.wait_all();
+    for (std::uint32_t m = 0; m < sc.meshes.size(); ++m) CHECK(rtas::is_ready(state(m)));
+    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
+}
+
+TEST_CASE("a failed build_tlas (instance ring growth out of memory): tlas() answers none, the next frame recovers") {
+    using rtas_test::simple_allocator;
+    using test_manager = rtas::vk::basic_manager<rtas::keep_all_policy, simple_allocator>;
+    scene sc(6);
+    simple_allocator alloc(&gpu().d); // outlives the manager
+    {
+        rtas::vk::manager_create_info info;
+        info.tlas.reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
+        info.tlas.initial_instance_capacity = 2;
+        info.budget = {.max_builds = 2, .max_triangles = 0, .max_bytes = 0};
+        auto created = test_manager::create(gpu().d, info, &alloc);
+        REQUIRE(created.has_value());
+        auto& mgr = **created;
+        frame_loop loop;
+        tracer tracers[frame_loop::in_flight];
+        const auto rays = ray_grid();
+        const std::vector<bool> all(sc.meshes.size(), true);
+        bool failed_once = false;
+        for (int f = 0; f < 6; ++f) {
+            VkCommandBuffer cmd = loop.begin();
+            REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+            (void)mgr.pump(cmd);
+            // Frame 3 has 4 ready meshes for a ring of 2: the growth's allocation fails.
+            if (f == 2) alloc.fail_next = true;
+            auto t = mgr.build_tlas(cmd, sc.dc);
+            if (f == 2) {
+                REQUIRE_FALSE(t.has_value());
+                CHECK(t.code() == rtas::errc::out_of_device_memory);
+                CHECK(mgr.tlas() == VK_NULL_HANDLE); // not frame 2's TLAS, whose BLAS nothing keeps alive now
+                CHECK(mgr.write_descriptor(VkDescriptorSet(VK_NULL_HANDLE), 1).code() == rtas::errc::not_ready);
+                failed_once = true;
+            } else {
+                REQUIRE_MESSAGE(t.has_value(), (t ? "" : t.error().message));
+                tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
+            }
+            loop.submit();
+        }
+        loop.wait_all();
+        CHECK(failed_once);
+        CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
+        mgr.shutdown();
+    }
+    CHECK(alloc.live == 0);
+}
+
+// ---- defects ----------------------------------------------------------------------------------------------------
+
+TEST_CASE("a mesh requested ahead gets the on-screen priority once it is drawn (no priority inversion)") {
+    scene sc(4);
+    rtas::vk::manager_create_info info;
+    info.budget = {.max_builds = 1, .max_triangles = 0, .max_bytes = 0};
+    info.visible_priority = 10;
+    auto mgr = make_manager(gpu().d, info);
+    frame_loop loop;
+    auto state = [&](std::uint32_t m) { return mgr->cache().get(mgr->cache().find(sc.meshes[m]->id))->state; };
+    engine::DrawContext only_last;
+    only_last.OpaqueSurfaces.push_back({6, 0, sc.meshes[3].get(), glm::mat4(1.0f), 7});
+    {
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        for (auto& m : sc.meshes) REQUIRE(mgr->request(*m)); // streamed ahead, priority 0, in order 0..3
+        REQUIRE(mgr->request(*sc.meshes[2], 5));            // an explicit priority raises a queued job too
+        REQUIRE(mgr->build_tlas(cmd, only_last).has_value()); // mesh 3 is on screen
+        loop.submit();
+    }
+    auto frame = [&] {
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        CHECK(mgr->pump(cmd).built == 1);
+        REQUIRE(mgr->build_tlas(cmd, only_last).has_value());
+        loop.submit();
+    };
+    frame();
+    CHECK(rtas::is_ready(state(3))); // the visible mesh first, not mesh 0
+    CHECK(state(0) == rtas::blas_state::queued);
+    frame();
+    CHECK(rtas::is_ready(state(2))); // then the explicitly raised one
+    CHECK(state(0) == rtas::blas_state::queued);
+    loop.wait_all();
+}
+
+TEST_CASE("the instance ring is sized by the packed count: one render object per surface does not triple it") {
+    scene sc(8); // 24 render objects, 8 instances once coalesced
+    rtas::vk::manager_create_info info;
+    info.tlas.initial_instance_capacity = 8;
+    auto mgr = make_manager(gpu().d, info);
+    frame_loop loop;
+    tracer tracers[frame_loop::in_flight];
+    const auto rays = ray_grid();
+    const std::vector<bool> all(sc.meshes.size(), true);
+    for (int f = 0; f < 4; ++f) {
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        (void)mgr->pump(cmd);
+        auto t = mgr->build_tlas(cmd, sc.dc);
+        REQUIRE(t.has_value());
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        loop.submit();
+    }
+    loop.wait_all();
+    CHECK(mgr->tlas_builder().instance_capacity() == 8);
+    CHECK(mgr->tlas_builder().stats().instance_reallocations == 0);
+    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
+
+    // Growth still happens when the packed count needs it: 4 more meshes' worth of unique placements.
+    for (std::uint32_t m = 0; m < 4; ++m) {
+        auto moved = sc.dc.OpaqueSurfaces[m * surfaces_per_mesh];
+        moved.transform = glm::translate(moved.transform, glm::vec3(0.0f, 0.0f, -3.0f));
+        sc.dc.OpaqueSurfaces.push_back(moved);
+    }
+    VkCommandBuffer cmd = loop.begin();
+    REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+    (void)mgr->pump(cmd);
+    auto t = mgr->build_tlas(cmd, sc.dc);
+    REQUIRE(t.has_value());
+    CHECK(t->pack.written == 12);
+    CHECK(t->pack.visited == 28);
+    CHECK(mgr->tlas_builder().instance_capacity() >= 12);
+    CHECK(mgr->tlas_builder().stats().instance_reallocations == 1);
+    loop.submit();
+    loop.wait_all();
+}
+
+namespace {
+// A dispatch table whose memory types claim no HOST_COHERENT (lavapipe has only coherent memory): rtas must flush.
+VKAPI_ATTR void VKAPI_CALL non_coherent_memory_properties(VkPhysicalDevice pd, VkPhysicalDeviceMemoryProperties* p) {
+    gpu().d.GetPhysicalDeviceMemoryProperties(pd, p);
+    for (std::uint32_t i = 0; i < p->memoryTypeCount; ++i)
+        p->memoryTypes[i].propertyFlags &= ~VkMemoryPropertyFlags(VK_MEMORY_PROPERTY_HOST_COHERENT_BIT);
+}
+} // namespace
+
+TEST_CASE("non-coherent upload memory: the instances are flushed before every TLAS build") {
+    scene sc(4);
+    rtas::vk::dispatch table = counting_dispatch();
+    table.GetPhysicalDeviceMemoryProperties = &non_coherent_memory_properties;
+    auto mgr = make_manager(table);
+    frame_loop loop;
+    tracer tracers[frame_loop::in_flight];
+    const auto rays = ray_grid();
+    const std::vector<bool> all(sc.meshes.size(), true);
+    counts().reset();
+    for (int f = 0; f < 4; ++f) {
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        (void)mgr->pump(cmd);
+        const int before = counts()[vk_fn::FlushMappedMemoryRanges];
+        auto t = mgr->build_tlas(cmd, sc.dc);
+        REQUIRE(t.has_value());
+        CHECK(counts()[vk_fn::FlushMappedMemoryRanges] == before + (t->pack.written != 0 ? 1 : 0));
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        loop.submit();
+    }
+    loop.wait_all();
+    CHECK(mgr->memory().flush_calls() >= 3);
+    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
+}
+
+TEST_CASE("smaller defects: max_attempts 0, use after shutdown, mark_deformed on a failed mesh") {
+    {
+        rtas::vk::manager_create_info info;
+        info.queue.max_attempts = 0;
+        auto m = rtas::vk::manager::create(gpu().d, info);
+        REQUIRE_FALSE(m.has_value()); // an error, not an assert inside the build queue
+        CHECK(m.code() == rtas::errc::invalid_argument);
+        CHECK(m.error().message.find("max_attempts") != std::string::npos);
+    }
+    scene sc(2, /*deformable_first=*/true);
+    rtas_test::simple_allocator alloc(&gpu().d); // outlives the manager
+    rtas::vk::manager_create_info info;
+    info.tlas.reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
+    info.queue.max_attempts = 1;
+    auto created = rtas::vk::basic_manager<rtas::keep_all_policy, rtas_test::simple_allocator>::create(gpu().d, info, &alloc);
+    REQUIRE(created.has_value());
+    auto& mgr = *created;
+    frame_loop loop;
+    {
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->request(*sc.meshes[0]));
+        alloc.fail_next = true; // the BLAS storage allocation fails: with max_attempts 1 the build is given up on
+        auto p = mgr->pump(cmd);
+        CHECK(p.gave_up == 1);
+        REQUIRE(mgr->cache().get(mgr->cache().find(sc.meshes[0]->id))->state == rtas::blas_state::failed);
+        auto r = mgr->mark_deformed(*sc.meshes[0]);
+        CHECK(r.code() == rtas::errc::invalid_argument); // not a silent success
+        CHECK(r.error().message.find("failed") != std::string::npos);
+        loop.submit();
+    }
+    loop.wait_all();
+    mgr->shutdown();
+    CHECK(mgr->begin_frame(loop.frame + 1, loop.frame).code() == rtas::errc::out_of_order);
+    CHECK(mgr->request(*sc.meshes[1]).code() == rtas::errc::out_of_order);
+    CHECK(mgr->pump(VK_NULL_HANDLE).first_error->code == rtas::errc::out_of_order);
+    auto t = mgr->build_tlas(VK_NULL_HANDLE, sc.dc);
+    CHECK(t.code() == rtas::errc::out_of_order);
+    CHECK(t.error().message.find("shut down") != std::string::npos);
+    CHECK(mgr->abandon_frame().code() == rtas::errc::out_of_order);
+    CHECK(mgr->mark_deformed(*sc.meshes[0]).code() == rtas::errc::out_of_order);
+    CHECK(mgr->tlas() == VK_NULL_HANDLE);
 }

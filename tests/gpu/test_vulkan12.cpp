@@ -162,7 +162,7 @@ TEST_CASE("on a device without synchronization2, 40 frames of streaming, compact
         vkResetCommandBuffer(cmd[s], 0);
         VkCommandBufferBeginInfo bi{VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO};
         vkBeginCommandBuffer(cmd[s], &bi);
-        mgr.begin_frame(frame, frame > 2 ? frame - 2 : 0);
+        REQUIRE(mgr.begin_frame(frame, frame > 2 ? frame - 2 : 0));
         auto p = mgr.pump(cmd[s]);
         CHECK_FALSE(p.first_error.has_value());
         auto t = mgr.build_tlas(cmd[s], dl);

@@ -398,7 +398,7 @@ void tracer::record_items(VkCommandBuffer cmd, VkAccelerationStructureKHR tlas, 
     REQUIRE(count <= max_rays_);
     count_ = count;
     std::memcpy(rays_.mapped, items, in_stride_ * count);
-    rtas::vk::write_tlas_descriptor(c.d, set_, tlas, tlas_binding_);
+    REQUIRE(rtas::vk::write_tlas_descriptor(c.d, set_, tlas, tlas_binding_));
     VkDescriptorBufferInfo rinfo{rays_.handle, 0, VK_WHOLE_SIZE};
     VkDescriptorBufferInfo hinfo{hits_.handle, 0, VK_WHOLE_SIZE};
     VkWriteDescriptorSet w[2]{};

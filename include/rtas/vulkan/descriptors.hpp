@@ -8,6 +8,7 @@
 
 #include <vulkan/vulkan_core.h>
 
+#include "rtas/result.hpp"
 #include "rtas/vulkan/dispatch.hpp"
 
 namespace rtas::vk {
@@ -58,11 +59,17 @@ private:
 };
 
 // Writes `tlas` into `set` at `binding` now (vkUpdateDescriptorSets). The set must not be in use by pending
-// command buffers unless it was allocated from an update-after-bind layout.
-inline void write_tlas_descriptor(const dispatch& d, VkDescriptorSet set, VkAccelerationStructureKHR tlas,
-                                  std::uint32_t binding, std::uint32_t array_element = 0) {
+// command buffers unless it was allocated from an update-after-bind layout. Errors, nothing written:
+// errc::invalid_argument for a null TLAS (writing VK_NULL_HANDLE needs the nullDescriptor feature, which rtas does
+// not ask for: VUID-VkWriteDescriptorSetAccelerationStructureKHR-pAccelerationStructures-03580) or a null set.
+inline result<void> write_tlas_descriptor(const dispatch& d, VkDescriptorSet set, VkAccelerationStructureKHR tlas,
+                                          std::uint32_t binding, std::uint32_t array_element = 0) {
+    if (tlas == VK_NULL_HANDLE)
+        return make_error(errc::invalid_argument, "write_tlas_descriptor: null TLAS (no TLAS built yet?)");
+    if (set == VK_NULL_HANDLE) return make_error(errc::invalid_argument, "write_tlas_descriptor: null descriptor set");
     tlas_write w(set, tlas, binding, array_element);
     d.UpdateDescriptorSets(d.device, 1, &w.get(), 0, nullptr);
+    return {};
 }
 
 } // namespace rtas::vk

@@ -13,10 +13,15 @@
 //   rt.pump(cmd);                                       // compactions, refits, the next slice of BLAS builds
 //   rt.build_tlas(cmd, draw_context);                   // pack instances (skipping not-ready meshes), build or
 //                                                       // update, barrier for this frame's ray-query readers
-//   write_tlas_descriptor(d, frame_set, rt.tlas(), 1);  // the seed binds it at set 0, binding 1
+//   rt.write_descriptor(frame_set, 1);                  // the seed binds it at set 0, binding 1
 //   ... record the passes that trace, submit with the engine's own fence ...
 //   rt.remove(mesh) / rt.remove_by_buffer(buffer)       // before the engine frees geometry; its buffers may be
 //                                                       // destroyed once the current frame() has completed
+// The order is checked (errc::out_of_order): pump before build_tlas, one build_tlas per frame, nothing before
+// begin_frame or after shutdown. The frame contract (rtas/frame.hpp) hands the TLAS a per-frame slot only once the
+// frame that used it last has completed (errc::slot_in_use otherwise: more frames in flight than frames_in_flight).
+// A frame whose command buffer the engine drops instead of submitting (resize, minimise) is undone with
+// abandon_frame(); never submit a command buffer after abandoning its frame.
 //
 // Never submits, never waits on a fence, never idles a queue (seed defect 1). All commands go into the engine's
 // command buffer, which must be submitted to one queue in frame order. Shut down after the engine's own idle
@@ -27,8 +32,10 @@
 // shared_ptr ownership (a new mesh at a freed mesh's address never gets the old BLAS: seed defect 7). Not
 // thread-safe: one render thread.
 
+#include <algorithm>
 #include <cstddef>
 #include <cstdint>
+#include <limits>
 #include <memory>
 #include <optional>
 #include <span>
@@ -44,6 +51,7 @@
 #include "rtas/config.hpp"
 #include "rtas/deferred_delete.hpp"
 #include "rtas/detail/hash.hpp"
+#include "rtas/frame.hpp"
 #include "rtas/result.hpp"
 #include "rtas/tlas_packer.hpp"
 #include "rtas/traits.hpp"
@@ -130,6 +138,8 @@ public:
                                                          Policy policy = Policy{}) {
         if (info.frames_in_flight == 0)
             return make_error(errc::invalid_argument, "manager: frames_in_flight must be at least 1");
+        if (info.queue.max_attempts == 0)
+            return make_error(errc::invalid_argument, "manager: queue.max_attempts must be at least 1");
         std::unique_ptr<basic_manager> m(new basic_manager(d, info, std::move(policy)));
         if (external_allocator != nullptr) {
             m->alloc_ = external_allocator;
@@ -162,23 +172,55 @@ public:
     ~basic_manager() { shutdown(); }
 
     // ---- frame ------------------------------------------------------------------------------------------------
-    // Starts `frame`. Frames are numbered from 1 and increase; `completed` is the newest frame whose GPU work is
-    // known complete (after the engine's fence wait: frame - frames_in_flight), 0 while none has. Everything retired
-    // at or before `completed` is destroyed now. Runs the cache policy (evictions go through the ring). Call
-    // before any other call of the frame. A `completed` that is not below `frame` is a misuse (asserted) and is
-    // clamped to frame - 1, so nothing recorded in this frame is ever destroyed early.
-    void begin_frame(std::uint64_t frame, std::uint64_t completed) {
-        RTAS_ASSERT(frame >= 1, "manager::begin_frame: frames are numbered from 1 (completed 0 means none)");
-        RTAS_ASSERT(!started_ || frame > frame_, "manager::begin_frame: frames must increase");
-        RTAS_ASSERT(completed < frame, "manager::begin_frame: completed must be below frame");
-        if (frame == 0) frame = 1;
-        if (completed >= frame) completed = frame - 1;
+    // Starts `frame`. Frames are numbered from 1 and increase (by any step: timeline values work); `completed` is
+    // the newest frame whose GPU work is known complete (after the engine's fence wait: frame - frames_in_flight),
+    // 0 while none has; it never decreases. Everything retired at or before `completed` is destroyed now. Runs the
+    // cache policy (evictions go through the ring). tlas() answers none until this frame's build_tlas. Call before
+    // any other call of the frame. Errors: errc::out_of_order (frame 0 or not after the previous frame, completed
+    // >= frame or decreasing, after shutdown); nothing is destroyed and no frame is current: every per-frame call
+    // fails until a begin_frame succeeds.
+    result<void> begin_frame(std::uint64_t frame, std::uint64_t completed) {
+        if (!ring_) return used_after_shutdown("begin_frame");
+        current_tlas_ = VK_NULL_HANDLE;
+        if (auto r = contract_.begin(frame, completed); !r) return r;
         frame_ = frame;
         completed_ = completed;
-        started_ = true;
+        tlas_recorded_ = false;
+        written_.clear();
+        written_surfaces_.clear();
         stats_.frames++;
         stats_.objects_destroyed += ring_->collect(completed);
         stats_.blas_evicted += cache_.begin_frame(frame, completed, retire_payload());
+        return {};
+    }
+
+    // Abandons the current frame: the engine dropped its command buffer (resize, minimise) and will never submit
+    // it. Rolls back what the frame recorded: every BLAS it built, refit or compacted goes back to queued (its
+    // structure retired unused) and is built again by a later pump(); the TLAS slot goes back to the frame that
+    // used it before, the next TLAS is a full build, and tlas() answers none. Requests, removals and mark_deformed
+    // calls of the frame stand (they changed no GPU state). The next begin_frame takes a later frame number; its
+    // `completed` may count the abandoned frame as complete once the frames before it are. Errors:
+    // errc::out_of_order outside a frame (before begin_frame, twice, after shutdown).
+    result<void> abandon_frame() {
+        if (!ring_) return used_after_shutdown("abandon_frame");
+        if (!contract_.in_frame())
+            return make_error(errc::out_of_order, "abandon_frame: no frame is being recorded (call begin_frame first)");
+        for (const written_blas& w : written_) {
+            std::erase(compacting_, w.handle);
+            if (!cache_.mark_unbuilt(w.handle, retire_payload())) continue; // removed, evicted or failed meanwhile
+            if (w.surface_count != 0)
+                (void)cache_.set_surfaces(w.handle, std::span<const surface_desc>(written_surfaces_)
+                                                        .subspan(w.first_surface, w.surface_count));
+            const auto* e = cache_.get(w.handle);
+            queue_.push(build_job{w.handle, e->triangle_estimate, e->byte_estimate, 0, 0, frame_}, frame_);
+        }
+        written_.clear();
+        written_surfaces_.clear();
+        tlas_->abandon(frame_);
+        contract_.abandon();
+        current_tlas_ = VK_NULL_HANDLE;
+        tlas_recorded_ = false;
+        return {};
     }
 
     // ---- BLAS ---------------------------------------------------------------------------------------------------
@@ -186,11 +228,14 @@ public:
     // skip the instance this frame. A miss captures the mesh's surfaces and queues a build. Errors: the mesh's
     // geometry is invalid (errc::invalid_argument / out_of_range, with a message naming the surface); the cache is
     // unchanged. Accepts const Mesh& / const Mesh* for keyed meshes, std::shared_ptr<Mesh> for any mesh.
+    // A mesh still queued gets the higher of its queued priority and `priority` (so a mesh requested ahead and
+    // then drawn gets visible_priority). errc::out_of_order outside a frame or after shutdown.
     template <class MeshRef>
     result<blas_lookup> request(const MeshRef& mesh, std::uint32_t priority = 0) {
-        RTAS_ASSERT(started_, "manager: begin_frame first");
+        if (auto e = frame_call_error("request")) return std::move(*e);
         auto r = cache_.request(mesh, frame_, retire_payload());
-        if (r && r->queued_now) queue_.push(build_job{r->handle, r->triangles, r->bytes, priority, 0, frame_}, frame_);
+        if (r && r->state == blas_state::queued) // new: queued; already queued: priority raised if higher
+            queue_.push(build_job{r->handle, r->triangles, r->bytes, priority, 0, frame_}, frame_);
         return r;
     }
 
@@ -227,10 +272,13 @@ public:
     // Marks a deformable mesh's vertices as changed this frame: the next pump() refits its BLAS (MODE_UPDATE), with
     // a full rebuild every blas.rebuild_after_updates refits. The mesh's current surfaces are read now (same
     // topology required; a different topology gets errc::update_not_allowed: remove and re-request instead).
+    // Errors: not_found (no BLAS), update_not_allowed (not deformable, or a different topology), invalid_argument
+    // (its build was given up on: remove it and request it again), out_of_order (outside a frame).
     template <class Mesh>
     result<void> mark_deformed(const Mesh& mesh) {
         using A = mesh_access<Mesh>;
         static_assert(A::keyed, "rtas::manager::mark_deformed: deformable meshes need a key (mesh_traits::key)");
+        if (auto err = frame_call_error("mark_deformed")) return std::move(*err);
         const blas_handle h = cache_.find(A::key(mesh));
         if (!h.valid()) return make_error(errc::not_found, "mark_deformed: mesh " + std::to_string(A::key(mesh)) +
                                                                " has no BLAS");
@@ -238,6 +286,9 @@ public:
         if (!e->deformable)
             return make_error(errc::update_not_allowed, "mark_deformed: mesh " + std::to_string(A::key(mesh)) +
                                                             " is not deformable (mesh_traits::deformable)");
+        if (e->state == blas_state::failed)
+            return make_error(errc::invalid_argument, "mark_deformed: mesh " + std::to_string(A::key(mesh)) +
+                                                          " failed to build (remove it and request it again)");
         const std::size_t n = A::surface_count(mesh);
         if (e->state == blas_state::queued) { // not built yet: its build reads the current surfaces
             deformed_.clear();
@@ -262,11 +313,22 @@ public:
     // Records this frame's BLAS work into cmd: compaction copies of BLAS whose compacted size is known (polled,
     // never waited on), refits of meshes marked deformed, then one batched build of the next slice of the queue
     // within `budget`. Ends with the barrier that makes the results visible to the TLAS build. Call once per
-    // frame, before build_tlas.
+    // frame, before build_tlas: after it (or outside a frame, or after shutdown) nothing is recorded and
+    // first_error says errc::out_of_order (BLAS written after the TLAS build would have no barrier to the readers).
     pump_report pump(VkCommandBuffer cmd) { return pump(cmd, info_.budget); }
     pump_report pump(VkCommandBuffer cmd, const build_budget& budget) {
-        RTAS_ASSERT(started_, "manager: begin_frame first");
         pump_report rep;
+        if (auto e = frame_call_error("pump")) {
+            rep.first_error = std::move(*e);
+            return rep;
+        }
+        if (tlas_recorded_) {
+            rep.first_error = make_error(errc::out_of_order,
+                                         "pump: called after build_tlas in frame " + std::to_string(frame_) +
+                                             ": BLAS written after the TLAS build are not ordered before this "
+                                             "frame's ray queries; call pump before build_tlas");
+            return rep;
+        }
         record_compactions(cmd, rep);
         record_refits(cmd, rep);
         record_builds(cmd, budget, rep);
@@ -277,7 +339,11 @@ public:
     // Packs `dc` into this frame's instance buffer (one instance per mesh placement; objects whose BLAS is not
     // ready are skipped and their mesh is queued), then records the TLAS build — or an update, when the instance
     // count and BLAS set are unchanged — and the barrier for this frame's ray-query readers (tlas.reader_stages).
-    // Errors leave the previous TLAS state intact; objects with bad transforms or fields are skipped and counted.
+    // The instance buffer is sized by the packed (coalesced) count. Errors leave the previous TLAS state intact and
+    // tlas() answering none for this frame; objects with bad transforms or fields are skipped and counted.
+    // errc::out_of_order: a second call in one frame, outside a frame, after shutdown; errc::slot_in_use: the
+    // frame's TLAS slot is still used by a frame in flight (see begin_frame); errc::capacity_exceeded: more
+    // instances than the device's maxInstanceCount.
     template <class DrawContext>
     result<tlas_report> build_tlas(VkCommandBuffer cmd, const DrawContext& dc) {
         if constexpr (!draw_context_type<DrawContext>) {
@@ -290,13 +356,18 @@ public:
     }
 
 
-    // This frame's TLAS (after build_tlas), for the descriptor write. One TLAS per frame in flight: rewrite the
-    // frame's descriptor each frame (write_tlas_descriptor) — the seed binds it at set 0, binding 1.
+    // This frame's TLAS, for the descriptor write: VK_NULL_HANDLE until this frame's build_tlas succeeded (also
+    // after a failed one, and after abandon_frame), never an older frame's. One TLAS per frame in flight: rewrite
+    // the frame's descriptor each frame — the seed binds it at set 0, binding 1.
     VkAccelerationStructureKHR tlas() const noexcept { return current_tlas_; }
 
-    // Writes this frame's TLAS into `set` at `binding`.
-    void write_descriptor(VkDescriptorSet set, std::uint32_t binding = tlas_binding{}.binding) const {
-        write_tlas_descriptor(*d_, set, current_tlas_, binding);
+    // Writes this frame's TLAS into `set` at `binding`. Errors, nothing written: errc::not_ready when this frame
+    // has no TLAS (build_tlas not called yet, or it failed; a null handle needs the nullDescriptor feature).
+    result<void> write_descriptor(VkDescriptorSet set, std::uint32_t binding = tlas_binding{}.binding) const {
+        if (current_tlas_ == VK_NULL_HANDLE)
+            return make_error(errc::not_ready, "write_descriptor: no TLAS in frame " + std::to_string(frame_) +
+                                                   " (build_tlas not called yet, or it failed)");
+        return write_tlas_descriptor(*d_, set, current_tlas_, binding);
     }
 
     // ---- shutdown -----------------------------------------------------------------------------------------------
@@ -308,6 +379,9 @@ public:
         queue_.clear();
         refit_count_ = 0;
         compacting_.clear();
+        written_.clear();
+        current_tlas_ = VK_NULL_HANDLE;
+        tlas_recorded_ = false;
         tlas_.reset();
         blas_.reset();
         stats_.objects_destroyed += ring_->flush();
@@ -326,7 +400,8 @@ public:
     std::uint64_t frame() const noexcept { return frame_; }
     std::uint64_t completed_frame() const noexcept { return completed_; }
 
-    // Vulkan's limit for instances in a TLAS is at least 2^24; the packer's span is sized by render objects.
+    // Vulkan's minimum for maxInstanceCount (2^24). build_tlas checks the packed count against the device's own
+    // limit (tlas_builder), not this constant.
     static constexpr std::size_t max_instance_count = std::size_t{1} << 24;
 
 private:
@@ -334,21 +409,36 @@ private:
         blas_handle handle{};
         std::vector<surface_desc> surfaces;
     };
+    // A BLAS this frame wrote (build, refit, compaction): what abandon_frame undoes. Refits keep their surfaces
+    // (written_surfaces_[first_surface, + surface_count)) for the rebuild.
+    struct written_blas {
+        blas_handle handle{};
+        std::uint32_t first_surface = 0;
+        std::uint32_t surface_count = 0;
+    };
 
     basic_manager(const dispatch& d, const manager_create_info& info, Policy policy)
-        : d_(&d), info_(info), cache_(info.cache, std::move(policy)), queue_(info.queue), packer_(info.packer) {}
+        : d_(&d), info_(info), cache_(info.cache, std::move(policy)), queue_(info.queue), packer_(info.packer),
+          contract_(info.frames_in_flight) {}
 
     template <class DrawContext>
     result<tlas_report> build_tlas_impl(VkCommandBuffer cmd, const DrawContext& dc) {
-        RTAS_ASSERT(started_, "manager: begin_frame first");
+        if (auto e = frame_call_error("build_tlas")) return std::move(*e);
+        if (tlas_recorded_)
+            return make_error(errc::out_of_order, "build_tlas: called twice in frame " + std::to_string(frame_) +
+                                                      "; one TLAS per frame: put every render object in one draw "
+                                                      "context");
+        auto slot = contract_.acquire();
+        if (!slot) return std::move(slot).error();
         using D = draw_access<DrawContext>;
         tlas_report rep;
         const std::size_t objects = std::ranges::size(D::objects(dc));
-        if (objects > max_instance_count)
-            return make_error(errc::capacity_exceeded, "build_tlas: " + std::to_string(objects) +
-                                                           " render objects, more than " +
-                                                           std::to_string(max_instance_count));
-        auto view = tlas_->instances(frame_, static_cast<std::uint32_t>(objects));
+        // Sized by the packed count, which coalescing makes smaller than the object count (the seed's one object
+        // per surface): pack into the capacity the ring has; only when the unique records overflow it, grow the
+        // ring to what the packer says is required and pack again.
+        const std::uint32_t first_try = static_cast<std::uint32_t>(
+            std::min<std::size_t>(objects, tlas_->instance_capacity()));
+        auto view = tlas_->instances(*slot, first_try);
         if (!view) return std::move(view).error();
         // Render objects of one mesh usually come in a row (the seed emits one per surface): the answer for the
         // previous object's mesh is reused while the mesh object is the same. Within this call a mesh address
@@ -382,15 +472,28 @@ private:
             if (r->ready()) last_ref = r->ref();
             return last_ref;
         };
-        auto packed = packer_.pack(dc, view->template as<instance_record>().first(objects), lookup);
+        auto packed = packer_.pack(dc, view->template as<instance_record>(), lookup);
+        if (!packed && packer_.stats().overflow != 0) {
+            const std::size_t required = packer_.stats().required;
+            if (required > std::numeric_limits<std::uint32_t>::max())
+                return make_error(errc::capacity_exceeded, "build_tlas: " + std::to_string(required) + " instances");
+            view = tlas_->instances(*slot, static_cast<std::uint32_t>(required)); // checks maxInstanceCount
+            if (!view) return std::move(view).error();
+            rep = tlas_report{}; // the second pass counts again
+            last_mesh = nullptr;
+            last_ref = {};
+            last_answer = answer::ok;
+            packed = packer_.pack(dc, view->template as<instance_record>(), lookup);
+        }
         if (!packed) return std::move(packed).error();
         rep.pack = *packed;
         if (rep.pack.rejected != 0) rep.first_rejection = packer_.first_rejection();
         // An update needs the same BLAS in the same instance slots as the build it refits: the packer's order key
         // (a Morton reorder or a swapped BLAS forces a rebuild; moved transforms alone do not).
-        auto built = tlas_->record(cmd, frame_, static_cast<std::uint32_t>(rep.pack.written), rep.pack.order_key,
+        auto built = tlas_->record(cmd, *slot, static_cast<std::uint32_t>(rep.pack.written), rep.pack.order_key,
                                    *ring_);
         if (!built) return std::move(built).error();
+        tlas_recorded_ = true;
         rep.tlas = built->tlas;
         rep.address = built->address;
         rep.updated = built->updated;
@@ -405,6 +508,24 @@ private:
         if constexpr (std::is_pointer_v<MeshRef>) return static_cast<const void*>(mesh);
         else if constexpr (requires { mesh.get(); }) return static_cast<const void*>(mesh.get());
         else return static_cast<const void*>(std::addressof(mesh));
+    }
+
+    // Why a per-frame call cannot run now (after shutdown, outside a frame), or nothing.
+    std::optional<error> frame_call_error(const char* what) const {
+        if (!ring_) return used_after_shutdown(what);
+        if (!contract_.in_frame())
+            return make_error(errc::out_of_order, std::string(what) + ": no frame is being recorded (call "
+                                                  "begin_frame first; a failed begin_frame or abandon_frame ends one)");
+        return std::nullopt;
+    }
+    static error used_after_shutdown(const char* what) {
+        return make_error(errc::out_of_order, std::string(what) + ": the manager was shut down");
+    }
+    // Notes a BLAS this frame wrote, for abandon_frame (surfaces: a refit's, kept for the rebuild).
+    void note_written(blas_handle h, std::span<const surface_desc> surfaces = {}) {
+        written_.push_back({h, static_cast<std::uint32_t>(written_surfaces_.size()),
+                            static_cast<std::uint32_t>(surfaces.size())});
+        written_surfaces_.insert(written_surfaces_.end(), surfaces.begin(), surfaces.end());
     }
 
     // The cache hands evicted and removed payloads here; they are destroyed once this frame completes.
@@ -443,6 +564,7 @@ private:
             }
             if (o->compacted && o->built_frame == frame_) {
                 if (auto r = cache_.mark_compacted(compacting_[i], o->address, o->size); !r) note_error(rep, r.error());
+                note_written(compacting_[i]);
                 stats_.blas_compacted++;
             }
         }
@@ -470,6 +592,7 @@ private:
             }
             const blas_object* o = refit_inputs_[i].object;
             if (auto r = cache_.set_address(refit_handles_[i], o->address, o->size); !r) note_error(rep, r.error());
+            note_written(refit_handles_[i], refit_inputs_[i].surfaces);
             ++rep.refit;
         }
         stats_.blas_refit += rep.refit;
@@ -505,6 +628,7 @@ private:
                     continue;
                 }
                 if (compacts) compacting_.push_back(j.handle);
+                note_written(j.handle);
                 ++rep.built;
                 rep.triangles += j.triangles;
                 continue;
@@ -532,10 +656,11 @@ private:
     tlas_packer packer_;
     std::optional<basic_blas_builder<Allocator>> blas_;
     std::optional<basic_tlas_builder<Allocator>> tlas_;
+    frame_contract contract_;     // the frame numbers and the per-frame slots; frame_/completed_ mirror it
     std::uint64_t frame_ = 0;
     std::uint64_t completed_ = 0;
-    bool started_ = false;
-    VkAccelerationStructureKHR current_tlas_ = VK_NULL_HANDLE;
+    bool tlas_recorded_ = false;  // this frame's build_tlas succeeded
+    VkAccelerationStructureKHR current_tlas_ = VK_NULL_HANDLE; // this frame's TLAS, null until then
     manager_stats stats_{};
 
     // Scratch reused across frames (no steady-state allocation).
@@ -548,6 +673,8 @@ private:
     std::vector<surface_desc> deformed_;
     std::vector<build_job> slice_;
     std::vector<blas_build_input> build_inputs_;
+    std::vector<written_blas> written_;         // BLAS this frame wrote (abandon_frame)
+    std::vector<surface_desc> written_surfaces_;
 };
 
 // The common case: keep every BLAS (the seed's policy), rtas's own sub-allocator.
