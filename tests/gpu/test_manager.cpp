@@ -971,4 +971,6 @@ TEST_CASE("smaller defects: max_attempts 0, use after shutdown, mark_deformed on
     CHECK(mgr->abandon_frame().code() == rtas::errc::out_of_order);
     CHECK(mgr->mark_deformed(*sc.meshes[0]).code() == rtas::errc::out_of_order);
     CHECK(mgr->tlas() == VK_NULL_HANDLE);
+    CHECK(mgr->is_shut_down());
+    CHECK_FALSE(mgr->remove(*sc.meshes[0])); // nothing left to remove, nothing dereferenced
 }

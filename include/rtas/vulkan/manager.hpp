@@ -390,13 +390,28 @@ public:
     }
 
     // ---- introspection ------------------------------------------------------------------------------------------
+    // deletes(), blas_builder(), tlas_builder() and memory() name objects shutdown() destroys: not after it
+    // (asserted; is_shut_down() says which). The others stay valid.
     const cache_type& cache() const noexcept { return cache_; }
     const build_queue& queue() const noexcept { return queue_; }
-    const ring_type& deletes() const noexcept { return *ring_; }
+    const ring_type& deletes() const noexcept {
+        RTAS_ASSERT(ring_.has_value(), "manager::deletes: after shutdown()");
+        return *ring_;
+    }
     const manager_stats& stats() const noexcept { return stats_; }
-    const basic_blas_builder<Allocator>& blas_builder() const noexcept { return *blas_; }
-    const basic_tlas_builder<Allocator>& tlas_builder() const noexcept { return *tlas_; }
-    Allocator& memory() noexcept { return *alloc_; }
+    const basic_blas_builder<Allocator>& blas_builder() const noexcept {
+        RTAS_ASSERT(blas_.has_value(), "manager::blas_builder: after shutdown()");
+        return *blas_;
+    }
+    const basic_tlas_builder<Allocator>& tlas_builder() const noexcept {
+        RTAS_ASSERT(tlas_.has_value(), "manager::tlas_builder: after shutdown()");
+        return *tlas_;
+    }
+    Allocator& memory() noexcept {
+        RTAS_ASSERT(ring_.has_value(), "manager::memory: after shutdown()");
+        return *alloc_;
+    }
+    bool is_shut_down() const noexcept { return !ring_.has_value(); }
     std::uint64_t frame() const noexcept { return frame_; }
     std::uint64_t completed_frame() const noexcept { return completed_; }
 
