@@ -771,6 +771,46 @@ TEST_CASE("abandon_frame: a dropped command buffer's BLAS builds are undone, reb
     CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
 }
 
+TEST_CASE("abandon_frame after a refit: the deformed mesh is rebuilt from its new vertices") {
+    scene sc(3, /*deformable_first=*/true);
+    auto mgr = make_manager(gpu().d);
+    frame_loop loop;
+    tracer tracers[frame_loop::in_flight];
+    const auto rays = ray_grid();
+    const std::vector<bool> all(sc.meshes.size(), true);
+    auto frame = [&] {
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        CHECK_FALSE(mgr->pump(cmd).first_error.has_value());
+        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        loop.submit();
+    };
+    for (int f = 0; f < 3; ++f) frame();
+    loop.wait_all();
+    const float lift = 1.5f;
+    auto& vb = *sc.meshes[0]->vertexBuffer;
+    for (std::uint32_t s = 0; s < surfaces_per_mesh; ++s)
+        for (std::uint32_t k = 0; k < 4; ++k) {
+            const glm::vec3 p = scene::corner(s, k, lift);
+            std::memcpy(static_cast<char*>(vb.mapped) + (s * 4 + k) * 64, &p, sizeof(p));
+        }
+    {
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->mark_deformed(*sc.meshes[0]));
+        CHECK(mgr->pump(cmd).refit == 1);
+        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+        loop.drop();
+        REQUIRE(mgr->abandon_frame());
+        CHECK(mgr->cache().get(mgr->cache().find(sc.meshes[0]->id))->state == rtas::blas_state::queued);
+    }
+    for (int f = 0; f < 3; ++f) frame();
+    loop.wait_all();
+    CHECK(rtas::is_ready(mgr->cache().get(mgr->cache().find(sc.meshes[0]->id))->state));
+    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all, lift, 0)) == 0);
+}
+
 TEST_CASE("a failed build_tlas (instance ring growth out of memory): tlas() answers none, the next frame recovers") {
     using rtas_test::simple_allocator;
     using test_manager = rtas::vk::basic_manager<rtas::keep_all_policy, simple_allocator>;
