@@ -227,7 +227,7 @@ TEST_CASE("3 frames in flight, overlapping on the GPU: streamed BLAS share scrat
         check_slot(s); // the frame three back: its rays against its own reference
         VkCommandBuffer cmd = loop.begin();
         REQUIRE(loop.frame == std::uint64_t(f));
-        mgr->begin_frame(loop.frame, loop.completed());
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()).has_value());
         const auto pumped = mgr->pump(cmd);
         REQUIRE_FALSE(pumped.first_error.has_value());
         compactions += pumped.compaction.recorded;
@@ -286,7 +286,7 @@ TEST_CASE("a TLAS updated after motion traces exactly like one built from scratc
     for (int f = 1; f <= 12; ++f) {
         CAPTURE(f);
         VkCommandBuffer cmd = begin_commands();
-        mgr->begin_frame(std::uint64_t(f), std::uint64_t(f - 1)); // the test waits for each frame
+        REQUIRE(mgr->begin_frame(std::uint64_t(f), std::uint64_t(f - 1)).has_value()); // the test waits each frame
         (void)mgr->pump(cmd);
         // Large turns: an update keeps the tree's topology, so only its bounds can follow; it must still be exact.
         sc.place(7 * f);
