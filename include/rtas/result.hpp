@@ -93,8 +93,15 @@ inline error make_error(errc code, std::string message, VkResult vk = VK_SUCCESS
 }
 inline error make_vk_error(VkResult vk, std::string message) { return error{errc_from_vk(vk), vk, std::move(message)}; }
 
+// What result<T>::error() answers on a value when asserts are compiled out: code ok, message "no error".
+inline const error& no_error() {
+    static const error none{errc::ok, VK_SUCCESS, "no error"};
+    return none;
+}
+
 // result<T>: a T or an error, in the spirit of vk-bootstrap's Result<T>. Check with `if (r)` or has_value();
-// value() on an error is a programmer error (asserted).
+// value() on an error and error() on a value are programmer errors (asserted). error() on a value never reads
+// through null: with the assert compiled out it answers no_error() (code ok, message "no error").
 template <class T>
 class [[nodiscard]] result {
 public:
@@ -115,8 +122,17 @@ public:
     T& operator*() & { return value(); }
     const T& operator*() const& { return value(); }
 
-    const rtas::error& error() const& { return *std::get_if<1>(&storage_); }
-    rtas::error&& error() && { return std::move(*std::get_if<1>(&storage_)); }
+    const rtas::error& error() const& {
+        const rtas::error* e = std::get_if<1>(&storage_);
+        RTAS_ASSERT(e != nullptr, "rtas::result: error() on a value");
+        return e != nullptr ? *e : no_error();
+    }
+    // Moves the error out (a copy of no_error() on a value, see above).
+    rtas::error error() && {
+        rtas::error* e = std::get_if<1>(&storage_);
+        RTAS_ASSERT(e != nullptr, "rtas::result: error() on a value");
+        return e != nullptr ? std::move(*e) : no_error();
+    }
     errc code() const noexcept { return has_value() ? errc::ok : std::get_if<1>(&storage_)->code; }
     VkResult vk_result() const noexcept { return has_value() ? VK_SUCCESS : std::get_if<1>(&storage_)->vk_result; }
 
