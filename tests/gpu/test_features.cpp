@@ -53,6 +53,14 @@ VKAPI_ATTR VkResult VKAPI_CALL enumerate_hiding(VkPhysicalDevice pd, const char*
     return m < kept.size() ? VK_INCOMPLETE : VK_SUCCESS;
 }
 
+// Records the sTypes chained into vkGetPhysicalDeviceProperties2 (a struct of a hidden extension must not be).
+PFN_vkGetPhysicalDeviceProperties2 real_properties2 = nullptr;
+std::vector<VkStructureType> properties_chain;
+VKAPI_ATTR void VKAPI_CALL properties_recording(VkPhysicalDevice pd, VkPhysicalDeviceProperties2* p) {
+    for (auto* s = static_cast<const VkBaseOutStructure*>(p->pNext); s; s = s->pNext) properties_chain.push_back(s->sType);
+    real_properties2(pd, p);
+}
+
 VKAPI_ATTR void VKAPI_CALL features_without_bda(VkPhysicalDevice pd, VkPhysicalDeviceFeatures2* f) {
     real_features2(pd, f);
     for (auto* s = static_cast<VkBaseOutStructure*>(f->pNext); s; s = s->pNext)
@@ -90,6 +98,28 @@ TEST_CASE("query_features names each missing extension and feature") {
         CHECK_FALSE(rep->supported);
         CHECK(rep->message().find("VK_KHR_acceleration_structure") != std::string::npos);
         CHECK(rep->message().find("accelerationStructure") != std::string::npos);
+    }
+    SUBCASE("without VK_KHR_acceleration_structure its properties struct is never chained") {
+        hidden_extension = VK_KHR_ACCELERATION_STRUCTURE_EXTENSION_NAME;
+        d.EnumerateDeviceExtensionProperties = enumerate_hiding;
+        real_properties2 = d.GetPhysicalDeviceProperties2;
+        d.GetPhysicalDeviceProperties2 = properties_recording;
+        properties_chain.clear();
+        auto rep = rtas::vk::query_features(d, c.physical_device);
+        REQUIRE(rep);
+        CHECK_FALSE(rep->supported);
+        CHECK(std::find(properties_chain.begin(), properties_chain.end(),
+                        VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR) == properties_chain.end());
+        CHECK(rep->as_properties.maxGeometryCount == 0);
+        CHECK(rep->api_version != 0);
+        // With the extension present it is chained and filled.
+        d.EnumerateDeviceExtensionProperties = real_enumerate;
+        properties_chain.clear();
+        auto full = rtas::vk::query_features(d, c.physical_device);
+        REQUIRE(full);
+        CHECK(std::find(properties_chain.begin(), properties_chain.end(),
+                        VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR) != properties_chain.end());
+        CHECK(full->as_properties.maxGeometryCount > 0);
     }
     SUBCASE("missing bufferDeviceAddress") {
         d.GetPhysicalDeviceFeatures2 = features_without_bda;

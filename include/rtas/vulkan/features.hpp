@@ -42,6 +42,7 @@ struct feature_report {
     std::vector<std::string> missing_features;
     bool ray_query = false;            // rayQuery will be enabled (asked for, or picked when neither was)
     bool ray_tracing_pipeline = false; // rayTracingPipeline will be enabled (likewise)
+    // Zeroed when the device lacks VK_KHR_acceleration_structure (the struct is then not queried).
     VkPhysicalDeviceAccelerationStructurePropertiesKHR as_properties = make_info<VkPhysicalDeviceAccelerationStructurePropertiesKHR>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR);
 
     // One line for people: "missing: VK_KHR_ray_query, VkPhysicalDeviceRayQueryFeaturesKHR.rayQuery".
@@ -104,12 +105,6 @@ inline result<feature_report> query_features(const dispatch& d, VkPhysicalDevice
     if (physical_device == VK_NULL_HANDLE)
         return make_error(errc::invalid_argument, "query_features: physical_device is null");
 
-    VkPhysicalDeviceProperties2 props = make_info<VkPhysicalDeviceProperties2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2);
-    props.pNext = &report.as_properties;
-    d.GetPhysicalDeviceProperties2(physical_device, &props);
-    report.as_properties.pNext = nullptr;
-    report.api_version = props.properties.apiVersion;
-
     std::uint32_t count = 0;
     VkResult r = d.EnumerateDeviceExtensionProperties(physical_device, nullptr, &count, nullptr);
     if (r != VK_SUCCESS) return make_vk_error(r, "vkEnumerateDeviceExtensionProperties failed");
@@ -117,6 +112,15 @@ inline result<feature_report> query_features(const dispatch& d, VkPhysicalDevice
     r = d.EnumerateDeviceExtensionProperties(physical_device, nullptr, &count, available.data());
     if (r != VK_SUCCESS && r != VK_INCOMPLETE) return make_vk_error(r, "vkEnumerateDeviceExtensionProperties failed");
     available.resize(count);
+
+    // The acceleration-structure properties struct is chained only when the extension exists: chaining an
+    // unsupported extension's struct is invalid usage (VUID-VkPhysicalDeviceProperties2-pNext-pNext), on exactly
+    // the devices this report exists to diagnose. Without it, as_properties stays zeroed.
+    VkPhysicalDeviceProperties2 props = make_info<VkPhysicalDeviceProperties2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2);
+    if (detail::has_extension(available, VK_KHR_ACCELERATION_STRUCTURE_EXTENSION_NAME)) props.pNext = &report.as_properties;
+    d.GetPhysicalDeviceProperties2(physical_device, &props);
+    report.as_properties.pNext = nullptr;
+    report.api_version = props.properties.apiVersion;
 
     if (VK_API_VERSION_MAJOR(report.api_version) == 1 && VK_API_VERSION_MINOR(report.api_version) < 2)
         report.missing_features.push_back("Vulkan 1.2 (device reports " +
