@@ -9,12 +9,23 @@
 // weak_ptr to the owner, so a new mesh allocated at a freed mesh's address is recognised as new and never gets the
 // old BLAS (seed defect 7, ABA). At request time the entry captures copies of the surface_descs and buffer handles;
 // the backend builds from those, and remove / remove_by_buffer never touch a mesh object, so a mesh may be freed at
-// any time.
+// any time. An entry whose shared_ptr owner has died is never built (wants_build answers false) and is removed by
+// collect_expired, its payload going to `retire` like any removal.
+//
+// Keys are one namespace shared by every mesh type: the engine keeps them unique across types (a TerrainTile and a
+// Mesh may not both use id 800). A request whose key names an entry of another mesh type is an error
+// (errc::invalid_argument, and an RTAS_ASSERT in debug builds), never a silent share; so is, in debug builds, a key
+// arriving again with different geometry (the captured geometry's hash is compared under RTAS_ASSERT).
+//
+// Validation. Every miss is checked by the one rtas::surface_validator with the device's limits
+// (set_surface_limits; the manager passes the builder's), so geometry the builder would reject never enters the
+// cache. Every error about a mesh names it: "mesh 800" (its key) or "mesh 0x55d0c0a0" (its address).
 //
 // States: absent -> queued -> building -> built (-> compacting -> compacted); building -> queued (retry);
 // building -> failed. Only built, compacting and compacted are ready (may be instanced by a TLAS).
 // Handles are dense {index, generation}: O(1) access; a removed entry's handle is stale forever (generation).
 // Per-frame path (request / find / get / touch on a cached mesh) is allocation-free.
+// Exceptions: rtas throws nothing itself; std::bad_alloc from a capture (a miss) propagates with the cache unchanged.
 // Not thread-safe: one owner thread.
 
 #include <concepts>
@@ -33,6 +44,7 @@
 #include "rtas/detail/hash.hpp"
 #include "rtas/fwd.hpp"
 #include "rtas/result.hpp"
+#include "rtas/surface_validator.hpp"
 #include "rtas/traits.hpp"
 
 namespace rtas {
@@ -130,7 +142,54 @@ struct blas_cache_create_info {
     std::uint32_t initial_capacity = 0;
     // A mesh with more surfaces is rejected (errc::out_of_range). Vulkan's maxGeometryCount is at least 2^24.
     std::uint32_t max_surfaces_per_mesh = 1u << 16;
+    // The device's limits for the surface validator (rtas::vk::query_surface_limits); the default checks formats
+    // against the mandatory list only.
+    surface_limits limits{};
 };
+
+namespace detail {
+// One address per mesh type: the entry remembers which type captured it (keys are shared across types).
+template <class Mesh>
+inline constexpr char mesh_type_tag = 0;
+
+// Hash of what a BLAS is built from. Deformable meshes may move their vertices (refits): only the topology counts.
+inline std::uint64_t surface_hash(std::uint64_t h, const surface_desc& d, bool deformable) noexcept {
+    auto mix = [&h](std::uint64_t v) { h = mix64(h ^ (v + 0x9e3779b97f4a7c15ull + (h << 6) + (h >> 2))); };
+    mix(d.triangle_count);
+    mix(d.max_vertex);
+    mix(static_cast<std::uint64_t>(d.vertex_format));
+    mix(static_cast<std::uint64_t>(d.index));
+    mix(d.opaque ? 1u : 0u);
+    if (!deformable) {
+        mix(d.vertex_address);
+        mix(d.vertex_stride);
+        mix(d.index_address);
+    }
+    return h;
+}
+template <class Mesh>
+std::uint64_t geometry_hash(const Mesh& mesh, bool deformable) {
+    using A = mesh_access<Mesh>;
+    const std::size_t n = A::surface_count(mesh);
+    std::uint64_t h = mix64(n);
+    for (std::size_t s = 0; s < n; ++s) h = surface_hash(h, A::surface(mesh, s), deformable);
+    return h;
+}
+
+// "mesh 800" for a key, "mesh 0x55d0c0a0" for an address (a mesh without a key).
+inline std::string mesh_name(std::uint64_t key, bool by_pointer) {
+    if (!by_pointer) return "mesh " + std::to_string(key);
+    char hex[19] = "0x";
+    int n = 2;
+    for (int shift = 60; shift >= 0; shift -= 4) {
+        const unsigned d = static_cast<unsigned>(key >> shift) & 0xFu;
+        if (n == 2 && d == 0 && shift != 0) continue;
+        hex[n++] = static_cast<char>(d < 10 ? '0' + d : 'a' + d - 10);
+    }
+    hex[n] = 0;
+    return std::string("mesh ") + hex;
+}
+} // namespace detail
 
 // One cache entry. Read-only to users through get(); the backend builds from surfaces.
 template <class Payload>
@@ -146,6 +205,21 @@ struct blas_entry {
     std::uint64_t device_address = 0;     // the TLAS's accelerationStructureReference once ready
     std::uint64_t last_used = 0;          // newest frame that requested or touched it
     bool deformable = false;
+    bool by_pointer = false;              // identified by address (a mesh without mesh_traits::key)
+    const void* type = nullptr;           // which mesh type captured it (detail::mesh_type_tag)
+    std::uint64_t geometry_hash = 0;      // of the captured surfaces (detail::geometry_hash)
+    error failure{};                      // why the backend gave up, in state failed (code ok otherwise)
+
+    // How errors name this entry's mesh: "mesh <key>" or "mesh 0x<address>".
+    std::string name() const { return detail::mesh_name(key, by_pointer); }
+};
+
+// A mesh whose build the backend gave up on (state failed), as blas_cache::failed lists it.
+struct failed_mesh {
+    blas_handle handle{};
+    std::uint64_t key = 0;   // mesh_traits::key, or the address of a mesh without one
+    bool by_pointer = false; // key is an address
+    error failure{};         // the last build error, naming the mesh
 };
 
 // basic_blas_cache<Payload, Policy>. Payload: the backend's BLAS object (e.g. {VkAccelerationStructureKHR, address,
@@ -164,8 +238,9 @@ public:
     using entry_type = blas_entry<Payload>;
 
     explicit basic_blas_cache(const blas_cache_create_info& info = {}, Policy policy = Policy{})
-        : info_(info), policy_(std::move(policy)) {
+        : info_(info), policy_(std::move(policy)), validator_(info.limits) {
         slots_.reserve(info.initial_capacity);
+        free_.reserve(info.initial_capacity);
         map_.reserve(info.initial_capacity);
     }
     basic_blas_cache(const basic_blas_cache&) = delete;
@@ -199,13 +274,13 @@ public:
         } else {
             if (!mesh) return make_error(errc::invalid_argument, "request: null mesh pointer");
             if constexpr (keyed_mesh_type<M>) {
-                return request_impl(*mesh, mesh_access<M>::key(*mesh), nullptr, frame, retire);
+                return request_impl(*mesh, mesh_access<M>::key(*mesh), nullptr, frame);
             } else {
                 const std::uint64_t key = pointer_key(mesh.get());
                 const std::uint32_t i = map_.find(key);
                 if (i != detail::flat_u64_map::npos && !same_owner(slots_[i].owner, mesh)) remove_slot(i, retire);
                 std::weak_ptr<const void> owner = std::static_pointer_cast<const void>(mesh);
-                return request_impl(*mesh, key, &owner, frame, retire);
+                return request_impl(*mesh, key, &owner, frame);
             }
         }
     }
@@ -217,7 +292,8 @@ public:
         static_assert(!mesh_type<Mesh> || keyed_mesh_type<Mesh>, "rtas::keyed_mesh_type<Mesh> not satisfied: a mesh "
                                                                  "without mesh_traits::key must be passed as "
                                                                  "std::shared_ptr<Mesh>");
-        if constexpr (keyed_mesh_type<Mesh>) return request_impl(mesh, mesh_access<Mesh>::key(mesh), nullptr, frame, retire);
+        (void)retire; // only the shared_ptr route can meet a stale entry (ABA)
+        if constexpr (keyed_mesh_type<Mesh>) return request_impl(mesh, mesh_access<Mesh>::key(mesh), nullptr, frame);
         else return make_error(errc::invalid_argument, "not a keyed mesh type"); // unreachable
     }
     template <class Mesh, class Retire>
@@ -239,8 +315,12 @@ public:
     const entry_type* get(blas_handle h) const noexcept { return live(h) ? &slots_[h.index].e : nullptr; }
     // Whether h names a live entry.
     bool contains(blas_handle h) const noexcept { return live(h); }
-    // Whether h names a live entry that still wants a build (queued); the build queue's liveness check.
-    bool wants_build(blas_handle h) const noexcept { return live(h) && slots_[h.index].e.state == blas_state::queued; }
+    // Whether h names a live entry that still wants a build (queued) and whose mesh is alive: an entry of a
+    // shared_ptr owner that died is never built (its captured addresses may point into freed buffers). The build
+    // queue's liveness check, so it drops such jobs.
+    bool wants_build(blas_handle h) const noexcept {
+        return live(h) && slots_[h.index].e.state == blas_state::queued && !owner_expired(slots_[h.index]);
+    }
     // Marks h used by a TLAS of `frame`: pins it until completed_frame >= frame. O(1).
     result<void> touch(blas_handle h, std::uint64_t frame) {
         if (!live(h)) return stale("touch");
@@ -253,8 +333,13 @@ public:
     result<void> mark_building(blas_handle h) { return transition(h, blas_state::queued, blas_state::building, "mark_building"); }
     // building -> queued (the build failed and the queue retries it).
     result<void> mark_queued(blas_handle h) { return transition(h, blas_state::building, blas_state::queued, "mark_queued"); }
-    // building -> failed (the queue gave up). The entry stays (requests answer failed) until removed.
-    result<void> mark_failed(blas_handle h) { return transition(h, blas_state::building, blas_state::failed, "mark_failed"); }
+    // building -> failed (the queue gave up). The entry stays (requests answer failed, failed() lists it with
+    // `why`) until removed.
+    result<void> mark_failed(blas_handle h, error why = {}) {
+        if (auto r = transition(h, blas_state::building, blas_state::failed, "mark_failed"); !r) return r;
+        slots_[h.index].e.failure = std::move(why);
+        return {};
+    }
     // built -> compacting (a compaction copy was recorded).
     result<void> mark_compacting(blas_handle h) { return transition(h, blas_state::built, blas_state::compacting, "mark_compacting"); }
 
@@ -316,8 +401,7 @@ public:
         if (surfaces.size() != e.surfaces.size())
             return make_error(errc::update_not_allowed, "set_surfaces: " + std::to_string(surfaces.size()) +
                                                             " surfaces, the entry has " + std::to_string(e.surfaces.size()));
-        for (std::size_t s = 0; s < surfaces.size(); ++s)
-            if (result<void> v = validate_surface(surfaces[s], e.key, s); !v) return v;
+        if (result<void> v = validator_.check(surfaces, e.name()); !v) return v;
         std::copy(surfaces.begin(), surfaces.end(), e.surfaces.begin());
         return {};
     }
@@ -407,6 +491,22 @@ public:
             if (slots_[i].live) remove_slot(i, retire);
     }
 
+    // Removes every entry whose shared_ptr owner has died (payloads to retire, handles stale): built entries of
+    // dead meshes would otherwise live forever under keep_all_policy, queued ones would wait for a build that must
+    // never happen. O(entries) when any entry has an owner, O(1) otherwise; allocation-free. Returns the count.
+    template <class Retire>
+    std::size_t collect_expired(Retire&& retire) {
+        if (owned_ == 0) return 0;
+        std::size_t n = 0;
+        for (std::uint32_t i = 0; i < slots_.size(); ++i) {
+            if (slots_[i].live && owner_expired(slots_[i])) {
+                remove_slot(i, retire);
+                ++n;
+            }
+        }
+        return n;
+    }
+
     // ---- frame --------------------------------------------------------------------------------------------------
     // Starts `frame`, given that every frame <= completed_frame has completed on the GPU; runs the policy. Entries
     // with last_used > completed_frame are pinned (a TLAS in flight references them) and never evicted; so are
@@ -441,6 +541,20 @@ public:
     policy_frame frame_info() const noexcept { return {frame_, completed_, resident_, map_.size()}; }
     Policy& policy() noexcept { return policy_; }
     const Policy& policy() const noexcept { return policy_; }
+    // The validator every miss and set_surfaces goes through.
+    const surface_validator& validator() const noexcept { return validator_; }
+    // Replaces the device limits for later requests (entries already cached are not re-checked).
+    void set_surface_limits(const surface_limits& limits) noexcept { validator_ = surface_validator(limits); }
+    // Every entry in state failed, with its error. O(entries); allocates the answer.
+    std::vector<failed_mesh> failed() const {
+        std::vector<failed_mesh> out;
+        for (std::uint32_t i = 0; i < slots_.size(); ++i) {
+            const slot& sl = slots_[i];
+            if (sl.live && sl.e.state == blas_state::failed)
+                out.push_back({blas_handle{i, sl.generation}, sl.e.key, sl.e.by_pointer, sl.e.failure});
+        }
+        return out;
+    }
     // Calls f(blas_handle, const entry_type&) for every live entry (order unspecified). f must not modify the cache.
     template <class F>
     void for_each(F&& f) const {
@@ -459,6 +573,8 @@ private:
         std::uint32_t newer = npos;
         bool live = false;
     };
+
+    static bool owner_expired(const slot& s) noexcept { return s.e.by_pointer && s.owner.expired(); }
 
     template <class Mesh>
     static bool same_owner(const std::weak_ptr<const void>& a, const std::shared_ptr<Mesh>& b) noexcept {
@@ -486,36 +602,47 @@ private:
                 e.triangle_estimate, e.byte_estimate};
     }
 
-    template <class Mesh, class Retire>
+    template <class Mesh>
     result<blas_lookup> request_impl(const Mesh& mesh, std::uint64_t key, std::weak_ptr<const void>* owner,
-                                     std::uint64_t frame, Retire&) {
+                                     std::uint64_t frame) {
+        const void* type = &detail::mesh_type_tag<Mesh>;
         const std::uint32_t found = map_.find(key);
         if (found != detail::flat_u64_map::npos) {
+            const entry_type& e = slots_[found].e;
+            if (e.type != type) {
+                RTAS_ASSERT(false, "rtas::blas_cache: one key used by two mesh types (keys are shared across types)");
+                return make_error(errc::invalid_argument, e.name() + ": the key already names a mesh of another type "
+                                                                     "(keys are one namespace across mesh types)");
+            }
+            RTAS_ASSERT(detail::geometry_hash(mesh, e.deformable) == e.geometry_hash,
+                        "rtas::blas_cache: a key arrived again with different geometry (remove it first)");
             touch_slot(found, frame);
             return answer(found, false);
         }
         using A = mesh_access<Mesh>;
+        const bool by_pointer = owner != nullptr;
         // Validate before touching any state.
         const std::size_t n = A::surface_count(mesh);
-        if (n == 0) return make_error(errc::invalid_argument, "mesh " + std::to_string(key) + " has no surfaces");
+        const std::string name = detail::mesh_name(key, by_pointer);
+        if (n == 0) return make_error(errc::invalid_argument, name + ": no surfaces");
         if (n > info_.max_surfaces_per_mesh)
-            return make_error(errc::out_of_range, "mesh " + std::to_string(key) + " has " + std::to_string(n) +
+            return make_error(errc::out_of_range, name + " has " + std::to_string(n) +
                                                       " surfaces, more than max_surfaces_per_mesh " +
                                                       std::to_string(info_.max_surfaces_per_mesh));
         if (result<void> v = A::validate(mesh); !v) return std::move(v).error();
-        std::uint64_t triangles = 0;
+        surface_totals totals;
         for (std::size_t s = 0; s < n; ++s) {
-            const surface_desc d = A::surface(mesh, s);
-            if (result<void> v = validate_surface(d, key, s); !v) return std::move(v).error();
-            triangles += d.triangle_count;
+            if (result<void> v = validator_.check(A::surface(mesh, s), s, name, totals); !v)
+                return std::move(v).error();
         }
-        if (triangles == 0) return make_error(errc::invalid_argument, "mesh " + std::to_string(key) + " has no triangles");
+        if (result<void> v = validator_.check_totals(totals, name); !v)
+            return std::move(v).error();
 
-        const std::uint32_t i = allocate_slot();
+        // Everything that may allocate happens before the entry is committed: a bad_alloc leaves the slot free and
+        // the cache as it was.
+        const std::uint32_t i = reserve_slot();
         slot& sl = slots_[i];
         entry_type& e = sl.e;
-        e.key = key;
-        e.state = blas_state::queued;
         e.surfaces.clear();
         e.surfaces.reserve(n);
         for (std::size_t s = 0; s < n; ++s) e.surfaces.push_back(A::surface(mesh, s));
@@ -523,6 +650,11 @@ private:
         const std::size_t nb = A::buffer_count(mesh);
         e.buffers.reserve(nb);
         for (std::size_t b = 0; b < nb; ++b) e.buffers.push_back(A::buffer(mesh, b));
+        map_.reserve(map_.size() + 1);
+        // Commit: nothing below allocates.
+        free_.pop_back();
+        e.key = key;
+        e.state = blas_state::queued;
         e.triangle_estimate = A::triangle_estimate(mesh);
         e.byte_estimate = A::byte_estimate(mesh);
         e.bytes = 0;
@@ -530,42 +662,32 @@ private:
         e.device_address = 0;
         e.last_used = frame;
         e.deformable = A::deformable(mesh);
-        if (owner) sl.owner = std::move(*owner);
-        else sl.owner.reset();
+        e.by_pointer = by_pointer;
+        e.type = type;
+        e.geometry_hash = detail::geometry_hash(mesh, e.deformable);
+        e.failure = error{};
+        if (owner) {
+            sl.owner = std::move(*owner);
+            ++owned_;
+        } else {
+            sl.owner.reset();
+        }
         sl.live = true;
         map_.insert_or_assign(key, i);
         lru_push_front(i);
         return answer(i, true);
     }
 
-    static result<void> validate_surface(const surface_desc& d, std::uint64_t key, std::size_t s) {
-        auto fail = [&](errc c, const char* what) {
-            return make_error(c, "mesh " + std::to_string(key) + " surface " + std::to_string(s) + ": " + what);
-        };
-        if (d.triangle_count == 0) return {}; // skipped by the builder
-        if (d.vertex_address == 0) return fail(errc::invalid_argument, "null vertex address");
-        if (d.vertex_stride == 0) return fail(errc::invalid_argument, "vertex stride 0");
-        if (d.vertex_format == VK_FORMAT_UNDEFINED) return fail(errc::invalid_argument, "undefined vertex format");
-        if (d.index == index_type::none) {
-            if (std::uint64_t(d.triangle_count) * 3 > std::uint64_t(d.max_vertex) + 1)
-                return fail(errc::out_of_range, "non-indexed triangles read past max_vertex");
-        } else {
-            if (d.index_address == 0) return fail(errc::invalid_argument, "null index address");
-            if (d.index_address % index_size(d.index) != 0)
-                return fail(errc::invalid_argument, "index address not aligned to the index size");
+    // The slot the next entry takes: the back of free_, left there until the entry is committed. A new slot is
+    // added to free_ first; free_ keeps capacity for every slot, so remove_slot never allocates.
+    std::uint32_t reserve_slot() {
+        if (free_.empty()) {
+            RTAS_ASSERT(slots_.size() < npos, "rtas::blas_cache: too many entries");
+            free_.reserve(slots_.size() + 1);
+            slots_.emplace_back();
+            free_.push_back(static_cast<std::uint32_t>(slots_.size() - 1));
         }
-        return {};
-    }
-
-    std::uint32_t allocate_slot() {
-        if (!free_.empty()) {
-            const std::uint32_t i = free_.back();
-            free_.pop_back();
-            return i;
-        }
-        RTAS_ASSERT(slots_.size() < npos, "rtas::blas_cache: too many entries");
-        slots_.emplace_back();
-        return static_cast<std::uint32_t>(slots_.size() - 1);
+        return free_.back();
     }
 
     template <class Retire>
@@ -578,6 +700,7 @@ private:
         if (is_ready(e.state)) resident_ -= e.bytes;
         sl.live = false;
         ++sl.generation; // every handle to it is stale from now on
+        if (e.by_pointer) --owned_;
         sl.owner.reset();
         e.state = blas_state::absent;
         e.surfaces.clear();
@@ -626,6 +749,8 @@ private:
     std::uint32_t lru_head_ = npos; // most recently used
     std::uint32_t lru_tail_ = npos; // least recently used
     std::uint64_t resident_ = 0;
+    std::size_t owned_ = 0; // live entries identified by shared_ptr owner
+    surface_validator validator_;
     std::uint64_t frame_ = 0;
     std::uint64_t completed_ = 0;
 };

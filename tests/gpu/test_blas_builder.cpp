@@ -261,18 +261,26 @@ TEST_CASE("invalid inputs fail alone with errc and a message naming input and su
     auto odd_index = bad([](auto& s) { s.index = index_type::u16; s.index_address += 1; });
     auto null_index = bad([](auto& s) { s.index_address = 0; });
     auto short_soup = bad([](auto& s) { s.index = index_type::none; s.max_vertex = 3 * s.triangle_count - 2; });
-    auto bad_format = bad([](auto& s) { s.vertex_format = VK_FORMAT_R8G8B8A8_UNORM; });
+    auto bad_format = bad([](auto& s) { s.vertex_format = VK_FORMAT_R8_UNORM; }); // no AS vertex format at all
+    auto huge_stride = bad([](auto& s) { s.vertex_stride = 1ull << 33; });
+    auto odd_vertex = bad([](auto& s) { s.vertex_address += 2; });
+    auto corrupt_index = bad([](auto& s) { s.index = static_cast<index_type>(7); });
     std::vector<rtas::surface_desc> no_triangles{ok, ok};
     no_triangles[0].triangle_count = no_triangles[1].triangle_count = 0;
 
     std::vector<rv::blas_build_input> inputs{
         {a.surfaces}, {null_vertex}, {b.surfaces}, {zero_stride}, {odd_stride}, {{}},
-        {no_triangles}, {odd_index}, {short_soup}, {null_index}, {bad_format},
+        {no_triangles}, {odd_index}, {short_soup}, {null_index}, {bad_format}, {huge_stride}, {odd_vertex},
+        {corrupt_index},
     };
-    struct expect { std::size_t input; const char* what; bool surface; };
-    const expect expected[] = {{1, "vertex_address", true}, {3, "vertex_stride is 0", true}, {4, "vertex_stride 6", true},
-                               {5, "no surfaces", false},   {6, "no triangles", false},      {7, "index_address", true},
-                               {8, "max_vertex", true},     {9, "index_address is 0", true}, {10, "vertex_format", true}};
+    struct expect { std::size_t input; const char* what; bool surface; errc code = errc::invalid_argument; };
+    const expect expected[] = {{1, "vertex_address", true},  {3, "vertex_stride is 0", true},
+                               {4, "vertex_stride 6", true}, {5, "no surfaces", false},
+                               {6, "no triangles", false},   {7, "index_address", true},
+                               {8, "max_vertex", true, errc::out_of_range},
+                               {9, "index_address is 0", true}, {10, "vertex_format", true},
+                               {11, "exceeds 2^32-1", true}, {12, "vertex_address", true},
+                               {13, "index type 7", true}};
 
     VkCommandBuffer cmd = begin_commands();
     const call_counts before = c;
@@ -283,7 +291,7 @@ TEST_CASE("invalid inputs fail alone with errc and a message naming input and su
     for (const auto& x : expected) {
         CAPTURE(x.input);
         REQUIRE_FALSE(res[x.input].has_value());
-        CHECK(res[x.input].code() == errc::invalid_argument);
+        CHECK(res[x.input].code() == x.code);
         const std::string& msg = res[x.input].error().message;
         CAPTURE(msg);
         CHECK(msg.find("blas input " + std::to_string(x.input)) != std::string::npos);
@@ -503,4 +511,66 @@ TEST_CASE("refit: MODE_UPDATE after the vertices moved, a full rebuild every N u
     e.ring.flush();
     destroy(mesh);
     destroy(other);
+}
+
+namespace {
+// Fault injection for the device's limits: maxPrimitiveCount lowered, and the AS vertex-buffer bit taken away from
+// every format but the mandatory ones (as a device with only the mandatory list would answer).
+PFN_vkGetPhysicalDeviceProperties2 real_properties2 = nullptr;
+PFN_vkGetPhysicalDeviceFormatProperties real_format_properties = nullptr;
+std::uint32_t lowered_max_primitives = 0;
+int format_queries = 0;
+VKAPI_ATTR void VKAPI_CALL properties_lowered(VkPhysicalDevice pd, VkPhysicalDeviceProperties2* p) {
+    real_properties2(pd, p);
+    for (auto* s = static_cast<VkBaseOutStructure*>(p->pNext); s; s = s->pNext)
+        if (s->sType == VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR)
+            reinterpret_cast<VkPhysicalDeviceAccelerationStructurePropertiesKHR*>(s)->maxPrimitiveCount = lowered_max_primitives;
+}
+VKAPI_ATTR void VKAPI_CALL formats_mandatory_only(VkPhysicalDevice pd, VkFormat f, VkFormatProperties* p) {
+    ++format_queries;
+    real_format_properties(pd, f, p);
+    p->bufferFeatures &= ~VkFormatFeatureFlags(VK_FORMAT_FEATURE_ACCELERATION_STRUCTURE_VERTEX_BUFFER_BIT_KHR);
+}
+} // namespace
+
+TEST_CASE("surface limits come from the device: maxPrimitiveCount and queried vertex formats") {
+    const rtas::vk::dispatch& real = gpu().d;
+    // The real device: every known format agrees with vkGetPhysicalDeviceFormatProperties, mandatory ones always on.
+    const rtas::surface_limits lim = rv::query_surface_limits(real);
+    CHECK(lim.max_primitive_count == gpu().features.as_properties.maxPrimitiveCount);
+    CHECK(lim.max_geometry_count == gpu().features.as_properties.maxGeometryCount);
+    for (const auto& f : rtas::vertex_formats) {
+        VkFormatProperties fp{};
+        real.GetPhysicalDeviceFormatProperties(real.physical_device, f.format, &fp);
+        const bool bit = (fp.bufferFeatures & VK_FORMAT_FEATURE_ACCELERATION_STRUCTURE_VERTEX_BUFFER_BIT_KHR) != 0;
+        CAPTURE(f.format);
+        if (f.mandatory) CHECK(bit); // the spec's mandatory table, checked against a real driver
+        CHECK(lim.supports(f.format) == (f.mandatory || bit));
+    }
+    CHECK_FALSE(lim.supports(VK_FORMAT_R8_UNORM));
+
+    // A device with only the mandatory formats and a small maxPrimitiveCount: the builder rejects what it lacks.
+    rtas::vk::dispatch d = real;
+    real_properties2 = d.GetPhysicalDeviceProperties2;
+    real_format_properties = d.GetPhysicalDeviceFormatProperties;
+    d.GetPhysicalDeviceProperties2 = properties_lowered;
+    d.GetPhysicalDeviceFormatProperties = formats_mandatory_only;
+    lowered_max_primitives = 10;
+    format_queries = 0;
+    env e(d);
+    CHECK(format_queries == 10); // every non-mandatory format of the table, once, at create()
+    CHECK(e.builder.validator().limits().max_primitive_count == 10);
+    std::vector<surface_data> grid{quad_grid(-1, -1, 0, 0, 0, 2, index_type::u32)}; // 8 triangles
+    auto m = upload_mesh(grid, 16);
+    rtas::surface_desc four = m.surfaces[0];
+    four.vertex_format = VK_FORMAT_R32G32B32A32_SFLOAT; // not mandatory: needs the device's word
+    auto r = e.builder.validate({std::span(&four, 1)}, 0);
+    CHECK(r.code() == errc::unsupported);
+    CHECK(r.error().message.find("ACCELERATION_STRUCTURE_VERTEX_BUFFER") != std::string::npos);
+    const rtas::surface_desc two[] = {m.surfaces[0], m.surfaces[0]}; // 16 triangles over 10
+    auto over = e.builder.validate({two}, 0);
+    CHECK(over.code() == errc::capacity_exceeded);
+    CHECK(over.error().message.find("maxPrimitiveCount 10") != std::string::npos);
+    CHECK(e.builder.validate({std::span(two, 1)}, 0)); // 8 triangles fit
+    destroy(m);
 }

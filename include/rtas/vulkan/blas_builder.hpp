@@ -32,6 +32,7 @@
 #include "rtas/config.hpp"
 #include "rtas/detail/hash.hpp"
 #include "rtas/result.hpp"
+#include "rtas/surface_validator.hpp"
 #include "rtas/traits.hpp"
 #include "rtas/vulkan/dispatch.hpp"
 #include "rtas/vulkan/memory.hpp"
@@ -128,6 +129,7 @@ struct blas_compaction_report {
     VkDeviceSize bytes_before = 0; // sizes of the recorded originals
     VkDeviceSize bytes_after = 0;  // sizes of their compacted copies
     rtas::error last_error{};      // the last failure, if failed > 0
+    std::size_t last_error_object = 0; // its index in the objects span (to name the mesh), if failed > 0
 
     VkDeviceSize bytes_saved() const noexcept { return bytes_before - bytes_after; }
 };
@@ -145,13 +147,39 @@ struct blas_builder_statistics {
     std::uint64_t compaction_queries_exhausted = 0;
 };
 
+// The device's limits for rtas::surface_validator: maxGeometryCount and maxPrimitiveCount of
+// VkPhysicalDeviceAccelerationStructurePropertiesKHR, the mandatory vertex formats, and every other format of
+// rtas::vertex_formats whose vkGetPhysicalDeviceFormatProperties bufferFeatures include
+// VK_FORMAT_FEATURE_ACCELERATION_STRUCTURE_VERTEX_BUFFER_BIT_KHR. Needs the instance functions of `d` and a device
+// with VK_KHR_acceleration_structure.
+inline surface_limits query_surface_limits(const dispatch& d) {
+    auto as_props = make_info<VkPhysicalDeviceAccelerationStructurePropertiesKHR>(
+        VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR);
+    auto props = make_info<VkPhysicalDeviceProperties2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2);
+    props.pNext = &as_props;
+    d.GetPhysicalDeviceProperties2(d.physical_device, &props);
+    surface_limits l;
+    l.max_geometry_count = as_props.maxGeometryCount;
+    l.max_primitive_count = as_props.maxPrimitiveCount;
+    l.vertex_format_mask = mandatory_vertex_formats();
+    for (std::size_t i = 0; i < vertex_formats.size(); ++i) {
+        if (vertex_formats[i].mandatory) continue;
+        VkFormatProperties fp{};
+        d.GetPhysicalDeviceFormatProperties(d.physical_device, vertex_formats[i].format, &fp);
+        if ((fp.bufferFeatures & VK_FORMAT_FEATURE_ACCELERATION_STRUCTURE_VERTEX_BUFFER_BIT_KHR) != 0)
+            l.vertex_format_mask |= 1u << i;
+    }
+    return l;
+}
+
 template <allocator Allocator>
 class basic_blas_builder {
 public:
     using allocator_type = Allocator;
 
-    // Reads VkPhysicalDeviceAccelerationStructurePropertiesKHR (scratch offset alignment, limits) and creates the
-    // query pool. `d` and `alloc` must outlive the builder (pointers are kept).
+    // Reads VkPhysicalDeviceAccelerationStructurePropertiesKHR (scratch offset alignment) and the device's surface
+    // limits (query_surface_limits), and creates the query pool. `d` and `alloc` must outlive the builder (pointers
+    // are kept).
     static result<basic_blas_builder> create(const dispatch& d, Allocator& alloc, const blas_builder_create_info& info = {}) {
         if (d.device == VK_NULL_HANDLE || d.CmdBuildAccelerationStructuresKHR == nullptr)
             return make_error(errc::invalid_argument, "blas_builder::create: the dispatch table is not loaded");
@@ -165,8 +193,7 @@ public:
         props.pNext = &as_props;
         d.GetPhysicalDeviceProperties2(d.physical_device, &props);
         b.scratch_alignment_ = std::max<VkDeviceSize>(as_props.minAccelerationStructureScratchOffsetAlignment, 1);
-        b.max_geometry_count_ = as_props.maxGeometryCount;
-        b.max_primitive_count_ = as_props.maxPrimitiveCount;
+        b.validator_ = surface_validator(query_surface_limits(d));
         if (info.compaction_query_capacity > 0) {
             auto qci = make_info<VkQueryPoolCreateInfo>(VK_STRUCTURE_TYPE_QUERY_POOL_CREATE_INFO);
             qci.queryType = VK_QUERY_TYPE_ACCELERATION_STRUCTURE_COMPACTED_SIZE_KHR;
@@ -201,14 +228,13 @@ public:
     // Objects handed out are the caller's and are not touched.
     ~basic_blas_builder() { destroy_now(); }
 
-    // Checks one input without recording anything. Errors (errc::invalid_argument unless noted) name the input
-    // index and the surface: no surfaces, no triangles in total, vertex_address 0 or misaligned for the format,
-    // vertex_stride 0, above 2^32-1 or not a multiple of the format's component size, unsupported vertex format,
-    // index_address 0 or misaligned for an indexed surface, a non-indexed surface whose max_vertex is below
-    // 3 * triangle_count - 1; errc::capacity_exceeded above the device's maxGeometryCount / maxPrimitiveCount.
+    // Checks one input without recording anything, by the rules of rtas::surface_validator with this device's
+    // limits (the same the cache applies at request time). Errors name "blas input <index>" and the surface.
     result<void> validate(const blas_build_input& input, std::size_t index = 0) const {
-        return validate_surfaces(input.surfaces, "blas input " + std::to_string(index));
+        return validator_.check(input.surfaces, "blas input " + std::to_string(index));
     }
+    // The validator with this device's limits (hand it to the cache: blas_cache::set_surface_limits).
+    const surface_validator& validator() const noexcept { return validator_; }
 
     // Records one batch of new BLAS into cmd: [query resets] barrier, one vkCmdBuildAccelerationStructuresKHR,
     // barrier (AS write -> AS read at the AS-build stage, for TLAS builds, copies and the compaction queries),
@@ -337,7 +363,7 @@ public:
                 out.emplace_back(make_error(errc::update_not_allowed, what + ": the BLAS was built without allow_update"));
                 continue;
             }
-            if (auto v = validate_surfaces(in.surfaces, what); !v) {
+            if (auto v = validator_.check(in.surfaces, what); !v) {
                 out.emplace_back(std::move(v).error());
                 continue;
             }
@@ -431,7 +457,7 @@ public:
         RTAS_ASSERT(d_ != nullptr, "blas_builder used before create()");
         const dispatch& d = *d_;
         blas_compaction_report rep;
-        for (blas_object* p : objects) {
+        for (blas_object* const& p : objects) {
             if (p == nullptr || !*p || p->compaction_query < 0) continue;
             blas_object& obj = *p;
             if (obj.built_frame > completed) {
@@ -453,6 +479,7 @@ public:
             if (qr != VK_SUCCESS) {
                 ++rep.failed;
                 rep.last_error = make_vk_error(qr, "blas_builder::record_compactions: vkGetQueryPoolResults failed");
+                rep.last_error_object = static_cast<std::size_t>(&p - objects.data());
                 continue;
             }
             if (compacted_size == 0 || compacted_size > obj.size || obj.size - compacted_size < info_.min_compaction_saving) {
@@ -464,6 +491,7 @@ public:
             if (auto c = create_structure(fresh, compacted_size, "blas compaction"); !c) {
                 ++rep.failed;
                 rep.last_error = std::move(c).error();
+                rep.last_error_object = static_cast<std::size_t>(&p - objects.data());
                 continue;
             }
             auto ci = make_info<VkCopyAccelerationStructureInfoKHR>(VK_STRUCTURE_TYPE_COPY_ACCELERATION_STRUCTURE_INFO_KHR);
@@ -543,75 +571,6 @@ private:
         bool needs_fresh = false; // refit: rebuild of a compacted object into a new full-size structure
         bool skip = false;        // dropped after its scratch was placed (its range stays unused)
     };
-
-    // Bytes of one component of a vertex format accepted for AS builds (the formats every implementation supports,
-    // VK_FORMAT_FEATURE_ACCELERATION_STRUCTURE_VERTEX_BUFFER_BIT_KHR), or 0.
-    static constexpr std::uint32_t component_size(VkFormat f) noexcept {
-        switch (f) {
-        case VK_FORMAT_R32G32_SFLOAT:
-        case VK_FORMAT_R32G32B32_SFLOAT:
-        case VK_FORMAT_R32G32B32A32_SFLOAT: return 4;
-        case VK_FORMAT_R16G16_SFLOAT:
-        case VK_FORMAT_R16G16B16A16_SFLOAT:
-        case VK_FORMAT_R16G16_SNORM:
-        case VK_FORMAT_R16G16B16A16_SNORM: return 2;
-        default: return 0;
-        }
-    }
-
-    result<void> validate_surfaces(std::span<const surface_desc> surfaces, const std::string& what) const {
-        if (surfaces.empty()) return make_error(errc::invalid_argument, what + ": no surfaces");
-        std::uint64_t triangles = 0;
-        std::uint32_t geometries = 0;
-        for (std::size_t s = 0; s < surfaces.size(); ++s) {
-            const surface_desc& sd = surfaces[s];
-            if (sd.triangle_count == 0) continue;
-            const std::string where = what + ", surface " + std::to_string(s) + ": ";
-            const std::uint32_t comp = component_size(sd.vertex_format);
-            if (comp == 0)
-                return make_error(errc::invalid_argument,
-                                  where + "vertex_format " + std::to_string(static_cast<int>(sd.vertex_format)) +
-                                      " is not an acceleration-structure vertex format");
-            if (sd.vertex_address == 0) return make_error(errc::invalid_argument, where + "vertex_address is 0");
-            if (sd.vertex_address % comp != 0)
-                return make_error(errc::invalid_argument, where + "vertex_address " + std::to_string(sd.vertex_address) +
-                                                              " is not a multiple of the component size " + std::to_string(comp));
-            if (sd.vertex_stride == 0) return make_error(errc::invalid_argument, where + "vertex_stride is 0");
-            if (sd.vertex_stride % comp != 0)
-                return make_error(errc::invalid_argument, where + "vertex_stride " + std::to_string(sd.vertex_stride) +
-                                                              " is not a multiple of the component size " + std::to_string(comp));
-            if (sd.vertex_stride > UINT32_MAX)
-                return make_error(errc::invalid_argument, where + "vertex_stride " + std::to_string(sd.vertex_stride) +
-                                                              " exceeds 2^32-1");
-            if (sd.index == index_type::none) {
-                if (std::uint64_t{sd.triangle_count} * 3u - 1u > sd.max_vertex)
-                    return make_error(errc::invalid_argument,
-                                      where + "non-indexed with " + std::to_string(sd.triangle_count) +
-                                          " triangles needs max_vertex >= " +
-                                          std::to_string(std::uint64_t{sd.triangle_count} * 3u - 1u) + ", got " +
-                                          std::to_string(sd.max_vertex));
-            } else if (sd.index == index_type::u16 || sd.index == index_type::u32) {
-                if (sd.index_address == 0) return make_error(errc::invalid_argument, where + "index_address is 0");
-                if (sd.index_address % index_size(sd.index) != 0)
-                    return make_error(errc::invalid_argument, where + "index_address " + std::to_string(sd.index_address) +
-                                                                  " is not a multiple of the index size");
-            } else {
-                return make_error(errc::invalid_argument, where + "unknown index type");
-            }
-            triangles += sd.triangle_count;
-            ++geometries;
-        }
-        if (triangles == 0) return make_error(errc::invalid_argument, what + ": no triangles in any surface");
-        if (max_geometry_count_ != 0 && geometries > max_geometry_count_)
-            return make_error(errc::capacity_exceeded, what + ": " + std::to_string(geometries) +
-                                                           " geometries exceed maxGeometryCount " +
-                                                           std::to_string(max_geometry_count_));
-        if (max_primitive_count_ != 0 && triangles > max_primitive_count_)
-            return make_error(errc::capacity_exceeded, what + ": " + std::to_string(triangles) +
-                                                           " triangles exceed maxPrimitiveCount " +
-                                                           std::to_string(max_primitive_count_));
-        return {};
-    }
 
     // Appends one geometry per surface with triangles; returns the topology hash.
     std::uint64_t append_geometries(std::span<const surface_desc> surfaces) {
@@ -793,8 +752,7 @@ private:
         std::swap(alloc_, o.alloc_);
         std::swap(info_, o.info_);
         std::swap(scratch_alignment_, o.scratch_alignment_);
-        std::swap(max_geometry_count_, o.max_geometry_count_);
-        std::swap(max_primitive_count_, o.max_primitive_count_);
+        std::swap(validator_, o.validator_);
         std::swap(query_pool_, o.query_pool_);
         std::swap(free_slots_, o.free_slots_);
         std::swap(scratch_, o.scratch_);
@@ -813,8 +771,7 @@ private:
     Allocator* alloc_ = nullptr;
     blas_builder_create_info info_{};
     VkDeviceSize scratch_alignment_ = 1;
-    std::uint64_t max_geometry_count_ = 0;
-    std::uint64_t max_primitive_count_ = 0;
+    surface_validator validator_{};
     VkQueryPool query_pool_ = VK_NULL_HANDLE;
     std::vector<std::int32_t> free_slots_;
     allocation scratch_{};

@@ -26,10 +26,11 @@ constexpr T make_info(VkStructureType type) noexcept {
     return t;
 }
 
-// Instance-level functions rtas uses: feature and property queries, memory types.
+// Instance-level functions rtas uses: feature, property and format queries, memory types.
 #define RTAS_VK_INSTANCE_FUNCTIONS(X)                                                                             \
     X(GetPhysicalDeviceProperties2)                                                                               \
     X(GetPhysicalDeviceFeatures2)                                                                                 \
+    X(GetPhysicalDeviceFormatProperties)                                                                          \
     X(GetPhysicalDeviceMemoryProperties)                                                                          \
     X(EnumerateDeviceExtensionProperties)
 

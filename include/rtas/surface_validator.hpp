@@ -1,0 +1,180 @@
+#ifndef RTAS_SURFACE_VALIDATOR_HPP
+#define RTAS_SURFACE_VALIDATOR_HPP
+
+// The one set of rules a surface_desc must meet to be built into a BLAS, shared by the cache (checked at request
+// time, so bad geometry never reaches the build queue) and the builder (checked again before recording). The
+// device's limits come in as surface_limits (rtas::vk::query_surface_limits reads them); the errors name the mesh or
+// input they were given. Makes no Vulkan calls; Vulkan types only.
+
+#include <array>
+#include <cstddef>
+#include <cstdint>
+#include <span>
+#include <string>
+#include <string_view>
+
+#include <vulkan/vulkan_core.h>
+
+#include "rtas/result.hpp"
+#include "rtas/traits.hpp"
+
+namespace rtas {
+
+// A vertex format rtas knows how to check: its smallest component in bytes (vertex address and stride must be
+// multiples of it, VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03711 and VUID-VkAccelerationStructureGeometry
+// TrianglesDataKHR-vertexStride-03735) and whether every implementation must support it for acceleration-structure
+// vertex buffers (the spec's mandatory format table for VK_FORMAT_FEATURE_ACCELERATION_STRUCTURE_VERTEX_BUFFER_BIT_KHR;
+// any other format must be queried with vkGetPhysicalDeviceFormatProperties).
+struct vertex_format_info {
+    VkFormat format = VK_FORMAT_UNDEFINED;
+    std::uint32_t component_size = 0;
+    bool mandatory = false;
+};
+
+// Every format surface_limits::vertex_format_mask can name, bit i for entry i. The first six are the mandatory ones.
+inline constexpr std::array<vertex_format_info, 16> vertex_formats{{
+    {VK_FORMAT_R32G32_SFLOAT, 4, true},
+    {VK_FORMAT_R32G32B32_SFLOAT, 4, true},
+    {VK_FORMAT_R16G16_SFLOAT, 2, true},
+    {VK_FORMAT_R16G16B16A16_SFLOAT, 2, true},
+    {VK_FORMAT_R16G16_SNORM, 2, true},
+    {VK_FORMAT_R16G16B16A16_SNORM, 2, true},
+    {VK_FORMAT_R32G32B32A32_SFLOAT, 4, false},
+    {VK_FORMAT_R16G16B16_SFLOAT, 2, false},
+    {VK_FORMAT_R16G16B16_SNORM, 2, false},
+    {VK_FORMAT_R16G16_UNORM, 2, false},
+    {VK_FORMAT_R16G16B16A16_UNORM, 2, false},
+    {VK_FORMAT_R8G8_SNORM, 1, false},
+    {VK_FORMAT_R8G8B8A8_SNORM, 1, false},
+    {VK_FORMAT_R8G8_UNORM, 1, false},
+    {VK_FORMAT_R8G8B8A8_UNORM, 1, false},
+    {VK_FORMAT_A2B10G10R10_UNORM_PACK32, 4, false},
+}};
+
+// Index of f in vertex_formats, or vertex_formats.size() for a format rtas does not know.
+constexpr std::size_t vertex_format_index(VkFormat f) noexcept {
+    for (std::size_t i = 0; i < vertex_formats.size(); ++i)
+        if (vertex_formats[i].format == f) return i;
+    return vertex_formats.size();
+}
+
+// The bits of the mandatory formats: what any device supports.
+constexpr std::uint32_t mandatory_vertex_formats() noexcept {
+    std::uint32_t m = 0;
+    for (std::size_t i = 0; i < vertex_formats.size(); ++i)
+        if (vertex_formats[i].mandatory) m |= 1u << i;
+    return m;
+}
+
+// What a device allows in one BLAS. Plain value; the default (no device known) checks formats against the mandatory
+// list and leaves the counts unchecked. Each count of 0 means unchecked.
+struct surface_limits {
+    std::uint64_t max_geometry_count = 0;  // geometries (surfaces with triangles) per BLAS: maxGeometryCount
+    std::uint64_t max_primitive_count = 0; // triangles over all geometries of one BLAS: maxPrimitiveCount
+    std::uint32_t vertex_format_mask = mandatory_vertex_formats(); // bit i: rtas::vertex_formats[i] is supported
+
+    // Whether f may be used as a vertex format on this device.
+    constexpr bool supports(VkFormat f) const noexcept {
+        const std::size_t i = vertex_format_index(f);
+        return i < vertex_formats.size() && ((vertex_format_mask >> i) & 1u) != 0;
+    }
+};
+
+// Running totals of one BLAS's surfaces, for the per-BLAS limits.
+struct surface_totals {
+    std::uint64_t triangles = 0;
+    std::uint64_t geometries = 0; // surfaces with triangles
+};
+
+// The validator. Stateless apart from its limits; cheap to copy. Every error message starts with the `what` it was
+// given ("mesh 800", "blas input 3"), then the surface index and the offending value.
+class surface_validator {
+public:
+    explicit constexpr surface_validator(const surface_limits& limits = {}) noexcept : limits_(limits) {}
+
+    constexpr const surface_limits& limits() const noexcept { return limits_; }
+
+    // Checks surface `index` of a BLAS and adds it to `totals`. In order: the index type is one of the enum's values
+    // (a corrupt asset fails here, before anything reads it); a surface without triangles passes (the builder skips
+    // it); the vertex format is known (errc::invalid_argument) and supported by the device (errc::unsupported);
+    // vertex_address is not 0 and a multiple of the format's component size; vertex_stride is not 0, a multiple of
+    // the component size and at most 2^32-1 (VUID-03819); an indexed surface has a non-zero index_address aligned to
+    // the index size; a non-indexed one has max_vertex >= 3 * triangle_count - 1 (errc::out_of_range).
+    result<void> check(const surface_desc& d, std::size_t index, std::string_view what, surface_totals& totals) const {
+        auto fail = [&](errc c, const std::string& problem) -> result<void> {
+            std::string m(what);
+            m += ", surface " + std::to_string(index) + ": " + problem;
+            return make_error(c, std::move(m));
+        };
+        if (d.index != index_type::none && d.index != index_type::u16 && d.index != index_type::u32)
+            return fail(errc::invalid_argument,
+                        "index type " + std::to_string(static_cast<unsigned>(d.index)) + " is not none, u16 or u32");
+        if (d.triangle_count == 0) return {};
+        const std::size_t fi = vertex_format_index(d.vertex_format);
+        if (fi == vertex_formats.size())
+            return fail(errc::invalid_argument, "vertex_format " + std::to_string(static_cast<int>(d.vertex_format)) +
+                                                    " is not an acceleration-structure vertex format");
+        if (!limits_.supports(d.vertex_format))
+            return fail(errc::unsupported, "vertex_format " + std::to_string(static_cast<int>(d.vertex_format)) +
+                                               " lacks VK_FORMAT_FEATURE_ACCELERATION_STRUCTURE_VERTEX_BUFFER_BIT_KHR "
+                                               "on this device");
+        const std::uint32_t comp = vertex_formats[fi].component_size;
+        if (d.vertex_address == 0) return fail(errc::invalid_argument, "vertex_address is 0 (a null vertex address)");
+        if (d.vertex_address % comp != 0)
+            return fail(errc::invalid_argument, "vertex_address " + std::to_string(d.vertex_address) +
+                                                    " is not a multiple of the component size " + std::to_string(comp));
+        if (d.vertex_stride == 0) return fail(errc::invalid_argument, "vertex_stride is 0");
+        if (d.vertex_stride % comp != 0)
+            return fail(errc::invalid_argument, "vertex_stride " + std::to_string(d.vertex_stride) +
+                                                    " is not a multiple of the component size " + std::to_string(comp));
+        if (d.vertex_stride > 0xFFFFFFFFull)
+            return fail(errc::invalid_argument, "vertex_stride " + std::to_string(d.vertex_stride) + " exceeds 2^32-1");
+        if (d.index == index_type::none) {
+            const std::uint64_t needed = std::uint64_t{d.triangle_count} * 3u - 1u;
+            if (needed > d.max_vertex)
+                return fail(errc::out_of_range, "non-indexed with " + std::to_string(d.triangle_count) +
+                                                    " triangles needs max_vertex >= " + std::to_string(needed) +
+                                                    ", got " + std::to_string(d.max_vertex));
+        } else {
+            if (d.index_address == 0) return fail(errc::invalid_argument, "index_address is 0");
+            if (d.index_address % index_size(d.index) != 0)
+                return fail(errc::invalid_argument, "index_address " + std::to_string(d.index_address) +
+                                                        " is not a multiple of the index size " +
+                                                        std::to_string(index_size(d.index)));
+        }
+        totals.triangles += d.triangle_count;
+        ++totals.geometries;
+        return {};
+    }
+
+    // The per-BLAS checks once every surface passed: some triangles (errc::invalid_argument), at most
+    // max_geometry_count geometries and max_primitive_count triangles (errc::capacity_exceeded).
+    result<void> check_totals(const surface_totals& t, std::string_view what) const {
+        if (t.triangles == 0) return make_error(errc::invalid_argument, std::string(what) + ": no triangles in any surface");
+        if (limits_.max_geometry_count != 0 && t.geometries > limits_.max_geometry_count)
+            return make_error(errc::capacity_exceeded, std::string(what) + ": " + std::to_string(t.geometries) +
+                                                           " geometries exceed maxGeometryCount " +
+                                                           std::to_string(limits_.max_geometry_count));
+        if (limits_.max_primitive_count != 0 && t.triangles > limits_.max_primitive_count)
+            return make_error(errc::capacity_exceeded, std::string(what) + ": " + std::to_string(t.triangles) +
+                                                           " triangles exceed maxPrimitiveCount " +
+                                                           std::to_string(limits_.max_primitive_count));
+        return {};
+    }
+
+    // Every check above for a whole BLAS; an empty span is errc::invalid_argument ("no surfaces").
+    result<void> check(std::span<const surface_desc> surfaces, std::string_view what) const {
+        if (surfaces.empty()) return make_error(errc::invalid_argument, std::string(what) + ": no surfaces");
+        surface_totals t;
+        for (std::size_t s = 0; s < surfaces.size(); ++s)
+            if (auto r = check(surfaces[s], s, what, t); !r) return r;
+        return check_totals(t, what);
+    }
+
+private:
+    surface_limits limits_;
+};
+
+} // namespace rtas
+
+#endif // RTAS_SURFACE_VALIDATOR_HPP
