@@ -406,3 +406,65 @@ TEST_CASE_TEMPLATE("a build recorded in the current frame pins the entry until t
     CHECK(r.ids == std::vector<int>{1});
     CHECK_FALSE(c.contains(h));
 }
+
+TEST_CASE("shared_ptr route: a dead owner's queued entry is never built, and collect_expired removes it") {
+    cache c;
+    retire_log r;
+    auto queued = test::seed_family::make_mesh(1, 1, 2);
+    auto built = test::seed_family::make_mesh(2, 1, 2);
+    auto alive = test::seed_family::make_mesh(3, 1, 2);
+    const rtas::blas_handle hq = c.request(queued, 1, r)->handle;
+    const rtas::blas_handle hb = c.request(built, 1, r)->handle;
+    const rtas::blas_handle ha = c.request(alive, 1, r)->handle;
+    build(c, hb, 2);
+    CHECK(c.wants_build(hq));
+    queued.reset(); // its buffers are gone with it: the captured addresses must never be built from
+    built.reset();
+    CHECK_FALSE(c.wants_build(hq));
+    CHECK(c.wants_build(ha));
+    CHECK(c.contains(hb)); // still cached until collected (keep_all never evicts)
+    CHECK(c.collect_expired(r) == 2);
+    CHECK_FALSE(c.contains(hq));
+    CHECK_FALSE(c.contains(hb));
+    CHECK(c.contains(ha));
+    CHECK(r.ids == std::vector<int>{2}); // the built one's payload went to retire (the deferred-delete ring)
+    CHECK(c.resident_bytes() == 0);
+    CHECK(c.collect_expired(r) == 0);
+    c.clear(r);
+}
+
+TEST_CASE("collect_expired is O(1) and allocation-free for keyed meshes, allocation-free with owners") {
+    cache c({.initial_capacity = 8});
+    retire_log r;
+    auto keyed = test::flat_family::make_mesh(1, 1, 1);
+    REQUIRE(c.request(*keyed, 1, r));
+    auto owned = test::seed_family::make_mesh(2, 1, 1);
+    REQUIRE(c.request(owned, 1, r));
+    const std::size_t before = test::allocations;
+    for (int i = 0; i < 100; ++i) CHECK(c.collect_expired(r) == 0);
+    CHECK(test::allocations == before);
+    c.clear(r);
+}
+
+TEST_CASE("failed entries are listed with the error that ended them") {
+    cache c;
+    retire_log r;
+    auto a = test::flat_family::make_mesh(10, 1, 1);
+    auto b = test::flat_family::make_mesh(11, 1, 1);
+    const rtas::blas_handle ha = c.request(*a, 1, r)->handle;
+    REQUIRE(c.request(*b, 1, r));
+    CHECK(c.failed().empty());
+    REQUIRE(c.mark_building(ha));
+    REQUIRE(c.mark_failed(ha, rtas::make_error(rtas::errc::out_of_device_memory, "mesh 10: storage failed")));
+    const auto f = c.failed();
+    REQUIRE(f.size() == 1);
+    CHECK(f[0].handle == ha);
+    CHECK(f[0].key == key_of<test::flat_family>(a));
+    CHECK_FALSE(f[0].by_pointer);
+    CHECK(f[0].failure.code == rtas::errc::out_of_device_memory);
+    CHECK(f[0].failure.message == "mesh 10: storage failed");
+    CHECK(c.get(ha)->name() == "mesh " + std::to_string(f[0].key));
+    CHECK(c.remove_key(f[0].key, r) == ha);
+    CHECK(c.failed().empty());
+    c.clear(r);
+}

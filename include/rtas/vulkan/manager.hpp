@@ -147,6 +147,7 @@ public:
         auto b = basic_blas_builder<Allocator>::create(d, *m->alloc_, info.blas);
         if (!b) return std::move(b).error();
         m->blas_.emplace(std::move(*b));
+        m->cache_.set_surface_limits(m->blas_->validator().limits()); // reject at request() what the builder would
         tlas_builder_create_info ti = info.tlas;
         ti.frames_in_flight = info.frames_in_flight;
         auto t = basic_tlas_builder<Allocator>::create(d, *m->alloc_, ti);
@@ -178,6 +179,7 @@ public:
         started_ = true;
         stats_.frames++;
         stats_.objects_destroyed += ring_->collect(completed);
+        stats_.blas_removed += cache_.collect_expired(retire_payload()); // meshes whose shared_ptr owner died
         stats_.blas_evicted += cache_.begin_frame(frame, completed, retire_payload());
     }
 
@@ -320,6 +322,9 @@ public:
     const build_queue& queue() const noexcept { return queue_; }
     const ring_type& deletes() const noexcept { return *ring_; }
     const manager_stats& stats() const noexcept { return stats_; }
+    // Every mesh whose build was given up on (state failed), with the error that ended it. Remove one and request
+    // it again to retry. O(cached meshes); allocates the answer.
+    std::vector<failed_mesh> failed_meshes() const { return cache_.failed(); }
     const basic_blas_builder<Allocator>& blas_builder() const noexcept { return *blas_; }
     const basic_tlas_builder<Allocator>& tlas_builder() const noexcept { return *tlas_; }
     Allocator& memory() noexcept { return *alloc_; }
@@ -426,12 +431,19 @@ private:
     void note_error(pump_report& rep, const error& e) {
         if (!rep.first_error) rep.first_error = e;
     }
+    // e, its message prefixed with the name of h's mesh ("mesh 800: ...").
+    error about(blas_handle h, error e) const {
+        if (const auto* entry = cache_.get(h)) e.message = entry->name() + ": " + e.message;
+        return e;
+    }
 
     void record_compactions(VkCommandBuffer cmd, pump_report& rep) {
         if (compacting_.empty()) return;
         compact_objects_.clear();
         for (blas_handle h : compacting_) compact_objects_.push_back(cache_.payload(h)); // null if stale: ignored
         rep.compaction = blas_->record_compactions(cmd, compact_objects_, frame_, completed_, *ring_);
+        if (rep.compaction.failed != 0) // before compacting_ is compacted below: the index is into it
+            note_error(rep, about(compacting_[rep.compaction.last_error_object], rep.compaction.last_error));
         // Swapped in place: tell the cache the new address; drop entries whose query is done (compacted or not).
         std::size_t keep = 0;
         for (std::size_t i = 0; i < compacting_.size(); ++i) {
@@ -447,7 +459,6 @@ private:
             }
         }
         compacting_.resize(keep);
-        if (rep.compaction.failed != 0) note_error(rep, rep.compaction.last_error);
     }
 
     void record_refits(VkCommandBuffer cmd, pump_report& rep) {
@@ -500,7 +511,7 @@ private:
                 const VkDeviceSize size = o.size;
                 const bool compacts = o.compaction_query >= 0;
                 if (auto r = cache_.mark_built(j.handle, std::move(o), address, size); !r) {
-                    note_error(rep, r.error());
+                    note_error(rep, about(j.handle, r.error()));
                     blas_->retire(results[i].value(), frame_, *ring_);
                     continue;
                 }
@@ -509,12 +520,13 @@ private:
                 rep.triangles += j.triangles;
                 continue;
             }
-            note_error(rep, results[i].error());
+            error failure = about(j.handle, results[i].error());
+            note_error(rep, failure);
             ++rep.failed;
             (void)cache_.mark_queued(j.handle);
             if (queue_.report_failure(j, frame_) == failure_result::gave_up) {
                 (void)cache_.mark_building(j.handle);
-                (void)cache_.mark_failed(j.handle);
+                (void)cache_.mark_failed(j.handle, std::move(failure));
                 ++rep.gave_up;
             }
         }

@@ -1,0 +1,161 @@
+// rtas::vk::manager and the life of a mesh: a mesh identified by shared_ptr that dies is never built and its entry
+// is collected through the deferred-delete ring; request() rejects with the device's limits what the builder would
+// reject; every error names the mesh; failed meshes can be listed with their errors.
+#include <doctest/doctest.h>
+
+#include "support/gpu_fixture.hpp"
+#include "support/test_geometry.hpp"
+
+#include <rtas/vulkan/manager.hpp>
+
+#include <memory>
+#include <string>
+#include <vector>
+
+using namespace rtas_test;
+
+namespace {
+struct blob { // no id: identified by its shared_ptr
+    std::vector<rtas::surface_desc> surfaces;
+};
+struct tile { // keyed
+    std::uint64_t id = 0;
+    std::vector<rtas::surface_desc> surfaces;
+};
+
+bool contains(const std::string& s, const std::string& what) { return s.find(what) != std::string::npos; }
+
+// One frame at a time: begin_frame(frame, frame - 1) after the previous frame's wait.
+struct frames {
+    rtas::vk::manager& m;
+    std::uint64_t frame = 0;
+    VkCommandBuffer begin() {
+        ++frame;
+        m.begin_frame(frame, frame - 1);
+        return begin_commands();
+    }
+};
+
+PFN_vkGetPhysicalDeviceProperties2 real_properties2 = nullptr;
+VKAPI_ATTR void VKAPI_CALL properties_small(VkPhysicalDevice pd, VkPhysicalDeviceProperties2* p) {
+    real_properties2(pd, p);
+    for (auto* s = static_cast<VkBaseOutStructure*>(p->pNext); s; s = s->pNext)
+        if (s->sType == VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR)
+            reinterpret_cast<VkPhysicalDeviceAccelerationStructurePropertiesKHR*>(s)->maxPrimitiveCount = 4;
+}
+// Acceleration-structure creation fails with an error no retry cures.
+bool fail_create_as = false;
+PFN_vkCreateAccelerationStructureKHR real_create_as = nullptr;
+VKAPI_ATTR VkResult VKAPI_CALL create_as_failing(VkDevice dev, const VkAccelerationStructureCreateInfoKHR* ci,
+                                                 const VkAllocationCallbacks* cb, VkAccelerationStructureKHR* as) {
+    if (fail_create_as) return VK_ERROR_INVALID_OPAQUE_CAPTURE_ADDRESS_KHR;
+    return real_create_as(dev, ci, cb, as);
+}
+} // namespace
+
+TEST_CASE("a shared_ptr mesh that dies while queued is never built; a built one is collected through the ring") {
+    auto& c = counts();
+    const rtas::vk::dispatch& d = counting_dispatch();
+    auto mgr = rtas::vk::manager::create(d);
+    REQUIRE(mgr);
+    std::vector<surface_data> grid{quad_grid(-1, -1, 1, 1, 0, 2, rtas::index_type::u32)};
+    auto up = upload_mesh(grid);
+    frames f{**mgr};
+
+    // Dies while queued: the build must not be recorded from its captured (possibly freed) addresses.
+    auto doomed = std::make_shared<blob>(blob{up.surfaces});
+    VkCommandBuffer cmd = f.begin();
+    REQUIRE((*mgr)->request(doomed));
+    doomed.reset();
+    const int builds = c.cmd_build;
+    auto rep = (*mgr)->pump(cmd);
+    CHECK(rep.built == 0);
+    CHECK(c.cmd_build == builds);
+    submit_and_wait(cmd);
+    cmd = f.begin(); // collected here
+    CHECK((*mgr)->cache().empty());
+    CHECK((*mgr)->stats().blas_removed == 1);
+    submit_and_wait(cmd);
+
+    // Dies once built: under keep_all its BLAS would live forever; it goes to the ring, destroyed after completion.
+    auto built = std::make_shared<blob>(blob{up.surfaces});
+    cmd = f.begin();
+    REQUIRE((*mgr)->request(built));
+    CHECK((*mgr)->pump(cmd).built == 1);
+    submit_and_wait(cmd);
+    cmd = f.begin();
+    CHECK((*mgr)->request(built)->ready());
+    submit_and_wait(cmd);
+    built.reset();
+    const std::uint64_t destroyed = (*mgr)->stats().objects_destroyed;
+    cmd = f.begin(); // collected: retired at this frame
+    CHECK((*mgr)->cache().empty());
+    CHECK((*mgr)->deletes().size() >= 1);
+    submit_and_wait(cmd);
+    cmd = f.begin(); // this frame's completed value covers the retirement: destroyed now
+    CHECK((*mgr)->stats().objects_destroyed > destroyed);
+    submit_and_wait(cmd);
+    (*mgr)->shutdown();
+    destroy(up);
+}
+
+TEST_CASE("request() rejects with the device's limits what the builder would, naming the mesh") {
+    rtas::vk::dispatch d = counting_dispatch();
+    real_properties2 = d.GetPhysicalDeviceProperties2;
+    d.GetPhysicalDeviceProperties2 = properties_small; // maxPrimitiveCount 4
+    auto mgr = rtas::vk::manager::create(d);
+    REQUIRE(mgr);
+    std::vector<surface_data> grid{quad_grid(-1, -1, 1, 1, 0, 2, rtas::index_type::u32)}; // 8 triangles
+    auto up = upload_mesh(grid);
+    frames f{**mgr};
+    VkCommandBuffer cmd = f.begin();
+    tile big{.id = 800, .surfaces = up.surfaces};
+    auto r = (*mgr)->request(big);
+    CHECK(r.code() == rtas::errc::capacity_exceeded);
+    CHECK(contains(r.error().message, "mesh 800"));
+    CHECK(contains(r.error().message, "maxPrimitiveCount 4"));
+    tile odd{.id = 801, .surfaces = up.surfaces};
+    odd.surfaces[0].vertex_stride = 6;
+    odd.surfaces[0].triangle_count = 2;
+    auto r2 = (*mgr)->request(odd);
+    CHECK(r2.code() == rtas::errc::invalid_argument);
+    CHECK(contains(r2.error().message, "mesh 801, surface 0: vertex_stride 6"));
+    CHECK((*mgr)->cache().empty());
+    CHECK((*mgr)->queue().empty());
+    submit_and_wait(cmd);
+    (*mgr)->shutdown();
+    destroy(up);
+}
+
+TEST_CASE("failed meshes are listed with an error that names the mesh") {
+    rtas::vk::dispatch d = counting_dispatch();
+    real_create_as = d.CreateAccelerationStructureKHR;
+    d.CreateAccelerationStructureKHR = create_as_failing;
+    rtas::vk::manager_create_info info;
+    info.queue.max_attempts = 1;
+    auto mgr = rtas::vk::manager::create(d, info);
+    REQUIRE(mgr);
+    std::vector<surface_data> grid{quad_grid(-1, -1, 1, 1, 0, 2, rtas::index_type::u32)};
+    auto up = upload_mesh(grid);
+    frames f{**mgr};
+    tile t{.id = 802, .surfaces = up.surfaces};
+    VkCommandBuffer cmd = f.begin();
+    REQUIRE((*mgr)->request(t));
+    CHECK((*mgr)->failed_meshes().empty());
+    fail_create_as = true;
+    auto rep = (*mgr)->pump(cmd);
+    fail_create_as = false;
+    submit_and_wait(cmd);
+    REQUIRE(rep.first_error);
+    CHECK(contains(rep.first_error->message, "mesh 802: "));
+    const auto failed = (*mgr)->failed_meshes();
+    REQUIRE(failed.size() == 1);
+    CHECK(failed[0].key == 802);
+    CHECK(failed[0].failure.code == rtas::errc::vulkan_error);
+    CHECK(failed[0].failure.vk_result == VK_ERROR_INVALID_OPAQUE_CAPTURE_ADDRESS_KHR);
+    CHECK(contains(failed[0].failure.message, "mesh 802: "));
+    CHECK((*mgr)->remove_key(802));
+    CHECK((*mgr)->failed_meshes().empty());
+    (*mgr)->shutdown();
+    destroy(up);
+}
