@@ -13,6 +13,8 @@ inline std::size_t assert_failures = 0;
 #include <string>
 #include <utility>
 
+#include "cpu/test_types.hpp"
+#include "rtas/blas_cache.hpp"
 #include "rtas/result.hpp"
 
 TEST_CASE("result<T>::error() on a value asserts and answers a static 'no error', never null") {
@@ -30,4 +32,57 @@ TEST_CASE("result<T>::error() on a value asserts and answers a static 'no error'
     rtas::result<int> bad = rtas::make_error(rtas::errc::not_found, "gone");
     CHECK(std::move(bad).error().message == "gone");
     CHECK(test::assert_failures == 2);
+}
+
+namespace {
+struct payload {
+    int id = 0;
+};
+struct no_retire {
+    void operator()(payload&&) const {}
+};
+} // namespace
+
+TEST_CASE("keys of two mesh types never share a BLAS: an error, and an assert in debug builds") {
+    test::assert_failures = 0;
+    rtas::basic_blas_cache<payload> c;
+    flat::mesh m{.id = 800, .surfaces = {test::make_surface(0, 0, 4)}, .buffers = {}};
+    ext::Geometry terrain(800, {test::make_surface(1, 0, 2)}, 7);
+    auto a = c.request(m, 1, no_retire{});
+    REQUIRE(a);
+    CHECK(test::assert_failures == 0);
+    auto b = c.request(terrain, 1, no_retire{});
+    CHECK(test::assert_failures == 1);
+    REQUIRE_FALSE(b); // never the Mesh's BLAS for the TerrainTile
+    CHECK(b.code() == rtas::errc::invalid_argument);
+    CHECK(b.error().message.find("mesh 800") != std::string::npos);
+    CHECK(b.error().message.find("another type") != std::string::npos);
+    CHECK(c.size() == 1);
+    CHECK(c.request(m, 2, no_retire{})->handle == a->handle); // the owner type still hits
+    CHECK(test::assert_failures == 1);
+    c.clear(no_retire{});
+}
+
+TEST_CASE("the same key with different geometry is caught under RTAS_ASSERT; copies and deformations are not") {
+    test::assert_failures = 0;
+    rtas::basic_blas_cache<payload> c;
+    flat::mesh m{.id = 5, .surfaces = {test::make_surface(0, 0, 4)}, .buffers = {}};
+    REQUIRE(c.request(m, 1, no_retire{}));
+    flat::mesh copy = m;
+    REQUIRE(c.request(copy, 1, no_retire{}));
+    CHECK(test::assert_failures == 0);
+    flat::mesh other = m;
+    other.surfaces[0].vertex_address += 1 << 12; // another buffer under the same key
+    CHECK(c.request(other, 2, no_retire{})); // release builds answer the cached entry
+    CHECK(test::assert_failures == 1);
+    // A deformable mesh may move its vertices (refits); only its topology is hashed.
+    flat::mesh soft{.id = 6, .surfaces = {test::make_surface(2, 0, 4)}, .buffers = {}, .deformable = true};
+    REQUIRE(c.request(soft, 1, no_retire{}));
+    soft.surfaces[0].vertex_address += 1 << 12;
+    REQUIRE(c.request(soft, 2, no_retire{}));
+    CHECK(test::assert_failures == 1);
+    soft.surfaces[0].triangle_count = 3;
+    REQUIRE(c.request(soft, 3, no_retire{}));
+    CHECK(test::assert_failures == 2);
+    c.clear(no_retire{});
 }
