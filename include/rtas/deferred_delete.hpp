@@ -57,19 +57,20 @@ public:
     using value_type = T;
     using deleter_type = Deleter;
 
-    explicit basic_deferred_delete(const deferred_delete_create_info& info = {}, Deleter deleter = Deleter{})
-        : deleter_(std::move(deleter)), assert_empty_(info.assert_empty_on_destroy) {
+    explicit basic_deferred_delete(const deferred_delete_create_info& info = {}, Deleter del = Deleter{})
+        : deleter_(std::move(del)), assert_empty_(info.assert_empty_on_destroy) {
         std::size_t cap = 1;
         while (cap < info.initial_capacity) cap *= 2;
         ring_.resize(cap);
     }
     basic_deferred_delete(const basic_deferred_delete&) = delete;
     basic_deferred_delete& operator=(const basic_deferred_delete&) = delete;
-    basic_deferred_delete(basic_deferred_delete&& o) noexcept
+    // Allocation-free, so truly noexcept when Deleter's move is. The moved-from ring stays usable: empty, capacity
+    // 0, its first retire allocates.
+    basic_deferred_delete(basic_deferred_delete&& o) noexcept(std::is_nothrow_move_constructible_v<Deleter>)
         : ring_(std::move(o.ring_)), head_(o.head_), size_(o.size_), newest_(o.newest_),
           deleter_(std::move(o.deleter_)), assert_empty_(o.assert_empty_) {
-        // The moved-from ring stays usable (retire into it works): an empty ring of capacity 1.
-        o.ring_ = std::vector<node>(1);
+        std::vector<node>().swap(o.ring_);
         o.head_ = o.size_ = 0;
         o.newest_ = 0;
     }
@@ -80,7 +81,8 @@ public:
         flush();
     }
 
-    // Takes ownership of object until `value` completes. Amortised O(1); allocates only when the ring grows.
+    // Takes ownership of object until `value` completes. Amortised O(1); allocates only when the ring grows. If
+    // that growth throws std::bad_alloc, the ring and `object` are unchanged.
     void retire(T&& object, std::uint64_t value) {
         if (size_ != 0 && value < newest_) value = newest_;
         newest_ = value;
@@ -135,7 +137,7 @@ private:
     }
 
     void grow() {
-        std::vector<node> bigger(ring_.size() * 2);
+        std::vector<node> bigger(ring_.empty() ? 1 : ring_.size() * 2);
         for (std::size_t i = 0; i < size_; ++i) {
             node& from = ring_[(head_ + i) & (ring_.size() - 1)];
             bigger[i].value = from.value;

@@ -2,7 +2,9 @@
 #define RTAS_RESULT_HPP
 
 // Errors. Bad input and driver failures come back as rtas::error (code, VkResult, message); misuse of the API is
-// caught by RTAS_ASSERT. Nothing in rtas throws.
+// caught by RTAS_ASSERT. rtas itself never throws. Host allocations go through the standard library, so
+// std::bad_alloc propagates out of calls that allocate (or aborts, under -fno-exceptions); state stays consistent
+// (the call did nothing), and the functions declared noexcept never allocate.
 
 #include <string>
 #include <system_error>

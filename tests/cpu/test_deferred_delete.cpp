@@ -2,6 +2,8 @@
 #include <doctest/doctest.h>
 
 #include <map>
+#include <new>
+#include <type_traits>
 #include <memory>
 #include <vector>
 
@@ -128,4 +130,42 @@ TEST_CASE("steady state is allocation-free") {
     CHECK(test::allocations == before);
     r.flush();
     CHECK(n == 4000);
+}
+
+TEST_CASE("move is allocation-free (so noexcept is true); the moved-from ring still takes retirements") {
+    using ring = rtas::basic_deferred_delete<int, void (*)(int&&)>;
+    static_assert(std::is_nothrow_move_constructible_v<ring>);
+    static int destroyed = 0;
+    ring r({.initial_capacity = 4}, [](int&&) { ++destroyed; });
+    r.retire(1, 1);
+    const std::size_t before = test::allocations;
+    test::fail_in = 1; // any allocation in the move would fail (and, under noexcept, terminate)
+    ring moved(std::move(r));
+    const bool untouched = test::fail_in == 1;
+    test::fail_in = 0;
+    CHECK(untouched);
+    CHECK(test::allocations == before);
+    CHECK(moved.size() == 1);
+    CHECK(r.empty());
+    r.retire(2, 3); // grows from nothing
+    CHECK(r.size() == 1);
+    CHECK(r.collect(3) == 1);
+    // A growth that fails leaves the ring as it was: bad_alloc propagates, nothing is lost.
+    ring full({.initial_capacity = 1}, [](int&&) { ++destroyed; });
+    full.retire(10, 1);
+    test::fail_in = 1;
+    bool threw = false;
+    try {
+        full.retire(11, 2);
+    } catch (const std::bad_alloc&) {
+        threw = true;
+    }
+    test::fail_in = 0;
+    CHECK(threw);
+    CHECK(full.size() == 1);
+    CHECK(full.oldest_value() == 1);
+    full.retire(11, 2);
+    CHECK(full.flush() == 2);
+    CHECK(moved.flush() == 1);
+    CHECK(destroyed == 4);
 }

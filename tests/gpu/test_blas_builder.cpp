@@ -3,6 +3,8 @@
 // validation, non-blocking compaction, refit with periodic rebuild, steady state without allocations.
 #include <doctest/doctest.h>
 
+#include <type_traits>
+
 #include "support/gpu_fixture.hpp"
 #include "support/test_geometry.hpp"
 
@@ -18,6 +20,10 @@ using namespace rtas_test;
 namespace rv = rtas::vk;
 using rtas::errc;
 using rtas::index_type;
+
+// Move construction only swaps; move assignment frees the old scratch through the allocator, which may allocate.
+static_assert(std::is_nothrow_move_constructible_v<rv::blas_builder>);
+static_assert(!std::is_nothrow_move_assignable_v<rv::blas_builder>, "blas_builder's move-assignment may allocate");
 
 namespace {
 using ring_t = rtas::basic_deferred_delete<rv::garbage, rv::garbage_deleter<rv::block_allocator>>;

@@ -123,11 +123,11 @@ private:
         std::uint32_t value = npos;
     };
 
+    // The new table is allocated before the old one is touched: a bad_alloc leaves the map as it was.
     void grow() {
-        std::vector<slot> old;
+        const std::size_t cap = slots_.empty() ? min_capacity : slots_.size() * 2;
+        std::vector<slot> old(cap, slot{});
         old.swap(slots_);
-        const std::size_t cap = old.empty() ? min_capacity : old.size() * 2;
-        slots_.assign(cap, slot{});
         mask_ = cap - 1;
         size_ = 0;
         for (const slot& s : old)

@@ -217,7 +217,9 @@ public:
     basic_blas_builder(const basic_blas_builder&) = delete;
     basic_blas_builder& operator=(const basic_blas_builder&) = delete;
     basic_blas_builder(basic_blas_builder&& o) noexcept { swap(o); }
-    basic_blas_builder& operator=(basic_blas_builder&& o) noexcept {
+    // Not noexcept: destroying this builder's resources gives its scratch back to the allocator, which may allocate
+    // (block_allocator::free keeps a sorted free list); std::bad_alloc then propagates.
+    basic_blas_builder& operator=(basic_blas_builder&& o) {
         if (this != &o) {
             destroy_now();
             swap(o);
