@@ -156,8 +156,8 @@ public:
     result<pack_stats> pack(const DrawContext& dc, std::span<instance_record> out, Lookup&& lookup) {
         static_assert(draw_context_type<DrawContext>,
                       "rtas::draw_context_type<DrawContext> not satisfied: specialise rtas::draw_traits<DrawContext> "
-                      "(objects, mesh, transform) or give it an `objects` range whose elements have `mesh` and "
-                      "`transform`");
+                      "(objects, mesh, transform) or give it an `objects` range (sized or forward, not single-pass) "
+                      "whose elements have `mesh` and `transform`");
         if constexpr (!draw_context_type<DrawContext>) {
             return make_error(errc::invalid_argument, "not a draw context type"); // unreachable
         } else {

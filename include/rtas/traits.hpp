@@ -290,11 +290,12 @@ struct mesh_of<std::shared_ptr<T>> {
     using type = std::remove_cv_t<T>;
 };
 
-// Member detection for draw contexts: `objects` (input range); per object `mesh` (Mesh, Mesh*, shared_ptr<Mesh>)
+// Member detection for draw contexts: `objects` (a sized or forward range); per object `mesh` (Mesh, Mesh*, shared_ptr<Mesh>)
 // and `transform` (any transform_source); optional `mask`, `flags`, `custom_index`, `sbt_offset` (integral).
 template <class D>
 concept detected_draw_context = requires(const D& d) {
     requires std::ranges::input_range<decltype((d.objects))>;
+    requires std::ranges::sized_range<decltype((d.objects))> || std::ranges::forward_range<decltype((d.objects))>;
     requires requires(const std::ranges::range_value_t<decltype((d.objects))>& o) {
         o.mesh;
         requires transform_source<decltype(o.transform)>;
@@ -307,7 +308,9 @@ template <class T>
 using mesh_of_t = typename detail::mesh_of<std::remove_cvref_t<T>>::type;
 
 // draw_traits<DrawContext>: the per-frame draw list. Required:
-//   static <range> objects(const DrawContext&);   // input range of render objects; iterated once per pack
+//   static <range> objects(const DrawContext&);   // range of render objects, sized (its size is the count) or
+//                                                 // forward (counted first, e.g. a std::views::filter); called
+//                                                 // once per pass, so it may return a view by value
 //   static <M>     mesh(const object&);           // const Mesh&, const Mesh* or std::shared_ptr<Mesh>
 //   static <T>     transform(const object&);      // any transform_source (row-major 3x4 floats, glm::mat4, ...)
 // Optional (draw_access supplies the default): mask (0xFF), flags (TRIANGLE_FACING_CULL_DISABLE), custom_index
@@ -359,10 +362,13 @@ struct draw_traits<DrawContext> {
 template <class D>
 using draw_object_t = std::ranges::range_value_t<decltype(draw_traits<D>::objects(std::declval<const D&>()))>;
 
-// A type with usable draw_traits: objects iterate, each names a mesh_type and a transform.
+// A type with usable draw_traits: objects iterate and can be counted before packing (a sized range, or a forward
+// range that is counted by a first pass; a single-pass range is not enough), each names a mesh_type and a transform.
 template <class D>
 concept draw_context_type = requires(const D& d) {
     requires std::ranges::input_range<decltype(draw_traits<D>::objects(d))>;
+    requires std::ranges::sized_range<decltype(draw_traits<D>::objects(d))> ||
+                 std::ranges::forward_range<decltype(draw_traits<D>::objects(d))>;
     requires requires(const draw_object_t<D>& o) {
         requires mesh_type<mesh_of_t<decltype(draw_traits<D>::mesh(o))>>;
         requires transform_source<decltype(draw_traits<D>::transform(o))>;
@@ -373,13 +379,19 @@ concept draw_context_type = requires(const D& d) {
 template <class D>
 struct draw_access {
     static_assert(draw_context_type<D>, "rtas::draw_context_type<D> not satisfied: specialise rtas::draw_traits<D> "
-                                        "(objects, mesh, transform) or give D an `objects` range whose elements "
-                                        "have `mesh` and `transform`");
+                                        "(objects, mesh, transform) or give D an `objects` range (sized or forward, "
+                                        "not single-pass) whose elements have `mesh` and `transform`");
     using traits = draw_traits<D>;
     using object = draw_object_t<D>;
     using mesh = mesh_of_t<decltype(traits::mesh(std::declval<const object&>()))>;
 
     static decltype(auto) objects(const D& d) { return traits::objects(d); }
+    // How many render objects d holds: ranges::size for a sized range, else one counting pass (O(objects)).
+    static std::size_t object_count(const D& d) {
+        decltype(auto) r = traits::objects(d);
+        if constexpr (std::ranges::sized_range<decltype(r)>) return static_cast<std::size_t>(std::ranges::size(r));
+        else return static_cast<std::size_t>(std::ranges::distance(r));
+    }
     static decltype(auto) mesh_of(const object& o) { return traits::mesh(o); }
     static transform3x4 transform(const object& o) { return to_transform(traits::transform(o)); }
     static std::uint64_t mask(const object& o) {

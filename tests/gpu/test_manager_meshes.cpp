@@ -9,6 +9,7 @@
 #include <rtas/vulkan/manager.hpp>
 
 #include <memory>
+#include <ranges>
 #include <string>
 #include <vector>
 
@@ -22,6 +23,26 @@ struct tile { // keyed
     std::uint64_t id = 0;
     std::vector<rtas::surface_desc> surfaces;
 };
+
+// A draw list filtered on the fly: a forward range without a size (std::views::filter).
+struct tile_object {
+    const tile* mesh = nullptr;
+    float transform[12] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0};
+    bool visible = true;
+};
+struct filtered_scene {
+    std::vector<tile_object> all;
+};
+} // namespace
+template <>
+struct rtas::draw_traits<filtered_scene> {
+    static auto objects(const filtered_scene& s) {
+        return s.all | std::views::filter([](const tile_object& o) { return o.visible; });
+    }
+    static const tile& mesh(const tile_object& o) { return *o.mesh; }
+    static const float (&transform(const tile_object& o))[12] { return o.transform; }
+};
+namespace {
 
 bool contains(const std::string& s, const std::string& what) { return s.find(what) != std::string::npos; }
 
@@ -156,6 +177,33 @@ TEST_CASE("failed meshes are listed with an error that names the mesh") {
     CHECK(contains(failed[0].failure.message, "mesh 802: "));
     CHECK((*mgr)->remove_key(802));
     CHECK((*mgr)->failed_meshes().empty());
+    (*mgr)->shutdown();
+    destroy(up);
+}
+
+TEST_CASE("build_tlas takes an unsized (filtered) draw list: counted first, then packed") {
+    const rtas::vk::dispatch& d = counting_dispatch();
+    auto mgr = rtas::vk::manager::create(d);
+    REQUIRE(mgr);
+    std::vector<surface_data> grid{quad_grid(-1, -1, 1, 1, 0, 2, rtas::index_type::u32)};
+    auto up = upload_mesh(grid);
+    tile t{.id = 900, .surfaces = up.surfaces};
+    filtered_scene sc;
+    for (int i = 0; i < 5; ++i) {
+        sc.all.push_back({&t});
+        sc.all.back().transform[3] = float(i) * 3.0f;
+        sc.all.back().visible = i % 2 == 0;
+    }
+    static_assert(!std::ranges::sized_range<decltype(rtas::draw_traits<filtered_scene>::objects(sc))>);
+    CHECK(rtas::draw_access<filtered_scene>::object_count(sc) == 3);
+    frames f{**mgr};
+    VkCommandBuffer cmd = f.begin();
+    REQUIRE((*mgr)->request(t));
+    CHECK((*mgr)->pump(cmd).built == 1);
+    auto rep = (*mgr)->build_tlas(cmd, sc);
+    REQUIRE(rep);
+    CHECK(rep->pack.written == 3);
+    submit_and_wait(cmd);
     (*mgr)->shutdown();
     destroy(up);
 }

@@ -348,7 +348,7 @@ private:
         RTAS_ASSERT(started_, "manager: begin_frame first");
         using D = draw_access<DrawContext>;
         tlas_report rep;
-        const std::size_t objects = std::ranges::size(D::objects(dc));
+        const std::size_t objects = D::object_count(dc); // unsized (filtered) ranges are counted
         if (objects > max_instance_count)
             return make_error(errc::capacity_exceeded, "build_tlas: " + std::to_string(objects) +
                                                            " render objects, more than " +
