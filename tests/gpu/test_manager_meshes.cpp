@@ -207,3 +207,32 @@ TEST_CASE("build_tlas takes an unsized (filtered) draw list: counted first, then
     (*mgr)->shutdown();
     destroy(up);
 }
+
+TEST_CASE("a compaction failure names the mesh") {
+    rtas::vk::dispatch d = counting_dispatch();
+    real_create_as = d.CreateAccelerationStructureKHR;
+    d.CreateAccelerationStructureKHR = create_as_failing;
+    rtas::vk::manager_create_info info;
+    info.blas.min_compaction_saving = 0; // lavapipe saves nothing: copy anyway
+    auto mgr = rtas::vk::manager::create(d, info);
+    REQUIRE(mgr);
+    std::vector<surface_data> grid{quad_grid(-1, -1, 1, 1, 0, 2, rtas::index_type::u32)};
+    auto up = upload_mesh(grid);
+    tile t{.id = 803, .surfaces = up.surfaces};
+    frames f{**mgr};
+    VkCommandBuffer cmd = f.begin();
+    REQUIRE((*mgr)->request(t));
+    CHECK((*mgr)->pump(cmd).built == 1);
+    submit_and_wait(cmd);
+    cmd = f.begin(); // the build's frame has completed: its compacted size can be read
+    fail_create_as = true;
+    auto rep = (*mgr)->pump(cmd);
+    fail_create_as = false;
+    submit_and_wait(cmd);
+    CHECK(rep.compaction.failed == 1);
+    REQUIRE(rep.first_error);
+    CHECK(contains(rep.first_error->message, "mesh 803: "));
+    CHECK((*mgr)->request(t)->ready()); // the original stays
+    (*mgr)->shutdown();
+    destroy(up);
+}
