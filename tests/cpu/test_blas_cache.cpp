@@ -471,53 +471,56 @@ TEST_CASE("failed entries are listed with the error that ended them") {
 }
 
 TEST_CASE("bad_alloc during a miss propagates and leaves the cache as it was: no leaked slot, no lost entry") {
-    // Every allocation of the miss fails in turn (N = 1, 2, ... until the request goes through), with 0..40 entries
-    // already cached so that slot, free-list and key-map growth each fail somewhere.
+    // The n-th allocation of the miss fails (n = 1, 2, ... until the request goes through), each on a freshly built
+    // cache with 0..40 entries, so that slot, free-list, capture and key-map growth each fail once.
     for (std::uint64_t prior = 0; prior <= 40; ++prior) {
         CAPTURE(prior);
-        cache c;
-        retire_log r;
-        std::vector<test::flat_family::holder> ms;
-        for (std::uint64_t k = 0; k < prior; ++k) {
-            ms.push_back(test::flat_family::make_mesh(k, 1, 1));
-            REQUIRE(c.request(*ms.back(), 1, r));
-        }
-        // One freed slot, when there are entries: the new entry must take it back, however often the miss failed.
-        std::uint32_t freed = rtas::blas_handle::invalid_index;
-        if (prior > 0) {
-            freed = c.remove_key(rtas::mesh_access<flat::mesh>::key(*ms.back()), r).index;
-            ms.pop_back();
-        }
-        auto fresh = test::flat_family::make_mesh(1000, 3, 2);
         std::size_t failures = 0;
         for (std::size_t n = 1;; ++n) {
+            CAPTURE(n);
+            cache c;
+            retire_log r;
+            std::vector<test::flat_family::holder> ms;
+            for (std::uint64_t k = 0; k < prior; ++k) {
+                ms.push_back(test::flat_family::make_mesh(k, 1, 1));
+                REQUIRE(c.request(*ms.back(), 1, r));
+            }
+            // Odd counts: one freed slot, which the new entry must take back. Even counts: a new slot, and at 8,
+            // 16 and 32 entries the key map grows during the miss.
+            std::uint32_t freed = rtas::blas_handle::invalid_index;
+            if (prior % 2 == 1) {
+                freed = c.remove_key(rtas::mesh_access<flat::mesh>::key(*ms.back()), r).index;
+                ms.pop_back();
+            }
+            auto fresh = test::flat_family::make_mesh(1000, 3, 2);
             test::fail_in = n;
-            bool threw = false;
-            rtas::blas_lookup got{};
+            bool threw = false, ok = false;
             try {
-                auto res = c.request(*fresh, 2, r);
-                REQUIRE(res);
-                got = *res;
+                ok = c.request(*fresh, 2, r).has_value();
             } catch (const std::bad_alloc&) {
                 threw = true;
             }
-            const bool reached = test::fail_in == 0;
+            const bool reached = test::fail_in == 0; // disarmed before doctest's own allocations
             test::fail_in = 0;
+            CHECK((threw || ok));
+            for (const auto& m : ms) CHECK(c.find(rtas::mesh_access<flat::mesh>::key(*m)).valid()); // none lost
             if (threw) {
                 ++failures;
                 CHECK(c.size() == ms.size());
-                CHECK_FALSE(c.find(1000).valid());
-                for (const auto& m : ms) CHECK(c.find(rtas::mesh_access<flat::mesh>::key(*m)).valid());
+                CHECK_FALSE(c.find(key_of<test::flat_family>(fresh)).valid());
+                // The slot the failed miss had picked is still free: the next entry takes it.
+                const auto again = c.request(*fresh, 3, r);
+                REQUIRE(again);
+                CHECK(again->handle.index == (freed != rtas::blas_handle::invalid_index ? freed : ms.size()));
+                CHECK(c.size() == ms.size() + 1);
+                c.clear(r);
                 continue;
             }
             CHECK_FALSE(reached); // the request needed fewer than n allocations
-            CHECK(got.queued_now);
-            if (freed != rtas::blas_handle::invalid_index) CHECK(got.handle.index == freed);
-            else CHECK(got.handle.index == prior); // no slot was leaked by the failed attempts
+            CHECK(c.size() == ms.size() + 1);
+            c.clear(r);
             break;
         }
         CHECK(failures > 0);
-        CHECK(c.size() == ms.size() + 1);
-        c.clear(r);
     }
 }

@@ -476,7 +476,7 @@ private:
         auto results = blas_->record_refits(cmd, refit_inputs_, frame_, *ring_);
         for (std::size_t i = 0; i < results.size(); ++i) {
             if (!results[i]) {
-                note_error(rep, results[i].error());
+                note_error(rep, about(refit_handles_[i], results[i].error()));
                 continue;
             }
             const blas_object* o = refit_inputs_[i].object;
