@@ -4,6 +4,7 @@
 #include <doctest/doctest.h>
 
 #include <memory>
+#include <new>
 #include <type_traits>
 #include <vector>
 
@@ -425,4 +426,121 @@ TEST_CASE_TEMPLATE("mark_unbuilt: a ready entry goes back to queued, its payload
     CHECK(c.request(F::arg(m), 2, r)->ready());
     CHECK(c.mark_unbuilt(rtas::blas_handle{}, r).error().code == rtas::errc::stale_handle);
     c.clear(r);
+}
+
+TEST_CASE("shared_ptr route: a dead owner's queued entry is never built, and collect_expired removes it") {
+    cache c;
+    retire_log r;
+    auto queued = test::seed_family::make_mesh(1, 1, 2);
+    auto built = test::seed_family::make_mesh(2, 1, 2);
+    auto alive = test::seed_family::make_mesh(3, 1, 2);
+    const rtas::blas_handle hq = c.request(queued, 1, r)->handle;
+    const rtas::blas_handle hb = c.request(built, 1, r)->handle;
+    const rtas::blas_handle ha = c.request(alive, 1, r)->handle;
+    build(c, hb, 2);
+    CHECK(c.wants_build(hq));
+    queued.reset(); // its buffers are gone with it: the captured addresses must never be built from
+    built.reset();
+    CHECK_FALSE(c.wants_build(hq));
+    CHECK(c.wants_build(ha));
+    CHECK(c.contains(hb)); // still cached until collected (keep_all never evicts)
+    CHECK(c.collect_expired(r) == 2);
+    CHECK_FALSE(c.contains(hq));
+    CHECK_FALSE(c.contains(hb));
+    CHECK(c.contains(ha));
+    CHECK(r.ids == std::vector<int>{2}); // the built one's payload went to retire (the deferred-delete ring)
+    CHECK(c.resident_bytes() == 0);
+    CHECK(c.collect_expired(r) == 0);
+    c.clear(r);
+}
+
+TEST_CASE("collect_expired is O(1) and allocation-free for keyed meshes, allocation-free with owners") {
+    cache c({.initial_capacity = 8});
+    retire_log r;
+    auto keyed = test::flat_family::make_mesh(1, 1, 1);
+    REQUIRE(c.request(*keyed, 1, r));
+    auto owned = test::seed_family::make_mesh(2, 1, 1);
+    REQUIRE(c.request(owned, 1, r));
+    const std::size_t before = test::allocations;
+    for (int i = 0; i < 100; ++i) CHECK(c.collect_expired(r) == 0);
+    CHECK(test::allocations == before);
+    c.clear(r);
+}
+
+TEST_CASE("failed entries are listed with the error that ended them") {
+    cache c;
+    retire_log r;
+    auto a = test::flat_family::make_mesh(10, 1, 1);
+    auto b = test::flat_family::make_mesh(11, 1, 1);
+    const rtas::blas_handle ha = c.request(*a, 1, r)->handle;
+    REQUIRE(c.request(*b, 1, r));
+    CHECK(c.failed().empty());
+    REQUIRE(c.mark_building(ha));
+    REQUIRE(c.mark_failed(ha, rtas::make_error(rtas::errc::out_of_device_memory, "mesh 10: storage failed")));
+    const auto f = c.failed();
+    REQUIRE(f.size() == 1);
+    CHECK(f[0].handle == ha);
+    CHECK(f[0].key == key_of<test::flat_family>(a));
+    CHECK_FALSE(f[0].by_pointer);
+    CHECK(f[0].failure.code == rtas::errc::out_of_device_memory);
+    CHECK(f[0].failure.message == "mesh 10: storage failed");
+    CHECK(c.get(ha)->name() == "mesh " + std::to_string(f[0].key));
+    CHECK(c.remove_key(f[0].key, r) == ha);
+    CHECK(c.failed().empty());
+    c.clear(r);
+}
+
+TEST_CASE("bad_alloc during a miss propagates and leaves the cache as it was: no leaked slot, no lost entry") {
+    // The n-th allocation of the miss fails (n = 1, 2, ... until the request goes through), each on a freshly built
+    // cache with 0..40 entries, so that slot, free-list, capture and key-map growth each fail once.
+    for (std::uint64_t prior = 0; prior <= 40; ++prior) {
+        CAPTURE(prior);
+        std::size_t failures = 0;
+        for (std::size_t n = 1;; ++n) {
+            CAPTURE(n);
+            cache c;
+            retire_log r;
+            std::vector<test::flat_family::holder> ms;
+            for (std::uint64_t k = 0; k < prior; ++k) {
+                ms.push_back(test::flat_family::make_mesh(k, 1, 1));
+                REQUIRE(c.request(*ms.back(), 1, r));
+            }
+            // Odd counts: one freed slot, which the new entry must take back. Even counts: a new slot, and at 8,
+            // 16 and 32 entries the key map grows during the miss.
+            std::uint32_t freed = rtas::blas_handle::invalid_index;
+            if (prior % 2 == 1) {
+                freed = c.remove_key(rtas::mesh_access<flat::mesh>::key(*ms.back()), r).index;
+                ms.pop_back();
+            }
+            auto fresh = test::flat_family::make_mesh(1000, 3, 2);
+            test::fail_in = n;
+            bool threw = false, ok = false;
+            try {
+                ok = c.request(*fresh, 2, r).has_value();
+            } catch (const std::bad_alloc&) {
+                threw = true;
+            }
+            const bool reached = test::fail_in == 0; // disarmed before doctest's own allocations
+            test::fail_in = 0;
+            CHECK((threw || ok));
+            for (const auto& m : ms) CHECK(c.find(rtas::mesh_access<flat::mesh>::key(*m)).valid()); // none lost
+            if (threw) {
+                ++failures;
+                CHECK(c.size() == ms.size());
+                CHECK_FALSE(c.find(key_of<test::flat_family>(fresh)).valid());
+                // The slot the failed miss had picked is still free: the next entry takes it.
+                const auto again = c.request(*fresh, 3, r);
+                REQUIRE(again);
+                CHECK(again->handle.index == (freed != rtas::blas_handle::invalid_index ? freed : ms.size()));
+                CHECK(c.size() == ms.size() + 1);
+                c.clear(r);
+                continue;
+            }
+            CHECK_FALSE(reached); // the request needed fewer than n allocations
+            CHECK(c.size() == ms.size() + 1);
+            c.clear(r);
+            break;
+        }
+        CHECK(failures > 0);
+    }
 }
