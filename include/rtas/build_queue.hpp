@@ -9,11 +9,15 @@
 // starves. A slice takes jobs in that order while they fit the budget and stops at the first that does not (no
 // skipping ahead, which would starve big jobs); a job larger than the whole budget goes alone, so every slice with
 // a pending job makes progress.
+// Failures come in three kinds (failure_kind_of maps an errc): bad input gives up at once; a transient failure (out
+// of host or device memory) waits out an exponential backoff in frames without using an attempt, and shrinks the
+// following slices (down to one job alone) until a slice passes; any other failure uses one of max_attempts.
 // Handles are dense {index, generation} (Handle needs members index and generation, e.g. blas_handle): a push with a
 // newer generation replaces the old job (its entry was removed and re-requested); next_slice(.., is_live) drops jobs
 // whose entry was removed meanwhile. Steady state (no growth of the peak job count) is allocation-free.
 // Not thread-safe: one owner thread.
 
+#include <algorithm>
 #include <concepts>
 #include <cstddef>
 #include <cstdint>
@@ -25,6 +29,7 @@
 #include "rtas/blas_cache.hpp"
 #include "rtas/config.hpp"
 #include "rtas/fwd.hpp"
+#include "rtas/result.hpp"
 
 namespace rtas {
 
@@ -34,8 +39,10 @@ struct build_job {
     std::uint64_t triangles = 0;
     std::uint64_t bytes = 0;
     std::uint32_t priority = 0;       // higher first
-    std::uint32_t attempts = 0;       // failed builds so far (managed by the queue)
+    std::uint32_t attempts = 0;       // failed builds so far, transient ones excepted (managed by the queue)
     std::uint64_t enqueued_frame = 0; // set by push (kept across retries, so a retried job keeps its age)
+    std::uint32_t transient_failures = 0;       // out-of-memory failures so far: the backoff's exponent (queue's)
+    std::uint32_t transient_failures_alone = 0; // of which with the job alone in its slice (queue's)
 };
 
 // Per-frame build budget. Each limit of 0 means unlimited. A slice never exceeds a limit except when its first job
@@ -47,8 +54,21 @@ struct build_budget {
 };
 
 struct build_queue_create_info {
-    // Builds tried per job: after this many failures report_failure answers gave_up. At least 1.
+    // Builds tried per job: after this many failures report_failure answers gave_up. At least 1. Transient failures
+    // (failure_kind::transient: out of memory) do not count; input errors give up at once.
     std::uint32_t max_attempts = 3;
+    // Frames a job waits after its first transient failure before it may be built again; the wait doubles with each
+    // further transient failure of that job, up to max_backoff_frames. 0 means no wait: retry at the next slice.
+    std::uint32_t backoff_frames = 1;
+    // The longest backoff wait, in frames. 0 means the wait stays backoff_frames (no doubling).
+    std::uint32_t max_backoff_frames = 32;
+    // Transient failures of a job built alone in its slice before report_failure gives up on it (failures in a
+    // shared slice may be the slice's size, not the job's, and never count here). 0 means never give up: the job
+    // keeps retrying every max_backoff_frames until memory comes back.
+    std::uint32_t max_transient_failures = 8;
+    // After a transient failure the following slices hold at most half as many builds as the failed one (down to
+    // one job alone), doubling back after each non-empty slice with no transient failure. false: budget only.
+    bool shrink_on_transient = true;
     // Priority units a waiting job gains per frame; 0 disables aging (strict priority, low priorities may starve).
     std::uint32_t aging_per_frame = 1;
     // Jobs reserved up front.
@@ -60,7 +80,32 @@ enum class push_result : std::uint8_t {
     replaced,  // a job with an older generation of the same index was replaced
     duplicate, // already queued (priority raised to the higher of the two)
 };
-enum class failure_result : std::uint8_t { requeued, gave_up };
+enum class failure_result : std::uint8_t {
+    requeued,  // queued again at once (failure_kind::other, attempts left)
+    backed_off, // waiting out its backoff (failure_kind::transient); not built before then
+    gave_up,   // dropped: bad input, max_attempts reached, or max_transient_failures reached alone
+};
+
+// What a failed build tells the queue. transient: out of host or device memory (may succeed later, once memory is
+// freed or the slice is smaller); input: the job's own data is wrong and will fail again (never retried); other:
+// any other failure (a driver error), retried up to max_attempts.
+enum class failure_kind : std::uint8_t { transient, input, other };
+
+// The kind of failure an rtas error code is: out_of_*_memory are transient; argument, range, capacity and update
+// errors are the input's; everything else (vulkan_error, device lost, ...) is other.
+constexpr failure_kind failure_kind_of(errc code) noexcept {
+    switch (code) {
+    case errc::out_of_host_memory:
+    case errc::out_of_device_memory: return failure_kind::transient;
+    case errc::invalid_argument:
+    case errc::non_finite_transform:
+    case errc::out_of_range:
+    case errc::capacity_exceeded:
+    case errc::update_not_allowed:
+    case errc::unsupported: return failure_kind::input;
+    default: return failure_kind::other;
+    }
+}
 
 template <class Handle>
 class basic_build_queue {
@@ -84,6 +129,16 @@ public:
         const std::uint32_t idx = job.handle.index;
         if (idx >= pos_.size()) pos_.resize(std::size_t(idx) + 1);
         position& p = pos_[idx];
+        if (p.wait != npos) { // backing off
+            build_job& w = waiting_[p.wait].job;
+            if (p.generation == job.handle.generation) {
+                w.priority = std::max(w.priority, job.priority);
+                return push_result::duplicate;
+            }
+            erase_wait(p.wait);
+            insert(job, frame);
+            return push_result::replaced;
+        }
         if (p.heap != npos) {
             node& n = heap_[p.heap];
             if (p.generation == job.handle.generation) {
@@ -102,23 +157,44 @@ public:
         return push_result::queued;
     }
 
-    // Removes h's job if queued (same generation). O(log n). Returns whether one was removed.
+    // Removes h's job if queued or backing off (same generation). O(log n). Returns whether one was removed.
     bool cancel(handle_type h) {
         if (!contains(h)) return false;
-        erase_at(pos_[h.index].heap);
+        if (pos_[h.index].wait != npos) erase_wait(pos_[h.index].wait);
+        else erase_at(pos_[h.index].heap);
         return true;
     }
+    // Whether h's job is queued or backing off.
     bool contains(handle_type h) const noexcept {
-        return h.index < pos_.size() && pos_[h.index].heap != npos && pos_[h.index].generation == h.generation;
+        return h.index < pos_.size() && (pos_[h.index].heap != npos || pos_[h.index].wait != npos) &&
+               pos_[h.index].generation == h.generation;
     }
+    // Whether h's job is waiting out a transient-failure backoff (not built before its frame comes).
+    bool backing_off(handle_type h) const noexcept { return contains(h) && pos_[h.index].wait != npos; }
 
-    // The jobs to build this frame, removed from the queue, best first, within budget (see the header comment).
+    // The jobs to build this frame, removed from the queue, best first, within budget (see the header comment) and
+    // within slice_limit() after a transient failure. Jobs whose backoff ends at or before `frame` rejoin first.
     // is_live(handle) -> bool drops jobs whose entry went away (e.g. [&](blas_handle h){ return
     // cache.wants_build(h); }). The span stays valid until the next non-const call.
     template <class IsLive>
     std::span<const build_job> next_slice(const build_budget& budget, std::uint64_t frame, IsLive&& is_live) {
         frame_ = frame;
+        for (std::size_t i = 0; i < waiting_.size();) {
+            if (waiting_[i].ready_frame > frame) {
+                ++i;
+                continue;
+            }
+            const build_job j = waiting_[i].job;
+            erase_wait(static_cast<std::uint32_t>(i));
+            requeue(j);
+        }
+        // The last slice passed with no transient failure: let the limit grow back.
+        if (limit_ != 0 && !slice_.empty() && !transient_since_slice_) limit_ = limit_ >= (1u << 15) ? 0 : limit_ * 2;
+        transient_since_slice_ = false;
         slice_.clear();
+        const std::uint32_t max_builds = limit_ == 0 ? budget.max_builds
+                                         : budget.max_builds == 0 ? limit_
+                                                                  : std::min(limit_, budget.max_builds);
         std::uint64_t tris = 0, bytes = 0;
         while (!heap_.empty()) {
             const build_job& top = heap_[0].job;
@@ -127,7 +203,7 @@ public:
                 erase_at(0);
                 continue;
             }
-            const bool fits = (budget.max_builds == 0 || slice_.size() + 1 <= budget.max_builds) &&
+            const bool fits = (max_builds == 0 || slice_.size() + 1 <= max_builds) &&
                               (budget.max_triangles == 0 || tris + top.triangles <= budget.max_triangles) &&
                               (budget.max_bytes == 0 || bytes + top.bytes <= budget.max_bytes);
             if (!fits && !slice_.empty()) break;
@@ -137,41 +213,92 @@ public:
             erase_at(0);
             if (!fits) break; // an oversized job goes alone
         }
+        last_slice_size_ = static_cast<std::uint32_t>(slice_.size());
         return slice_;
     }
     std::span<const build_job> next_slice(const build_budget& budget, std::uint64_t frame) {
         return next_slice(budget, frame, [](const handle_type&) { return true; });
     }
 
-    // A job of a slice failed: requeue it (attempts + 1, original age kept) unless it has reached max_attempts.
-    failure_result report_failure(build_job job, std::uint64_t frame) {
+    // A job of the last slice failed at `frame` (report each failed job once, before the next next_slice), keeping
+    // its original age. By kind (see failure_kind_of):
+    //   input      gave_up at once.
+    //   other      attempts + 1; requeued, or gave_up once attempts reaches max_attempts.
+    //   transient  no attempt used; transient_failures + 1 (and transient_failures_alone + 1 if the last slice held
+    //              only this job); backed_off until frame + backoff (see backoff_frames), or gave_up once
+    //              transient_failures_alone reaches max_transient_failures (when that is not 0). Shrinks later
+    //              slices (shrink_on_transient).
+    failure_result report_failure(build_job job, std::uint64_t frame, failure_kind kind = failure_kind::other) {
+        if (kind == failure_kind::input) {
+            ++gave_up_;
+            return failure_result::gave_up;
+        }
+        if (kind == failure_kind::transient) {
+            ++job.transient_failures;
+            if (last_slice_size_ <= 1) ++job.transient_failures_alone;
+            transient_since_slice_ = true;
+            if (info_.shrink_on_transient) {
+                const std::uint32_t half = std::max<std::uint32_t>(1, last_slice_size_ / 2);
+                limit_ = limit_ == 0 ? half : std::min(limit_, half);
+            }
+            if (info_.max_transient_failures != 0 && job.transient_failures_alone >= info_.max_transient_failures) {
+                ++gave_up_;
+                return failure_result::gave_up;
+            }
+            ++backed_off_;
+            const std::uint64_t wait = backoff(job.transient_failures);
+            if (wait == 0) {
+                requeue(job);
+            } else {
+                RTAS_ASSERT(!contains(job.handle), "report_failure: the job is queued already");
+                if (job.handle.index >= pos_.size()) pos_.resize(std::size_t(job.handle.index) + 1);
+                pos_[job.handle.index] = position{job.handle.generation, npos, static_cast<std::uint32_t>(waiting_.size())};
+                waiting_.push_back(waiting{job, frame + wait});
+            }
+            return failure_result::backed_off;
+        }
         ++job.attempts;
         if (job.attempts >= info_.max_attempts) {
             ++gave_up_;
             return failure_result::gave_up;
         }
-        const std::uint64_t age = job.enqueued_frame;
-        push(job, frame);
-        if (contains(job.handle)) { // keep the original age
-            node& n = heap_[pos_[job.handle.index].heap];
-            n.job.enqueued_frame = age;
-            n.job.attempts = job.attempts;
-            n.score = score(n.job);
-            sift_up(pos_[job.handle.index].heap);
-        }
+        requeue(job);
         return failure_result::requeued;
     }
 
-    std::size_t size() const noexcept { return heap_.size(); }
-    bool empty() const noexcept { return heap_.empty(); }
+    // Frames a job waits after its n-th transient failure (n >= 1): backoff_frames * 2^(n-1), at most
+    // max_backoff_frames (see build_queue_create_info).
+    std::uint64_t backoff(std::uint32_t n) const noexcept {
+        const std::uint64_t base = info_.backoff_frames;
+        if (base == 0 || n == 0) return 0;
+        if (info_.max_backoff_frames == 0) return base;
+        const std::uint64_t cap = info_.max_backoff_frames;
+        std::uint64_t wait = base;
+        for (std::uint32_t k = 1; k < n && wait < cap; ++k) wait *= 2;
+        return std::min(wait, cap);
+    }
+
+    // Jobs queued or backing off.
+    std::size_t size() const noexcept { return heap_.size() + waiting_.size(); }
+    bool empty() const noexcept { return heap_.empty() && waiting_.empty(); }
+    // Jobs waiting out a backoff.
+    std::size_t waiting_count() const noexcept { return waiting_.size(); }
+    // The most builds a slice holds after transient failures; 0 when only the budget limits slices.
+    std::uint32_t slice_limit() const noexcept { return limit_; }
     void clear() noexcept {
         for (const node& n : heap_) pos_[n.job.handle.index].heap = npos;
+        for (const waiting& w : waiting_) pos_[w.job.handle.index].wait = npos;
         heap_.clear();
+        waiting_.clear();
+        limit_ = 0;
+        transient_since_slice_ = false;
     }
     // Jobs dropped by next_slice because is_live said no.
     std::uint64_t dropped_count() const noexcept { return dropped_; }
-    // Jobs that reached max_attempts.
+    // Jobs given up on (bad input, max_attempts or max_transient_failures reached).
     std::uint64_t gave_up_count() const noexcept { return gave_up_; }
+    // Transient failures that backed off (over the queue's lifetime).
+    std::uint64_t backed_off_count() const noexcept { return backed_off_; }
     const build_queue_create_info& info() const noexcept { return info_; }
     // Effective priority of a queued job at frame (for diagnostics and tests).
     std::int64_t effective_priority(const build_job& j, std::uint64_t frame) const noexcept {
@@ -187,7 +314,12 @@ private:
     };
     struct position {
         std::uint32_t generation = 0;
-        std::uint32_t heap = npos;
+        std::uint32_t heap = npos; // index in heap_, or npos
+        std::uint32_t wait = npos; // index in waiting_, or npos
+    };
+    struct waiting {
+        build_job job;
+        std::uint64_t ready_frame; // the first frame it may be built again
     };
 
     std::int64_t score(const build_job& j) const noexcept {
@@ -201,8 +333,22 @@ private:
         job.enqueued_frame = frame;
         heap_.push_back(node{job, score(job), seq_++});
         const std::uint32_t at = static_cast<std::uint32_t>(heap_.size() - 1);
-        pos_[job.handle.index] = position{job.handle.generation, at};
+        if (job.handle.index >= pos_.size()) pos_.resize(std::size_t(job.handle.index) + 1);
+        pos_[job.handle.index] = position{job.handle.generation, at, npos};
         sift_up(at);
+    }
+    // Back into the heap with its age, attempts and failure counts.
+    void requeue(const build_job& job) {
+        const std::uint64_t age = job.enqueued_frame;
+        insert(job, age);
+    }
+    void erase_wait(std::uint32_t at) {
+        pos_[waiting_[at].job.handle.index].wait = npos;
+        if (at + 1 != waiting_.size()) {
+            waiting_[at] = waiting_.back();
+            pos_[waiting_[at].job.handle.index].wait = at;
+        }
+        waiting_.pop_back();
     }
     void erase_at(std::uint32_t at) {
         pos_[heap_[at].job.handle.index].heap = npos;
@@ -248,11 +394,16 @@ private:
     build_queue_create_info info_;
     std::vector<node> heap_;
     std::vector<position> pos_; // by handle index
+    std::vector<waiting> waiting_; // unordered; jobs backing off
     std::vector<build_job> slice_;
     std::uint64_t seq_ = 0;
     std::uint64_t frame_ = 0;
     std::uint64_t dropped_ = 0;
     std::uint64_t gave_up_ = 0;
+    std::uint64_t backed_off_ = 0;
+    std::uint32_t limit_ = 0;          // slice build limit after transient failures (0: none)
+    std::uint32_t last_slice_size_ = 0;
+    bool transient_since_slice_ = false;
 };
 
 } // namespace rtas

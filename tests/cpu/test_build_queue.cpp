@@ -159,3 +159,139 @@ TEST_CASE("steady state is allocation-free") {
     }
     CHECK(test::allocations == before);
 }
+
+TEST_CASE("failure kinds: out of memory is transient, bad input gives up, driver errors retry") {
+    CHECK(rtas::failure_kind_of(rtas::errc::out_of_device_memory) == rtas::failure_kind::transient);
+    CHECK(rtas::failure_kind_of(rtas::errc::out_of_host_memory) == rtas::failure_kind::transient);
+    CHECK(rtas::failure_kind_of(rtas::errc::invalid_argument) == rtas::failure_kind::input);
+    CHECK(rtas::failure_kind_of(rtas::errc::capacity_exceeded) == rtas::failure_kind::input);
+    CHECK(rtas::failure_kind_of(rtas::errc::out_of_range) == rtas::failure_kind::input);
+    CHECK(rtas::failure_kind_of(rtas::errc::update_not_allowed) == rtas::failure_kind::input);
+    CHECK(rtas::failure_kind_of(rtas::errc::vulkan_error) == rtas::failure_kind::other);
+
+    rtas::build_queue q({.max_attempts = 3});
+    q.push(job(1), 0);
+    const rtas::build_job j = q.next_slice({}, 0)[0];
+    CHECK(q.report_failure(j, 0, rtas::failure_kind::input) == rtas::failure_result::gave_up);
+    CHECK(q.empty());
+    CHECK(q.gave_up_count() == 1);
+}
+
+TEST_CASE("transient failures back off exponentially with a cap and use no attempt") {
+    rtas::build_queue q({.max_attempts = 1, .backoff_frames = 2, .max_backoff_frames = 8, .max_transient_failures = 0});
+    CHECK(q.backoff(1) == 2);
+    CHECK(q.backoff(2) == 4);
+    CHECK(q.backoff(3) == 8);
+    CHECK(q.backoff(4) == 8);
+    CHECK(q.backoff(60) == 8);
+    q.push(job(1), 0);
+    std::uint64_t frame = 0;
+    std::vector<std::uint64_t> tried;
+    // 30 transient failures in a row: with max_attempts 1 a single counted failure would give up.
+    while (tried.size() < 30 && frame < 1000) {
+        auto s = q.next_slice({}, frame);
+        if (!s.empty()) {
+            REQUIRE(s.size() == 1);
+            CHECK(s[0].attempts == 0);
+            CHECK(s[0].enqueued_frame == 0); // keeps its age
+            tried.push_back(frame);
+            const rtas::build_job j = s[0];
+            CHECK(q.report_failure(j, frame, rtas::failure_kind::transient) == rtas::failure_result::backed_off);
+            CHECK(q.backing_off(j.handle));
+            CHECK(q.contains(j.handle));
+            CHECK(q.size() == 1);
+            CHECK_FALSE(q.empty());
+        }
+        ++frame;
+    }
+    REQUIRE(tried.size() == 30);
+    CHECK(tried[1] - tried[0] == 2);
+    CHECK(tried[2] - tried[1] == 4);
+    CHECK(tried[3] - tried[2] == 8);
+    CHECK(tried[29] - tried[28] == 8);
+    CHECK(q.gave_up_count() == 0);
+    CHECK(q.backed_off_count() == 30);
+    // Then it builds: a counted failure now gives up (max_attempts 1), proving attempts were never used.
+    auto s = q.next_slice({}, frame + 8);
+    REQUIRE(s.size() == 1);
+    CHECK(q.report_failure(s[0], frame + 8) == rtas::failure_result::gave_up);
+}
+
+TEST_CASE("backoff 0 retries at the next slice; max_backoff_frames 0 keeps the wait constant") {
+    rtas::build_queue now({.backoff_frames = 0});
+    now.push(job(1), 0);
+    rtas::build_job j = now.next_slice({}, 0)[0];
+    CHECK(now.report_failure(j, 0, rtas::failure_kind::transient) == rtas::failure_result::backed_off);
+    CHECK_FALSE(now.backing_off(j.handle));
+    CHECK(now.next_slice({}, 1).size() == 1);
+
+    rtas::build_queue flat({.backoff_frames = 3, .max_backoff_frames = 0});
+    CHECK(flat.backoff(1) == 3);
+    CHECK(flat.backoff(9) == 3);
+}
+
+TEST_CASE("a transient failure shrinks the following slices down to one job alone, then gives up alone") {
+    rtas::build_queue q({.backoff_frames = 1, .max_backoff_frames = 1, .max_transient_failures = 2});
+    for (std::uint32_t i = 0; i < 8; ++i) q.push(job(i), 0);
+    std::uint64_t f = 0;
+    auto fail_all = [&](std::size_t expect) {
+        auto s = q.next_slice({}, f);
+        CHECK(s.size() == expect);
+        const std::vector<rtas::build_job> jobs(s.begin(), s.end());
+        std::vector<rtas::failure_result> out;
+        for (const auto& j : jobs) out.push_back(q.report_failure(j, f, rtas::failure_kind::transient));
+        ++f;
+        return out;
+    };
+    (void)fail_all(8); // all 8: the scratch for the whole slice did not fit
+    CHECK(q.slice_limit() == 4);
+    CHECK(q.waiting_count() == 8);
+    (void)fail_all(4);
+    CHECK(q.slice_limit() == 2);
+    (void)fail_all(2);
+    CHECK(q.slice_limit() == 1);
+    // Alone from now on: only these failures count toward max_transient_failures (2), so each of the 8 jobs gives
+    // up after exactly two failures alone, never after its failures in shared slices.
+    std::uint64_t gave_up = 0, alone = 0;
+    while (!q.empty() && f < 200) {
+        auto s = q.next_slice({}, f);
+        CHECK(s.size() <= 1);
+        if (!s.empty()) {
+            const rtas::build_job j = s[0];
+            ++alone;
+            const auto r = q.report_failure(j, f, rtas::failure_kind::transient);
+            CHECK((r == rtas::failure_result::gave_up) == (j.transient_failures_alone == 1));
+            gave_up += r == rtas::failure_result::gave_up;
+        }
+        ++f;
+    }
+    CHECK(q.empty());
+    CHECK(gave_up == 8);
+    CHECK(alone == 16);
+    CHECK(q.gave_up_count() == 8);
+}
+
+TEST_CASE("after a transient failure, passing slices grow the limit back; cancel and push reach backed-off jobs") {
+    rtas::build_queue q({.backoff_frames = 4, .max_backoff_frames = 4});
+    for (std::uint32_t i = 0; i < 20; ++i) q.push(job(i), 0);
+    auto s = q.next_slice({.max_builds = 8}, 0);
+    REQUIRE(s.size() == 8);
+    const std::vector<rtas::build_job> failed(s.begin(), s.end());
+    for (const auto& j : failed) q.report_failure(j, 0, rtas::failure_kind::transient);
+    CHECK(q.slice_limit() == 4);
+    // A backed-off job: duplicate push raises its priority, cancel removes it, a newer generation replaces it.
+    CHECK(q.push(job(0, 10, 50), 1) == rtas::push_result::duplicate);
+    CHECK(q.cancel({1, 0}));
+    CHECK_FALSE(q.contains({1, 0}));
+    CHECK(q.push(job(2, 10, 0, 1), 1) == rtas::push_result::replaced);
+    CHECK_FALSE(q.backing_off({2, 1})); // queued fresh, no backoff
+    CHECK(q.next_slice({.max_builds = 8}, 1).size() == 4); // builds pass (no failure reported)
+    CHECK(q.next_slice({.max_builds = 8}, 2).size() == 8); // limit 8 again, the budget's
+    CHECK(q.slice_limit() == 8);
+    // Frame 4: the remaining backed-off jobs rejoin, job 0 first (priority 50).
+    s = q.next_slice({}, 4);
+    REQUIRE_FALSE(s.empty());
+    CHECK(s[0].handle.index == 0);
+    CHECK(s[0].transient_failures == 1);
+    CHECK(q.empty() == (q.size() == 0));
+}

@@ -67,6 +67,8 @@ struct manager_create_info {
     // Priority of a mesh requested by build_tlas (it is on screen) against one requested ahead by request().
     std::uint32_t visible_priority = 1;
     blas_cache_create_info cache{};
+    // Retries: out of memory backs off and retries in smaller slices, bad input fails at once, other errors get
+    // max_attempts (backoff_frames, max_backoff_frames, max_transient_failures: see build_queue_create_info).
     build_queue_create_info queue{};
     blas_builder_create_info blas{};
     tlas_builder_create_info tlas{};      // frames_in_flight is taken from above
@@ -79,7 +81,8 @@ struct manager_create_info {
 // What one pump() recorded.
 struct pump_report {
     std::uint32_t built = 0;            // BLAS builds recorded (one vkCmdBuildAccelerationStructuresKHR)
-    std::uint32_t failed = 0;           // builds that failed this frame (re-queued, or given up)
+    std::uint32_t failed = 0;           // builds that failed this frame (re-queued, backed off, or given up)
+    std::uint32_t backed_off = 0;       // of which out of memory: retried after a backoff (queue.backoff_frames)
     std::uint32_t gave_up = 0;          // of which the queue gave up on (entry marked failed)
     std::uint32_t refit = 0;            // deformable BLAS refit (MODE_UPDATE) or rebuilt
     std::uint64_t triangles = 0;        // triangles of the builds recorded
@@ -512,7 +515,10 @@ private:
             note_error(rep, results[i].error());
             ++rep.failed;
             (void)cache_.mark_queued(j.handle);
-            if (queue_.report_failure(j, frame_) == failure_result::gave_up) {
+            // Out of memory backs off and retries in smaller slices; bad input gives up at once (failure_kind_of).
+            const failure_result fr = queue_.report_failure(j, frame_, failure_kind_of(results[i].code()));
+            rep.backed_off += fr == failure_result::backed_off;
+            if (fr == failure_result::gave_up) {
                 (void)cache_.mark_building(j.handle);
                 (void)cache_.mark_failed(j.handle);
                 ++rep.gave_up;
