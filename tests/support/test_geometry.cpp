@@ -4,9 +4,12 @@
 
 #include <algorithm>
 #include <cmath>
-#include <tuple>
-#include <utility>
 #include <cstring>
+#include <tuple>
+#include <type_traits>
+#include <unordered_map>
+#include <unordered_set>
+#include <utility>
 
 namespace rtas_test {
 
@@ -176,6 +179,71 @@ call_counts g_counts;
 PFN_vkVoidFunction g_real[static_cast<std::size_t>(vk_fn::count_)] = {};
 VkDevice g_device = VK_NULL_HANDLE;
 
+// Live handles made through the table, per kind (memory with its size).
+template <class H>
+std::uint64_t bits(H h) {
+    if constexpr (std::is_pointer_v<H>) return static_cast<std::uint64_t>(reinterpret_cast<std::uintptr_t>(h));
+    else return static_cast<std::uint64_t>(h);
+}
+std::unordered_set<std::uint64_t> g_buffers, g_structures, g_query_pools;
+std::unordered_map<std::uint64_t, VkDeviceSize> g_memory;
+
+void made(std::unordered_set<std::uint64_t>& live, int& count, std::uint64_t h) {
+    if (live.insert(h).second) ++count;
+}
+void gone(std::unordered_set<std::uint64_t>& live, int& count, std::uint64_t h) {
+    if (h == 0) return; // destroying VK_NULL_HANDLE is legal and a no-op
+    if (live.erase(h) == 1) --count;
+    else ++g_counts.bad_destroys;
+}
+
+// The ordinal fault injection: whether this VkResult-returning call fails, and with what.
+bool inject(VkResult& out) {
+    ++g_counts.fallible_calls;
+    if (g_counts.fail_nth <= 0) return false;
+    const int n = g_counts.fallible_calls;
+    if (n >= g_counts.fail_nth && (g_counts.fail_sticky || n < g_counts.fail_nth + std::max(g_counts.fail_count, 1))) {
+        ++g_counts.injected;
+        out = g_counts.fail_result;
+        return true;
+    }
+    return false;
+}
+
+// Live-object bookkeeping after the real call succeeded (creations) or before it (destructions).
+template <vk_fn Id, class... A>
+void track(VkResult r, A... a) {
+    const auto args = std::tuple<A...>(a...);
+    if constexpr (Id == vk_fn::CreateBuffer) {
+        if (r == VK_SUCCESS) made(g_buffers, g_counts.live_buffers, bits(*std::get<3>(args)));
+    } else if constexpr (Id == vk_fn::DestroyBuffer) {
+        gone(g_buffers, g_counts.live_buffers, bits(std::get<1>(args)));
+    } else if constexpr (Id == vk_fn::CreateAccelerationStructureKHR) {
+        if (r == VK_SUCCESS) made(g_structures, g_counts.live_structures, bits(*std::get<3>(args)));
+    } else if constexpr (Id == vk_fn::DestroyAccelerationStructureKHR) {
+        gone(g_structures, g_counts.live_structures, bits(std::get<1>(args)));
+    } else if constexpr (Id == vk_fn::CreateQueryPool) {
+        if (r == VK_SUCCESS) made(g_query_pools, g_counts.live_query_pools, bits(*std::get<3>(args)));
+    } else if constexpr (Id == vk_fn::DestroyQueryPool) {
+        gone(g_query_pools, g_counts.live_query_pools, bits(std::get<1>(args)));
+    } else if constexpr (Id == vk_fn::AllocateMemory) {
+        if (r == VK_SUCCESS && g_memory.emplace(bits(*std::get<3>(args)), std::get<1>(args)->allocationSize).second) {
+            ++g_counts.live_memory;
+            g_counts.live_memory_bytes += std::get<1>(args)->allocationSize;
+        }
+    } else if constexpr (Id == vk_fn::FreeMemory) {
+        const std::uint64_t h = bits(std::get<1>(args));
+        if (h == 0) return;
+        if (auto it = g_memory.find(h); it != g_memory.end()) {
+            --g_counts.live_memory;
+            g_counts.live_memory_bytes -= it->second;
+            g_memory.erase(it);
+        } else {
+            ++g_counts.bad_destroys;
+        }
+    }
+}
+
 // Records the scratch range each build of one vkCmdBuildAccelerationStructuresKHR really uses.
 void capture_scratch(std::uint32_t count, const VkAccelerationStructureBuildGeometryInfoKHR* infos,
                      const VkAccelerationStructureBuildRangeInfoKHR* const* ranges) {
@@ -204,6 +272,12 @@ template <vk_fn Id, class R, class... A>
 struct trampoline<Id, R(VKAPI_PTR*)(A...)> {
     static R VKAPI_CALL call(A... a) {
         if (g_counts.counting) ++g_counts.calls[static_cast<std::size_t>(Id)];
+        if constexpr (std::is_same_v<R, VkResult>) {
+            if (VkResult injected = VK_SUCCESS; inject(injected)) return injected;
+        }
+        if constexpr (Id == vk_fn::DestroyBuffer || Id == vk_fn::DestroyAccelerationStructureKHR ||
+                      Id == vk_fn::DestroyQueryPool || Id == vk_fn::FreeMemory)
+            track<Id>(VK_SUCCESS, a...);
         if constexpr (Id == vk_fn::AllocateMemory) {
             if (g_counts.fail_allocate_memory > 0) {
                 --g_counts.fail_allocate_memory;
@@ -212,11 +286,17 @@ struct trampoline<Id, R(VKAPI_PTR*)(A...)> {
             }
             const VkResult r = forward<Id, R>(a...);
             if (r == VK_SUCCESS) ++g_counts.allocate_memory;
+            track<Id>(r, a...);
             return r;
-        } else {
+        } else if constexpr (Id == vk_fn::CreateBuffer || Id == vk_fn::CreateAccelerationStructureKHR ||
+                             Id == vk_fn::CreateQueryPool) {
             if constexpr (Id == vk_fn::CreateBuffer) ++g_counts.create_buffer;
             if constexpr (Id == vk_fn::CreateQueryPool) ++g_counts.create_query_pool;
             if constexpr (Id == vk_fn::CreateAccelerationStructureKHR) ++g_counts.create_acceleration_structure;
+            const VkResult r = forward<Id, R>(a...);
+            track<Id>(r, a...);
+            return r;
+        } else {
             if constexpr (Id == vk_fn::CmdPipelineBarrier) ++g_counts.cmd_barrier;
             if constexpr (Id == vk_fn::CmdBuildAccelerationStructuresKHR) {
                 ++g_counts.cmd_build;
@@ -231,12 +311,33 @@ struct trampoline<Id, R(VKAPI_PTR*)(A...)> {
 } // namespace
 
 void call_counts::reset() {
-    const int fail = fail_allocate_memory;
-    const bool on = counting;
+    const call_counts keep = *this;
     *this = call_counts{};
-    fail_allocate_memory = fail;
-    counting = on;
+    fail_allocate_memory = keep.fail_allocate_memory;
+    counting = keep.counting;
+    fail_nth = keep.fail_nth;
+    fail_result = keep.fail_result;
+    fail_sticky = keep.fail_sticky;
+    fail_count = keep.fail_count;
+    fallible_calls = keep.fallible_calls;
+    injected = keep.injected;
+    live_buffers = keep.live_buffers;
+    live_memory = keep.live_memory;
+    live_structures = keep.live_structures;
+    live_query_pools = keep.live_query_pools;
+    live_memory_bytes = keep.live_memory_bytes;
+    bad_destroys = keep.bad_destroys;
 }
+
+void call_counts::clear_faults() {
+    fail_nth = 0;
+    fail_sticky = false;
+    fail_count = 1;
+    fallible_calls = 0;
+    injected = 0;
+}
+
+bool live_structure(VkAccelerationStructureKHR handle) { return g_structures.count(bits(handle)) == 1; }
 
 call_counts& counts() { return g_counts; }
 

@@ -88,6 +88,24 @@ struct call_counts {
     int cmd_build_infos = 0;        // infoCount summed
     int cmd_barrier = 0;            // vkCmdPipelineBarrier calls
     int fail_allocate_memory = 0;   // the next this-many vkAllocateMemory calls return VK_ERROR_OUT_OF_DEVICE_MEMORY
+    // Fault injection by ordinal, over every VkResult-returning function of the table (create, allocate, bind, map,
+    // flush, query results, ...): fallible_calls counts them (whether counting or not); fail_count of them from the
+    // fail_nth-th (1-based; 0: off) return fail_result without reaching the driver, and so does every later one
+    // while fail_sticky (VK_ERROR_DEVICE_LOST never goes away). injected counts the failures returned.
+    int fail_nth = 0;
+    int fail_count = 1;
+    VkResult fail_result = VK_ERROR_OUT_OF_DEVICE_MEMORY;
+    bool fail_sticky = false;
+    int fallible_calls = 0;
+    int injected = 0;
+    // Objects made through the table and not yet destroyed (kept across reset()), and destroys of handles that were
+    // not live: never made through the table, or destroyed already.
+    int live_buffers = 0;
+    int live_memory = 0;
+    int live_structures = 0;
+    int live_query_pools = 0;
+    VkDeviceSize live_memory_bytes = 0;
+    int bad_destroys = 0;
     // What the last vkCmdBuildAccelerationStructuresKHR really passed, one entry per pInfos[i]: the scratch
     // address and the scratch bytes the driver says that build needs (build or update size, by mode).
     struct scratch_use {
@@ -97,10 +115,15 @@ struct call_counts {
     std::vector<scratch_use> last_build_scratch;
 
     int operator[](vk_fn f) const { return calls[static_cast<std::size_t>(f)]; }
-    // Zeroes every counter (not the fault injection).
+    int live_objects() const { return live_buffers + live_memory + live_structures + live_query_pools; }
+    // Zeroes every counter (not the fault injection settings, not the live-object tracking).
     void reset();
+    // Turns the ordinal fault injection off and zeroes fallible_calls and injected.
+    void clear_faults();
 };
 call_counts& counts();
+// Whether `handle` is an acceleration structure created through the counting table and not yet destroyed.
+bool live_structure(VkAccelerationStructureKHR handle);
 // A copy of `real` (by default gpu().d) whose every device function counts into counts() and forwards to the
 // driver; CmdPipelineBarrier2 is null (rtas must never need synchronization2). One real table at a time.
 rtas::vk::dispatch counting_dispatch(const rtas::vk::dispatch& real);

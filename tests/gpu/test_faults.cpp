@@ -1,0 +1,295 @@
+// Every fallible Vulkan call the manager makes, failed in turn. One scenario program drives the manager through
+// creation, streaming builds under a small budget, compaction, refit of a deformable mesh, LRU eviction and TLAS
+// growth, with removals by key and by buffer; for N = 1, 2, ... the N-th VkResult-returning call through the dispatch table (create, allocate, bind,
+// map, query results) returns the injected error, until a run completes without reaching N. For each N: the caller
+// sees the error (or the out-of-memory retry absorbs it), no mesh is ever ready without a live BLAS, nothing is
+// destroyed twice, every object made through the table is gone after shutdown, and once the fault is lifted a later
+// frame recovers and the final TLAS traces like the CPU reference. VK_ERROR_DEVICE_LOST (sticky, as a lost device
+// is) surfaces as an error and shutdown still destroys each object once. Object tracking in the validation layer
+// (the fixture's vkDestroyDevice) reports any leak the wrapped counts miss.
+#include <doctest/doctest.h>
+
+#include "support/gpu_fixture.hpp"
+#include "support/scenario.hpp"
+#include "support/test_geometry.hpp"
+
+#include <chrono>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+using namespace rtas_test;
+
+namespace {
+
+using lru_manager = rtas::vk::basic_manager<rtas::lru_policy>;
+
+constexpr int grid = 8; // cells per side
+
+// What one run of the scenario saw.
+struct run_result {
+    bool created = false;
+    int armed_calls = 0;                 // fallible calls made while the fault was armed
+    int errors = 0;                      // errors returned to the caller (create, pump, build_tlas, mark_deformed)
+    std::optional<rtas::error> first;    // the first of them
+    int ready_without_blas = 0;          // frames x entries breaking the invariant
+    int failed_for_good = 0;             // entries left failed after recovery (out of memory must never do that)
+    int trace_mismatches = -1;           // final trace vs CPU (-1: not traced)
+    int live_after_shutdown = 0;
+    int bad_destroys = 0;
+    bool traced = false;
+    std::uint64_t backed_off = 0;        // builds that failed out of memory and were retried (pump_report)
+    std::uint64_t evicted = 0, compacted = 0, refit = 0, tlas_growths = 0;
+};
+
+// How the engine drives the scenario.
+struct scenario_params {
+    std::uint32_t in_flight = 2;
+    rtas::build_budget budget{.max_builds = 2}; // small slices: streaming over frames
+    int burst = 1;                              // consecutive calls failed from N
+};
+
+struct world_state {
+    std::vector<std::unique_ptr<scn::mesh>> meshes;
+    world_state() {
+        for (std::uint64_t k = 1; k <= 6; ++k)
+            meshes.push_back(std::make_unique<scn::mesh>(k, 2, 2, 0.1f * float(k)));
+        meshes.push_back(std::make_unique<scn::mesh>(7, 1, 2, 0.5f, /*deform=*/true));
+    }
+    // Frames 1-4: meshes 1-3 and the deformable one, once each; 5-8: meshes 4-6 and the deformable one, twice each
+    // (1-3 go idle: LRU evicts them); from 9: every mesh twice (1-3 come back; 14 instances: the TLAS grows).
+    scn::draw_list draws(std::uint64_t frame) const {
+        scn::draw_list d;
+        std::uint32_t id = 1;
+        auto place = [&](const scn::mesh& m, int copies) {
+            for (int c = 0; c < copies; ++c) {
+                const int cell = int(id) - 1;
+                d.objects.push_back({&m, cell % grid, cell / grid, id});
+                ++id;
+            }
+        };
+        if (frame <= 4) {
+            for (int k = 0; k < 3; ++k) place(*meshes[std::size_t(k)], 1);
+            place(*meshes[6], 1);
+        } else if (frame <= 8) {
+            for (int k = 3; k < 6; ++k) place(*meshes[std::size_t(k)], 2);
+            place(*meshes[6], 2);
+        } else {
+            for (auto& m : meshes) place(*m, 2);
+        }
+        return d;
+    }
+};
+
+rtas::vk::manager_create_info scenario_info(const scenario_params& sp) {
+    rtas::vk::manager_create_info info;
+    info.frames_in_flight = sp.in_flight;
+    info.budget = sp.budget;
+    info.blas.min_compaction_saving = 0; // lavapipe saves nothing: copy anyway, to exercise compaction
+    info.blas.rebuild_after_updates = 3; // refits and full rebuilds of the deformable mesh
+    info.blas.compaction_query_capacity = 16;
+    info.tlas.initial_instance_capacity = 4; // grows at frames 5 and 9
+    info.queue.backoff_frames = 1;
+    info.queue.max_backoff_frames = 2; // recovery within a few frames
+    info.memory.acceleration_structure_block_size = 1u << 20;
+    info.memory.scratch_block_size = 1u << 20;
+    info.memory.upload_block_size = 1u << 16;
+    return info;
+}
+
+// An LRU budget below the resident bytes of six meshes: idle meshes are evicted.
+rtas::lru_policy scenario_policy() { return {.byte_budget = 1, .min_idle_frames = 2}; }
+
+void note(run_result& r, const rtas::error& e) {
+    ++r.errors;
+    if (!r.first) r.first = e;
+}
+
+constexpr int scenario_frames = 12;
+constexpr int max_recovery_frames = 24;
+
+// Runs the scenario on the counting table with counts()'s fault settings as armed by the caller. stop_on_error:
+// the engine stops rendering at the first error (device lost); otherwise it carries on, lifts the fault after
+// the scenario's frames (clear_faults) and renders until every drawn mesh is ready, then traces.
+run_result run_scenario(tracer& tr, bool stop_on_error, const scenario_params& sp = {}) {
+    auto& c = counts();
+    const int live_before = c.live_objects();
+    const int bad_before = c.bad_destroys;
+    run_result r;
+    world_state w;
+    {
+        auto made = lru_manager::create(counting_dispatch(), scenario_info(sp), nullptr, scenario_policy());
+        if (!made) {
+            note(r, made.error());
+        } else {
+            r.created = true;
+            auto& m = **made;
+            scn::frame_loop loop(sp.in_flight);
+            const auto rays = scn::cell_rays(grid, 2);
+            bool stopped = false, traced = false;
+            for (int f = 1; f <= scenario_frames + max_recovery_frames && !stopped && !traced; ++f) {
+                const bool recovering = f > scenario_frames;
+                if (f == scenario_frames + 1 && !stop_on_error) {
+                    r.armed_calls = c.fallible_calls;
+                    c.clear_faults();
+                }
+                const scn::draw_list dl = w.draws(std::uint64_t(f));
+                // Every drawn mesh ready and nothing in flight that could still change it: trace this frame.
+                bool settled = recovering;
+                for (const auto& o : dl.objects) settled = settled && scn::is_ready_key(m, o.m->id);
+                if (f == 10) { // move the deformable mesh: the GPU must be idle for the host write (test-side shortcut)
+                    loop.wait_all();
+                    w.meshes[6]->set_height(0.75f);
+                }
+                VkCommandBuffer cmd = loop.begin();
+                m.begin_frame(loop.frame(), loop.completed());
+                if (f == 2)
+                    if (auto q = m.request(*w.meshes[5]); !q) note(r, q.error()); // asked ahead
+                if (f == 7) (void)m.remove_by_buffer(w.meshes[1]->vertex_buffer()); // idle now, drawn again from 9
+                if (f == 8) (void)m.remove_key(3);
+                if (f >= 3 && scn::is_ready_key(m, 7))
+                    if (auto d = m.mark_deformed(*w.meshes[6]); !d) note(r, d.error());
+                const auto p = m.pump(cmd);
+                if (p.first_error) note(r, *p.first_error);
+                r.backed_off += p.backed_off;
+                auto t = m.build_tlas(cmd, dl);
+                if (!t) note(r, t.error());
+                else if (t->first_error) note(r, *t->first_error);
+                r.ready_without_blas += scn::ready_without_blas(m);
+                if (settled && t && t->pack.written == dl.objects.size()) {
+                    tr.record(cmd, m.tlas(), rays);
+                    traced = true;
+                }
+                loop.submit();
+                if (stop_on_error && r.errors > 0) stopped = true;
+            }
+            loop.wait_all();
+            r.traced = traced;
+            if (traced) r.trace_mismatches = scn::mismatches(tr.results(), rays, scn::world(w.draws(999).objects), "final TLAS");
+            m.cache().for_each([&](rtas::blas_handle, const auto& e) { r.failed_for_good += e.state == rtas::blas_state::failed; });
+            r.evicted = m.stats().blas_evicted;
+            r.compacted = m.stats().blas_compacted;
+            r.refit = m.stats().blas_refit;
+            r.tlas_growths = m.tlas_builder().stats().instance_reallocations;
+            m.shutdown();
+        }
+    }
+    if (stop_on_error || !r.created) r.armed_calls = c.fallible_calls;
+    r.live_after_shutdown = c.live_objects() - live_before;
+    r.bad_destroys = c.bad_destroys - bad_before;
+    return r;
+}
+
+// The injected failure's own result, or its errc, reaches the caller.
+bool is_injected(const rtas::error& e, VkResult injected) {
+    return e.vk_result == injected || e.code == rtas::errc_from_vk(injected);
+}
+
+// Fails the N-th fallible call, N = 1, 2, ..., until a run never reaches N; checks each run. Returns the number of
+// runs that injected a failure.
+struct sweep {
+    int runs = 0;          // values of N that failed a call
+    int surfaced = 0;      // runs whose caller saw an error
+    int creation = 0;      // of which manager creation failed
+    std::uint64_t backed_off = 0;
+};
+
+int every_call(VkResult code, tracer& tr, bool device_lost, const scenario_params& sp, sweep& out) {
+    auto& c = counts();
+    int n = 1;
+    for (;; ++n) {
+        c.clear_faults();
+        c.fail_nth = n;
+        c.fail_count = sp.burst;
+        c.fail_result = code;
+        c.fail_sticky = device_lost;
+        const run_result r = run_scenario(tr, device_lost, sp);
+        c.clear_faults();
+        if (r.armed_calls < n) break; // this run never reached call N: every call has been failed once
+        ++out.runs;
+        out.surfaced += r.first.has_value();
+        out.creation += !r.created;
+        out.backed_off += r.backed_off;
+        CAPTURE(n);
+        CAPTURE(sp.in_flight);
+        CAPTURE(sp.burst);
+        CHECK(r.ready_without_blas == 0);
+        CHECK(r.bad_destroys == 0);
+        CHECK(r.live_after_shutdown == 0);
+        if (device_lost) {
+            // A lost device surfaces: the first error is the injected one.
+            REQUIRE(r.first.has_value());
+            CHECK_MESSAGE(is_injected(*r.first, code), r.first->message);
+            continue;
+        }
+        CHECK(r.failed_for_good == 0); // out of memory is retried, never made permanent
+        if (r.first) CHECK_MESSAGE(is_injected(*r.first, code), r.first->message);
+        if (r.created) { // a later frame recovered and traces like the CPU
+            CHECK(r.traced);
+            CHECK(r.trace_mismatches == 0);
+        }
+        else CHECK(r.first.has_value());               // creation failed: the caller was told
+    }
+    return n - 1;
+}
+
+TEST_CASE("baseline: the scenario exercises compaction, refit, eviction and TLAS growth, and traces right") {
+    tracer tr(1024);
+    auto& c = counts();
+    c.clear_faults();
+    const auto r = run_scenario(tr, false);
+    REQUIRE(r.created);
+    CHECK(r.errors == 0);
+    CHECK(r.trace_mismatches == 0);
+    CHECK(r.ready_without_blas == 0);
+    CHECK(r.live_after_shutdown == 0);
+    CHECK(r.bad_destroys == 0);
+    CHECK(r.compacted > 0);
+    CHECK(r.refit > 0);
+    CHECK(r.evicted > 0);
+    CHECK(r.tlas_growths > 0);
+    MESSAGE("fallible calls in the scenario frames: " << r.armed_calls << ", compacted " << r.compacted << ", refit " << r.refit
+                                          << ", evicted " << r.evicted << ", TLAS growths " << r.tlas_growths);
+}
+
+// One sweep per engine shape: two frames in flight with small slices, three with one unbudgeted slice (scratch for
+// every build at once), and bursts of 4 and 12 consecutive failures (memory short for several frames: the retry
+// must outlast more than max_attempts failures).
+const scenario_params shapes[] = {
+    {.in_flight = 2, .budget = {.max_builds = 2}, .burst = 1},
+    {.in_flight = 3, .budget = {}, .burst = 1},
+    {.in_flight = 2, .budget = {}, .burst = 4},
+    {.in_flight = 2, .budget = {.max_builds = 2}, .burst = 12},
+};
+
+void sweep_all(VkResult code, bool device_lost, const std::string& name) {
+    tracer tr(1024);
+    const auto t0 = std::chrono::steady_clock::now();
+    for (const auto& sp : shapes) {
+        sweep sw;
+        every_call(code, tr, device_lost, sp, sw);
+        CHECK(sw.runs > 20);
+        CHECK(sw.surfaced > 0);
+        CHECK(sw.creation > 0);
+        if (!device_lost) CHECK(sw.backed_off > 0); // the out-of-memory retry was exercised
+        MESSAGE(name << ", " << sp.in_flight << " in flight, burst " << sp.burst << ": " << sw.runs
+                     << " calls failed in turn, " << sw.surfaced << " runs surfaced an error (" << sw.creation
+                     << " in create), " << sw.backed_off << " builds backed off");
+    }
+    MESSAGE(name << ": " << std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() << " s");
+}
+
+} // namespace
+
+TEST_CASE("every fallible call fails in turn with VK_ERROR_OUT_OF_DEVICE_MEMORY") {
+    sweep_all(VK_ERROR_OUT_OF_DEVICE_MEMORY, false, "out of device memory");
+}
+
+TEST_CASE("every fallible call fails in turn with VK_ERROR_OUT_OF_HOST_MEMORY") {
+    sweep_all(VK_ERROR_OUT_OF_HOST_MEMORY, false, "out of host memory");
+}
+
+TEST_CASE("VK_ERROR_DEVICE_LOST from any call surfaces as an error; shutdown destroys each object once") {
+    sweep_all(VK_ERROR_DEVICE_LOST, true, "device lost");
+}
