@@ -15,6 +15,7 @@
 #include <cstdint>
 #include <memory>
 #include <span>
+#include <string>
 #include <vector>
 
 namespace rtas_test::scn {
@@ -191,7 +192,7 @@ inline int mismatches(std::span<const hit> got, std::span<const ray> rays, std::
                                                   g.primitive_id == ref.primitive_id &&
                                                   g.geometry_index == ref.geometry_index));
         if (!same && ++bad <= 3)
-            FAIL_CHECK(what << ": ray " << i << " (" << rays[i].origin[0] << ", " << rays[i].origin[1]
+            FAIL_CHECK(std::string(what) << ": ray " << i << " (" << rays[i].origin[0] << ", " << rays[i].origin[1]
                             << "): gpu committed=" << g.committed << " t=" << g.t << " ci=" << g.custom_index
                             << " prim=" << g.primitive_id << " vs cpu committed=" << ref.committed << " t=" << ref.t
                             << " ci=" << ref.custom_index << " prim=" << ref.primitive_id);
