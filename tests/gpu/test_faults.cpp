@@ -36,6 +36,8 @@ struct run_result {
     int ready_without_blas = 0;          // frames x entries breaking the invariant
     int failed_for_good = 0;             // entries left failed after recovery (out of memory must never do that)
     int trace_mismatches = -1;           // final trace vs CPU (-1: not traced)
+    int stale_tlas = 0;  // frames where tlas() after a failed build_tlas was destroyed before its frame completed
+    int stale_blas = 0;  // ... or a BLAS it references was
     int live_after_shutdown = 0;
     int bad_destroys = 0;
     bool traced = false;
@@ -48,6 +50,7 @@ struct scenario_params {
     std::uint32_t in_flight = 2;
     rtas::build_budget budget{.max_builds = 2}; // small slices: streaming over frames
     int burst = 1;                              // consecutive calls failed from N
+    bool staged = false;                        // TLAS instances copied into a device-local buffer
 };
 
 struct world_state {
@@ -90,6 +93,7 @@ rtas::vk::manager_create_info scenario_info(const scenario_params& sp) {
     info.blas.rebuild_after_updates = 3; // refits and full rebuilds of the deformable mesh
     info.blas.compaction_query_capacity = 16;
     info.tlas.initial_instance_capacity = 4; // grows at frames 5 and 9
+    if (sp.staged) info.tlas.instance_memory = rtas::vk::instance_memory_mode::staged;
     info.queue.backoff_frames = 1;
     info.queue.max_backoff_frames = 2; // recovery within a few frames
     info.memory.acceleration_structure_block_size = 1u << 20;
@@ -128,6 +132,13 @@ run_result run_scenario(tracer& tr, bool stop_on_error, const scenario_params& s
             scn::frame_loop loop(sp.in_flight);
             const auto rays = scn::cell_rays(grid, 2);
             bool stopped = false, traced = false;
+            // What tlas() answered after a failed build_tlas: the engine may bind it for that frame, so it must
+            // stay alive until that frame completed (or tlas() must answer none).
+            VkAccelerationStructureKHR held = VK_NULL_HANDLE;
+            std::uint64_t held_frame = 0;
+            std::vector<VkAccelerationStructureKHR> last_blas, held_blas; // BLAS the last built TLAS references
+            std::vector<std::uint64_t> last_keys, held_keys;               // and their meshes
+            std::uint64_t last_built = 0, held_built = 0;                  // the frame that built it
             for (int f = 1; f <= scenario_frames + max_recovery_frames && !stopped && !traced; ++f) {
                 const bool recovering = f > scenario_frames;
                 if (f == scenario_frames + 1 && !stop_on_error) {
@@ -144,6 +155,20 @@ run_result run_scenario(tracer& tr, bool stop_on_error, const scenario_params& s
                 }
                 VkCommandBuffer cmd = loop.begin();
                 m.begin_frame(loop.frame(), loop.completed());
+                if (held != VK_NULL_HANDLE && loop.completed() < held_frame) {
+                    r.stale_tlas += !live_structure(held);
+                    for (std::size_t k = 0; k < held_blas.size(); ++k)
+                        if (!live_structure(held_blas[k])) {
+                            ++r.stale_blas;
+                            if (r.stale_blas == 1)
+                                MESSAGE("frame " << loop.frame() << " (completed " << loop.completed()
+                                                 << "): the TLAS tlas() answered after build_tlas failed in frame "
+                                                 << held_frame << " (built in frame " << held_built << ") references mesh " << held_keys[k]
+                                                 << "'s destroyed BLAS; now " << std::string(rtas::to_string(m.cache().get(m.cache().find(held_keys[k])) ? m.cache().get(m.cache().find(held_keys[k]))->state : rtas::blas_state::absent)) << "; evicted "
+                                                 << m.stats().blas_evicted << ", compacted " << m.stats().blas_compacted
+                                                 << ", removed " << m.stats().blas_removed);
+                        }
+                }
                 if (f == 2)
                     if (auto q = m.request(*w.meshes[5]); !q) note(r, q.error()); // asked ahead
                 if (f == 7) (void)m.remove_by_buffer(w.meshes[1]->vertex_buffer()); // idle now, drawn again from 9
@@ -154,8 +179,25 @@ run_result run_scenario(tracer& tr, bool stop_on_error, const scenario_params& s
                 if (p.first_error) note(r, *p.first_error);
                 r.backed_off += p.backed_off;
                 auto t = m.build_tlas(cmd, dl);
-                if (!t) note(r, t.error());
-                else if (t->first_error) note(r, *t->first_error);
+                if (!t) {
+                    note(r, t.error());
+                    if (m.tlas() != VK_NULL_HANDLE) {
+                        held = m.tlas();
+                        held_frame = loop.frame();
+                        held_blas = last_blas;
+                        held_keys = last_keys;
+                        held_built = last_built;
+                        if (!live_structure(held)) ++r.stale_tlas;
+                    }
+                } else {
+                    if (t->first_error) note(r, *t->first_error);
+                    last_blas.clear();
+                    last_keys.clear();
+                    last_built = loop.frame();
+                    for (const auto& o : dl.objects)
+                        if (const auto* e = m.cache().get(m.cache().find(o.m->id)); e && rtas::is_ready(e->state) && e->payload)
+                            last_blas.push_back(e->payload->handle), last_keys.push_back(e->key);
+                }
                 r.ready_without_blas += scn::ready_without_blas(m);
                 if (settled && t && t->pack.written == dl.objects.size()) {
                     tr.record(cmd, m.tlas(), rays);
@@ -193,6 +235,7 @@ struct sweep {
     int surfaced = 0;      // runs whose caller saw an error
     int creation = 0;      // of which manager creation failed
     std::uint64_t backed_off = 0;
+    int stale_blas = 0;
 };
 
 int every_call(VkResult code, tracer& tr, bool device_lost, const scenario_params& sp, sweep& out) {
@@ -217,6 +260,8 @@ int every_call(VkResult code, tracer& tr, bool device_lost, const scenario_param
         CHECK(r.ready_without_blas == 0);
         CHECK(r.bad_destroys == 0);
         CHECK(r.live_after_shutdown == 0);
+        CHECK(r.stale_tlas == 0);
+        out.stale_blas += r.stale_blas; // checked by its own test case below (a known defect of the frame contract)
         if (device_lost) {
             // A lost device surfaces: the first error is the injected one.
             REQUIRE(r.first.has_value());
@@ -254,13 +299,14 @@ TEST_CASE("baseline: the scenario exercises compaction, refit, eviction and TLAS
 }
 
 // One sweep per engine shape: two frames in flight with small slices, three with one unbudgeted slice (scratch for
-// every build at once), and bursts of 4 and 12 consecutive failures (memory short for several frames: the retry
-// must outlast more than max_attempts failures).
+// every build at once), bursts of 4 and 12 consecutive failures (memory short for several frames: the retry must
+// outlast more than max_attempts failures), and staged TLAS instances (a device-local instance buffer too).
 const scenario_params shapes[] = {
     {.in_flight = 2, .budget = {.max_builds = 2}, .burst = 1},
     {.in_flight = 3, .budget = {}, .burst = 1},
     {.in_flight = 2, .budget = {}, .burst = 4},
     {.in_flight = 2, .budget = {.max_builds = 2}, .burst = 12},
+    {.in_flight = 2, .budget = {.max_builds = 3}, .burst = 1, .staged = true},
 };
 
 void sweep_all(VkResult code, bool device_lost, const std::string& name) {
@@ -273,9 +319,10 @@ void sweep_all(VkResult code, bool device_lost, const std::string& name) {
         CHECK(sw.surfaced > 0);
         CHECK(sw.creation > 0);
         if (!device_lost) CHECK(sw.backed_off > 0); // the out-of-memory retry was exercised
-        MESSAGE(name << ", " << sp.in_flight << " in flight, burst " << sp.burst << ": " << sw.runs
+        MESSAGE(name << ", " << sp.in_flight << " in flight, burst " << sp.burst << std::string(sp.staged ? ", staged" : "") << ": " << sw.runs
                      << " calls failed in turn, " << sw.surfaced << " runs surfaced an error (" << sw.creation
-                     << " in create), " << sw.backed_off << " builds backed off");
+                     << " in create), " << sw.backed_off << " builds backed off, " << sw.stale_blas
+                     << " stale BLAS behind tlas() after a failure (see the may_fail case)");
     }
     MESSAGE(name << ": " << std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() << " s");
 }
@@ -292,4 +339,23 @@ TEST_CASE("every fallible call fails in turn with VK_ERROR_OUT_OF_HOST_MEMORY") 
 
 TEST_CASE("VK_ERROR_DEVICE_LOST from any call surfaces as an error; shutdown destroys each object once") {
     sweep_all(VK_ERROR_DEVICE_LOST, true, "device lost");
+}
+
+// Issue 7, "the frame contract": after a failed build_tlas, tlas() still answers an older frame's TLAS, and the BLAS
+// that TLAS references are not kept alive for this frame's use. Here frames 6 and 7 fail build_tlas (out of memory
+// growing the instance ring), so tlas() answers frame 5's TLAS; mesh 6 is compacted in frame 6, its original BLAS
+// (which frame 5's TLAS references) retired at frame 6 and destroyed at begin_frame(8, completed 6) while frame 7,
+// which could only bind frame 5's TLAS, is still in flight: a GPU use-after-free validation cannot see. Eviction and
+// removal retire the same way. Repro: gpu_test_faults -tc="*still in flight*" (2 frames in flight, budget 2
+// builds, 12 calls failed from call 28; the failing frame and mesh are printed).
+// Fixed when tlas() answers VK_NULL_HANDLE after a failure, or what it answers stays alive until that frame
+// completed. may_fail until the frame-contract work lands; remove the decorator then.
+TEST_CASE("after a failed build_tlas, what tlas() answers stays alive while a frame that may bind it is still in flight" *
+          doctest::may_fail()) {
+    tracer tr(1024);
+    for (VkResult code : {VK_ERROR_OUT_OF_DEVICE_MEMORY, VK_ERROR_OUT_OF_HOST_MEMORY}) {
+        sweep sw;
+        every_call(code, tr, false, {.in_flight = 2, .budget = {.max_builds = 2}, .burst = 12}, sw);
+        CHECK(sw.stale_blas == 0);
+    }
 }
