@@ -228,8 +228,7 @@ bool is_injected(const rtas::error& e, VkResult injected) {
     return e.vk_result == injected || e.code == rtas::errc_from_vk(injected);
 }
 
-// Fails the N-th fallible call, N = 1, 2, ..., until a run never reaches N; checks each run. Returns the number of
-// runs that injected a failure.
+// What one sweep over N saw.
 struct sweep {
     int runs = 0;          // values of N that failed a call
     int surfaced = 0;      // runs whose caller saw an error
@@ -238,6 +237,8 @@ struct sweep {
     int stale_blas = 0;
 };
 
+// Fails the N-th fallible call (and the burst after it), N = 1, 2, ..., until a run never reaches N; checks each
+// run. Returns the number of runs that injected a failure.
 int every_call(VkResult code, tracer& tr, bool device_lost, const scenario_params& sp, sweep& out) {
     auto& c = counts();
     int n = 1;
@@ -316,7 +317,7 @@ void sweep_all(VkResult code, bool device_lost, const std::string& name) {
         sweep sw;
         every_call(code, tr, device_lost, sp, sw);
         CHECK(sw.runs > 20);
-        CHECK(sw.surfaced > 0);
+        CHECK(sw.surfaced == sw.runs); // every injected failure reached the caller, retried or not
         CHECK(sw.creation > 0);
         if (!device_lost) CHECK(sw.backed_off > 0); // the out-of-memory retry was exercised
         MESSAGE(name << ", " << sp.in_flight << " in flight, burst " << sp.burst << std::string(sp.staged ? ", staged" : "") << ": " << sw.runs
