@@ -295,3 +295,29 @@ TEST_CASE("after a transient failure, passing slices grow the limit back; cancel
     CHECK(s[0].transient_failures == 1);
     CHECK(q.empty() == (q.size() == 0));
 }
+
+TEST_CASE("a backed-off job whose entry went away is dropped when it rejoins; clear() empties the waiting jobs") {
+    rtas::build_queue q({.backoff_frames = 2, .max_backoff_frames = 2});
+    q.push(job(1), 0);
+    q.push(job(2), 0);
+    auto s = q.next_slice({}, 0);
+    const std::vector<rtas::build_job> failed(s.begin(), s.end());
+    for (const auto& j : failed) CHECK(q.report_failure(j, 0, rtas::failure_kind::transient) == rtas::failure_result::backed_off);
+    CHECK(q.waiting_count() == 2);
+    CHECK(q.next_slice({}, 1).empty()); // still waiting
+    s = q.next_slice({}, 2, [](rtas::blas_handle h) { return h.index != 1; });
+    CHECK(indices(s) == std::vector<std::uint32_t>{2});
+    CHECK(q.dropped_count() == 1);
+    CHECK(q.empty());
+
+    q.push(job(3), 3);
+    const rtas::build_job j = q.next_slice({}, 3)[0];
+    (void)q.report_failure(j, 3, rtas::failure_kind::transient);
+    q.push(job(4), 3);
+    q.clear();
+    CHECK(q.empty());
+    CHECK(q.size() == 0);
+    CHECK_FALSE(q.contains({3, 0}));
+    CHECK(q.slice_limit() == 0);
+    CHECK(q.push(job(3), 4) == rtas::push_result::queued); // its slot is free again
+}
