@@ -154,7 +154,7 @@ run_result run_scenario(tracer& tr, bool stop_on_error, const scenario_params& s
                     w.meshes[6]->set_height(0.75f);
                 }
                 VkCommandBuffer cmd = loop.begin();
-                m.begin_frame(loop.frame(), loop.completed());
+                REQUIRE(m.begin_frame(loop.frame(), loop.completed()).has_value());
                 if (held != VK_NULL_HANDLE && loop.completed() < held_frame) {
                     r.stale_tlas += !live_structure(held);
                     for (std::size_t k = 0; k < held_blas.size(); ++k)
@@ -323,7 +323,7 @@ void sweep_all(VkResult code, bool device_lost, const std::string& name) {
         MESSAGE(name << ", " << sp.in_flight << " in flight, burst " << sp.burst << std::string(sp.staged ? ", staged" : "") << ": " << sw.runs
                      << " calls failed in turn, " << sw.surfaced << " runs surfaced an error (" << sw.creation
                      << " in create), " << sw.backed_off << " builds backed off, " << sw.stale_blas
-                     << " stale BLAS behind tlas() after a failure (see the may_fail case)");
+                     << " stale BLAS behind tlas() after a failure");
     }
     MESSAGE(name << ": " << std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() << " s");
 }
@@ -349,10 +349,9 @@ TEST_CASE("VK_ERROR_DEVICE_LOST from any call surfaces as an error; shutdown des
 // which could only bind frame 5's TLAS, is still in flight: a GPU use-after-free validation cannot see. Eviction and
 // removal retire the same way. Repro: gpu_test_faults -tc="*still in flight*" (2 frames in flight, budget 2
 // builds, 12 calls failed from call 28; the failing frame and mesh are printed).
-// Fixed when tlas() answers VK_NULL_HANDLE after a failure, or what it answers stays alive until that frame
-// completed. may_fail until the frame-contract work lands; remove the decorator then.
-TEST_CASE("after a failed build_tlas, what tlas() answers stays alive while a frame that may bind it is still in flight" *
-          doctest::may_fail()) {
+// Fixed by the frame contract: tlas() answers VK_NULL_HANDLE after a failure (and before this frame's build_tlas),
+// never an older frame's TLAS.
+TEST_CASE("after a failed build_tlas, what tlas() answers stays alive while a frame that may bind it is still in flight") {
     tracer tr(1024);
     for (VkResult code : {VK_ERROR_OUT_OF_DEVICE_MEMORY, VK_ERROR_OUT_OF_HOST_MEMORY}) {
         sweep sw;

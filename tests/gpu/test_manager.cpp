@@ -983,6 +983,7 @@ TEST_CASE("smaller defects: max_attempts 0, use after shutdown, mark_deformed on
     rtas::vk::manager_create_info info;
     info.tlas.reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
     info.queue.max_attempts = 1;
+    info.queue.max_transient_failures = 1; // out of memory is retried by default: give up on the first one here
     auto created = rtas::vk::basic_manager<rtas::keep_all_policy, rtas_test::simple_allocator>::create(gpu().d, info, &alloc);
     REQUIRE(created.has_value());
     auto& mgr = *created;
@@ -991,7 +992,7 @@ TEST_CASE("smaller defects: max_attempts 0, use after shutdown, mark_deformed on
         VkCommandBuffer cmd = loop.begin();
         REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
         REQUIRE(mgr->request(*sc.meshes[0]));
-        alloc.fail_next = true; // the BLAS storage allocation fails: with max_attempts 1 the build is given up on
+        alloc.fail_next = true; // the BLAS storage allocation fails: with one transient failure allowed, given up on
         auto p = mgr->pump(cmd);
         CHECK(p.gave_up == 1);
         REQUIRE(mgr->cache().get(mgr->cache().find(sc.meshes[0]->id))->state == rtas::blas_state::failed);

@@ -144,7 +144,7 @@ run_stats stress(std::uint32_t in_flight, std::uint64_t seed, int max_frames, do
             VkCommandBuffer cmd = loop.begin();
             const std::uint64_t frame = loop.frame();
             check_slot(loop.slot(), frame - in_flight); // the slot's last frame completed: compare its trace
-            m.begin_frame(frame, loop.completed());
+            REQUIRE(m.begin_frame(frame, loop.completed()).has_value());
             eng.collect(loop.completed());
 
             // The engine's changes this frame.
@@ -219,13 +219,13 @@ run_stats stress(std::uint32_t in_flight, std::uint64_t seed, int max_frames, do
         eng.placements.clear();
         for (std::uint32_t k = 0; k <= in_flight; ++k) {
             VkCommandBuffer cmd = loop.begin();
-            m.begin_frame(loop.frame(), loop.completed());
+            REQUIRE(m.begin_frame(loop.frame(), loop.completed()).has_value());
             (void)m.pump(cmd);
             REQUIRE(m.build_tlas(cmd, eng.draws()).has_value());
             loop.submit();
         }
         loop.wait_all();
-        m.begin_frame(loop.frame() + 1, loop.frame());
+        REQUIRE(m.begin_frame(loop.frame() + 1, loop.frame()).has_value());
         CHECK(m.cache().size() == 0);
         CHECK(m.deletes().size() == 0);
         st.manager = m.stats();
