@@ -10,6 +10,7 @@
 
 #include <cmath>
 #include <cstdint>
+#include <type_traits>
 #include <vector>
 
 #include <rtas/deferred_delete.hpp>
@@ -24,6 +25,10 @@ using builder_t = rtas::vk::basic_tlas_builder<simple_allocator>;
 using retire_ring = rtas::basic_deferred_delete<garbage, garbage_deleter<simple_allocator>>;
 
 static_assert(rtas::vk::allocator<simple_allocator>);
+// Move construction only moves members; move assignment frees the old resources through the allocator, which may
+// allocate (block_allocator's sorted free list): not noexcept, so bad_alloc propagates instead of terminating.
+static_assert(std::is_nothrow_move_constructible_v<rtas::vk::tlas_builder>);
+static_assert(!std::is_nothrow_move_assignable_v<rtas::vk::tlas_builder>, "tlas_builder's move-assignment may allocate");
 static_assert(rtas::vk::retire_sink<retire_ring>);
 
 namespace {

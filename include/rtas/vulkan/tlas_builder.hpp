@@ -245,7 +245,9 @@ public:
     basic_tlas_builder(const basic_tlas_builder&) = delete;
     basic_tlas_builder& operator=(const basic_tlas_builder&) = delete;
     basic_tlas_builder(basic_tlas_builder&& o) noexcept { move_from(o); }
-    basic_tlas_builder& operator=(basic_tlas_builder&& o) noexcept {
+    // Not noexcept: destroying this builder's resources gives them back to the allocator, which may allocate
+    // (block_allocator::free keeps a sorted free list); std::bad_alloc then propagates.
+    basic_tlas_builder& operator=(basic_tlas_builder&& o) {
         if (this != &o) {
             destroy_all();
             move_from(o);
@@ -642,7 +644,7 @@ private:
         detail::retire_to(sink, std::move(g), frame);
     }
 
-    void destroy_all() noexcept {
+    void destroy_all() {
         if (d_ == nullptr) return;
         for (auto& sl : slots_) {
             if (sl.handle != VK_NULL_HANDLE)
