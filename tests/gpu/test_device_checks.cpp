@@ -97,27 +97,6 @@ struct dev_scene {
 
 std::vector<ray> scene_rays() { return ray_grid(-7.3f, -2.5f, 7.3f, 2.5f, 73, 25); }
 
-// GPU hits against the CPU reference, without instance ids. Returns mismatches; *hits counts CPU hits.
-int mismatches(const std::vector<hit>& got, const std::vector<ray>& rays, const std::vector<cpu_triangle>& world,
-               int* hits = nullptr) {
-    int bad = 0, n = 0;
-    for (std::size_t i = 0; i < rays.size(); ++i) {
-        const hit ref = cpu_trace(world, rays[i]);
-        const hit& g = got[i];
-        const bool same = g.committed == ref.committed &&
-                          (!ref.committed || (std::fabs(g.t - ref.t) < 1e-4f && g.custom_index == ref.custom_index &&
-                                              g.geometry_index == ref.geometry_index && g.primitive_id == ref.primitive_id));
-        if (!same && ++bad <= 3)
-            MESSAGE("ray " << i << ": gpu " << g.committed << " t=" << g.t << " ci=" << g.custom_index << " geom="
-                           << g.geometry_index << " prim=" << g.primitive_id << " | cpu " << ref.committed << " t="
-                           << ref.t << " ci=" << ref.custom_index << " geom=" << ref.geometry_index
-                           << " prim=" << ref.primitive_id);
-        n += ref.committed ? 1 : 0;
-    }
-    if (hits) *hits = n;
-    return bad;
-}
-
 // The stage that reads the TLAS: compute (ray query) or the ray-tracing pipeline.
 VkPipelineStageFlags trace_stage() {
     return gpu().trace_with_pipeline ? VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR : VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
@@ -215,7 +194,7 @@ TEST_CASE("3 frames in flight, overlapping on the GPU: streamed BLAS share scrat
     auto check_slot = [&](std::uint32_t s) {
         if (!loop.wait(s)) return;
         int hits = 0;
-        CHECK(mismatches(tracers[s]->results(), rays, expected[s], &hits) == 0);
+        CHECK(compare_hits(tracers[s]->results(), rays, expected[s], true, &hits) == 0);
         last_hits = hits;
         ++checked;
     };
@@ -317,8 +296,8 @@ TEST_CASE("a TLAS updated after motion traces exactly like one built from scratc
         const auto b = rebuilt_tr.trace(fresh.handle, rays);
         const std::vector<bool> all(sc.meshes.size(), true);
         int hits = 0;
-        CHECK(mismatches(a, rays, sc.world(all), &hits) == 0);
-        CHECK(mismatches(b, rays, sc.world(all)) == 0);
+        CHECK(compare_hits(a, rays, sc.world(all), true, &hits) == 0);
+        CHECK(compare_hits(b, rays, sc.world(all), true) == 0);
         CHECK(hits > 400);
         int differ = 0;
         for (std::size_t i = 0; i < rays.size(); ++i)

@@ -160,7 +160,7 @@ int compare_hits(std::span<const hit> got, std::span<const ray> rays, std::span<
         const bool same = g.committed == ref.committed &&
                           (ref.committed == 0 ||
                            (std::fabs(g.t - ref.t) < 1e-4f && g.custom_index == ref.custom_index &&
-                            g.instance_id == ref.instance_id && g.primitive_id == ref.primitive_id &&
+                            (ref.instance_id < 0 || g.instance_id == ref.instance_id) && g.primitive_id == ref.primitive_id &&
                             g.geometry_index == ref.geometry_index));
         if (!same && ++mismatches <= 5)
             FAIL_CHECK("ray " << i << ": gpu committed=" << g.committed << " t=" << g.t << " ci=" << g.custom_index

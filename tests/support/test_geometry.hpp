@@ -62,8 +62,8 @@ traced_tlas record_tlas(VkCommandBuffer cmd, std::span<const tlas_instance> inst
 // nx x ny rays straight down (-z) from height z over [x0, x1] x [y0, y1] (cell centres).
 std::vector<ray> ray_grid(float x0, float y0, float x1, float y1, int nx, int ny, float z = 5.0f);
 
-// Compares GPU hits with cpu_trace(tris, ray, confirm): committed, t, custom index, instance, primitive and geometry
-// index. FAIL_CHECKs the first few mismatches; returns the number of mismatches. hits_out counts CPU hits.
+// Compares GPU hits with cpu_trace(tris, ray, confirm): committed, t, custom index, instance (unless the reference
+// triangle's instance_id is -1: a packer that reorders instances), primitive and geometry index. FAIL_CHECKs the first few mismatches; returns the number of mismatches. hits_out counts CPU hits.
 int compare_hits(std::span<const hit> got, std::span<const ray> rays, std::span<const cpu_triangle> tris, bool confirm,
                  int* hits_out = nullptr);
 
