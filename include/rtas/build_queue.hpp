@@ -63,9 +63,10 @@ struct build_queue_create_info {
     // The longest backoff wait, in frames. 0 means the wait stays backoff_frames (no doubling).
     std::uint32_t max_backoff_frames = 32;
     // Transient failures of a job built alone in its slice before report_failure gives up on it (failures in a
-    // shared slice may be the slice's size, not the job's, and never count here). 0 means never give up: the job
-    // keeps retrying every max_backoff_frames until memory comes back.
-    std::uint32_t max_transient_failures = 8;
+    // shared slice may be the slice's size, not the job's, and never count here). 0 (the default) means never give
+    // up: the job keeps retrying every max_backoff_frames until memory comes back. A limit turns a long memory
+    // shortage into a permanent failure (the mesh stays failed until removed and requested again).
+    std::uint32_t max_transient_failures = 0;
     // After a transient failure the following slices hold at most half as many builds as the failed one (down to
     // one job alone), doubling back after each non-empty slice with no transient failure. false: budget only.
     bool shrink_on_transient = true;

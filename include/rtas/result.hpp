@@ -72,12 +72,16 @@ inline const std::error_category& error_category() noexcept {
 
 inline std::error_code make_error_code(errc e) noexcept { return {static_cast<int>(e), error_category()}; }
 
-// Maps a failing VkResult onto the closest errc.
+// Maps a failing VkResult onto the closest errc. An allocation refused for fragmentation or for
+// maxMemoryAllocationCount (VK_ERROR_TOO_MANY_OBJECTS from vkAllocateMemory) is out of device memory: it clears up
+// when memory is freed, so the build queue retries it like one (error::vk_result keeps the driver's word).
 constexpr errc errc_from_vk(VkResult r) noexcept {
     switch (r) {
     case VK_SUCCESS: return errc::ok;
     case VK_ERROR_OUT_OF_HOST_MEMORY: return errc::out_of_host_memory;
-    case VK_ERROR_OUT_OF_DEVICE_MEMORY: return errc::out_of_device_memory;
+    case VK_ERROR_OUT_OF_DEVICE_MEMORY:
+    case VK_ERROR_FRAGMENTATION:
+    case VK_ERROR_TOO_MANY_OBJECTS: return errc::out_of_device_memory;
     case VK_ERROR_EXTENSION_NOT_PRESENT: return errc::missing_extension;
     case VK_ERROR_FEATURE_NOT_PRESENT: return errc::missing_feature;
     default: return errc::vulkan_error;

@@ -217,6 +217,31 @@ TEST_CASE("transient failures back off exponentially with a cap and use no attem
     CHECK(q.report_failure(s[0], frame + 8) == rtas::failure_result::gave_up);
 }
 
+TEST_CASE("with the defaults, out of memory for 1,000 frames never fails a job for good; it builds once memory returns") {
+    rtas::build_queue q; // default create info
+    q.push(job(1), 0);
+    q.push(job(2), 0);
+    std::uint64_t frame = 0;
+    int failures = 0;
+    for (; frame < 1000; ++frame) {
+        const auto s = q.next_slice({}, frame);
+        const std::vector<rtas::build_job> slice(s.begin(), s.end());
+        for (const rtas::build_job& j : slice) {
+            CHECK(q.report_failure(j, frame, rtas::failure_kind::transient) == rtas::failure_result::backed_off);
+            ++failures;
+        }
+    }
+    CHECK(failures > 40); // retried all along, every max_backoff_frames at the slowest
+    CHECK(q.gave_up_count() == 0);
+    CHECK(q.size() == 2);
+    // Memory is back: both are handed out (and built) within the longest backoff.
+    std::size_t built = 0;
+    for (std::uint64_t f = frame; f <= frame + rtas::build_queue_create_info{}.max_backoff_frames && built < 2; ++f)
+        built += q.next_slice({}, f).size();
+    CHECK(built == 2);
+    CHECK(q.empty());
+}
+
 TEST_CASE("backoff 0 retries at the next slice; max_backoff_frames 0 keeps the wait constant") {
     rtas::build_queue now({.backoff_frames = 0});
     now.push(job(1), 0);

@@ -84,6 +84,9 @@ TEST_CASE("errc_from_vk maps each known VkResult and sends the rest to vulkan_er
     CHECK(rtas::errc_from_vk(VK_SUCCESS) == rtas::errc::ok);
     CHECK(rtas::errc_from_vk(VK_ERROR_OUT_OF_HOST_MEMORY) == rtas::errc::out_of_host_memory);
     CHECK(rtas::errc_from_vk(VK_ERROR_OUT_OF_DEVICE_MEMORY) == rtas::errc::out_of_device_memory);
+    // Allocation refusals that clear up when memory is freed: retried as out of memory.
+    CHECK(rtas::errc_from_vk(VK_ERROR_FRAGMENTATION) == rtas::errc::out_of_device_memory);
+    CHECK(rtas::errc_from_vk(VK_ERROR_TOO_MANY_OBJECTS) == rtas::errc::out_of_device_memory);
     CHECK(rtas::errc_from_vk(VK_ERROR_EXTENSION_NOT_PRESENT) == rtas::errc::missing_extension);
     CHECK(rtas::errc_from_vk(VK_ERROR_FEATURE_NOT_PRESENT) == rtas::errc::missing_feature);
     // The default.

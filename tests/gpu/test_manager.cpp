@@ -433,6 +433,46 @@ TEST_CASE("compacted BLAS trace correctly after the originals were destroyed") {
     CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
 }
 
+TEST_CASE("mark_deformed checks the new surfaces at the call: bad geometry and changed topology are refused") {
+    scene sc(1, /*deformable_first=*/true);
+    auto mgr = make_manager(gpu().d);
+    frame_loop loop;
+    for (int f = 0; f < 3; ++f) { // requested, built, ready
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        (void)mgr->pump(cmd);
+        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+        loop.submit();
+    }
+    loop.wait_all();
+    VkCommandBuffer cmd = loop.begin();
+    REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+    const engine::MeshAsset& good = *sc.meshes[0];
+    REQUIRE(rtas::is_ready(mgr->cache().get(mgr->cache().find(good.id))->state));
+
+    engine::MeshAsset no_vertices = good; // vertex address 0: the validator's rule, at the call
+    rtas_test::buffer null_buffer{};
+    no_vertices.vertexBuffer = &null_buffer;
+    auto bad = mgr->mark_deformed(no_vertices);
+    CHECK(bad.code() == rtas::errc::invalid_argument);
+    CHECK(bad.error().message.find("mesh 1000") != std::string::npos);
+
+    engine::MeshAsset fewer = good; // one surface lost two triangles: a refit cannot follow
+    fewer.surfaces[1].count = 0;
+    fewer.surfaces.pop_back();
+    auto changed = mgr->mark_deformed(fewer);
+    CHECK(changed.code() == rtas::errc::update_not_allowed);
+    CHECK(changed.error().message.find("topology") != std::string::npos);
+
+    CHECK(mgr->mark_deformed(good).has_value()); // the same topology, new vertices: accepted
+    auto p = mgr->pump(cmd);
+    CHECK(p.refit == 1); // only the accepted one
+    CHECK_FALSE(p.first_error.has_value());
+    REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+    loop.submit();
+    loop.wait_all();
+}
+
 TEST_CASE("a deformable mesh is refit after its vertices moved") {
     scene sc(3, /*deformable_first=*/true);
     auto mgr = make_manager(gpu().d);

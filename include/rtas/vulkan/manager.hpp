@@ -295,11 +295,19 @@ public:
             return make_error(errc::invalid_argument, "mark_deformed: mesh " + std::to_string(A::key(mesh)) +
                                                           " failed to build (remove it and request it again)");
         const std::size_t n = A::surface_count(mesh);
-        if (e->state == blas_state::queued) { // not built yet: its build reads the current surfaces
-            deformed_.clear();
-            for (std::size_t i = 0; i < n; ++i) deformed_.push_back(A::surface(mesh, i));
+        // The new surfaces pass the same rules as at request time, here and now, not three builds later; a refit
+        // keeps the BLAS's topology (VUID-VkAccelerationStructureBuildGeometryInfoKHR-mode-04628 and the -03758..
+        // -03769 family: same geometry count, types, flags, counts, formats, index types).
+        deformed_.clear();
+        for (std::size_t i = 0; i < n; ++i) deformed_.push_back(A::surface(mesh, i));
+        const std::string name = "mark_deformed: mesh " + std::to_string(A::key(mesh));
+        if (auto v = cache_.validator().check(deformed_, name); !v) return std::move(v).error();
+        if (e->state == blas_state::queued) // not built yet: its build reads the current surfaces
             return cache_.set_surfaces(h, deformed_);
-        }
+        if (rtas::detail::geometry_hash(mesh, /*deformable=*/true) != e->geometry_hash)
+            return make_error(errc::update_not_allowed,
+                              name + ": surface count or topology changed (triangle or vertex counts, format, index "
+                                     "type, opacity); a refit cannot follow: remove the mesh and request it again");
         if (!is_ready(e->state)) return {}; // building this frame: the next mark_deformed refits it
         // Once per frame per BLAS: a second mark replaces the first (one build call may not write a BLAS twice).
         refit* r = nullptr;
@@ -310,8 +318,7 @@ public:
             r = &refits_[refit_count_++];
             r->handle = h;
         }
-        r->surfaces.clear();
-        for (std::size_t i = 0; i < n; ++i) r->surfaces.push_back(A::surface(mesh, i));
+        r->surfaces.assign(deformed_.begin(), deformed_.end());
         return {};
     }
 
@@ -347,7 +354,8 @@ public:
     // The instance buffer is sized by the packed (coalesced) count. Errors leave the previous TLAS state intact and
     // tlas() answering none for this frame; objects with bad transforms or fields are skipped and counted.
     // errc::out_of_order: a second call in one frame, outside a frame, after shutdown; errc::slot_in_use: the
-    // frame's TLAS slot is still used by a frame in flight (see begin_frame); errc::capacity_exceeded: more
+    // frame found no TLAS slot whose last user completed (more frames in flight than frames_in_flight: the frame
+    // stays current, what pump recorded stands); errc::capacity_exceeded: more
     // instances than the device's maxInstanceCount.
     template <class DrawContext>
     result<tlas_report> build_tlas(VkCommandBuffer cmd, const DrawContext& dc) {
