@@ -187,9 +187,6 @@ public:
         if (!ring_) return used_after_shutdown("begin_frame");
         current_tlas_ = VK_NULL_HANDLE;
         if (auto r = contract_.begin(frame, completed); !r) return r;
-        frame_ = frame;
-        completed_ = completed;
-        tlas_recorded_ = false;
         written_.clear();
         written_surfaces_.clear();
         stats_.frames++;
@@ -217,14 +214,13 @@ public:
                 (void)cache_.set_surfaces(w.handle, std::span<const surface_desc>(written_surfaces_)
                                                         .subspan(w.first_surface, w.surface_count));
             const auto* e = cache_.get(w.handle);
-            queue_.push(build_job{w.handle, e->triangle_estimate, e->byte_estimate, 0, 0, frame_}, frame_);
+            queue_.push(build_job{w.handle, e->triangle_estimate, e->byte_estimate, 0, 0, contract_.frame()}, contract_.frame());
         }
         written_.clear();
         written_surfaces_.clear();
-        tlas_->abandon(frame_);
+        tlas_->abandon(contract_.frame());
         contract_.abandon();
         current_tlas_ = VK_NULL_HANDLE;
-        tlas_recorded_ = false;
         return {};
     }
 
@@ -238,9 +234,9 @@ public:
     template <class MeshRef>
     result<blas_lookup> request(const MeshRef& mesh, std::uint32_t priority = 0) {
         if (auto e = frame_call_error("request")) return std::move(*e);
-        auto r = cache_.request(mesh, frame_, retire_payload());
+        auto r = cache_.request(mesh, contract_.frame(), retire_payload());
         if (r && r->state == blas_state::queued) // new: queued; already queued: priority raised if higher
-            queue_.push(build_job{r->handle, r->triangles, r->bytes, priority, 0, frame_}, frame_);
+            queue_.push(build_job{r->handle, r->triangles, r->bytes, priority, 0, contract_.frame()}, contract_.frame());
         return r;
     }
 
@@ -300,14 +296,14 @@ public:
         // -03769 family: same geometry count, types, flags, counts, formats, index types).
         deformed_.clear();
         for (std::size_t i = 0; i < n; ++i) deformed_.push_back(A::surface(mesh, i));
-        const std::string name = "mark_deformed: mesh " + std::to_string(A::key(mesh));
-        if (auto v = cache_.validator().check(deformed_, name); !v) return std::move(v).error();
+        if (auto v = cache_.validator().check(deformed_, "mark_deformed"); !v) return about(h, std::move(v).error());
         if (e->state == blas_state::queued) // not built yet: its build reads the current surfaces
             return cache_.set_surfaces(h, deformed_);
         if (rtas::detail::geometry_hash(mesh, /*deformable=*/true) != e->geometry_hash)
-            return make_error(errc::update_not_allowed,
-                              name + ": surface count or topology changed (triangle or vertex counts, format, index "
-                                     "type, opacity); a refit cannot follow: remove the mesh and request it again");
+            return about(h, make_error(errc::update_not_allowed,
+                                       "mark_deformed: surface count or topology changed (triangle or vertex counts, "
+                                       "format, index type, opacity); a refit cannot follow: remove the mesh and "
+                                       "request it again"));
         if (!is_ready(e->state)) return {}; // building this frame: the next mark_deformed refits it
         // Once per frame per BLAS: a second mark replaces the first (one build call may not write a BLAS twice).
         refit* r = nullptr;
@@ -334,9 +330,9 @@ public:
             rep.first_error = std::move(*e);
             return rep;
         }
-        if (tlas_recorded_) {
+        if (current_tlas_ != VK_NULL_HANDLE) {
             rep.first_error = make_error(errc::out_of_order,
-                                         "pump: called after build_tlas in frame " + std::to_string(frame_) +
+                                         "pump: called after build_tlas in frame " + std::to_string(contract_.frame()) +
                                              ": BLAS written after the TLAS build are not ordered before this "
                                              "frame's ray queries; call pump before build_tlas");
             return rep;
@@ -378,7 +374,7 @@ public:
     // has no TLAS (build_tlas not called yet, or it failed; a null handle needs the nullDescriptor feature).
     result<void> write_descriptor(VkDescriptorSet set, std::uint32_t binding = tlas_binding{}.binding) const {
         if (current_tlas_ == VK_NULL_HANDLE)
-            return make_error(errc::not_ready, "write_descriptor: no TLAS in frame " + std::to_string(frame_) +
+            return make_error(errc::not_ready, "write_descriptor: no TLAS in frame " + std::to_string(contract_.frame()) +
                                                    " (build_tlas not called yet, or it failed)");
         return write_tlas_descriptor(*d_, set, current_tlas_, binding);
     }
@@ -394,7 +390,6 @@ public:
         compacting_.clear();
         written_.clear();
         current_tlas_ = VK_NULL_HANDLE;
-        tlas_recorded_ = false;
         tlas_.reset();
         blas_.reset();
         stats_.objects_destroyed += ring_->flush();
@@ -428,8 +423,8 @@ public:
         return *alloc_;
     }
     bool is_shut_down() const noexcept { return !ring_.has_value(); }
-    std::uint64_t frame() const noexcept { return frame_; }
-    std::uint64_t completed_frame() const noexcept { return completed_; }
+    std::uint64_t frame() const noexcept { return contract_.frame(); }
+    std::uint64_t completed_frame() const noexcept { return contract_.completed(); }
 
     // Vulkan's minimum for maxInstanceCount (2^24). build_tlas checks the packed count against the device's own
     // limit (tlas_builder), not this constant.
@@ -455,8 +450,8 @@ private:
     template <class DrawContext>
     result<tlas_report> build_tlas_impl(VkCommandBuffer cmd, const DrawContext& dc) {
         if (auto e = frame_call_error("build_tlas")) return std::move(*e);
-        if (tlas_recorded_)
-            return make_error(errc::out_of_order, "build_tlas: called twice in frame " + std::to_string(frame_) +
+        if (current_tlas_ != VK_NULL_HANDLE)
+            return make_error(errc::out_of_order, "build_tlas: called twice in frame " + std::to_string(contract_.frame()) +
                                                       "; one TLAS per frame: put every render object in one draw "
                                                       "context");
         auto slot = contract_.acquire();
@@ -524,7 +519,6 @@ private:
         auto built = tlas_->record(cmd, *slot, static_cast<std::uint32_t>(rep.pack.written), rep.pack.order_key,
                                    *ring_);
         if (!built) return std::move(built).error();
-        tlas_recorded_ = true;
         rep.tlas = built->tlas;
         rep.address = built->address;
         rep.updated = built->updated;
@@ -561,7 +555,7 @@ private:
 
     // The cache hands evicted and removed payloads here; they are destroyed once this frame completes.
     auto retire_payload() {
-        return [this](blas_object&& o) { blas_->retire(o, frame_, *ring_); };
+        return [this](blas_object&& o) { blas_->retire(o, contract_.frame(), *ring_); };
     }
 
     // After a removal: cancels the queued build and forgets pending refits and compactions of h.
@@ -588,7 +582,7 @@ private:
         if (compacting_.empty()) return;
         compact_objects_.clear();
         for (blas_handle h : compacting_) compact_objects_.push_back(cache_.payload(h)); // null if stale: ignored
-        rep.compaction = blas_->record_compactions(cmd, compact_objects_, frame_, completed_, *ring_);
+        rep.compaction = blas_->record_compactions(cmd, compact_objects_, contract_.frame(), contract_.completed(), *ring_);
         if (rep.compaction.failed != 0) // before compacting_ is compacted below: the index is into it
             note_error(rep, about(compacting_[rep.compaction.last_error_object], rep.compaction.last_error));
         // Swapped in place: tell the cache the new address; drop entries whose query is done (compacted or not).
@@ -600,7 +594,7 @@ private:
                 compacting_[keep++] = compacting_[i];
                 continue;
             }
-            if (o->compacted && o->built_frame == frame_) {
+            if (o->compacted && o->built_frame == contract_.frame()) {
                 if (auto r = cache_.mark_compacted(compacting_[i], o->address, o->size); !r) note_error(rep, r.error());
                 note_written(compacting_[i]);
                 stats_.blas_compacted++;
@@ -621,7 +615,7 @@ private:
         }
         refit_count_ = 0;
         if (refit_inputs_.empty()) return;
-        auto results = blas_->record_refits(cmd, refit_inputs_, frame_, *ring_);
+        auto results = blas_->record_refits(cmd, refit_inputs_, contract_.frame(), *ring_);
         for (std::size_t i = 0; i < results.size(); ++i) {
             if (!results[i]) {
                 note_error(rep, about(refit_handles_[i], results[i].error()));
@@ -637,7 +631,7 @@ private:
 
     void record_builds(VkCommandBuffer cmd, const build_budget& budget, pump_report& rep) {
         if (queue_.empty()) return;
-        auto slice = queue_.next_slice(budget, frame_, [this](blas_handle h) { return cache_.wants_build(h); });
+        auto slice = queue_.next_slice(budget, contract_.frame(), [this](blas_handle h) { return cache_.wants_build(h); });
         if (slice.empty()) return;
         slice_.assign(slice.begin(), slice.end());
         build_inputs_.clear();
@@ -651,7 +645,7 @@ private:
             in.allow_compaction = info_.compaction && !e->deformable;
             build_inputs_.push_back(in);
         }
-        auto results = blas_->record_builds(cmd, build_inputs_, frame_, *ring_);
+        auto results = blas_->record_builds(cmd, build_inputs_, contract_.frame(), *ring_);
         for (std::size_t i = 0; i < results.size(); ++i) {
             const build_job& j = slice_[i];
             if (results[i]) {
@@ -661,7 +655,7 @@ private:
                 const bool compacts = o.compaction_query >= 0;
                 if (auto r = cache_.mark_built(j.handle, std::move(o), address, size); !r) {
                     note_error(rep, about(j.handle, r.error()));
-                    blas_->retire(results[i].value(), frame_, *ring_);
+                    blas_->retire(results[i].value(), contract_.frame(), *ring_);
                     continue;
                 }
                 if (compacts) compacting_.push_back(j.handle);
@@ -675,7 +669,7 @@ private:
             ++rep.failed;
             (void)cache_.mark_queued(j.handle);
             // Out of memory backs off and retries in smaller slices; bad input gives up at once (failure_kind_of).
-            const failure_result fr = queue_.report_failure(j, frame_, failure_kind_of(results[i].code()));
+            const failure_result fr = queue_.report_failure(j, contract_.frame(), failure_kind_of(results[i].code()));
             rep.backed_off += fr == failure_result::backed_off;
             if (fr == failure_result::gave_up) {
                 (void)cache_.mark_building(j.handle);
@@ -697,11 +691,8 @@ private:
     tlas_packer packer_;
     std::optional<basic_blas_builder<Allocator>> blas_;
     std::optional<basic_tlas_builder<Allocator>> tlas_;
-    frame_contract contract_;     // the frame numbers and the per-frame slots; frame_/completed_ mirror it
-    std::uint64_t frame_ = 0;
-    std::uint64_t completed_ = 0;
-    bool tlas_recorded_ = false;  // this frame's build_tlas succeeded
-    VkAccelerationStructureKHR current_tlas_ = VK_NULL_HANDLE; // this frame's TLAS, null until then
+    frame_contract contract_;     // the frame numbers (frame(), completed_frame()) and the per-frame slots
+    VkAccelerationStructureKHR current_tlas_ = VK_NULL_HANDLE; // this frame's TLAS: null until its build_tlas succeeded
     manager_stats stats_{};
 
     // Scratch reused across frames (no steady-state allocation).

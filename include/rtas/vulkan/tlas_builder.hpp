@@ -53,6 +53,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <limits>
+#include <optional>
 #include <span>
 #include <string>
 #include <type_traits>
@@ -270,10 +271,7 @@ public:
     result<instance_view> instances(const frame_slot& slot_info, std::uint32_t count) {
         RTAS_ASSERT(d_ != nullptr, "tlas_builder: used after move");
         const std::uint64_t frame = slot_info.frame;
-        if (slot_info.index >= slots_.size())
-            return make_error(errc::invalid_argument, "tlas_builder::instances: slot " +
-                                                          std::to_string(slot_info.index) + " of " +
-                                                          std::to_string(slots_.size()));
+        if (auto bad = bad_slot(slot_info, "instances")) return std::move(*bad);
         if (has_recorded_ && frame <= last_frame_)
             return make_error(errc::invalid_argument, "tlas_builder::instances: frame " + std::to_string(frame) +
                                                           " is not after the last recorded frame " +
@@ -341,9 +339,7 @@ public:
             return make_error(errc::invalid_argument, "tlas_builder::record: frame " + std::to_string(frame) +
                                                           " is not after the last recorded frame " +
                                                           std::to_string(last_frame_));
-        if (slot_info.index >= slots_.size())
-            return make_error(errc::invalid_argument, "tlas_builder::record: slot " + std::to_string(slot_info.index) +
-                                                          " of " + std::to_string(slots_.size()));
+        if (auto bad = bad_slot(slot_info, "record")) return std::move(*bad);
         const std::uint32_t si = slot_info.index;
         slot& sl = slots_[si];
         if (!sl.prepared || sl.prepared_frame != frame)
@@ -536,6 +532,12 @@ private:
     }
 
     // The slot frame recorded into or prepared, else its unchecked slot (for the observers above).
+    // errc::invalid_argument when a frame_slot does not name one of this builder's slots.
+    std::optional<error> bad_slot(const frame_slot& s, const char* what) const {
+        if (s.index < slots_.size()) return std::nullopt;
+        return make_error(errc::invalid_argument, std::string("tlas_builder::") + what + ": slot " +
+                                                      std::to_string(s.index) + " of " + std::to_string(slots_.size()));
+    }
     std::uint32_t slot_of(std::uint64_t frame) const noexcept {
         for (std::uint32_t i = 0; i < slots_.size(); ++i)
             if (frame != 0 && (slots_[i].recorded_frame == frame || (slots_[i].prepared && slots_[i].prepared_frame == frame)))
