@@ -8,6 +8,7 @@
 #include <doctest/doctest.h>
 
 #include "support/gpu_fixture.hpp"
+#include "support/scenario.hpp" // scn::frame_loop
 #include "support/test_geometry.hpp"
 
 #include <rtas/deferred_delete.hpp>
@@ -102,64 +103,6 @@ VkPipelineStageFlags trace_stage() {
     return gpu().trace_with_pipeline ? VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR : VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
 }
 
-// F frames in flight, test-side: one command buffer, fence and tracer per slot. begin() waits only for the frame
-// that last used the slot (frame - F), as an engine does.
-template <std::uint32_t F>
-struct overlapped_loop {
-    VkCommandBuffer cmd[F]{};
-    VkFence fence[F]{};
-    bool pending[F]{};
-    std::uint64_t frame = 0;
-    int overlapped = 0; // frames begun while the previous frame was still executing on the GPU
-
-    overlapped_loop() {
-        auto& c = gpu();
-        VkCommandBufferAllocateInfo ai{VK_STRUCTURE_TYPE_COMMAND_BUFFER_ALLOCATE_INFO};
-        ai.commandPool = c.pool;
-        ai.level = VK_COMMAND_BUFFER_LEVEL_PRIMARY;
-        ai.commandBufferCount = F;
-        REQUIRE(vkAllocateCommandBuffers(c.device, &ai, cmd) == VK_SUCCESS);
-        for (auto& f : fence) {
-            VkFenceCreateInfo fci{VK_STRUCTURE_TYPE_FENCE_CREATE_INFO};
-            REQUIRE(vkCreateFence(c.device, &fci, nullptr, &f) == VK_SUCCESS);
-        }
-    }
-    ~overlapped_loop() {
-        auto& c = gpu();
-        for (std::uint32_t s = 0; s < F; ++s) wait(s);
-        for (auto f : fence) vkDestroyFence(c.device, f, nullptr);
-        vkFreeCommandBuffers(c.device, c.pool, F, cmd);
-    }
-    static std::uint32_t slot(std::uint64_t f) { return static_cast<std::uint32_t>(f % F); }
-    // Returns true when the slot held a frame, which has now completed.
-    bool wait(std::uint32_t s) {
-        if (!pending[s]) return false;
-        REQUIRE(vkWaitForFences(gpu().device, 1, &fence[s], VK_TRUE, UINT64_MAX) == VK_SUCCESS);
-        vkResetFences(gpu().device, 1, &fence[s]);
-        pending[s] = false;
-        return true;
-    }
-    VkCommandBuffer begin() {
-        ++frame;
-        if (frame > 1 && pending[slot(frame - 1)] && vkGetFenceStatus(gpu().device, fence[slot(frame - 1)]) == VK_NOT_READY)
-            ++overlapped;
-        vkResetCommandBuffer(cmd[slot(frame)], 0);
-        VkCommandBufferBeginInfo bi{VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO};
-        vkBeginCommandBuffer(cmd[slot(frame)], &bi);
-        return cmd[slot(frame)];
-    }
-    std::uint64_t completed() const { return frame > F ? frame - F : 0; }
-    void submit() {
-        const auto s = slot(frame);
-        vkEndCommandBuffer(cmd[s]);
-        VkSubmitInfo si{VK_STRUCTURE_TYPE_SUBMIT_INFO};
-        si.commandBufferCount = 1;
-        si.pCommandBuffers = &cmd[s];
-        REQUIRE(vkQueueSubmit(gpu().queue, 1, &si, fence[s]) == VK_SUCCESS);
-        pending[s] = true;
-    }
-};
-
 std::unique_ptr<rv::manager> make_manager(const rv::dispatch& d, rv::manager_create_info info) {
     info.tlas.reader_stages = trace_stage();
     auto m = rv::manager::create(d, info);
@@ -183,16 +126,16 @@ TEST_CASE("3 frames in flight, overlapping on the GPU: streamed BLAS share scrat
     MESSAGE("device '" << gpu().device_name << "': scratch alignment " << scratch_align << ", rays by "
                        << std::string(gpu().trace_with_pipeline ? "ray-tracing pipeline" : "ray query"));
 
-    overlapped_loop<F> loop;
+    scn::frame_loop loop(F); // the README's loop: frame f waits only for frame f - F
     std::vector<std::unique_ptr<tracer>> tracers;
     for (std::uint32_t s = 0; s < F; ++s) tracers.push_back(std::make_unique<tracer>(8192));
     std::vector<std::vector<cpu_triangle>> expected(F);
     const auto rays = scene_rays();
-    int checked = 0, updates = 0, rebuilds = 0, batches = 0, last_hits = 0;
+    int checked = 0, updates = 0, rebuilds = 0, batches = 0, last_hits = 0, overlapped = 0;
     std::uint64_t compactions = 0, not_ready = 0, saved = 0;
 
+    // Slot s's frame has completed (begin() or wait_all() waited for it): its rays against its own reference.
     auto check_slot = [&](std::uint32_t s) {
-        if (!loop.wait(s)) return;
         int hits = 0;
         CHECK(compare_hits(tracers[s]->results(), rays, expected[s], true, &hits) == 0);
         last_hits = hits;
@@ -202,11 +145,12 @@ TEST_CASE("3 frames in flight, overlapping on the GPU: streamed BLAS share scrat
     const int frames = 30;
     for (int f = 1; f <= frames; ++f) {
         CAPTURE(f);
-        const std::uint32_t s = overlapped_loop<F>::slot(std::uint64_t(f));
-        check_slot(s); // the frame three back: its rays against its own reference
+        overlapped += loop.last_frame_running() ? 1 : 0;
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(loop.frame == std::uint64_t(f));
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()).has_value());
+        const std::uint32_t s = loop.slot();
+        REQUIRE(loop.frame() == std::uint64_t(f));
+        if (f > int(F)) check_slot(s); // the frame three back
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()).has_value());
         const auto pumped = mgr->pump(cmd);
         REQUIRE_FALSE(pumped.first_error.has_value());
         compactions += pumped.compaction.recorded;
@@ -241,14 +185,15 @@ TEST_CASE("3 frames in flight, overlapping on the GPU: streamed BLAS share scrat
         tracers[s]->record(cmd, mgr->tlas(), rays, {.rt_stage_barrier = false});
         loop.submit();
     }
-    for (int k = 0; k < int(F); ++k) check_slot(overlapped_loop<F>::slot(std::uint64_t(frames - k)));
+    loop.wait_all();
+    for (std::uint32_t k = 0; k < F; ++k) check_slot(k); // the last F frames
 
     CHECK(checked == frames);
     CHECK(mgr->stats().blas_built == sc.meshes.size());
     CHECK(batches == 7);            // 14 meshes, two a frame
     CHECK(last_hits > 500);         // the last frames trace every mesh
     CHECK(updates > frames / 2);    // motion with a stable order refits the TLAS
-    MESSAGE("frames " << frames << ": " << loop.overlapped << " begun while the previous frame still ran on the GPU; "
+    MESSAGE("frames " << frames << ": " << overlapped << " begun while the previous frame still ran on the GPU; "
                       << updates << " TLAS updates, " << rebuilds << " builds; " << compactions << " compactions saving "
                       << saved << " bytes, " << not_ready << " compaction queries not yet available when asked");
 }

@@ -128,6 +128,10 @@ public:
         vkBeginCommandBuffer(cmd_[s], &bi);
         return cmd_[s];
     }
+    // Whether the last submitted frame is still executing on the GPU (call before begin(): the host has not waited).
+    bool last_frame_running() const {
+        return frame_ != 0 && pending_[slot()] && vkGetFenceStatus(gpu().device, fence_[slot()]) == VK_NOT_READY;
+    }
     // The newest frame known complete (frame - F after the wait in begin(); 0 while none).
     std::uint64_t completed() const { return completed_; }
     std::uint64_t frame() const { return frame_; }
