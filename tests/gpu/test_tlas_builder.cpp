@@ -29,7 +29,7 @@ static_assert(rtas::vk::allocator<simple_allocator>);
 // allocate (block_allocator's sorted free list): not noexcept, so bad_alloc propagates instead of terminating.
 static_assert(std::is_nothrow_move_constructible_v<rtas::vk::tlas_builder>);
 static_assert(!std::is_nothrow_move_assignable_v<rtas::vk::tlas_builder>, "tlas_builder's move-assignment may allocate");
-static_assert(rtas::vk::retire_sink<retire_ring>);
+static_assert(rtas::vk::garbage_ring<retire_ring>);
 
 namespace {
 

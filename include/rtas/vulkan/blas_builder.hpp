@@ -30,10 +30,12 @@
 #include <vulkan/vulkan_core.h>
 
 #include "rtas/config.hpp"
+#include "rtas/detail/align.hpp"
 #include "rtas/detail/hash.hpp"
 #include "rtas/result.hpp"
 #include "rtas/surface_validator.hpp"
 #include "rtas/traits.hpp"
+#include "rtas/vulkan/acceleration_structure.hpp"
 #include "rtas/vulkan/dispatch.hpp"
 #include "rtas/vulkan/memory.hpp"
 
@@ -420,7 +422,7 @@ public:
                 j.skip = true;
                 continue;
             }
-            ring.retire(garbage{obj.handle, obj.storage, VK_NULL_HANDLE}, frame);
+            detail::retire_to(ring, garbage{obj.handle, obj.storage, VK_NULL_HANDLE}, frame);
             obj.handle = fresh.handle;
             obj.address = fresh.address;
             obj.storage = fresh.storage;
@@ -504,7 +506,7 @@ public:
             release_slot(obj);
             rep.bytes_before += obj.size;
             rep.bytes_after += fresh.size;
-            ring.retire(garbage{obj.handle, obj.storage, VK_NULL_HANDLE}, frame);
+            detail::retire_to(ring, garbage{obj.handle, obj.storage, VK_NULL_HANDLE}, frame);
             fresh.compaction_query = -1;
             fresh.compacted = true;
             fresh.built_frame = frame;
@@ -525,7 +527,7 @@ public:
     void retire(blas_object& object, std::uint64_t frame, Ring& ring) {
         if (!object) return;
         release_slot(object);
-        ring.retire(garbage{object.handle, object.storage, VK_NULL_HANDLE}, frame);
+        detail::retire_to(ring, garbage{object.handle, object.storage, VK_NULL_HANDLE}, frame);
         object = blas_object{};
     }
 
@@ -535,8 +537,8 @@ public:
     // empty afterwards: create a new one to build again.
     template <garbage_ring Ring>
     void release(std::uint64_t frame, Ring& ring) {
-        if (scratch_) ring.retire(garbage{VK_NULL_HANDLE, scratch_, VK_NULL_HANDLE}, frame);
-        if (query_pool_ != VK_NULL_HANDLE) ring.retire(garbage{VK_NULL_HANDLE, allocation{}, query_pool_}, frame);
+        if (scratch_) detail::retire_to(ring, garbage{VK_NULL_HANDLE, scratch_, VK_NULL_HANDLE}, frame);
+        if (query_pool_ != VK_NULL_HANDLE) detail::retire_to(ring, garbage{VK_NULL_HANDLE, allocation{}, query_pool_}, frame);
         scratch_ = {};
         scratch_size_ = 0;
         query_pool_ = VK_NULL_HANDLE;
@@ -618,30 +620,12 @@ private:
 
     // Allocates storage and creates a BLAS of `size` bytes into obj (handle, address, storage, size).
     result<void> create_structure(blas_object& obj, VkDeviceSize size, const std::string& what) {
-        const dispatch& d = *d_;
-        auto mem = alloc_->allocate({size, acceleration_structure_alignment, memory_kind::acceleration_structure});
-        if (!mem) {
-            rtas::error e = std::move(mem).error();
-            e.message = what + ": storage of " + std::to_string(size) + " bytes: " + e.message;
-            return e;
-        }
-        auto ci = make_info<VkAccelerationStructureCreateInfoKHR>(VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_CREATE_INFO_KHR);
-        ci.buffer = mem->buffer;
-        ci.offset = mem->offset;
-        ci.size = size;
-        ci.type = VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR;
-        VkAccelerationStructureKHR handle = VK_NULL_HANDLE;
-        if (VkResult r = d.CreateAccelerationStructureKHR(d.device, &ci, d.allocation_callbacks, &handle); r != VK_SUCCESS) {
-            alloc_->free(*mem);
-            return make_vk_error(r, what + ": vkCreateAccelerationStructureKHR failed");
-        }
-        auto ai = make_info<VkAccelerationStructureDeviceAddressInfoKHR>(
-            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_DEVICE_ADDRESS_INFO_KHR);
-        ai.accelerationStructure = handle;
-        obj.handle = handle;
-        obj.address = d.GetAccelerationStructureDeviceAddressKHR(d.device, &ai);
-        obj.storage = *mem;
-        obj.size = size;
+        auto c = detail::create_structure(*d_, *alloc_, size, VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR, what);
+        if (!c) return std::move(c).error();
+        obj.handle = c->handle;
+        obj.address = c->address;
+        obj.storage = c->storage;
+        obj.size = c->size;
         return {};
     }
 
@@ -665,7 +649,6 @@ private:
         counts_.clear();
     }
 
-    static constexpr VkDeviceSize align_up(VkDeviceSize v, VkDeviceSize a) noexcept { return (v + a - 1) / a * a; }
 
     // Gives every job its scratch range; grows the scratch buffer if the batch needs more.
     template <class Ring>
@@ -673,7 +656,7 @@ private:
         scratch_ranges_.clear();
         VkDeviceSize cursor = 0;
         for (const job& j : jobs_) {
-            const VkDeviceSize off = align_up(cursor, scratch_alignment_);
+            const VkDeviceSize off = rtas::detail::align_up(cursor, scratch_alignment_);
             scratch_ranges_.push_back({off, j.scratch_size, 0});
             cursor = off + std::max<VkDeviceSize>(j.scratch_size, 1);
         }
@@ -686,7 +669,7 @@ private:
                 e.message = "blas_builder: scratch of " + std::to_string(want) + " bytes: " + e.message;
                 return e;
             }
-            if (scratch_) ring.retire(garbage{VK_NULL_HANDLE, scratch_, VK_NULL_HANDLE}, frame);
+            if (scratch_) detail::retire_to(ring, garbage{VK_NULL_HANDLE, scratch_, VK_NULL_HANDLE}, frame);
             scratch_ = *s;
             scratch_size_ = want;
             ++stats_.scratch_growths;

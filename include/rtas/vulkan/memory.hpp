@@ -14,6 +14,7 @@
 
 #include <vulkan/vulkan_core.h>
 
+#include "rtas/detail/align.hpp"
 #include "rtas/result.hpp"
 #include "rtas/vulkan/dispatch.hpp"
 
@@ -91,11 +92,22 @@ struct garbage_deleter {
 };
 
 // Something garbage can be retired into: the engine's deferred-delete ring (rtas::basic_deferred_delete<garbage,
-// garbage_deleter<A>> satisfies it) or any type with retire(garbage&&, uint64 value). `value` is the frame (or
-// timeline value) whose completion ends every GPU use of the garbage. rtas components that drop GPU objects take a
-// Ring& and the current frame value; they never destroy anything themselves while it may be in use.
+// garbage_deleter<A>> satisfies it), any type with retire(garbage&&, uint64 value), or a callable
+// (garbage&&, uint64 value). `value` is the frame (or timeline value) whose completion ends every GPU use of the
+// garbage. rtas components that drop GPU objects take a Ring& and the current frame value; they never destroy
+// anything themselves while it may be in use.
 template <class R>
-concept garbage_ring = requires(R& r, garbage&& g, std::uint64_t value) { r.retire(std::move(g), value); };
+concept garbage_ring = requires(R& r, garbage&& g, std::uint64_t value) { r.retire(std::move(g), value); } ||
+                       std::invocable<R&, garbage&&, std::uint64_t>;
+
+namespace detail {
+// Hands g to a garbage_ring, whichever of its two shapes it has.
+template <garbage_ring R>
+void retire_to(R& ring, garbage&& g, std::uint64_t value) {
+    if constexpr (requires { ring.retire(std::move(g), value); }) ring.retire(std::move(g), value);
+    else ring(std::move(g), value);
+}
+} // namespace detail
 
 // ---------------------------------------------------------------------------------------------------------------
 // block_allocator: the default allocator.
@@ -204,7 +216,7 @@ public:
         const bool as = request.kind == memory_kind::acceleration_structure;
         const VkDeviceSize granule = as ? acceleration_structure_alignment : small_granule;
         const VkDeviceSize alignment = std::max(request.alignment, granule);
-        const VkDeviceSize size = align_up(request.size, granule);
+        const VkDeviceSize size = rtas::detail::align_up(request.size, granule);
         if (size < request.size) return make_error(errc::invalid_argument, "block_allocator::allocate: size overflows");
 
         const VkDeviceSize block_size = block_size_of(request.kind);
@@ -272,7 +284,7 @@ public:
         const block& blk = blocks_[a.block];
         if (blk.coherent || size == 0) return {};
         const VkDeviceSize begin = (a.offset + offset) / atom_size_ * atom_size_;
-        const VkDeviceSize end = align_up(a.offset + offset + size, atom_size_);
+        const VkDeviceSize end = rtas::detail::align_up(a.offset + offset + size, atom_size_);
         auto range = make_info<VkMappedMemoryRange>(VK_STRUCTURE_TYPE_MAPPED_MEMORY_RANGE);
         range.memory = blk.memory;
         range.offset = begin;
@@ -352,7 +364,6 @@ private:
         std::vector<free_range> free_ranges; // sorted by offset, never adjacent (coalesced)
     };
 
-    static constexpr VkDeviceSize align_up(VkDeviceSize v, VkDeviceSize a) noexcept { return (v + a - 1) & ~(a - 1); }
 
     VkDeviceSize block_size_of(memory_kind k) const noexcept {
         switch (k) {
@@ -369,7 +380,7 @@ private:
         for (std::size_t i = 0; i < blk.free_ranges.size(); ++i) {
             free_range& f = blk.free_ranges[i];
             const VkDeviceSize start =
-                align_offset ? align_up(f.offset, alignment) : align_up(blk.address + f.offset, alignment) - blk.address;
+                align_offset ? rtas::detail::align_up(f.offset, alignment) : rtas::detail::align_up(blk.address + f.offset, alignment) - blk.address;
             if (start < f.offset || start - f.offset > f.size || f.size - (start - f.offset) < size) continue;
             const VkDeviceSize head = start - f.offset;
             const VkDeviceSize tail = f.size - head - size;

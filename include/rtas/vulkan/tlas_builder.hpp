@@ -65,6 +65,7 @@
 #include "rtas/config.hpp"
 #include "rtas/frame.hpp"
 #include "rtas/result.hpp"
+#include "rtas/vulkan/acceleration_structure.hpp"
 #include "rtas/vulkan/dispatch.hpp"
 #include "rtas/vulkan/memory.hpp"
 
@@ -151,18 +152,7 @@ struct tlas_builder_stats {
     VkDeviceSize scratch_size = 0;             // current scratch bytes (as requested)
 };
 
-// Where grown-out objects go: anything with retire(garbage&&, uint64_t frame) (rtas::basic_deferred_delete), or a
-// callable (garbage&&, uint64_t frame). The frame given is the one after whose completion the GPU no longer uses it.
-template <class Sink>
-concept retire_sink = requires(Sink& s, garbage&& g, std::uint64_t v) { s.retire(std::move(g), v); } ||
-                      std::invocable<Sink&, garbage&&, std::uint64_t>;
-
 namespace detail {
-template <class Sink>
-void retire_to(Sink& sink, garbage&& g, std::uint64_t frame) {
-    if constexpr (requires { sink.retire(std::move(g), frame); }) sink.retire(std::move(g), frame);
-    else sink(std::move(g), frame);
-}
 inline VkDeviceSize grown(VkDeviceSize current, VkDeviceSize needed, std::uint32_t factor) noexcept {
     VkDeviceSize c = std::max<VkDeviceSize>(current, 1);
     while (c < needed) {
@@ -324,12 +314,12 @@ public:
     // count asked of instances()); allocator or driver errors on growth and on the flush of the records.
     // `slot` must be the one given to instances(); with a checked slot (previous_complete) the pre-build barrier
     // has no reader stages in its first scope (see the header comment).
-    template <retire_sink Sink>
+    template <garbage_ring Sink>
     result<tlas_frame> record(VkCommandBuffer cmd, std::uint64_t frame, std::uint32_t count, std::uint64_t blas_set_key,
                               Sink& retire) {
         return record(cmd, unchecked_slot(frame, info_.frames_in_flight), count, blas_set_key, retire);
     }
-    template <retire_sink Sink>
+    template <garbage_ring Sink>
     result<tlas_frame> record(VkCommandBuffer cmd, const frame_slot& slot_info, std::uint32_t count,
                               std::uint64_t blas_set_key, Sink& retire) {
         RTAS_ASSERT(d_ != nullptr, "tlas_builder: used after move");
@@ -614,25 +604,14 @@ private:
     }
 
     result<built_tlas> create_tlas(VkDeviceSize size) {
-        auto st = alloc_->allocate({size, acceleration_structure_alignment, memory_kind::acceleration_structure});
-        if (!st) return std::move(st).error();
-        auto ci = make_info<VkAccelerationStructureCreateInfoKHR>(VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_CREATE_INFO_KHR);
-        ci.buffer = st->buffer;
-        ci.offset = st->offset;
-        ci.size = size;
-        ci.type = VK_ACCELERATION_STRUCTURE_TYPE_TOP_LEVEL_KHR;
+        auto c = detail::create_structure(*d_, *alloc_, size, VK_ACCELERATION_STRUCTURE_TYPE_TOP_LEVEL_KHR,
+                                          "tlas_builder");
+        if (!c) return std::move(c).error();
         built_tlas t{};
-        t.storage = *st;
-        const VkResult r = d_->CreateAccelerationStructureKHR(d_->device, &ci, d_->allocation_callbacks, &t.handle);
-        if (r != VK_SUCCESS) {
-            alloc_->free(t.storage);
-            return make_vk_error(r, "tlas_builder: vkCreateAccelerationStructureKHR failed");
-        }
-        auto ai = make_info<VkAccelerationStructureDeviceAddressInfoKHR>(
-            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_DEVICE_ADDRESS_INFO_KHR);
-        ai.accelerationStructure = t.handle;
-        t.address = d_->GetAccelerationStructureDeviceAddressKHR(d_->device, &ai);
-        t.created_size = size;
+        t.storage = c->storage;
+        t.handle = c->handle;
+        t.address = c->address;
+        t.created_size = c->size;
         return t;
     }
     void destroy_tlas(built_tlas& t) {

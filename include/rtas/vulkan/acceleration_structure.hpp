@@ -1,0 +1,57 @@
+#ifndef RTAS_VULKAN_ACCELERATION_STRUCTURE_HPP
+#define RTAS_VULKAN_ACCELERATION_STRUCTURE_HPP
+
+// Internal: the one place rtas creates an acceleration structure. Allocates `size` bytes of
+// memory_kind::acceleration_structure storage at acceleration_structure_alignment (VUID-VkAccelerationStructureCreateInfoKHR-offset-03734:
+// offset a multiple of 256), creates the structure on it and reads its device address. On failure nothing is left
+// allocated or created, and the error names `what`.
+
+#include <string>
+
+#include <vulkan/vulkan_core.h>
+
+#include "rtas/result.hpp"
+#include "rtas/vulkan/dispatch.hpp"
+#include "rtas/vulkan/memory.hpp"
+
+namespace rtas::vk::detail {
+
+struct created_structure {
+    VkAccelerationStructureKHR handle = VK_NULL_HANDLE;
+    VkDeviceAddress address = 0;
+    allocation storage{};
+    VkDeviceSize size = 0; // the size passed to vkCreateAccelerationStructureKHR
+};
+
+template <allocator A>
+result<created_structure> create_structure(const dispatch& d, A& alloc, VkDeviceSize size,
+                                           VkAccelerationStructureTypeKHR type, const std::string& what) {
+    auto mem = alloc.allocate({size, acceleration_structure_alignment, memory_kind::acceleration_structure});
+    if (!mem) {
+        rtas::error e = std::move(mem).error();
+        e.message = what + ": storage of " + std::to_string(size) + " bytes: " + e.message;
+        return e;
+    }
+    auto ci = make_info<VkAccelerationStructureCreateInfoKHR>(VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_CREATE_INFO_KHR);
+    ci.buffer = mem->buffer;
+    ci.offset = mem->offset;
+    ci.size = size;
+    ci.type = type;
+    created_structure out{};
+    if (VkResult r = d.CreateAccelerationStructureKHR(d.device, &ci, d.allocation_callbacks, &out.handle);
+        r != VK_SUCCESS) {
+        alloc.free(*mem);
+        return make_vk_error(r, what + ": vkCreateAccelerationStructureKHR failed");
+    }
+    auto ai = make_info<VkAccelerationStructureDeviceAddressInfoKHR>(
+        VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_DEVICE_ADDRESS_INFO_KHR);
+    ai.accelerationStructure = out.handle;
+    out.address = d.GetAccelerationStructureDeviceAddressKHR(d.device, &ai);
+    out.storage = *mem;
+    out.size = size;
+    return out;
+}
+
+} // namespace rtas::vk::detail
+
+#endif
