@@ -700,7 +700,7 @@ void bench_blas(context& c, const options& opt, std::uint32_t count, std::uint32
         for (std::uint32_t i = 0; i < count; ++i) inputs[i].surfaces = std::span<const rtas::surface_desc>(&m.surfaces[i], 1);
         for (int rep = 0; rep < runs; ++rep) {
             const std::uint64_t frame = static_cast<std::uint64_t>(rep) + 1;
-            const std::uint64_t allocs0 = alloc.statistics().allocate_memory_calls;
+            const std::uint64_t allocs0 = alloc.stats().allocate_memory_calls;
             const auto t0 = clock_type::now();
             begin(c);
             ts_begin(c, 0);
@@ -711,7 +711,7 @@ void bench_blas(context& c, const options& opt, std::uint32_t count, std::uint32
             submit_wait(c);
             const double cpu = ms_since(t0);
             const auto ticks = ts_read(c, 1);
-            const std::uint64_t allocs = alloc.statistics().allocate_memory_calls - allocs0;
+            const std::uint64_t allocs = alloc.stats().allocate_memory_calls - allocs0;
             bytes = 0;
             for (auto& o : objs) {
                 if (!o) { std::fprintf(stderr, "bench_gpu: record_builds: %s\n", o.error().message.c_str()); std::exit(1); }
@@ -719,7 +719,7 @@ void bench_blas(context& c, const options& opt, std::uint32_t count, std::uint32
                 builder.retire(*o, frame, ring);
             }
             ring.collect(frame);
-            scratch_bytes = builder.statistics().scratch_capacity;
+            scratch_bytes = builder.stats().scratch_capacity;
             if (rep == 0) continue;
             rtas_allocs += allocs;
             rtas_cpu.push_back(cpu);

@@ -214,7 +214,7 @@ TEST_CASE("a batch is one build call between two barriers, with disjoint aligned
     CHECK(hits > 500);
 
     // A batch that needs more scratch grows it (the old one goes to the ring); a batch that fits allocates nothing.
-    const auto grown_before = e.builder.statistics().scratch_growths;
+    const auto grown_before = e.builder.stats().scratch_growths;
     auto big_mesh = std::vector<surface_data>{quad_grid(0, 0, 1, 1, 0, 40, index_type::u32)};
     auto big = upload_mesh(big_mesh);
     std::vector<rv::blas_build_input> big_inputs(12, rv::blas_build_input{big.surfaces});
@@ -223,7 +223,7 @@ TEST_CASE("a batch is one build call between two barriers, with disjoint aligned
     REQUIRE(res2[0]);
     MESSAGE("scratch of a 3200-triangle BLAS: build " << res2[0]->build_scratch_size << " bytes, update "
                                                       << res2[0]->update_scratch_size << " bytes");
-    CHECK(e.builder.statistics().scratch_growths == grown_before + 1);
+    CHECK(e.builder.stats().scratch_growths == grown_before + 1);
     CHECK(e.ring.size() == 1); // the old scratch
     e.finish(cmd);
     CHECK(e.ring.empty());
@@ -349,7 +349,7 @@ TEST_CASE("compaction: query read without waiting, copy, original destroyed, com
     std::vector<rv::blas_object> objs;
     for (auto& r : res) objs.push_back(built(r));
     for (auto& o : objs) CHECK(o.compaction_query >= 0);
-    CHECK(e.builder.statistics().compaction_queries_in_use == 3);
+    CHECK(e.builder.stats().compaction_queries_in_use == 3);
     std::vector<rv::blas_object*> ptrs;
     for (auto& o : objs) ptrs.push_back(&o);
     // The build frame has not completed: nothing is read, nothing waits.
@@ -375,7 +375,7 @@ TEST_CASE("compaction: query read without waiting, copy, original destroyed, com
         CHECK(e.ring.empty()); // ... and are destroyed once it completed
     }
     CHECK(frames == 2);
-    CHECK(e.builder.statistics().compaction_queries_in_use == 0);
+    CHECK(e.builder.stats().compaction_queries_in_use == 0);
     for (std::size_t k = 0; k < objs.size(); ++k) {
         CHECK(objs[k].compacted);
         CHECK(objs[k].handle != originals[k].handle);
@@ -385,7 +385,7 @@ TEST_CASE("compaction: query read without waiting, copy, original destroyed, com
     MESSAGE("compaction on " << gpu().device_name << ": " << before << " -> " << after << " bytes ("
                              << (before ? 100.0 * double(after) / double(before) : 0.0) << "%)");
     CHECK(after <= before);
-    CHECK(e.builder.statistics().compaction_bytes_saved == before - after);
+    CHECK(e.builder.stats().compaction_bytes_saved == before - after);
 
     std::vector<tlas_instance> inst;
     std::vector<std::vector<cpu_triangle>> locals;
@@ -484,7 +484,7 @@ TEST_CASE("refit: MODE_UPDATE after the vertices moved, a full rebuild every N u
         CHECK(hits > 1000);
         destroy(tlas);
     }
-    const auto st = e.builder.statistics();
+    const auto st = e.builder.stats();
     CHECK(st.updates == 3);
     CHECK(st.rebuilds == 1);
 

@@ -38,7 +38,7 @@ TEST_CASE("create checks its parameters and allocates nothing up front") {
     CHECK(bad.code() == errc::invalid_argument);
     auto a = make();
     CHECK(c.allocate_memory == before);
-    CHECK(a.statistics().device_memory_allocations == 0);
+    CHECK(a.stats().device_memory_allocations == 0);
     CHECK(a.allocate({0, 1, rv::memory_kind::scratch}).code() == errc::invalid_argument);
     CHECK(a.allocate({64, 3, rv::memory_kind::scratch}).code() == errc::invalid_argument);
 }
@@ -86,7 +86,7 @@ TEST_CASE("ranges of every kind: alignment, mapping, usage, statistics") {
     CHECK(static_cast<unsigned char*>(readback.mapped)[255] == 0xAB);
     destroy(readback);
 
-    const auto st = a.statistics();
+    const auto st = a.stats();
     CHECK(st.device_memory_allocations == 4); // one block per kind
     CHECK(st.live_ranges == 8);
     CHECK(st.bytes_reserved >= 32 * MiB + 32 * MiB + 8 * MiB + 8 * MiB);
@@ -96,9 +96,9 @@ TEST_CASE("ranges of every kind: alignment, mapping, usage, statistics") {
     CHECK(st.bytes_in_use == in_use);
     for (auto& r : as) a.free(r);
     for (auto* r : {&*s, &*s2, &*u, &*di}) a.free(*r);
-    CHECK(a.statistics().live_ranges == 0);
-    CHECK(a.statistics().bytes_in_use == 0);
-    CHECK(a.statistics().device_memory_allocations == 4); // empty blocks kept (empty_blocks_kept = 1 per kind)
+    CHECK(a.stats().live_ranges == 0);
+    CHECK(a.stats().bytes_in_use == 0);
+    CHECK(a.stats().device_memory_allocations == 4); // empty blocks kept (empty_blocks_kept = 1 per kind)
 }
 
 TEST_CASE("freed ranges are reused, neighbours coalesce, empty blocks follow the policy") {
@@ -125,20 +125,20 @@ TEST_CASE("freed ranges are reused, neighbours coalesce, empty blocks follow the
     // Fill several blocks, then free everything: one empty block is kept, the others are freed.
     std::vector<rv::allocation> many;
     for (int i = 0; i < 12; ++i) many.push_back(get(256 * KiB)); // 4 per 1 MiB block
-    CHECK(a.statistics().device_memory_allocations >= 3);
+    CHECK(a.stats().device_memory_allocations >= 3);
     a.free(xy);
     a.free(z);
     for (auto& m : many) a.free(m);
-    CHECK(a.statistics().live_ranges == 0);
-    CHECK(a.statistics().device_memory_allocations == 1);
+    CHECK(a.stats().live_ranges == 0);
+    CHECK(a.stats().device_memory_allocations == 1);
     CHECK(a.trim() == 1);
-    CHECK(a.statistics().device_memory_allocations == 0);
+    CHECK(a.stats().device_memory_allocations == 0);
 
     // Above the threshold: a dedicated block, freed with its range.
     auto big = get(700 * KiB);
-    CHECK(a.statistics().dedicated_allocations == 1);
+    CHECK(a.stats().dedicated_allocations == 1);
     a.free(big);
-    CHECK(a.statistics().device_memory_allocations == 0);
+    CHECK(a.stats().device_memory_allocations == 0);
 }
 
 TEST_CASE("an injected vkAllocateMemory failure returns out_of_device_memory and leaves the allocator intact") {
@@ -146,7 +146,7 @@ TEST_CASE("an injected vkAllocateMemory failure returns out_of_device_memory and
     auto a = make({.scratch_block_size = 1 * MiB});
     auto first = a.allocate({512 * KiB, 256, rv::memory_kind::scratch});
     REQUIRE(first);
-    const auto st = a.statistics();
+    const auto st = a.stats();
     c.fail_allocate_memory = 1;
     auto fail = a.allocate({768 * KiB, 256, rv::memory_kind::scratch}); // needs a new block
     CHECK(c.fail_allocate_memory == 0);
@@ -154,7 +154,7 @@ TEST_CASE("an injected vkAllocateMemory failure returns out_of_device_memory and
     CHECK(fail.code() == errc::out_of_device_memory);
     CHECK(fail.vk_result() == VK_ERROR_OUT_OF_DEVICE_MEMORY);
     CHECK(fail.error().message.find("vkAllocateMemory") != std::string::npos);
-    const auto st2 = a.statistics();
+    const auto st2 = a.stats();
     CHECK(st2.device_memory_allocations == st.device_memory_allocations);
     CHECK(st2.live_ranges == st.live_ranges);
     CHECK(st2.bytes_in_use == st.bytes_in_use);
@@ -170,7 +170,7 @@ TEST_CASE("an injected vkAllocateMemory failure returns out_of_device_memory and
     a.free(*first);
     a.free(*small);
     a.free(*again);
-    CHECK(a.statistics().live_ranges == 0);
+    CHECK(a.stats().live_ranges == 0);
 
     // Through the BLAS builder: every input fails with the same code, nothing is recorded, the next batch works.
     using ring_t = rtas::basic_deferred_delete<rv::garbage, rv::garbage_deleter<rv::block_allocator>>;
@@ -189,7 +189,7 @@ TEST_CASE("an injected vkAllocateMemory failure returns out_of_device_memory and
     c.fail_allocate_memory = 0;
     CHECK(c.cmd_build == builds);
     for (auto& r : res) CHECK(r.code() == errc::out_of_device_memory);
-    CHECK(b.statistics().live_ranges == 0);
+    CHECK(b.stats().live_ranges == 0);
     auto res2 = builder.record_builds(cmd, inputs, 1, ring);
     for (auto& r : res2) CHECK(r.has_value());
     submit_and_wait(cmd);
@@ -239,7 +239,7 @@ TEST_CASE("1,000 BLAS through block_allocator: a few device allocations, ranges 
     submit_and_wait(cmd);
     const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
     const int allocations = c.allocate_memory - before;
-    const auto st = a.statistics();
+    const auto st = a.stats();
     MESSAGE("1,000 BLAS: " << allocations << " vkAllocateMemory calls, " << st.device_memory_allocations << " blocks, "
                            << st.bytes_in_use << " bytes in use of " << st.bytes_reserved << " reserved, "
                            << objs[0].size << " bytes per BLAS, " << ms << " ms recorded+executed");
@@ -261,7 +261,7 @@ TEST_CASE("1,000 BLAS through block_allocator: a few device allocations, ranges 
     // Retire all of them (frame 1 completed): their ranges are reused by the next 1,000 with no new allocation.
     for (auto& o : objs) builder.retire(o, 1, ring);
     ring.collect(1);
-    CHECK(a.statistics().live_ranges == 1);
+    CHECK(a.stats().live_ranges == 1);
     const int before2 = c.allocate_memory;
     cmd = begin_commands();
     for (int batch = 0; batch < 4; ++batch) {

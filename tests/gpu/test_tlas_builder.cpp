@@ -692,7 +692,7 @@ TEST_CASE("with the default rtas::vk::block_allocator (sub-allocated, rounded ra
         CHECK(b.stats().instance_reallocations == 5); // capacity 2 -> 64 for 60 instances: ceil(log2(60 / 2))
     }
     retire.flush();
-    CHECK(alloc.statistics().live_ranges == 0); // everything the builders made came back, through the ring or at destruction
+    CHECK(alloc.stats().live_ranges == 0); // everything the builders made came back, through the ring or at destruction
 }
 
 TEST_CASE("a slot from the frame contract: no reader stages before the build, so frame N never waits for N-1's shading") {

@@ -12,7 +12,7 @@
 
 #include "rtas/result.hpp"
 #include "rtas/vulkan/dispatch.hpp"
-#include "rtas/vulkan/memory.hpp"
+#include "rtas/vulkan/allocator.hpp"
 
 namespace rtas::vk::detail {
 

@@ -97,7 +97,7 @@ struct blas_builder_create_info {
     // Compacted-size query slots (one VkQueryPool created at create() time). A slot is held from the build until
     // its compaction is recorded or skipped, or the object is retired. When all are in use, further
     // allow_compaction builds get no query (compaction_query = -1) and are counted in
-    // statistics().compaction_queries_exhausted. 0: no query pool, compaction disabled.
+    // stats().compaction_queries_exhausted. 0: no query pool, compaction disabled.
     std::uint32_t compaction_query_capacity = 1024;
     // Compaction copies one record_compactions call records at most (call it once per frame). Keep it at least the
     // builds per frame, or query slots fill up while meshes stream in and later builds are never compacted.
@@ -136,7 +136,7 @@ struct blas_compaction_report {
     VkDeviceSize bytes_saved() const noexcept { return bytes_before - bytes_after; }
 };
 
-struct blas_builder_statistics {
+struct blas_builder_stats {
     std::uint64_t batches = 0;          // vkCmdBuildAccelerationStructuresKHR calls recorded
     std::uint64_t builds = 0;           // BLAS built (MODE_BUILD of new structures)
     std::uint64_t updates = 0;          // MODE_UPDATE refits
@@ -555,8 +555,8 @@ public:
     VkQueryPool query_pool() const noexcept { return query_pool_; }
     const blas_builder_create_info& create_info() const noexcept { return info_; }
 
-    blas_builder_statistics statistics() const noexcept {
-        blas_builder_statistics s = stats_;
+    blas_builder_stats stats() const noexcept {
+        blas_builder_stats s = stats_;
         s.scratch_capacity = scratch_size_;
         s.compaction_queries_in_use = info_.compaction_query_capacity - static_cast<std::uint32_t>(free_slots_.size());
         if (query_pool_ == VK_NULL_HANDLE) s.compaction_queries_in_use = 0;
@@ -761,7 +761,7 @@ private:
     std::vector<std::int32_t> free_slots_;
     allocation scratch_{};
     VkDeviceSize scratch_size_ = 0;
-    blas_builder_statistics stats_{};
+    blas_builder_stats stats_{};
     // Per-batch working storage, kept to avoid host allocations in steady state.
     std::vector<job> jobs_;
     std::vector<VkAccelerationStructureGeometryKHR> geometries_;

@@ -1,0 +1,485 @@
+#ifndef RTAS_VULKAN_BLOCK_ALLOCATOR_HPP
+#define RTAS_VULKAN_BLOCK_ALLOCATOR_HPP
+
+// block_allocator: rtas's default allocator (rtas::vk::allocator, rtas/vulkan/allocator.hpp). It sub-allocates
+// ranges of a few large VkBuffers, so that a thousand BLAS need a few dozen device allocations, not a thousand
+// (drivers may allow as few as 4,096: maxMemoryAllocationCount).
+//
+// Each memory_kind has its own list of blocks; a block is one VkBuffer bound at offset 0 of one VkDeviceMemory
+// (allocated with VkMemoryAllocateFlagsInfo DEVICE_ADDRESS), with the usage flags of its kind:
+//   acceleration_structure  ACCELERATION_STRUCTURE_STORAGE | SHADER_DEVICE_ADDRESS, device-local preferred
+//   scratch                 STORAGE_BUFFER | SHADER_DEVICE_ADDRESS, device-local preferred
+//   upload                  AS_BUILD_INPUT_READ_ONLY | SHADER_DEVICE_ADDRESS | TRANSFER_SRC | STORAGE_BUFFER,
+//                           HOST_VISIBLE required, HOST_COHERENT preferred, mapped once for the block's lifetime;
+//                           flush() calls vkFlushMappedMemoryRanges only for a block whose type is not coherent
+//   device_instances        AS_BUILD_INPUT_READ_ONLY | TRANSFER_DST | SHADER_DEVICE_ADDRESS | STORAGE_BUFFER
+//                           (STORAGE so that a compute pass may write instances), device-local preferred
+// Ranges are carved out of a block by first fit over its free list (sorted by offset; freeing coalesces with both
+// neighbours). Offsets of acceleration_structure ranges are multiples of 256 (acceleration_structure_alignment);
+// for the other kinds the device address honours the request's alignment. Range sizes are rounded up to a
+// granule (256 bytes for acceleration structures, 16 otherwise) to limit fragmentation; allocation::size is the
+// rounded size (>= the request; keep the size you asked for separately).
+//
+// Requests above block_allocator_create_info::dedicated_threshold (or larger than the kind's block size) get a
+// block of their own, freed as soon as the range is freed. Block policy: a shared block that becomes empty is kept
+// while its kind has no more than empty_blocks_kept empty blocks, otherwise it is freed at once; trim() frees every
+// empty block. Memory type: the first type in memoryTypeBits with the required properties and the preferred ones,
+// else the first with the required ones only; on VK_ERROR_OUT_OF_DEVICE_MEMORY the next suitable type is tried.
+//
+// Move-only. The destructor frees every block, so every range it gave out must no longer be in use by the GPU
+// (free ranges through the deferred-delete ring; destroy the allocator after the device-idle wait at shutdown).
+// Not thread-safe. The dispatch table must outlive the allocator (a pointer is kept).
+
+#include <algorithm>
+#include <cstdint>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include <vulkan/vulkan_core.h>
+
+#include "rtas/config.hpp"
+#include "rtas/detail/align.hpp"
+#include "rtas/result.hpp"
+#include "rtas/vulkan/allocator.hpp"
+#include "rtas/vulkan/dispatch.hpp"
+
+namespace rtas::vk {
+
+struct block_allocator_create_info {
+    // Bytes of one shared block of each kind (one VkBuffer and one vkAllocateMemory each).
+    VkDeviceSize acceleration_structure_block_size = VkDeviceSize{32} << 20; // 32 MiB
+    VkDeviceSize scratch_block_size = VkDeviceSize{32} << 20;                // 32 MiB
+    VkDeviceSize upload_block_size = VkDeviceSize{8} << 20;                  // 8 MiB
+    VkDeviceSize device_instances_block_size = VkDeviceSize{8} << 20;        // 8 MiB
+    // A request of more bytes than this gets a dedicated block (its own VkBuffer and VkDeviceMemory). Requests
+    // larger than their kind's block size are always dedicated.
+    VkDeviceSize dedicated_threshold = VkDeviceSize{16} << 20; // 16 MiB
+    // Empty shared blocks kept per kind for reuse instead of being freed.
+    std::uint32_t empty_blocks_kept = 1;
+};
+
+// Counters of a block_allocator. Plain snapshot.
+struct block_allocator_stats {
+    std::uint32_t device_memory_allocations = 0;     // live VkDeviceMemory objects (= live blocks)
+    std::uint32_t dedicated_allocations = 0;         // of which dedicated
+    std::uint64_t allocate_memory_calls = 0;         // successful vkAllocateMemory calls over the lifetime
+    std::uint64_t failed_allocate_memory_calls = 0;  // vkAllocateMemory calls that failed
+    VkDeviceSize bytes_reserved = 0;                 // sum of live blocks' sizes
+    VkDeviceSize bytes_in_use = 0;                   // sum of live ranges' (rounded) sizes
+    std::uint64_t live_ranges = 0;                   // ranges handed out and not yet freed
+};
+
+class block_allocator {
+public:
+    static constexpr std::uint32_t kind_count = 4;
+
+    // Checks the parameters (every block size and the threshold non-zero) and reads the memory properties and
+    // nonCoherentAtomSize (256, the largest the spec allows, when the table has no GetPhysicalDeviceProperties2).
+    // Makes no allocation: blocks are allocated on the first request of each kind.
+    static result<block_allocator> create(const dispatch& d, const block_allocator_create_info& info = {}) {
+        if (info.acceleration_structure_block_size == 0 || info.scratch_block_size == 0 ||
+            info.upload_block_size == 0 || info.device_instances_block_size == 0)
+            return make_error(errc::invalid_argument, "block_allocator::create: every block size must be non-zero");
+        if (info.dedicated_threshold == 0)
+            return make_error(errc::invalid_argument, "block_allocator::create: dedicated_threshold must be non-zero");
+        if (d.device == VK_NULL_HANDLE || d.AllocateMemory == nullptr || d.GetPhysicalDeviceMemoryProperties == nullptr)
+            return make_error(errc::invalid_argument, "block_allocator::create: the dispatch table is not loaded");
+        block_allocator a;
+        a.s_.d = &d;
+        a.s_.info = info;
+        d.GetPhysicalDeviceMemoryProperties(d.physical_device, &a.s_.memory_properties);
+        if (d.GetPhysicalDeviceProperties2 != nullptr) {
+            auto p2 = make_info<VkPhysicalDeviceProperties2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2);
+            d.GetPhysicalDeviceProperties2(d.physical_device, &p2);
+            const VkDeviceSize atom = p2.properties.limits.nonCoherentAtomSize;
+            if (atom != 0 && (atom & (atom - 1)) == 0) a.s_.atom_size = atom;
+        }
+        return a;
+    }
+
+    block_allocator() = default;
+    block_allocator(const block_allocator&) = delete;
+    block_allocator& operator=(const block_allocator&) = delete;
+    block_allocator(block_allocator&& o) noexcept : s_(std::exchange(o.s_, state{})) {}
+    block_allocator& operator=(block_allocator&& o) noexcept {
+        if (this != &o) {
+            release_all();
+            s_ = std::exchange(o.s_, state{});
+        }
+        return *this;
+    }
+    ~block_allocator() { release_all(); }
+
+    // A range of at least request.size bytes (see the class comment for alignment and rounding). Allocates a new
+    // block only when no block of the kind has room. Errors: invalid_argument (zero size, alignment not a power of
+    // two), out_of_device_memory / out_of_host_memory / vulkan_error from vkCreateBuffer or vkAllocateMemory; the
+    // allocator is unchanged by a failed call.
+    result<allocation> allocate(const allocation_request& request) {
+        RTAS_ASSERT(s_.d != nullptr, "block_allocator used before create()");
+        if (request.size == 0) return make_error(errc::invalid_argument, "block_allocator::allocate: size is 0");
+        if (request.alignment == 0 || (request.alignment & (request.alignment - 1)) != 0)
+            return make_error(errc::invalid_argument, "block_allocator::allocate: alignment " +
+                                                          std::to_string(request.alignment) + " is not a power of two");
+        const auto k = static_cast<std::uint32_t>(request.kind);
+        if (k >= kind_count) return make_error(errc::invalid_argument, "block_allocator::allocate: unknown memory_kind");
+        const bool as = request.kind == memory_kind::acceleration_structure;
+        const VkDeviceSize granule = as ? acceleration_structure_alignment : small_granule;
+        const VkDeviceSize alignment = std::max(request.alignment, granule);
+        const VkDeviceSize size = rtas::detail::align_up(request.size, granule);
+        if (size < request.size) return make_error(errc::invalid_argument, "block_allocator::allocate: size overflows");
+
+        const VkDeviceSize block_size = block_size_of(request.kind);
+        if (size > s_.info.dedicated_threshold || size > block_size) {
+            // Room for aligning the address too, in case the buffer's base address is less aligned.
+            const VkDeviceSize slack = alignment > granule ? alignment : 0;
+            auto b = create_block(request.kind, size + slack, true);
+            if (!b) return std::move(b).error();
+            VkDeviceSize offset = 0;
+            const bool ok = take(s_.blocks[*b], size, alignment, as, offset);
+            RTAS_ASSERT(ok, "block_allocator: a dedicated block must hold its request");
+            (void)ok;
+            return finish(*b, offset, size);
+        }
+        // First fit over the existing blocks of this kind.
+        for (std::uint32_t i = 0; i < s_.blocks.size(); ++i) {
+            block& blk = s_.blocks[i];
+            if (blk.buffer == VK_NULL_HANDLE || blk.dedicated || blk.kind != request.kind) continue;
+            VkDeviceSize offset = 0;
+            if (take(blk, size, alignment, as, offset)) return finish(i, offset, size);
+        }
+        auto b = create_block(request.kind, block_size, false);
+        if (!b) return std::move(b).error();
+        VkDeviceSize offset = 0;
+        const bool ok = take(s_.blocks[*b], size, alignment, as, offset);
+        RTAS_ASSERT(ok, "block_allocator: a fresh block must hold the request");
+        (void)ok;
+        return finish(*b, offset, size);
+    }
+
+    // Gives a range back. A null allocation is ignored. Freeing a range twice, or one from another allocator, is a
+    // programmer error (asserted where detectable).
+    void free(const allocation& a) {
+        if (!a) return;
+        RTAS_ASSERT(a.block < s_.blocks.size() && s_.blocks[a.block].buffer == a.buffer,
+                    "block_allocator::free: the allocation does not belong to this allocator");
+        block& blk = s_.blocks[a.block];
+        RTAS_ASSERT(blk.live > 0, "block_allocator::free: double free");
+        --blk.live;
+        --s_.live_ranges;
+        s_.bytes_in_use -= a.size;
+        if (blk.dedicated) {
+            destroy_block(a.block);
+            return;
+        }
+        give_back(blk, a.offset, a.size);
+        if (blk.live == 0) {
+            std::uint32_t empty = 0;
+            for (const block& other : s_.blocks)
+                if (other.buffer != VK_NULL_HANDLE && !other.dedicated && other.kind == blk.kind && other.live == 0) ++empty;
+            if (empty > s_.info.empty_blocks_kept) destroy_block(a.block);
+        }
+    }
+
+    // Makes host writes to [offset, offset + size) of the mapped range `a` visible to the device: nothing for a
+    // block in HOST_COHERENT memory; otherwise one vkFlushMappedMemoryRanges over the range rounded out to
+    // nonCoherentAtomSize (VUID-VkMappedMemoryRange-offset-00687, -size-01390; VK_WHOLE_SIZE when it reaches the
+    // end of the memory object). Errors: invalid_argument (not a mapped range of this allocator, or past its end),
+    // the VkResult of the flush.
+    result<void> flush(const allocation& a, VkDeviceSize offset, VkDeviceSize size) {
+        if (!a || a.block >= s_.blocks.size() || s_.blocks[a.block].buffer != a.buffer || s_.blocks[a.block].mapped == nullptr)
+            return make_error(errc::invalid_argument, "block_allocator::flush: not a mapped range of this allocator");
+        if (offset > a.size || size > a.size - offset)
+            return make_error(errc::invalid_argument, "block_allocator::flush: range past the end of the allocation");
+        const block& blk = s_.blocks[a.block];
+        if (blk.coherent || size == 0) return {};
+        const VkDeviceSize begin = (a.offset + offset) / s_.atom_size * s_.atom_size;
+        const VkDeviceSize end = rtas::detail::align_up(a.offset + offset + size, s_.atom_size);
+        auto range = make_info<VkMappedMemoryRange>(VK_STRUCTURE_TYPE_MAPPED_MEMORY_RANGE);
+        range.memory = blk.memory;
+        range.offset = begin;
+        range.size = end >= blk.memory_size ? VK_WHOLE_SIZE : end - begin;
+        if (VkResult r = s_.d->FlushMappedMemoryRanges(s_.d->device, 1, &range); r != VK_SUCCESS)
+            return make_vk_error(r, "block_allocator::flush: vkFlushMappedMemoryRanges failed");
+        ++s_.flush_calls;
+        return {};
+    }
+    // vkFlushMappedMemoryRanges calls made by flush() (0 while every upload block is coherent).
+    std::uint64_t flush_calls() const noexcept { return s_.flush_calls; }
+    VkDeviceSize non_coherent_atom_size() const noexcept { return s_.atom_size; }
+
+    // Frees every empty block (kept by the empty_blocks_kept policy). Returns how many were freed.
+    std::uint32_t trim() {
+        std::uint32_t n = 0;
+        for (std::uint32_t i = 0; i < s_.blocks.size(); ++i)
+            if (s_.blocks[i].buffer != VK_NULL_HANDLE && s_.blocks[i].live == 0) {
+                destroy_block(i);
+                ++n;
+            }
+        return n;
+    }
+
+    block_allocator_stats stats() const noexcept {
+        block_allocator_stats s{};
+        for (const block& b : s_.blocks) {
+            if (b.buffer == VK_NULL_HANDLE) continue;
+            ++s.device_memory_allocations;
+            if (b.dedicated) ++s.dedicated_allocations;
+            s.bytes_reserved += b.size;
+        }
+        s.allocate_memory_calls = s_.allocate_calls;
+        s.failed_allocate_memory_calls = s_.failed_allocate_calls;
+        s.bytes_in_use = s_.bytes_in_use;
+        s.live_ranges = s_.live_ranges;
+        return s;
+    }
+
+    const block_allocator_create_info& create_info() const noexcept { return s_.info; }
+
+    // Buffer usage flags of the blocks of kind k.
+    static constexpr VkBufferUsageFlags usage_of(memory_kind k) noexcept {
+        switch (k) {
+        case memory_kind::acceleration_structure:
+            return VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_STORAGE_BIT_KHR | VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT;
+        case memory_kind::scratch: return VK_BUFFER_USAGE_STORAGE_BUFFER_BIT | VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT;
+        case memory_kind::upload:
+            return VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR |
+                   VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT | VK_BUFFER_USAGE_TRANSFER_SRC_BIT |
+                   VK_BUFFER_USAGE_STORAGE_BUFFER_BIT;
+        case memory_kind::device_instances:
+            return VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR | VK_BUFFER_USAGE_TRANSFER_DST_BIT |
+                   VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT | VK_BUFFER_USAGE_STORAGE_BUFFER_BIT;
+        }
+        return 0;
+    }
+
+private:
+    static constexpr VkDeviceSize small_granule = 16;
+
+    struct free_range {
+        VkDeviceSize offset;
+        VkDeviceSize size;
+    };
+    struct block {
+        VkBuffer buffer = VK_NULL_HANDLE;
+        VkDeviceMemory memory = VK_NULL_HANDLE;
+        VkDeviceSize size = 0;
+        VkDeviceAddress address = 0;
+        void* mapped = nullptr;
+        VkDeviceSize memory_size = 0; // allocationSize of memory
+        memory_kind kind = memory_kind::acceleration_structure;
+        bool dedicated = false;
+        bool coherent = false;        // memory type has HOST_COHERENT
+        std::uint32_t live = 0;
+        std::vector<free_range> free_ranges; // sorted by offset, never adjacent (coalesced)
+    };
+
+
+    VkDeviceSize block_size_of(memory_kind k) const noexcept {
+        switch (k) {
+        case memory_kind::acceleration_structure: return s_.info.acceleration_structure_block_size;
+        case memory_kind::scratch: return s_.info.scratch_block_size;
+        case memory_kind::upload: return s_.info.upload_block_size;
+        case memory_kind::device_instances: return s_.info.device_instances_block_size;
+        }
+        return s_.info.acceleration_structure_block_size;
+    }
+
+    // First fit in one block: the range's offset (acceleration structures) or address (other kinds) is aligned.
+    static bool take(block& blk, VkDeviceSize size, VkDeviceSize alignment, bool align_offset, VkDeviceSize& out) {
+        for (std::size_t i = 0; i < blk.free_ranges.size(); ++i) {
+            free_range& f = blk.free_ranges[i];
+            const VkDeviceSize start =
+                align_offset ? rtas::detail::align_up(f.offset, alignment) : rtas::detail::align_up(blk.address + f.offset, alignment) - blk.address;
+            if (start < f.offset || start - f.offset > f.size || f.size - (start - f.offset) < size) continue;
+            const VkDeviceSize head = start - f.offset;
+            const VkDeviceSize tail = f.size - head - size;
+            const VkDeviceSize tail_offset = start + size;
+            if (head == 0 && tail == 0) {
+                blk.free_ranges.erase(blk.free_ranges.begin() + static_cast<std::ptrdiff_t>(i));
+            } else if (head == 0) {
+                f = {tail_offset, tail};
+            } else {
+                f.size = head;
+                if (tail != 0)
+                    blk.free_ranges.insert(blk.free_ranges.begin() + static_cast<std::ptrdiff_t>(i + 1),
+                                           free_range{tail_offset, tail});
+            }
+            out = start;
+            return true;
+        }
+        return false;
+    }
+
+    static void give_back(block& blk, VkDeviceSize offset, VkDeviceSize size) {
+        auto& fr = blk.free_ranges;
+        auto it = std::lower_bound(fr.begin(), fr.end(), offset,
+                                   [](const free_range& f, VkDeviceSize o) { return f.offset < o; });
+        RTAS_ASSERT(it == fr.end() || offset + size <= it->offset, "block_allocator::free: range overlaps a free range");
+        RTAS_ASSERT(it == fr.begin() || std::prev(it)->offset + std::prev(it)->size <= offset,
+                    "block_allocator::free: range overlaps a free range");
+        const bool merge_prev = it != fr.begin() && std::prev(it)->offset + std::prev(it)->size == offset;
+        const bool merge_next = it != fr.end() && offset + size == it->offset;
+        if (merge_prev && merge_next) {
+            std::prev(it)->size += size + it->size;
+            fr.erase(it);
+        } else if (merge_prev) {
+            std::prev(it)->size += size;
+        } else if (merge_next) {
+            it->offset = offset;
+            it->size += size;
+        } else {
+            fr.insert(it, free_range{offset, size});
+        }
+    }
+
+    result<allocation> finish(std::uint32_t index, VkDeviceSize offset, VkDeviceSize size) {
+        block& blk = s_.blocks[index];
+        ++blk.live;
+        ++s_.live_ranges;
+        s_.bytes_in_use += size;
+        allocation a;
+        a.buffer = blk.buffer;
+        a.offset = offset;
+        a.size = size;
+        a.address = blk.address + offset;
+        a.mapped = blk.mapped != nullptr ? static_cast<char*>(blk.mapped) + offset : nullptr;
+        a.block = index;
+        a.id = ++s_.next_id;
+        return a;
+    }
+
+    // Creates a block (buffer + memory + address, mapped for upload) in a free slot; returns its index.
+    result<std::uint32_t> create_block(memory_kind kind, VkDeviceSize size, bool dedicated) {
+        const dispatch& d = *s_.d;
+        auto bci = make_info<VkBufferCreateInfo>(VK_STRUCTURE_TYPE_BUFFER_CREATE_INFO);
+        bci.size = size;
+        bci.usage = usage_of(kind);
+        bci.sharingMode = VK_SHARING_MODE_EXCLUSIVE;
+        VkBuffer buffer = VK_NULL_HANDLE;
+        if (VkResult r = d.CreateBuffer(d.device, &bci, d.allocation_callbacks, &buffer); r != VK_SUCCESS)
+            return make_vk_error(r, "block_allocator: vkCreateBuffer of " + std::to_string(size) + " bytes failed");
+        VkMemoryRequirements req{};
+        d.GetBufferMemoryRequirements(d.device, buffer, &req);
+
+        const bool host = kind == memory_kind::upload;
+        const VkMemoryPropertyFlags required = host ? VkMemoryPropertyFlags(VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT) : 0u;
+        const VkMemoryPropertyFlags preferred = VkMemoryPropertyFlags(host ? VK_MEMORY_PROPERTY_HOST_COHERENT_BIT
+                                                                           : VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT);
+        std::uint32_t candidates[VK_MAX_MEMORY_TYPES];
+        std::uint32_t count = 0;
+        for (int pass = 0; pass < 2; ++pass)
+            for (std::uint32_t t = 0; t < s_.memory_properties.memoryTypeCount; ++t) {
+                if ((req.memoryTypeBits & (1u << t)) == 0) continue;
+                const VkMemoryPropertyFlags f = s_.memory_properties.memoryTypes[t].propertyFlags;
+                if ((f & required) != required) continue;
+                const bool pref = (f & preferred) == preferred;
+                if ((pass == 0) == pref) candidates[count++] = t;
+            }
+        if (count == 0) {
+            d.DestroyBuffer(d.device, buffer, d.allocation_callbacks);
+            return make_error(errc::unsupported, "block_allocator: no memory type suits the buffer");
+        }
+
+        auto flags = make_info<VkMemoryAllocateFlagsInfo>(VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_FLAGS_INFO);
+        flags.flags = VK_MEMORY_ALLOCATE_DEVICE_ADDRESS_BIT;
+        auto mai = make_info<VkMemoryAllocateInfo>(VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_INFO);
+        mai.pNext = &flags;
+        mai.allocationSize = req.size;
+        VkDeviceMemory memory = VK_NULL_HANDLE;
+        VkResult r = VK_ERROR_OUT_OF_DEVICE_MEMORY;
+        bool coherent = false;
+        for (std::uint32_t c = 0; c < count; ++c) {
+            mai.memoryTypeIndex = candidates[c];
+            r = d.AllocateMemory(d.device, &mai, d.allocation_callbacks, &memory);
+            coherent = (s_.memory_properties.memoryTypes[candidates[c]].propertyFlags & VK_MEMORY_PROPERTY_HOST_COHERENT_BIT) != 0;
+            if (r == VK_SUCCESS) break;
+            ++s_.failed_allocate_calls;
+            memory = VK_NULL_HANDLE;
+            if (r != VK_ERROR_OUT_OF_DEVICE_MEMORY) break;
+        }
+        if (r != VK_SUCCESS) {
+            d.DestroyBuffer(d.device, buffer, d.allocation_callbacks);
+            return make_vk_error(r, "block_allocator: vkAllocateMemory of " + std::to_string(req.size) + " bytes failed");
+        }
+        ++s_.allocate_calls;
+        auto fail = [&](VkResult e, const char* what) -> rtas::error {
+            d.DestroyBuffer(d.device, buffer, d.allocation_callbacks);
+            d.FreeMemory(d.device, memory, d.allocation_callbacks);
+            return make_vk_error(e, std::string("block_allocator: ") + what + " failed");
+        };
+        if (VkResult rb = d.BindBufferMemory(d.device, buffer, memory, 0); rb != VK_SUCCESS)
+            return fail(rb, "vkBindBufferMemory");
+        void* mapped = nullptr;
+        if (host)
+            if (VkResult rm = d.MapMemory(d.device, memory, 0, VK_WHOLE_SIZE, 0, &mapped); rm != VK_SUCCESS)
+                return fail(rm, "vkMapMemory");
+        auto ai = make_info<VkBufferDeviceAddressInfo>(VK_STRUCTURE_TYPE_BUFFER_DEVICE_ADDRESS_INFO);
+        ai.buffer = buffer;
+        const VkDeviceAddress address = d.GetBufferDeviceAddress(d.device, &ai);
+
+        std::uint32_t index = 0;
+        while (index < s_.blocks.size() && s_.blocks[index].buffer != VK_NULL_HANDLE) ++index;
+        if (index == s_.blocks.size()) s_.blocks.emplace_back();
+        block& blk = s_.blocks[index];
+        blk.buffer = buffer;
+        blk.memory = memory;
+        blk.size = size;
+        blk.address = address;
+        blk.mapped = mapped;
+        blk.memory_size = req.size;
+        blk.coherent = coherent;
+        blk.kind = kind;
+        blk.dedicated = dedicated;
+        blk.live = 0;
+        blk.free_ranges.clear();
+        blk.free_ranges.push_back({0, size});
+        return index;
+    }
+
+    void destroy_block(std::uint32_t index) {
+        block& blk = s_.blocks[index];
+        if (blk.buffer == VK_NULL_HANDLE) return;
+        const dispatch& d = *s_.d;
+        d.DestroyBuffer(d.device, blk.buffer, d.allocation_callbacks);
+        if (blk.mapped != nullptr) d.UnmapMemory(d.device, blk.memory);
+        d.FreeMemory(d.device, blk.memory, d.allocation_callbacks);
+        blk.buffer = VK_NULL_HANDLE;
+        blk.memory = VK_NULL_HANDLE;
+        blk.mapped = nullptr;
+        blk.size = 0;
+        blk.address = 0;
+        blk.live = 0;
+        blk.free_ranges.clear();
+    }
+
+    void release_all() {
+        if (s_.d == nullptr) return;
+        for (std::uint32_t i = 0; i < s_.blocks.size(); ++i) destroy_block(i);
+        s_.blocks.clear();
+        s_.live_ranges = 0;
+        s_.bytes_in_use = 0;
+    }
+
+    // Everything the allocator owns, in one value so that a move takes all of it (a member added here moves too).
+    struct state {
+        const dispatch* d = nullptr;
+        block_allocator_create_info info{};
+        VkPhysicalDeviceMemoryProperties memory_properties{};
+        std::vector<block> blocks;
+        std::uint64_t next_id = 0;
+        std::uint64_t live_ranges = 0;
+        VkDeviceSize bytes_in_use = 0;
+        std::uint64_t allocate_calls = 0;
+        std::uint64_t failed_allocate_calls = 0;
+        std::uint64_t flush_calls = 0;
+        VkDeviceSize atom_size = 256; // nonCoherentAtomSize
+    };
+    state s_{};
+};
+
+static_assert(allocator<block_allocator>, "block_allocator must satisfy rtas::vk::allocator");
+
+} // namespace rtas::vk
+
+#endif // RTAS_VULKAN_BLOCK_ALLOCATOR_HPP
