@@ -726,7 +726,6 @@ void bench_blas(context& c, const options& opt, std::uint32_t count, std::uint32
             rtas_record.push_back(rec);
             rtas_gpu.push_back(c.has_timestamps ? ticks_ms(c, ticks[0], ticks[1]) : nan_v);
         }
-        builder.release(runs + 1, ring);
         ring.flush();
     }
     rtas_allocs /= static_cast<std::uint64_t>(opt.reps);
@@ -810,7 +809,6 @@ void bench_compaction(context& c, const options& opt, std::uint32_t count, std::
         if (c.has_timestamps) gpu_copy = ticks_ms(c, t[0], t[1]);
         ring.collect(2);
         for (auto& o : objs) builder.retire(o, 2, ring);
-        builder.release(2, ring);
         ring.flush();
     }
     const double ratio = rep.bytes_before ? double(rep.bytes_after) / double(rep.bytes_before) : nan_v;
@@ -908,7 +906,6 @@ void make_blas_pool(context& c, rtas::vk::block_allocator& alloc, garbage_ring& 
         p.objects.push_back(must(std::move(r), "record_builds"));
         p.addresses.push_back(p.objects.back().address);
     }
-    builder.release(1, ring);
     ring.collect(1);
 }
 

@@ -21,7 +21,8 @@ namespace rv = rtas::vk;
 using rtas::errc;
 using rtas::index_type;
 
-// Move construction only swaps; move assignment frees the old scratch through the allocator, which may allocate.
+// Move construction moves the state whole; move assignment frees the old scratch through the allocator, which may
+// allocate.
 static_assert(std::is_nothrow_move_constructible_v<rv::blas_builder>);
 static_assert(!std::is_nothrow_move_assignable_v<rv::blas_builder>, "blas_builder's move-assignment may allocate");
 
@@ -579,4 +580,48 @@ TEST_CASE("surface limits come from the device: maxPrimitiveCount and queried ve
     CHECK(over.error().message.find("maxPrimitiveCount 10") != std::string::npos);
     CHECK(e.builder.validate({std::span(two, 1)}, 0)); // 8 triangles fit
     destroy(m);
+}
+
+TEST_CASE("a move takes the whole builder: query pool, slots, scratch and counters; the source is left empty") {
+    env e(gpu().d, {.compaction_query_capacity = 4, .min_compaction_saving = 0});
+    std::vector<surface_data> mesh{quad_grid(0, 0, 1, 1, 0.f, 6, index_type::u32)};
+    uploaded_mesh up = upload_mesh(mesh, 32, 8);
+    const rv::blas_build_input input{.surfaces = up.surfaces, .allow_compaction = true};
+
+    VkCommandBuffer cmd = begin_commands();
+    auto res = e.builder.record_builds(cmd, std::span(&input, 1), e.frame, e.ring);
+    rv::blas_object obj = built(res[0]);
+    e.finish(cmd);
+    const VkQueryPool pool = e.builder.query_pool();
+    const VkBuffer scratch = e.builder.scratch().buffer;
+    REQUIRE(pool != VK_NULL_HANDLE);
+    REQUIRE(scratch != VK_NULL_HANDLE);
+
+    rv::blas_builder moved(std::move(e.builder));
+    CHECK(moved.query_pool() == pool);
+    CHECK(moved.scratch().buffer == scratch);
+    CHECK(moved.stats().builds == 1);
+    CHECK(moved.stats().compaction_queries_in_use == 1);
+    CHECK(e.builder.query_pool() == VK_NULL_HANDLE); // NOLINT(bugprone-use-after-move): the moved-from state is specified
+    CHECK(!e.builder.scratch());
+    CHECK(e.builder.stats().builds == 0);
+    CHECK(e.builder.stats().compaction_queries_in_use == 0);
+
+    // The moved-to builder goes on with the same slots: the pending query is read and the copy recorded.
+    rv::blas_object* ptr = &obj;
+    cmd = begin_commands();
+    auto rep = moved.record_compactions(cmd, std::span(&ptr, 1), e.frame, e.frame - 1, e.ring);
+    CHECK(rep.recorded == 1);
+    e.finish(cmd);
+    CHECK(moved.stats().compaction_queries_in_use == 0);
+    CHECK(moved.stats().compactions == 1);
+
+    // Move assignment back: the target's old (empty) state goes, the whole state comes along.
+    e.builder = std::move(moved);
+    CHECK(e.builder.query_pool() == pool);
+    CHECK(e.builder.stats().compactions == 1);
+    CHECK(moved.query_pool() == VK_NULL_HANDLE); // NOLINT(bugprone-use-after-move)
+    e.builder.retire(obj, e.frame, e.ring);
+    e.ring.flush();
+    destroy(up);
 }

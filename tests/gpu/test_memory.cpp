@@ -338,3 +338,31 @@ TEST_CASE("flush: nothing for coherent memory; non-coherent ranges rounded out t
     a.free(*pad);
     a.free(*up);
 }
+
+TEST_CASE("a move takes the whole allocator: blocks, live ranges and counters; the source is left empty") {
+    auto a = make();
+    auto r = a.allocate({1000, 16, rv::memory_kind::upload});
+    REQUIRE(r);
+    const auto before = a.stats();
+    REQUIRE(before.live_ranges == 1);
+
+    rv::block_allocator b(std::move(a));
+    const auto moved = b.stats();
+    CHECK(moved.live_ranges == 1);
+    CHECK(moved.device_memory_allocations == before.device_memory_allocations);
+    CHECK(moved.allocate_memory_calls == before.allocate_memory_calls);
+    CHECK(moved.bytes_in_use == before.bytes_in_use);
+    CHECK(b.create_info().upload_block_size == rv::block_allocator_create_info{}.upload_block_size);
+    const auto empty = a.stats(); // NOLINT(bugprone-use-after-move): the moved-from state is specified
+    CHECK(empty.live_ranges == 0);
+    CHECK(empty.device_memory_allocations == 0);
+    CHECK(empty.allocate_memory_calls == 0);
+    CHECK(b.flush(*r, 0, 64)); // the range belongs to the moved-to allocator
+    CHECK(!a.flush(*r, 0, 64));
+
+    a = std::move(b);
+    CHECK(a.stats().live_ranges == 1);
+    a.free(*r);
+    CHECK(a.stats().live_ranges == 0);
+    CHECK(b.stats().device_memory_allocations == 0); // NOLINT(bugprone-use-after-move)
+}

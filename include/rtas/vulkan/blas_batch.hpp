@@ -1,0 +1,280 @@
+#ifndef RTAS_VULKAN_BLAS_BATCH_HPP
+#define RTAS_VULKAN_BLAS_BATCH_HPP
+
+// Internal: the machinery one batch of BLAS builds or refits shares, used by basic_blas_builder.
+//
+//   begin                 forget the previous batch (the storage is kept: no host allocation in steady state)
+//   open / discard / add  a job's geometries are appended by open(); discard() takes them back (the input failed
+//                         after open), add() keeps the job in the batch
+//   sizes                 vkGetAccelerationStructureBuildSizesKHR of an open job
+//   place_scratch         every job gets its own range of one persistent scratch buffer, at
+//                         minAccelerationStructureScratchOffsetAlignment (VUID-vkCmdBuildAccelerationStructuresKHR-
+//                         pInfos-03710); the buffer grows (the old one retired into the ring) only when a batch
+//                         needs more, at least doubling
+//   record                barrier, one vkCmdBuildAccelerationStructuresKHR for every job not skipped, barrier
+//   fail                  the batch's rollback: every job's output gets the error and its undo runs
+//
+// Not part of the public API.
+
+#include <algorithm>
+#include <cstddef>
+#include <cstdint>
+#include <span>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include <vulkan/vulkan_core.h>
+
+#include "rtas/detail/align.hpp"
+#include "rtas/detail/hash.hpp"
+#include "rtas/result.hpp"
+#include "rtas/traits.hpp"
+#include "rtas/vulkan/allocator.hpp"
+#include "rtas/vulkan/blas_types.hpp"
+#include "rtas/vulkan/dispatch.hpp"
+
+namespace rtas::vk::detail {
+
+// One build or refit of a batch.
+struct blas_job {
+    std::size_t output = 0;         // index of its input (and result)
+    blas_object* object = nullptr;  // the object it writes (for refits; builds find theirs through `output`)
+    VkAccelerationStructureBuildGeometryInfoKHR info{};
+    std::uint32_t first_geometry = 0;
+    std::uint32_t geometry_count = 0;
+    std::uint32_t primitive_count = 0;
+    std::uint64_t topology = 0;     // hash of per-geometry counts, formats, index types, max_vertex, opacity
+    VkDeviceSize scratch_size = 0;
+    bool needs_fresh = false;       // refit: rebuild of a compacted object into a new full-size structure
+    bool skip = false;              // dropped after its scratch was placed (its range stays unused)
+};
+
+template <allocator Allocator>
+class blas_batch {
+public:
+    // Reads minAccelerationStructureScratchOffsetAlignment and reserves `initial_scratch_size` bytes of scratch
+    // (none when 0). `d` and `alloc` must outlive the batch.
+    static result<blas_batch> create(const dispatch& d, Allocator& alloc, VkDeviceSize initial_scratch_size) {
+        blas_batch b;
+        b.s_.d = &d;
+        b.s_.alloc = &alloc;
+        b.s_.initial_scratch_size = initial_scratch_size;
+        auto as_props = make_info<VkPhysicalDeviceAccelerationStructurePropertiesKHR>(
+            VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR);
+        auto props = make_info<VkPhysicalDeviceProperties2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2);
+        props.pNext = &as_props;
+        d.GetPhysicalDeviceProperties2(d.physical_device, &props);
+        b.s_.scratch_alignment = std::max<VkDeviceSize>(as_props.minAccelerationStructureScratchOffsetAlignment, 1);
+        if (initial_scratch_size > 0) {
+            auto s = alloc.allocate({initial_scratch_size, b.s_.scratch_alignment, memory_kind::scratch});
+            if (!s) return std::move(s).error();
+            b.s_.scratch = *s;
+            b.s_.scratch_size = initial_scratch_size;
+            ++b.s_.scratch_growths;
+        }
+        return b;
+    }
+
+    blas_batch() = default;
+    blas_batch(const blas_batch&) = delete;
+    blas_batch& operator=(const blas_batch&) = delete;
+    blas_batch(blas_batch&& o) noexcept : s_(std::exchange(o.s_, state{})) {}
+    // Not noexcept: giving the old scratch back to the allocator may allocate (block_allocator keeps a sorted free
+    // list); std::bad_alloc then propagates.
+    blas_batch& operator=(blas_batch&& o) {
+        if (this != &o) {
+            destroy_now();
+            s_ = std::exchange(o.s_, state{});
+        }
+        return *this;
+    }
+    // Frees the scratch at once: the device must no longer use it.
+    ~blas_batch() { destroy_now(); }
+
+    void begin() {
+        s_.jobs.clear();
+        s_.geometries.clear();
+        s_.ranges.clear();
+        s_.counts.clear();
+    }
+
+    // A job for input `output` with one triangle geometry per surface with triangles (appended to the batch), its
+    // topology hash and primitive count, and a BLAS build info of `flags` and `mode` (no structures set yet).
+    blas_job open(std::size_t output, std::span<const surface_desc> surfaces, VkBuildAccelerationStructureFlagsKHR flags,
+                  VkBuildAccelerationStructureModeKHR mode) {
+        blas_job j;
+        j.output = output;
+        j.first_geometry = static_cast<std::uint32_t>(s_.geometries.size());
+        j.topology = append_geometries(surfaces, j.primitive_count);
+        j.geometry_count = static_cast<std::uint32_t>(s_.geometries.size()) - j.first_geometry;
+        j.info = make_info<VkAccelerationStructureBuildGeometryInfoKHR>(
+            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR);
+        j.info.type = VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR;
+        j.info.flags = flags;
+        j.info.mode = mode;
+        return j;
+    }
+    // Takes back the geometries of the last job opened (it must not have been added).
+    void discard(const blas_job& j) {
+        s_.geometries.resize(j.first_geometry);
+        s_.ranges.resize(j.first_geometry);
+        s_.counts.resize(j.first_geometry);
+    }
+    void add(const blas_job& j) { s_.jobs.push_back(j); }
+    std::span<blas_job> jobs() noexcept { return s_.jobs; }
+    bool empty() const noexcept { return s_.jobs.empty(); }
+
+    // Build sizes of an open job (its geometries as appended by open()).
+    VkAccelerationStructureBuildSizesInfoKHR sizes(blas_job& j) const {
+        const dispatch& d = *s_.d;
+        j.info.geometryCount = j.geometry_count;
+        j.info.pGeometries = s_.geometries.data() + j.first_geometry;
+        auto sizes = make_info<VkAccelerationStructureBuildSizesInfoKHR>(
+            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_SIZES_INFO_KHR);
+        d.GetAccelerationStructureBuildSizesKHR(d.device, VK_ACCELERATION_STRUCTURE_BUILD_TYPE_DEVICE_KHR, &j.info,
+                                                s_.counts.data() + j.first_geometry, &sizes);
+        j.info.pGeometries = nullptr; // the geometry storage may still move; set again in record()
+        return sizes;
+    }
+
+    // Gives every job its scratch range; grows the scratch buffer if the batch needs more (the old one retired into
+    // `ring` at `frame`). On failure nothing changed and the error names the size.
+    template <class Ring>
+    result<void> place_scratch(std::uint64_t frame, Ring& ring) {
+        s_.scratch_ranges.clear();
+        VkDeviceSize cursor = 0;
+        for (const blas_job& j : s_.jobs) {
+            const VkDeviceSize off = rtas::detail::align_up(cursor, s_.scratch_alignment);
+            s_.scratch_ranges.push_back({off, j.scratch_size, 0});
+            cursor = off + std::max<VkDeviceSize>(j.scratch_size, 1);
+        }
+        if (cursor > s_.scratch_size) {
+            const VkDeviceSize want = std::max({cursor, s_.scratch_size * 2, s_.initial_scratch_size});
+            auto s = s_.alloc->allocate({want, s_.scratch_alignment, memory_kind::scratch});
+            if (!s) {
+                s_.scratch_ranges.clear();
+                rtas::error e = std::move(s).error();
+                e.message = "blas_builder: scratch of " + std::to_string(want) + " bytes: " + e.message;
+                return e;
+            }
+            if (s_.scratch) retire_to(ring, garbage{VK_NULL_HANDLE, s_.scratch, VK_NULL_HANDLE}, frame);
+            s_.scratch = *s;
+            s_.scratch_size = want;
+            ++s_.scratch_growths;
+        }
+        for (blas_scratch_range& r : s_.scratch_ranges) r.address = s_.scratch.address + r.offset;
+        return {};
+    }
+
+    // The batch's rollback: for every job, out[j.output] = e and undo(j); the batch is empty afterwards.
+    template <class T, class Undo>
+    void fail(std::vector<result<T>>& out, const rtas::error& e, Undo&& undo) {
+        for (blas_job& j : s_.jobs) {
+            undo(j);
+            out[j.output] = rtas::error(e);
+        }
+        s_.jobs.clear();
+    }
+
+    // Barrier (src_stages/src_access and earlier AS builds -> AS build), one build call for every job not skipped,
+    // barrier (AS write -> AS read). Nothing when every job was skipped. Scratch must have been placed.
+    void record(VkCommandBuffer cmd, VkPipelineStageFlags src_stages, VkAccessFlags src_access) {
+        const dispatch& d = *s_.d;
+        s_.infos.clear();
+        s_.range_ptrs.clear();
+        for (std::size_t k = 0; k < s_.jobs.size(); ++k) {
+            blas_job& j = s_.jobs[k];
+            if (j.skip) continue;
+            j.info.geometryCount = j.geometry_count;
+            j.info.pGeometries = s_.geometries.data() + j.first_geometry;
+            j.info.scratchData.deviceAddress = s_.scratch_ranges[k].address;
+            s_.infos.push_back(j.info);
+            s_.range_ptrs.push_back(s_.ranges.data() + j.first_geometry);
+        }
+        if (s_.infos.empty()) return;
+        // Scratch reuse across batches and frames (build writes -> build writes), and whatever the caller names:
+        // for refits the work that reads the BLAS or writes its vertices, for builds GPU writes of their input data
+        // (build inputs are read as SHADER_READ at the AS-build stage).
+        auto pre = make_info<VkMemoryBarrier>(VK_STRUCTURE_TYPE_MEMORY_BARRIER);
+        pre.srcAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR | src_access;
+        pre.dstAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_READ_BIT_KHR | VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR |
+                            VK_ACCESS_SHADER_READ_BIT;
+        d.CmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR | src_stages,
+                             VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR, 0, 1, &pre, 0, nullptr, 0, nullptr);
+        d.CmdBuildAccelerationStructuresKHR(cmd, static_cast<std::uint32_t>(s_.infos.size()), s_.infos.data(),
+                                            s_.range_ptrs.data());
+        record_blas_write_barrier(d, cmd);
+        ++s_.batches;
+    }
+
+    std::span<const blas_scratch_range> scratch_ranges() const noexcept { return s_.scratch_ranges; }
+    const allocation& scratch() const noexcept { return s_.scratch; }
+    VkDeviceSize scratch_alignment() const noexcept { return s_.scratch_alignment; }
+    VkDeviceSize scratch_capacity() const noexcept { return s_.scratch_size; }
+    std::uint64_t scratch_growths() const noexcept { return s_.scratch_growths; }
+    std::uint64_t batches() const noexcept { return s_.batches; }
+
+private:
+    // Appends one geometry per surface with triangles; returns the topology hash and adds up the triangles.
+    std::uint64_t append_geometries(std::span<const surface_desc> surfaces, std::uint32_t& primitives) {
+        std::uint64_t h = 0x9e3779b97f4a7c15ull;
+        auto mix = [&h](std::uint64_t v) { h = rtas::detail::mix64(h ^ (v + 0x9e3779b97f4a7c15ull + (h << 6) + (h >> 2))); };
+        for (const surface_desc& sd : surfaces) {
+            if (sd.triangle_count == 0) continue;
+            auto g = make_info<VkAccelerationStructureGeometryKHR>(VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR);
+            g.geometryType = VK_GEOMETRY_TYPE_TRIANGLES_KHR;
+            g.flags = sd.opaque ? VK_GEOMETRY_OPAQUE_BIT_KHR : VK_GEOMETRY_NO_DUPLICATE_ANY_HIT_INVOCATION_BIT_KHR;
+            auto& t = g.geometry.triangles;
+            t.sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_TRIANGLES_DATA_KHR;
+            t.vertexFormat = sd.vertex_format;
+            t.vertexData.deviceAddress = sd.vertex_address;
+            t.vertexStride = sd.vertex_stride;
+            t.maxVertex = sd.max_vertex;
+            t.indexType = sd.index == index_type::u16   ? VK_INDEX_TYPE_UINT16
+                          : sd.index == index_type::u32 ? VK_INDEX_TYPE_UINT32
+                                                        : VK_INDEX_TYPE_NONE_KHR;
+            t.indexData.deviceAddress = sd.index == index_type::none ? 0 : sd.index_address;
+            s_.geometries.push_back(g);
+            s_.ranges.push_back(VkAccelerationStructureBuildRangeInfoKHR{sd.triangle_count, 0, 0, 0});
+            s_.counts.push_back(sd.triangle_count);
+            primitives += sd.triangle_count;
+            mix(sd.triangle_count);
+            mix(sd.max_vertex);
+            mix(static_cast<std::uint64_t>(sd.vertex_format));
+            mix(static_cast<std::uint64_t>(sd.index));
+            mix(sd.opaque ? 1u : 0u);
+        }
+        return h;
+    }
+
+    void destroy_now() {
+        if (s_.d != nullptr && s_.scratch) s_.alloc->free(s_.scratch);
+        s_ = state{};
+    }
+
+    // Everything the batch owns, in one value so that a move takes all of it.
+    struct state {
+        const dispatch* d = nullptr;
+        Allocator* alloc = nullptr;
+        VkDeviceSize scratch_alignment = 1;
+        VkDeviceSize initial_scratch_size = 0;
+        allocation scratch{};
+        VkDeviceSize scratch_size = 0;
+        std::uint64_t scratch_growths = 0;
+        std::uint64_t batches = 0;
+        // Per-batch working storage, kept to avoid host allocations in steady state.
+        std::vector<blas_job> jobs;
+        std::vector<VkAccelerationStructureGeometryKHR> geometries;
+        std::vector<VkAccelerationStructureBuildRangeInfoKHR> ranges;
+        std::vector<std::uint32_t> counts;
+        std::vector<VkAccelerationStructureBuildGeometryInfoKHR> infos;
+        std::vector<const VkAccelerationStructureBuildRangeInfoKHR*> range_ptrs;
+        std::vector<blas_scratch_range> scratch_ranges;
+    };
+    state s_{};
+};
+
+} // namespace rtas::vk::detail
+
+#endif // RTAS_VULKAN_BLAS_BATCH_HPP
