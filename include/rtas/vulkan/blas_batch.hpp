@@ -3,7 +3,8 @@
 
 // Internal: the machinery one batch of BLAS builds or refits shares, used by basic_blas_builder.
 //
-//   begin                 forget the previous batch (the storage is kept: no host allocation in steady state)
+//   fill                  the steps every batch shares: forget the last batch, add each input (a bad one fails alone), place the
+//                         scratch; if that fails, the rollback: every job's output gets the error and its undo runs
 //   open / discard / add  a job's geometries are appended by open(); discard() takes them back (the input failed
 //                         after open), add() keeps the job in the batch
 //   sizes                 vkGetAccelerationStructureBuildSizesKHR of an open job
@@ -12,7 +13,7 @@
 //                         pInfos-03710); the buffer grows (the old one retired into the ring) only when a batch
 //                         needs more, at least doubling
 //   record                barrier, one vkCmdBuildAccelerationStructuresKHR for every job not skipped, barrier
-//   fail                  the batch's rollback: every job's output gets the error and its undo runs
+// The storage is kept from batch to batch: no host allocation in steady state.
 //
 // Not part of the public API.
 
@@ -32,6 +33,7 @@
 #include "rtas/traits.hpp"
 #include "rtas/vulkan/allocator.hpp"
 #include "rtas/vulkan/blas_types.hpp"
+#include "rtas/vulkan/device_limits.hpp"
 #include "rtas/vulkan/dispatch.hpp"
 
 namespace rtas::vk::detail {
@@ -60,11 +62,7 @@ public:
         b.s_.d = &d;
         b.s_.alloc = &alloc;
         b.s_.initial_scratch_size = initial_scratch_size;
-        auto as_props = make_info<VkPhysicalDeviceAccelerationStructurePropertiesKHR>(
-            VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR);
-        auto props = make_info<VkPhysicalDeviceProperties2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2);
-        props.pNext = &as_props;
-        d.GetPhysicalDeviceProperties2(d.physical_device, &props);
+        const auto as_props = query_acceleration_structure_properties(d);
         b.s_.scratch_alignment = std::max<VkDeviceSize>(as_props.minAccelerationStructureScratchOffsetAlignment, 1);
         if (initial_scratch_size > 0) {
             auto s = alloc.allocate({initial_scratch_size, b.s_.scratch_alignment, memory_kind::scratch});
@@ -92,13 +90,6 @@ public:
     // Frees the scratch at once: the device must no longer use it.
     ~blas_batch() { destroy_now(); }
 
-    void begin() {
-        s_.jobs.clear();
-        s_.geometries.clear();
-        s_.ranges.clear();
-        s_.counts.clear();
-    }
-
     // A job for input `output` with one triangle geometry per surface with triangles (appended to the batch), its
     // topology hash and primitive count, and a BLAS build info of `flags` and `mode` (no structures set yet).
     blas_job open(std::size_t output, std::span<const surface_desc> surfaces, VkBuildAccelerationStructureFlagsKHR flags,
@@ -123,7 +114,6 @@ public:
     }
     void add(const blas_job& j) { s_.jobs.push_back(j); }
     std::span<blas_job> jobs() noexcept { return s_.jobs; }
-    bool empty() const noexcept { return s_.jobs.empty(); }
 
     // Build sizes of an open job (its geometries as appended by open()).
     VkAccelerationStructureBuildSizesInfoKHR sizes(blas_job& j) const {
@@ -167,14 +157,24 @@ public:
         return {};
     }
 
-    // The batch's rollback: for every job, out[j.output] = e and undo(j); the batch is empty afterwards.
-    template <class T, class Undo>
-    void fail(std::vector<result<T>>& out, const rtas::error& e, Undo&& undo) {
+    // Fills a batch of `count` inputs: begin(), out[i] = add(i) for each input (a bad input fails alone; add opens
+    // and adds its job), then place_scratch. Returns whether there is anything to record: false when no input was
+    // valid, or when the scratch could not be had; then every added job's output gets that error after undo(job)
+    // ran (the batch's rollback), and the batch is empty.
+    template <class T, class Add, class Undo, class Ring>
+    bool fill(std::vector<result<T>>& out, std::size_t count, Add&& add, Undo&& undo, std::uint64_t frame, Ring& ring) {
+        out.reserve(count);
+        begin();
+        for (std::size_t i = 0; i < count; ++i) out.push_back(add(i));
+        if (s_.jobs.empty()) return false;
+        auto placed = place_scratch(frame, ring);
+        if (placed) return true;
         for (blas_job& j : s_.jobs) {
             undo(j);
-            out[j.output] = rtas::error(e);
+            out[j.output] = rtas::error(placed.error());
         }
         s_.jobs.clear();
+        return false;
     }
 
     // Barrier (src_stages/src_access and earlier AS builds -> AS build), one build call for every job not skipped,
@@ -216,6 +216,14 @@ public:
     std::uint64_t batches() const noexcept { return s_.batches; }
 
 private:
+    // Forgets the previous batch; its storage is kept.
+    void begin() {
+        s_.jobs.clear();
+        s_.geometries.clear();
+        s_.ranges.clear();
+        s_.counts.clear();
+    }
+
     // Appends one geometry per surface with triangles; returns the topology hash and adds up the triangles.
     std::uint64_t append_geometries(std::span<const surface_desc> surfaces, std::uint32_t& primitives) {
         std::uint64_t h = 0x9e3779b97f4a7c15ull;

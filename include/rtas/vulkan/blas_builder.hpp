@@ -42,7 +42,7 @@
 #include "rtas/vulkan/blas_types.hpp"
 #include "rtas/vulkan/dispatch.hpp"
 #include "rtas/vulkan/memory.hpp"
-#include "rtas/vulkan/surface_limits.hpp"
+#include "rtas/vulkan/device_limits.hpp"
 
 namespace rtas::vk {
 
@@ -105,15 +105,10 @@ public:
                                                    std::uint64_t frame, Ring& ring) {
         RTAS_ASSERT(s_.d != nullptr, "blas_builder used before create()");
         std::vector<result<blas_object>> out;
-        out.reserve(inputs.size());
-        s_.batch.begin();
-        for (std::size_t i = 0; i < inputs.size(); ++i) out.push_back(add_build(inputs[i], i, frame));
-        if (s_.batch.empty()) return out;
-        if (auto placed = s_.batch.place_scratch(frame, ring); !placed) {
-            // Nothing was recorded: the new structures were never used by the GPU and go at once.
-            s_.batch.fail(out, placed.error(), [this, &out](const detail::blas_job& j) { destroy_unused(*out[j.output]); });
-            return out;
-        }
+        auto add = [&](std::size_t i) { return add_build(inputs[i], i, frame); };
+        // On failure nothing was recorded: the new structures were never used by the GPU and go at once.
+        auto undo = [&](const detail::blas_job& j) { destroy_unused(*out[j.output]); };
+        if (!s_.batch.fill(out, inputs.size(), add, undo, frame, ring)) return out;
         for (const detail::blas_job& j : s_.batch.jobs()) s_.compactor.record_reset(cmd, *out[j.output]);
         s_.batch.record(cmd, s_.info.input_src_stages, s_.info.input_src_access);
         for (const detail::blas_job& j : s_.batch.jobs()) s_.compactor.record_size_query(cmd, *out[j.output]);
@@ -133,14 +128,9 @@ public:
                                                           std::uint64_t frame, Ring& ring) {
         RTAS_ASSERT(s_.d != nullptr, "blas_builder used before create()");
         std::vector<result<blas_refit_outcome>> out;
-        out.reserve(inputs.size());
-        s_.batch.begin();
-        for (std::size_t i = 0; i < inputs.size(); ++i) out.push_back(add_refit(inputs[i], i));
-        if (s_.batch.empty()) return out;
-        if (auto placed = s_.batch.place_scratch(frame, ring); !placed) {
-            s_.batch.fail(out, placed.error(), [](const detail::blas_job&) {}); // nothing was changed yet
-            return out;
-        }
+        auto add = [&](std::size_t i) { return add_refit(inputs[i], i); };
+        auto undo = [](const detail::blas_job&) {}; // no object is changed before the scratch is placed
+        if (!s_.batch.fill(out, inputs.size(), add, undo, frame, ring)) return out;
         for (detail::blas_job& j : s_.batch.jobs())
             if (j.needs_fresh)
                 if (auto fresh = give_full_size(j, frame, ring); !fresh) {
