@@ -3,8 +3,9 @@
 
 // Internal: the machinery one batch of BLAS builds or refits shares, used by basic_blas_builder.
 //
-//   fill                  the steps every batch shares: forget the last batch, add each input (a bad one fails alone), place the
-//                         scratch; if that fails, the rollback: every job's output gets the error and its undo runs
+//   fill                  the steps every batch shares: forget the last batch, add each input (a bad one fails
+//                         alone), place the scratch; if that fails, the rollback: each job's output gets the error
+//                         and its undo runs
 //   open / discard / add  a job's geometries are appended by open(); discard() takes them back (the input failed
 //                         after open), add() keeps the job in the batch
 //   sizes                 vkGetAccelerationStructureBuildSizesKHR of an open job
@@ -157,7 +158,7 @@ public:
         return {};
     }
 
-    // Fills a batch of `count` inputs: begin(), out[i] = add(i) for each input (a bad input fails alone; add opens
+    // Fills a batch of `count` inputs: forgets the last one, out[i] = add(i) for each input (a bad input fails alone; add opens
     // and adds its job), then place_scratch. Returns whether there is anything to record: false when no input was
     // valid, or when the scratch could not be had; then every added job's output gets that error after undo(job)
     // ran (the batch's rollback), and the batch is empty.
