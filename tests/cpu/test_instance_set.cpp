@@ -1,0 +1,682 @@
+// instance_set.hpp: add / change / remove / stale handles, dirty runs and upload bytes, a persistent buffer fed
+// through per-frame staging with 2 and 3 frames in flight, mesh events, hole compaction and Morton order at rebuild,
+// the update-versus-rebuild rule, update legality, zero allocations in steady frames, and a random-operation model
+// test against a naive reference.
+#include <doctest/doctest.h>
+
+#include <cstring>
+#include <deque>
+#include <map>
+#include <random>
+#include <vector>
+
+#include "cpu/alloc_counter.hpp"
+#include "rtas/blas_cache.hpp"
+#include "rtas/detail/morton.hpp"
+#include "rtas/instance_set.hpp"
+
+namespace {
+
+constexpr std::uint64_t hole = 0xF00D00ull; // the Vulkan layer's empty BLAS
+
+rtas::transform3x4 at(float x, float y, float z) {
+    rtas::transform3x4 t = rtas::identity_transform;
+    t.m[0][3] = x;
+    t.m[1][3] = y;
+    t.m[2][3] = z;
+    return t;
+}
+
+bool same(const rtas::instance_record& a, const rtas::instance_record& b) { return std::memcmp(&a, &b, sizeof a) == 0; }
+
+// The record an active instance must have.
+rtas::instance_record active_record(const rtas::transform3x4& t, const rtas::instance_fields& f, std::uint64_t address) {
+    rtas::instance_record r{};
+    r.transform = t;
+    r.custom_index = f.custom_index & 0xFFFFFFu;
+    r.mask = f.mask & 0xFFu;
+    r.sbt_offset = f.sbt_offset & 0xFFFFFFu;
+    r.flags = f.flags & 0xFFu;
+    r.blas_address = address;
+    return r;
+}
+bool is_hole_record(const rtas::instance_record& r, std::uint64_t hole_address) {
+    if (r.mask != 0 || r.blas_address != hole_address) return false;
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j)
+            if (r.transform.m[i][j] != 0.0f) return false;
+    return true;
+}
+
+// The GPU side, simulated: one persistent instance buffer, one staging segment per frame in flight, and a queue
+// that executes a frame's copies only F - 1 frames after its collect (the frame contract's completion lag). Checks
+// that a staging segment is never overwritten before its frame executed, and that after every executed frame the
+// persistent buffer holds exactly what the set held at that frame's collect.
+struct gpu_sim {
+    struct pending {
+        std::uint64_t frame = 0;
+        std::vector<rtas::record_range> ranges;
+        std::vector<rtas::instance_record> expected; // the set's records at collect time
+        std::uint32_t segment = 0;
+    };
+    std::uint32_t frames_in_flight;
+    std::vector<std::vector<rtas::instance_record>> staging;
+    std::vector<std::uint64_t> segment_frame; // frame whose copies the segment holds (0: free)
+    std::vector<rtas::instance_record> device;
+    std::deque<pending> queue;
+    std::size_t executed = 0;
+    std::size_t mismatches = 0;
+
+    explicit gpu_sim(std::uint32_t f) : frames_in_flight(f), staging(f), segment_frame(f, 0) {}
+
+    void execute_one() {
+        pending p = std::move(queue.front());
+        queue.pop_front();
+        const auto& seg = staging[p.segment];
+        REQUIRE(segment_frame[p.segment] == p.frame); // not overwritten while in flight
+        std::size_t off = 0;
+        for (const auto& r : p.ranges) {
+            if (device.size() < std::size_t(r.first) + r.count) device.resize(std::size_t(r.first) + r.count);
+            std::memcpy(device.data() + r.first, seg.data() + off, r.count * sizeof(rtas::instance_record));
+            off += r.count;
+        }
+        segment_frame[p.segment] = 0;
+        ++executed;
+        for (std::size_t i = 0; i < p.expected.size(); ++i)
+            if (device.size() <= i || !same(device[i], p.expected[i])) ++mismatches;
+    }
+    // Frame `frame` collected plan; stage it into its segment (frame % F, free once frame - F executed).
+    template <class Set>
+    void submit(std::uint64_t frame, const Set& set, const rtas::upload_plan& plan) {
+        while (!queue.empty() && queue.front().frame + frames_in_flight <= frame) execute_one(); // completed
+        const std::uint32_t seg = std::uint32_t(frame % frames_in_flight);
+        REQUIRE(segment_frame[seg] == 0);
+        staging[seg].resize(plan.records);
+        REQUIRE(set.stage(staging[seg]) == plan.records);
+        segment_frame[seg] = frame;
+        pending p;
+        p.frame = frame;
+        p.ranges.assign(plan.ranges.begin(), plan.ranges.end());
+        p.expected.assign(set.records().begin(), set.records().end());
+        p.segment = seg;
+        queue.push_back(std::move(p));
+    }
+    // The engine dropped the newest frame's command buffer: its copies never run.
+    void drop_newest() {
+        segment_frame[queue.back().segment] = 0;
+        queue.pop_back();
+    }
+    void drain() {
+        while (!queue.empty()) execute_one();
+    }
+};
+
+// Checks one plan: runs ascending and disjoint, byte count, and the legality of an update (same count as the build it
+// refits, and with inactive holes no slot changed between active and inactive: VUID-03769, -03663, -03664).
+struct plan_checker {
+    std::uint32_t built_count = 0;
+    std::vector<bool> built_active;
+    bool has_build = false;
+    std::size_t flips = 0; // slots an update would turn active <-> inactive: must stay 0
+
+    template <class Set>
+    void check(const Set& set, const rtas::upload_plan& p) {
+        REQUIRE(p.count == set.slots());
+        REQUIRE(p.bytes == p.records * rtas::instance_record_size);
+        std::size_t sum = 0;
+        std::uint64_t end = 0;
+        for (std::size_t i = 0; i < p.ranges.size(); ++i) {
+            REQUIRE(p.ranges[i].count > 0);
+            if (i) REQUIRE(p.ranges[i].first > end); // disjoint and not adjacent (coalesced)
+            end = std::uint64_t(p.ranges[i].first) + p.ranges[i].count;
+            REQUIRE(end <= p.count);
+            sum += p.ranges[i].count;
+        }
+        REQUIRE(sum == p.records);
+        const auto rec = set.records();
+        switch (p.decision.action) {
+        case rtas::build_action::none:
+            REQUIRE(p.records == 0);
+            REQUIRE(has_build);
+            REQUIRE(p.count == built_count);
+            break;
+        case rtas::build_action::update:
+            REQUIRE(has_build);
+            REQUIRE(p.count == built_count);
+            for (std::uint32_t s = 0; s < p.count; ++s) flips += (rec[s].blas_address != 0) != built_active[s];
+            break;
+        case rtas::build_action::rebuild:
+            REQUIRE(p.records == p.count);
+            if (p.count) REQUIRE(p.ranges.size() == 1);
+            has_build = true;
+            built_count = p.count;
+            built_active.assign(p.count, false);
+            for (std::uint32_t s = 0; s < p.count; ++s) built_active[s] = rec[s].blas_address != 0;
+            break;
+        }
+    }
+};
+
+} // namespace
+
+TEST_CASE("add, ready, collect: the records are the placements; stale handles are errors, never another instance") {
+    rtas::instance_set set({.hole_address = hole});
+    auto a = set.add({.mesh = 7, .transform = at(1, 2, 3), .fields = {.mask = 0x0F, .custom_index = 42, .sbt_offset = 3}});
+    auto b = set.add({.mesh = 8, .transform = at(4, 5, 6)});
+    REQUIRE(a);
+    REQUIRE(b);
+    CHECK(set.size() == 2);
+    CHECK(set.slots() == 2);
+    // Not ready: holes (mask 0, collapsed, the hole BLAS).
+    auto p = set.collect(1);
+    REQUIRE(p);
+    CHECK(p->decision == rtas::build_decision{rtas::build_action::rebuild, rtas::build_reason::first_build});
+    CHECK(p->count == 2);
+    for (const auto& r : set.records()) CHECK(is_hole_record(r, hole));
+    CHECK(set.records()[set.slot_of(*a)].transform.m[0][3] == 1.0f); // a point at the translation
+
+    REQUIRE(set.on_blas_ready(7, 0x7000));
+    p = set.collect(2);
+    REQUIRE(p);
+    CHECK(p->decision == rtas::build_decision{rtas::build_action::update, rtas::build_reason::changed});
+    CHECK(p->records == 1);
+    CHECK(p->bytes == 64);
+    const auto& ra = set.records()[set.slot_of(*a)];
+    CHECK(same(ra, active_record(at(1, 2, 3), {.mask = 0x0F, .custom_index = 42, .sbt_offset = 3}, 0x7000)));
+    CHECK(is_hole_record(set.records()[set.slot_of(*b)], hole));
+
+    // Nothing changed: no build at all.
+    p = set.collect(3);
+    REQUIRE(p);
+    CHECK(p->decision == rtas::build_decision{rtas::build_action::none, rtas::build_reason::unchanged});
+    CHECK(p->records == 0);
+    CHECK(p->ranges.empty());
+
+    // Remove: the handle is stale, and stays stale when its index is reused.
+    REQUIRE(set.remove(*a));
+    CHECK(set.remove(*a).code() == rtas::errc::stale_handle);
+    CHECK(set.set_transform(*a, at(0, 0, 0)).code() == rtas::errc::stale_handle);
+    CHECK(set.set_fields(*a, {}).code() == rtas::errc::stale_handle);
+    CHECK(set.get(*a).code() == rtas::errc::stale_handle);
+    CHECK(set.slot_of(*a) == 0xFFFFFFFFu);
+    auto c = set.add({.mesh = 7, .transform = at(1.5f, 2, 3)}); // near a's build box: the refit stays good
+    REQUIRE(c);
+    CHECK(c->index == a->index); // the node is reused...
+    CHECK(c->generation != a->generation);
+    CHECK_FALSE(set.contains(*a)); // ...but the old handle never names the new instance
+    CHECK(set.set_transform(*a, at(0, 0, 0)).code() == rtas::errc::stale_handle);
+    CHECK(set.get(*c)->transform.m[0][3] == 1.5f);
+    CHECK(set.slots() == 2); // c took a's dead slot: no growth, so an update
+    CHECK(set.next_decision().action == rtas::build_action::update);
+    CHECK(set.remove(rtas::instance_handle{}).code() == rtas::errc::stale_handle);
+}
+
+TEST_CASE("bad placements are rejected and leave the set unchanged") {
+    rtas::instance_set set;
+    rtas::transform3x4 nan = at(0, 0, 0);
+    nan.m[1][1] = std::numeric_limits<float>::quiet_NaN();
+    CHECK(set.add({.mesh = 1, .transform = nan}).code() == rtas::errc::non_finite_transform);
+    CHECK(set.add({.mesh = 1, .fields = {.custom_index = 1u << 24}}).code() == rtas::errc::out_of_range);
+    CHECK(set.add({.mesh = 1, .fields = {.sbt_offset = 1u << 24}}).code() == rtas::errc::out_of_range);
+    CHECK(set.add({.mesh = 1, .fields = {.mask = 256}}).code() == rtas::errc::out_of_range);
+    CHECK(set.add({.mesh = 1, .fields = {.flags = 256}}).code() == rtas::errc::out_of_range);
+    CHECK(set.size() == 0);
+    CHECK(set.slots() == 0);
+    CHECK(set.mesh_instances(1) == 0);
+    auto h = set.add({.mesh = 1, .fields = {.custom_index = (1u << 24) - 1}});
+    REQUIRE(h);
+    CHECK(set.set_transform(*h, nan).code() == rtas::errc::non_finite_transform);
+    CHECK(set.set_fields(*h, {.mask = 300}).code() == rtas::errc::out_of_range);
+    CHECK(set.get(*h)->fields.custom_index == (1u << 24) - 1);
+    CHECK(set.on_blas_ready(1, 0).code() == rtas::errc::invalid_argument);
+    CHECK(set.collect(5));
+    CHECK(set.collect(5).code() == rtas::errc::out_of_order);
+    CHECK(set.collect(4).code() == rtas::errc::out_of_order);
+}
+
+TEST_CASE("dirty runs: only changed records, coalesced, 64 bytes each") {
+    rtas::instance_set set({.hole_address = hole});
+    REQUIRE(set.on_blas_ready(1, 0x1000));
+    std::vector<rtas::instance_handle> hs;
+    for (int i = 0; i < 300; ++i) hs.push_back(*set.add({.mesh = 1, .transform = at(float(i), 0, 0)}));
+    REQUIRE(set.collect(1)->decision.action == rtas::build_action::rebuild);
+    // Slots follow Morton order of x here, i.e. the order of i: move slots 10..19, 40, 299.
+    std::vector<std::uint32_t> moved;
+    for (auto h : hs) {
+        const std::uint32_t s = set.slot_of(h);
+        if ((s >= 10 && s < 20) || s == 40 || s == 299) {
+            REQUIRE(set.set_transform(h, at(float(s), 1, 0)));
+            moved.push_back(s);
+        }
+    }
+    REQUIRE(moved.size() == 12);
+    // Setting the same transform again changes nothing.
+    REQUIRE(set.set_transform(hs[0], set.get(hs[0])->transform));
+    CHECK(set.dirty_records() == 12);
+    auto p = set.collect(2);
+    REQUIRE(p);
+    CHECK(p->decision.action == rtas::build_action::update);
+    CHECK(p->records == 12);
+    CHECK(p->bytes == 12 * 64);
+    REQUIRE(p->ranges.size() == 3);
+    CHECK(p->ranges[0].first == 10);
+    CHECK(p->ranges[0].count == 10);
+    CHECK(p->ranges[1].first == 40);
+    CHECK(p->ranges[1].count == 1);
+    CHECK(p->ranges[2].first == 299);
+    CHECK(p->ranges[2].count == 1);
+    std::vector<rtas::instance_record> seg(12);
+    CHECK(set.stage(seg) == 12);
+    CHECK(same(seg[0], set.records()[10]));
+    CHECK(same(seg[10], set.records()[40]));
+    CHECK(same(seg[11], set.records()[299]));
+    CHECK(set.stats().bytes_uploaded == (300 + 12) * 64);
+    // Add then remove within one frame: the new slot is dropped again, nothing to do.
+    auto t = set.add({.mesh = 1});
+    REQUIRE(set.remove(*t));
+    CHECK(set.slots() == 300);
+    CHECK(set.collect(3)->decision.action == rtas::build_action::none);
+}
+
+TEST_CASE_TEMPLATE("persistent buffer through staging: every executed frame sees exactly the set's records", F_, std::integral_constant<std::uint32_t, 2>,
+                   std::integral_constant<std::uint32_t, 3>) {
+    constexpr std::uint32_t F = F_::value;
+    rtas::instance_set set({.hole_address = hole});
+    gpu_sim gpu(F);
+    plan_checker pc;
+    std::vector<rtas::instance_handle> hs;
+    for (std::uint64_t m = 1; m <= 4; ++m) REQUIRE(set.on_blas_ready(m, m << 12));
+    for (int i = 0; i < 64; ++i) hs.push_back(*set.add({.mesh = std::uint64_t(i % 4 + 1), .transform = at(float(i), 0, 0)}));
+    std::uint64_t frame = 0;
+    auto run = [&] {
+        auto p = set.collect(++frame);
+        REQUIRE(p);
+        pc.check(set, *p);
+        gpu.submit(frame, set, *p);
+        return p->decision.action;
+    };
+    CHECK(run() == rtas::build_action::rebuild);
+    // One instance moves per frame: each frame uploads one record, whatever F is.
+    for (int f = 0; f < 10; ++f) {
+        REQUIRE(set.set_transform(hs[std::size_t(f)], at(float(f), 2, 0)));
+        CHECK(run() == rtas::build_action::update);
+        CHECK(set.last_plan().records == 1);
+    }
+    CHECK(run() == rtas::build_action::none);
+    // A frame abandoned after its collect: its copies never run; the next collect rebuilds and sends everything.
+    REQUIRE(set.set_transform(hs[20], at(5, 5, 5)));
+    CHECK(run() == rtas::build_action::update);
+    gpu.drop_newest();
+    set.abandon();
+    CHECK(run() == rtas::build_action::rebuild);
+    CHECK(set.last_plan().records == set.slots());
+    gpu.drain();
+    CHECK(gpu.mismatches == 0);
+    CHECK(pc.flips == 0);
+    CHECK(gpu.executed == frame - 1);
+}
+
+TEST_CASE("mesh events: ready, address change and gone rewrite exactly that mesh's instances") {
+    rtas::instance_set set({.hole_address = hole});
+    std::vector<rtas::instance_handle> a, b;
+    for (int i = 0; i < 5; ++i) a.push_back(*set.add({.mesh = 100, .transform = at(float(i), 0, 0)}));
+    for (int i = 0; i < 3; ++i) b.push_back(*set.add({.mesh = 200, .transform = at(float(i), 9, 0)}));
+    CHECK(set.mesh_instances(100) == 5);
+    CHECK(set.mesh_instances(200) == 3);
+    REQUIRE(set.on_blas_ready(200, 0x2000));
+    REQUIRE(set.collect(1));
+    for (auto h : a) CHECK(is_hole_record(set.records()[set.slot_of(h)], hole));
+    for (auto h : b) CHECK(set.records()[set.slot_of(h)].blas_address == 0x2000);
+
+    REQUIRE(set.on_blas_ready(100, 0x1000)); // built: a's instances appear
+    CHECK(set.dirty_records() == 5);
+    REQUIRE(set.collect(2)->decision.action == rtas::build_action::update);
+    for (auto h : a) CHECK(same(set.records()[set.slot_of(h)], active_record(set.get(h)->transform, {}, 0x1000)));
+
+    REQUIRE(set.on_blas_ready(100, 0x1000)); // the same again: nothing
+    CHECK(set.dirty_records() == 0);
+    REQUIRE(set.on_blas_ready(100, 0x1800)); // compacted: every instance of 100 gets the new address
+    CHECK(set.dirty_records() == 5);
+    REQUIRE(set.collect(3)->decision.action == rtas::build_action::update);
+    for (auto h : a) CHECK(set.records()[set.slot_of(h)].blas_address == 0x1800);
+
+    set.on_blas_gone(200); // evicted: its instances are holes this frame, never the freed address
+    CHECK(set.dirty_records() == 3);
+    auto p = set.collect(4);
+    CHECK(p->decision.action == rtas::build_action::update); // holes stay degenerate instances: still an update
+    for (auto h : b) CHECK(is_hole_record(set.records()[set.slot_of(h)], hole));
+    for (const auto& r : set.records()) CHECK(r.blas_address != 0x2000);
+    CHECK_FALSE(set.mesh_ready(200));
+    set.on_blas_gone(999); // unknown mesh: nothing
+    CHECK(set.dirty_records() == 0);
+    // Ready before any instance: a later add is active at once.
+    REQUIRE(set.on_blas_ready(300, 0x3000));
+    auto c = set.add({.mesh = 300});
+    CHECK(set.records()[set.slot_of(*c)].blas_address == 0x3000);
+    CHECK(set.stats().mesh_events == 5);
+}
+
+TEST_CASE("mesh keys may be blas_handles") {
+    rtas::basic_instance_set<rtas::blas_handle> set({.hole_address = hole});
+    const rtas::blas_handle m1{3, 1}, m2{3, 2}; // one cache slot, two generations: two meshes
+    auto a = set.add({.mesh = m1});
+    auto b = set.add({.mesh = m2});
+    REQUIRE(set.on_blas_ready(m2, 0x2000));
+    CHECK(set.records()[set.slot_of(*a)].blas_address == hole);
+    CHECK(set.records()[set.slot_of(*b)].blas_address == 0x2000);
+    CHECK(set.get(*a)->mesh == m1);
+}
+
+TEST_CASE("rebuild: dead holes compacted away, Morton order restored, handles follow their instances") {
+    rtas::instance_set set({.hole_address = hole, .policy = {.max_hole_fraction = 0.25}});
+    REQUIRE(set.on_blas_ready(1, 0x1000));
+    std::vector<rtas::instance_handle> hs;
+    std::mt19937 rng(7);
+    std::uniform_real_distribution<float> pos(-100, 100);
+    for (int i = 0; i < 400; ++i) hs.push_back(*set.add({.mesh = 1, .transform = at(pos(rng), pos(rng), pos(rng))}));
+    REQUIRE(set.collect(1)->decision.action == rtas::build_action::rebuild);
+    // Remove 25% exactly: holes stay, still an update.
+    std::vector<rtas::instance_handle> kept;
+    for (std::size_t i = 0; i < hs.size(); ++i) {
+        if (i % 4 == 0) REQUIRE(set.remove(hs[i]));
+        else kept.push_back(hs[i]);
+    }
+    CHECK(set.status().dead_holes == 100);
+    auto p = set.collect(2);
+    CHECK(p->decision.action == rtas::build_action::update);
+    CHECK(p->count == 400);
+    CHECK(p->records == 100);
+    std::size_t holes = 0;
+    for (const auto& r : set.records()) holes += is_hole_record(r, hole);
+    CHECK(holes == 100);
+    // One more: past the fraction, rebuild; the holes are gone.
+    REQUIRE(set.remove(kept.back()));
+    kept.pop_back();
+    p = set.collect(3);
+    CHECK(p->decision == rtas::build_decision{rtas::build_action::rebuild, rtas::build_reason::holes});
+    CHECK(p->count == 299);
+    CHECK(set.slots() == 299);
+    CHECK(set.status().dead_holes == 0);
+    for (const auto& r : set.records()) CHECK(r.blas_address == 0x1000);
+    // Each surviving handle still names its own placement, at its new slot; slots are a permutation.
+    std::vector<bool> seen(299, false);
+    for (auto h : kept) {
+        const std::uint32_t s = set.slot_of(h);
+        REQUIRE(s < 299);
+        CHECK_FALSE(seen[s]);
+        seen[s] = true;
+        CHECK(same(set.records()[s], active_record(set.get(h)->transform, {}, 0x1000)));
+    }
+    // Morton order: codes over the records' translations do not decrease along the slots.
+    float lo[3] = {1e30f, 1e30f, 1e30f}, hi[3] = {-1e30f, -1e30f, -1e30f};
+    for (const auto& r : set.records())
+        for (int a = 0; a < 3; ++a) {
+            lo[a] = std::min(lo[a], r.transform.m[a][3]);
+            hi[a] = std::max(hi[a], r.transform.m[a][3]);
+        }
+    std::uint64_t prev = 0;
+    for (const auto& r : set.records()) {
+        std::uint32_t q[3];
+        for (int a = 0; a < 3; ++a)
+            q[a] = std::uint32_t((double(r.transform.m[a][3]) - lo[a]) * (double((1u << 21) - 1) / (double(hi[a]) - lo[a])));
+        const std::uint64_t code = rtas::detail::morton3(q[0], q[1], q[2]);
+        CHECK(code >= prev);
+        prev = code;
+    }
+}
+
+TEST_CASE("decide: every rule, in order") {
+    const rtas::update_policy pol{.max_hole_fraction = 0.25, .max_growth = 1.0, .max_updates = 4};
+    rtas::instance_set_status s{.built = true, .slots = 100, .built_slots = 100, .dirty = 1, .built_extent = 10};
+    using A = rtas::build_action;
+    using R = rtas::build_reason;
+    CHECK(rtas::decide(pol, s) == rtas::build_decision{A::update, R::changed});
+    auto t = s;
+    t.dirty = 0;
+    CHECK(rtas::decide(pol, t) == rtas::build_decision{A::none, R::unchanged});
+    t = s;
+    t.built = false;
+    CHECK(rtas::decide(pol, t) == rtas::build_decision{A::rebuild, R::first_build});
+    t = s;
+    t.rebuild_requested = true;
+    CHECK(rtas::decide(pol, t) == rtas::build_decision{A::rebuild, R::requested});
+    t = s;
+    t.slots = 101;
+    t.dirty = 0;
+    CHECK(rtas::decide(pol, t) == rtas::build_decision{A::rebuild, R::count_grew});
+    t = s;
+    t.activity_flips = 1;
+    CHECK(rtas::decide(pol, t).action == A::update); // holes are degenerate (hole_address set): legal
+    t.inactive_holes = true;
+    CHECK(rtas::decide(pol, t) == rtas::build_decision{A::rebuild, R::activity_changed});
+    t = s;
+    t.dead_holes = 25;
+    CHECK(rtas::decide(pol, t).action == A::update);
+    t.dead_holes = 26;
+    CHECK(rtas::decide(pol, t) == rtas::build_decision{A::rebuild, R::holes});
+    t = s;
+    t.growth = 10;
+    CHECK(rtas::decide(pol, t).action == A::update);
+    t.growth = 10.5;
+    CHECK(rtas::decide(pol, t) == rtas::build_decision{A::rebuild, R::degraded});
+    t = s;
+    t.updates = 3;
+    CHECK(rtas::decide(pol, t).action == A::update);
+    t.updates = 4;
+    CHECK(rtas::decide(pol, t) == rtas::build_decision{A::rebuild, R::update_limit});
+    CHECK(rtas::decide({}, t).action == A::update); // default: no update limit
+    CHECK(std::string(rtas::to_string(R::degraded)) == "degraded");
+}
+
+TEST_CASE("refit quality: moving boxes far from where they were built forces a rebuild") {
+    rtas::instance_set set({.hole_address = hole, .policy = {.max_growth = 1.0}});
+    rtas::aabb unit{{-1, -1, -1}, {1, 1, 1}};
+    REQUIRE(set.on_blas_ready(1, 0x1000, unit));
+    std::vector<rtas::instance_handle> hs;
+    for (int i = 0; i < 10; ++i) hs.push_back(*set.add({.mesh = 1, .transform = at(float(4 * i), 0, 0)}));
+    REQUIRE(set.collect(1));
+    // Built extent: 10 boxes of half-perimeter 6 plus the scene box (38 + 2 + 2) = 102.
+    CHECK(set.status().built_extent == doctest::Approx(102.0));
+    // One box moves 10 along x: its joined box grows by 10.
+    REQUIRE(set.set_transform(hs[0], at(-10, 0, 0)));
+    CHECK(set.status().growth == doctest::Approx(10.0));
+    CHECK(set.collect(2)->decision.action == rtas::build_action::update);
+    // Moving it back shrinks the growth again (it is measured against the build, not accumulated).
+    REQUIRE(set.set_transform(hs[0], at(0, 0, 0)));
+    CHECK(set.status().growth == doctest::Approx(0.0));
+    // Far moves: past 102, rebuild.
+    REQUIRE(set.set_transform(hs[1], at(4, 60, 0)));
+    REQUIRE(set.set_transform(hs[2], at(8, -50, 0)));
+    CHECK(set.status().growth == doctest::Approx(110.0));
+    auto p = set.collect(3);
+    CHECK(p->decision == rtas::build_decision{rtas::build_action::rebuild, rtas::build_reason::degraded});
+    CHECK(set.status().growth == 0.0);
+    // A scaled, rotated placement: the world box of a 90-degree rotation about z with scale 2.
+    rtas::transform3x4 rot{{{0, -2, 0, 0}, {2, 0, 0, 0}, {0, 0, 2, 0}}};
+    REQUIRE(set.set_transform(hs[3], rot));
+    // hs[3] was built at (12, 0, 0) with half-perimeter 6; now a 4x4x4 box at the origin: joined 15 + 4 + 4 = 23.
+    CHECK(set.status().growth == doctest::Approx(23.0 - 6.0));
+}
+
+TEST_CASE("hole_address 0: holes are inactive, so any activity change rebuilds; with a hole BLAS it updates") {
+    rtas::instance_set set; // hole_address 0
+    REQUIRE(set.on_blas_ready(1, 0x1000));
+    auto a = set.add({.mesh = 1});
+    auto b = set.add({.mesh = 2, .transform = at(1, 0, 0)}); // not ready: inactive
+    REQUIRE(set.collect(1));
+    CHECK(set.records()[set.slot_of(*b)].blas_address == 0);
+    REQUIRE(set.on_blas_ready(2, 0x2000)); // inactive -> active: illegal as an update (VUID-03663)
+    CHECK(set.status().activity_flips == 1);
+    CHECK(set.collect(2)->decision == rtas::build_decision{rtas::build_action::rebuild, rtas::build_reason::activity_changed});
+    REQUIRE(set.remove(*a)); // active -> inactive (VUID-03664)
+    CHECK(set.collect(3)->decision.reason == rtas::build_reason::activity_changed);
+    set.set_hole_address(hole);
+    auto c = set.add({.mesh = 3}); // a hole with the hole BLAS: active
+    CHECK(set.records()[set.slot_of(*c)].blas_address == hole);
+    REQUIRE(set.collect(4)->decision.action == rtas::build_action::rebuild); // count grew
+    REQUIRE(set.on_blas_ready(3, 0x3000));
+    CHECK(set.collect(5)->decision.action == rtas::build_action::update);
+}
+
+TEST_CASE("steady frames allocate nothing: moves, field changes, mesh events, collect and stage") {
+    rtas::instance_set set({.initial_capacity = 20000, .hole_address = hole, .policy = {.max_growth = 1e9}});
+    for (std::uint64_t m = 1; m <= 10; ++m) REQUIRE(set.on_blas_ready(m, m << 12));
+    std::vector<rtas::instance_handle> hs;
+    for (int i = 0; i < 20000; ++i)
+        hs.push_back(*set.add({.mesh = std::uint64_t(i % 10 + 1), .transform = at(float(i % 200), float(i / 200), 0)}));
+    std::vector<rtas::instance_record> staging(20000);
+    std::uint64_t frame = 0;
+    auto step = [&](int k) {
+        for (int i = 0; i < 200; ++i)
+            (void)set.set_transform(hs[std::size_t((i * 97 + k * 13) % 20000)], at(float(k), float(i), 1));
+        (void)set.set_fields(hs[std::size_t(k % 20000)], {.mask = std::uint32_t(k % 255 + 1)});
+        if (k % 7 == 0) (void)set.on_blas_ready(std::uint64_t(k % 10 + 1), std::uint64_t(k + 1) << 20);
+        if (k % 11 == 0) set.on_blas_gone(std::uint64_t(k % 10 + 1));
+        if (k % 5 == 0) { // churn: a remove and an add (taking the dead slot)
+            const std::size_t j = std::size_t(k * 31 % 20000);
+            (void)set.remove(hs[j]);
+            hs[j] = *set.add({.mesh = 3, .transform = at(0, 0, float(k))});
+        }
+        auto p = set.collect(++frame);
+        REQUIRE(p);
+        (void)set.stage(staging);
+    };
+    for (int k = 0; k < 20; ++k) step(k); // warm-up: scratch reaches its peak
+    const std::size_t before = test::allocations;
+    for (int k = 20; k < 120; ++k) step(k);
+    CHECK(test::allocations == before);
+    CHECK(set.stats().updates > 50);
+}
+
+TEST_CASE("model: 10^5 random operations against a naive reference, checked after every frame") {
+    struct ref_instance {
+        std::uint64_t mesh;
+        rtas::transform3x4 transform;
+        rtas::instance_fields fields;
+    };
+    struct ref_mesh {
+        bool ready = false;
+        std::uint64_t address = 0;
+    };
+    for (const std::uint64_t hole_address : {hole, std::uint64_t(0)}) {
+        for (const std::uint32_t F : {2u, 3u}) {
+            CAPTURE(hole_address);
+            CAPTURE(F);
+            rtas::instance_set set({.hole_address = hole_address, .policy = {.max_hole_fraction = 0.2, .max_growth = 0.5}});
+            gpu_sim gpu(F);
+            plan_checker pc;
+            std::map<std::uint64_t, ref_instance> ref; // live instances by packed handle
+            std::vector<rtas::instance_handle> live_list; // the live handles, for picking
+            std::vector<rtas::instance_handle> dead;
+            std::map<std::uint64_t, ref_mesh> meshes;
+            std::mt19937_64 rng(0x5EED + F + (hole_address ? 1 : 0));
+            auto pick = [&](std::size_t n) { return std::size_t(rng() % n); };
+            std::uniform_real_distribution<float> pos(-50, 50);
+            auto key = [](rtas::instance_handle h) { return std::uint64_t(h.generation) << 32 | h.index; };
+            (void)key;
+            std::uint64_t frame = 0;
+            std::size_t collects = 0, updates = 0, rebuilds = 0, nones = 0;
+            // The reference's view of one frame: every live instance at the slot the set reports holds its expected
+            // record, every other slot a hole; then the simulated GPU compares its buffer against this frame's records.
+            std::size_t bad_slots = 0; // the reference and the set disagree (checked once at the end)
+            auto verify = [&] {
+                const auto rec = set.records();
+                std::vector<bool> owned(rec.size(), false);
+                for (const auto& [k, ri] : ref) {
+                    const std::uint32_t s = set.slot_of(rtas::instance_handle{std::uint32_t(k), std::uint32_t(k >> 32)});
+                    if (s >= rec.size() || owned[s]) {
+                        ++bad_slots;
+                        continue;
+                    }
+                    owned[s] = true;
+                    const ref_mesh& m = meshes[ri.mesh];
+                    const bool ok = m.ready ? same(rec[s], active_record(ri.transform, ri.fields, m.address))
+                                            : is_hole_record(rec[s], hole_address) &&
+                                                  rec[s].transform.m[1][3] == ri.transform.m[1][3];
+                    bad_slots += !ok;
+                }
+                for (std::size_t s = 0; s < rec.size(); ++s)
+                    bad_slots += !owned[s] && !is_hole_record(rec[s], hole_address);
+            };
+            const int ops = 100000;
+            for (int op = 0; op < ops; ++op) {
+                const std::size_t kind = pick(100);
+                if (kind < 22 || ref.size() < 8) { // add
+                    const std::uint64_t m = 1 + pick(12);
+                    ref_instance ri{m, at(pos(rng), pos(rng), pos(rng)),
+                                    {.mask = std::uint32_t(1 + pick(255)), .custom_index = std::uint32_t(pick(1u << 24))}};
+                    auto h = set.add({.mesh = m, .transform = ri.transform, .fields = ri.fields});
+                    REQUIRE(h);
+                    ref[key(*h)] = ri;
+                    live_list.push_back(*h);
+                } else if (kind < 42) { // remove
+                    const std::size_t i = pick(live_list.size());
+                    const auto h = live_list[i];
+                    live_list[i] = live_list.back();
+                    live_list.pop_back();
+                    REQUIRE(set.remove(h));
+                    ref.erase(key(h));
+                    dead.push_back(h);
+                } else if (kind < 70) { // move
+                    auto h = live_list[pick(live_list.size())];
+                    auto& ri = ref[key(h)];
+                    ri.transform = pick(4) == 0 ? ri.transform : at(pos(rng), pos(rng), pos(rng));
+                    REQUIRE(set.set_transform(h, ri.transform));
+                } else if (kind < 76) { // fields
+                    auto h = live_list[pick(live_list.size())];
+                    auto& ri = ref[key(h)];
+                    ri.fields = {.mask = std::uint32_t(pick(256)), .flags = std::uint32_t(pick(16)),
+                                 .custom_index = std::uint32_t(pick(1u << 24)), .sbt_offset = std::uint32_t(pick(64))};
+                    REQUIRE(set.set_fields(h, ri.fields));
+                } else if (kind < 84) { // BLAS ready or moved
+                    const std::uint64_t m = 1 + pick(12);
+                    const std::uint64_t address = (m << 24) + (1 + pick(1000)) * 256;
+                    REQUIRE(set.on_blas_ready(m, address, rtas::aabb{{-1, -1, -1}, {1, 1, 1}}));
+                    meshes[m] = {true, address};
+                } else if (kind < 88) { // BLAS gone
+                    const std::uint64_t m = 1 + pick(12);
+                    set.on_blas_gone(m);
+                    meshes[m] = {};
+                } else if (kind < 92 && !dead.empty()) { // stale handles are errors and change nothing
+                    auto h = dead[pick(dead.size())];
+                    const std::size_t dirty = set.dirty_records();
+                    REQUIRE(set.set_transform(h, at(0, 0, 0)).code() == rtas::errc::stale_handle);
+                    REQUIRE(set.remove(h).code() == rtas::errc::stale_handle);
+                    REQUIRE(set.dirty_records() == dirty);
+                } else { // end of frame
+                    auto p = set.collect(++frame);
+                    REQUIRE(p);
+                    pc.check(set, *p);
+                    verify();
+                    gpu.submit(frame, set, *p);
+                    ++collects;
+                    updates += p->decision.action == rtas::build_action::update;
+                    rebuilds += p->decision.action == rtas::build_action::rebuild;
+                    if (pick(100) == 0) { // the engine drops this frame's command buffer
+                        gpu.drop_newest();
+                        set.abandon();
+                        pc.has_build = false; // the next collect must rebuild: checked below
+                        REQUIRE(set.next_decision().action == rtas::build_action::rebuild);
+                    }
+                    if (pick(8) == 0) { // a frame where nothing changes
+                        auto q = set.collect(++frame);
+                        REQUIRE(q);
+                        pc.check(set, *q);
+                        if (q->decision.action == rtas::build_action::none) ++nones;
+                        gpu.submit(frame, set, *q);
+                        ++collects;
+                    }
+                }
+            }
+            gpu.drain();
+            CHECK(bad_slots == 0);
+            CHECK(pc.flips == 0);
+            CHECK(gpu.mismatches == 0);
+            CHECK(collects > 5000);
+            if (hole_address != 0) CHECK(updates > collects / 4); // most frames refit
+            CHECK(rebuilds > 10);          // and the rules do fire
+            CHECK(nones > 100);
+            CHECK(set.size() == ref.size());
+        }
+    }
+}
