@@ -1,11 +1,11 @@
 # CPU benchmarks (Google Benchmark from the system). Built only with RTAS_BUILD_BENCH; never run by ctest.
-#   cmake --build <build> --target bench_packer bench_cache   build them
+#   cmake --build <build> --target bench_packer bench_cache bench_instance_set   build them
 #   cmake --build <build> --target bench_run                  run both (5 repetitions) and write
 #                                                             <build>/bench/results/{*.json,*.csv}
 find_package(benchmark REQUIRED)
 find_package(Python3 COMPONENTS Interpreter)
 
-set(rtas_benches bench_packer bench_cache)
+set(rtas_benches bench_packer bench_cache bench_instance_set)
 foreach(name IN LISTS rtas_benches)
   add_executable(${name} ${name}.cpp)
   target_link_libraries(${name} PRIVATE rtas::rtas benchmark::benchmark rtas_warnings)

@@ -313,7 +313,7 @@ public:
         nd.slot = s;
         nd.live = true;
         link(n, m);
-        owner_[s] = n;
+        slot_[s].owner = n;
         write_slot(s);
         ++live_;
         return instance_handle{n, nd.generation};
@@ -329,7 +329,7 @@ public:
         ++nd.generation;
         free_nodes_.push_back(h.index); // capacity reserved by add
         --live_;
-        owner_[s] = npos;
+        slot_[s].owner = npos;
         if (s + 1 == slots_ && s >= built_slots_) {
             // The newest slot, never built: drop it (an add and remove within one frame cost nothing).
             clear_dirty(s);
@@ -548,10 +548,13 @@ private:
         bool ready = false;
         bool used = false;          // the entry is in mesh_map_
     };
-    // Per built slot: its box at the build and its growth now (the refit-quality rule).
-    struct slot_quality {
+    // Per slot, in one place (a change touches one cache line of it): its owner, and for built slots the state
+    // the decision compares with (activity and box at the build, the box's growth now).
+    struct slot_state {
+        std::uint32_t owner = npos; // node index; npos for a dead hole
+        float growth = 0;           // box_growth of the slot's record against `built`
         aabb built{};
-        double growth = 0;
+        bool built_active = false;  // its record was active (address != 0) at the build
     };
 
     bool live(instance_handle h) const noexcept {
@@ -590,14 +593,14 @@ private:
         const std::size_t words = (cap + 63) / 64, words1 = (words + 63) / 64;
         std::vector<instance_record> rec(records_);
         rec.resize(cap);
-        std::vector<std::uint32_t> own(owner_);
-        own.resize(cap, npos);
+        std::vector<slot_state> st(slot_);
+        st.resize(cap);
         std::vector<std::uint64_t> d0(dirty0_), d1(dirty1_);
         d0.resize(words, 0);
         d1.resize(words1, 0);
         free_slots_.reserve(cap);
         records_.swap(rec);
-        owner_.swap(own);
+        slot_.swap(st);
         dirty0_.swap(d0);
         dirty1_.swap(d1);
     }
@@ -674,13 +677,13 @@ private:
     }
     // Whether slot s holds a hole (no instance, or its mesh has no ready BLAS).
     bool is_hole(std::uint32_t s) const noexcept {
-        const std::uint32_t n = owner_[s];
+        const std::uint32_t n = slot_[s].owner;
         return n == npos || !meshes_[nodes_[n].mesh].ready;
     }
     // What slot s must hold now.
     instance_record make_record(std::uint32_t s) const noexcept {
         instance_record r{};
-        const std::uint32_t n = owner_[s];
+        const std::uint32_t n = slot_[s].owner;
         if (!is_hole(s)) {
             const node& nd = nodes_[n];
             r.transform = nd.transform;
@@ -701,13 +704,13 @@ private:
         instance_record& cur = records_[s];
         if (std::memcmp(&cur, &r, sizeof r) == 0) return;
         if (s < built_slots_) {
-            const bool was = (cur.blas_address != 0) != (built_active_[s] != 0);
-            const bool now = (r.blas_address != 0) != (built_active_[s] != 0);
+            slot_state& q = slot_[s];
+            const bool was = (cur.blas_address != 0) != q.built_active;
+            const bool now = (r.blas_address != 0) != q.built_active;
             activity_flips_ = activity_flips_ - std::uint32_t(was) + std::uint32_t(now);
-            slot_quality& q = quality_[s];
-            growth_ -= q.growth;
-            q.growth = is_hole(s) ? 0.0 : box_growth(q.built, world_box(s, r));
-            growth_ += q.growth;
+            growth_ -= double(q.growth);
+            q.growth = is_hole(s) ? 0.0f : static_cast<float>(box_growth(q.built, world_box(s, r)));
+            growth_ += double(q.growth);
         }
         cur = r;
         mark_dirty(s);
@@ -736,7 +739,7 @@ private:
         const float tx = r.transform.m[0][3], ty = r.transform.m[1][3], tz = r.transform.m[2][3];
         aabb w{{tx, ty, tz}, {tx, ty, tz}};
         if (is_hole(s)) return w;
-        const aabb& lb = meshes_[nodes_[owner_[s]].mesh].bounds;
+        const aabb& lb = meshes_[nodes_[slot_[s].owner].mesh].bounds;
         if (lb.empty()) return w;
         // Arvo's method: each output axis gathers the min / max of every matrix term.
         for (int i = 0; i < 3; ++i) {
@@ -815,7 +818,7 @@ private:
         float lo[3] = {0, 0, 0}, hi[3] = {0, 0, 0};
         bool first = true;
         for (std::uint32_t s = 0; s < slots_; ++s) {
-            const std::uint32_t n = owner_[s];
+            const std::uint32_t n = slot_[s].owner;
             if (n == npos) continue;
             const transform3x4& t = nodes_[n].transform;
             for (int a = 0; a < 3; ++a) {
@@ -831,7 +834,7 @@ private:
         for (int a = 0; a < 3; ++a) scale[a] = hi[a] > lo[a] ? cells / (double(hi[a]) - double(lo[a])) : 0.0;
         keys_.resize(order_.size());
         for (std::size_t i = 0; i < order_.size(); ++i) {
-            const transform3x4& t = nodes_[owner_[order_[i]]].transform;
+            const transform3x4& t = nodes_[slot_[order_[i]].owner].transform;
             std::uint32_t q[3];
             for (int a = 0; a < 3; ++a) q[a] = static_cast<std::uint32_t>((double(t.m[a][3]) - double(lo[a])) * scale[a]);
             keys_[i] = detail::morton3_lut(q[0], q[1], q[2]);
@@ -840,11 +843,11 @@ private:
 
         // New layout: slot i is the i-th live instance along the curve.
         const auto live_slots = static_cast<std::uint32_t>(order_.size());
-        for (std::uint32_t i = 0; i < live_slots; ++i) tmp_owner_.push_back(owner_[order_[i]]);
-        for (std::uint32_t s = 0; s < slots_; ++s) owner_[s] = npos;
+        for (std::uint32_t i = 0; i < live_slots; ++i) tmp_owner_.push_back(slot_[order_[i]].owner);
+        for (std::uint32_t s = 0; s < slots_; ++s) slot_[s].owner = npos;
         for (std::uint32_t i = 0; i < live_slots; ++i) {
-            owner_[i] = tmp_owner_[i];
-            nodes_[owner_[i]].slot = i;
+            slot_[i].owner = tmp_owner_[i];
+            nodes_[tmp_owner_[i]].slot = i;
         }
         tmp_owner_.clear();
         // Dirty bits of dropped slots are cleared by the drain (they lie at or past the new slots_).
@@ -863,17 +866,16 @@ private:
         dead_holes_ = 0;
         activity_flips_ = 0;
         growth_ = 0;
-        built_active_.resize(slots_);
-        quality_.resize(slots_);
         aabb scene{};
         double sum = 0;
         for (std::uint32_t s = 0; s < slots_; ++s) {
             const instance_record& r = records_[s];
-            built_active_[s] = r.blas_address != 0 ? 1 : 0;
-            quality_[s].built = world_box(s, r);
-            quality_[s].growth = 0;
-            sum += half_perimeter(quality_[s].built);
-            scene = join(scene, quality_[s].built);
+            slot_state& q = slot_[s];
+            q.built_active = r.blas_address != 0;
+            q.built = world_box(s, r);
+            q.growth = 0;
+            sum += half_perimeter(q.built);
+            scene = join(scene, q.built);
         }
         built_extent_ = sum + half_perimeter(scene);
     }
@@ -885,13 +887,11 @@ private:
     std::vector<std::uint32_t> free_meshes_;
     detail::flat_u64_map mesh_map_;           // mesh key bits -> meshes_ index
     std::vector<instance_record> records_;    // [0, slots_) in use; its size is the slot capacity
-    std::vector<std::uint32_t> owner_;        // per slot: node index, npos for a dead hole
+    std::vector<slot_state> slot_;            // per slot; its size is the slot capacity
     std::vector<std::uint32_t> free_slots_;   // dead slots a new instance may take
     std::vector<std::uint64_t> dirty0_;       // bit per slot
     std::vector<std::uint64_t> dirty1_;       // bit per dirty0_ word that may be non-zero
     std::size_t dirty_count_ = 0;
-    std::vector<std::uint8_t> built_active_;  // per built slot: its record was active (address != 0) at the build
-    std::vector<slot_quality> quality_;       // per built slot
     std::vector<record_range> ranges_;        // the last collect's runs
     std::vector<std::uint64_t> keys_, tmp_keys_;          // rebuild scratch
     std::vector<std::uint32_t> order_, tmp_order_, tmp_owner_;
