@@ -67,16 +67,30 @@ retained_scene& get_scene(std::size_t n) {
 
 // One frame: `moving` instances move by a small oscillation, so refit quality holds and the frames update; then
 // collect and stage. Movers are the first of the shuffled order (spread over memory: the worst case), or with
-// range(2) == 0 the first in add order (an engine walking its own object array).
+// range(2) == 0 the first in add order (an engine walking its own object array). range(3) != 0: all movers in one
+// set_transforms call (prefetched), else one set_transform call each.
 void BM_retained(benchmark::State& state) {
     const std::size_t n = std::size_t(state.range(0));
     const std::size_t moving = std::size_t(double(n) * double(state.range(1)) / 100.0);
     retained_scene& sc = get_scene(n);
-    const bool shuffled = state.range(2) != 0;
+    const bool shuffled = state.range(2) != 0, batch = state.range(3) != 0;
+    // The batch route: this frame's movers and their transforms as two spans (one set_transforms call).
+    std::vector<rtas::instance_handle> hs(moving);
+    std::vector<rtas::transform3x4> ts[2];
+    for (int phase = 0; phase < 2; ++phase) {
+        ts[phase].resize(moving);
+        for (std::size_t i = 0; i < moving; ++i) {
+            hs[i] = shuffled ? sc.order[i] : sc.added[i];
+            ts[phase][i] = shuffled ? sc.base[i] : grid(i);
+            ts[phase][i].m[2][3] += phase ? 0.25f : 0.0f;
+        }
+    }
     std::uint64_t records = 0, bytes = 0, updates = 0, rebuilds = 0, frames = 0;
     for (auto _ : state) {
         const float dz = (sc.frame & 1) ? 0.25f : 0.0f;
-        if (shuffled) {
+        if (batch) {
+            (void)sc.set.set_transforms(hs, ts[sc.frame & 1]);
+        } else if (shuffled) {
             for (std::size_t i = 0; i < moving; ++i) {
                 rtas::transform3x4 t = sc.base[i];
                 t.m[2][3] += dz;
@@ -137,10 +151,13 @@ void BM_drawlist_plain(benchmark::State& state) {
 
 void moving(benchmark::internal::Benchmark* b) {
     for (std::int64_t n : {10'000, 100'000, 1'000'000}) {
-        for (std::int64_t pct : {0, 1, 100}) b->Args({n, pct, 1});
-        b->Args({n, 100, 0});
+        b->Args({n, 0, 1, 0});
+        for (std::int64_t pct : {1, 100})
+            for (std::int64_t batch : {0, 1}) b->Args({n, pct, 1, batch});
+        b->Args({n, 100, 0, 0});
+        b->Args({n, 100, 0, 1});
     }
-    b->ArgNames({"instances", "moving_pct", "shuffled"})->Unit(benchmark::kMicrosecond)->UseRealTime();
+    b->ArgNames({"instances", "moving_pct", "shuffled", "batch"})->Unit(benchmark::kMicrosecond)->UseRealTime();
 }
 void sizes(benchmark::internal::Benchmark* b) {
     b->Arg(10'000)->Arg(100'000)->Arg(1'000'000)->ArgName("instances")->Unit(benchmark::kMicrosecond)->UseRealTime();

@@ -48,10 +48,11 @@
 // growth of instance boxes since the build passes update_policy::max_growth), on request, or on the first build;
 // otherwise an update. The Vulkan layer must follow it: after a rebuild decision the slots have moved.
 //
-// Costs. add / remove / set_transform / set_fields: O(1). collect: O(changed records + slots / 4096) (a two-level
-// dirty bitmap, scanned in index order, so no sort); O(slots) only when it rebuilds. No host allocation once the
-// capacities have reached their peak (reserve() sets them up front); add, on_blas_ready for a new mesh and a
-// rebuild may allocate. Errors leave the set as it was. Not thread-safe: one owner thread.
+// Costs. add / remove / set_transform / set_fields: O(1); set_transforms moves many at once with their memory
+// prefetched. collect: O(changed records + slots / 4096) (a two-level dirty bitmap, scanned in index order, so no
+// sort); O(slots) only when it rebuilds. No host allocation once the capacities have reached their peak (reserve()
+// sets them up front); add, on_blas_ready for a new mesh and a rebuild may allocate. Errors leave the set as it
+// was. Not thread-safe: one owner thread.
 
 #include <algorithm>
 #include <bit>
@@ -356,6 +357,39 @@ public:
         return {};
     }
 
+    // Moves many instances: as set_transform for each (handle, transform) pair in order, with the memory of later
+    // pairs prefetched (a frame's movers are usually spread over the whole set, so each one would otherwise wait
+    // for its node, record and slot state in turn). Validates every pair first: errc::invalid_argument (spans of
+    // different sizes), errc::stale_handle, errc::non_finite_transform leave the set unchanged. O(pairs);
+    // allocation-free.
+    result<void> set_transforms(std::span<const instance_handle> hs, std::span<const transform3x4> ts) {
+        if (hs.size() != ts.size())
+            return make_error(errc::invalid_argument, "instance_set::set_transforms: " + std::to_string(hs.size()) +
+                                                          " handles, " + std::to_string(ts.size()) + " transforms");
+        const std::size_t k = hs.size();
+        for (std::size_t i = 0; i < k; ++i) {
+            if (i + prefetch_distance < k && hs[i + prefetch_distance].index < nodes_.size())
+                prefetch(&nodes_[hs[i + prefetch_distance].index]);
+            if (!live(hs[i])) return stale("set_transforms");
+            if (!finite(ts[i]))
+                return make_error(errc::non_finite_transform, "instance_set::set_transforms: transform " +
+                                                                  std::to_string(i) + " holds NaN or infinity");
+        }
+        for (std::size_t i = 0; i < k; ++i) {
+            if (i + prefetch_distance < k) {
+                const std::uint32_t s = nodes_[hs[i + prefetch_distance].index].slot;
+                prefetch(&records_[s]);
+                prefetch(reinterpret_cast<const unsigned char*>(&records_[s]) + sizeof(instance_record) - 1);
+                prefetch(&slot_[s]);
+            }
+            node& nd = nodes_[hs[i].index];
+            if (std::memcmp(&nd.transform, &ts[i], sizeof(transform3x4)) == 0) continue;
+            nd.transform = ts[i];
+            write_slot(nd.slot);
+        }
+        return {};
+    }
+
     // Changes an instance's mask, flags, custom index and SBT offset. Errors, nothing changed: errc::stale_handle,
     // errc::out_of_range. O(1); allocation-free.
     result<void> set_fields(instance_handle h, const instance_fields& f) {
@@ -527,6 +561,16 @@ public:
 
 private:
     static constexpr std::uint32_t npos = 0xFFFFFFFFu;
+    // Pairs ahead that set_transforms prefetches.
+    static constexpr std::size_t prefetch_distance = 16;
+
+    static void prefetch(const void* p) noexcept {
+#if defined(__GNUC__) || defined(__clang__)
+        __builtin_prefetch(p);
+#else
+        (void)p;
+#endif
+    }
 
     struct node {
         transform3x4 transform = identity_transform;

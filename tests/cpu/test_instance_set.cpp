@@ -680,3 +680,37 @@ TEST_CASE("model: 10^5 random operations against a naive reference, checked afte
         }
     }
 }
+
+TEST_CASE("set_transforms: the same as one set_transform per pair; a bad pair changes nothing") {
+    rtas::instance_set one({.hole_address = hole}), many({.hole_address = hole});
+    std::vector<rtas::instance_handle> h1, h2;
+    for (auto* s : {&one, &many}) REQUIRE(s->on_blas_ready(1, 0x1000));
+    for (int i = 0; i < 100; ++i) {
+        h1.push_back(*one.add({.mesh = 1, .transform = at(float(i), 0, 0)}));
+        h2.push_back(*many.add({.mesh = 1, .transform = at(float(i), 0, 0)}));
+    }
+    REQUIRE(one.collect(1));
+    REQUIRE(many.collect(1));
+    std::vector<rtas::instance_handle> hs;
+    std::vector<rtas::transform3x4> ts;
+    for (int i = 0; i < 100; i += 3) {
+        REQUIRE(one.set_transform(h1[std::size_t(i)], at(float(i), 1, 2)));
+        hs.push_back(h2[std::size_t(i)]);
+        ts.push_back(at(float(i), 1, 2));
+    }
+    REQUIRE(many.set_transforms(hs, ts));
+    REQUIRE(one.dirty_records() == many.dirty_records());
+    for (std::size_t s = 0; s < one.slots(); ++s) CHECK(same(one.records()[s], many.records()[s]));
+    REQUIRE(many.collect(2));
+    // A stale handle or a NaN anywhere: an error, nothing applied.
+    REQUIRE(many.remove(h2[5]));
+    hs = {h2[0], h2[1], h2[5]};
+    ts = {at(7, 7, 7), at(7, 7, 7), at(7, 7, 7)};
+    CHECK(many.set_transforms(hs, ts).code() == rtas::errc::stale_handle);
+    ts[2].m[0][0] = std::numeric_limits<float>::infinity();
+    hs[2] = h2[2];
+    CHECK(many.set_transforms(hs, ts).code() == rtas::errc::non_finite_transform);
+    CHECK(many.set_transforms(hs, std::span(ts).first(2)).code() == rtas::errc::invalid_argument);
+    CHECK(many.dirty_records() == 1); // only the remove
+    CHECK(many.get(h2[0])->transform.m[0][3] == 0.0f);
+}
