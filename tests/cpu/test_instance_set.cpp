@@ -548,6 +548,18 @@ TEST_CASE("steady frames allocate nothing: moves, field changes, mesh events, co
     CHECK(set.stats().updates > 50);
 }
 
+#if defined(__SANITIZE_ADDRESS__)
+constexpr bool sanitized_build = true;
+#elif defined(__has_feature)
+#if __has_feature(address_sanitizer)
+constexpr bool sanitized_build = true;
+#else
+constexpr bool sanitized_build = false;
+#endif
+#else
+constexpr bool sanitized_build = false;
+#endif
+
 TEST_CASE("model: 10^5 random operations against a naive reference, checked after every frame") {
     struct ref_instance {
         std::uint64_t mesh;
@@ -598,7 +610,9 @@ TEST_CASE("model: 10^5 random operations against a naive reference, checked afte
                 for (std::size_t s = 0; s < rec.size(); ++s)
                     bad_slots += !owned[s] && !is_hole_record(rec[s], hole_address);
             };
-            const int ops = 100000;
+            // 10^5 operations per configuration; under AddressSanitizer 10^5 over the four configurations together
+            // (each operation there costs ~20x, and the suite must stay within its time).
+            const int ops = sanitized_build ? 25000 : 100000;
             for (int op = 0; op < ops; ++op) {
                 const std::size_t kind = pick(100);
                 if (kind < 22 || ref.size() < 8) { // add
@@ -672,10 +686,10 @@ TEST_CASE("model: 10^5 random operations against a naive reference, checked afte
             CHECK(bad_slots == 0);
             CHECK(pc.flips == 0);
             CHECK(gpu.mismatches == 0);
-            CHECK(collects > 5000);
+            CHECK(collects > std::size_t(ops) / 20);
             if (hole_address != 0) CHECK(updates > collects / 4); // most frames refit
             CHECK(rebuilds > 10);          // and the rules do fire
-            CHECK(nones > 100);
+            CHECK(nones > std::size_t(ops) / 1000);
             CHECK(set.size() == ref.size());
         }
     }
