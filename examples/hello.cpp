@@ -75,7 +75,7 @@ int main(int argc, char** argv) {
     info.tlas.reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
     auto created = rtas::vk::manager::create(ctx.d, info);
     if (!created) example::fail(created.error().message);
-    auto& rt = **created;
+    rtas::vk::manager rt = std::move(*created);
 
     const std::uint32_t storage[] = {2};
     example::compute_pass trace(ctx, hello_comp, 1, storage, 0);

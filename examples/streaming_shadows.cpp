@@ -282,7 +282,7 @@ int main(int argc, char** argv) {
     info.tlas.reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
     auto created = rtas::vk::manager::create(ctx.d, info);
     if (!created) example::fail(created.error().message);
-    auto& rt = **created;
+    rtas::vk::manager rt = std::move(*created);
 
     // ---- the renderer: surfaces (static), three images per frame in flight ---------------------------------------
     example::buffer surfaces = ctx.make_buffer(records.size() * sizeof(surface_record), VK_BUFFER_USAGE_STORAGE_BUFFER_BIT, true);

@@ -930,9 +930,9 @@ void bench_tlas(context& c, const options& opt, rtas::vk::block_allocator& alloc
     {
         auto tlas = must(rtas::vk::basic_tlas_builder<rtas::vk::block_allocator>::create(
                              c.d, alloc,
-                             {.frames_in_flight = 2, .initial_instance_capacity = n, .allow_update = true,
+                             {.frames_in_flight = 2, .options = {.initial_instance_capacity = n, .allow_update = true,
                               .rebuild_every = 0, .instance_memory = mode,
-                              .reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT}),
+                              .reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT}}),
                          "tlas_builder::create");
         const std::uint64_t key = 0x5eed;
         for (int rep = 0; rep < opt.reps + 1; ++rep) {
@@ -1120,8 +1120,8 @@ void bench_trace(context& c, const options& opt, rtas::vk::block_allocator& allo
             for (std::size_t i = field.records.size(); i > 1; --i) std::swap(field.records[i - 1], field.records[next() % i]);
         }
         auto tlas = must(rtas::vk::basic_tlas_builder<rtas::vk::block_allocator>::create(
-                             c.d, alloc, {.frames_in_flight = 1, .initial_instance_capacity = n, .allow_update = false,
-                                          .reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT}),
+                             c.d, alloc, {.frames_in_flight = 1, .options = {.initial_instance_capacity = n, .allow_update = false,
+                                          .reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT}}),
                          "tlas_builder::create");
         ++frame;
         auto view = must(tlas.instances(frame, n), "tlas_builder::instances");

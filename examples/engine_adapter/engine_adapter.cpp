@@ -98,7 +98,7 @@ int main(int argc, char** argv) {
     info.tlas.reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
     auto created = rtas::vk::manager::create(ctx.d, info);
     if (!created) example::fail(created.error().message);
-    auto& rt = **created;
+    rtas::vk::manager rt = std::move(*created);
 
     // Placements, as the engine's scene graph would emit them every frame.
     struct placed { std::string mesh; glm::vec3 at; };

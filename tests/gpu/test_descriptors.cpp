@@ -84,7 +84,7 @@ struct builder_scene {
         submit_and_wait(cmd);
     }
     builder_t make() {
-        auto m = builder_t::create(gpu().d, alloc, {.frames_in_flight = 1, .initial_instance_capacity = 16});
+        auto m = builder_t::create(gpu().d, alloc, {.frames_in_flight = 1, .options = {.initial_instance_capacity = 16}});
         REQUIRE(m);
         return std::move(*m);
     }

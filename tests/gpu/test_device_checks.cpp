@@ -103,7 +103,7 @@ VkPipelineStageFlags trace_stage() {
     return gpu().trace_with_pipeline ? VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR : VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
 }
 
-std::unique_ptr<rv::manager> make_manager(const rv::dispatch& d, rv::manager_create_info info) {
+rv::manager make_manager(const rv::dispatch& d, rv::manager_create_info info) {
     info.tlas.reader_stages = trace_stage();
     auto m = rv::manager::create(d, info);
     REQUIRE_MESSAGE(m.has_value(), (m ? "" : m.error().message));
@@ -150,8 +150,8 @@ TEST_CASE("3 frames in flight, overlapping on the GPU: streamed BLAS share scrat
         const std::uint32_t s = loop.slot();
         REQUIRE(loop.frame() == std::uint64_t(f));
         if (f > int(F)) check_slot(s); // the frame three back
-        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()).has_value());
-        const auto pumped = mgr->pump(cmd);
+        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()).has_value());
+        const auto pumped = mgr.pump(cmd);
         REQUIRE_FALSE(pumped.first_error.has_value());
         compactions += pumped.compaction.recorded;
         not_ready += pumped.compaction.not_ready; // query results read without waiting: not there yet
@@ -173,23 +173,23 @@ TEST_CASE("3 frames in flight, overlapping on the GPU: streamed BLAS share scrat
         sc.place(f);
         std::vector<bool> ready(sc.meshes.size());
         for (std::size_t m = 0; m < sc.meshes.size(); ++m) {
-            auto l = mgr->request(*sc.meshes[m]);
+            auto l = mgr.request(*sc.meshes[m]);
             REQUIRE(l.has_value());
             ready[m] = l->ready();
         }
-        auto t = mgr->build_tlas(cmd, sc.dc);
+        auto t = mgr.build_tlas(cmd, sc.dc);
         REQUIRE_MESSAGE(t.has_value(), (t ? "" : t.error().message));
         (t->updated ? updates : rebuilds)++;
         expected[s] = sc.world(ready);
         // Only the manager's reader barrier orders this frame's TLAS build before these rays.
-        tracers[s]->record(cmd, mgr->tlas(), rays, {.rt_stage_barrier = false});
+        tracers[s]->record(cmd, mgr.tlas(), rays, {.rt_stage_barrier = false});
         loop.submit();
     }
     loop.wait_all();
     for (std::uint32_t k = 0; k < F; ++k) check_slot(k); // the last F frames
 
     CHECK(checked == frames);
-    CHECK(mgr->stats().blas_built == sc.meshes.size());
+    CHECK(mgr.stats().blas_built == sc.meshes.size());
     CHECK(batches == 7);            // 14 meshes, two a frame
     CHECK(last_hits > 500);         // the last frames trace every mesh
     CHECK(updates > frames / 2);    // motion with a stable order refits the TLAS
@@ -210,13 +210,13 @@ TEST_CASE("a TLAS updated after motion traces exactly like one built from scratc
     for (int f = 1; f <= 12; ++f) {
         CAPTURE(f);
         VkCommandBuffer cmd = begin_commands();
-        REQUIRE(mgr->begin_frame(std::uint64_t(f), std::uint64_t(f - 1)).has_value()); // the test waits each frame
-        (void)mgr->pump(cmd);
+        REQUIRE(mgr.begin_frame(std::uint64_t(f), std::uint64_t(f - 1)).has_value()); // the test waits each frame
+        (void)mgr.pump(cmd);
         // Large turns: an update keeps the tree's topology, so only its bounds can follow; it must still be exact.
         sc.place(7 * f);
-        auto t = mgr->build_tlas(cmd, sc.dc);
+        auto t = mgr.build_tlas(cmd, sc.dc);
         REQUIRE(t.has_value());
-        updated_tr.record(cmd, mgr->tlas(), rays, {.rt_stage_barrier = false});
+        updated_tr.record(cmd, mgr.tlas(), rays, {.rt_stage_barrier = false});
         submit_and_wait(cmd);
         if (f < 3) continue; // frame 1 requests, frame 2 builds the BLAS, frame 3 instances them
         CHECK(t->pack.written == sc.dc.objects.size());
@@ -225,7 +225,7 @@ TEST_CASE("a TLAS updated after motion traces exactly like one built from scratc
         // The same instances, built from scratch by hand.
         std::vector<tlas_instance> inst;
         for (const auto& o : sc.dc.objects) {
-            auto l = mgr->request(*o.mesh);
+            auto l = mgr.request(*o.mesh);
             REQUIRE(l.has_value());
             REQUIRE(l->ready());
             tlas_instance ti;

@@ -128,7 +128,7 @@ run_result run_scenario(tracer& tr, bool stop_on_error, const scenario_params& s
             note(r, made.error());
         } else {
             r.created = true;
-            auto& m = **made;
+            auto& m = *made;
             scn::frame_loop loop(sp.in_flight);
             const auto rays = scn::cell_rays(grid, 2);
             bool stopped = false, traced = false;

@@ -16,6 +16,7 @@
 #include <cstring>
 #include <limits>
 #include <memory>
+#include <type_traits>
 #include <vector>
 
 using namespace rtas_test;
@@ -267,7 +268,7 @@ int mismatches(const std::vector<hit>& got, const std::vector<ray>& rays, const 
     return bad;
 }
 
-std::unique_ptr<rtas::vk::manager> make_manager(const rtas::vk::dispatch& d, rtas::vk::manager_create_info info = {}) {
+rtas::vk::manager make_manager(const rtas::vk::dispatch& d, rtas::vk::manager_create_info info = {}) {
     info.tlas.reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
     auto m = rtas::vk::manager::create(d, info);
     REQUIRE_MESSAGE(m.has_value(), (m ? "" : m.error().message));
@@ -288,10 +289,10 @@ TEST_CASE("meshes stream in under the per-frame budget; the TLAS from the draw c
 
     for (int f = 0; f < 8; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        auto pumped = mgr->pump(cmd);
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        auto pumped = mgr.pump(cmd);
         CHECK_FALSE(pumped.first_error.has_value());
-        auto t = mgr->build_tlas(cmd, sc.dc);
+        auto t = mgr.build_tlas(cmd, sc.dc);
         REQUIRE_MESSAGE(t.has_value(), (t ? "" : t.error().message));
         // Frame 1 requests everything (all not ready); each later frame builds two more, ready the frame after.
         const std::size_t ready = std::min<std::size_t>(2u * std::size_t(f), sc.meshes.size());
@@ -299,7 +300,7 @@ TEST_CASE("meshes stream in under the per-frame budget; the TLAS from the draw c
         CHECK(t->pack.written == ready);                        // one instance per mesh placement (defect 8)
         CHECK(t->pack.coalesced == ready * (surfaces_per_mesh - 1));
         CHECK(t->pack.skipped_not_ready == (sc.meshes.size() - ready) * surfaces_per_mesh);
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays); // same command buffer: only the manager's barrier orders the build
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr.tlas(), rays); // same command buffer: only the manager's barrier orders the build
         loop.submit();
         if (f == 7) {
             loop.wait_all();
@@ -308,8 +309,61 @@ TEST_CASE("meshes stream in under the per-frame budget; the TLAS from the draw c
             CHECK(hits > 300);
         }
     }
-    CHECK(mgr->stats().blas_built == sc.meshes.size());
+    CHECK(mgr.stats().blas_built == sc.meshes.size());
     loop.wait_all();
+}
+
+TEST_CASE("a manager moved mid-run keeps building and tracing: its parts' pointers survive the move") {
+    static_assert(std::is_nothrow_move_constructible_v<rtas::vk::manager>);
+    static_assert(std::is_move_assignable_v<rtas::vk::manager>);
+    scene sc(8);
+    rtas::vk::manager_create_info info;
+    info.budget = {.max_builds = 2, .max_triangles = 0, .max_bytes = 0}; // two meshes a frame: frames 2..5 build
+    auto first = make_manager(gpu().d, info);
+    frame_loop loop;
+    tracer tracers[frame_loop::in_flight];
+    const auto rays = ray_grid();
+    std::vector<bool> all(sc.meshes.size(), true);
+    auto run = [&](rtas::vk::manager& m, bool trace) {
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(m.begin_frame(loop.frame, loop.completed()));
+        auto pumped = m.pump(cmd);
+        CHECK_FALSE(pumped.first_error.has_value());
+        auto t = m.build_tlas(cmd, sc.dc);
+        REQUIRE_MESSAGE(t.has_value(), (t ? "" : t.error().message));
+        if (trace) tracers[loop.frame % frame_loop::in_flight].record(cmd, m.tlas(), rays);
+        loop.submit();
+        return *t;
+    };
+    for (int f = 0; f < 3; ++f) (void)run(first, false); // frames 1..3: builds queued and in flight
+    const std::uint64_t built_before = first.stats().blas_built;
+    CHECK(built_before == 4);
+
+    // Move-construct mid-run, with frames in flight and builds queued: the queue, cache, ring and builders go along.
+    rtas::vk::manager second = std::move(first);
+    CHECK(first.is_shut_down());
+    CHECK(first.tlas() == VK_NULL_HANDLE);
+    CHECK(first.begin_frame(loop.frame + 1, loop.completed()).code() == rtas::errc::out_of_order);
+    CHECK_FALSE(second.is_shut_down());
+    CHECK(second.frame() == loop.frame);
+    CHECK(second.stats().blas_built == built_before);
+    (void)run(second, false);
+
+    // Move-assign into a manager that never recorded anything (shut down first), and trace what it builds.
+    auto third = make_manager(gpu().d, info);
+    third = std::move(second);
+    CHECK(second.is_shut_down());
+    rtas::vk::tlas_report last{};
+    for (int f = 0; f < 4; ++f) last = run(third, true);
+    CHECK(third.stats().blas_built == sc.meshes.size());
+    CHECK(last.pack.written == sc.meshes.size());
+    loop.wait_all();
+    int hits = 0;
+    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all), &hits) == 0);
+    CHECK(hits > 300);
+    // A shut-down source can be shut down again and destroyed; the moved-to one still owns everything.
+    first.shutdown();
+    CHECK(third.tlas() != VK_NULL_HANDLE);
 }
 
 TEST_CASE("removal by mesh and by buffer waits for every frame in flight, and the TLAS drops the meshes") {
@@ -321,49 +375,49 @@ TEST_CASE("removal by mesh and by buffer waits for every frame in flight, and th
     std::vector<bool> drawn(sc.meshes.size(), true);
     auto frame = [&](bool trace) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        (void)mgr->pump(cmd);
-        auto t = mgr->build_tlas(cmd, sc.dc);
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        (void)mgr.pump(cmd);
+        auto t = mgr.build_tlas(cmd, sc.dc);
         REQUIRE(t.has_value());
-        if (trace) tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        if (trace) tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
         loop.submit();
     };
     for (int f = 0; f < 4; ++f) frame(false); // everything built and compacted-or-not by now
-    const auto destroyed_before = mgr->stats().objects_destroyed;
+    const auto destroyed_before = mgr.stats().objects_destroyed;
 
     // Remove mesh 0 while the frame that just referenced it may still run; stop drawing it.
     const std::uint64_t removed_at = loop.frame + 1;
     drawn[0] = false;
     sc.rebuild_draw_context(&drawn);
     VkCommandBuffer cmd = loop.begin();
-    REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-    CHECK(mgr->remove(*sc.meshes[0]));
-    CHECK_FALSE(mgr->remove(*sc.meshes[0])); // already gone
-    CHECK(mgr->cache().find(sc.meshes[0]->id).valid() == false);
-    (void)mgr->pump(cmd);
-    REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+    REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+    CHECK(mgr.remove(*sc.meshes[0]));
+    CHECK_FALSE(mgr.remove(*sc.meshes[0])); // already gone
+    CHECK(mgr.cache().find(sc.meshes[0]->id).valid() == false);
+    (void)mgr.pump(cmd);
+    REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
     loop.submit();
     // Nothing destroyed until frame `removed_at` completes: two more frames with two in flight.
     frame(false);
     CHECK(loop.completed() < removed_at);
-    CHECK(mgr->stats().objects_destroyed == destroyed_before);
+    CHECK(mgr.stats().objects_destroyed == destroyed_before);
     frame(false);
     frame(false);
     CHECK(loop.completed() >= removed_at);
-    CHECK(mgr->stats().objects_destroyed > destroyed_before);
+    CHECK(mgr.stats().objects_destroyed > destroyed_before);
 
     // Meshes 2 and 3 share buffers: removing by that vertex buffer takes both, never touching the mesh objects.
     drawn[2] = drawn[3] = false;
     sc.rebuild_draw_context(&drawn);
     cmd = loop.begin();
-    REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-    CHECK(mgr->remove_by_buffer(sc.meshes[2]->vertexBuffer->handle) == 2);
-    CHECK(mgr->remove_by_buffer(sc.meshes[2]->vertexBuffer->handle) == 0);
-    (void)mgr->pump(cmd);
-    auto t = mgr->build_tlas(cmd, sc.dc);
+    REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+    CHECK(mgr.remove_by_buffer(sc.meshes[2]->vertexBuffer->handle) == 2);
+    CHECK(mgr.remove_by_buffer(sc.meshes[2]->vertexBuffer->handle) == 0);
+    (void)mgr.pump(cmd);
+    auto t = mgr.build_tlas(cmd, sc.dc);
     REQUIRE(t.has_value());
     CHECK(t->pack.written == 3);
-    tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+    tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
     loop.submit();
     loop.wait_all();
     CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(drawn)) == 0);
@@ -387,23 +441,19 @@ TEST_CASE("100 frames: the library never submits or waits, and steady-state fram
     for (int f = 0; f < 100; ++f) {
         if (f == 20) at_20 = creations();
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        (void)mgr->pump(cmd);
-        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        (void)mgr.pump(cmd);
+        REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
         loop.submit();
     }
     loop.wait_all();
-    CHECK(calls[vk_fn::QueueSubmit] == 0);
-    CHECK(calls[vk_fn::WaitForFences] == 0);
-    CHECK(calls[vk_fn::QueueWaitIdle] == 0);
-    CHECK(calls[vk_fn::DeviceWaitIdle] == 0);
     CHECK(creations() == at_20); // frames 20..100: no allocation, no buffer, no AS, no query pool
     CHECK(calls.allocate_memory > 0); // it did allocate while streaming in
-    CHECK(mgr->stats().blas_compacted == sc.meshes.size());
-    CHECK(mgr->stats().tlas_updates > 50); // a static scene refits the TLAS, with a rebuild every few frames
+    CHECK(mgr.stats().blas_compacted == sc.meshes.size());
+    CHECK(mgr.stats().tlas_updates > 50); // a static scene refits the TLAS, with a rebuild every few frames
     MESSAGE("device allocations: " << calls.allocate_memory << ", AS created: " << calls.create_acceleration_structure
-                                   << ", TLAS builds " << mgr->stats().tlas_builds << " / updates "
-                                   << mgr->stats().tlas_updates);
+                                   << ", TLAS builds " << mgr.stats().tlas_builds << " / updates "
+                                   << mgr.stats().tlas_updates);
 }
 
 TEST_CASE("compacted BLAS trace correctly after the originals were destroyed") {
@@ -417,19 +467,19 @@ TEST_CASE("compacted BLAS trace correctly after the originals were destroyed") {
     const std::vector<bool> all(sc.meshes.size(), true);
     for (int f = 0; f < 8; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        (void)mgr->pump(cmd);
-        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        (void)mgr.pump(cmd);
+        REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
         loop.submit();
     }
     loop.wait_all();
     for (auto& m : sc.meshes) {
-        const auto* e = mgr->cache().get(mgr->cache().find(m->id));
+        const auto* e = mgr.cache().get(mgr.cache().find(m->id));
         REQUIRE(e != nullptr);
         CHECK(e->state == rtas::blas_state::compacted);
     }
-    CHECK(mgr->stats().objects_destroyed >= sc.meshes.size()); // the originals
+    CHECK(mgr.stats().objects_destroyed >= sc.meshes.size()); // the originals
     CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
 }
 
@@ -439,36 +489,36 @@ TEST_CASE("mark_deformed checks the new surfaces at the call: bad geometry and c
     frame_loop loop;
     for (int f = 0; f < 3; ++f) { // requested, built, ready
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        (void)mgr->pump(cmd);
-        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        (void)mgr.pump(cmd);
+        REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
         loop.submit();
     }
     loop.wait_all();
     VkCommandBuffer cmd = loop.begin();
-    REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+    REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
     const engine::MeshAsset& good = *sc.meshes[0];
-    REQUIRE(rtas::is_ready(mgr->cache().get(mgr->cache().find(good.id))->state));
+    REQUIRE(rtas::is_ready(mgr.cache().get(mgr.cache().find(good.id))->state));
 
     engine::MeshAsset no_vertices = good; // vertex address 0: the validator's rule, at the call
     rtas_test::buffer null_buffer{};
     no_vertices.vertexBuffer = &null_buffer;
-    auto bad = mgr->mark_deformed(no_vertices);
+    auto bad = mgr.mark_deformed(no_vertices);
     CHECK(bad.code() == rtas::errc::invalid_argument);
     CHECK(bad.error().message.find("mesh 1000") != std::string::npos);
 
     engine::MeshAsset fewer = good; // one surface lost two triangles: a refit cannot follow
     fewer.surfaces[1].count = 0;
     fewer.surfaces.pop_back();
-    auto changed = mgr->mark_deformed(fewer);
+    auto changed = mgr.mark_deformed(fewer);
     CHECK(changed.code() == rtas::errc::update_not_allowed);
     CHECK(changed.error().message.find("topology") != std::string::npos);
 
-    CHECK(mgr->mark_deformed(good).has_value()); // the same topology, new vertices: accepted
-    auto p = mgr->pump(cmd);
+    CHECK(mgr.mark_deformed(good).has_value()); // the same topology, new vertices: accepted
+    auto p = mgr.pump(cmd);
     CHECK(p.refit == 1); // only the accepted one
     CHECK_FALSE(p.first_error.has_value());
-    REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+    REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
     loop.submit();
     loop.wait_all();
 }
@@ -482,12 +532,12 @@ TEST_CASE("a deformable mesh is refit after its vertices moved") {
     const std::vector<bool> all(sc.meshes.size(), true);
     auto frame = [&](bool deform) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        if (deform) CHECK(mgr->mark_deformed(*sc.meshes[0]).has_value());
-        auto p = mgr->pump(cmd);
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        if (deform) CHECK(mgr.mark_deformed(*sc.meshes[0]).has_value());
+        auto p = mgr.pump(cmd);
         if (deform) CHECK(p.refit == 1);
-        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
         loop.submit();
     };
     for (int f = 0; f < 3; ++f) frame(false);
@@ -505,7 +555,7 @@ TEST_CASE("a deformable mesh is refit after its vertices moved") {
     frame(true);
     loop.wait_all();
     CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all, lift, 0)) == 0);
-    CHECK(mgr->stats().blas_refit == 1);
+    CHECK(mgr.stats().blas_refit == 1);
 
     // Marked twice in one frame (say, once per skinned instance): refit once, with the newest vertices — one build
     // call may not write one BLAS twice.
@@ -516,28 +566,28 @@ TEST_CASE("a deformable mesh is refit after its vertices moved") {
         }
     {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        CHECK(mgr->mark_deformed(*sc.meshes[0]).has_value());
-        CHECK(mgr->mark_deformed(*sc.meshes[0]).has_value());
-        auto p = mgr->pump(cmd);
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        CHECK(mgr.mark_deformed(*sc.meshes[0]).has_value());
+        CHECK(mgr.mark_deformed(*sc.meshes[0]).has_value());
+        auto p = mgr.pump(cmd);
         CHECK(p.refit == 1);
         CHECK_FALSE(p.first_error.has_value());
-        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
         loop.submit();
     }
     loop.wait_all();
     CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all, 2.0f * lift, 0)) == 0);
-    CHECK(mgr->stats().blas_refit == 2);
+    CHECK(mgr.stats().blas_refit == 2);
 
     // A mesh that is not deformable cannot be refit.
-    auto r = mgr->mark_deformed(*sc.meshes[1]);
+    auto r = mgr.mark_deformed(*sc.meshes[1]);
     CHECK(r.code() == rtas::errc::update_not_allowed);
 
     // remove_key needs no mesh object at all.
-    CHECK(mgr->remove_key(sc.meshes[1]->id));
-    CHECK_FALSE(mgr->remove_key(sc.meshes[1]->id));
-    CHECK_FALSE(mgr->cache().find(sc.meshes[1]->id).valid());
+    CHECK(mgr.remove_key(sc.meshes[1]->id));
+    CHECK_FALSE(mgr.remove_key(sc.meshes[1]->id));
+    CHECK_FALSE(mgr.cache().find(sc.meshes[1]->id).valid());
 }
 
 TEST_CASE("a mesh with bad geometry gets an error and leaves the cache and the other meshes intact") {
@@ -557,12 +607,12 @@ TEST_CASE("a mesh with bad geometry gets an error and leaves the cache and the o
     const auto rays = ray_grid();
     for (int f = 0; f < 4; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        auto direct = mgr->request(bad);
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        auto direct = mgr.request(bad);
         CHECK(direct.code() == rtas::errc::invalid_argument);
         CHECK(direct.error().message.find("vertex address") != std::string::npos);
-        (void)mgr->pump(cmd);
-        auto t = mgr->build_tlas(cmd, sc.dc);
+        (void)mgr.pump(cmd);
+        auto t = mgr.build_tlas(cmd, sc.dc);
         REQUIRE(t.has_value());
         CHECK(t->bad_meshes == 1);
         REQUIRE(t->first_error.has_value());
@@ -570,12 +620,12 @@ TEST_CASE("a mesh with bad geometry gets an error and leaves the cache and the o
         CHECK(t->pack.rejected == 2u); // checked before the lookup: never requested, never packed
         REQUIRE(t->first_rejection.has_value());
         CHECK(t->first_rejection->code == rtas::errc::non_finite_transform);
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
         loop.submit();
     }
     loop.wait_all();
-    CHECK_FALSE(mgr->cache().find(7777).valid());
-    CHECK(mgr->stats().blas_built == 3);
+    CHECK_FALSE(mgr.cache().find(7777).valid());
+    CHECK(mgr.stats().blas_built == 3);
     CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(std::vector<bool>(3, true))) == 0);
 }
 
@@ -587,7 +637,7 @@ TEST_CASE("LRU under a byte budget evicts idle BLAS through the ring, never one 
     info.compaction = false;
     auto created = lru_manager::create(gpu().d, info, nullptr, rtas::lru_policy{.byte_budget = 1, .min_idle_frames = 3});
     REQUIRE(created.has_value());
-    auto& mgr = **created;
+    auto& mgr = *created;
     frame_loop loop;
     tracer tracers[frame_loop::in_flight];
     const auto rays = ray_grid();
@@ -639,11 +689,11 @@ TEST_CASE("moving objects: the TLAS is updated while the instance order holds, r
     const std::vector<bool> all(sc.meshes.size(), true);
     auto frame = [&] {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        (void)mgr->pump(cmd);
-        auto t = mgr->build_tlas(cmd, sc.dc);
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        (void)mgr.pump(cmd);
+        auto t = mgr.build_tlas(cmd, sc.dc);
         REQUIRE(t.has_value());
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
         loop.submit();
         return *t;
     };
@@ -680,24 +730,24 @@ TEST_CASE("frame contract: more frames in flight than configured is errc::slot_i
     // would be frame 1's, which may still be building from its instance segment.
     for (int f = 0; f < 3; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, 0));
-        CHECK_FALSE(mgr->pump(cmd).first_error.has_value());
-        auto t = mgr->build_tlas(cmd, sc.dc);
+        REQUIRE(mgr.begin_frame(loop.frame, 0));
+        CHECK_FALSE(mgr.pump(cmd).first_error.has_value());
+        auto t = mgr.build_tlas(cmd, sc.dc);
         if (f < 2) {
             REQUIRE(t.has_value());
         } else {
             REQUIRE_FALSE(t.has_value());
             CHECK(t.code() == rtas::errc::slot_in_use);
             CHECK(t.error().message.find("frames_in_flight = 2") != std::string::npos);
-            CHECK(mgr->tlas() == VK_NULL_HANDLE);
+            CHECK(mgr.tlas() == VK_NULL_HANDLE);
         }
         loop.submit();
     }
     // Once frame 1 is known complete, frame 4 reuses its slot.
     VkCommandBuffer cmd = loop.begin();
-    REQUIRE(mgr->begin_frame(loop.frame, 1));
-    (void)mgr->pump(cmd);
-    CHECK(mgr->build_tlas(cmd, sc.dc).has_value());
+    REQUIRE(mgr.begin_frame(loop.frame, 1));
+    (void)mgr.pump(cmd);
+    CHECK(mgr.build_tlas(cmd, sc.dc).has_value());
     loop.submit();
     loop.wait_all();
 }
@@ -713,11 +763,11 @@ TEST_CASE("frame contract: timeline values stepping by 2 rotate over both TLAS s
     for (int f = 0; f < 6; ++f) {
         VkCommandBuffer cmd = loop.begin();
         // frame % 2 == 0 for every frame: a slot chosen by frame % frames_in_flight would be the same each time.
-        REQUIRE(mgr->begin_frame(2 * loop.frame, 2 * loop.completed()));
-        (void)mgr->pump(cmd);
-        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
-        tlas.push_back(mgr->tlas());
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        REQUIRE(mgr.begin_frame(2 * loop.frame, 2 * loop.completed()));
+        (void)mgr.pump(cmd);
+        REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
+        tlas.push_back(mgr.tlas());
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
         loop.submit();
     }
     loop.wait_all();
@@ -732,18 +782,18 @@ TEST_CASE("frame order: tlas() is none until this frame's build_tlas; pump after
     frame_loop loop;
     for (int f = 0; f < 2; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        CHECK(mgr->tlas() == VK_NULL_HANDLE); // never last frame's
-        auto none = mgr->write_descriptor(VkDescriptorSet(VK_NULL_HANDLE), 1);
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        CHECK(mgr.tlas() == VK_NULL_HANDLE); // never last frame's
+        auto none = mgr.write_descriptor(VkDescriptorSet(VK_NULL_HANDLE), 1);
         CHECK(none.code() == rtas::errc::not_ready); // not a null-handle write (that needs nullDescriptor)
-        (void)mgr->pump(cmd);
-        auto t = mgr->build_tlas(cmd, sc.dc);
+        (void)mgr.pump(cmd);
+        auto t = mgr.build_tlas(cmd, sc.dc);
         REQUIRE(t.has_value());
-        CHECK(mgr->tlas() == t->tlas);
+        CHECK(mgr.tlas() == t->tlas);
 
         // pump after build_tlas would record BLAS work after the TLAS build with no barrier to the readers.
         counts().reset();
-        auto late = mgr->pump(cmd);
+        auto late = mgr.pump(cmd);
         REQUIRE(late.first_error.has_value());
         CHECK(late.first_error->code == rtas::errc::out_of_order);
         CHECK(late.first_error->message.find("after build_tlas") != std::string::npos);
@@ -751,17 +801,17 @@ TEST_CASE("frame order: tlas() is none until this frame's build_tlas; pump after
         CHECK(counts().cmd_build == 0);
         CHECK(counts().cmd_barrier == 0);
         // A second build_tlas says what the caller did, not what an internal component saw.
-        auto twice = mgr->build_tlas(cmd, sc.dc);
+        auto twice = mgr.build_tlas(cmd, sc.dc);
         CHECK(twice.code() == rtas::errc::out_of_order);
         CHECK(twice.error().message.find("called twice") != std::string::npos);
-        CHECK(mgr->tlas() == t->tlas);
+        CHECK(mgr.tlas() == t->tlas);
         loop.submit();
     }
     // Frame numbers: not increasing, completed not below frame, completed going back: errors, no frame current.
-    CHECK(mgr->begin_frame(loop.frame, 0).code() == rtas::errc::out_of_order);
-    CHECK(mgr->begin_frame(loop.frame + 1, loop.frame + 1).code() == rtas::errc::out_of_order);
-    CHECK(mgr->pump(VK_NULL_HANDLE).first_error->code == rtas::errc::out_of_order);
-    CHECK(mgr->request(*sc.meshes[0]).code() == rtas::errc::out_of_order);
+    CHECK(mgr.begin_frame(loop.frame, 0).code() == rtas::errc::out_of_order);
+    CHECK(mgr.begin_frame(loop.frame + 1, loop.frame + 1).code() == rtas::errc::out_of_order);
+    CHECK(mgr.pump(VK_NULL_HANDLE).first_error->code == rtas::errc::out_of_order);
+    CHECK(mgr.request(*sc.meshes[0]).code() == rtas::errc::out_of_order);
     loop.wait_all();
 }
 
@@ -774,36 +824,36 @@ TEST_CASE("abandon_frame: a dropped command buffer's BLAS builds are undone, reb
     tracer tracers[frame_loop::in_flight];
     const auto rays = ray_grid();
     const std::vector<bool> all(sc.meshes.size(), true);
-    auto state = [&](std::uint32_t m) { return mgr->cache().get(mgr->cache().find(sc.meshes[m]->id))->state; };
+    auto state = [&](std::uint32_t m) { return mgr.cache().get(mgr.cache().find(sc.meshes[m]->id))->state; };
     {
         VkCommandBuffer cmd = loop.begin(); // frame 1: everything requested
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        (void)mgr->pump(cmd);
-        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        (void)mgr.pump(cmd);
+        REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
         loop.submit();
     }
     {
         VkCommandBuffer cmd = loop.begin(); // frame 2: two BLAS built into a command buffer the engine then drops
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        CHECK(mgr->pump(cmd).built == 2);
-        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        CHECK(mgr.pump(cmd).built == 2);
+        REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
         const std::uint32_t built_now = rtas::is_ready(state(0)) ? 0u : 2u; // which two the queue took
         CHECK(rtas::is_ready(state(built_now)));
         loop.drop();
-        REQUIRE(mgr->abandon_frame());
+        REQUIRE(mgr.abandon_frame());
         CHECK(state(built_now) == rtas::blas_state::queued); // not "built": its build never ran
-        CHECK(mgr->tlas() == VK_NULL_HANDLE);
-        CHECK(mgr->build_tlas(cmd, sc.dc).code() == rtas::errc::out_of_order); // the frame is over
-        CHECK(mgr->abandon_frame().code() == rtas::errc::out_of_order);
+        CHECK(mgr.tlas() == VK_NULL_HANDLE);
+        CHECK(mgr.build_tlas(cmd, sc.dc).code() == rtas::errc::out_of_order); // the frame is over
+        CHECK(mgr.abandon_frame().code() == rtas::errc::out_of_order);
     }
     // Later frames build all four again and trace them.
     for (int f = 0; f < 4; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        CHECK_FALSE(mgr->pump(cmd).first_error.has_value());
-        auto t = mgr->build_tlas(cmd, sc.dc);
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        CHECK_FALSE(mgr.pump(cmd).first_error.has_value());
+        auto t = mgr.build_tlas(cmd, sc.dc);
         REQUIRE(t.has_value());
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
         loop.submit();
     }
     loop.wait_all();
@@ -820,10 +870,10 @@ TEST_CASE("abandon_frame after a refit: the deformed mesh is rebuilt from its ne
     const std::vector<bool> all(sc.meshes.size(), true);
     auto frame = [&] {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        CHECK_FALSE(mgr->pump(cmd).first_error.has_value());
-        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        CHECK_FALSE(mgr.pump(cmd).first_error.has_value());
+        REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
         loop.submit();
     };
     for (int f = 0; f < 3; ++f) frame();
@@ -837,17 +887,17 @@ TEST_CASE("abandon_frame after a refit: the deformed mesh is rebuilt from its ne
         }
     {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        REQUIRE(mgr->mark_deformed(*sc.meshes[0]));
-        CHECK(mgr->pump(cmd).refit == 1);
-        REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr.mark_deformed(*sc.meshes[0]));
+        CHECK(mgr.pump(cmd).refit == 1);
+        REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
         loop.drop();
-        REQUIRE(mgr->abandon_frame());
-        CHECK(mgr->cache().get(mgr->cache().find(sc.meshes[0]->id))->state == rtas::blas_state::queued);
+        REQUIRE(mgr.abandon_frame());
+        CHECK(mgr.cache().get(mgr.cache().find(sc.meshes[0]->id))->state == rtas::blas_state::queued);
     }
     for (int f = 0; f < 3; ++f) frame();
     loop.wait_all();
-    CHECK(rtas::is_ready(mgr->cache().get(mgr->cache().find(sc.meshes[0]->id))->state));
+    CHECK(rtas::is_ready(mgr.cache().get(mgr.cache().find(sc.meshes[0]->id))->state));
     CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all, lift, 0)) == 0);
 }
 
@@ -863,7 +913,7 @@ TEST_CASE("a failed build_tlas (instance ring growth out of memory): tlas() answ
         info.budget = {.max_builds = 2, .max_triangles = 0, .max_bytes = 0};
         auto created = test_manager::create(gpu().d, info, &alloc);
         REQUIRE(created.has_value());
-        auto& mgr = **created;
+        auto& mgr = *created;
         frame_loop loop;
         tracer tracers[frame_loop::in_flight];
         const auto rays = ray_grid();
@@ -905,22 +955,22 @@ TEST_CASE("a mesh requested ahead gets the on-screen priority once it is drawn (
     info.visible_priority = 10;
     auto mgr = make_manager(gpu().d, info);
     frame_loop loop;
-    auto state = [&](std::uint32_t m) { return mgr->cache().get(mgr->cache().find(sc.meshes[m]->id))->state; };
+    auto state = [&](std::uint32_t m) { return mgr.cache().get(mgr.cache().find(sc.meshes[m]->id))->state; };
     engine::DrawContext only_last;
     only_last.OpaqueSurfaces.push_back({6, 0, sc.meshes[3].get(), glm::mat4(1.0f), 7});
     {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        for (auto& m : sc.meshes) REQUIRE(mgr->request(*m)); // streamed ahead, priority 0, in order 0..3
-        REQUIRE(mgr->request(*sc.meshes[2], 5));            // an explicit priority raises a queued job too
-        REQUIRE(mgr->build_tlas(cmd, only_last).has_value()); // mesh 3 is on screen
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        for (auto& m : sc.meshes) REQUIRE(mgr.request(*m)); // streamed ahead, priority 0, in order 0..3
+        REQUIRE(mgr.request(*sc.meshes[2], 5));            // an explicit priority raises a queued job too
+        REQUIRE(mgr.build_tlas(cmd, only_last).has_value()); // mesh 3 is on screen
         loop.submit();
     }
     auto frame = [&] {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        CHECK(mgr->pump(cmd).built == 1);
-        REQUIRE(mgr->build_tlas(cmd, only_last).has_value());
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        CHECK(mgr.pump(cmd).built == 1);
+        REQUIRE(mgr.build_tlas(cmd, only_last).has_value());
         loop.submit();
     };
     frame();
@@ -943,16 +993,16 @@ TEST_CASE("the instance ring is sized by the packed count: one render object per
     const std::vector<bool> all(sc.meshes.size(), true);
     for (int f = 0; f < 4; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        (void)mgr->pump(cmd);
-        auto t = mgr->build_tlas(cmd, sc.dc);
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        (void)mgr.pump(cmd);
+        auto t = mgr.build_tlas(cmd, sc.dc);
         REQUIRE(t.has_value());
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
         loop.submit();
     }
     loop.wait_all();
-    CHECK(mgr->tlas_builder().instance_capacity() == 8);
-    CHECK(mgr->tlas_builder().stats().instance_reallocations == 0);
+    CHECK(mgr.tlas_builder().instance_capacity() == 8);
+    CHECK(mgr.tlas_builder().stats().instance_reallocations == 0);
     CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
 
     // Growth still happens when the packed count needs it: 4 more meshes' worth of unique placements.
@@ -962,14 +1012,14 @@ TEST_CASE("the instance ring is sized by the packed count: one render object per
         sc.dc.OpaqueSurfaces.push_back(moved);
     }
     VkCommandBuffer cmd = loop.begin();
-    REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-    (void)mgr->pump(cmd);
-    auto t = mgr->build_tlas(cmd, sc.dc);
+    REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+    (void)mgr.pump(cmd);
+    auto t = mgr.build_tlas(cmd, sc.dc);
     REQUIRE(t.has_value());
     CHECK(t->pack.written == 12);
     CHECK(t->pack.visited == 28);
-    CHECK(mgr->tlas_builder().instance_capacity() >= 12);
-    CHECK(mgr->tlas_builder().stats().instance_reallocations == 1);
+    CHECK(mgr.tlas_builder().instance_capacity() >= 12);
+    CHECK(mgr.tlas_builder().stats().instance_reallocations == 1);
     loop.submit();
     loop.wait_all();
 }
@@ -995,17 +1045,17 @@ TEST_CASE("non-coherent upload memory: the instances are flushed before every TL
     counts().reset();
     for (int f = 0; f < 4; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        (void)mgr->pump(cmd);
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        (void)mgr.pump(cmd);
         const int before = counts()[vk_fn::FlushMappedMemoryRanges];
-        auto t = mgr->build_tlas(cmd, sc.dc);
+        auto t = mgr.build_tlas(cmd, sc.dc);
         REQUIRE(t.has_value());
         CHECK(counts()[vk_fn::FlushMappedMemoryRanges] == before + (t->pack.written != 0 ? 1 : 0));
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
         loop.submit();
     }
     loop.wait_all();
-    CHECK(mgr->memory().flush_calls() >= 3);
+    CHECK(mgr.memory().flush_calls() >= 3);
     CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
 }
 
@@ -1030,28 +1080,28 @@ TEST_CASE("smaller defects: max_attempts 0, use after shutdown, mark_deformed on
     frame_loop loop;
     {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
-        REQUIRE(mgr->request(*sc.meshes[0]));
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr.request(*sc.meshes[0]));
         alloc.fail_next = true; // the BLAS storage allocation fails: with one transient failure allowed, given up on
-        auto p = mgr->pump(cmd);
+        auto p = mgr.pump(cmd);
         CHECK(p.gave_up == 1);
-        REQUIRE(mgr->cache().get(mgr->cache().find(sc.meshes[0]->id))->state == rtas::blas_state::failed);
-        auto r = mgr->mark_deformed(*sc.meshes[0]);
+        REQUIRE(mgr.cache().get(mgr.cache().find(sc.meshes[0]->id))->state == rtas::blas_state::failed);
+        auto r = mgr.mark_deformed(*sc.meshes[0]);
         CHECK(r.code() == rtas::errc::invalid_argument); // not a silent success
         CHECK(r.error().message.find("failed") != std::string::npos);
         loop.submit();
     }
     loop.wait_all();
-    mgr->shutdown();
-    CHECK(mgr->begin_frame(loop.frame + 1, loop.frame).code() == rtas::errc::out_of_order);
-    CHECK(mgr->request(*sc.meshes[1]).code() == rtas::errc::out_of_order);
-    CHECK(mgr->pump(VK_NULL_HANDLE).first_error->code == rtas::errc::out_of_order);
-    auto t = mgr->build_tlas(VK_NULL_HANDLE, sc.dc);
+    mgr.shutdown();
+    CHECK(mgr.begin_frame(loop.frame + 1, loop.frame).code() == rtas::errc::out_of_order);
+    CHECK(mgr.request(*sc.meshes[1]).code() == rtas::errc::out_of_order);
+    CHECK(mgr.pump(VK_NULL_HANDLE).first_error->code == rtas::errc::out_of_order);
+    auto t = mgr.build_tlas(VK_NULL_HANDLE, sc.dc);
     CHECK(t.code() == rtas::errc::out_of_order);
     CHECK(t.error().message.find("shut down") != std::string::npos);
-    CHECK(mgr->abandon_frame().code() == rtas::errc::out_of_order);
-    CHECK(mgr->mark_deformed(*sc.meshes[0]).code() == rtas::errc::out_of_order);
-    CHECK(mgr->tlas() == VK_NULL_HANDLE);
-    CHECK(mgr->is_shut_down());
-    CHECK_FALSE(mgr->remove(*sc.meshes[0])); // nothing left to remove, nothing dereferenced
+    CHECK(mgr.abandon_frame().code() == rtas::errc::out_of_order);
+    CHECK(mgr.mark_deformed(*sc.meshes[0]).code() == rtas::errc::out_of_order);
+    CHECK(mgr.tlas() == VK_NULL_HANDLE);
+    CHECK(mgr.is_shut_down());
+    CHECK_FALSE(mgr.remove(*sc.meshes[0])); // nothing left to remove, nothing dereferenced
 }

@@ -81,42 +81,42 @@ TEST_CASE("a shared_ptr mesh that dies while queued is never built; a built one 
     REQUIRE(mgr);
     std::vector<surface_data> grid{quad_grid(-1, -1, 1, 1, 0, 2, rtas::index_type::u32)};
     auto up = upload_mesh(grid);
-    frames f{**mgr};
+    frames f{*mgr};
 
     // Dies while queued: the build must not be recorded from its captured (possibly freed) addresses.
     auto doomed = std::make_shared<blob>(blob{up.surfaces});
     VkCommandBuffer cmd = f.begin();
-    REQUIRE((*mgr)->request(doomed));
+    REQUIRE(mgr->request(doomed));
     doomed.reset();
     const int builds = c.cmd_build;
-    auto rep = (*mgr)->pump(cmd);
+    auto rep = mgr->pump(cmd);
     CHECK(rep.built == 0);
     CHECK(c.cmd_build == builds);
     submit_and_wait(cmd);
     cmd = f.begin(); // collected here
-    CHECK((*mgr)->cache().empty());
-    CHECK((*mgr)->stats().blas_removed == 1);
+    CHECK(mgr->cache().empty());
+    CHECK(mgr->stats().blas_removed == 1);
     submit_and_wait(cmd);
 
     // Dies once built: under keep_all its BLAS would live forever; it goes to the ring, destroyed after completion.
     auto built = std::make_shared<blob>(blob{up.surfaces});
     cmd = f.begin();
-    REQUIRE((*mgr)->request(built));
-    CHECK((*mgr)->pump(cmd).built == 1);
+    REQUIRE(mgr->request(built));
+    CHECK(mgr->pump(cmd).built == 1);
     submit_and_wait(cmd);
     cmd = f.begin();
-    CHECK((*mgr)->request(built)->ready());
+    CHECK(mgr->request(built)->ready());
     submit_and_wait(cmd);
     built.reset();
-    const std::uint64_t destroyed = (*mgr)->stats().objects_destroyed;
+    const std::uint64_t destroyed = mgr->stats().objects_destroyed;
     cmd = f.begin(); // collected: retired at this frame
-    CHECK((*mgr)->cache().empty());
-    CHECK((*mgr)->deletes().size() >= 1);
+    CHECK(mgr->cache().empty());
+    CHECK(mgr->deletes().size() >= 1);
     submit_and_wait(cmd);
     cmd = f.begin(); // this frame's completed value covers the retirement: destroyed now
-    CHECK((*mgr)->stats().objects_destroyed > destroyed);
+    CHECK(mgr->stats().objects_destroyed > destroyed);
     submit_and_wait(cmd);
-    (*mgr)->shutdown();
+    mgr->shutdown();
     destroy(up);
 }
 
@@ -128,23 +128,23 @@ TEST_CASE("request() rejects with the device's limits what the builder would, na
     REQUIRE(mgr);
     std::vector<surface_data> grid{quad_grid(-1, -1, 1, 1, 0, 2, rtas::index_type::u32)}; // 8 triangles
     auto up = upload_mesh(grid);
-    frames f{**mgr};
+    frames f{*mgr};
     VkCommandBuffer cmd = f.begin();
     tile big{.id = 800, .surfaces = up.surfaces};
-    auto r = (*mgr)->request(big);
+    auto r = mgr->request(big);
     CHECK(r.code() == rtas::errc::capacity_exceeded);
     CHECK(contains(r.error().message, "mesh 800"));
     CHECK(contains(r.error().message, "maxPrimitiveCount 4"));
     tile odd{.id = 801, .surfaces = up.surfaces};
     odd.surfaces[0].vertex_stride = 6;
     odd.surfaces[0].triangle_count = 2;
-    auto r2 = (*mgr)->request(odd);
+    auto r2 = mgr->request(odd);
     CHECK(r2.code() == rtas::errc::invalid_argument);
     CHECK(contains(r2.error().message, "mesh 801, surface 0: vertex_stride 6"));
-    CHECK((*mgr)->cache().empty());
-    CHECK((*mgr)->queue().empty());
+    CHECK(mgr->cache().empty());
+    CHECK(mgr->queue().empty());
     submit_and_wait(cmd);
-    (*mgr)->shutdown();
+    mgr->shutdown();
     destroy(up);
 }
 
@@ -158,26 +158,26 @@ TEST_CASE("failed meshes are listed with an error that names the mesh") {
     REQUIRE(mgr);
     std::vector<surface_data> grid{quad_grid(-1, -1, 1, 1, 0, 2, rtas::index_type::u32)};
     auto up = upload_mesh(grid);
-    frames f{**mgr};
+    frames f{*mgr};
     tile t{.id = 802, .surfaces = up.surfaces};
     VkCommandBuffer cmd = f.begin();
-    REQUIRE((*mgr)->request(t));
-    CHECK((*mgr)->failed_meshes().empty());
+    REQUIRE(mgr->request(t));
+    CHECK(mgr->failed_meshes().empty());
     fail_create_as = true;
-    auto rep = (*mgr)->pump(cmd);
+    auto rep = mgr->pump(cmd);
     fail_create_as = false;
     submit_and_wait(cmd);
     REQUIRE(rep.first_error);
     CHECK(contains(rep.first_error->message, "mesh 802: "));
-    const auto failed = (*mgr)->failed_meshes();
+    const auto failed = mgr->failed_meshes();
     REQUIRE(failed.size() == 1);
     CHECK(failed[0].key == 802);
     CHECK(failed[0].failure.code == rtas::errc::vulkan_error);
     CHECK(failed[0].failure.vk_result == VK_ERROR_INVALID_OPAQUE_CAPTURE_ADDRESS_KHR);
     CHECK(contains(failed[0].failure.message, "mesh 802: "));
-    CHECK((*mgr)->remove_key(802));
-    CHECK((*mgr)->failed_meshes().empty());
-    (*mgr)->shutdown();
+    CHECK(mgr->remove_key(802));
+    CHECK(mgr->failed_meshes().empty());
+    mgr->shutdown();
     destroy(up);
 }
 
@@ -196,15 +196,15 @@ TEST_CASE("build_tlas takes an unsized (filtered) draw list: counted first, then
     }
     static_assert(!std::ranges::sized_range<decltype(rtas::draw_traits<filtered_scene>::objects(sc))>);
     CHECK(rtas::draw_access<filtered_scene>::object_count(sc) == 3);
-    frames f{**mgr};
+    frames f{*mgr};
     VkCommandBuffer cmd = f.begin();
-    REQUIRE((*mgr)->request(t));
-    CHECK((*mgr)->pump(cmd).built == 1);
-    auto rep = (*mgr)->build_tlas(cmd, sc);
+    REQUIRE(mgr->request(t));
+    CHECK(mgr->pump(cmd).built == 1);
+    auto rep = mgr->build_tlas(cmd, sc);
     REQUIRE(rep);
     CHECK(rep->pack.written == 3);
     submit_and_wait(cmd);
-    (*mgr)->shutdown();
+    mgr->shutdown();
     destroy(up);
 }
 
@@ -219,20 +219,20 @@ TEST_CASE("a compaction failure names the mesh") {
     std::vector<surface_data> grid{quad_grid(-1, -1, 1, 1, 0, 2, rtas::index_type::u32)};
     auto up = upload_mesh(grid);
     tile t{.id = 803, .surfaces = up.surfaces};
-    frames f{**mgr};
+    frames f{*mgr};
     VkCommandBuffer cmd = f.begin();
-    REQUIRE((*mgr)->request(t));
-    CHECK((*mgr)->pump(cmd).built == 1);
+    REQUIRE(mgr->request(t));
+    CHECK(mgr->pump(cmd).built == 1);
     submit_and_wait(cmd);
     cmd = f.begin(); // the build's frame has completed: its compacted size can be read
     fail_create_as = true;
-    auto rep = (*mgr)->pump(cmd);
+    auto rep = mgr->pump(cmd);
     fail_create_as = false;
     submit_and_wait(cmd);
     CHECK(rep.compaction.failed == 1);
     REQUIRE(rep.first_error);
     CHECK(contains(rep.first_error->message, "mesh 803: "));
-    CHECK((*mgr)->request(t)->ready()); // the original stays
-    (*mgr)->shutdown();
+    CHECK(mgr->request(t)->ready()); // the original stays
+    mgr->shutdown();
     destroy(up);
 }

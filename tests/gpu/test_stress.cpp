@@ -114,7 +114,7 @@ run_stats stress(std::uint32_t in_flight, std::uint64_t seed, int max_frames, do
     // A budget of a few meshes' bytes: idle meshes are evicted and come back when drawn again.
     auto made = lru_manager::create(counting_dispatch(), info, nullptr, {.byte_budget = 16u << 10, .min_idle_frames = 4});
     REQUIRE(made.has_value());
-    auto& m = **made;
+    auto& m = *made;
     {
         scn::frame_loop loop(in_flight);
         std::vector<std::unique_ptr<tracer>> tracers;

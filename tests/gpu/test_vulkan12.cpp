@@ -141,7 +141,7 @@ TEST_CASE("on a device without synchronization2, 40 frames of streaming, compact
     info.tlas.reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT | VK_PIPELINE_STAGE_FRAGMENT_SHADER_BIT;
     auto created = rtas::vk::manager::create(dev.d, info);
     REQUIRE(created);
-    auto& mgr = **created;
+    auto& mgr = *created;
 
     VkCommandBuffer cmd[2]{};
     VkFence fence[2]{};

@@ -177,8 +177,7 @@ gpu_context* create_context() {
     qci.pQueuePriorities = &priority;
 
     auto chain = rtas::vk::make_feature_chain({.ray_query = c->ray_query,
-                                               .ray_tracing_pipeline = c->ray_tracing_pipeline,
-                                               .host_query_reset = true});
+                                               .ray_tracing_pipeline = c->ray_tracing_pipeline});
     VkPhysicalDeviceVulkan13Features v13{VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_3_FEATURES};
     v13.synchronization2 = VK_TRUE;
     chain.link(&v13);

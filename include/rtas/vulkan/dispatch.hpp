@@ -34,7 +34,8 @@ constexpr T make_info(VkStructureType type) noexcept {
     X(GetPhysicalDeviceMemoryProperties)                                                                          \
     X(EnumerateDeviceExtensionProperties)
 
-// Device-level functions every rtas component may use (Vulkan 1.2 core + VK_KHR_acceleration_structure).
+// Device-level functions rtas calls (Vulkan 1.2 core + VK_KHR_acceleration_structure): exactly these, so a driver
+// that lacks one fails load_dispatch. Nothing that submits, waits or idles: rtas only records commands.
 #define RTAS_VK_DEVICE_FUNCTIONS(X)                                                                               \
     X(CreateBuffer)                                                                                               \
     X(DestroyBuffer)                                                                                              \
@@ -45,12 +46,10 @@ constexpr T make_info(VkStructureType type) noexcept {
     X(MapMemory)                                                                                                  \
     X(UnmapMemory)                                                                                                \
     X(FlushMappedMemoryRanges)                                                                                    \
-    X(InvalidateMappedMemoryRanges)                                                                               \
     X(GetBufferDeviceAddress)                                                                                     \
     X(CreateQueryPool)                                                                                            \
     X(DestroyQueryPool)                                                                                           \
     X(GetQueryPoolResults)                                                                                        \
-    X(ResetQueryPool)                                                                                             \
     X(CmdResetQueryPool)                                                                                          \
     X(CmdPipelineBarrier)                                                                                         \
     X(CmdCopyBuffer)                                                                                              \
@@ -61,14 +60,14 @@ constexpr T make_info(VkStructureType type) noexcept {
     X(GetAccelerationStructureDeviceAddressKHR)                                                                   \
     X(CmdBuildAccelerationStructuresKHR)                                                                          \
     X(CmdCopyAccelerationStructureKHR)                                                                            \
-    X(CmdWriteAccelerationStructuresPropertiesKHR)                                                                \
-    X(QueueSubmit)                                                                                                \
-    X(WaitForFences)                                                                                              \
-    X(QueueWaitIdle)                                                                                              \
-    X(DeviceWaitIdle)
+    X(CmdWriteAccelerationStructuresPropertiesKHR)
 
-// Loaded when present, null otherwise: callers check before use.
-#define RTAS_VK_OPTIONAL_DEVICE_FUNCTIONS(X) X(CmdPipelineBarrier2)
+// Loaded when present, null otherwise (load_dispatch never fails for them): callers check before use.
+// SetDebugUtilsObjectNameEXT: VK_EXT_debug_utils enabled on the instance; rtas names its objects through
+// detail::set_object_name (rtas/vulkan/debug_names.hpp), which does nothing while it is null.
+#define RTAS_VK_OPTIONAL_DEVICE_FUNCTIONS(X)                                                                      \
+    X(CmdPipelineBarrier2)                                                                                        \
+    X(SetDebugUtilsObjectNameEXT)
 
 // The function table. Plain data: copy it freely; it must outlive every rtas object created with it (they keep
 // a pointer). Not thread-safe to modify while in use.

@@ -24,7 +24,6 @@ namespace rtas::vk {
 struct feature_request {
     bool ray_query = true;                   // VK_KHR_ray_query + rayQuery (the seed's shadows)
     bool ray_tracing_pipeline = false;       // VK_KHR_ray_tracing_pipeline + rayTracingPipeline
-    bool host_query_reset = false;           // hostQueryReset (Vulkan 1.2 core); rtas resets queries on the GPU
     bool update_after_bind = false;          // descriptorBindingAccelerationStructureUpdateAfterBind
 };
 
@@ -84,7 +83,6 @@ struct feature_chain {
     // Sets the Vulkan 1.2 features rtas needs on the engine's own struct.
     void apply_to(VkPhysicalDeviceVulkan12Features& f) const {
         f.bufferDeviceAddress = VK_TRUE;
-        if (vulkan12.hostQueryReset) f.hostQueryReset = VK_TRUE;
     }
 };
 
@@ -172,7 +170,6 @@ inline result<feature_report> query_features(const dispatch& d, VkPhysicalDevice
                 "rayTracingPipeline (acceleration-structure commands need one, VUID-03617)");
         }
     }
-    if (request.host_query_reset) need(v12.hostQueryReset, "VkPhysicalDeviceVulkan12Features.hostQueryReset");
     if (request.update_after_bind)
         need(as.descriptorBindingAccelerationStructureUpdateAfterBind,
              "VkPhysicalDeviceAccelerationStructureFeaturesKHR.descriptorBindingAccelerationStructureUpdateAfterBind");
@@ -195,7 +192,6 @@ inline feature_chain make_feature_chain(const feature_request& request = {}) {
     c.include_ray_tracing_pipeline = request.ray_tracing_pipeline;
     c.ray_tracing_pipeline.rayTracingPipeline = request.ray_tracing_pipeline ? VK_TRUE : VK_FALSE;
     c.vulkan12.bufferDeviceAddress = VK_TRUE;
-    c.vulkan12.hostQueryReset = request.host_query_reset ? VK_TRUE : VK_FALSE;
     return c;
 }
 
