@@ -16,6 +16,7 @@
 #include "rtas/deferred_delete.hpp"
 #include "rtas/frame.hpp"
 #include "rtas/tlas_packer.hpp"
+#include "rtas/tlas_update.hpp"
 
 #include "rtas/vulkan/dispatch.hpp"
 #include "rtas/vulkan/features.hpp"
@@ -24,5 +25,6 @@
 #include "rtas/vulkan/tlas_builder.hpp"
 #include "rtas/vulkan/descriptors.hpp"
 #include "rtas/vulkan/manager.hpp"
+#include "rtas/vulkan/stats_string.hpp"
 
 #endif // RTAS_RTAS_HPP

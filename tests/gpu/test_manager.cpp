@@ -9,12 +9,16 @@
 
 #include <rtas/glm.hpp>
 #include <rtas/vulkan/manager.hpp>
+#include <rtas/vulkan/stats_string.hpp>
 
 #include <glm/gtc/matrix_transform.hpp>
 
 #include <cmath>
 #include <cstring>
+#include <cctype>
 #include <limits>
+#include <map>
+#include <string>
 #include <memory>
 #include <type_traits>
 #include <vector>
@@ -364,6 +368,127 @@ TEST_CASE("a manager moved mid-run keeps building and tracing: its parts' pointe
     // A shut-down source can be shut down again and destroyed; the moved-to one still owns everything.
     first.shutdown();
     CHECK(third.tlas() != VK_NULL_HANDLE);
+}
+
+namespace {
+// A tiny reader for stats_string's JSON: nested objects of unsigned integers and booleans (true: 1, false: 0),
+// flattened to "section.key". Returns false on anything else, so malformed output fails the test.
+struct flat_json {
+    const std::string& text;
+    std::size_t at = 0;
+    std::map<std::string, std::uint64_t> values;
+
+    void blank() {
+        while (at < text.size() && std::isspace(static_cast<unsigned char>(text[at]))) ++at;
+    }
+    bool eat(char c) {
+        blank();
+        if (at < text.size() && text[at] == c) {
+            ++at;
+            return true;
+        }
+        return false;
+    }
+    bool key(std::string& out) {
+        if (!eat('"')) return false;
+        const std::size_t end = text.find('"', at);
+        if (end == std::string::npos) return false;
+        out = text.substr(at, end - at);
+        at = end + 1;
+        return eat(':');
+    }
+    bool object(const std::string& prefix) {
+        if (!eat('{')) return false;
+        if (eat('}')) return true;
+        do {
+            std::string k;
+            if (!key(k)) return false;
+            const std::string name = prefix.empty() ? k : prefix + "." + k;
+            blank();
+            if (at < text.size() && text[at] == '{') {
+                if (!object(name)) return false;
+            } else if (text.compare(at, 4, "true") == 0) {
+                values[name] = 1;
+                at += 4;
+            } else if (text.compare(at, 5, "false") == 0) {
+                values[name] = 0;
+                at += 5;
+            } else {
+                if (at >= text.size() || !std::isdigit(static_cast<unsigned char>(text[at]))) return false;
+                std::uint64_t v = 0;
+                while (at < text.size() && std::isdigit(static_cast<unsigned char>(text[at]))) v = v * 10 + std::uint64_t(text[at++] - '0');
+                values[name] = v;
+            }
+        } while (eat(','));
+        return eat('}');
+    }
+    bool parse() {
+        if (!object("")) return false;
+        blank();
+        return at == text.size();
+    }
+};
+} // namespace
+
+TEST_CASE("stats_string: the manager's whole state as JSON and text, with the manager's own numbers") {
+    scene sc(6);
+    rtas::vk::manager_create_info info;
+    info.budget = {.max_builds = 4, .max_triangles = 0, .max_bytes = 0};
+    auto mgr = make_manager(gpu().d, info);
+    frame_loop loop;
+    for (int f = 0; f < 6; ++f) {
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        (void)mgr.pump(cmd);
+        REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
+        loop.submit();
+    }
+    const std::string json = rtas::vk::stats_string(mgr, rtas::vk::stats_format::json);
+    flat_json j{json};
+    REQUIRE_MESSAGE(j.parse(), json);
+    const auto& v = j.values;
+    auto at = [&](const char* k) -> std::uint64_t {
+        const auto it = v.find(k);
+        CHECK_MESSAGE(it != v.end(), "missing key " << k);
+        return it == v.end() ? ~std::uint64_t{0} : it->second;
+    };
+    CHECK(at("frame") == mgr.frame());
+    CHECK(at("completed_frame") == mgr.completed_frame());
+    CHECK(at("shut_down") == 0);
+    CHECK(at("manager.frames") == mgr.stats().frames);
+    CHECK(at("manager.blas_built") == sc.meshes.size());
+    CHECK(at("manager.tlas_builds") + at("manager.tlas_updates") == 6);
+    CHECK(at("manager.tlas_updates") == mgr.stats().tlas_updates);
+    CHECK(at("cache.entries") == mgr.cache().size());
+    CHECK(at("cache.resident_bytes") == mgr.cache().resident_bytes());
+    std::uint64_t by_state = 0; // cache.<state> for every state: they add up to the entries
+    for (const auto& [k, n] : v)
+        if (k.rfind("cache.", 0) == 0 && k != "cache.entries" && k != "cache.resident_bytes") by_state += n;
+    CHECK(by_state == sc.meshes.size());
+    CHECK(at("cache.queued") == 0);
+    CHECK(at("cache.failed") == 0);
+    CHECK(at("queue.jobs") == mgr.queue().size());
+    CHECK(at("deletes.pending") == mgr.deletes().size());
+    CHECK(at("memory.blocks") == mgr.memory().statistics().device_memory_allocations);
+    CHECK(at("memory.bytes_in_use") == mgr.memory().statistics().bytes_in_use);
+    CHECK(at("memory.bytes_in_use") > 0);
+    CHECK(at("blas_builder.builds") == mgr.blas_builder().statistics().builds);
+    CHECK(at("tlas_builder.builds") == mgr.tlas_builder().stats().builds);
+    CHECK(at("tlas_builder.instance_capacity") == mgr.tlas_builder().stats().instance_capacity);
+
+    const std::string text = rtas::vk::stats_string(mgr);
+    CHECK(text.find("cache:\n  entries: " + std::to_string(mgr.cache().size()) + "\n") != std::string::npos);
+    CHECK(text.find("tlas_builder:\n  builds: " + std::to_string(mgr.tlas_builder().stats().builds) + "\n") !=
+          std::string::npos);
+
+    loop.wait_all();
+    mgr.shutdown();
+    const std::string after = rtas::vk::stats_string(mgr, rtas::vk::stats_format::json);
+    flat_json k{after};
+    REQUIRE_MESSAGE(k.parse(), after);
+    CHECK(k.values.at("shut_down") == 1);
+    CHECK(k.values.count("cache.entries") == 1);
+    CHECK(k.values.count("tlas_builder.builds") == 0); // destroyed by shutdown
 }
 
 TEST_CASE("removal by mesh and by buffer waits for every frame in flight, and the TLAS drops the meshes") {

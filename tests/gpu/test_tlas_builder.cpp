@@ -177,7 +177,7 @@ TEST_CASE("TLAS over hand-built BLAS traces like the CPU; updates only when lega
     MESSAGE("builds " << b.stats().builds << ", updates " << b.stats().updates);
 }
 
-TEST_CASE("a changed instance count rebuilds even when the caller's blas_set_key stays the same") {
+TEST_CASE("a changed instance count rebuilds even when the caller's order_key stays the same") {
     auto& c = gpu();
     simple_allocator alloc(&c.d);
     retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});

@@ -226,7 +226,7 @@ inline VkAccelerationStructureInstanceKHR make_instance(const test_blas& b, cons
     return inst;
 }
 
-// Hash of the instances' BLAS addresses, in order (the blas_set_key the builder compares).
+// Hash of the instances' BLAS addresses, in order (the order_key the builder compares).
 inline std::uint64_t blas_key(const std::vector<scene_instance>& scene, const test_blas& b) {
     std::uint64_t h = 1469598103934665603ull;
     for (const auto& s : scene) {

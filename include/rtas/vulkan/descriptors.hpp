@@ -1,7 +1,7 @@
 #ifndef RTAS_VULKAN_DESCRIPTORS_HPP
 #define RTAS_VULKAN_DESCRIPTORS_HPP
 
-// The TLAS descriptor: the layout binding to add to the engine's set layout (the seed: set 0, binding 1, added
+// The TLAS descriptor: the layout binding to add to the engine's set layout (by default set 0, binding 1, added
 // when acceleration structures are supported) and the descriptor write that points it at a TLAS.
 
 #include <cstdint>
@@ -13,7 +13,7 @@
 
 namespace rtas::vk {
 
-// Where the TLAS is bound. The seed's defaults.
+// Where the TLAS is bound: set 0, binding 1, read by fragment and compute shaders, unless the engine says otherwise.
 struct tlas_binding {
     std::uint32_t set = 0;
     std::uint32_t binding = 1;

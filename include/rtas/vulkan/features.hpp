@@ -1,7 +1,7 @@
 #ifndef RTAS_VULKAN_FEATURES_HPP
 #define RTAS_VULKAN_FEATURES_HPP
 
-// Device feature and extension enablement (the seed's DeviceManager::init_vulkan step, done as a library):
+// Device feature and extension enablement, as a library step of the engine's device creation:
 // which extensions to enable, a pNext chain of feature structs to append to VkDeviceCreateInfo, and a report that
 // names each missing extension or feature. Vulkan 1.2 is the minimum; nothing here needs 1.3.
 
@@ -22,7 +22,7 @@ namespace rtas::vk {
 // (VUID-vkGetAccelerationStructureBuildSizesKHR-rayTracingPipeline-03617). With neither requested (a device that
 // only builds, like an NVIDIA H200, which has no ray query), query_features picks the one the device has.
 struct feature_request {
-    bool ray_query = true;                   // VK_KHR_ray_query + rayQuery (the seed's shadows)
+    bool ray_query = true;                   // VK_KHR_ray_query + rayQuery (ray-query shadows)
     bool ray_tracing_pipeline = false;       // VK_KHR_ray_tracing_pipeline + rayTracingPipeline
     bool update_after_bind = false;          // descriptorBindingAccelerationStructureUpdateAfterBind
 };

@@ -1,10 +1,13 @@
 #ifndef RTAS_VULKAN_MANAGER_HPP
 #define RTAS_VULKAN_MANAGER_HPP
 
-// The seed's RayTracingManager, done right: a BLAS cache per mesh, a build queue sliced across frames, non-blocking
-// compaction and refit, a TLAS packed every frame from the engine's own draw context, and a deferred-delete ring
-// that honours every frame in flight. Assembled from the generic core (blas_cache, build_queue, tlas_packer,
-// deferred_delete) and the Vulkan pieces (block_allocator, blas_builder, tlas_builder).
+// The facade: a BLAS cache per mesh, a build queue sliced across frames, non-blocking compaction and refit, a TLAS
+// packed every frame from the engine's own draw context, and a deferred-delete ring that honours every frame in
+// flight. Assembled from the generic core (blas_cache, build_queue, tlas_packer, deferred_delete) and the Vulkan
+// pieces (block_allocator, blas_builder, tlas_builder).
+//
+// Creation: `auto rt = std::move(*rtas::vk::manager::create(dispatch, info));` -- a value, movable at any time
+// (mid-run included); the moved-from manager is shut down. Its types: rtas/vulkan/manager_types.hpp.
 //
 // A frame, on the render thread (frames count from 1; completed = frame - frames_in_flight, or 0 while none is):
 //   ctx.wait_fence(completed);                          // the engine's own fence wait
@@ -13,7 +16,7 @@
 //   rt.pump(cmd);                                       // compactions, refits, the next slice of BLAS builds
 //   rt.build_tlas(cmd, draw_context);                   // pack instances (skipping not-ready meshes), build or
 //                                                       // update, barrier for this frame's ray-query readers
-//   rt.write_descriptor(frame_set, 1);                  // the seed binds it at set 0, binding 1
+//   rt.write_descriptor(frame_set, 1);                  // this frame's TLAS at binding 1 of the frame's set
 //   ... record the passes that trace, submit with the engine's own fence ...
 //   rt.remove(mesh) / rt.remove_by_buffer(buffer)       // before the engine frees geometry; its buffers may be
 //                                                       // destroyed once the current frame() has completed
@@ -23,14 +26,15 @@
 // A frame whose command buffer the engine drops instead of submitting (resize, minimise) is undone with
 // abandon_frame(); never submit a command buffer after abandoning its frame.
 //
-// Never submits, never waits on a fence, never idles a queue (seed defect 1). All commands go into the engine's
-// command buffer, which must be submitted to one queue in frame order. Shut down after the engine's own idle
-// wait with shutdown() (the destructor does the same, assuming the device is idle by then).
+// Never submits, never waits on a fence, never idles a queue. All commands go into the engine's command buffer,
+// which must be submitted to one queue in frame order. Shut down after the engine's own idle wait with shutdown()
+// (the destructor does the same, assuming the device is idle by then). The whole state as text or JSON:
+// rtas::vk::stats_string (rtas/vulkan/stats_string.hpp).
 //
 // Generic over mesh and draw-context types: request/remove/build_tlas are templates checked by rtas::mesh_type and
 // rtas::draw_context_type. Meshes are identified by their key (mesh_traits::key) or, for meshes without one, by
-// shared_ptr ownership (a new mesh at a freed mesh's address never gets the old BLAS: seed defect 7). Not
-// thread-safe: one render thread.
+// shared_ptr ownership (a new mesh at a freed mesh's address never gets the old BLAS). Not thread-safe: one render
+// thread.
 
 #include <algorithm>
 #include <cstddef>
@@ -65,8 +69,8 @@
 
 namespace rtas::vk {
 
-// basic_manager<Policy, Allocator>: see the header comment. Policy is a blas_cache_policy (keep_all_policy: the
-// seed's; lru_policy: evict under a byte budget). Allocator satisfies rtas::vk::allocator; with the default
+// basic_manager<Policy, Allocator>: see the header comment. Policy is a blas_cache_policy (keep_all_policy: keep
+// every BLAS; lru_policy: evict under a byte budget). Allocator satisfies rtas::vk::allocator; with the default
 // block_allocator the manager owns one, otherwise pass the engine's (it must outlive the manager).
 template <blas_cache_policy Policy = keep_all_policy, allocator Allocator = block_allocator>
 class basic_manager {
@@ -176,8 +180,8 @@ public:
     }
 
     // ---- BLAS ---------------------------------------------------------------------------------------------------
-    // The BLAS of `mesh`: ready with its device address, or "not ready" (queued, building) — the seed's contract:
-    // skip the instance this frame. A miss captures the mesh's surfaces and queues a build. Errors: the mesh's
+    // The BLAS of `mesh`: ready with its device address, or "not ready" (queued, building): skip the
+    // instance this frame. A miss captures the mesh's surfaces and queues a build. Errors: the mesh's
     // geometry is invalid (errc::invalid_argument / out_of_range, with a message naming the surface); the cache is
     // unchanged. Accepts const Mesh& / const Mesh* for keyed meshes, std::shared_ptr<Mesh> for any mesh.
     // A mesh still queued gets the higher of its queued priority and `priority` (so a mesh requested ahead and
@@ -320,7 +324,7 @@ public:
 
     // This frame's TLAS, for the descriptor write: VK_NULL_HANDLE until this frame's build_tlas succeeded (also
     // after a failed one, and after abandon_frame), never an older frame's. One TLAS per frame in flight: rewrite
-    // the frame's descriptor each frame — the seed binds it at set 0, binding 1.
+    // the frame's descriptor each frame (write_descriptor).
     VkAccelerationStructureKHR tlas() const noexcept { return s_ ? s_->current_tlas : VK_NULL_HANDLE; }
 
     // Writes this frame's TLAS into `set` at `binding`. Errors, nothing written: errc::not_ready when this frame
@@ -384,6 +388,10 @@ public:
         RTAS_ASSERT(!is_shut_down(), "manager::memory: after shutdown() or a move");
         return *s_->alloc;
     }
+    const Allocator& memory() const noexcept {
+        RTAS_ASSERT(!is_shut_down(), "manager::memory: after shutdown() or a move");
+        return *s_->alloc;
+    }
     bool is_shut_down() const noexcept { return s_ == nullptr || !s_->ring.has_value(); }
     std::uint64_t frame() const noexcept { return s_ ? s_->contract.frame() : 0; }
     std::uint64_t completed_frame() const noexcept { return s_ ? s_->contract.completed() : 0; }
@@ -420,8 +428,8 @@ private:
         using D = draw_access<DrawContext>;
         tlas_report rep;
         const std::size_t objects = D::object_count(dc); // unsized (filtered) ranges are counted
-        // Sized by the packed count, which coalescing makes smaller than the object count (the seed's one object
-        // per surface): pack into the capacity the ring has; only when the unique records overflow it, grow the
+        // Sized by the packed count, which coalescing makes smaller than the object count (engines often
+        // emit one object per surface): pack into the capacity the ring has; only when the unique records overflow it, grow the
         // ring to what the packer says is required and pack again.
         const std::uint32_t first_try = static_cast<std::uint32_t>(
             std::min<std::size_t>(objects, s_->tlas->instance_capacity()));
@@ -649,7 +657,7 @@ private:
     std::unique_ptr<state> s_;
 };
 
-// The common case: keep every BLAS (the seed's policy), rtas's own sub-allocator.
+// The common case: keep every BLAS, rtas's own sub-allocator.
 using manager = basic_manager<>;
 
 } // namespace rtas::vk

@@ -25,8 +25,8 @@ namespace rtas::vk {
 struct manager_create_info {
     // Frames the engine has in flight; the TLAS builder keeps one TLAS and instance buffer per frame in flight.
     std::uint32_t frames_in_flight = default_frames_in_flight;
-    // The default per-pump() budget. The seed built one mesh per frame; rtas budgets by triangles and bytes too,
-    // so one huge mesh cannot hitch more than the budget allows (a job larger than the budget still goes alone).
+    // The default per-pump() budget, by builds, triangles and bytes, so one huge mesh cannot hitch more than the
+    // budget allows (a job larger than the budget still goes alone).
     build_budget budget{.max_builds = 64, .max_triangles = 1u << 20, .max_bytes = 128ull << 20};
     // Build static meshes with ALLOW_COMPACTION and compact them a few frames later without waiting.
     bool compaction = true;
@@ -38,7 +38,8 @@ struct manager_create_info {
     build_queue_create_info queue{};
     blas_builder_create_info blas{};
     tlas_options tlas{};                  // the TLAS builder's, for frames_in_flight frames
-    // Morton order is on: lavapipe's builder keeps input order and traces unordered instances 600-1000x slower.
+    // Morton order is on: a builder that keeps input order traces spatially unordered instances far slower
+    // (docs/ARCHITECTURE.md, "Instance order").
     tlas_packer_create_info packer{.coalesce = true, .spatial_order = true};
     block_allocator_create_info memory{}; // used when the manager owns its allocator
     deferred_delete_create_info deletes{};
