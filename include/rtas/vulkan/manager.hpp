@@ -425,35 +425,12 @@ private:
                                                       "context");
         auto slot = s_->contract.acquire();
         if (!slot) return std::move(slot).error();
-        using D = draw_access<DrawContext>;
         tlas_report rep;
-        const std::size_t objects = D::object_count(dc); // unsized (filtered) ranges are counted
-        // Sized by the packed count, which coalescing makes smaller than the object count (engines often
-        // emit one object per surface): pack into the capacity the ring has; only when the unique records overflow it, grow the
-        // ring to what the packer says is required and pack again.
-        const std::uint32_t first_try = static_cast<std::uint32_t>(
-            std::min<std::size_t>(objects, s_->tlas->instance_capacity()));
-        auto view = s_->tlas->instances(*slot, first_try);
-        if (!view) return std::move(view).error();
-        detail::visible_mesh_lookup<detail::memoizes_v<DrawContext>, mesh_request> lookup{mesh_request{this}, rep};
-        auto packed = s_->packer.pack(dc, view->template as<instance_record>(), lookup);
-        if (!packed && s_->packer.stats().overflow != 0) {
-            const std::size_t required = s_->packer.stats().required;
-            if (required > std::numeric_limits<std::uint32_t>::max())
-                return make_error(errc::capacity_exceeded, "build_tlas: " + std::to_string(required) + " instances");
-            view = s_->tlas->instances(*slot, static_cast<std::uint32_t>(required)); // checks maxInstanceCount
-            if (!view) return std::move(view).error();
-            rep = tlas_report{}; // the second pass counts again
-            lookup.restart();
-            packed = s_->packer.pack(dc, view->template as<instance_record>(), lookup);
-        }
-        if (!packed) return std::move(packed).error();
-        rep.pack = *packed;
-        if (rep.pack.rejected != 0) rep.first_rejection = s_->packer.first_rejection();
+        if (auto packed = pack_instances(*slot, dc, rep); !packed) return std::move(packed).error();
         // An update needs the same BLAS in the same instance slots as the build it refits: the packer's order key
         // (a Morton reorder or a swapped BLAS forces a rebuild; moved transforms alone do not).
         auto built = s_->tlas->record(cmd, *slot, static_cast<std::uint32_t>(rep.pack.written), rep.pack.order_key,
-                                   *s_->ring);
+                                      *s_->ring);
         if (!built) return std::move(built).error();
         rep.tlas = built->tlas;
         rep.address = built->address;
@@ -461,6 +438,34 @@ private:
         (built->updated ? s_->stats.tlas_updates : s_->stats.tlas_builds)++;
         s_->current_tlas = built->tlas;
         return rep;
+    }
+
+    // Packs dc into slot's instance segment and fills rep's pack counts. Sized by the packed count, which
+    // coalescing makes smaller than the object count: packs into the capacity the ring has; only when the unique
+    // records overflow it, grows the ring to what the packer says is required and packs again (counting afresh).
+    // Errors: the ring's (growth, maxInstanceCount) and the packer's.
+    template <class DrawContext>
+    result<void> pack_instances(const frame_slot& slot, const DrawContext& dc, tlas_report& rep) {
+        const std::size_t objects = draw_access<DrawContext>::object_count(dc); // unsized (filtered) ranges are counted
+        auto view = s_->tlas->instances(slot, static_cast<std::uint32_t>(
+                                                  std::min<std::size_t>(objects, s_->tlas->instance_capacity())));
+        if (!view) return std::move(view).error();
+        detail::visible_mesh_lookup<detail::memoizes_v<DrawContext>, mesh_request> lookup{mesh_request{this}, rep};
+        auto packed = s_->packer.pack(dc, view->template as<instance_record>(), lookup);
+        if (!packed && s_->packer.stats().overflow != 0) {
+            const std::size_t required = s_->packer.stats().required;
+            if (required > std::numeric_limits<std::uint32_t>::max())
+                return make_error(errc::capacity_exceeded, "build_tlas: " + std::to_string(required) + " instances");
+            view = s_->tlas->instances(slot, static_cast<std::uint32_t>(required)); // checks maxInstanceCount
+            if (!view) return std::move(view).error();
+            rep = tlas_report{};
+            lookup.restart();
+            packed = s_->packer.pack(dc, view->template as<instance_record>(), lookup);
+        }
+        if (!packed) return std::move(packed).error();
+        rep.pack = *packed;
+        if (rep.pack.rejected != 0) rep.first_rejection = s_->packer.first_rejection();
+        return {};
     }
 
     // build_tlas's request: the mesh is on screen (visible_priority).
