@@ -469,7 +469,7 @@ TEST_CASE("stats_string: the manager's whole state as JSON and text, with the ma
     CHECK(at("cache.failed") == 0);
     CHECK(at("queue.jobs") == mgr.queue().size());
     CHECK(at("deletes.pending") == mgr.deletes().size());
-    CHECK(at("memory.blocks") == mgr.memory().statistics().device_memory_allocations);
+    CHECK(at("memory.device_memory_allocations") == mgr.memory().statistics().device_memory_allocations);
     CHECK(at("memory.bytes_in_use") == mgr.memory().statistics().bytes_in_use);
     CHECK(at("memory.bytes_in_use") > 0);
     CHECK(at("blas_builder.builds") == mgr.blas_builder().statistics().builds);

@@ -5,6 +5,9 @@
 // its counters, the cache (entries by state, resident bytes), the build queue, the deferred-delete ring, the
 // allocator (when it offers statistics(), as block_allocator does), the BLAS builder and the TLAS builder.
 //
+// Keys are the stats structs' member names (manager_stats, block_allocator_statistics, blas_builder_statistics,
+// tlas_builder_stats), plus cache (entries, resident_bytes, one count per blas_state), queue (jobs, waiting) and
+// deletes (pending, capacity).
 // stats_format::text: one "section:" line per part, then indented "key: value" lines.
 // stats_format::json: one object, {"frame": ..., "completed_frame": ..., "shut_down": ..., "<section>": {...}};
 // every value is an unsigned integer or a boolean, every key a fixed ASCII name (no escaping needed).
@@ -82,25 +85,33 @@ private:
 };
 } // namespace detail
 
+// The fields each section writes, by the stats structs' own member names (a field added to a struct is added here).
+#define RTAS_VK_MANAGER_STATS_FIELDS(X)                                                                           \
+    X(frames) X(blas_built) X(blas_failed) X(blas_refit) X(blas_compacted) X(blas_removed) X(blas_evicted)        \
+    X(objects_destroyed) X(tlas_builds) X(tlas_updates)
+#define RTAS_VK_MEMORY_STATS_FIELDS(X)                                                                            \
+    X(device_memory_allocations) X(dedicated_allocations) X(allocate_memory_calls) X(failed_allocate_memory_calls) \
+    X(bytes_reserved) X(bytes_in_use) X(live_ranges)
+#define RTAS_VK_BLAS_BUILDER_STATS_FIELDS(X)                                                                      \
+    X(batches) X(builds) X(updates) X(rebuilds) X(compactions) X(compaction_bytes_saved) X(scratch_growths)       \
+    X(scratch_capacity) X(compaction_queries_in_use) X(compaction_queries_exhausted)
+#define RTAS_VK_TLAS_BUILDER_STATS_FIELDS(X)                                                                      \
+    X(builds) X(updates) X(instance_reallocations) X(storage_reallocations) X(scratch_reallocations)              \
+    X(instance_capacity) X(scratch_size)
+
 template <class Policy, class Allocator>
 std::string stats_string(const basic_manager<Policy, Allocator>& m, stats_format format = stats_format::text) {
     detail::stats_writer w(format);
+#define RTAS_VK_STATS_FIELD(name) w.value(#name, static_cast<std::uint64_t>(st.name));
     w.value("frame", m.frame());
     w.value("completed_frame", m.completed_frame());
     w.flag("shut_down", m.is_shut_down());
-    const manager_stats& s = m.stats();
-    w.begin("manager");
-    w.value("frames", s.frames);
-    w.value("blas_built", s.blas_built);
-    w.value("blas_failed", s.blas_failed);
-    w.value("blas_refit", s.blas_refit);
-    w.value("blas_compacted", s.blas_compacted);
-    w.value("blas_removed", s.blas_removed);
-    w.value("blas_evicted", s.blas_evicted);
-    w.value("objects_destroyed", s.objects_destroyed);
-    w.value("tlas_builds", s.tlas_builds);
-    w.value("tlas_updates", s.tlas_updates);
-    w.end();
+    {
+        const manager_stats& st = m.stats();
+        w.begin("manager");
+        RTAS_VK_MANAGER_STATS_FIELDS(RTAS_VK_STATS_FIELD)
+        w.end();
+    }
 
     constexpr std::size_t states = static_cast<std::size_t>(blas_state::failed) + 1;
     std::uint64_t by_state[states] = {};
@@ -117,50 +128,31 @@ std::string stats_string(const basic_manager<Policy, Allocator>& m, stats_format
     w.value("waiting", m.queue().waiting_count());
     w.end();
 
-    if (m.is_shut_down()) return w.finish();
-
-    w.begin("deletes");
-    w.value("pending", m.deletes().size());
-    w.value("capacity", m.deletes().capacity());
-    w.end();
-
-    if constexpr (requires(const Allocator& a) { a.statistics(); }) {
-        const auto ms = m.memory().statistics();
-        w.begin("memory");
-        w.value("blocks", ms.device_memory_allocations);
-        w.value("dedicated_blocks", ms.dedicated_allocations);
-        w.value("allocate_memory_calls", ms.allocate_memory_calls);
-        w.value("failed_allocate_memory_calls", ms.failed_allocate_memory_calls);
-        w.value("bytes_reserved", ms.bytes_reserved);
-        w.value("bytes_in_use", ms.bytes_in_use);
-        w.value("live_ranges", ms.live_ranges);
+    if (!m.is_shut_down()) {
+        w.begin("deletes");
+        w.value("pending", m.deletes().size());
+        w.value("capacity", m.deletes().capacity());
         w.end();
+        if constexpr (requires(const Allocator& a) { a.statistics(); }) {
+            const auto st = m.memory().statistics();
+            w.begin("memory");
+            RTAS_VK_MEMORY_STATS_FIELDS(RTAS_VK_STATS_FIELD)
+            w.end();
+        }
+        {
+            const auto st = m.blas_builder().statistics();
+            w.begin("blas_builder");
+            RTAS_VK_BLAS_BUILDER_STATS_FIELDS(RTAS_VK_STATS_FIELD)
+            w.end();
+        }
+        {
+            const tlas_builder_stats& st = m.tlas_builder().stats();
+            w.begin("tlas_builder");
+            RTAS_VK_TLAS_BUILDER_STATS_FIELDS(RTAS_VK_STATS_FIELD)
+            w.end();
+        }
     }
-
-    const auto bs = m.blas_builder().statistics();
-    w.begin("blas_builder");
-    w.value("batches", bs.batches);
-    w.value("builds", bs.builds);
-    w.value("updates", bs.updates);
-    w.value("rebuilds", bs.rebuilds);
-    w.value("compactions", bs.compactions);
-    w.value("compaction_bytes_saved", bs.compaction_bytes_saved);
-    w.value("scratch_growths", bs.scratch_growths);
-    w.value("scratch_capacity", bs.scratch_capacity);
-    w.value("compaction_queries_in_use", bs.compaction_queries_in_use);
-    w.value("compaction_queries_exhausted", bs.compaction_queries_exhausted);
-    w.end();
-
-    const tlas_builder_stats& ts = m.tlas_builder().stats();
-    w.begin("tlas_builder");
-    w.value("builds", ts.builds);
-    w.value("updates", ts.updates);
-    w.value("instance_reallocations", ts.instance_reallocations);
-    w.value("storage_reallocations", ts.storage_reallocations);
-    w.value("scratch_reallocations", ts.scratch_reallocations);
-    w.value("instance_capacity", ts.instance_capacity);
-    w.value("scratch_size", ts.scratch_size);
-    w.end();
+#undef RTAS_VK_STATS_FIELD
     return w.finish();
 }
 
