@@ -1,7 +1,7 @@
 #ifndef RTAS_VULKAN_FEATURES_HPP
 #define RTAS_VULKAN_FEATURES_HPP
 
-// Device feature and extension enablement (the seed's DeviceManager::init_vulkan step, done as a library):
+// Device feature and extension enablement, as a library step of the engine's device creation:
 // which extensions to enable, a pNext chain of feature structs to append to VkDeviceCreateInfo, and a report that
 // names each missing extension or feature. Vulkan 1.2 is the minimum; nothing here needs 1.3.
 
@@ -22,9 +22,8 @@ namespace rtas::vk {
 // (VUID-vkGetAccelerationStructureBuildSizesKHR-rayTracingPipeline-03617). With neither requested (a device that
 // only builds, like an NVIDIA H200, which has no ray query), query_features picks the one the device has.
 struct feature_request {
-    bool ray_query = true;                   // VK_KHR_ray_query + rayQuery (the seed's shadows)
+    bool ray_query = true;                   // VK_KHR_ray_query + rayQuery (ray-query shadows)
     bool ray_tracing_pipeline = false;       // VK_KHR_ray_tracing_pipeline + rayTracingPipeline
-    bool host_query_reset = false;           // hostQueryReset (Vulkan 1.2 core); rtas resets queries on the GPU
     bool update_after_bind = false;          // descriptorBindingAccelerationStructureUpdateAfterBind
 };
 
@@ -84,7 +83,6 @@ struct feature_chain {
     // Sets the Vulkan 1.2 features rtas needs on the engine's own struct.
     void apply_to(VkPhysicalDeviceVulkan12Features& f) const {
         f.bufferDeviceAddress = VK_TRUE;
-        if (vulkan12.hostQueryReset) f.hostQueryReset = VK_TRUE;
     }
 };
 
@@ -172,7 +170,6 @@ inline result<feature_report> query_features(const dispatch& d, VkPhysicalDevice
                 "rayTracingPipeline (acceleration-structure commands need one, VUID-03617)");
         }
     }
-    if (request.host_query_reset) need(v12.hostQueryReset, "VkPhysicalDeviceVulkan12Features.hostQueryReset");
     if (request.update_after_bind)
         need(as.descriptorBindingAccelerationStructureUpdateAfterBind,
              "VkPhysicalDeviceAccelerationStructureFeaturesKHR.descriptorBindingAccelerationStructureUpdateAfterBind");
@@ -195,7 +192,6 @@ inline feature_chain make_feature_chain(const feature_request& request = {}) {
     c.include_ray_tracing_pipeline = request.ray_tracing_pipeline;
     c.ray_tracing_pipeline.rayTracingPipeline = request.ray_tracing_pipeline ? VK_TRUE : VK_FALSE;
     c.vulkan12.bufferDeviceAddress = VK_TRUE;
-    c.vulkan12.hostQueryReset = request.host_query_reset ? VK_TRUE : VK_FALSE;
     return c;
 }
 

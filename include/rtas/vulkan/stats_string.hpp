@@ -1,0 +1,161 @@
+#ifndef RTAS_VULKAN_STATS_STRING_HPP
+#define RTAS_VULKAN_STATS_STRING_HPP
+
+// The manager's whole state as one string, for logs and bug reports (in the manner of VMA's vmaBuildStatsString):
+// its counters, the cache (entries by state, resident bytes), the build queue, the deferred-delete ring, the
+// allocator (when it offers stats(), as block_allocator does), the BLAS builder and the TLAS builder.
+//
+// Keys are the stats structs' member names (manager_stats, block_allocator_stats, blas_builder_stats,
+// tlas_builder_stats), plus cache (entries, resident_bytes, one count per blas_state), queue (jobs, waiting) and
+// deletes (pending, capacity).
+// stats_format::text: one "section:" line per part, then indented "key: value" lines.
+// stats_format::json: one object, {"frame": ..., "completed_frame": ..., "shut_down": ..., "<section>": {...}};
+// every value is an unsigned integer or a boolean, every key a fixed ASCII name (no escaping needed).
+// After shutdown() only the frame numbers, "shut_down": true and the sections that survive shutdown (manager,
+// cache, queue) appear; `m` must not be a moved-from manager (asserted by its stats()). Allocates the answer; O(cached meshes). Not thread-safe with the manager's own
+// calls (the render thread's).
+
+#include <cstddef>
+#include <cstdint>
+#include <string>
+
+#include "rtas/blas_cache.hpp"
+#include "rtas/vulkan/manager.hpp"
+
+namespace rtas::vk {
+
+enum class stats_format : std::uint8_t { text, json };
+
+namespace detail {
+class stats_writer {
+public:
+    explicit stats_writer(stats_format f) : json_(f == stats_format::json) {
+        if (json_) out_ = "{";
+    }
+    void value(const char* key, std::uint64_t v) { put(key, std::to_string(v)); }
+    void flag(const char* key, bool v) { put(key, v ? "true" : "false"); }
+    void begin(const char* section) {
+        if (json_) {
+            comma();
+            out_ += '"';
+            out_ += section;
+            out_ += "\": {";
+            first_ = true;
+        } else {
+            out_ += section;
+            out_ += ":\n";
+        }
+        nested_ = true;
+    }
+    void end() {
+        if (json_) out_ += '}';
+        first_ = false;
+        nested_ = false;
+    }
+    std::string finish() {
+        if (json_) out_ += "}\n";
+        return std::move(out_);
+    }
+
+private:
+    void comma() {
+        if (!first_) out_ += ", ";
+        first_ = false;
+    }
+    void put(const char* key, const std::string& v) {
+        if (json_) {
+            comma();
+            out_ += '"';
+            out_ += key;
+            out_ += "\": ";
+            out_ += v;
+        } else {
+            out_ += nested_ ? "  " : "";
+            out_ += key;
+            out_ += ": ";
+            out_ += v;
+            out_ += '\n';
+        }
+    }
+
+    bool json_;
+    bool first_ = true;
+    bool nested_ = false;
+    std::string out_;
+};
+} // namespace detail
+
+// The fields each section writes, by the stats structs' own member names (a field added to a struct is added here).
+#define RTAS_VK_MANAGER_STATS_FIELDS(X)                                                                           \
+    X(frames) X(blas_built) X(blas_failed) X(blas_refit) X(blas_compacted) X(blas_removed) X(blas_evicted)        \
+    X(objects_destroyed) X(tlas_builds) X(tlas_updates)
+#define RTAS_VK_MEMORY_STATS_FIELDS(X)                                                                            \
+    X(device_memory_allocations) X(dedicated_allocations) X(allocate_memory_calls) X(failed_allocate_memory_calls) \
+    X(bytes_reserved) X(bytes_in_use) X(live_ranges)
+#define RTAS_VK_BLAS_BUILDER_STATS_FIELDS(X)                                                                      \
+    X(batches) X(builds) X(updates) X(rebuilds) X(compactions) X(compaction_bytes_saved) X(scratch_growths)       \
+    X(scratch_capacity) X(compaction_queries_in_use) X(compaction_queries_exhausted)
+#define RTAS_VK_TLAS_BUILDER_STATS_FIELDS(X)                                                                      \
+    X(builds) X(updates) X(instance_reallocations) X(storage_reallocations) X(scratch_reallocations)              \
+    X(instance_capacity) X(scratch_size)
+
+template <class Policy, class Allocator>
+std::string stats_string(const basic_manager<Policy, Allocator>& m, stats_format format = stats_format::text) {
+    detail::stats_writer w(format);
+#define RTAS_VK_STATS_FIELD(name) w.value(#name, static_cast<std::uint64_t>(st.name));
+    w.value("frame", m.frame());
+    w.value("completed_frame", m.completed_frame());
+    w.flag("shut_down", m.is_shut_down());
+    {
+        const manager_stats& st = m.stats();
+        w.begin("manager");
+        RTAS_VK_MANAGER_STATS_FIELDS(RTAS_VK_STATS_FIELD)
+        w.end();
+    }
+
+    constexpr std::size_t states = static_cast<std::size_t>(blas_state::failed) + 1;
+    std::uint64_t by_state[states] = {};
+    m.cache().for_each([&](blas_handle, const auto& e) { ++by_state[static_cast<std::size_t>(e.state)]; });
+    w.begin("cache");
+    w.value("entries", m.cache().size());
+    w.value("resident_bytes", m.cache().resident_bytes());
+    for (std::size_t i = 0; i < states; ++i)
+        if (static_cast<blas_state>(i) != blas_state::absent) w.value(to_string(static_cast<blas_state>(i)), by_state[i]);
+    w.end();
+
+    w.begin("queue");
+    w.value("jobs", m.queue().size());
+    w.value("waiting", m.queue().waiting_count());
+    w.end();
+
+    if (!m.is_shut_down()) {
+        w.begin("deletes");
+        w.value("pending", m.deletes().size());
+        w.value("capacity", m.deletes().capacity());
+        w.end();
+        if constexpr (requires(const Allocator& a) { a.stats(); }) {
+            const auto st = m.memory().stats();
+            w.begin("memory");
+            RTAS_VK_MEMORY_STATS_FIELDS(RTAS_VK_STATS_FIELD)
+            w.end();
+        }
+        {
+            const auto st = m.blas_builder().stats();
+            w.begin("blas_builder");
+            RTAS_VK_BLAS_BUILDER_STATS_FIELDS(RTAS_VK_STATS_FIELD)
+            w.end();
+        }
+        {
+            const tlas_builder_stats& st = m.tlas_builder().stats();
+            w.begin("tlas_builder");
+            RTAS_VK_TLAS_BUILDER_STATS_FIELDS(RTAS_VK_STATS_FIELD)
+            w.end();
+        }
+    }
+#undef RTAS_VK_STATS_FIELD
+    return w.finish();
+}
+
+} // namespace rtas::vk
+
+#endif // RTAS_VULKAN_STATS_STRING_HPP
