@@ -37,6 +37,7 @@ endif()
 
 if(RTAS_BUILD_TESTS OR RTAS_BUILD_EXAMPLES OR RTAS_BUILD_BENCH)
   include(cmake/rtas_dev.cmake)
+  add_subdirectory(support)
 endif()
 if(RTAS_BUILD_TESTS)
   enable_testing()
