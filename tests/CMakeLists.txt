@@ -36,9 +36,9 @@ endforeach()
 
 if(RTAS_BUILD_GPU_TESTS)
   # The GPU fixture: instance with validation (synchronization validation on), lavapipe device, debug messenger
-  # that fails the current test on any message. Loads Vulkan through volk.
+  # that fails the current test on any message (the bootstrap is rtas_vk_support's). Loads Vulkan through volk.
   add_library(rtas_gpu_fixture STATIC support/gpu_fixture.cpp support/volk_impl.cpp support/test_geometry.cpp)
-  target_link_libraries(rtas_gpu_fixture PUBLIC doctest::doctest rtas::rtas rtas_warnings ${CMAKE_DL_LIBS})
+  target_link_libraries(rtas_gpu_fixture PUBLIC doctest::doctest rtas::rtas rtas_vk_support rtas_warnings ${CMAKE_DL_LIBS})
   target_include_directories(rtas_gpu_fixture PUBLIC "${CMAKE_CURRENT_SOURCE_DIR}")
   target_compile_definitions(rtas_gpu_fixture PUBLIC VK_NO_PROTOTYPES)
   # Test code uses the `VkFoo x{VK_STRUCTURE_TYPE_FOO}` idiom; the library headers themselves stay clean of it.

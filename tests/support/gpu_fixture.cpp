@@ -32,16 +32,12 @@ void check(VkResult r, const char* what) {
     }
 }
 
-VKAPI_ATTR VkBool32 VKAPI_CALL on_message(VkDebugUtilsMessageSeverityFlagBitsEXT severity,
-                                          VkDebugUtilsMessageTypeFlagsEXT, const VkDebugUtilsMessengerCallbackDataEXT* data,
-                                          void*) {
-    if (severity < VK_DEBUG_UTILS_MESSAGE_SEVERITY_WARNING_BIT_EXT) return VK_FALSE;
-    const char* text = data && data->pMessage ? data->pMessage : "(no message)";
+void on_message(VkDebugUtilsMessageSeverityFlagBitsEXT severity, const char* text, void*) {
     std::lock_guard lock(g_mutex);
     for (auto* e : g_expectations) {
         if (std::strstr(text, e->needle.c_str()) != nullptr) {
             ++e->matched;
-            return VK_FALSE;
+            return;
         }
     }
     if (g_deliberate) ++g_deliberate_count;
@@ -50,7 +46,6 @@ VKAPI_ATTR VkBool32 VKAPI_CALL on_message(VkDebugUtilsMessageSeverityFlagBitsEXT
                  severity >= VK_DEBUG_UTILS_MESSAGE_SEVERITY_ERROR_BIT_EXT ? "ERROR" : "WARNING", text);
     if (doctest::is_running_in_test) FAIL_CHECK("validation message: " << std::string(text));
     else ++g_outside_test;
-    return VK_FALSE;
 }
 
 bool ci() {
@@ -70,73 +65,52 @@ bool ci() {
 
 gpu_context* create_context() {
     if (volkInitialize() != VK_SUCCESS) no_device("no Vulkan loader");
-    auto* c = new gpu_context{};
-
-    std::uint32_t layer_count = 0;
-    vkEnumerateInstanceLayerProperties(&layer_count, nullptr);
-    std::vector<VkLayerProperties> layers(layer_count);
-    vkEnumerateInstanceLayerProperties(&layer_count, layers.data());
-    bool have_validation = std::any_of(layers.begin(), layers.end(), [](const VkLayerProperties& l) {
-        return std::strcmp(l.layerName, "VK_LAYER_KHRONOS_validation") == 0;
-    });
-    if (!have_validation) {
-        std::fprintf(stderr, "rtas_test: FAIL: VK_LAYER_KHRONOS_validation is not installed (scripts/install-deps)\n");
+    auto inst = rtas_support::create_instance({.get_instance_proc_addr = vkGetInstanceProcAddr,
+                                               .application_name = "rtas-tests",
+                                               .api_version = VK_API_VERSION_1_3,
+                                               .validation = rtas_support::validation::required,
+                                               .on_message = on_message});
+    if (!inst) {
+        if (inst.vk_result() == VK_ERROR_INCOMPATIBLE_DRIVER)
+            no_device("no Vulkan driver (vkCreateInstance: VK_ERROR_INCOMPATIBLE_DRIVER)");
+        std::fprintf(stderr, "rtas_test: FAIL: %s\n", inst.error().message.c_str());
         std::exit(1);
     }
-
-    VkApplicationInfo app{VK_STRUCTURE_TYPE_APPLICATION_INFO};
-    app.pApplicationName = "rtas-tests";
-    app.apiVersion = VK_API_VERSION_1_3;
-    const char* layer = "VK_LAYER_KHRONOS_validation";
-    const char* ext = VK_EXT_DEBUG_UTILS_EXTENSION_NAME;
-    VkValidationFeatureEnableEXT enables[] = {VK_VALIDATION_FEATURE_ENABLE_SYNCHRONIZATION_VALIDATION_EXT};
-    VkValidationFeaturesEXT vf{VK_STRUCTURE_TYPE_VALIDATION_FEATURES_EXT};
-    vf.enabledValidationFeatureCount = 1;
-    vf.pEnabledValidationFeatures = enables;
-    VkDebugUtilsMessengerCreateInfoEXT mci{VK_STRUCTURE_TYPE_DEBUG_UTILS_MESSENGER_CREATE_INFO_EXT};
-    mci.messageSeverity = VK_DEBUG_UTILS_MESSAGE_SEVERITY_WARNING_BIT_EXT | VK_DEBUG_UTILS_MESSAGE_SEVERITY_ERROR_BIT_EXT;
-    mci.messageType = VK_DEBUG_UTILS_MESSAGE_TYPE_GENERAL_BIT_EXT | VK_DEBUG_UTILS_MESSAGE_TYPE_VALIDATION_BIT_EXT |
-                      VK_DEBUG_UTILS_MESSAGE_TYPE_PERFORMANCE_BIT_EXT;
-    mci.pfnUserCallback = on_message;
-    mci.pNext = &vf;
-    VkInstanceCreateInfo ici{VK_STRUCTURE_TYPE_INSTANCE_CREATE_INFO};
-    ici.pNext = &mci;
-    ici.pApplicationInfo = &app;
-    ici.enabledLayerCount = 1;
-    ici.ppEnabledLayerNames = &layer;
-    ici.enabledExtensionCount = 1;
-    ici.ppEnabledExtensionNames = &ext;
-    const VkResult ir = vkCreateInstance(&ici, nullptr, &c->instance);
-    if (ir == VK_ERROR_INCOMPATIBLE_DRIVER) no_device("no Vulkan driver (vkCreateInstance: VK_ERROR_INCOMPATIBLE_DRIVER)");
-    check(ir, "vkCreateInstance");
+    auto* c = new gpu_context{};
+    c->inst = std::move(*inst);
+    c->instance = c->inst.handle;
     volkLoadInstanceOnly(c->instance);
-    mci.pNext = nullptr;
-    check(vkCreateDebugUtilsMessengerEXT(c->instance, &mci, nullptr, &c->messenger), "vkCreateDebugUtilsMessengerEXT");
 
-    std::uint32_t n = 0;
-    vkEnumeratePhysicalDevices(c->instance, &n, nullptr);
-    std::vector<VkPhysicalDevice> pds(n);
-    vkEnumeratePhysicalDevices(c->instance, &n, pds.data());
-    auto idisp = rtas::vk::load_instance_dispatch(c->instance, VK_NULL_HANDLE, vkGetInstanceProcAddr);
-    if (!idisp) no_device(idisp.error().message);
-    std::string why = n == 0 ? "no Vulkan device" : "";
     // Ray query and the ray-tracing pipeline where both exist (lavapipe), else whichever one the device has (the
     // NVIDIA H100/H200 of the device machine: the pipeline only).
     const rtas::vk::feature_request wanted[] = {{.ray_query = true, .ray_tracing_pipeline = true},
                                                 {.ray_query = true, .ray_tracing_pipeline = false},
                                                 {.ray_query = false, .ray_tracing_pipeline = true}};
-    for (auto pd : pds) {
-        for (const auto& w : wanted) {
-            auto rep = rtas::vk::query_features(*idisp, pd, w);
-            if (!rep) { why = rep.error().message; continue; }
-            if (!rep->supported) { why = rep->message(); continue; }
-            c->physical_device = pd;
-            c->features = std::move(*rep);
-            break;
-        }
-        if (c->physical_device != VK_NULL_HANDLE) break;
+    auto candidates = rtas_support::list_devices(c->inst, wanted);
+    if (!candidates) no_device(candidates.error().message);
+    auto chosen = rtas_support::pick_device(*candidates);
+    if (!chosen) no_device(chosen.error().message);
+
+    VkPhysicalDeviceVulkan13Features v13{VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_3_FEATURES};
+    v13.synchronization2 = VK_TRUE;
+    auto dev = rtas_support::create_device(c->inst, (*candidates)[*chosen], {.extra_features = &v13});
+    if (!dev) {
+        std::fprintf(stderr, "rtas_test: %s\n", dev.error().message.c_str());
+        std::exit(1);
     }
-    if (c->physical_device == VK_NULL_HANDLE) no_device(why);
+    c->dev = std::move(*dev);
+    c->physical_device = c->dev.physical_device;
+    c->device = c->dev.handle;
+    c->queue = c->dev.queue;
+    c->queue_family = c->dev.queue_family;
+    c->pool = c->dev.pool;
+    c->d = c->dev.d;
+    c->features = c->dev.features;
+    c->memory = c->dev.memory;
+    c->device_name = c->dev.properties.deviceName;
+    c->driver_id = c->dev.driver.driverID;
+    volkLoadDevice(c->device);
+
     c->ray_query = c->features.ray_query;
     c->ray_tracing_pipeline = c->features.ray_tracing_pipeline;
     const char* trace_env = std::getenv("RTAS_TEST_TRACE");
@@ -148,87 +122,26 @@ gpu_context* create_context() {
         vkGetPhysicalDeviceProperties2(c->physical_device, &p2);
         c->rt_properties.pNext = nullptr;
     }
-
-    VkPhysicalDeviceProperties props{};
-    vkGetPhysicalDeviceProperties(c->physical_device, &props);
-    {
-        VkPhysicalDeviceDriverProperties driver{VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_DRIVER_PROPERTIES};
-        VkPhysicalDeviceProperties2 p2{VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2};
-        p2.pNext = &driver;
-        vkGetPhysicalDeviceProperties2(c->physical_device, &p2);
-        c->driver_id = driver.driverID;
-    }
-    c->device_name = props.deviceName;
-    vkGetPhysicalDeviceMemoryProperties(c->physical_device, &c->memory);
-
-    std::uint32_t qn = 0;
-    vkGetPhysicalDeviceQueueFamilyProperties(c->physical_device, &qn, nullptr);
-    std::vector<VkQueueFamilyProperties> qfs(qn);
-    vkGetPhysicalDeviceQueueFamilyProperties(c->physical_device, &qn, qfs.data());
-    c->queue_family = UINT32_MAX;
-    for (std::uint32_t i = 0; i < qn; ++i)
-        if (qfs[i].queueFlags & VK_QUEUE_COMPUTE_BIT) { c->queue_family = i; break; }
-    if (c->queue_family == UINT32_MAX) no_device("no compute queue");
-
-    float priority = 1.0f;
-    VkDeviceQueueCreateInfo qci{VK_STRUCTURE_TYPE_DEVICE_QUEUE_CREATE_INFO};
-    qci.queueFamilyIndex = c->queue_family;
-    qci.queueCount = 1;
-    qci.pQueuePriorities = &priority;
-
-    auto chain = rtas::vk::make_feature_chain({.ray_query = c->ray_query,
-                                               .ray_tracing_pipeline = c->ray_tracing_pipeline,
-                                               .host_query_reset = true});
-    VkPhysicalDeviceVulkan13Features v13{VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_3_FEATURES};
-    v13.synchronization2 = VK_TRUE;
-    chain.link(&v13);
-    VkPhysicalDeviceFeatures2 f2{VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_FEATURES_2};
-    f2.pNext = chain.head();
-    VkDeviceCreateInfo dci{VK_STRUCTURE_TYPE_DEVICE_CREATE_INFO};
-    dci.pNext = &f2;
-    dci.queueCreateInfoCount = 1;
-    dci.pQueueCreateInfos = &qci;
-    dci.enabledExtensionCount = static_cast<std::uint32_t>(c->features.extensions.size());
-    dci.ppEnabledExtensionNames = c->features.extensions.data();
-    check(vkCreateDevice(c->physical_device, &dci, nullptr, &c->device), "vkCreateDevice");
-    volkLoadDevice(c->device);
-    vkGetDeviceQueue(c->device, c->queue_family, 0, &c->queue);
-
-    auto d = rtas::vk::load_dispatch({.instance = c->instance, .physical_device = c->physical_device,
-                                      .device = c->device, .get_instance_proc_addr = vkGetInstanceProcAddr,
-                                      .get_device_proc_addr = vkGetDeviceProcAddr});
-    if (!d) { std::fprintf(stderr, "rtas_test: %s\n", d.error().message.c_str()); std::exit(1); }
-    c->d = *d;
-
-    VkCommandPoolCreateInfo pci{VK_STRUCTURE_TYPE_COMMAND_POOL_CREATE_INFO};
-    pci.flags = VK_COMMAND_POOL_CREATE_RESET_COMMAND_BUFFER_BIT;
-    pci.queueFamilyIndex = c->queue_family;
-    check(vkCreateCommandPool(c->device, &pci, nullptr, &c->pool), "vkCreateCommandPool");
     std::fprintf(stderr, "rtas_test: device '%s', Vulkan %u.%u, validation + synchronization validation on, "
-                 "rays traced by %s\n", c->device_name.c_str(), VK_API_VERSION_MAJOR(props.apiVersion),
-                 VK_API_VERSION_MINOR(props.apiVersion), c->trace_with_pipeline ? "ray-tracing pipeline" : "ray query");
+                 "rays traced by %s\n", c->device_name.c_str(), VK_API_VERSION_MAJOR(c->dev.properties.apiVersion),
+                 VK_API_VERSION_MINOR(c->dev.properties.apiVersion),
+                 c->trace_with_pipeline ? "ray-tracing pipeline" : "ray query");
     return c;
 }
 
 void destroy_context() {
     if (g_context == nullptr) return;
     gpu_context* c = g_context;
-    vkDeviceWaitIdle(c->device);
-    vkDestroyCommandPool(c->device, c->pool, nullptr);
-    vkDestroyDevice(c->device, nullptr);
-    vkDestroyDebugUtilsMessengerEXT(c->instance, c->messenger, nullptr);
-    vkDestroyInstance(c->instance, nullptr);
+    rtas_support::destroy(c->dev);
+    rtas_support::destroy(c->inst);
     delete c;
     g_context = nullptr;
 }
 
-
 } // namespace
 
 std::uint32_t find_memory_type(std::uint32_t bits, VkMemoryPropertyFlags want) {
-    const auto& m = gpu().memory;
-    for (std::uint32_t i = 0; i < m.memoryTypeCount; ++i)
-        if ((bits & (1u << i)) && (m.memoryTypes[i].propertyFlags & want) == want) return i;
+    if (auto type = rtas_support::find_memory_type(gpu().memory, bits, want)) return *type;
     std::fprintf(stderr, "rtas_test: no memory type for flags %u\n", want);
     std::exit(1);
 }
@@ -281,65 +194,38 @@ int expect_validation::matched() const {
 }
 
 buffer make_buffer(VkDeviceSize size, VkBufferUsageFlags usage, bool host_visible) {
-    auto& c = gpu();
-    buffer b{};
-    b.size = size;
-    VkBufferCreateInfo bci{VK_STRUCTURE_TYPE_BUFFER_CREATE_INFO};
-    bci.size = size;
-    bci.usage = usage | VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT;
-    check(vkCreateBuffer(c.device, &bci, nullptr, &b.handle), "vkCreateBuffer");
-    VkMemoryRequirements req{};
-    vkGetBufferMemoryRequirements(c.device, b.handle, &req);
-    VkMemoryAllocateFlagsInfo flags{VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_FLAGS_INFO};
-    flags.flags = VK_MEMORY_ALLOCATE_DEVICE_ADDRESS_BIT;
-    VkMemoryAllocateInfo mai{VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_INFO};
-    mai.pNext = &flags;
-    mai.allocationSize = req.size;
-    mai.memoryTypeIndex = find_memory_type(req.memoryTypeBits, host_visible
-                                               ? VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT
-                                               : VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT);
-    check(vkAllocateMemory(c.device, &mai, nullptr, &b.memory), "vkAllocateMemory");
-    check(vkBindBufferMemory(c.device, b.handle, b.memory, 0), "vkBindBufferMemory");
-    if (host_visible) check(vkMapMemory(c.device, b.memory, 0, VK_WHOLE_SIZE, 0, &b.mapped), "vkMapMemory");
-    VkBufferDeviceAddressInfo ai{VK_STRUCTURE_TYPE_BUFFER_DEVICE_ADDRESS_INFO};
-    ai.buffer = b.handle;
-    b.address = vkGetBufferDeviceAddress(c.device, &ai);
-    return b;
+    auto b = rtas_support::make_buffer(gpu().dev, size, usage,
+                                       host_visible ? rtas_support::memory_kind::host_visible
+                                                    : rtas_support::memory_kind::device_local);
+    if (!b) {
+        std::fprintf(stderr, "rtas_test: make_buffer: %s\n", b.error().message.c_str());
+        std::exit(1);
+    }
+    return *b;
 }
 
-void destroy(buffer& b) {
-    auto& c = gpu();
-    if (b.handle) vkDestroyBuffer(c.device, b.handle, nullptr);
-    if (b.memory) vkFreeMemory(c.device, b.memory, nullptr);
-    b = {};
-}
+void destroy(buffer& b) { rtas_support::destroy(gpu().dev, b); }
 
 VkCommandBuffer begin_commands() {
     auto& c = gpu();
-    VkCommandBufferAllocateInfo ai{VK_STRUCTURE_TYPE_COMMAND_BUFFER_ALLOCATE_INFO};
-    ai.commandPool = c.pool;
-    ai.level = VK_COMMAND_BUFFER_LEVEL_PRIMARY;
-    ai.commandBufferCount = 1;
-    VkCommandBuffer cmd = VK_NULL_HANDLE;
-    check(vkAllocateCommandBuffers(c.device, &ai, &cmd), "vkAllocateCommandBuffers");
-    VkCommandBufferBeginInfo bi{VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO};
-    bi.flags = VK_COMMAND_BUFFER_USAGE_ONE_TIME_SUBMIT_BIT;
-    check(vkBeginCommandBuffer(cmd, &bi), "vkBeginCommandBuffer");
-    return cmd;
+    auto cmd = rtas_support::allocate_commands(c.dev);
+    if (!cmd) {
+        std::fprintf(stderr, "rtas_test: %s\n", cmd.error().message.c_str());
+        std::exit(1);
+    }
+    if (auto r = rtas_support::begin_commands(c.dev, *cmd); !r) {
+        std::fprintf(stderr, "rtas_test: %s\n", r.error().message.c_str());
+        std::exit(1);
+    }
+    return *cmd;
 }
 
 void submit_and_wait(VkCommandBuffer cmd) {
     auto& c = gpu();
-    check(vkEndCommandBuffer(cmd), "vkEndCommandBuffer");
-    VkFenceCreateInfo fci{VK_STRUCTURE_TYPE_FENCE_CREATE_INFO};
-    VkFence fence = VK_NULL_HANDLE;
-    check(vkCreateFence(c.device, &fci, nullptr, &fence), "vkCreateFence");
-    VkSubmitInfo si{VK_STRUCTURE_TYPE_SUBMIT_INFO};
-    si.commandBufferCount = 1;
-    si.pCommandBuffers = &cmd;
-    check(vkQueueSubmit(c.queue, 1, &si, fence), "vkQueueSubmit");
-    check(vkWaitForFences(c.device, 1, &fence, VK_TRUE, UINT64_MAX), "vkWaitForFences");
-    vkDestroyFence(c.device, fence, nullptr);
+    if (auto r = rtas_support::submit_and_wait(c.dev, cmd); !r) {
+        std::fprintf(stderr, "rtas_test: %s\n", r.error().message.c_str());
+        std::exit(1);
+    }
     vkFreeCommandBuffers(c.device, c.pool, 1, &cmd);
 }
 

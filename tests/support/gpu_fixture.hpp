@@ -15,17 +15,20 @@
 
 #include <rtas/vulkan/dispatch.hpp>
 #include <rtas/vulkan/features.hpp>
+#include <rtas_support/vk_support.hpp>
 
 namespace rtas_test {
 
+// The handles below are copies of inst's and dev's (rtas_support), named as the tests use them.
 struct gpu_context {
+    rtas_support::instance inst;
+    rtas_support::device dev;
     VkInstance instance = VK_NULL_HANDLE;
     VkPhysicalDevice physical_device = VK_NULL_HANDLE;
     VkDevice device = VK_NULL_HANDLE;
     VkQueue queue = VK_NULL_HANDLE;
     std::uint32_t queue_family = 0;
     VkCommandPool pool = VK_NULL_HANDLE;
-    VkDebugUtilsMessengerEXT messenger = VK_NULL_HANDLE;
     rtas::vk::dispatch d{};
     rtas::vk::feature_report features{};
     VkPhysicalDeviceMemoryProperties memory{};
@@ -79,13 +82,7 @@ public:
 // The first memory type of the fixture's physical device in `bits` with all of `want` (exits if none).
 std::uint32_t find_memory_type(std::uint32_t bits, VkMemoryPropertyFlags want);
 
-struct buffer {
-    VkBuffer handle = VK_NULL_HANDLE;
-    VkDeviceMemory memory = VK_NULL_HANDLE;
-    VkDeviceAddress address = 0;
-    void* mapped = nullptr;
-    VkDeviceSize size = 0;
-};
+using buffer = rtas_support::buffer;
 
 // A buffer with its own memory and a device address. host_visible: HOST_VISIBLE|HOST_COHERENT, mapped.
 buffer make_buffer(VkDeviceSize size, VkBufferUsageFlags usage, bool host_visible = true);
