@@ -9,7 +9,7 @@ find_path(RTAS_STB_INCLUDE_DIR stb_image_write.h PATH_SUFFIXES stb REQUIRED)
 
 function(rtas_example name src)
   add_executable(${name} ${src})
-  target_link_libraries(${name} PRIVATE rtas::rtas rtas_warnings Vulkan::Vulkan)
+  target_link_libraries(${name} PRIVATE rtas::rtas rtas_vk_support rtas_warnings Vulkan::Vulkan)
   target_include_directories(${name} PRIVATE "${CMAKE_CURRENT_SOURCE_DIR}")
   if(TARGET glm::glm)
     target_link_libraries(${name} PRIVATE glm::glm)

@@ -3,6 +3,8 @@
 // frames in flight with their own command buffers and fences, and VK_LAYER_KHRONOS_validation with
 // synchronization validation whenever the layer is installed (pass --no-validation to skip it). Any validation
 // message makes the example exit non-zero. The examples own submission and fence waits; rtas never does.
+// The bootstrap itself (instance, device pick, device, buffers) is rtas_support's, shared with the tests and
+// bench_gpu; this file adds what only the examples want (frames in flight, flags, exit on error).
 #pragma once
 
 // The examples route rtas's programmer-error checks into their own always-on check (rtas::config.hpp lets an
@@ -30,20 +32,9 @@
 
 #include <rtas/vulkan/dispatch.hpp>
 #include <rtas/vulkan/features.hpp>
+#include <rtas_support/vk_support.hpp>
 
 namespace example {
-
-inline int g_validation_messages = 0;
-
-inline VKAPI_ATTR VkBool32 VKAPI_CALL on_validation(VkDebugUtilsMessageSeverityFlagBitsEXT severity,
-                                                    VkDebugUtilsMessageTypeFlagsEXT,
-                                                    const VkDebugUtilsMessengerCallbackDataEXT* data, void*) {
-    if (severity >= VK_DEBUG_UTILS_MESSAGE_SEVERITY_WARNING_BIT_EXT) {
-        ++g_validation_messages;
-        std::fprintf(stderr, "VALIDATION: %s\n", data && data->pMessage ? data->pMessage : "");
-    }
-    return VK_FALSE;
-}
 
 [[noreturn]] inline void fail(const std::string& what) {
     std::fprintf(stderr, "error: %s\n", what.c_str());
@@ -52,6 +43,15 @@ inline VKAPI_ATTR VkBool32 VKAPI_CALL on_validation(VkDebugUtilsMessageSeverityF
 
 inline void check(VkResult r, const char* what) {
     if (r != VK_SUCCESS) fail(std::string(what) + " failed: VkResult " + std::to_string(static_cast<int>(r)));
+}
+
+template <class T>
+T must(rtas::result<T> r) {
+    if (!r) fail(r.error().message);
+    return std::move(*r);
+}
+inline void must(rtas::result<void> r) {
+    if (!r) fail(r.error().message);
 }
 
 inline bool has_flag(int argc, char** argv, const char* flag) {
@@ -66,18 +66,14 @@ inline const char* flag_value(int argc, char** argv, const char* flag, const cha
     return fallback;
 }
 
-struct buffer {
-    VkBuffer handle = VK_NULL_HANDLE;
-    VkDeviceMemory memory = VK_NULL_HANDLE;
-    VkDeviceAddress address = 0;
-    void* mapped = nullptr;
-    VkDeviceSize size = 0;
-};
+using buffer = rtas_support::buffer;
 
 class context {
 public:
+    rtas_support::instance inst;
+    rtas_support::device dev;
+    // Copies of inst's and dev's handles, named as the examples use them.
     VkInstance instance = VK_NULL_HANDLE;
-    VkDebugUtilsMessengerEXT messenger = VK_NULL_HANDLE;
     VkPhysicalDevice physical_device = VK_NULL_HANDLE;
     VkDevice device = VK_NULL_HANDLE;
     VkQueue queue = VK_NULL_HANDLE;
@@ -95,118 +91,36 @@ public:
     std::vector<VkFence> frame_fence;
 
     context(int argc, char** argv, std::uint32_t frames = 2) : frames_in_flight(frames) {
-        const bool want_validation = !has_flag(argc, argv, "--no-validation");
-        std::uint32_t lc = 0;
-        vkEnumerateInstanceLayerProperties(&lc, nullptr);
-        std::vector<VkLayerProperties> layers(lc);
-        vkEnumerateInstanceLayerProperties(&lc, layers.data());
-        for (auto& l : layers)
-            if (want_validation && std::strcmp(l.layerName, "VK_LAYER_KHRONOS_validation") == 0) validation = true;
+        inst = must(rtas_support::create_instance(
+            {.get_instance_proc_addr = &vkGetInstanceProcAddr,
+             .application_name = "rtas-example",
+             .api_version = VK_API_VERSION_1_2,
+             .validation = has_flag(argc, argv, "--no-validation") ? rtas_support::validation::off
+                                                                     : rtas_support::validation::if_installed}));
+        instance = inst.handle;
+        validation = inst.validation;
 
-        VkApplicationInfo app{};
-        app.sType = VK_STRUCTURE_TYPE_APPLICATION_INFO;
-        app.pApplicationName = "rtas-example";
-        app.apiVersion = VK_API_VERSION_1_2;
-        const char* layer = "VK_LAYER_KHRONOS_validation";
-        const char* ext = VK_EXT_DEBUG_UTILS_EXTENSION_NAME;
-        VkValidationFeatureEnableEXT enables[] = {VK_VALIDATION_FEATURE_ENABLE_SYNCHRONIZATION_VALIDATION_EXT};
-        VkValidationFeaturesEXT vf{};
-        vf.sType = VK_STRUCTURE_TYPE_VALIDATION_FEATURES_EXT;
-        vf.enabledValidationFeatureCount = 1;
-        vf.pEnabledValidationFeatures = enables;
-        VkDebugUtilsMessengerCreateInfoEXT mci{};
-        mci.sType = VK_STRUCTURE_TYPE_DEBUG_UTILS_MESSENGER_CREATE_INFO_EXT;
-        mci.messageSeverity = VK_DEBUG_UTILS_MESSAGE_SEVERITY_WARNING_BIT_EXT | VK_DEBUG_UTILS_MESSAGE_SEVERITY_ERROR_BIT_EXT;
-        mci.messageType = VK_DEBUG_UTILS_MESSAGE_TYPE_GENERAL_BIT_EXT | VK_DEBUG_UTILS_MESSAGE_TYPE_VALIDATION_BIT_EXT |
-                          VK_DEBUG_UTILS_MESSAGE_TYPE_PERFORMANCE_BIT_EXT;
-        mci.pfnUserCallback = on_validation;
-        mci.pNext = &vf;
-        VkInstanceCreateInfo ici{};
-        ici.sType = VK_STRUCTURE_TYPE_INSTANCE_CREATE_INFO;
-        ici.pApplicationInfo = &app;
-        if (validation) {
-            ici.pNext = &mci;
-            ici.enabledLayerCount = 1;
-            ici.ppEnabledLayerNames = &layer;
-            ici.enabledExtensionCount = 1;
-            ici.ppEnabledExtensionNames = &ext;
-        }
-        check(vkCreateInstance(&ici, nullptr, &instance), "vkCreateInstance");
-        if (validation) {
-            mci.pNext = nullptr;
-            auto create = reinterpret_cast<PFN_vkCreateDebugUtilsMessengerEXT>(
-                vkGetInstanceProcAddr(instance, "vkCreateDebugUtilsMessengerEXT"));
-            check(create(instance, &mci, nullptr, &messenger), "vkCreateDebugUtilsMessengerEXT");
-        }
-
-        // The seed's feature enablement: pick the first device that has everything, and say what the others lack.
-        auto idisp = rtas::vk::load_instance_dispatch(instance, VK_NULL_HANDLE, &vkGetInstanceProcAddr);
-        if (!idisp) fail(idisp.error().message);
-        std::uint32_t n = 0;
-        vkEnumeratePhysicalDevices(instance, &n, nullptr);
-        std::vector<VkPhysicalDevice> pds(n);
-        vkEnumeratePhysicalDevices(instance, &n, pds.data());
-        for (auto pd : pds) {
-            auto rep = rtas::vk::query_features(*idisp, pd);
-            VkPhysicalDeviceProperties p{};
-            vkGetPhysicalDeviceProperties(pd, &p);
-            if (!rep) fail(rep.error().message);
-            if (!rep->supported) {
-                std::fprintf(stderr, "skipping %s: %s\n", p.deviceName, rep->message().c_str());
-                continue;
-            }
-            physical_device = pd;
-            features = std::move(*rep);
-            device_name = p.deviceName;
-            break;
-        }
-        if (physical_device == VK_NULL_HANDLE) fail("no Vulkan device with acceleration structures and ray query");
-        vkGetPhysicalDeviceMemoryProperties(physical_device, &memory);
-
-        std::uint32_t qn = 0;
-        vkGetPhysicalDeviceQueueFamilyProperties(physical_device, &qn, nullptr);
-        std::vector<VkQueueFamilyProperties> qfs(qn);
-        vkGetPhysicalDeviceQueueFamilyProperties(physical_device, &qn, qfs.data());
-        queue_family = UINT32_MAX;
-        for (std::uint32_t i = 0; i < qn && queue_family == UINT32_MAX; ++i)
-            if (qfs[i].queueFlags & VK_QUEUE_COMPUTE_BIT) queue_family = i;
-        if (queue_family == UINT32_MAX) fail("no compute queue");
-        float prio = 1.0f;
-        VkDeviceQueueCreateInfo qci{};
-        qci.sType = VK_STRUCTURE_TYPE_DEVICE_QUEUE_CREATE_INFO;
-        qci.queueFamilyIndex = queue_family;
-        qci.queueCount = 1;
-        qci.pQueuePriorities = &prio;
-        auto chain = rtas::vk::make_feature_chain();
-        VkPhysicalDeviceFeatures core{};
-        vkGetPhysicalDeviceFeatures(physical_device, &core);
-        VkPhysicalDeviceFeatures2 f2{};
-        f2.sType = VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_FEATURES_2;
-        f2.pNext = chain.link();
+        // The first device that has everything rtas asks for by default (ray query); say what the others lack.
+        const rtas::vk::feature_request wanted[] = {{}};
+        auto candidates = must(rtas_support::list_devices(inst, wanted));
+        for (const auto& c : candidates)
+            if (!c.supported) std::fprintf(stderr, "skipping %s: %s\n", c.properties.deviceName, c.why.c_str());
+        auto chosen = rtas_support::pick_device(candidates);
+        if (!chosen) fail("no Vulkan device with acceleration structures and ray query");
         // render.comp reads buffer device addresses as 64-bit integers (SPIR-V Int64).
-        if (!core.shaderInt64) fail("the device lacks shaderInt64, which the examples' shaders use");
-        f2.features.shaderInt64 = VK_TRUE;
-        VkDeviceCreateInfo dci{};
-        dci.sType = VK_STRUCTURE_TYPE_DEVICE_CREATE_INFO;
-        dci.pNext = &f2;
-        dci.queueCreateInfoCount = 1;
-        dci.pQueueCreateInfos = &qci;
-        dci.enabledExtensionCount = static_cast<std::uint32_t>(features.extensions.size());
-        dci.ppEnabledExtensionNames = features.extensions.data();
-        check(vkCreateDevice(physical_device, &dci, nullptr, &device), "vkCreateDevice");
-        vkGetDeviceQueue(device, queue_family, 0, &queue);
+        VkPhysicalDeviceFeatures core{};
+        core.shaderInt64 = VK_TRUE;
+        dev = must(rtas_support::create_device(inst, candidates[*chosen], {.core_features = core}));
+        physical_device = dev.physical_device;
+        device = dev.handle;
+        queue = dev.queue;
+        queue_family = dev.queue_family;
+        pool = dev.pool;
+        d = dev.d;
+        features = dev.features;
+        memory = dev.memory;
+        device_name = dev.properties.deviceName;
 
-        auto dr = rtas::vk::load_dispatch({.instance = instance, .physical_device = physical_device, .device = device,
-                                           .get_instance_proc_addr = &vkGetInstanceProcAddr,
-                                           .get_device_proc_addr = &vkGetDeviceProcAddr});
-        if (!dr) fail(dr.error().message);
-        d = *dr;
-
-        VkCommandPoolCreateInfo pci{};
-        pci.sType = VK_STRUCTURE_TYPE_COMMAND_POOL_CREATE_INFO;
-        pci.flags = VK_COMMAND_POOL_CREATE_RESET_COMMAND_BUFFER_BIT;
-        pci.queueFamilyIndex = queue_family;
-        check(vkCreateCommandPool(device, &pci, nullptr, &pool), "vkCreateCommandPool");
         frame_cmd.resize(frames_in_flight);
         VkCommandBufferAllocateInfo cai{};
         cai.sType = VK_STRUCTURE_TYPE_COMMAND_BUFFER_ALLOCATE_INFO;
@@ -235,8 +149,8 @@ public:
     // the device is destroyed (leaked objects). Destroy your own Vulkan objects (and the rtas manager) first.
     int finish() {
         destroy();
-        if (g_validation_messages > 0) {
-            std::fprintf(stderr, "%d validation message(s)\n", g_validation_messages);
+        if (const int n = inst.validation_messages(); n > 0) {
+            std::fprintf(stderr, "%d validation message(s)\n", n);
             return 1;
         }
         if (validation) std::printf("zero validation messages\n");
@@ -250,10 +164,7 @@ public:
         check(vkWaitForFences(device, 1, &frame_fence[slot], VK_TRUE, UINT64_MAX), "vkWaitForFences");
         check(vkResetFences(device, 1, &frame_fence[slot]), "vkResetFences");
         check(vkResetCommandBuffer(frame_cmd[slot], 0), "vkResetCommandBuffer");
-        VkCommandBufferBeginInfo bi{};
-        bi.sType = VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO;
-        bi.flags = VK_COMMAND_BUFFER_USAGE_ONE_TIME_SUBMIT_BIT;
-        check(vkBeginCommandBuffer(frame_cmd[slot], &bi), "vkBeginCommandBuffer");
+        must(rtas_support::begin_commands(dev, frame_cmd[slot]));
         return frame_cmd[slot];
     }
 
@@ -275,76 +186,36 @@ public:
     void wait_idle() { check(vkDeviceWaitIdle(device), "vkDeviceWaitIdle"); }
 
     std::uint32_t memory_type(std::uint32_t bits, VkMemoryPropertyFlags want) const {
-        for (std::uint32_t i = 0; i < memory.memoryTypeCount; ++i)
-            if ((bits & (1u << i)) && (memory.memoryTypes[i].propertyFlags & want) == want) return i;
+        if (auto type = rtas_support::find_memory_type(memory, bits, want)) return *type;
         fail("no suitable memory type");
     }
 
     // A buffer with its own memory and device address (the examples' geometry and images; rtas sub-allocates its own).
     buffer make_buffer(VkDeviceSize size, VkBufferUsageFlags usage, bool host_visible) const {
-        buffer b{};
-        b.size = size;
-        VkBufferCreateInfo bci{};
-        bci.sType = VK_STRUCTURE_TYPE_BUFFER_CREATE_INFO;
-        bci.size = size;
-        bci.usage = usage | VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT;
-        check(vkCreateBuffer(device, &bci, nullptr, &b.handle), "vkCreateBuffer");
-        VkMemoryRequirements req{};
-        vkGetBufferMemoryRequirements(device, b.handle, &req);
-        VkMemoryAllocateFlagsInfo fl{};
-        fl.sType = VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_FLAGS_INFO;
-        fl.flags = VK_MEMORY_ALLOCATE_DEVICE_ADDRESS_BIT;
-        VkMemoryAllocateInfo mai{};
-        mai.sType = VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_INFO;
-        mai.pNext = &fl;
-        mai.allocationSize = req.size;
-        mai.memoryTypeIndex = memory_type(req.memoryTypeBits, host_visible ? VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT |
-                                                                                 VK_MEMORY_PROPERTY_HOST_COHERENT_BIT
-                                                                           : VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT);
-        check(vkAllocateMemory(device, &mai, nullptr, &b.memory), "vkAllocateMemory");
-        check(vkBindBufferMemory(device, b.handle, b.memory, 0), "vkBindBufferMemory");
-        if (host_visible) check(vkMapMemory(device, b.memory, 0, VK_WHOLE_SIZE, 0, &b.mapped), "vkMapMemory");
-        VkBufferDeviceAddressInfo ai{};
-        ai.sType = VK_STRUCTURE_TYPE_BUFFER_DEVICE_ADDRESS_INFO;
-        ai.buffer = b.handle;
-        b.address = vkGetBufferDeviceAddress(device, &ai);
-        return b;
+        return must(rtas_support::make_buffer(dev, size, usage,
+                                              host_visible ? rtas_support::memory_kind::host_visible
+                                                           : rtas_support::memory_kind::device_local));
     }
 
-    void destroy(buffer& b) const {
-        if (b.handle) vkDestroyBuffer(device, b.handle, nullptr);
-        if (b.memory) vkFreeMemory(device, b.memory, nullptr);
-        b = {};
-    }
+    void destroy(buffer& b) const { rtas_support::destroy(dev, b); }
 
     // Records a barrier that makes compute-shader writes visible to host reads after the fence wait.
     void compute_to_host_barrier(VkCommandBuffer cmd) const {
-        VkMemoryBarrier mb{};
-        mb.sType = VK_STRUCTURE_TYPE_MEMORY_BARRIER;
-        mb.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
-        mb.dstAccessMask = VK_ACCESS_HOST_READ_BIT;
-        vkCmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_PIPELINE_STAGE_HOST_BIT, 0, 1, &mb, 0,
-                             nullptr, 0, nullptr);
+        rtas_support::memory_barrier(dev, cmd, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT,
+                                     VK_PIPELINE_STAGE_HOST_BIT, VK_ACCESS_HOST_READ_BIT);
     }
 
 private:
     void destroy() {
-        if (instance == VK_NULL_HANDLE) return;
-        if (device != VK_NULL_HANDLE) {
+        if (inst.handle == VK_NULL_HANDLE) return;
+        if (dev.handle != VK_NULL_HANDLE) {
             vkDeviceWaitIdle(device);
             for (auto f : frame_fence) vkDestroyFence(device, f, nullptr);
             frame_fence.clear();
-            if (pool) vkDestroyCommandPool(device, pool, nullptr);
-            vkDestroyDevice(device, nullptr);
+            rtas_support::destroy(dev);
             device = VK_NULL_HANDLE;
         }
-        if (messenger) {
-            auto destroy_messenger = reinterpret_cast<PFN_vkDestroyDebugUtilsMessengerEXT>(
-                vkGetInstanceProcAddr(instance, "vkDestroyDebugUtilsMessengerEXT"));
-            destroy_messenger(instance, messenger, nullptr);
-            messenger = VK_NULL_HANDLE;
-        }
-        vkDestroyInstance(instance, nullptr);
+        rtas_support::destroy(inst);
         instance = VK_NULL_HANDLE;
     }
 };
