@@ -15,6 +15,9 @@ if(NOT TARGET rtas::rtas)
   target_include_directories(rtas_bench_gpu_rtas INTERFACE "${CMAKE_CURRENT_SOURCE_DIR}/../../include")
   target_link_libraries(rtas_bench_gpu_rtas INTERFACE Vulkan::Headers)
 endif()
+if(NOT TARGET rtas_vk_support) # standalone: the shared Vulkan bootstrap, built here
+  add_subdirectory("${CMAKE_CURRENT_SOURCE_DIR}/../../support" "${CMAKE_CURRENT_BINARY_DIR}/rtas_support")
+endif()
 
 option(RTAS_BENCH_GPU_PORTABLE "Link bench_gpu with -static-libstdc++ -static-libgcc" OFF)
 
@@ -31,7 +34,7 @@ add_custom_command(OUTPUT "${gen_dir}/bench_trace_spv.h"
 
 add_executable(bench_gpu bench_gpu.cpp "${gen_dir}/bench_trace_spv.h")
 target_include_directories(bench_gpu PRIVATE "${gen_dir}" "${RTAS_VOLK_INCLUDE_DIR}")
-target_link_libraries(bench_gpu PRIVATE rtas::rtas ${CMAKE_DL_LIBS})
+target_link_libraries(bench_gpu PRIVATE rtas::rtas rtas_vk_support ${CMAKE_DL_LIBS})
 if(TARGET rtas_warnings)
   target_link_libraries(bench_gpu PRIVATE rtas_warnings)
 endif()

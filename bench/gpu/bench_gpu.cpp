@@ -41,6 +41,7 @@
 #include <rtas/vulkan/features.hpp>
 #include <rtas/vulkan/memory.hpp>
 #include <rtas/vulkan/tlas_builder.hpp>
+#include <rtas_support/vk_support.hpp>
 
 #include "bench_trace_spv.h"
 
@@ -114,17 +115,6 @@ options parse(int argc, char** argv) {
 
 // ------------------------------------------------------------------------------------------------- Vulkan context
 
-int g_validation_messages = 0;
-
-VKAPI_ATTR VkBool32 VKAPI_CALL on_message(VkDebugUtilsMessageSeverityFlagBitsEXT severity, VkDebugUtilsMessageTypeFlagsEXT,
-                                          const VkDebugUtilsMessengerCallbackDataEXT* data, void*) {
-    if (severity < VK_DEBUG_UTILS_MESSAGE_SEVERITY_WARNING_BIT_EXT) return VK_FALSE;
-    ++g_validation_messages;
-    std::fprintf(stderr, "VALIDATION %s: %s\n", severity >= VK_DEBUG_UTILS_MESSAGE_SEVERITY_ERROR_BIT_EXT ? "ERROR" : "WARNING",
-                 data && data->pMessage ? data->pMessage : "(no message)");
-    return VK_FALSE;
-}
-
 void check(VkResult r, const char* what) {
     if (r != VK_SUCCESS) {
         std::fprintf(stderr, "bench_gpu: %s failed: VkResult %d\n", what, static_cast<int>(r));
@@ -140,17 +130,22 @@ T must(rtas::result<T> r, const char* what) {
     }
     return std::move(*r);
 }
+void must(rtas::result<void> r, const char* what) {
+    if (!r) {
+        std::fprintf(stderr, "bench_gpu: %s: %s\n", what, r.error().message.c_str());
+        std::exit(1);
+    }
+}
 
+// The bootstrap is rtas_support's (shared with the tests and examples); the rest is the benchmark's own.
 struct context {
+    rtas_support::instance inst;
+    rtas_support::device dev;
     VkInstance instance = VK_NULL_HANDLE;
-    VkDebugUtilsMessengerEXT messenger = VK_NULL_HANDLE;
     VkPhysicalDevice pd = VK_NULL_HANDLE;
     VkDevice device = VK_NULL_HANDLE;
     VkQueue queue = VK_NULL_HANDLE;
-    std::uint32_t family = 0;
-    VkCommandPool pool = VK_NULL_HANDLE;
     VkCommandBuffer cmd = VK_NULL_HANDLE;
-    VkFence fence = VK_NULL_HANDLE;
     VkQueryPool timestamps = VK_NULL_HANDLE;
     std::uint32_t timestamp_capacity = 0;
     bool has_timestamps = false;
@@ -159,7 +154,6 @@ struct context {
     bool ray_query = false;
     bool validation = false;
     VkPhysicalDeviceProperties props{};
-    VkPhysicalDeviceMemoryProperties mem{};
     VkPhysicalDeviceAccelerationStructurePropertiesKHR as_props{};
     VkPhysicalDeviceDriverProperties driver{};
     rtas::vk::dispatch d{};
@@ -175,177 +169,66 @@ std::string driver_version_string(const VkPhysicalDeviceProperties& p) {
     return buf;
 }
 
-const char* device_type_name(VkPhysicalDeviceType t) {
-    switch (t) {
-    case VK_PHYSICAL_DEVICE_TYPE_DISCRETE_GPU: return "discrete";
-    case VK_PHYSICAL_DEVICE_TYPE_INTEGRATED_GPU: return "integrated";
-    case VK_PHYSICAL_DEVICE_TYPE_VIRTUAL_GPU: return "virtual";
-    case VK_PHYSICAL_DEVICE_TYPE_CPU: return "cpu";
-    default: return "other";
-    }
-}
+using rtas_support::device_type_name;
 
 void create_context(context& c, const options& opt) {
     if (volkInitialize() != VK_SUCCESS) {
         std::fprintf(stderr, "bench_gpu: no Vulkan loader (libvulkan.so.1) found\n");
         std::exit(1);
     }
-    std::vector<const char*> layers, exts;
-    if (opt.validate) {
-        std::uint32_t n = 0;
-        vkEnumerateInstanceLayerProperties(&n, nullptr);
-        std::vector<VkLayerProperties> lp(n);
-        vkEnumerateInstanceLayerProperties(&n, lp.data());
-        const bool have = std::any_of(lp.begin(), lp.end(), [](const VkLayerProperties& l) {
-            return std::strcmp(l.layerName, "VK_LAYER_KHRONOS_validation") == 0;
-        });
-        if (have) {
-            layers.push_back("VK_LAYER_KHRONOS_validation");
-            exts.push_back(VK_EXT_DEBUG_UTILS_EXTENSION_NAME);
-            c.validation = true;
-        } else {
-            std::fprintf(stderr, "bench_gpu: --validate: VK_LAYER_KHRONOS_validation is not installed; running without\n");
-        }
-    }
-    auto app = make_info<VkApplicationInfo>(VK_STRUCTURE_TYPE_APPLICATION_INFO);
-    app.pApplicationName = "rtas-bench-gpu";
-    app.apiVersion = VK_API_VERSION_1_2;
-    VkValidationFeatureEnableEXT enables[] = {VK_VALIDATION_FEATURE_ENABLE_SYNCHRONIZATION_VALIDATION_EXT};
-    auto vf = make_info<VkValidationFeaturesEXT>(VK_STRUCTURE_TYPE_VALIDATION_FEATURES_EXT);
-    vf.enabledValidationFeatureCount = 1;
-    vf.pEnabledValidationFeatures = enables;
-    auto mci = make_info<VkDebugUtilsMessengerCreateInfoEXT>(VK_STRUCTURE_TYPE_DEBUG_UTILS_MESSENGER_CREATE_INFO_EXT);
-    mci.messageSeverity = VK_DEBUG_UTILS_MESSAGE_SEVERITY_WARNING_BIT_EXT | VK_DEBUG_UTILS_MESSAGE_SEVERITY_ERROR_BIT_EXT;
-    mci.messageType = VK_DEBUG_UTILS_MESSAGE_TYPE_GENERAL_BIT_EXT | VK_DEBUG_UTILS_MESSAGE_TYPE_VALIDATION_BIT_EXT |
-                      VK_DEBUG_UTILS_MESSAGE_TYPE_PERFORMANCE_BIT_EXT;
-    mci.pfnUserCallback = on_message;
-    mci.pNext = &vf;
-    auto ici = make_info<VkInstanceCreateInfo>(VK_STRUCTURE_TYPE_INSTANCE_CREATE_INFO);
-    if (c.validation) ici.pNext = &mci;
-    ici.pApplicationInfo = &app;
-    ici.enabledLayerCount = static_cast<std::uint32_t>(layers.size());
-    ici.ppEnabledLayerNames = layers.data();
-    ici.enabledExtensionCount = static_cast<std::uint32_t>(exts.size());
-    ici.ppEnabledExtensionNames = exts.data();
-    if (VkResult r = vkCreateInstance(&ici, nullptr, &c.instance); r == VK_ERROR_INCOMPATIBLE_DRIVER) {
+    auto inst = rtas_support::create_instance(
+        {.get_instance_proc_addr = vkGetInstanceProcAddr,
+         .application_name = "rtas-bench-gpu",
+         .api_version = VK_API_VERSION_1_2,
+         .validation = opt.validate ? rtas_support::validation::if_installed : rtas_support::validation::off});
+    if (!inst && inst.vk_result() == VK_ERROR_INCOMPATIBLE_DRIVER) {
         std::fprintf(stderr, "bench_gpu: no Vulkan 1.2 driver (ICD) found by the loader (VK_ERROR_INCOMPATIBLE_DRIVER)\n");
         std::exit(77);
-    } else {
-        check(r, "vkCreateInstance");
     }
+    c.inst = must(std::move(inst), "create_instance");
+    c.instance = c.inst.handle;
+    c.validation = c.inst.validation;
+    if (opt.validate && !c.validation)
+        std::fprintf(stderr, "bench_gpu: --validate: VK_LAYER_KHRONOS_validation is not installed; running without\n");
     volkLoadInstanceOnly(c.instance);
-    if (c.validation) {
-        mci.pNext = nullptr;
-        check(vkCreateDebugUtilsMessengerEXT(c.instance, &mci, nullptr, &c.messenger), "vkCreateDebugUtilsMessengerEXT");
-    }
 
-    std::uint32_t n = 0;
-    vkEnumeratePhysicalDevices(c.instance, &n, nullptr);
-    std::vector<VkPhysicalDevice> pds(n);
-    vkEnumeratePhysicalDevices(c.instance, &n, pds.data());
-    auto idisp = must(rtas::vk::load_instance_dispatch(c.instance, VK_NULL_HANDLE, vkGetInstanceProcAddr),
-                      "load_instance_dispatch");
+    // Ray query first; acceleration structures without it still run parts 1-3.
+    const rtas::vk::feature_request wanted[] = {{.ray_query = true}, {.ray_query = false}};
+    auto candidates = must(rtas_support::list_devices(c.inst, wanted), "list_devices");
     std::printf("Vulkan devices:\n");
-    std::vector<rtas::vk::feature_report> reports(n);
-    std::vector<bool> rq(n, false);
-    int chosen = -1;
-    for (std::uint32_t i = 0; i < n; ++i) {
-        VkPhysicalDeviceProperties p{};
-        vkGetPhysicalDeviceProperties(pds[i], &p);
-        auto rep = rtas::vk::query_features(idisp, pds[i], {.ray_query = true});
-        bool ok = rep && rep->supported;
-        if (ok) rq[i] = true;
-        if (!ok) { // acceleration structures without ray query: parts 1-3 still run
-            rep = rtas::vk::query_features(idisp, pds[i], {.ray_query = false});
-            ok = rep && rep->supported;
-        }
-        std::printf("  [%u] %s (%s)%s\n", i, p.deviceName, device_type_name(p.deviceType),
-                    ok ? (rq[i] ? "" : "  [no ray query]") : ("  [unsupported: " + (rep ? rep->message() : rep.error().message) + "]").c_str());
-        if (!ok) continue;
-        reports[i] = *rep;
-        if (opt.device_index < 0) {
-            if (chosen < 0) chosen = static_cast<int>(i);
-            else {
-                VkPhysicalDeviceProperties cp{};
-                vkGetPhysicalDeviceProperties(pds[static_cast<std::uint32_t>(chosen)], &cp);
-                if (cp.deviceType != VK_PHYSICAL_DEVICE_TYPE_DISCRETE_GPU && p.deviceType == VK_PHYSICAL_DEVICE_TYPE_DISCRETE_GPU)
-                    chosen = static_cast<int>(i);
-            }
-        } else if (static_cast<int>(i) == opt.device_index) {
-            chosen = static_cast<int>(i);
-        }
+    for (std::size_t i = 0; i < candidates.size(); ++i) {
+        const auto& k = candidates[i];
+        std::printf("  [%zu] %s (%s)%s\n", i, k.properties.deviceName, device_type_name(k.properties.deviceType),
+                    k.supported ? (k.request == 0 ? "" : "  [no ray query]") : ("  [unsupported: " + k.why + "]").c_str());
     }
-    if (opt.device_index >= 0 && (opt.device_index >= static_cast<int>(n) || reports[static_cast<std::uint32_t>(opt.device_index)].extensions.empty())) {
-        std::fprintf(stderr, "bench_gpu: --device-index %d is not a ray-tracing capable device\n", opt.device_index);
-        std::exit(1);
-    }
-    if (chosen < 0) { // exit 77 ("skipped"): distinguishable from a failure
+    auto chosen = rtas_support::pick_device(candidates, opt.device_index);
+    if (!chosen) {
+        if (chosen.code() == rtas::errc::invalid_argument) {
+            std::fprintf(stderr, "bench_gpu: --device-index: %s\n", chosen.error().message.c_str());
+            std::exit(1);
+        }
+        // exit 77 ("skipped"): distinguishable from a failure
         std::fprintf(stderr, "bench_gpu: no device with VK_KHR_acceleration_structure + bufferDeviceAddress (see the list above)\n");
         std::exit(77);
     }
-    const auto ci = static_cast<std::uint32_t>(chosen);
-    c.pd = pds[ci];
-    c.ray_query = rq[ci];
-    const rtas::vk::feature_report& report = reports[ci];
+    const auto& candidate = candidates[*chosen];
+    c.ray_query = candidate.request == 0;
+    c.dev = must(rtas_support::create_device(c.inst, candidate), "create_device");
+    c.pd = c.dev.physical_device;
+    c.device = c.dev.handle;
+    c.queue = c.dev.queue;
+    c.d = c.dev.d;
+    c.props = c.dev.properties;
+    c.driver = c.dev.driver;
+    c.as_props = c.dev.features.as_properties;
+    volkLoadDevice(c.device);
 
-    c.as_props = report.as_properties;
-    c.driver = make_info<VkPhysicalDeviceDriverProperties>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_DRIVER_PROPERTIES);
-    auto p2 = make_info<VkPhysicalDeviceProperties2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2);
-    p2.pNext = &c.driver;
-    vkGetPhysicalDeviceProperties2(c.pd, &p2);
-    c.driver.pNext = nullptr;
-    c.props = p2.properties;
-    vkGetPhysicalDeviceMemoryProperties(c.pd, &c.mem);
-
-    std::uint32_t qn = 0;
-    vkGetPhysicalDeviceQueueFamilyProperties(c.pd, &qn, nullptr);
-    std::vector<VkQueueFamilyProperties> qfs(qn);
-    vkGetPhysicalDeviceQueueFamilyProperties(c.pd, &qn, qfs.data());
-    c.family = UINT32_MAX;
-    for (std::uint32_t i = 0; i < qn && c.family == UINT32_MAX; ++i) // prefer the graphics+compute family
-        if ((qfs[i].queueFlags & (VK_QUEUE_GRAPHICS_BIT | VK_QUEUE_COMPUTE_BIT)) == (VK_QUEUE_GRAPHICS_BIT | VK_QUEUE_COMPUTE_BIT)) c.family = i;
-    for (std::uint32_t i = 0; i < qn && c.family == UINT32_MAX; ++i)
-        if (qfs[i].queueFlags & VK_QUEUE_COMPUTE_BIT) c.family = i;
-    if (c.family == UINT32_MAX) { std::fprintf(stderr, "bench_gpu: no compute queue\n"); std::exit(1); }
-    const std::uint32_t valid_bits = qfs[c.family].timestampValidBits;
+    const std::uint32_t valid_bits = c.dev.queue_family_properties.timestampValidBits;
     c.has_timestamps = valid_bits > 0 && c.props.limits.timestampPeriod > 0.0f;
     c.timestamp_mask = valid_bits >= 64 ? ~0ull : ((1ull << valid_bits) - 1ull);
     c.timestamp_period_ns = c.props.limits.timestampPeriod;
 
-    float priority = 1.0f;
-    auto qci = make_info<VkDeviceQueueCreateInfo>(VK_STRUCTURE_TYPE_DEVICE_QUEUE_CREATE_INFO);
-    qci.queueFamilyIndex = c.family;
-    qci.queueCount = 1;
-    qci.pQueuePriorities = &priority;
-    auto chain = rtas::vk::make_feature_chain(report); // ray query, or the RT pipeline it picked (VUID-03617)
-    chain.link();
-    auto f2 = make_info<VkPhysicalDeviceFeatures2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_FEATURES_2);
-    f2.pNext = chain.head();
-    auto dci = make_info<VkDeviceCreateInfo>(VK_STRUCTURE_TYPE_DEVICE_CREATE_INFO);
-    dci.pNext = &f2;
-    dci.queueCreateInfoCount = 1;
-    dci.pQueueCreateInfos = &qci;
-    dci.enabledExtensionCount = static_cast<std::uint32_t>(report.extensions.size());
-    dci.ppEnabledExtensionNames = report.extensions.data();
-    check(vkCreateDevice(c.pd, &dci, nullptr, &c.device), "vkCreateDevice");
-    volkLoadDevice(c.device);
-    vkGetDeviceQueue(c.device, c.family, 0, &c.queue);
-    c.d = must(rtas::vk::load_dispatch({.instance = c.instance, .physical_device = c.pd, .device = c.device,
-                                        .get_instance_proc_addr = vkGetInstanceProcAddr,
-                                        .get_device_proc_addr = vkGetDeviceProcAddr}),
-               "load_dispatch");
-
-    auto pci = make_info<VkCommandPoolCreateInfo>(VK_STRUCTURE_TYPE_COMMAND_POOL_CREATE_INFO);
-    pci.flags = VK_COMMAND_POOL_CREATE_RESET_COMMAND_BUFFER_BIT;
-    pci.queueFamilyIndex = c.family;
-    check(vkCreateCommandPool(c.device, &pci, nullptr, &c.pool), "vkCreateCommandPool");
-    auto cai = make_info<VkCommandBufferAllocateInfo>(VK_STRUCTURE_TYPE_COMMAND_BUFFER_ALLOCATE_INFO);
-    cai.commandPool = c.pool;
-    cai.level = VK_COMMAND_BUFFER_LEVEL_PRIMARY;
-    cai.commandBufferCount = 1;
-    check(vkAllocateCommandBuffers(c.device, &cai, &c.cmd), "vkAllocateCommandBuffers");
-    auto fci = make_info<VkFenceCreateInfo>(VK_STRUCTURE_TYPE_FENCE_CREATE_INFO);
-    check(vkCreateFence(c.device, &fci, nullptr, &c.fence), "vkCreateFence");
+    c.cmd = must(rtas_support::allocate_commands(c.dev), "allocate_commands");
     if (c.has_timestamps) {
         c.timestamp_capacity = 2048;
         auto tq = make_info<VkQueryPoolCreateInfo>(VK_STRUCTURE_TYPE_QUERY_POOL_CREATE_INFO);
@@ -358,29 +241,13 @@ void create_context(context& c, const options& opt) {
 void destroy_context(context& c) {
     vkDeviceWaitIdle(c.device);
     if (c.timestamps) vkDestroyQueryPool(c.device, c.timestamps, nullptr);
-    vkDestroyFence(c.device, c.fence, nullptr);
-    vkDestroyCommandPool(c.device, c.pool, nullptr);
-    vkDestroyDevice(c.device, nullptr);
-    if (c.messenger) vkDestroyDebugUtilsMessengerEXT(c.instance, c.messenger, nullptr);
-    vkDestroyInstance(c.instance, nullptr);
+    rtas_support::destroy(c.dev);
+    rtas_support::destroy(c.inst);
 }
 
-// The immediate-submit helper (the seed's shape): begin the one command buffer, ..., end, submit, wait, reset.
-void begin(context& c) {
-    check(vkResetCommandBuffer(c.cmd, 0), "vkResetCommandBuffer");
-    auto bi = make_info<VkCommandBufferBeginInfo>(VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO);
-    bi.flags = VK_COMMAND_BUFFER_USAGE_ONE_TIME_SUBMIT_BIT;
-    check(vkBeginCommandBuffer(c.cmd, &bi), "vkBeginCommandBuffer");
-}
-void submit_wait(context& c) {
-    check(vkEndCommandBuffer(c.cmd), "vkEndCommandBuffer");
-    auto si = make_info<VkSubmitInfo>(VK_STRUCTURE_TYPE_SUBMIT_INFO);
-    si.commandBufferCount = 1;
-    si.pCommandBuffers = &c.cmd;
-    check(vkQueueSubmit(c.queue, 1, &si, c.fence), "vkQueueSubmit");
-    check(vkWaitForFences(c.device, 1, &c.fence, VK_TRUE, UINT64_MAX), "vkWaitForFences");
-    check(vkResetFences(c.device, 1, &c.fence), "vkResetFences");
-}
+// The immediate-submit helper (the seed's shape): begin the one command buffer, ..., end, submit, wait.
+void begin(context& c) { must(rtas_support::begin_commands(c.dev, c.cmd), "begin_commands"); }
+void submit_wait(context& c) { must(rtas_support::submit_and_wait(c.dev, c.cmd), "submit_and_wait"); }
 
 // Timestamp pair `slot` (queries 2*slot, 2*slot+1); the reset is recorded with the first write.
 void ts_begin(context& c, std::uint32_t slot) {
@@ -418,71 +285,23 @@ double median(std::vector<double> v) {
 }
 
 // A buffer with its own device memory (the seed's way, and the benchmark's own geometry buffers).
-struct raw_buffer {
-    VkBuffer buffer = VK_NULL_HANDLE;
-    VkDeviceMemory memory = VK_NULL_HANDLE;
-    VkDeviceAddress address = 0;
-    void* mapped = nullptr;
-    VkDeviceSize size = 0;
-};
-
-std::uint32_t memory_type(const context& c, std::uint32_t bits, VkMemoryPropertyFlags want, VkMemoryPropertyFlags fallback) {
-    for (VkMemoryPropertyFlags f : {want, fallback})
-        for (std::uint32_t i = 0; i < c.mem.memoryTypeCount; ++i)
-            if ((bits & (1u << i)) && (c.mem.memoryTypes[i].propertyFlags & f) == f) return i;
-    std::fprintf(stderr, "bench_gpu: no memory type for flags 0x%x\n", want);
-    std::exit(1);
-}
+using raw_buffer = rtas_support::buffer;
 
 raw_buffer make_buffer(const context& c, VkDeviceSize size, VkBufferUsageFlags usage, bool host_visible) {
-    raw_buffer b;
-    b.size = size;
-    auto bci = make_info<VkBufferCreateInfo>(VK_STRUCTURE_TYPE_BUFFER_CREATE_INFO);
-    bci.size = size;
-    bci.usage = usage | VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT;
-    check(vkCreateBuffer(c.device, &bci, nullptr, &b.buffer), "vkCreateBuffer");
-    VkMemoryRequirements req{};
-    vkGetBufferMemoryRequirements(c.device, b.buffer, &req);
-    auto flags = make_info<VkMemoryAllocateFlagsInfo>(VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_FLAGS_INFO);
-    flags.flags = VK_MEMORY_ALLOCATE_DEVICE_ADDRESS_BIT;
-    auto mai = make_info<VkMemoryAllocateInfo>(VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_INFO);
-    mai.pNext = &flags;
-    mai.allocationSize = req.size;
-    mai.memoryTypeIndex = host_visible
-        ? memory_type(c, req.memoryTypeBits, VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT,
-                      VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT)
-        : memory_type(c, req.memoryTypeBits, VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT, 0);
-    check(vkAllocateMemory(c.device, &mai, nullptr, &b.memory), "vkAllocateMemory");
-    check(vkBindBufferMemory(c.device, b.buffer, b.memory, 0), "vkBindBufferMemory");
-    if (host_visible) check(vkMapMemory(c.device, b.memory, 0, VK_WHOLE_SIZE, 0, &b.mapped), "vkMapMemory");
-    auto ai = make_info<VkBufferDeviceAddressInfo>(VK_STRUCTURE_TYPE_BUFFER_DEVICE_ADDRESS_INFO);
-    ai.buffer = b.buffer;
-    b.address = vkGetBufferDeviceAddress(c.device, &ai);
-    return b;
+    return must(rtas_support::make_buffer(c.dev, size, usage,
+                                          host_visible ? rtas_support::memory_kind::host_visible
+                                                       : rtas_support::memory_kind::device_local),
+                "make_buffer");
 }
 
-void destroy(const context& c, raw_buffer& b) {
-    if (b.buffer) vkDestroyBuffer(c.device, b.buffer, nullptr);
-    if (b.memory) vkFreeMemory(c.device, b.memory, nullptr);
-    b = {};
-}
+void destroy(const context& c, raw_buffer& b) { rtas_support::destroy(c.dev, b); }
 
 // Device-local buffer filled through a staging copy.
 raw_buffer make_device_buffer(context& c, const void* data, VkDeviceSize size, VkBufferUsageFlags usage) {
-    raw_buffer dst = make_buffer(c, size, usage | VK_BUFFER_USAGE_TRANSFER_DST_BIT, false);
-    raw_buffer staging = make_buffer(c, size, VK_BUFFER_USAGE_TRANSFER_SRC_BIT, true);
-    std::memcpy(staging.mapped, data, size);
-    begin(c);
-    VkBufferCopy region{0, 0, size};
-    vkCmdCopyBuffer(c.cmd, staging.buffer, dst.buffer, 1, &region);
-    auto mb = make_info<VkMemoryBarrier>(VK_STRUCTURE_TYPE_MEMORY_BARRIER);
-    mb.srcAccessMask = VK_ACCESS_TRANSFER_WRITE_BIT;
-    mb.dstAccessMask = VK_ACCESS_SHADER_READ_BIT | VK_ACCESS_ACCELERATION_STRUCTURE_READ_BIT_KHR;
-    vkCmdPipelineBarrier(c.cmd, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR, 0, 1,
-                         &mb, 0, nullptr, 0, nullptr);
-    submit_wait(c);
-    destroy(c, staging);
-    return dst;
+    return must(rtas_support::make_device_buffer(c.dev, c.cmd, data, size, usage,
+                                                 VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR,
+                                                 VK_ACCESS_SHADER_READ_BIT | VK_ACCESS_ACCELERATION_STRUCTURE_READ_BIT_KHR),
+                "make_device_buffer");
 }
 
 // ------------------------------------------------------------------------------------------------- geometry
@@ -652,7 +471,7 @@ void bench_blas(context& c, const options& opt, std::uint32_t count, std::uint32
                                                       &s.triangle_count, &sizes);
             storage[i] = make_buffer(c, sizes.accelerationStructureSize, VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_STORAGE_BIT_KHR, false);
             auto aci = make_info<VkAccelerationStructureCreateInfoKHR>(VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_CREATE_INFO_KHR);
-            aci.buffer = storage[i].buffer;
+            aci.buffer = storage[i].handle;
             aci.size = sizes.accelerationStructureSize;
             aci.type = VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR;
             check(c.d.CreateAccelerationStructureKHR(c.device, &aci, nullptr, &handles[i]), "vkCreateAccelerationStructureKHR");
@@ -1054,7 +873,7 @@ std::pair<double, std::uint64_t> trace(context& c, tracer& t, VkAccelerationStru
     auto asw = make_info<VkWriteDescriptorSetAccelerationStructureKHR>(VK_STRUCTURE_TYPE_WRITE_DESCRIPTOR_SET_ACCELERATION_STRUCTURE_KHR);
     asw.accelerationStructureCount = 1;
     asw.pAccelerationStructures = &tlas;
-    VkDescriptorBufferInfo bi{t.hits.buffer, 0, VK_WHOLE_SIZE};
+    VkDescriptorBufferInfo bi{t.hits.handle, 0, VK_WHOLE_SIZE};
     VkWriteDescriptorSet w[2] = {make_info<VkWriteDescriptorSet>(VK_STRUCTURE_TYPE_WRITE_DESCRIPTOR_SET),
                                  make_info<VkWriteDescriptorSet>(VK_STRUCTURE_TYPE_WRITE_DESCRIPTOR_SET)};
     w[0].pNext = &asw;
@@ -1241,18 +1060,19 @@ int main(int argc, char** argv) {
     }
 
     destroy_context(c);
-    if (c.validation) std::printf("\nvalidation messages: %d\n", g_validation_messages);
+    const int validation_messages = c.inst.validation_messages(); // including those from destroying the device
+    if (c.validation) std::printf("\nvalidation messages: %d\n", validation_messages);
 
     if (!opt.json.empty()) {
         std::string text = "{\n  \"benchmark\": \"rtas bench_gpu\",\n  \"sections\": {";
         for (std::size_t i = 0; i < g_sections.size(); ++i)
             text += std::string(i ? "," : "") + "\n  \"" + g_sections[i].first + "\": {" + g_sections[i].second + "\n  }";
-        text += "\n  },\n  \"validation_messages\": " + std::to_string(g_validation_messages) + "\n}\n";
+        text += "\n  },\n  \"validation_messages\": " + std::to_string(validation_messages) + "\n}\n";
         std::FILE* f = std::fopen(opt.json.c_str(), "w");
         const bool ok = f != nullptr && std::fwrite(text.data(), 1, text.size(), f) == text.size();
         if (f != nullptr && std::fclose(f) != 0) f = nullptr;
         if (!ok || f == nullptr) { std::fprintf(stderr, "bench_gpu: cannot write %s\n", opt.json.c_str()); return 1; }
         std::printf("JSON written to %s\n", opt.json.c_str());
     }
-    return g_validation_messages > 0 ? 1 : 0;
+    return validation_messages > 0 ? 1 : 0;
 }
