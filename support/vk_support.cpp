@@ -192,11 +192,12 @@ const char* device_type_name(VkPhysicalDeviceType type) noexcept {
 
 // ---- device ----
 
-rtas::result<device> create_device(const instance& inst, const device_candidate& candidate,
+rtas::result<device_context> create_device(const instance& inst, const device_candidate& candidate,
                                    const device_create_info& info) {
     if (!candidate.supported)
         return rtas::make_error(rtas::errc::unsupported, std::string(candidate.properties.deviceName) + ": " + candidate.why);
-    device dev;
+    device_context dev;
+    dev.instance = inst.handle;
     dev.physical_device = candidate.physical_device;
     dev.features = candidate.features;
     dev.driver = make_info<VkPhysicalDeviceDriverProperties>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_DRIVER_PROPERTIES);
@@ -247,27 +248,27 @@ rtas::result<device> create_device(const instance& inst, const device_candidate&
     dci.pQueueCreateInfos = &qci;
     dci.enabledExtensionCount = static_cast<std::uint32_t>(dev.features.extensions.size());
     dci.ppEnabledExtensionNames = dev.features.extensions.data();
-    if (VkResult r = inst.fn.CreateDevice(dev.physical_device, &dci, nullptr, &dev.handle); r != VK_SUCCESS)
+    if (VkResult r = inst.fn.CreateDevice(dev.physical_device, &dci, nullptr, &dev.device); r != VK_SUCCESS)
         return vk_failure(r, "vkCreateDevice");
 
     const char* missing = nullptr;
 #define RTAS_SUPPORT_LOAD_DEVICE(name)                                                                            \
-    dev.fn.name = reinterpret_cast<PFN_vk##name>(inst.fn.GetDeviceProcAddr(dev.handle, "vk" #name));             \
+    dev.fn.name = reinterpret_cast<PFN_vk##name>(inst.fn.GetDeviceProcAddr(dev.device, "vk" #name));             \
     if (dev.fn.name == nullptr && missing == nullptr) missing = "vk" #name;
     RTAS_SUPPORT_DEVICE_FUNCTIONS(RTAS_SUPPORT_LOAD_DEVICE)
 #undef RTAS_SUPPORT_LOAD_DEVICE
     if (missing != nullptr) {
-        auto destroy_device = reinterpret_cast<PFN_vkDestroyDevice>(inst.fn.GetDeviceProcAddr(dev.handle, "vkDestroyDevice"));
-        if (destroy_device != nullptr) destroy_device(dev.handle, nullptr);
+        auto destroy_device = reinterpret_cast<PFN_vkDestroyDevice>(inst.fn.GetDeviceProcAddr(dev.device, "vkDestroyDevice"));
+        if (destroy_device != nullptr) destroy_device(dev.device, nullptr);
         return rtas::make_error(rtas::errc::vulkan_error, std::string("create_device: no ") + missing);
     }
     auto fail = [&](rtas::error e) {
         destroy(dev);
         return e;
     };
-    dev.fn.GetDeviceQueue(dev.handle, dev.queue_family, 0, &dev.queue);
+    dev.fn.GetDeviceQueue(dev.device, dev.queue_family, 0, &dev.queue);
     auto d = rtas::vk::load_dispatch({.instance = inst.handle, .physical_device = dev.physical_device,
-                                      .device = dev.handle, .get_instance_proc_addr = inst.get_instance_proc_addr,
+                                      .device = dev.device, .get_instance_proc_addr = inst.get_instance_proc_addr,
                                       .get_device_proc_addr = inst.fn.GetDeviceProcAddr});
     if (!d) return fail(std::move(d).error());
     dev.d = *d;
@@ -275,55 +276,55 @@ rtas::result<device> create_device(const instance& inst, const device_candidate&
     auto pci = make_info<VkCommandPoolCreateInfo>(VK_STRUCTURE_TYPE_COMMAND_POOL_CREATE_INFO);
     pci.flags = VK_COMMAND_POOL_CREATE_RESET_COMMAND_BUFFER_BIT;
     pci.queueFamilyIndex = dev.queue_family;
-    if (VkResult r = dev.fn.CreateCommandPool(dev.handle, &pci, nullptr, &dev.pool); r != VK_SUCCESS)
+    if (VkResult r = dev.fn.CreateCommandPool(dev.device, &pci, nullptr, &dev.pool); r != VK_SUCCESS)
         return fail(vk_failure(r, "vkCreateCommandPool"));
     auto fci = make_info<VkFenceCreateInfo>(VK_STRUCTURE_TYPE_FENCE_CREATE_INFO);
-    if (VkResult r = dev.fn.CreateFence(dev.handle, &fci, nullptr, &dev.fence); r != VK_SUCCESS)
+    if (VkResult r = dev.fn.CreateFence(dev.device, &fci, nullptr, &dev.fence); r != VK_SUCCESS)
         return fail(vk_failure(r, "vkCreateFence"));
     return dev;
 }
 
-void destroy(device& dev) noexcept {
-    if (dev.handle == VK_NULL_HANDLE) return;
-    dev.fn.DeviceWaitIdle(dev.handle);
-    if (dev.fence != VK_NULL_HANDLE) dev.fn.DestroyFence(dev.handle, dev.fence, nullptr);
-    if (dev.pool != VK_NULL_HANDLE) dev.fn.DestroyCommandPool(dev.handle, dev.pool, nullptr);
-    dev.fn.DestroyDevice(dev.handle, nullptr);
-    dev.handle = VK_NULL_HANDLE;
+void destroy(device_context& dev) noexcept {
+    if (dev.device == VK_NULL_HANDLE) return;
+    dev.fn.DeviceWaitIdle(dev.device);
+    if (dev.fence != VK_NULL_HANDLE) dev.fn.DestroyFence(dev.device, dev.fence, nullptr);
+    if (dev.pool != VK_NULL_HANDLE) dev.fn.DestroyCommandPool(dev.device, dev.pool, nullptr);
+    dev.fn.DestroyDevice(dev.device, nullptr);
+    dev.device = VK_NULL_HANDLE;
     dev.fence = VK_NULL_HANDLE;
     dev.pool = VK_NULL_HANDLE;
 }
 
 // ---- commands ----
 
-rtas::result<VkCommandBuffer> allocate_commands(const device& dev) {
+rtas::result<VkCommandBuffer> allocate_commands(const device_context& dev) {
     auto ai = make_info<VkCommandBufferAllocateInfo>(VK_STRUCTURE_TYPE_COMMAND_BUFFER_ALLOCATE_INFO);
     ai.commandPool = dev.pool;
     ai.level = VK_COMMAND_BUFFER_LEVEL_PRIMARY;
     ai.commandBufferCount = 1;
     VkCommandBuffer cmd = VK_NULL_HANDLE;
-    if (VkResult r = dev.fn.AllocateCommandBuffers(dev.handle, &ai, &cmd); r != VK_SUCCESS)
+    if (VkResult r = dev.fn.AllocateCommandBuffers(dev.device, &ai, &cmd); r != VK_SUCCESS)
         return vk_failure(r, "vkAllocateCommandBuffers");
     return cmd;
 }
 
-rtas::result<void> begin_commands(const device& dev, VkCommandBuffer cmd) {
+rtas::result<void> begin_commands(const device_context& dev, VkCommandBuffer cmd) {
     auto bi = make_info<VkCommandBufferBeginInfo>(VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO);
     bi.flags = VK_COMMAND_BUFFER_USAGE_ONE_TIME_SUBMIT_BIT;
     if (VkResult r = dev.fn.BeginCommandBuffer(cmd, &bi); r != VK_SUCCESS) return vk_failure(r, "vkBeginCommandBuffer");
     return {};
 }
 
-rtas::result<void> submit_and_wait(const device& dev, VkCommandBuffer cmd) {
+rtas::result<void> submit_and_wait(const device_context& dev, VkCommandBuffer cmd) {
     if (VkResult r = dev.fn.EndCommandBuffer(cmd); r != VK_SUCCESS) return vk_failure(r, "vkEndCommandBuffer");
     auto si = make_info<VkSubmitInfo>(VK_STRUCTURE_TYPE_SUBMIT_INFO);
     si.commandBufferCount = 1;
     si.pCommandBuffers = &cmd;
     if (VkResult r = dev.fn.QueueSubmit(dev.queue, 1, &si, dev.fence); r != VK_SUCCESS)
         return vk_failure(r, "vkQueueSubmit");
-    if (VkResult r = dev.fn.WaitForFences(dev.handle, 1, &dev.fence, VK_TRUE, UINT64_MAX); r != VK_SUCCESS)
+    if (VkResult r = dev.fn.WaitForFences(dev.device, 1, &dev.fence, VK_TRUE, UINT64_MAX); r != VK_SUCCESS)
         return vk_failure(r, "vkWaitForFences");
-    if (VkResult r = dev.fn.ResetFences(dev.handle, 1, &dev.fence); r != VK_SUCCESS)
+    if (VkResult r = dev.fn.ResetFences(dev.device, 1, &dev.fence); r != VK_SUCCESS)
         return vk_failure(r, "vkResetFences");
     return {};
 }
@@ -337,16 +338,16 @@ std::optional<std::uint32_t> find_memory_type(const VkPhysicalDeviceMemoryProper
     return std::nullopt;
 }
 
-rtas::result<buffer> make_buffer(const device& dev, VkDeviceSize size, VkBufferUsageFlags usage, memory_kind kind) {
+rtas::result<buffer> make_buffer(const device_context& dev, VkDeviceSize size, VkBufferUsageFlags usage, memory_kind kind) {
     buffer b{};
     b.size = size;
     auto bci = make_info<VkBufferCreateInfo>(VK_STRUCTURE_TYPE_BUFFER_CREATE_INFO);
     bci.size = size;
     bci.usage = usage | VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT;
-    if (VkResult r = dev.fn.CreateBuffer(dev.handle, &bci, nullptr, &b.handle); r != VK_SUCCESS)
+    if (VkResult r = dev.d.CreateBuffer(dev.device, &bci, nullptr, &b.handle); r != VK_SUCCESS)
         return vk_failure(r, "vkCreateBuffer");
     VkMemoryRequirements req{};
-    dev.fn.GetBufferMemoryRequirements(dev.handle, b.handle, &req);
+    dev.d.GetBufferMemoryRequirements(dev.device, b.handle, &req);
     const bool host = kind == memory_kind::host_visible;
     std::optional<std::uint32_t> type =
         host ? find_memory_type(dev.memory, req.memoryTypeBits,
@@ -364,26 +365,26 @@ rtas::result<buffer> make_buffer(const device& dev, VkDeviceSize size, VkBufferU
     mai.pNext = &flags;
     mai.allocationSize = req.size;
     mai.memoryTypeIndex = *type;
-    VkResult r = dev.fn.AllocateMemory(dev.handle, &mai, nullptr, &b.memory);
-    if (r == VK_SUCCESS) r = dev.fn.BindBufferMemory(dev.handle, b.handle, b.memory, 0);
-    if (r == VK_SUCCESS && host) r = dev.fn.MapMemory(dev.handle, b.memory, 0, VK_WHOLE_SIZE, 0, &b.mapped);
+    VkResult r = dev.d.AllocateMemory(dev.device, &mai, nullptr, &b.memory);
+    if (r == VK_SUCCESS) r = dev.d.BindBufferMemory(dev.device, b.handle, b.memory, 0);
+    if (r == VK_SUCCESS && host) r = dev.d.MapMemory(dev.device, b.memory, 0, VK_WHOLE_SIZE, 0, &b.mapped);
     if (r != VK_SUCCESS) {
         destroy(dev, b);
         return vk_failure(r, "vkAllocateMemory / vkBindBufferMemory / vkMapMemory");
     }
     auto ai = make_info<VkBufferDeviceAddressInfo>(VK_STRUCTURE_TYPE_BUFFER_DEVICE_ADDRESS_INFO);
     ai.buffer = b.handle;
-    b.address = dev.fn.GetBufferDeviceAddress(dev.handle, &ai);
+    b.address = dev.d.GetBufferDeviceAddress(dev.device, &ai);
     return b;
 }
 
-void destroy(const device& dev, buffer& b) noexcept {
-    if (b.handle != VK_NULL_HANDLE) dev.fn.DestroyBuffer(dev.handle, b.handle, nullptr);
-    if (b.memory != VK_NULL_HANDLE) dev.fn.FreeMemory(dev.handle, b.memory, nullptr);
+void destroy(const device_context& dev, buffer& b) noexcept {
+    if (b.handle != VK_NULL_HANDLE) dev.d.DestroyBuffer(dev.device, b.handle, nullptr);
+    if (b.memory != VK_NULL_HANDLE) dev.d.FreeMemory(dev.device, b.memory, nullptr);
     b = {};
 }
 
-rtas::result<buffer> make_device_buffer(const device& dev, VkCommandBuffer cmd, const void* data, VkDeviceSize size,
+rtas::result<buffer> make_device_buffer(const device_context& dev, VkCommandBuffer cmd, const void* data, VkDeviceSize size,
                                         VkBufferUsageFlags usage, VkPipelineStageFlags dst_stage,
                                         VkAccessFlags dst_access) {
     auto dst = make_buffer(dev, size, usage | VK_BUFFER_USAGE_TRANSFER_DST_BIT, memory_kind::device_local);
@@ -397,7 +398,7 @@ rtas::result<buffer> make_device_buffer(const device& dev, VkCommandBuffer cmd, 
     auto done = begin_commands(dev, cmd);
     if (done) {
         VkBufferCopy region{0, 0, size};
-        dev.fn.CmdCopyBuffer(cmd, staging->handle, dst->handle, 1, &region);
+        dev.d.CmdCopyBuffer(cmd, staging->handle, dst->handle, 1, &region);
         memory_barrier(dev, cmd, VK_PIPELINE_STAGE_TRANSFER_BIT, VK_ACCESS_TRANSFER_WRITE_BIT, dst_stage, dst_access);
         done = submit_and_wait(dev, cmd);
     }
@@ -409,12 +410,12 @@ rtas::result<buffer> make_device_buffer(const device& dev, VkCommandBuffer cmd, 
     return dst;
 }
 
-void memory_barrier(const device& dev, VkCommandBuffer cmd, VkPipelineStageFlags src_stage, VkAccessFlags src_access,
+void memory_barrier(const device_context& dev, VkCommandBuffer cmd, VkPipelineStageFlags src_stage, VkAccessFlags src_access,
                     VkPipelineStageFlags dst_stage, VkAccessFlags dst_access) noexcept {
     auto mb = make_info<VkMemoryBarrier>(VK_STRUCTURE_TYPE_MEMORY_BARRIER);
     mb.srcAccessMask = src_access;
     mb.dstAccessMask = dst_access;
-    dev.fn.CmdPipelineBarrier(cmd, src_stage, dst_stage, 0, 1, &mb, 0, nullptr, 0, nullptr);
+    dev.d.CmdPipelineBarrier(cmd, src_stage, dst_stage, 0, 1, &mb, 0, nullptr, 0, nullptr);
 }
 
 } // namespace rtas_support

@@ -36,6 +36,7 @@
 #include <vector>
 
 #include <rtas/deferred_delete.hpp>
+#include <rtas/detail/morton.hpp>
 #include <rtas/vulkan/blas_builder.hpp>
 #include <rtas/vulkan/dispatch.hpp>
 #include <rtas/vulkan/features.hpp>
@@ -138,13 +139,8 @@ void must(rtas::result<void> r, const char* what) {
 }
 
 // The bootstrap is rtas_support's (shared with the tests and examples); the rest is the benchmark's own.
-struct context {
+struct context : rtas_support::device_context {
     rtas_support::instance inst;
-    rtas_support::device dev;
-    VkInstance instance = VK_NULL_HANDLE;
-    VkPhysicalDevice pd = VK_NULL_HANDLE;
-    VkDevice device = VK_NULL_HANDLE;
-    VkQueue queue = VK_NULL_HANDLE;
     VkCommandBuffer cmd = VK_NULL_HANDLE;
     VkQueryPool timestamps = VK_NULL_HANDLE;
     std::uint32_t timestamp_capacity = 0;
@@ -153,10 +149,6 @@ struct context {
     double timestamp_period_ns = 1.0;
     bool ray_query = false;
     bool validation = false;
-    VkPhysicalDeviceProperties props{};
-    VkPhysicalDeviceAccelerationStructurePropertiesKHR as_props{};
-    VkPhysicalDeviceDriverProperties driver{};
-    rtas::vk::dispatch d{};
 };
 
 std::string driver_version_string(const VkPhysicalDeviceProperties& p) {
@@ -186,11 +178,10 @@ void create_context(context& c, const options& opt) {
         std::exit(77);
     }
     c.inst = must(std::move(inst), "create_instance");
-    c.instance = c.inst.handle;
     c.validation = c.inst.validation;
     if (opt.validate && !c.validation)
         std::fprintf(stderr, "bench_gpu: --validate: VK_LAYER_KHRONOS_validation is not installed; running without\n");
-    volkLoadInstanceOnly(c.instance);
+    volkLoadInstanceOnly(c.inst.handle);
 
     // Ray query first; acceleration structures without it still run parts 1-3.
     const rtas::vk::feature_request wanted[] = {{.ray_query = true}, {.ray_query = false}};
@@ -213,22 +204,15 @@ void create_context(context& c, const options& opt) {
     }
     const auto& candidate = candidates[*chosen];
     c.ray_query = candidate.request == 0;
-    c.dev = must(rtas_support::create_device(c.inst, candidate), "create_device");
-    c.pd = c.dev.physical_device;
-    c.device = c.dev.handle;
-    c.queue = c.dev.queue;
-    c.d = c.dev.d;
-    c.props = c.dev.properties;
-    c.driver = c.dev.driver;
-    c.as_props = c.dev.features.as_properties;
+    static_cast<rtas_support::device_context&>(c) = must(rtas_support::create_device(c.inst, candidate), "create_device");
     volkLoadDevice(c.device);
 
-    const std::uint32_t valid_bits = c.dev.queue_family_properties.timestampValidBits;
-    c.has_timestamps = valid_bits > 0 && c.props.limits.timestampPeriod > 0.0f;
+    const std::uint32_t valid_bits = c.queue_family_properties.timestampValidBits;
+    c.has_timestamps = valid_bits > 0 && c.properties.limits.timestampPeriod > 0.0f;
     c.timestamp_mask = valid_bits >= 64 ? ~0ull : ((1ull << valid_bits) - 1ull);
-    c.timestamp_period_ns = c.props.limits.timestampPeriod;
+    c.timestamp_period_ns = c.properties.limits.timestampPeriod;
 
-    c.cmd = must(rtas_support::allocate_commands(c.dev), "allocate_commands");
+    c.cmd = must(rtas_support::allocate_commands(c), "allocate_commands");
     if (c.has_timestamps) {
         c.timestamp_capacity = 2048;
         auto tq = make_info<VkQueryPoolCreateInfo>(VK_STRUCTURE_TYPE_QUERY_POOL_CREATE_INFO);
@@ -241,13 +225,13 @@ void create_context(context& c, const options& opt) {
 void destroy_context(context& c) {
     vkDeviceWaitIdle(c.device);
     if (c.timestamps) vkDestroyQueryPool(c.device, c.timestamps, nullptr);
-    rtas_support::destroy(c.dev);
+    rtas_support::destroy(static_cast<rtas_support::device_context&>(c));
     rtas_support::destroy(c.inst);
 }
 
 // The immediate-submit helper (the seed's shape): begin the one command buffer, ..., end, submit, wait.
-void begin(context& c) { must(rtas_support::begin_commands(c.dev, c.cmd), "begin_commands"); }
-void submit_wait(context& c) { must(rtas_support::submit_and_wait(c.dev, c.cmd), "submit_and_wait"); }
+void begin(context& c) { must(rtas_support::begin_commands(c, c.cmd), "begin_commands"); }
+void submit_wait(context& c) { must(rtas_support::submit_and_wait(c, c.cmd), "submit_and_wait"); }
 
 // Timestamp pair `slot` (queries 2*slot, 2*slot+1); the reset is recorded with the first write.
 void ts_begin(context& c, std::uint32_t slot) {
@@ -288,17 +272,17 @@ double median(std::vector<double> v) {
 using raw_buffer = rtas_support::buffer;
 
 raw_buffer make_buffer(const context& c, VkDeviceSize size, VkBufferUsageFlags usage, bool host_visible) {
-    return must(rtas_support::make_buffer(c.dev, size, usage,
+    return must(rtas_support::make_buffer(c, size, usage,
                                           host_visible ? rtas_support::memory_kind::host_visible
                                                        : rtas_support::memory_kind::device_local),
                 "make_buffer");
 }
 
-void destroy(const context& c, raw_buffer& b) { rtas_support::destroy(c.dev, b); }
+void destroy(const context& c, raw_buffer& b) { rtas_support::destroy(c, b); }
 
 // Device-local buffer filled through a staging copy.
 raw_buffer make_device_buffer(context& c, const void* data, VkDeviceSize size, VkBufferUsageFlags usage) {
-    return must(rtas_support::make_device_buffer(c.dev, c.cmd, data, size, usage,
+    return must(rtas_support::make_device_buffer(c, c.cmd, data, size, usage,
                                                  VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR,
                                                  VK_ACCESS_SHADER_READ_BIT | VK_ACCESS_ACCELERATION_STRUCTURE_READ_BIT_KHR),
                 "make_device_buffer");
@@ -433,7 +417,7 @@ void bench_blas(context& c, const options& opt, std::uint32_t count, std::uint32
     mesh_set m = make_meshes(c, count, triangles);
     const std::uint32_t tris = m.triangles_per_mesh;
     const int runs = opt.reps + 1; // first is a warm-up
-    const VkDeviceSize scratch_align = std::max<VkDeviceSize>(c.as_props.minAccelerationStructureScratchOffsetAlignment, 1);
+    const VkDeviceSize scratch_align = std::max<VkDeviceSize>(c.features.as_properties.minAccelerationStructureScratchOffsetAlignment, 1);
 
     // (a) the seed's way: per mesh, create storage + AS, create a scratch buffer, record one build, submit, wait
     // for the fence, destroy the scratch buffer.
@@ -657,15 +641,6 @@ void bench_compaction(context& c, const options& opt, std::uint32_t count, std::
 
 // ------------------------------------------------------------------------------------------------- instances
 
-std::uint32_t part1by2(std::uint32_t x) {
-    x &= 0x3ff;
-    x = (x | (x << 16)) & 0x030000ff;
-    x = (x | (x << 8)) & 0x0300f00f;
-    x = (x | (x << 4)) & 0x030c30c3;
-    x = (x | (x << 2)) & 0x09249249;
-    return x;
-}
-
 struct instance_field {
     std::vector<VkAccelerationStructureInstanceKHR> records; // Morton order
     float extent = 0.0f;
@@ -676,13 +651,13 @@ struct instance_field {
 instance_field make_instances(std::uint32_t n, const std::vector<VkDeviceAddress>& blas) {
     std::uint32_t side = 1;
     while (side * side * side < n) ++side;
-    struct cell { std::uint32_t code, x, y, z; };
+    struct cell { std::uint64_t code; std::uint32_t x, y, z; };
     std::vector<cell> cells;
     cells.reserve(std::size_t{side} * side * side);
     for (std::uint32_t z = 0; z < side; ++z)
         for (std::uint32_t y = 0; y < side; ++y)
             for (std::uint32_t x = 0; x < side; ++x)
-                cells.push_back({part1by2(x) | (part1by2(y) << 1) | (part1by2(z) << 2), x, y, z});
+                cells.push_back({rtas::detail::morton3(x, y, z), x, y, z}); // the packer's own code
     std::sort(cells.begin(), cells.end(), [](const cell& a, const cell& b) { return a.code < b.code; });
     cells.resize(n);
     instance_field f;
@@ -983,40 +958,40 @@ int main(int argc, char** argv) {
     context c;
     create_context(c, opt);
 
-    const auto& ap = c.as_props;
-    std::printf("\nDevice: %s (%s), vendor 0x%04x, device 0x%04x, Vulkan %u.%u.%u\n", c.props.deviceName,
-                device_type_name(c.props.deviceType), c.props.vendorID, c.props.deviceID,
-                VK_API_VERSION_MAJOR(c.props.apiVersion), VK_API_VERSION_MINOR(c.props.apiVersion),
-                VK_API_VERSION_PATCH(c.props.apiVersion));
-    std::printf("  driver %s (%s, %s), driverVersion 0x%08x\n", driver_version_string(c.props).c_str(), c.driver.driverName,
-                c.driver.driverInfo, c.props.driverVersion);
+    const auto& ap = c.features.as_properties;
+    std::printf("\nDevice: %s (%s), vendor 0x%04x, device 0x%04x, Vulkan %u.%u.%u\n", c.properties.deviceName,
+                device_type_name(c.properties.deviceType), c.properties.vendorID, c.properties.deviceID,
+                VK_API_VERSION_MAJOR(c.properties.apiVersion), VK_API_VERSION_MINOR(c.properties.apiVersion),
+                VK_API_VERSION_PATCH(c.properties.apiVersion));
+    std::printf("  driver %s (%s, %s), driverVersion 0x%08x\n", driver_version_string(c.properties).c_str(), c.driver.driverName,
+                c.driver.driverInfo, c.properties.driverVersion);
     std::printf("  maxInstanceCount %" PRIu64 ", maxPrimitiveCount %" PRIu64 ", maxGeometryCount %" PRIu64 "\n",
                 ap.maxInstanceCount, ap.maxPrimitiveCount, ap.maxGeometryCount);
     std::printf("  minAccelerationStructureScratchOffsetAlignment %u, maxDescriptorSetAccelerationStructures %u\n",
                 ap.minAccelerationStructureScratchOffsetAlignment, ap.maxDescriptorSetAccelerationStructures);
-    std::printf("  timestampPeriod %g ns, timestamps %s, ray query %s, validation %s\n", c.props.limits.timestampPeriod,
+    std::printf("  timestampPeriod %g ns, timestamps %s, ray query %s, validation %s\n", c.properties.limits.timestampPeriod,
                 c.has_timestamps ? "yes" : "no (CPU wall time only)", c.ray_query ? "yes" : "no", c.validation ? "on" : "off");
     std::printf("  mode %s, reps %d\n", opt.quick ? "quick" : "full", opt.reps);
     {
         section s("device");
         s.w.str("date_utc", date);
         s.w.str("command_line", command_line);
-        s.w.str("name", c.props.deviceName);
-        s.w.str("type", device_type_name(c.props.deviceType));
-        s.w.num("vendor_id", c.props.vendorID);
-        s.w.num("device_id", c.props.deviceID);
-        s.w.str("api_version", std::to_string(VK_API_VERSION_MAJOR(c.props.apiVersion)) + "." +
-                                   std::to_string(VK_API_VERSION_MINOR(c.props.apiVersion)) + "." +
-                                   std::to_string(VK_API_VERSION_PATCH(c.props.apiVersion)));
-        s.w.str("driver_version", driver_version_string(c.props));
-        s.w.num("driver_version_raw", c.props.driverVersion);
+        s.w.str("name", c.properties.deviceName);
+        s.w.str("type", device_type_name(c.properties.deviceType));
+        s.w.num("vendor_id", c.properties.vendorID);
+        s.w.num("device_id", c.properties.deviceID);
+        s.w.str("api_version", std::to_string(VK_API_VERSION_MAJOR(c.properties.apiVersion)) + "." +
+                                   std::to_string(VK_API_VERSION_MINOR(c.properties.apiVersion)) + "." +
+                                   std::to_string(VK_API_VERSION_PATCH(c.properties.apiVersion)));
+        s.w.str("driver_version", driver_version_string(c.properties));
+        s.w.num("driver_version_raw", c.properties.driverVersion);
         s.w.str("driver_name", c.driver.driverName);
         s.w.str("driver_info", c.driver.driverInfo);
         s.w.num("max_instance_count", double(ap.maxInstanceCount));
         s.w.num("max_primitive_count", double(ap.maxPrimitiveCount));
         s.w.num("max_geometry_count", double(ap.maxGeometryCount));
         s.w.num("min_scratch_offset_alignment", ap.minAccelerationStructureScratchOffsetAlignment);
-        s.w.num("timestamp_period_ns", c.props.limits.timestampPeriod);
+        s.w.num("timestamp_period_ns", c.properties.limits.timestampPeriod);
         s.w.num("timestamps", c.has_timestamps ? 1 : 0);
         s.w.str("mode", opt.quick ? "quick" : "full");
         s.w.num("reps", opt.reps);

@@ -68,20 +68,11 @@ inline const char* flag_value(int argc, char** argv, const char* flag, const cha
 
 using buffer = rtas_support::buffer;
 
-class context {
+// The device (rtas_support's: handles, queue, pool, rtas's table `d`, the feature report, memory properties),
+// its instance, and frames in flight.
+class context : public rtas_support::device_context {
 public:
     rtas_support::instance inst;
-    rtas_support::device dev;
-    // Copies of inst's and dev's handles, named as the examples use them.
-    VkInstance instance = VK_NULL_HANDLE;
-    VkPhysicalDevice physical_device = VK_NULL_HANDLE;
-    VkDevice device = VK_NULL_HANDLE;
-    VkQueue queue = VK_NULL_HANDLE;
-    std::uint32_t queue_family = 0;
-    VkCommandPool pool = VK_NULL_HANDLE;
-    rtas::vk::dispatch d{};
-    rtas::vk::feature_report features{};
-    VkPhysicalDeviceMemoryProperties memory{};
     std::string device_name;
     bool validation = false;
 
@@ -97,7 +88,6 @@ public:
              .api_version = VK_API_VERSION_1_2,
              .validation = has_flag(argc, argv, "--no-validation") ? rtas_support::validation::off
                                                                      : rtas_support::validation::if_installed}));
-        instance = inst.handle;
         validation = inst.validation;
 
         // The first device that has everything rtas asks for by default (ray query); say what the others lack.
@@ -110,16 +100,9 @@ public:
         // render.comp reads buffer device addresses as 64-bit integers (SPIR-V Int64).
         VkPhysicalDeviceFeatures core{};
         core.shaderInt64 = VK_TRUE;
-        dev = must(rtas_support::create_device(inst, candidates[*chosen], {.core_features = core}));
-        physical_device = dev.physical_device;
-        device = dev.handle;
-        queue = dev.queue;
-        queue_family = dev.queue_family;
-        pool = dev.pool;
-        d = dev.d;
-        features = dev.features;
-        memory = dev.memory;
-        device_name = dev.properties.deviceName;
+        static_cast<rtas_support::device_context&>(*this) =
+            must(rtas_support::create_device(inst, candidates[*chosen], {.core_features = core}));
+        device_name = properties.deviceName;
 
         frame_cmd.resize(frames_in_flight);
         VkCommandBufferAllocateInfo cai{};
@@ -164,7 +147,7 @@ public:
         check(vkWaitForFences(device, 1, &frame_fence[slot], VK_TRUE, UINT64_MAX), "vkWaitForFences");
         check(vkResetFences(device, 1, &frame_fence[slot]), "vkResetFences");
         check(vkResetCommandBuffer(frame_cmd[slot], 0), "vkResetCommandBuffer");
-        must(rtas_support::begin_commands(dev, frame_cmd[slot]));
+        must(rtas_support::begin_commands(*this, frame_cmd[slot]));
         return frame_cmd[slot];
     }
 
@@ -192,31 +175,29 @@ public:
 
     // A buffer with its own memory and device address (the examples' geometry and images; rtas sub-allocates its own).
     buffer make_buffer(VkDeviceSize size, VkBufferUsageFlags usage, bool host_visible) const {
-        return must(rtas_support::make_buffer(dev, size, usage,
+        return must(rtas_support::make_buffer(*this, size, usage,
                                               host_visible ? rtas_support::memory_kind::host_visible
                                                            : rtas_support::memory_kind::device_local));
     }
 
-    void destroy(buffer& b) const { rtas_support::destroy(dev, b); }
+    void destroy(buffer& b) const { rtas_support::destroy(*this, b); }
 
     // Records a barrier that makes compute-shader writes visible to host reads after the fence wait.
     void compute_to_host_barrier(VkCommandBuffer cmd) const {
-        rtas_support::memory_barrier(dev, cmd, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT,
+        rtas_support::memory_barrier(*this, cmd, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_ACCESS_SHADER_WRITE_BIT,
                                      VK_PIPELINE_STAGE_HOST_BIT, VK_ACCESS_HOST_READ_BIT);
     }
 
 private:
     void destroy() {
         if (inst.handle == VK_NULL_HANDLE) return;
-        if (dev.handle != VK_NULL_HANDLE) {
+        if (device != VK_NULL_HANDLE) {
             vkDeviceWaitIdle(device);
             for (auto f : frame_fence) vkDestroyFence(device, f, nullptr);
             frame_fence.clear();
-            rtas_support::destroy(dev);
-            device = VK_NULL_HANDLE;
+            rtas_support::destroy(static_cast<rtas_support::device_context&>(*this));
         }
         rtas_support::destroy(inst);
-        instance = VK_NULL_HANDLE;
     }
 };
 

@@ -48,6 +48,8 @@ namespace rtas_support {
     X(CreateDebugUtilsMessengerEXT)                                                                               \
     X(DestroyDebugUtilsMessengerEXT)
 
+// Device-level functions rtas's own table (rtas::vk::dispatch) lacks; buffers, memory, copies and barriers go
+// through that table.
 #define RTAS_SUPPORT_DEVICE_FUNCTIONS(X)                                                                          \
     X(DestroyDevice)                                                                                              \
     X(GetDeviceQueue)                                                                                             \
@@ -62,17 +64,7 @@ namespace rtas_support {
     X(DestroyFence)                                                                                               \
     X(ResetFences)                                                                                                \
     X(WaitForFences)                                                                                              \
-    X(QueueSubmit)                                                                                                \
-    X(CreateBuffer)                                                                                               \
-    X(DestroyBuffer)                                                                                              \
-    X(GetBufferMemoryRequirements)                                                                                \
-    X(AllocateMemory)                                                                                             \
-    X(FreeMemory)                                                                                                 \
-    X(BindBufferMemory)                                                                                           \
-    X(MapMemory)                                                                                                  \
-    X(GetBufferDeviceAddress)                                                                                     \
-    X(CmdCopyBuffer)                                                                                              \
-    X(CmdPipelineBarrier)
+    X(QueueSubmit)
 
 #define RTAS_SUPPORT_DECLARE(name) PFN_vk##name name = nullptr;
 struct instance_functions {
@@ -167,9 +159,11 @@ struct device_create_info {
     void* extra_features = nullptr;
 };
 
-struct device {
+// A device with its queue, command pool and fence. The tests', examples' and bench_gpu's contexts derive from it.
+struct device_context {
+    VkInstance instance = VK_NULL_HANDLE; // not owned: the instance it was made from
     VkPhysicalDevice physical_device = VK_NULL_HANDLE;
-    VkDevice handle = VK_NULL_HANDLE;
+    VkDevice device = VK_NULL_HANDLE;
     VkQueue queue = VK_NULL_HANDLE;
     std::uint32_t queue_family = 0; // graphics+compute when there is one, else the first compute family
     VkQueueFamilyProperties queue_family_properties{};
@@ -183,20 +177,20 @@ struct device {
     VkFence fence = VK_NULL_HANDLE;      // submit_and_wait's, unsignalled between calls
 };
 
-rtas::result<device> create_device(const instance& inst, const device_candidate& candidate,
+rtas::result<device_context> create_device(const instance& inst, const device_candidate& candidate,
                                    const device_create_info& info = {});
 // Waits for the device, then destroys the fence, the pool and the device.
-void destroy(device& dev) noexcept;
+void destroy(device_context& dev) noexcept;
 
 // ---- commands ----
 
 // One primary command buffer from the device's pool (not begun).
-rtas::result<VkCommandBuffer> allocate_commands(const device& dev);
+rtas::result<VkCommandBuffer> allocate_commands(const device_context& dev);
 // Begins `cmd` for one submit (ONE_TIME_SUBMIT; the pool's RESET flag resets it implicitly).
-rtas::result<void> begin_commands(const device& dev, VkCommandBuffer cmd);
+rtas::result<void> begin_commands(const device_context& dev, VkCommandBuffer cmd);
 // Ends `cmd`, submits it alone to the device's queue and waits on the device's fence (then resets it). Not
 // thread-safe: one submit_and_wait per device at a time.
-rtas::result<void> submit_and_wait(const device& dev, VkCommandBuffer cmd);
+rtas::result<void> submit_and_wait(const device_context& dev, VkCommandBuffer cmd);
 
 // ---- buffers ----
 
@@ -218,19 +212,19 @@ std::optional<std::uint32_t> find_memory_type(const VkPhysicalDeviceMemoryProper
                                               VkMemoryPropertyFlags want) noexcept;
 
 // A buffer with its own dedicated memory and a device address (SHADER_DEVICE_ADDRESS is added to `usage`).
-rtas::result<buffer> make_buffer(const device& dev, VkDeviceSize size, VkBufferUsageFlags usage, memory_kind kind);
-void destroy(const device& dev, buffer& b) noexcept;
+rtas::result<buffer> make_buffer(const device_context& dev, VkDeviceSize size, VkBufferUsageFlags usage, memory_kind kind);
+void destroy(const device_context& dev, buffer& b) noexcept;
 
 // A device-local buffer holding `size` bytes of `data`, copied through a staging buffer in one submit_and_wait on
 // `cmd` (which must not be recording), with a barrier from the copy to `dst_stage` / `dst_access`.
-rtas::result<buffer> make_device_buffer(const device& dev, VkCommandBuffer cmd, const void* data, VkDeviceSize size,
+rtas::result<buffer> make_device_buffer(const device_context& dev, VkCommandBuffer cmd, const void* data, VkDeviceSize size,
                                         VkBufferUsageFlags usage, VkPipelineStageFlags dst_stage,
                                         VkAccessFlags dst_access);
 
 // ---- barriers ----
 
 // One global memory barrier (vkCmdPipelineBarrier, Vulkan 1.0).
-void memory_barrier(const device& dev, VkCommandBuffer cmd, VkPipelineStageFlags src_stage, VkAccessFlags src_access,
+void memory_barrier(const device_context& dev, VkCommandBuffer cmd, VkPipelineStageFlags src_stage, VkAccessFlags src_access,
                     VkPipelineStageFlags dst_stage, VkAccessFlags dst_access) noexcept;
 
 } // namespace rtas_support

@@ -78,8 +78,7 @@ gpu_context* create_context() {
     }
     auto* c = new gpu_context{};
     c->inst = std::move(*inst);
-    c->instance = c->inst.handle;
-    volkLoadInstanceOnly(c->instance);
+    volkLoadInstanceOnly(c->inst.handle);
 
     // Ray query and the ray-tracing pipeline where both exist (lavapipe), else whichever one the device has (the
     // NVIDIA H100/H200 of the device machine: the pipeline only).
@@ -98,17 +97,9 @@ gpu_context* create_context() {
         std::fprintf(stderr, "rtas_test: %s\n", dev.error().message.c_str());
         std::exit(1);
     }
-    c->dev = std::move(*dev);
-    c->physical_device = c->dev.physical_device;
-    c->device = c->dev.handle;
-    c->queue = c->dev.queue;
-    c->queue_family = c->dev.queue_family;
-    c->pool = c->dev.pool;
-    c->d = c->dev.d;
-    c->features = c->dev.features;
-    c->memory = c->dev.memory;
-    c->device_name = c->dev.properties.deviceName;
-    c->driver_id = c->dev.driver.driverID;
+    static_cast<rtas_support::device_context&>(*c) = std::move(*dev);
+    c->device_name = c->properties.deviceName;
+    c->driver_id = c->driver.driverID;
     volkLoadDevice(c->device);
 
     c->ray_query = c->features.ray_query;
@@ -123,8 +114,8 @@ gpu_context* create_context() {
         c->rt_properties.pNext = nullptr;
     }
     std::fprintf(stderr, "rtas_test: device '%s', Vulkan %u.%u, validation + synchronization validation on, "
-                 "rays traced by %s\n", c->device_name.c_str(), VK_API_VERSION_MAJOR(c->dev.properties.apiVersion),
-                 VK_API_VERSION_MINOR(c->dev.properties.apiVersion),
+                 "rays traced by %s\n", c->device_name.c_str(), VK_API_VERSION_MAJOR(c->properties.apiVersion),
+                 VK_API_VERSION_MINOR(c->properties.apiVersion),
                  c->trace_with_pipeline ? "ray-tracing pipeline" : "ray query");
     return c;
 }
@@ -132,7 +123,7 @@ gpu_context* create_context() {
 void destroy_context() {
     if (g_context == nullptr) return;
     gpu_context* c = g_context;
-    rtas_support::destroy(c->dev);
+    rtas_support::destroy(*c);
     rtas_support::destroy(c->inst);
     delete c;
     g_context = nullptr;
@@ -194,7 +185,7 @@ int expect_validation::matched() const {
 }
 
 buffer make_buffer(VkDeviceSize size, VkBufferUsageFlags usage, bool host_visible) {
-    auto b = rtas_support::make_buffer(gpu().dev, size, usage,
+    auto b = rtas_support::make_buffer(gpu(), size, usage,
                                        host_visible ? rtas_support::memory_kind::host_visible
                                                     : rtas_support::memory_kind::device_local);
     if (!b) {
@@ -204,16 +195,16 @@ buffer make_buffer(VkDeviceSize size, VkBufferUsageFlags usage, bool host_visibl
     return *b;
 }
 
-void destroy(buffer& b) { rtas_support::destroy(gpu().dev, b); }
+void destroy(buffer& b) { rtas_support::destroy(gpu(), b); }
 
 VkCommandBuffer begin_commands() {
     auto& c = gpu();
-    auto cmd = rtas_support::allocate_commands(c.dev);
+    auto cmd = rtas_support::allocate_commands(c);
     if (!cmd) {
         std::fprintf(stderr, "rtas_test: %s\n", cmd.error().message.c_str());
         std::exit(1);
     }
-    if (auto r = rtas_support::begin_commands(c.dev, *cmd); !r) {
+    if (auto r = rtas_support::begin_commands(c, *cmd); !r) {
         std::fprintf(stderr, "rtas_test: %s\n", r.error().message.c_str());
         std::exit(1);
     }
@@ -222,7 +213,7 @@ VkCommandBuffer begin_commands() {
 
 void submit_and_wait(VkCommandBuffer cmd) {
     auto& c = gpu();
-    if (auto r = rtas_support::submit_and_wait(c.dev, cmd); !r) {
+    if (auto r = rtas_support::submit_and_wait(c, cmd); !r) {
         std::fprintf(stderr, "rtas_test: %s\n", r.error().message.c_str());
         std::exit(1);
     }

@@ -19,19 +19,10 @@
 
 namespace rtas_test {
 
-// The handles below are copies of inst's and dev's (rtas_support), named as the tests use them.
-struct gpu_context {
+// The fixture's device (rtas_support's: handles, queue, pool, rtas's table `d`, the feature report, memory
+// properties) plus what the tests ask of it.
+struct gpu_context : rtas_support::device_context {
     rtas_support::instance inst;
-    rtas_support::device dev;
-    VkInstance instance = VK_NULL_HANDLE;
-    VkPhysicalDevice physical_device = VK_NULL_HANDLE;
-    VkDevice device = VK_NULL_HANDLE;
-    VkQueue queue = VK_NULL_HANDLE;
-    std::uint32_t queue_family = 0;
-    VkCommandPool pool = VK_NULL_HANDLE;
-    rtas::vk::dispatch d{};
-    rtas::vk::feature_report features{};
-    VkPhysicalDeviceMemoryProperties memory{};
     std::string device_name;
     VkDriverId driver_id{};            // VK_DRIVER_ID_MESA_LLVMPIPE, VK_DRIVER_ID_NVIDIA_PROPRIETARY, ...
     bool ray_query = false;            // VK_KHR_ray_query enabled (lavapipe)
