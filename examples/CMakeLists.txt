@@ -3,6 +3,7 @@
 #   rtas_hello              the minimal story: member-detected meshes, two frames in flight, a 4x4 ray grid
 #   rtas_streaming_shadows  the main demo: hundreds of meshes stream in under a budget, the three shadow modes
 #   rtas_engine_adapter     a seed-shaped engine plugged in by specialising mesh_traits / draw_traits from outside
+#   rtas_custom_allocator   rtas on the engine's own (VMA-shaped) allocator through an rtas::vk::allocator adapter
 find_package(Vulkan REQUIRED) # the plain loader (Vulkan::Vulkan)
 find_package(glm QUIET CONFIG)
 find_path(RTAS_STB_INCLUDE_DIR stb_image_write.h PATH_SUFFIXES stb REQUIRED)
@@ -23,6 +24,7 @@ rtas_example(rtas_hello hello.cpp ${CMAKE_CURRENT_SOURCE_DIR}/shaders/hello.comp
 rtas_example(rtas_streaming_shadows streaming_shadows.cpp ${CMAKE_CURRENT_SOURCE_DIR}/shaders/render.comp)
 target_include_directories(rtas_streaming_shadows SYSTEM PRIVATE "${RTAS_STB_INCLUDE_DIR}")
 rtas_example(rtas_engine_adapter engine_adapter/engine_adapter.cpp)
+rtas_example(rtas_custom_allocator custom_allocator.cpp ${CMAKE_CURRENT_SOURCE_DIR}/shaders/hello.comp)
 
 # Each example under ctest on lavapipe, small enough to finish in seconds; any validation message fails it.
 if(RTAS_BUILD_TESTS)
@@ -31,7 +33,8 @@ if(RTAS_BUILD_TESTS)
     COMMAND rtas_streaming_shadows --out "${CMAKE_CURRENT_BINARY_DIR}/streaming_shadows_out"
             --width 160 --height 90 --frames 30)
   add_test(NAME example.engine_adapter COMMAND rtas_engine_adapter)
-  set_tests_properties(example.hello example.streaming_shadows example.engine_adapter PROPERTIES
+  add_test(NAME example.custom_allocator COMMAND rtas_custom_allocator)
+  set_tests_properties(example.hello example.streaming_shadows example.engine_adapter example.custom_allocator PROPERTIES
     LABELS "gpu;example" TIMEOUT 60
     ENVIRONMENT "VK_DRIVER_FILES=${RTAS_LVP_ICD};VK_ICD_FILENAMES=${RTAS_LVP_ICD}")
 endif()
