@@ -338,24 +338,25 @@ std::optional<std::uint32_t> find_memory_type(const VkPhysicalDeviceMemoryProper
     return std::nullopt;
 }
 
-rtas::result<buffer> make_buffer(const device_context& dev, VkDeviceSize size, VkBufferUsageFlags usage, memory_kind kind) {
+rtas::result<buffer> make_buffer(const rtas::vk::dispatch& d, const VkPhysicalDeviceMemoryProperties& memory,
+                                 VkDeviceSize size, VkBufferUsageFlags usage, memory_kind kind) {
     buffer b{};
     b.size = size;
     auto bci = make_info<VkBufferCreateInfo>(VK_STRUCTURE_TYPE_BUFFER_CREATE_INFO);
     bci.size = size;
     bci.usage = usage | VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT;
-    if (VkResult r = dev.d.CreateBuffer(dev.device, &bci, nullptr, &b.handle); r != VK_SUCCESS)
+    if (VkResult r = d.CreateBuffer(d.device, &bci, nullptr, &b.handle); r != VK_SUCCESS)
         return vk_failure(r, "vkCreateBuffer");
     VkMemoryRequirements req{};
-    dev.d.GetBufferMemoryRequirements(dev.device, b.handle, &req);
+    d.GetBufferMemoryRequirements(d.device, b.handle, &req);
     const bool host = kind == memory_kind::host_visible;
     std::optional<std::uint32_t> type =
-        host ? find_memory_type(dev.memory, req.memoryTypeBits,
+        host ? find_memory_type(memory, req.memoryTypeBits,
                                 VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT)
-             : find_memory_type(dev.memory, req.memoryTypeBits, VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT);
-    if (!type && !host) type = find_memory_type(dev.memory, req.memoryTypeBits, 0);
+             : find_memory_type(memory, req.memoryTypeBits, VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT);
+    if (!type && !host) type = find_memory_type(memory, req.memoryTypeBits, 0);
     if (!type) {
-        destroy(dev, b);
+        destroy(d, b);
         return rtas::make_error(rtas::errc::unsupported, host ? "no HOST_VISIBLE|HOST_COHERENT memory type for the buffer"
                                                               : "no memory type for the buffer");
     }
@@ -365,22 +366,22 @@ rtas::result<buffer> make_buffer(const device_context& dev, VkDeviceSize size, V
     mai.pNext = &flags;
     mai.allocationSize = req.size;
     mai.memoryTypeIndex = *type;
-    VkResult r = dev.d.AllocateMemory(dev.device, &mai, nullptr, &b.memory);
-    if (r == VK_SUCCESS) r = dev.d.BindBufferMemory(dev.device, b.handle, b.memory, 0);
-    if (r == VK_SUCCESS && host) r = dev.d.MapMemory(dev.device, b.memory, 0, VK_WHOLE_SIZE, 0, &b.mapped);
+    VkResult r = d.AllocateMemory(d.device, &mai, nullptr, &b.memory);
+    if (r == VK_SUCCESS) r = d.BindBufferMemory(d.device, b.handle, b.memory, 0);
+    if (r == VK_SUCCESS && host) r = d.MapMemory(d.device, b.memory, 0, VK_WHOLE_SIZE, 0, &b.mapped);
     if (r != VK_SUCCESS) {
-        destroy(dev, b);
+        destroy(d, b);
         return vk_failure(r, "vkAllocateMemory / vkBindBufferMemory / vkMapMemory");
     }
     auto ai = make_info<VkBufferDeviceAddressInfo>(VK_STRUCTURE_TYPE_BUFFER_DEVICE_ADDRESS_INFO);
     ai.buffer = b.handle;
-    b.address = dev.d.GetBufferDeviceAddress(dev.device, &ai);
+    b.address = d.GetBufferDeviceAddress(d.device, &ai);
     return b;
 }
 
-void destroy(const device_context& dev, buffer& b) noexcept {
-    if (b.handle != VK_NULL_HANDLE) dev.d.DestroyBuffer(dev.device, b.handle, nullptr);
-    if (b.memory != VK_NULL_HANDLE) dev.d.FreeMemory(dev.device, b.memory, nullptr);
+void destroy(const rtas::vk::dispatch& d, buffer& b) noexcept {
+    if (b.handle != VK_NULL_HANDLE) d.DestroyBuffer(d.device, b.handle, nullptr);
+    if (b.memory != VK_NULL_HANDLE) d.FreeMemory(d.device, b.memory, nullptr);
     b = {};
 }
 

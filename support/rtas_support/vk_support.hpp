@@ -211,9 +211,17 @@ enum class memory_kind {
 std::optional<std::uint32_t> find_memory_type(const VkPhysicalDeviceMemoryProperties& memory, std::uint32_t bits,
                                               VkMemoryPropertyFlags want) noexcept;
 
-// A buffer with its own dedicated memory and a device address (SHADER_DEVICE_ADDRESS is added to `usage`).
-rtas::result<buffer> make_buffer(const device_context& dev, VkDeviceSize size, VkBufferUsageFlags usage, memory_kind kind);
-void destroy(const device_context& dev, buffer& b) noexcept;
+// A buffer with its own dedicated memory and a device address (SHADER_DEVICE_ADDRESS is added to `usage`),
+// made through `d` (a test's counting table sees the calls) from one of `memory`'s types.
+rtas::result<buffer> make_buffer(const rtas::vk::dispatch& d, const VkPhysicalDeviceMemoryProperties& memory,
+                                 VkDeviceSize size, VkBufferUsageFlags usage, memory_kind kind);
+void destroy(const rtas::vk::dispatch& d, buffer& b) noexcept;
+// The same on the device's own table.
+inline rtas::result<buffer> make_buffer(const device_context& dev, VkDeviceSize size, VkBufferUsageFlags usage,
+                                        memory_kind kind) {
+    return make_buffer(dev.d, dev.memory, size, usage, kind);
+}
+inline void destroy(const device_context& dev, buffer& b) noexcept { destroy(dev.d, b); }
 
 // A device-local buffer holding `size` bytes of `data`, copied through a staging buffer in one submit_and_wait on
 // `cmd` (which must not be recording), with a barrier from the copy to `dst_stage` / `dst_access`.

@@ -6,6 +6,7 @@
 #include "support/gpu_fixture.hpp"
 #include "support/test_geometry.hpp" // counting_dispatch, counts
 #include "support/tlas_test_util.hpp" // simple_allocator (fault injection)
+#include "support/scenario.hpp"       // scn::frame_loop
 
 #include <rtas/glm.hpp>
 #include <rtas/vulkan/manager.hpp>
@@ -81,69 +82,10 @@ struct rtas::draw_traits<engine::DrawContext> {
 
 namespace {
 
-// ---- two frames in flight, test-side (the engine's job; rtas never submits or waits) ----------------------------
-struct frame_loop {
+// ---- two frames in flight, test-side (the engine's job; rtas never submits or waits): the shared frame loop --
+struct frame_loop : rtas_test::scn::frame_loop {
     static constexpr std::uint32_t in_flight = 2;
-    VkCommandBuffer cmd[in_flight]{};
-    VkFence fence[in_flight]{};
-    bool pending[in_flight]{};
-    std::uint64_t frame = 0; // the frame being recorded; frames start at 1
-
-    frame_loop() {
-        auto& c = gpu();
-        VkCommandBufferAllocateInfo ai{VK_STRUCTURE_TYPE_COMMAND_BUFFER_ALLOCATE_INFO};
-        ai.commandPool = c.pool;
-        ai.level = VK_COMMAND_BUFFER_LEVEL_PRIMARY;
-        ai.commandBufferCount = in_flight;
-        vkAllocateCommandBuffers(c.device, &ai, cmd);
-        for (auto& f : fence) {
-            VkFenceCreateInfo fci{VK_STRUCTURE_TYPE_FENCE_CREATE_INFO};
-            vkCreateFence(c.device, &fci, nullptr, &f);
-        }
-    }
-    ~frame_loop() {
-        auto& c = gpu();
-        wait_all();
-        for (auto f : fence) vkDestroyFence(c.device, f, nullptr);
-        vkFreeCommandBuffers(c.device, c.pool, in_flight, cmd);
-    }
-    // Waits for the frame that used this slot (frame - 2), then begins the slot's command buffer.
-    VkCommandBuffer begin() {
-        auto& c = gpu();
-        ++frame;
-        const auto s = frame % in_flight;
-        if (pending[s]) {
-            vkWaitForFences(c.device, 1, &fence[s], VK_TRUE, UINT64_MAX);
-            vkResetFences(c.device, 1, &fence[s]);
-            pending[s] = false;
-        }
-        vkResetCommandBuffer(cmd[s], 0);
-        VkCommandBufferBeginInfo bi{VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO};
-        vkBeginCommandBuffer(cmd[s], &bi);
-        return cmd[s];
-    }
-    // The newest frame known complete after begin(): frame - 2 (0: none).
-    std::uint64_t completed() const { return frame > in_flight ? frame - in_flight : 0; }
-    void submit() {
-        const auto s = frame % in_flight;
-        vkEndCommandBuffer(cmd[s]);
-        VkSubmitInfo si{VK_STRUCTURE_TYPE_SUBMIT_INFO};
-        si.commandBufferCount = 1;
-        si.pCommandBuffers = &cmd[s];
-        vkQueueSubmit(gpu().queue, 1, &si, fence[s]);
-        pending[s] = true;
-    }
-    // The engine drops the frame's command buffer instead of submitting it (resize, minimise).
-    void drop() { vkEndCommandBuffer(cmd[frame % in_flight]); }
-    void wait_all() {
-        auto& c = gpu();
-        for (std::uint32_t s = 0; s < in_flight; ++s)
-            if (pending[s]) {
-                vkWaitForFences(c.device, 1, &fence[s], VK_TRUE, UINT64_MAX);
-                vkResetFences(c.device, 1, &fence[s]);
-                pending[s] = false;
-            }
-    }
+    frame_loop() : rtas_test::scn::frame_loop(in_flight) {}
 };
 
 // ---- a scene of seed-shaped meshes: three quads (surfaces) side by side per mesh ------------------------------
@@ -288,7 +230,7 @@ TEST_CASE("meshes stream in under the per-frame budget; the TLAS from the draw c
 
     for (int f = 0; f < 8; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         auto pumped = mgr->pump(cmd);
         CHECK_FALSE(pumped.first_error.has_value());
         auto t = mgr->build_tlas(cmd, sc.dc);
@@ -299,12 +241,12 @@ TEST_CASE("meshes stream in under the per-frame budget; the TLAS from the draw c
         CHECK(t->pack.written == ready);                        // one instance per mesh placement (defect 8)
         CHECK(t->pack.coalesced == ready * (surfaces_per_mesh - 1));
         CHECK(t->pack.skipped_not_ready == (sc.meshes.size() - ready) * surfaces_per_mesh);
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays); // same command buffer: only the manager's barrier orders the build
+        tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr->tlas(), rays); // same command buffer: only the manager's barrier orders the build
         loop.submit();
         if (f == 7) {
             loop.wait_all();
             int hits = 0;
-            CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all), &hits) == 0);
+            CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(all), &hits) == 0);
             CHECK(hits > 300);
         }
     }
@@ -321,22 +263,22 @@ TEST_CASE("removal by mesh and by buffer waits for every frame in flight, and th
     std::vector<bool> drawn(sc.meshes.size(), true);
     auto frame = [&](bool trace) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         (void)mgr->pump(cmd);
         auto t = mgr->build_tlas(cmd, sc.dc);
         REQUIRE(t.has_value());
-        if (trace) tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        if (trace) tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
         loop.submit();
     };
     for (int f = 0; f < 4; ++f) frame(false); // everything built and compacted-or-not by now
     const auto destroyed_before = mgr->stats().objects_destroyed;
 
     // Remove mesh 0 while the frame that just referenced it may still run; stop drawing it.
-    const std::uint64_t removed_at = loop.frame + 1;
+    const std::uint64_t removed_at = loop.frame() + 1;
     drawn[0] = false;
     sc.rebuild_draw_context(&drawn);
     VkCommandBuffer cmd = loop.begin();
-    REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+    REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
     CHECK(mgr->remove(*sc.meshes[0]));
     CHECK_FALSE(mgr->remove(*sc.meshes[0])); // already gone
     CHECK(mgr->cache().find(sc.meshes[0]->id).valid() == false);
@@ -356,17 +298,17 @@ TEST_CASE("removal by mesh and by buffer waits for every frame in flight, and th
     drawn[2] = drawn[3] = false;
     sc.rebuild_draw_context(&drawn);
     cmd = loop.begin();
-    REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+    REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
     CHECK(mgr->remove_by_buffer(sc.meshes[2]->vertexBuffer->handle) == 2);
     CHECK(mgr->remove_by_buffer(sc.meshes[2]->vertexBuffer->handle) == 0);
     (void)mgr->pump(cmd);
     auto t = mgr->build_tlas(cmd, sc.dc);
     REQUIRE(t.has_value());
     CHECK(t->pack.written == 3);
-    tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+    tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
     loop.submit();
     loop.wait_all();
-    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(drawn)) == 0);
+    CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(drawn)) == 0);
 }
 
 TEST_CASE("100 frames: the library never submits or waits, and steady-state frames create nothing") {
@@ -387,7 +329,7 @@ TEST_CASE("100 frames: the library never submits or waits, and steady-state fram
     for (int f = 0; f < 100; ++f) {
         if (f == 20) at_20 = creations();
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         (void)mgr->pump(cmd);
         REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
         loop.submit();
@@ -417,10 +359,10 @@ TEST_CASE("compacted BLAS trace correctly after the originals were destroyed") {
     const std::vector<bool> all(sc.meshes.size(), true);
     for (int f = 0; f < 8; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         (void)mgr->pump(cmd);
         REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
         loop.submit();
     }
     loop.wait_all();
@@ -430,7 +372,7 @@ TEST_CASE("compacted BLAS trace correctly after the originals were destroyed") {
         CHECK(e->state == rtas::blas_state::compacted);
     }
     CHECK(mgr->stats().objects_destroyed >= sc.meshes.size()); // the originals
-    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
+    CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
 }
 
 TEST_CASE("mark_deformed checks the new surfaces at the call: bad geometry and changed topology are refused") {
@@ -439,14 +381,14 @@ TEST_CASE("mark_deformed checks the new surfaces at the call: bad geometry and c
     frame_loop loop;
     for (int f = 0; f < 3; ++f) { // requested, built, ready
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         (void)mgr->pump(cmd);
         REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
         loop.submit();
     }
     loop.wait_all();
     VkCommandBuffer cmd = loop.begin();
-    REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+    REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
     const engine::MeshAsset& good = *sc.meshes[0];
     REQUIRE(rtas::is_ready(mgr->cache().get(mgr->cache().find(good.id))->state));
 
@@ -482,17 +424,17 @@ TEST_CASE("a deformable mesh is refit after its vertices moved") {
     const std::vector<bool> all(sc.meshes.size(), true);
     auto frame = [&](bool deform) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         if (deform) CHECK(mgr->mark_deformed(*sc.meshes[0]).has_value());
         auto p = mgr->pump(cmd);
         if (deform) CHECK(p.refit == 1);
         REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
         loop.submit();
     };
     for (int f = 0; f < 3; ++f) frame(false);
     loop.wait_all();
-    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
+    CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
 
     // Move mesh 0's vertices towards the rays (the GPU is idle: the engine would double-buffer instead).
     const float lift = 1.5f;
@@ -504,7 +446,7 @@ TEST_CASE("a deformable mesh is refit after its vertices moved") {
         }
     frame(true);
     loop.wait_all();
-    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all, lift, 0)) == 0);
+    CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(all, lift, 0)) == 0);
     CHECK(mgr->stats().blas_refit == 1);
 
     // Marked twice in one frame (say, once per skinned instance): refit once, with the newest vertices — one build
@@ -516,18 +458,18 @@ TEST_CASE("a deformable mesh is refit after its vertices moved") {
         }
     {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         CHECK(mgr->mark_deformed(*sc.meshes[0]).has_value());
         CHECK(mgr->mark_deformed(*sc.meshes[0]).has_value());
         auto p = mgr->pump(cmd);
         CHECK(p.refit == 1);
         CHECK_FALSE(p.first_error.has_value());
         REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
         loop.submit();
     }
     loop.wait_all();
-    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all, 2.0f * lift, 0)) == 0);
+    CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(all, 2.0f * lift, 0)) == 0);
     CHECK(mgr->stats().blas_refit == 2);
 
     // A mesh that is not deformable cannot be refit.
@@ -557,7 +499,7 @@ TEST_CASE("a mesh with bad geometry gets an error and leaves the cache and the o
     const auto rays = ray_grid();
     for (int f = 0; f < 4; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         auto direct = mgr->request(bad);
         CHECK(direct.code() == rtas::errc::invalid_argument);
         CHECK(direct.error().message.find("vertex address") != std::string::npos);
@@ -570,13 +512,13 @@ TEST_CASE("a mesh with bad geometry gets an error and leaves the cache and the o
         CHECK(t->pack.rejected == 2u); // checked before the lookup: never requested, never packed
         REQUIRE(t->first_rejection.has_value());
         CHECK(t->first_rejection->code == rtas::errc::non_finite_transform);
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
         loop.submit();
     }
     loop.wait_all();
     CHECK_FALSE(mgr->cache().find(7777).valid());
     CHECK(mgr->stats().blas_built == 3);
-    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(std::vector<bool>(3, true))) == 0);
+    CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(std::vector<bool>(3, true))) == 0);
 }
 
 TEST_CASE("LRU under a byte budget evicts idle BLAS through the ring, never one a frame in flight uses") {
@@ -594,11 +536,11 @@ TEST_CASE("LRU under a byte budget evicts idle BLAS through the ring, never one 
     std::vector<bool> drawn(sc.meshes.size(), true);
     auto frame = [&] {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
         (void)mgr.pump(cmd);
         auto t = mgr.build_tlas(cmd, sc.dc);
         REQUIRE(t.has_value());
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
+        tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
         loop.submit();
         return *t;
     };
@@ -615,7 +557,7 @@ TEST_CASE("LRU under a byte budget evicts idle BLAS through the ring, never one 
     for (std::uint32_t m = 0; m < 3; ++m) CHECK_FALSE(mgr.cache().find(sc.meshes[m]->id).valid());
     for (std::uint32_t m = 3; m < 6; ++m) CHECK(mgr.cache().find(sc.meshes[m]->id).valid());
     loop.wait_all();
-    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(drawn)) == 0);
+    CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(drawn)) == 0);
 
     // Drawn again: requested again, rebuilt, traced.
     std::fill(drawn.begin(), drawn.end(), true);
@@ -626,7 +568,7 @@ TEST_CASE("LRU under a byte budget evicts idle BLAS through the ring, never one 
     t = frame();
     CHECK(t.pack.written == 6);
     loop.wait_all();
-    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(drawn)) == 0);
+    CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(drawn)) == 0);
     CHECK(mgr.stats().blas_built == 9);
 }
 
@@ -639,17 +581,17 @@ TEST_CASE("moving objects: the TLAS is updated while the instance order holds, r
     const std::vector<bool> all(sc.meshes.size(), true);
     auto frame = [&] {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         (void)mgr->pump(cmd);
         auto t = mgr->build_tlas(cmd, sc.dc);
         REQUIRE(t.has_value());
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
         loop.submit();
         return *t;
     };
     auto check_trace = [&] {
         loop.wait_all();
-        CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
+        CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
     };
     for (int f = 0; f < 3; ++f) frame(); // built, then an update of the unchanged scene
     CHECK(frame().updated);
@@ -680,7 +622,7 @@ TEST_CASE("frame contract: more frames in flight than configured is errc::slot_i
     // would be frame 1's, which may still be building from its instance segment.
     for (int f = 0; f < 3; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, 0));
+        REQUIRE(mgr->begin_frame(loop.frame(), 0));
         CHECK_FALSE(mgr->pump(cmd).first_error.has_value());
         auto t = mgr->build_tlas(cmd, sc.dc);
         if (f < 2) {
@@ -695,7 +637,7 @@ TEST_CASE("frame contract: more frames in flight than configured is errc::slot_i
     }
     // Once frame 1 is known complete, frame 4 reuses its slot.
     VkCommandBuffer cmd = loop.begin();
-    REQUIRE(mgr->begin_frame(loop.frame, 1));
+    REQUIRE(mgr->begin_frame(loop.frame(), 1));
     (void)mgr->pump(cmd);
     CHECK(mgr->build_tlas(cmd, sc.dc).has_value());
     loop.submit();
@@ -713,16 +655,16 @@ TEST_CASE("frame contract: timeline values stepping by 2 rotate over both TLAS s
     for (int f = 0; f < 6; ++f) {
         VkCommandBuffer cmd = loop.begin();
         // frame % 2 == 0 for every frame: a slot chosen by frame % frames_in_flight would be the same each time.
-        REQUIRE(mgr->begin_frame(2 * loop.frame, 2 * loop.completed()));
+        REQUIRE(mgr->begin_frame(2 * loop.frame(), 2 * loop.completed()));
         (void)mgr->pump(cmd);
         REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
         tlas.push_back(mgr->tlas());
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
         loop.submit();
     }
     loop.wait_all();
     for (std::size_t i = 1; i < tlas.size(); ++i) CHECK(tlas[i] != tlas[i - 1]);
-    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
+    CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
 }
 
 TEST_CASE("frame order: tlas() is none until this frame's build_tlas; pump after build_tlas and a second build_tlas are errors") {
@@ -732,7 +674,7 @@ TEST_CASE("frame order: tlas() is none until this frame's build_tlas; pump after
     frame_loop loop;
     for (int f = 0; f < 2; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         CHECK(mgr->tlas() == VK_NULL_HANDLE); // never last frame's
         auto none = mgr->write_descriptor(VkDescriptorSet(VK_NULL_HANDLE), 1);
         CHECK(none.code() == rtas::errc::not_ready); // not a null-handle write (that needs nullDescriptor)
@@ -758,8 +700,8 @@ TEST_CASE("frame order: tlas() is none until this frame's build_tlas; pump after
         loop.submit();
     }
     // Frame numbers: not increasing, completed not below frame, completed going back: errors, no frame current.
-    CHECK(mgr->begin_frame(loop.frame, 0).code() == rtas::errc::out_of_order);
-    CHECK(mgr->begin_frame(loop.frame + 1, loop.frame + 1).code() == rtas::errc::out_of_order);
+    CHECK(mgr->begin_frame(loop.frame(), 0).code() == rtas::errc::out_of_order);
+    CHECK(mgr->begin_frame(loop.frame() + 1, loop.frame() + 1).code() == rtas::errc::out_of_order);
     CHECK(mgr->pump(VK_NULL_HANDLE).first_error->code == rtas::errc::out_of_order);
     CHECK(mgr->request(*sc.meshes[0]).code() == rtas::errc::out_of_order);
     loop.wait_all();
@@ -777,14 +719,14 @@ TEST_CASE("abandon_frame: a dropped command buffer's BLAS builds are undone, reb
     auto state = [&](std::uint32_t m) { return mgr->cache().get(mgr->cache().find(sc.meshes[m]->id))->state; };
     {
         VkCommandBuffer cmd = loop.begin(); // frame 1: everything requested
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         (void)mgr->pump(cmd);
         REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
         loop.submit();
     }
     {
         VkCommandBuffer cmd = loop.begin(); // frame 2: two BLAS built into a command buffer the engine then drops
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         CHECK(mgr->pump(cmd).built == 2);
         REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
         const std::uint32_t built_now = rtas::is_ready(state(0)) ? 0u : 2u; // which two the queue took
@@ -799,16 +741,16 @@ TEST_CASE("abandon_frame: a dropped command buffer's BLAS builds are undone, reb
     // Later frames build all four again and trace them.
     for (int f = 0; f < 4; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         CHECK_FALSE(mgr->pump(cmd).first_error.has_value());
         auto t = mgr->build_tlas(cmd, sc.dc);
         REQUIRE(t.has_value());
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
         loop.submit();
     }
     loop.wait_all();
     for (std::uint32_t m = 0; m < sc.meshes.size(); ++m) CHECK(rtas::is_ready(state(m)));
-    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
+    CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
 }
 
 TEST_CASE("abandon_frame after a refit: the deformed mesh is rebuilt from its new vertices") {
@@ -820,10 +762,10 @@ TEST_CASE("abandon_frame after a refit: the deformed mesh is rebuilt from its ne
     const std::vector<bool> all(sc.meshes.size(), true);
     auto frame = [&] {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         CHECK_FALSE(mgr->pump(cmd).first_error.has_value());
         REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
         loop.submit();
     };
     for (int f = 0; f < 3; ++f) frame();
@@ -837,7 +779,7 @@ TEST_CASE("abandon_frame after a refit: the deformed mesh is rebuilt from its ne
         }
     {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         REQUIRE(mgr->mark_deformed(*sc.meshes[0]));
         CHECK(mgr->pump(cmd).refit == 1);
         REQUIRE(mgr->build_tlas(cmd, sc.dc).has_value());
@@ -848,7 +790,7 @@ TEST_CASE("abandon_frame after a refit: the deformed mesh is rebuilt from its ne
     for (int f = 0; f < 3; ++f) frame();
     loop.wait_all();
     CHECK(rtas::is_ready(mgr->cache().get(mgr->cache().find(sc.meshes[0]->id))->state));
-    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all, lift, 0)) == 0);
+    CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(all, lift, 0)) == 0);
 }
 
 TEST_CASE("a failed build_tlas (instance ring growth out of memory): tlas() answers none, the next frame recovers") {
@@ -871,7 +813,7 @@ TEST_CASE("a failed build_tlas (instance ring growth out of memory): tlas() answ
         bool failed_once = false;
         for (int f = 0; f < 6; ++f) {
             VkCommandBuffer cmd = loop.begin();
-            REQUIRE(mgr.begin_frame(loop.frame, loop.completed()));
+            REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
             (void)mgr.pump(cmd);
             // Frame 3 has 4 ready meshes for a ring of 2: the growth's allocation fails.
             if (f == 2) alloc.fail_next = true;
@@ -884,13 +826,13 @@ TEST_CASE("a failed build_tlas (instance ring growth out of memory): tlas() answ
                 failed_once = true;
             } else {
                 REQUIRE_MESSAGE(t.has_value(), (t ? "" : t.error().message));
-                tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
+                tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
             }
             loop.submit();
         }
         loop.wait_all();
         CHECK(failed_once);
-        CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
+        CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
         mgr.shutdown();
     }
     CHECK(alloc.live == 0);
@@ -910,7 +852,7 @@ TEST_CASE("a mesh requested ahead gets the on-screen priority once it is drawn (
     only_last.OpaqueSurfaces.push_back({6, 0, sc.meshes[3].get(), glm::mat4(1.0f), 7});
     {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         for (auto& m : sc.meshes) REQUIRE(mgr->request(*m)); // streamed ahead, priority 0, in order 0..3
         REQUIRE(mgr->request(*sc.meshes[2], 5));            // an explicit priority raises a queued job too
         REQUIRE(mgr->build_tlas(cmd, only_last).has_value()); // mesh 3 is on screen
@@ -918,7 +860,7 @@ TEST_CASE("a mesh requested ahead gets the on-screen priority once it is drawn (
     }
     auto frame = [&] {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         CHECK(mgr->pump(cmd).built == 1);
         REQUIRE(mgr->build_tlas(cmd, only_last).has_value());
         loop.submit();
@@ -943,17 +885,17 @@ TEST_CASE("the instance ring is sized by the packed count: one render object per
     const std::vector<bool> all(sc.meshes.size(), true);
     for (int f = 0; f < 4; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         (void)mgr->pump(cmd);
         auto t = mgr->build_tlas(cmd, sc.dc);
         REQUIRE(t.has_value());
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
         loop.submit();
     }
     loop.wait_all();
     CHECK(mgr->tlas_builder().instance_capacity() == 8);
     CHECK(mgr->tlas_builder().stats().instance_reallocations == 0);
-    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
+    CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
 
     // Growth still happens when the packed count needs it: 4 more meshes' worth of unique placements.
     for (std::uint32_t m = 0; m < 4; ++m) {
@@ -962,7 +904,7 @@ TEST_CASE("the instance ring is sized by the packed count: one render object per
         sc.dc.OpaqueSurfaces.push_back(moved);
     }
     VkCommandBuffer cmd = loop.begin();
-    REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+    REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
     (void)mgr->pump(cmd);
     auto t = mgr->build_tlas(cmd, sc.dc);
     REQUIRE(t.has_value());
@@ -995,18 +937,18 @@ TEST_CASE("non-coherent upload memory: the instances are flushed before every TL
     counts().reset();
     for (int f = 0; f < 4; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         (void)mgr->pump(cmd);
         const int before = counts()[vk_fn::FlushMappedMemoryRanges];
         auto t = mgr->build_tlas(cmd, sc.dc);
         REQUIRE(t.has_value());
         CHECK(counts()[vk_fn::FlushMappedMemoryRanges] == before + (t->pack.written != 0 ? 1 : 0));
-        tracers[loop.frame % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
+        tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr->tlas(), rays);
         loop.submit();
     }
     loop.wait_all();
     CHECK(mgr->memory().flush_calls() >= 3);
-    CHECK(mismatches(tracers[loop.frame % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
+    CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
 }
 
 TEST_CASE("smaller defects: max_attempts 0, use after shutdown, mark_deformed on a failed mesh") {
@@ -1030,7 +972,7 @@ TEST_CASE("smaller defects: max_attempts 0, use after shutdown, mark_deformed on
     frame_loop loop;
     {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr->begin_frame(loop.frame, loop.completed()));
+        REQUIRE(mgr->begin_frame(loop.frame(), loop.completed()));
         REQUIRE(mgr->request(*sc.meshes[0]));
         alloc.fail_next = true; // the BLAS storage allocation fails: with one transient failure allowed, given up on
         auto p = mgr->pump(cmd);
@@ -1043,7 +985,7 @@ TEST_CASE("smaller defects: max_attempts 0, use after shutdown, mark_deformed on
     }
     loop.wait_all();
     mgr->shutdown();
-    CHECK(mgr->begin_frame(loop.frame + 1, loop.frame).code() == rtas::errc::out_of_order);
+    CHECK(mgr->begin_frame(loop.frame() + 1, loop.frame()).code() == rtas::errc::out_of_order);
     CHECK(mgr->request(*sc.meshes[1]).code() == rtas::errc::out_of_order);
     CHECK(mgr->pump(VK_NULL_HANDLE).first_error->code == rtas::errc::out_of_order);
     auto t = mgr->build_tlas(VK_NULL_HANDLE, sc.dc);

@@ -27,88 +27,46 @@ struct draw_list {
     std::vector<object> objects;
 };
 
-// A second device on the fixture's instance and physical device, with rtas's feature chain and nothing else.
-struct vulkan12_device {
-    VkDevice device = VK_NULL_HANDLE;
-    VkQueue queue = VK_NULL_HANDLE;
-    VkCommandPool pool = VK_NULL_HANDLE;
-    rtas::vk::dispatch d{};
-    std::vector<std::pair<VkBuffer, VkDeviceMemory>> buffers;
+// A second device on the fixture's instance and physical device, with rtas's feature chain and nothing else
+// (rtas_support::create_device with no extra features).
+struct vulkan12_device : rtas_support::device_context {
+    std::vector<buffer> buffers;
 
     vulkan12_device() {
         auto& c = gpu();
-        float prio = 1.0f;
-        VkDeviceQueueCreateInfo qci{VK_STRUCTURE_TYPE_DEVICE_QUEUE_CREATE_INFO};
-        qci.queueFamilyIndex = c.queue_family;
-        qci.queueCount = 1;
-        qci.pQueuePriorities = &prio;
         // No ray query either, like the H200 of the device machine: query_features picks the ray-tracing pipeline,
         // without which acceleration-structure commands are invalid (VUID-03617).
-        auto rep = rtas::vk::query_features(c.d, c.physical_device, {.ray_query = false});
-        REQUIRE(rep);
-        REQUIRE(rep->supported);
-        CHECK_FALSE(rep->ray_query);
-        CHECK(rep->ray_tracing_pipeline);
-        auto chain = rtas::vk::make_feature_chain(*rep);
-        VkPhysicalDeviceFeatures2 f2{VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_FEATURES_2};
-        f2.pNext = chain.link();
-        VkDeviceCreateInfo dci{VK_STRUCTURE_TYPE_DEVICE_CREATE_INFO};
-        dci.pNext = &f2;
-        dci.queueCreateInfoCount = 1;
-        dci.pQueueCreateInfos = &qci;
-        dci.enabledExtensionCount = static_cast<std::uint32_t>(rep->extensions.size());
-        dci.ppEnabledExtensionNames = rep->extensions.data();
-        REQUIRE(vkCreateDevice(c.physical_device, &dci, nullptr, &device) == VK_SUCCESS);
-        auto dr = rtas::vk::load_dispatch({.instance = c.instance, .physical_device = c.physical_device, .device = device,
-                                           .get_instance_proc_addr = vkGetInstanceProcAddr});
-        REQUIRE(dr);
-        d = *dr;
+        const rtas::vk::feature_request wanted[] = {{.ray_query = false}};
+        auto candidates = rtas_support::list_devices(c.inst, wanted);
+        REQUIRE(candidates);
+        const rtas_support::device_candidate* mine = nullptr;
+        for (const auto& k : *candidates)
+            if (k.physical_device == c.physical_device) mine = &k;
+        REQUIRE(mine != nullptr);
+        REQUIRE(mine->supported);
+        CHECK_FALSE(mine->features.ray_query);
+        CHECK(mine->features.ray_tracing_pipeline);
+        auto dev = rtas_support::create_device(c.inst, *mine);
+        REQUIRE(dev);
+        static_cast<rtas_support::device_context&>(*this) = std::move(*dev);
+        CHECK(queue_family == c.queue_family);
         // Reached through vkGetDeviceProcAddr on a 1.4 driver, but the feature is off: any use is invalid.
         MESSAGE("vkCmdPipelineBarrier2 " << std::string(d.CmdPipelineBarrier2 ? "is" : "is not")
                                          << " exposed; synchronization2 is not enabled");
-        vkGetDeviceQueue(device, c.queue_family, 0, &queue);
-        VkCommandPoolCreateInfo pci{VK_STRUCTURE_TYPE_COMMAND_POOL_CREATE_INFO};
-        pci.flags = VK_COMMAND_POOL_CREATE_RESET_COMMAND_BUFFER_BIT;
-        pci.queueFamilyIndex = c.queue_family;
-        REQUIRE(vkCreateCommandPool(device, &pci, nullptr, &pool) == VK_SUCCESS);
     }
     ~vulkan12_device() {
-        vkDeviceWaitIdle(device);
-        for (auto [b, m] : buffers) {
-            vkDestroyBuffer(device, b, nullptr);
-            vkFreeMemory(device, m, nullptr);
-        }
-        vkDestroyCommandPool(device, pool, nullptr);
-        vkDestroyDevice(device, nullptr);
+        if (device != VK_NULL_HANDLE) fn.DeviceWaitIdle(device);
+        for (auto& b : buffers) rtas_support::destroy(*this, b);
+        rtas_support::destroy(static_cast<rtas_support::device_context&>(*this));
     }
 
     // A host-visible geometry buffer with `bytes` copied in; returns its device address.
     VkDeviceAddress upload(const void* bytes, VkDeviceSize size) {
-        VkBufferCreateInfo bci{VK_STRUCTURE_TYPE_BUFFER_CREATE_INFO};
-        bci.size = size;
-        bci.usage = geometry_usage;
-        VkBuffer b = VK_NULL_HANDLE;
-        REQUIRE(vkCreateBuffer(device, &bci, nullptr, &b) == VK_SUCCESS);
-        VkMemoryRequirements req{};
-        vkGetBufferMemoryRequirements(device, b, &req);
-        const std::uint32_t type = find_memory_type(
-            req.memoryTypeBits, VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT);
-        VkMemoryAllocateFlagsInfo fl{VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_FLAGS_INFO};
-        fl.flags = VK_MEMORY_ALLOCATE_DEVICE_ADDRESS_BIT;
-        VkMemoryAllocateInfo mai{VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_INFO};
-        mai.pNext = &fl;
-        mai.allocationSize = req.size;
-        mai.memoryTypeIndex = type;
-        VkDeviceMemory m = VK_NULL_HANDLE;
-        REQUIRE(vkAllocateMemory(device, &mai, nullptr, &m) == VK_SUCCESS);
-        REQUIRE(vkBindBufferMemory(device, b, m, 0) == VK_SUCCESS);
-        void* p = nullptr;
-        REQUIRE(vkMapMemory(device, m, 0, VK_WHOLE_SIZE, 0, &p) == VK_SUCCESS);
-        std::memcpy(p, bytes, size);
-        buffers.emplace_back(b, m);
-        VkBufferDeviceAddressInfo ai{VK_STRUCTURE_TYPE_BUFFER_DEVICE_ADDRESS_INFO};
-        ai.buffer = b;
-        return vkGetBufferDeviceAddress(device, &ai);
+        auto b = rtas_support::make_buffer(*this, size, geometry_usage, rtas_support::memory_kind::host_visible);
+        REQUIRE(b);
+        std::memcpy(b->mapped, bytes, size);
+        buffers.push_back(*b);
+        return b->address;
     }
 };
 } // namespace

@@ -11,6 +11,7 @@
 
 #include <doctest/doctest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <memory>
@@ -121,8 +122,9 @@ public:
             vkWaitForFences(gpu().device, 1, &fence_[s], VK_TRUE, UINT64_MAX);
             vkResetFences(gpu().device, 1, &fence_[s]);
             pending_[s] = false;
-            completed_ = frame_ - n_;
         }
+        // Every frame up to frame - F has been waited for in its slot, or was dropped (nothing ran).
+        if (frame_ > n_) completed_ = std::max(completed_, frame_ - n_);
         vkResetCommandBuffer(cmd_[s], 0);
         VkCommandBufferBeginInfo bi{VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO};
         vkBeginCommandBuffer(cmd_[s], &bi);
@@ -146,6 +148,8 @@ public:
         vkQueueSubmit(gpu().queue, 1, &si, fence_[s]);
         pending_[s] = true;
     }
+    // The engine drops the frame's command buffer instead of submitting it (resize, minimise).
+    void drop() { vkEndCommandBuffer(cmd_[slot()]); }
     // Waits for every submitted frame (the engine's idle wait); completed() becomes frame().
     void wait_all() {
         for (std::uint32_t s = 0; s < n_; ++s)

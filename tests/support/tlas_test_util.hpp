@@ -1,5 +1,5 @@
 // Test-side helpers for TLAS tests: a simple allocator that satisfies rtas::vk::allocator (one VkBuffer and one
-// VkDeviceMemory per allocation, all calls through a dispatch table so counting tables see them), a frame ring of
+// VkDeviceMemory per allocation, made by rtas_support through the dispatch table it is given, so counting tables see them), a frame ring of
 // real command buffers and fences, a small scene of hand-built BLAS instanced on a grid, and GPU-vs-CPU comparison.
 #pragma once
 
@@ -61,47 +61,26 @@ public:
             usage |= VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR | VK_BUFFER_USAGE_TRANSFER_DST_BIT;
             break;
         }
-        const auto& d = *d_;
+        // Through d_, so a counting table sees these calls too.
+        auto b = rtas_support::make_buffer(*d_, gpu().memory, r.size, usage,
+                                           host ? rtas_support::memory_kind::host_visible
+                                                : rtas_support::memory_kind::device_local);
+        if (!b) return rtas::make_error(rtas::errc::out_of_device_memory, "simple_allocator: " + b.error().message);
         rtas::vk::allocation a{};
-        VkBufferCreateInfo bci{VK_STRUCTURE_TYPE_BUFFER_CREATE_INFO};
-        bci.size = r.size;
-        bci.usage = usage;
-        if (d.CreateBuffer(d.device, &bci, nullptr, &a.buffer) != VK_SUCCESS)
-            return rtas::make_error(rtas::errc::out_of_device_memory, "simple_allocator: vkCreateBuffer");
-        VkMemoryRequirements req{};
-        d.GetBufferMemoryRequirements(d.device, a.buffer, &req);
-        REQUIRE(req.alignment >= 1);
-        const VkMemoryPropertyFlags want = host ? VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT
-                                                : VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT;
-        const std::uint32_t type = find_memory_type(req.memoryTypeBits, want);
-        VkMemoryAllocateFlagsInfo fl{VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_FLAGS_INFO};
-        fl.flags = VK_MEMORY_ALLOCATE_DEVICE_ADDRESS_BIT;
-        VkMemoryAllocateInfo mai{VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_INFO};
-        mai.pNext = &fl;
-        mai.allocationSize = req.size;
-        mai.memoryTypeIndex = type;
-        VkDeviceMemory mem = VK_NULL_HANDLE;
-        if (d.AllocateMemory(d.device, &mai, nullptr, &mem) != VK_SUCCESS) {
-            d.DestroyBuffer(d.device, a.buffer, nullptr);
-            return rtas::make_error(rtas::errc::out_of_device_memory, "simple_allocator: vkAllocateMemory");
-        }
-        REQUIRE(d.BindBufferMemory(d.device, a.buffer, mem, 0) == VK_SUCCESS);
-        if (host) REQUIRE(d.MapMemory(d.device, mem, 0, VK_WHOLE_SIZE, 0, &a.mapped) == VK_SUCCESS);
-        VkBufferDeviceAddressInfo ai{VK_STRUCTURE_TYPE_BUFFER_DEVICE_ADDRESS_INFO};
-        ai.buffer = a.buffer;
-        a.address = d.GetBufferDeviceAddress(d.device, &ai);
+        a.buffer = b->handle;
+        a.address = b->address;
+        a.mapped = b->mapped;
         REQUIRE(a.address % r.alignment == 0);
         a.size = r.size;
-        a.id = reinterpret_cast<std::uint64_t>(mem);
+        a.id = reinterpret_cast<std::uint64_t>(b->memory);
         ++allocations[static_cast<int>(r.kind)];
         ++live;
         return a;
     }
 
     void free(const rtas::vk::allocation& a) {
-        const auto& d = *d_;
-        d.DestroyBuffer(d.device, a.buffer, nullptr);
-        d.FreeMemory(d.device, reinterpret_cast<VkDeviceMemory>(a.id), nullptr);
+        rtas_support::buffer b{.handle = a.buffer, .memory = reinterpret_cast<VkDeviceMemory>(a.id)};
+        rtas_support::destroy(*d_, b);
         --live;
     }
 
