@@ -16,6 +16,7 @@
 
 #include "common/example_context.hpp" // first: it routes RTAS_ASSERT
 #include "common/compute_pass.hpp"
+#include "common/hello_scene.hpp"
 
 #include <rtas/vulkan/manager.hpp>
 
@@ -210,31 +211,8 @@ private:
 };
 static_assert(rtas::vk::allocator<engine_allocator_adapter>);
 
-// ---- the scene: hello's ground and tile, traced by hello's shader ------------------------------------------------
 namespace {
-
-struct Mesh {
-    std::uint64_t id = 0;
-    std::vector<rtas::surface_desc> surfaces;
-};
-struct Object {
-    const Mesh* mesh = nullptr;
-    rtas::transform3x4 transform = rtas::identity_transform;
-    std::uint32_t custom_index = 0;
-};
-struct DrawList {
-    std::vector<Object> objects;
-};
-
-rtas::transform3x4 translate(float x, float y, float z) {
-    rtas::transform3x4 t = rtas::identity_transform;
-    t.m[0][3] = x, t.m[1][3] = y, t.m[2][3] = z;
-    return t;
-}
-
 constexpr std::uint64_t frames = 4;
-constexpr const char* expected[4] = {"ggAA", "ggAA", "BBgg", "BBgg"};
-
 } // namespace
 
 int main(int argc, char** argv) {
@@ -242,24 +220,8 @@ int main(int argc, char** argv) {
     engine_memory::allocator engine(ctx.d, ctx.properties.limits.nonCoherentAtomSize);
     engine_allocator_adapter adapter(engine, ctx.d);
 
-    const float positions[] = {-2, -2, 0, 2, -2, 0, 2, 2, 0, -2, 2, 0, 0, 0, 0, 2, 0, 0, 2, 2, 0, 0, 2, 0};
-    const std::uint32_t indices[] = {0, 1, 2, 0, 2, 3, 0, 1, 3, 1, 2, 3};
-    const VkBufferUsageFlags geometry = VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR;
-    example::buffer vb = ctx.make_buffer(sizeof positions, geometry, true);
-    example::buffer ib = ctx.make_buffer(sizeof indices, geometry, true);
-    std::memcpy(vb.mapped, positions, sizeof positions);
-    std::memcpy(ib.mapped, indices, sizeof indices);
-    auto surface = [&](std::uint32_t first_vertex, std::uint32_t first_index, std::uint32_t triangles) {
-        return rtas::surface_desc{.vertex_address = vb.address + first_vertex * 12u,
-                                  .vertex_stride = 12,
-                                  .max_vertex = 3,
-                                  .index_address = ib.address + first_index * 4u,
-                                  .triangle_count = triangles};
-    };
-    const Mesh ground{1, {surface(0, 0, 2)}};
-    const Mesh tile{2, {surface(4, 6, 1), surface(4, 9, 1)}};
-    const DrawList draw{{{&ground, translate(0, 0, 0), 'g'}, {&tile, translate(0, 0, 1), 'A'},
-                         {&tile, translate(-2, -2, 2), 'B'}}};
+    example::hello_scene scene(ctx); // hello's ground and tile, traced by hello's shader
+    const example::DrawList& draw = scene.draw;
 
     // The manager on the engine's allocator: the Allocator template parameter and the external_allocator pointer.
     using manager = rtas::vk::basic_manager<rtas::keep_all_policy, engine_allocator_adapter>;
@@ -297,16 +259,15 @@ int main(int argc, char** argv) {
     int wrong = 0;
     const auto* h = static_cast<const float*>(hits[frames % ctx.frames_in_flight].mapped);
     for (int i = 0; i < 16; ++i) {
-        const char want = expected[i / 4][i % 4];
-        const float want_t = want == 'g' ? 5.0f : want == 'A' ? 4.0f : 3.0f;
+        const char want = example::hello_expected[i / 4][i % 4];
+        const float want_t = example::hello_expected_t(want);
         if (h[2 * i] < 0 || static_cast<char>(h[2 * i + 1]) != want || std::fabs(h[2 * i] - want_t) > 1e-4f) ++wrong;
     }
 
     rt.shutdown();
     trace.destroy();
     for (auto& b : hits) ctx.destroy(b);
-    ctx.destroy(vb);
-    ctx.destroy(ib);
+    scene.destroy(ctx);
 
     const auto& st = engine.stats();
     std::printf("engine allocator: %u allocations made, %u live while running, %u left after shutdown; "

@@ -11,6 +11,7 @@
 
 #include "common/example_context.hpp" // first: it routes RTAS_ASSERT
 #include "common/compute_pass.hpp"
+#include "common/hello_scene.hpp" // Mesh, Object, DrawList: the application's own types
 
 #include <rtas/vulkan/manager.hpp>
 
@@ -18,55 +19,21 @@
 
 namespace {
 
-// ---- the application's own types: rtas detects these members ----------------------------------------------------
-struct Mesh {
-    std::uint64_t id = 0;                       // stable key: copies with one id share a BLAS
-    std::vector<rtas::surface_desc> surfaces;   // one triangle geometry each
-};
-struct Object {
-    const Mesh* mesh = nullptr;
-    rtas::transform3x4 transform = rtas::identity_transform;
-    std::uint32_t custom_index = 0;             // gl_InstanceCustomIndexEXT
-};
-struct DrawList {
-    std::vector<Object> objects;
-};
-
-rtas::transform3x4 translate(float x, float y, float z) {
-    rtas::transform3x4 t = rtas::identity_transform;
-    t.m[0][3] = x, t.m[1][3] = y, t.m[2][3] = z;
-    return t;
-}
+using example::DrawList;
+using example::Mesh;
+using example::Object;
 
 constexpr std::uint64_t frames = 6;
-// What the 4x4 grid must see once everything is built: g = ground (t 5), A = tile at z 1 (t 4), B = tile at z 2 (t 3).
-constexpr const char* expected[4] = {"ggAA", "ggAA", "BBgg", "BBgg"};
+const auto& expected = example::hello_expected;
 
 } // namespace
 
 int main(int argc, char** argv) {
     example::context ctx(argc, argv);
 
-    // Geometry: a ground square [-2,2]^2 (one surface) and a tile [0,2]^2 (two surfaces, one triangle each), z = 0.
-    const float positions[] = {-2, -2, 0, 2, -2, 0, 2, 2, 0, -2, 2, 0,   // ground
-                               0, 0, 0,  2, 0, 0,  2, 2, 0, 0, 2, 0};   // tile
-    const std::uint32_t indices[] = {0, 1, 2, 0, 2, 3, /* tile */ 0, 1, 3, 1, 2, 3};
-    const VkBufferUsageFlags geometry = VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR;
-    example::buffer vb = ctx.make_buffer(sizeof positions, geometry, true);
-    example::buffer ib = ctx.make_buffer(sizeof indices, geometry, true);
-    std::memcpy(vb.mapped, positions, sizeof positions);
-    std::memcpy(ib.mapped, indices, sizeof indices);
-    auto surface = [&](std::uint32_t first_vertex, std::uint32_t first_index, std::uint32_t triangles) {
-        return rtas::surface_desc{.vertex_address = vb.address + first_vertex * 12u,
-                                  .vertex_stride = 12,
-                                  .max_vertex = 3,
-                                  .index_address = ib.address + first_index * 4u,
-                                  .triangle_count = triangles};
-    };
-    const Mesh ground{1, {surface(0, 0, 2)}};
-    const Mesh tile{2, {surface(4, 6, 1), surface(4, 9, 1)}};
-    const DrawList draw{{{&ground, translate(0, 0, 0), 'g'}, {&tile, translate(0, 0, 1), 'A'},
-                         {&tile, translate(-2, -2, 2), 'B'}}};
+    // Geometry (examples/common/hello_scene.hpp): a ground square and a tile, drawn three times in all.
+    example::hello_scene scene(ctx);
+    const DrawList& draw = scene.draw;
 
     // The manager: two frames in flight, the seed's budget of one BLAS build per frame.
     rtas::vk::manager_create_info info;
@@ -95,7 +62,7 @@ int main(int argc, char** argv) {
             for (int col = 0; col < 4; ++col) {
                 const float t = h[(row * 4 + col) * 2], ci = h[(row * 4 + col) * 2 + 1];
                 line[col] = t < 0 ? '.' : static_cast<char>(ci);
-                const float want_t = expected[row][col] == 'g' ? 5.0f : expected[row][col] == 'A' ? 4.0f : 3.0f;
+                const float want_t = example::hello_expected_t(expected[row][col]);
                 if (frame == frames && (line[col] != expected[row][col] || std::fabs(t - want_t) > 1e-4f)) ++wrong;
                 if (frame == 1 && t >= 0) ++wrong; // nothing is built before the first pump
             }
@@ -126,8 +93,7 @@ int main(int argc, char** argv) {
     rt.shutdown();
     trace.destroy();
     for (auto& b : hits) ctx.destroy(b);
-    ctx.destroy(vb);
-    ctx.destroy(ib);
+    scene.destroy(ctx);
     if (wrong) std::fprintf(stderr, "hello: %d ray(s) saw the wrong thing\n", wrong);
     else std::printf("hello: the final frame's hits match (g ground, A/B tiles, . miss)\n");
     const int rc = ctx.finish();
