@@ -15,20 +15,14 @@
 
 #include <rtas/vulkan/dispatch.hpp>
 #include <rtas/vulkan/features.hpp>
+#include <rtas_support/vk_support.hpp>
 
 namespace rtas_test {
 
-struct gpu_context {
-    VkInstance instance = VK_NULL_HANDLE;
-    VkPhysicalDevice physical_device = VK_NULL_HANDLE;
-    VkDevice device = VK_NULL_HANDLE;
-    VkQueue queue = VK_NULL_HANDLE;
-    std::uint32_t queue_family = 0;
-    VkCommandPool pool = VK_NULL_HANDLE;
-    VkDebugUtilsMessengerEXT messenger = VK_NULL_HANDLE;
-    rtas::vk::dispatch d{};
-    rtas::vk::feature_report features{};
-    VkPhysicalDeviceMemoryProperties memory{};
+// The fixture's device (rtas_support's: handles, queue, pool, rtas's table `d`, the feature report, memory
+// properties) plus what the tests ask of it.
+struct gpu_context : rtas_support::device_context {
+    rtas_support::instance inst;
     std::string device_name;
     VkDriverId driver_id{};            // VK_DRIVER_ID_MESA_LLVMPIPE, VK_DRIVER_ID_NVIDIA_PROPRIETARY, ...
     bool ray_query = false;            // VK_KHR_ray_query enabled (lavapipe)
@@ -79,13 +73,7 @@ public:
 // The first memory type of the fixture's physical device in `bits` with all of `want` (exits if none).
 std::uint32_t find_memory_type(std::uint32_t bits, VkMemoryPropertyFlags want);
 
-struct buffer {
-    VkBuffer handle = VK_NULL_HANDLE;
-    VkDeviceMemory memory = VK_NULL_HANDLE;
-    VkDeviceAddress address = 0;
-    void* mapped = nullptr;
-    VkDeviceSize size = 0;
-};
+using buffer = rtas_support::buffer;
 
 // A buffer with its own memory and a device address. host_visible: HOST_VISIBLE|HOST_COHERENT, mapped.
 buffer make_buffer(VkDeviceSize size, VkBufferUsageFlags usage, bool host_visible = true);
