@@ -2,7 +2,7 @@
 #define RTAS_BUILD_QUEUE_HPP
 
 // Frame-sliced BLAS build queue: dedup by handle, cancel, priority with aging, a per-frame budget in builds,
-// triangles and bytes (the seed counts meshes only: seed defect 9), and bounded retries.
+// triangles and bytes, and bounded retries.
 //
 // Order: highest effective priority first, effective = priority + aging_per_frame * (frame - enqueued_frame);
 // ties go first-come first-served. With aging_per_frame > 0 every job eventually outranks any newer job, so none
@@ -48,7 +48,7 @@ struct build_job {
 // Per-frame build budget. Each limit of 0 means unlimited. A slice never exceeds a limit except when its first job
 // alone does (that job goes alone).
 struct build_budget {
-    std::uint32_t max_builds = 0;    // BLAS builds per slice (the seed: 1)
+    std::uint32_t max_builds = 0;    // BLAS builds per slice
     std::uint64_t max_triangles = 0; // sum of job triangles per slice
     std::uint64_t max_bytes = 0;     // sum of job bytes per slice (BLAS + scratch estimate)
 };
@@ -300,7 +300,7 @@ public:
     std::uint64_t gave_up_count() const noexcept { return gave_up_; }
     // Transient failures that backed off (over the queue's lifetime).
     std::uint64_t backed_off_count() const noexcept { return backed_off_; }
-    const build_queue_create_info& info() const noexcept { return info_; }
+    const build_queue_create_info& create_info() const noexcept { return info_; }
     // Effective priority of a queued job at frame (for diagnostics and tests).
     std::int64_t effective_priority(const build_job& j, std::uint64_t frame) const noexcept {
         return std::int64_t(j.priority) + std::int64_t(info_.aging_per_frame) * (std::int64_t(frame) - std::int64_t(j.enqueued_frame));

@@ -5,9 +5,8 @@
 //
 // retire(object, value): `value` is the frame (or timeline value) whose completion ends every GPU use of the
 // object -- with N frames in flight that is the frame that last recorded a use, not "the previous fence". collect(
-// completed) destroys exactly the objects with value <= completed, each once, never earlier. This honours every
-// frame in flight (the seed waits for one fence while two frames are in flight and destroys BLAS the other frame
-// still reads: seed defect 6).
+// completed) destroys exactly the objects with value <= completed, each once, never earlier, so an object used by
+// any of several frames in flight outlives all of them.
 //
 // Storage is a FIFO ring: retire and collect are amortised O(1) and allocation-free once the ring has grown to the
 // peak number of pending objects. Values are expected to be non-decreasing; a value lower than the newest pending

@@ -2,8 +2,8 @@
 #define RTAS_GLM_HPP
 
 // GLM adapter (optional; the core never includes GLM). Makes glm::mat4 (column-major, m[col][row]) a
-// transform_source: transform[row][col] = m[col][row] for rows 0..2 (the bottom row 0,0,0,1 is dropped), exactly
-// the seed's conversion. Include after or instead of rtas/traits.hpp.
+// transform_source: transform[row][col] = m[col][row] for rows 0..2 (the bottom row 0,0,0,1 is dropped). Include
+// after or instead of rtas/traits.hpp.
 
 #include <glm/mat4x4.hpp>
 

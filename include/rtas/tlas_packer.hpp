@@ -5,16 +5,16 @@
 // host-visible instance buffer of the current frame in flight). Makes no Vulkan calls.
 //
 // Per render object (through draw_access): validate the fields, look the mesh up (lookup(mesh) -> blas_ref; the
-// backend plugs its cache in, and the lookup itself queues missing meshes: the seed's "skip not ready and ask"
-// contract), then emit a record. Render objects that name the same BLAS with the same transform and fields -- the
-// seed emits one per surface -- become ONE record (seed defect 8), adjacent or not. Optionally the records are
-// ordered along a Morton curve of their translations (lavapipe traces unordered instances 600-1000x slower); each
+// backend plugs its cache in, and the lookup itself queues missing meshes: a mesh that is not ready is skipped and
+// asked for), then emit a record. Render objects that name the same BLAS with the same transform and fields (an
+// engine drawing one object per surface) become ONE record, adjacent or not. Optionally the records are ordered
+// along a Morton curve of their translations (builders that keep input order trace such a TLAS much faster); each
 // record keeps its own custom index, so shaders still find their object.
 //
 // Memory and passes (see docs/PERFORMANCE.md for measurements):
 //  - both off: records are written straight into the span, one sequential pass.
-//  - coalescing: still one pass. A record equal to the previous candidate is dropped at once (the seed's
-//    per-surface objects are adjacent); the others are batched (coalesce_batch at a time), hashed, their table
+//  - coalescing: still one pass. A record equal to the previous candidate is dropped at once (per-surface
+//    objects are adjacent); the others are batched (coalesce_batch at a time), hashed, their table
 //    slots prefetched, then probed in an open-addressing table of (hash tag, index) pairs. New records are kept in
 //    a packer-owned host copy (the exact compare on a tag match reads that copy, never the span) and written to the
 //    span in the same pass, in first-occurrence order.
@@ -131,7 +131,7 @@ public:
         reserve(info.initial_capacity);
     }
 
-    const tlas_packer_create_info& info() const noexcept { return info_; }
+    const tlas_packer_create_info& create_info() const noexcept { return info_; }
     void set_coalesce(bool on) noexcept { info_.coalesce = on; }
     void set_spatial_order(bool on) noexcept { info_.spatial_order = on; }
     void reserve(std::size_t objects) {
@@ -205,7 +205,7 @@ private:
             bool have_prev = false;
             for (const auto& obj : D::objects(dc)) {
                 if (!make_record<D>(obj, lookup, r)) continue;
-                // Fast path: equal to the previous candidate (the seed emits one object per surface back to back).
+                // Fast path: equal to the previous candidate (per-surface objects come back to back).
                 if (have_prev && same(batch_[batched ? batched - 1 : coalesce_batch - 1], r)) {
                     ++stats_.coalesced;
                     continue;
@@ -347,7 +347,7 @@ private:
     void begin_coalesce(std::size_t records) {
         table_cap_ = table_capacity_for(records);
         if (slots_.size() < table_cap_) slots_.resize(table_cap_);
-        std::fill_n(slots_.begin(), table_cap_, slot{}); // sequential clear, about 1 ms per 1M slots
+        std::fill_n(slots_.begin(), table_cap_, slot{}); // sequential clear
     }
 
     // Stages r and its translation (Morton order), keeping the translation bounds.

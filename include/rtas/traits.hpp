@@ -38,13 +38,13 @@ constexpr std::uint32_t index_size(index_type t) noexcept {
 }
 
 // One triangle geometry of a BLAS, as the backend records it. Addresses are VkDeviceAddress values that already
-// include every offset (the seed: index_address = index buffer base + firstIndex * 4). Plain value: the cache
+// include every offset (index_address = index buffer address + first index * index size). Plain value: the cache
 // captures copies at request time and the backend builds from those, never from the mesh object.
 // Surfaces with triangle_count 0 are skipped by the builder.
 struct surface_desc {
     std::uint64_t vertex_address = 0;                   // first vertex position; must not be 0
     VkFormat vertex_format = VK_FORMAT_R32G32B32_SFLOAT; // position format
-    std::uint64_t vertex_stride = 0;                     // bytes between vertices; must not be 0 (seed: 64)
+    std::uint64_t vertex_stride = 0;                     // bytes between vertices; must not be 0
     std::uint32_t max_vertex = 0;                        // highest vertex index referenced
     std::uint64_t index_address = 0;                     // first index; must not be 0 unless index is none
     index_type index = index_type::u32;                  // index width
@@ -67,11 +67,11 @@ static_assert(sizeof(transform3x4) == sizeof(VkTransformMatrixKHR), "transform3x
 
 inline constexpr transform3x4 identity_transform{{{1, 0, 0, 0}, {0, 1, 0, 0}, {0, 0, 1, 0}}};
 
-// Bytes per triangle assumed by the default byte estimate when a mesh gives none (lavapipe measured about 104;
-// rounded up so budgets err on the safe side).
+// Bytes per triangle assumed by the default byte estimate when a mesh gives none (an over-estimate, so budgets
+// err on the safe side; docs/PERFORMANCE.md gives the measured figure).
 inline constexpr std::uint64_t default_bytes_per_triangle = 128;
 
-// Default per-instance fields (the seed's).
+// Default per-instance fields: visible to every ray mask, no face culling.
 inline constexpr std::uint32_t default_instance_mask = 0xFF;
 inline constexpr std::uint32_t default_instance_flags = VK_GEOMETRY_INSTANCE_TRIANGLE_FACING_CULL_DISABLE_BIT_KHR;
 
