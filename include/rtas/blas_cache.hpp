@@ -7,7 +7,7 @@
 // Identity. A mesh with a key (mesh_traits<Mesh>::key) is identified by that key: copies with the same key share one
 // entry. A mesh without a key must be passed as std::shared_ptr: the key is its address and the entry remembers a
 // weak_ptr to the owner, so a new mesh allocated at a freed mesh's address is recognised as new and never gets the
-// old BLAS (seed defect 7, ABA). At request time the entry captures copies of the surface_descs and buffer handles;
+// old BLAS (no ABA). At request time the entry captures copies of the surface_descs and buffer handles;
 // the backend builds from those, and remove / remove_by_buffer never touch a mesh object, so a mesh may be freed at
 // any time. An entry whose shared_ptr owner has died is never built (wants_build answers false) and is removed by
 // collect_expired, its payload going to `retire` like any removal.
@@ -21,8 +21,8 @@
 // (set_surface_limits; the manager passes the builder's), so geometry the builder would reject never enters the
 // cache. Every error about a mesh names it: "mesh 800" (its key) or "mesh 0x55d0c0a0" (its address).
 //
-// States: absent -> queued -> building -> built (-> compacting -> compacted); building -> queued (retry);
-// building -> failed. Only built, compacting and compacted are ready (may be instanced by a TLAS).
+// States: absent -> queued -> building -> built (-> compacted); building -> queued (retry); building -> failed.
+// Only built and compacted are ready (may be instanced by a TLAS).
 // Handles are dense {index, generation}: O(1) access; a removed entry's handle is stale forever (generation).
 // Per-frame path (request / find / get / touch on a cached mesh) is allocation-free.
 // Exceptions: rtas throws nothing itself; std::bad_alloc from a capture (a miss) propagates with the cache unchanged.
@@ -49,11 +49,11 @@
 
 namespace rtas {
 
-enum class blas_state : std::uint8_t { absent, queued, building, built, compacting, compacted, failed };
+enum class blas_state : std::uint8_t { absent, queued, building, built, compacted, failed };
 
 // Whether a BLAS in state s may be referenced by a TLAS.
 constexpr bool is_ready(blas_state s) noexcept {
-    return s == blas_state::built || s == blas_state::compacting || s == blas_state::compacted;
+    return s == blas_state::built || s == blas_state::compacted;
 }
 
 constexpr const char* to_string(blas_state s) noexcept {
@@ -62,7 +62,6 @@ constexpr const char* to_string(blas_state s) noexcept {
     case blas_state::queued: return "queued";
     case blas_state::building: return "building";
     case blas_state::built: return "built";
-    case blas_state::compacting: return "compacting";
     case blas_state::compacted: return "compacted";
     case blas_state::failed: return "failed";
     }
@@ -118,7 +117,7 @@ concept blas_cache_policy = std::movable<P> && requires(const P& p, const policy
     { p.may_evict(f, e) } -> std::convertible_to<bool>;
 };
 
-// The seed's policy: never evict; entries live until removed.
+// Never evicts: entries live until removed.
 struct keep_all_policy {
     constexpr bool wants_eviction(const policy_frame&) const noexcept { return false; }
     constexpr bool may_evict(const policy_frame&, const policy_entry&) const noexcept { return false; }
@@ -340,8 +339,6 @@ public:
         slots_[h.index].e.failure = std::move(why);
         return {};
     }
-    // built -> compacting (a compaction copy was recorded).
-    result<void> mark_compacting(blas_handle h) { return transition(h, blas_state::built, blas_state::compacting, "mark_compacting"); }
 
     // queued|building -> built: stores the payload, its device address and its bytes. The build is GPU work of the
     // current frame (the one begin_frame started), so it counts as a use: the entry is pinned until that frame
@@ -361,7 +358,7 @@ public:
         return {};
     }
 
-    // built|compacting -> compacted (or a LOD / rebuild swap): installs the new payload, hands the old one to
+    // built|compacted -> compacted (or a LOD / rebuild swap): installs the new payload, hands the old one to
     // retire; counts as a use in the current frame (the copy). On error the new payload is NOT consumed.
     template <class Retire>
     result<void> replace_payload(blas_handle h, Payload&& payload, std::uint64_t device_address, std::uint64_t bytes,
@@ -406,7 +403,7 @@ public:
         return {};
     }
 
-    // built|compacting|compacted -> queued: the commands that wrote the payload will never run (the engine dropped
+    // built|compacted -> queued: the commands that wrote the payload will never run (the engine dropped
     // the frame's command buffer). The payload goes to retire, resident bytes drop, and the entry waits for a new
     // build (push it to the build queue again). Errors (stale handle, entry not ready) leave it unchanged.
     template <class Retire>
@@ -427,12 +424,12 @@ public:
         return {};
     }
 
-    // built|compacting -> compacted, after the backend swapped the compacted structure into payload(h) in place
+    // built -> compacted, after the backend swapped the compacted structure into payload(h) in place
     // (and retired the original itself). Counts as a use in the current frame (the copy).
     result<void> mark_compacted(blas_handle h, std::uint64_t device_address, std::uint64_t bytes) {
         if (!live(h)) return stale("mark_compacted");
         entry_type& e = slots_[h.index].e;
-        if (e.state != blas_state::built && e.state != blas_state::compacting)
+        if (e.state != blas_state::built)
             return make_error(errc::invalid_argument, std::string("mark_compacted: entry is ") + to_string(e.state));
         if (auto r = set_address(h, device_address, bytes); !r) return r;
         e.state = blas_state::compacted;

@@ -201,7 +201,7 @@ TEST_CASE_TEMPLATE("state machine: legal transitions, illegal ones answer errors
     auto h = c.request(F::arg(m), 1, r)->handle;
     CHECK(c.wants_build(h));
     CHECK(c.mark_failed(h).code() == rtas::errc::invalid_argument); // queued -> failed is not legal
-    CHECK(c.mark_compacting(h).code() == rtas::errc::invalid_argument);
+    CHECK(c.mark_compacted(h, 0x5000, 10).code() == rtas::errc::invalid_argument); // queued -> compacted is not legal
     REQUIRE(c.mark_building(h));
     CHECK_FALSE(c.wants_build(h));
     CHECK(c.mark_building(h).code() == rtas::errc::invalid_argument);
@@ -212,8 +212,7 @@ TEST_CASE_TEMPLATE("state machine: legal transitions, illegal ones answer errors
     CHECK(p.token != nullptr); // not consumed on error
     REQUIRE(c.mark_built(h, std::move(p), 0x5000, 10));
     CHECK(c.get(h)->state == rtas::blas_state::built);
-    REQUIRE(c.mark_compacting(h));
-    CHECK(c.request(F::arg(m), 2, r)->ready()); // compacting is still ready
+    CHECK(c.request(F::arg(m), 2, r)->ready()); // built is ready
     payload small{6};
     REQUIRE(c.replace_payload(h, std::move(small), 0x6000, 4, r));
     CHECK(r.ids == std::vector<int>{5});
