@@ -21,9 +21,11 @@
 // (set_surface_limits; the manager passes the builder's), so geometry the builder would reject never enters the
 // cache. Every error about a mesh names it: "mesh 800" (its key) or "mesh 0x55d0c0a0" (its address).
 //
-// States: absent -> queued -> building -> built (-> compacted); building -> queued (retry); building -> failed.
-// Only built and compacted are ready (may be instanced by a TLAS).
-// Handles are dense {index, generation}: O(1) access; a removed entry's handle is stale forever (generation).
+// Requests from other threads. A loader thread captures a mesh with rtas::capture_mesh(mesh, cache.capture_rules())
+// (rtas/mesh_capture.hpp: pure, thread-safe) and the owner thread submits the value with request(captured, ...),
+// directly or through rtas::request_queue; the mesh itself is never touched on the owner thread.
+//
+// States and handles: rtas/blas_entry.hpp. Eviction: rtas/blas_cache_policy.hpp.
 // Per-frame path (request / find / get / touch on a cached mesh) is allocation-free.
 // Exceptions: rtas throws nothing itself; std::bad_alloc from a capture (a miss) propagates with the cache unchanged.
 // Not thread-safe: one owner thread.
@@ -40,101 +42,17 @@
 #include <utility>
 #include <vector>
 
+#include "rtas/blas_cache_policy.hpp"
+#include "rtas/blas_entry.hpp"
 #include "rtas/config.hpp"
 #include "rtas/detail/hash.hpp"
 #include "rtas/fwd.hpp"
+#include "rtas/mesh_capture.hpp"
 #include "rtas/result.hpp"
 #include "rtas/surface_validator.hpp"
 #include "rtas/traits.hpp"
 
 namespace rtas {
-
-enum class blas_state : std::uint8_t { absent, queued, building, built, compacted, failed };
-
-// Whether a BLAS in state s may be referenced by a TLAS.
-constexpr bool is_ready(blas_state s) noexcept {
-    return s == blas_state::built || s == blas_state::compacted;
-}
-
-constexpr const char* to_string(blas_state s) noexcept {
-    switch (s) {
-    case blas_state::absent: return "absent";
-    case blas_state::queued: return "queued";
-    case blas_state::building: return "building";
-    case blas_state::built: return "built";
-    case blas_state::compacted: return "compacted";
-    case blas_state::failed: return "failed";
-    }
-    return "?";
-}
-
-// Dense handle of a cache entry. Trivially copyable; stale once its entry is removed (the slot's generation moves
-// on), which every API detects.
-struct blas_handle {
-    static constexpr std::uint32_t invalid_index = 0xFFFFFFFFu;
-    std::uint32_t index = invalid_index;
-    std::uint32_t generation = 0;
-
-    constexpr bool valid() const noexcept { return index != invalid_index; }
-    friend constexpr bool operator==(const blas_handle&, const blas_handle&) = default;
-};
-
-// Answer of blas_cache::request. queued_now: this call created the entry (the caller pushes it to the build queue).
-struct blas_lookup {
-    blas_handle handle{};
-    blas_state state = blas_state::absent;
-    std::uint64_t device_address = 0; // non-zero only when ready()
-    bool queued_now = false;
-    std::uint64_t triangles = 0;      // the entry's estimates, for the build job
-    std::uint64_t bytes = 0;
-
-    constexpr bool ready() const noexcept { return is_ready(state); }
-    constexpr blas_ref ref() const noexcept { return {ready(), ready() ? device_address : 0}; }
-    // What the TLAS packer needs: lets a lookup return blas_lookup directly.
-    constexpr operator blas_ref() const noexcept { return ref(); }
-};
-
-// What a policy sees of the cache at begin_frame.
-struct policy_frame {
-    std::uint64_t frame = 0;           // the frame being started
-    std::uint64_t completed_frame = 0; // every frame <= this has completed on the GPU
-    std::uint64_t resident_bytes = 0;  // sum of bytes of ready entries
-    std::size_t entry_count = 0;
-};
-// What a policy sees of one eviction candidate (ready, not pinned by a frame in flight).
-struct policy_entry {
-    std::uint64_t key = 0;
-    std::uint64_t bytes = 0;
-    std::uint64_t last_used = 0;
-    bool deformable = false;
-};
-
-// A cache policy. begin_frame walks ready, unpinned entries least-recently-used first while wants_eviction() holds,
-// evicting each for which may_evict() is true; the first false ends the walk (candidates only get younger).
-template <class P>
-concept blas_cache_policy = std::movable<P> && requires(const P& p, const policy_frame& f, const policy_entry& e) {
-    { p.wants_eviction(f) } -> std::convertible_to<bool>;
-    { p.may_evict(f, e) } -> std::convertible_to<bool>;
-};
-
-// Never evicts: entries live until removed.
-struct keep_all_policy {
-    constexpr bool wants_eviction(const policy_frame&) const noexcept { return false; }
-    constexpr bool may_evict(const policy_frame&, const policy_entry&) const noexcept { return false; }
-};
-
-// Least-recently-used under a byte budget: while resident bytes exceed byte_budget, evict the least recently used
-// entry that has been idle for at least min_idle_frames frames. Entries referenced by a frame still in flight are
-// never offered (pinned), whatever the budget.
-struct lru_policy {
-    std::uint64_t byte_budget = 512ull << 20;  // resident BLAS bytes the cache aims to stay under
-    std::uint64_t min_idle_frames = 8;         // frames an entry must go unused before it may be evicted
-
-    constexpr bool wants_eviction(const policy_frame& f) const noexcept { return f.resident_bytes > byte_budget; }
-    constexpr bool may_evict(const policy_frame& f, const policy_entry& e) const noexcept {
-        return f.frame >= e.last_used + min_idle_frames;
-    }
-};
 
 struct blas_cache_create_info {
     // Entries reserved up front (slots and key map), so the first frames do not reallocate.
@@ -144,81 +62,6 @@ struct blas_cache_create_info {
     // The device's limits for the surface validator (rtas::vk::query_surface_limits); the default checks formats
     // against the mandatory list only.
     surface_limits limits{};
-};
-
-namespace detail {
-// One address per mesh type: the entry remembers which type captured it (keys are shared across types).
-template <class Mesh>
-inline constexpr char mesh_type_tag = 0;
-
-// Hash of what a BLAS is built from. Deformable meshes may move their vertices (refits): only the topology counts.
-inline std::uint64_t surface_hash(std::uint64_t h, const surface_desc& d, bool deformable) noexcept {
-    auto mix = [&h](std::uint64_t v) { h = mix64(h ^ (v + 0x9e3779b97f4a7c15ull + (h << 6) + (h >> 2))); };
-    mix(d.triangle_count);
-    mix(d.max_vertex);
-    mix(static_cast<std::uint64_t>(d.vertex_format));
-    mix(static_cast<std::uint64_t>(d.index));
-    mix(d.opaque ? 1u : 0u);
-    if (!deformable) {
-        mix(d.vertex_address);
-        mix(d.vertex_stride);
-        mix(d.index_address);
-    }
-    return h;
-}
-template <class Mesh>
-std::uint64_t geometry_hash(const Mesh& mesh, bool deformable) {
-    using A = mesh_access<Mesh>;
-    const std::size_t n = A::surface_count(mesh);
-    std::uint64_t h = mix64(n);
-    for (std::size_t s = 0; s < n; ++s) h = surface_hash(h, A::surface(mesh, s), deformable);
-    return h;
-}
-
-// "mesh 800" for a key, "mesh 0x55d0c0a0" for an address (a mesh without a key).
-inline std::string mesh_name(std::uint64_t key, bool by_pointer) {
-    if (!by_pointer) return "mesh " + std::to_string(key);
-    char hex[19] = "0x";
-    int n = 2;
-    for (int shift = 60; shift >= 0; shift -= 4) {
-        const unsigned d = static_cast<unsigned>(key >> shift) & 0xFu;
-        if (n == 2 && d == 0 && shift != 0) continue;
-        hex[n++] = static_cast<char>(d < 10 ? '0' + d : 'a' + d - 10);
-    }
-    hex[n] = 0;
-    return std::string("mesh ") + hex;
-}
-} // namespace detail
-
-// One cache entry. Read-only to users through get(); the backend builds from surfaces.
-template <class Payload>
-struct blas_entry {
-    std::uint64_t key = 0;
-    blas_state state = blas_state::absent;
-    std::vector<surface_desc> surfaces;   // captured at request time
-    std::vector<std::uint64_t> buffers;   // captured at request time (for remove_by_buffer)
-    std::uint64_t triangle_estimate = 0;
-    std::uint64_t byte_estimate = 0;
-    std::uint64_t bytes = 0;              // actual bytes once built (0 before)
-    std::optional<Payload> payload;       // present in built / compacting / compacted
-    std::uint64_t device_address = 0;     // the TLAS's accelerationStructureReference once ready
-    std::uint64_t last_used = 0;          // newest frame that requested or touched it
-    bool deformable = false;
-    bool by_pointer = false;              // identified by address (a mesh without mesh_traits::key)
-    const void* type = nullptr;           // which mesh type captured it (detail::mesh_type_tag)
-    std::uint64_t geometry_hash = 0;      // of the captured surfaces (detail::geometry_hash)
-    error failure{};                      // why the backend gave up, in state failed (code ok otherwise)
-
-    // How errors name this entry's mesh: "mesh <key>" or "mesh 0x<address>".
-    std::string name() const { return detail::mesh_name(key, by_pointer); }
-};
-
-// A mesh whose build the backend gave up on (state failed), as blas_cache::failed lists it.
-struct failed_mesh {
-    blas_handle handle{};
-    std::uint64_t key = 0;   // mesh_traits::key, or the address of a mesh without one
-    bool by_pointer = false; // key is an address
-    error failure{};         // the last build error, naming the mesh
 };
 
 // basic_blas_cache<Payload, Policy>. Payload: the backend's BLAS object (e.g. {VkAccelerationStructureKHR, address,
@@ -253,9 +96,9 @@ public:
 
     // ---- identity helpers (never dereference) -------------------------------------------------------------------
     // Key of a mesh without mesh_traits::key: its address. Works on freed pointers (no dereference).
-    static std::uint64_t pointer_key(const void* p) noexcept {
-        return static_cast<std::uint64_t>(reinterpret_cast<std::uintptr_t>(p));
-    }
+    static std::uint64_t pointer_key(const void* p) noexcept { return detail::pointer_key(p); }
+    // What capture_mesh checks a mesh against: this cache's limits (copy it to loader threads).
+    mesh_capture_rules capture_rules() const noexcept { return {validator_, info_.max_surfaces_per_mesh}; }
 
     // ---- per-frame path -----------------------------------------------------------------------------------------
     // Looks the mesh up at `frame` and marks it used; on a miss validates the mesh, captures its surfaces and buffer
@@ -303,6 +146,35 @@ public:
     template <class Mesh, class Retire>
     result<blas_lookup> request(Mesh* mesh, std::uint64_t frame, Retire&& retire) {
         return request(static_cast<const Mesh*>(mesh), frame, retire);
+    }
+    // The same for a mesh captured earlier, possibly on another thread (rtas::capture_mesh). A hit answers as above
+    // and drops the capture; a miss checks the captured surfaces again against this cache's limits (O(surfaces),
+    // allocation-free when they pass) and moves them into the new entry. A capture by address whose owner has died
+    // since is errc::not_found, leaving the cache unchanged (a live entry at that address is another mesh).
+    template <class Retire>
+    result<blas_lookup> request(captured_mesh&& mesh, std::uint64_t frame, Retire&& retire) {
+        if (mesh.by_pointer && mesh.owner.expired())
+            return make_error(errc::not_found, mesh.name() + ": the mesh died before its capture was submitted");
+        const std::uint32_t found = map_.find(mesh.key);
+        if (found != detail::flat_u64_map::npos) {
+            if (mesh.by_pointer && !same_owner(slots_[found].owner, mesh.owner)) {
+                remove_slot(found, retire); // a dead mesh's entry at this address (ABA)
+            } else {
+                if (result<void> h = check_hit(found, mesh.type); !h) return std::move(h).error();
+                RTAS_ASSERT(mesh.geometry_hash == slots_[found].e.geometry_hash,
+                            "rtas::blas_cache: a key arrived again with different geometry (remove it first)");
+                touch_slot(found, frame);
+                return answer(found, false);
+            }
+        }
+        const std::string name = mesh.name();
+        if (mesh.surfaces.size() > info_.max_surfaces_per_mesh)
+            return make_error(errc::out_of_range, name + " has " + std::to_string(mesh.surfaces.size()) +
+                                                      " surfaces, more than max_surfaces_per_mesh " +
+                                                      std::to_string(info_.max_surfaces_per_mesh));
+        if (result<void> v = validator_.check(mesh.surfaces, name); !v) return std::move(v).error();
+        const std::uint32_t i = reserve_slot();
+        return commit(i, std::move(mesh), frame);
     }
 
     // Handle of the entry under key, or an invalid handle. O(1), allocation-free, no side effects.
@@ -594,8 +466,8 @@ private:
 
     static bool owner_expired(const slot& s) noexcept { return s.e.by_pointer && s.owner.expired(); }
 
-    template <class Mesh>
-    static bool same_owner(const std::weak_ptr<const void>& a, const std::shared_ptr<Mesh>& b) noexcept {
+    template <class Owner>
+    static bool same_owner(const std::weak_ptr<const void>& a, const Owner& b) noexcept {
         return !a.owner_before(b) && !b.owner_before(a);
     }
 
@@ -620,78 +492,67 @@ private:
                 e.triangle_estimate, e.byte_estimate};
     }
 
+    // An entry found under a request's key must have been captured from the same mesh type.
+    result<void> check_hit(std::uint32_t i, const void* type) const {
+        const entry_type& e = slots_[i].e;
+        if (e.type == type) return {};
+        RTAS_ASSERT(false, "rtas::blas_cache: one key used by two mesh types (keys are shared across types)");
+        return make_error(errc::invalid_argument, e.name() + ": the key already names a mesh of another type "
+                                                             "(keys are one namespace across mesh types)");
+    }
+
     template <class Mesh>
     result<blas_lookup> request_impl(const Mesh& mesh, std::uint64_t key, std::weak_ptr<const void>* owner,
                                      std::uint64_t frame) {
-        const void* type = &detail::mesh_type_tag<Mesh>;
         const std::uint32_t found = map_.find(key);
         if (found != detail::flat_u64_map::npos) {
-            const entry_type& e = slots_[found].e;
-            if (e.type != type) {
-                RTAS_ASSERT(false, "rtas::blas_cache: one key used by two mesh types (keys are shared across types)");
-                return make_error(errc::invalid_argument, e.name() + ": the key already names a mesh of another type "
-                                                                     "(keys are one namespace across mesh types)");
-            }
-            RTAS_ASSERT(detail::geometry_hash(mesh, e.deformable) == e.geometry_hash,
+            if (result<void> h = check_hit(found, &detail::mesh_type_tag<Mesh>); !h) return std::move(h).error();
+            RTAS_ASSERT(detail::geometry_hash(mesh, slots_[found].e.deformable) == slots_[found].e.geometry_hash,
                         "rtas::blas_cache: a key arrived again with different geometry (remove it first)");
             touch_slot(found, frame);
             return answer(found, false);
         }
-        using A = mesh_access<Mesh>;
-        const bool by_pointer = owner != nullptr;
         // Validate before touching any state.
-        const std::size_t n = A::surface_count(mesh);
-        const std::string name = detail::mesh_name(key, by_pointer);
-        if (n == 0) return make_error(errc::invalid_argument, name + ": no surfaces");
-        if (n > info_.max_surfaces_per_mesh)
-            return make_error(errc::out_of_range, name + " has " + std::to_string(n) +
-                                                      " surfaces, more than max_surfaces_per_mesh " +
-                                                      std::to_string(info_.max_surfaces_per_mesh));
-        if (result<void> v = A::validate(mesh); !v) return std::move(v).error();
-        surface_totals totals;
-        for (std::size_t s = 0; s < n; ++s) {
-            if (result<void> v = validator_.check(A::surface(mesh, s), s, name, totals); !v)
-                return std::move(v).error();
-        }
-        if (result<void> v = validator_.check_totals(totals, name); !v)
-            return std::move(v).error();
-
-        // Everything that may allocate happens before the entry is committed: a bad_alloc leaves the slot free and
-        // the cache as it was.
+        captured_mesh c;
+        c.key = key;
+        c.by_pointer = owner != nullptr;
+        if (result<void> v = detail::check_mesh(mesh, c.name(), capture_rules()); !v) return std::move(v).error();
+        // The capture reuses the free slot's vectors; a bad_alloc leaves the slot free and the cache as it was.
         const std::uint32_t i = reserve_slot();
-        slot& sl = slots_[i];
-        entry_type& e = sl.e;
-        e.surfaces.clear();
-        e.surfaces.reserve(n);
-        for (std::size_t s = 0; s < n; ++s) e.surfaces.push_back(A::surface(mesh, s));
-        e.buffers.clear();
-        const std::size_t nb = A::buffer_count(mesh);
-        e.buffers.reserve(nb);
-        for (std::size_t b = 0; b < nb; ++b) e.buffers.push_back(A::buffer(mesh, b));
+        c.surfaces = std::move(slots_[i].e.surfaces);
+        c.buffers = std::move(slots_[i].e.buffers);
+        detail::capture_into(mesh, c);
+        if (owner) c.owner = std::move(*owner);
+        return commit(i, std::move(c), frame);
+    }
+
+    // Turns the reserved free slot i (reserve_slot) into the entry of c. Everything that may allocate happens
+    // before the entry is committed: a bad_alloc leaves the slot free and the cache as it was.
+    result<blas_lookup> commit(std::uint32_t i, captured_mesh&& c, std::uint64_t frame) {
         map_.reserve(map_.size() + 1);
         // Commit: nothing below allocates.
         free_.pop_back();
-        e.key = key;
+        slot& sl = slots_[i];
+        entry_type& e = sl.e;
+        e.key = c.key;
         e.state = blas_state::queued;
-        e.triangle_estimate = A::triangle_estimate(mesh);
-        e.byte_estimate = A::byte_estimate(mesh);
+        e.surfaces = std::move(c.surfaces);
+        e.buffers = std::move(c.buffers);
+        e.triangle_estimate = c.triangle_estimate;
+        e.byte_estimate = c.byte_estimate;
         e.bytes = 0;
         e.payload.reset();
         e.device_address = 0;
         e.last_used = frame;
-        e.deformable = A::deformable(mesh);
-        e.by_pointer = by_pointer;
-        e.type = type;
-        e.geometry_hash = detail::geometry_hash(mesh, e.deformable);
+        e.deformable = c.deformable;
+        e.by_pointer = c.by_pointer;
+        e.type = c.type;
+        e.geometry_hash = c.geometry_hash;
         e.failure = error{};
-        if (owner) {
-            sl.owner = std::move(*owner);
-            ++owned_;
-        } else {
-            sl.owner.reset();
-        }
+        sl.owner = std::move(c.owner);
+        if (e.by_pointer) ++owned_;
         sl.live = true;
-        map_.insert_or_assign(key, i);
+        map_.insert_or_assign(e.key, i);
         lru_push_front(i);
         return answer(i, true);
     }

@@ -63,6 +63,27 @@ TEST_CASE("keys of two mesh types never share a BLAS: an error, and an assert in
     c.clear(no_retire{});
 }
 
+TEST_CASE("a capture submitted under a key of another mesh type is refused the same way; so is other geometry") {
+    test::assert_failures = 0;
+    rtas::basic_blas_cache<payload> c;
+    flat::mesh m{.id = 800, .surfaces = {test::make_surface(0, 0, 4)}, .buffers = {}};
+    REQUIRE(c.request(m, 1, no_retire{}));
+    ext::Geometry terrain(800, {test::make_surface(1, 0, 2)}, 7);
+    auto captured = rtas::capture_mesh(terrain);
+    REQUIRE(captured);
+    auto b = c.request(std::move(*captured), 1, no_retire{});
+    CHECK(test::assert_failures == 1);
+    CHECK(b.code() == rtas::errc::invalid_argument);
+    CHECK(b.error().message.find("another type") != std::string::npos);
+    CHECK(c.size() == 1);
+    flat::mesh other{.id = 800, .surfaces = {test::make_surface(2, 0, 4)}, .buffers = {}};
+    auto moved = rtas::capture_mesh(other);
+    REQUIRE(moved);
+    CHECK(c.request(std::move(*moved), 2, no_retire{})); // a hit: answered, and the assert names the misuse
+    CHECK(test::assert_failures == 2);
+    c.clear(no_retire{});
+}
+
 TEST_CASE("the same key with different geometry is caught under RTAS_ASSERT; copies and deformations are not") {
     test::assert_failures = 0;
     rtas::basic_blas_cache<payload> c;
