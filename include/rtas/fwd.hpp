@@ -2,10 +2,11 @@
 #define RTAS_FWD_HPP
 
 // Forward declarations of the generic (Vulkan-call-free) rtas types, with the defaults of their template
-// parameters. Include this instead of the full headers where only names are needed.
+// parameters. Include this instead of the full headers where only names are needed. Names only: it includes
+// nothing but <cstdint>, so it costs next to nothing to parse. basic_tlas_packer's default allocator and the
+// tlas_packer alias come with rtas/tlas_packer.hpp (they need <memory>).
 
 #include <cstdint>
-#include <memory>
 
 namespace rtas {
 
@@ -25,10 +26,26 @@ struct mesh_access;
 template <class DrawContext>
 struct draw_access;
 
-// blas_cache.hpp
+// surface_validator.hpp
+struct surface_limits;
+struct surface_totals;
+class surface_validator;
+
+// mesh_capture.hpp, request_queue.hpp
+struct mesh_capture_rules;
+struct captured_mesh;
+struct mesh_request;
+class request_queue;
+
+// blas_entry.hpp, blas_cache_policy.hpp, blas_cache.hpp
 enum class blas_state : std::uint8_t;
 struct blas_handle;
 struct blas_lookup;
+template <class Payload>
+struct blas_entry;
+struct failed_mesh;
+struct policy_frame;
+struct policy_entry;
 struct keep_all_policy;
 struct lru_policy;
 struct blas_cache_create_info;
@@ -49,13 +66,15 @@ struct deferred_delete_create_info;
 template <class T, class Deleter = invoke_deleter>
 class basic_deferred_delete;
 
-// tlas_packer.hpp
+// frame.hpp
+class frame_contract;
+
+// instance_record.hpp, tlas_packer.hpp
 struct instance_record;
 struct pack_stats;
 struct tlas_packer_create_info;
-template <class Allocator = std::allocator<instance_record>>
+template <class Allocator>
 class basic_tlas_packer;
-using tlas_packer = basic_tlas_packer<>;
 
 } // namespace rtas
 

@@ -123,7 +123,7 @@ struct tlas_packer_create_info {
 };
 
 // basic_tlas_packer<Allocator>: reusable scratch for packing; Allocator allocates the staged instance_records.
-template <class Allocator>
+template <class Allocator = std::allocator<instance_record>>
 class basic_tlas_packer {
 public:
     explicit basic_tlas_packer(const tlas_packer_create_info& info = {}, const Allocator& alloc = Allocator{})
@@ -536,6 +536,8 @@ private:
     error rejection_{};
     bool has_rejection_ = false;
 };
+
+using tlas_packer = basic_tlas_packer<>;
 
 } // namespace rtas
 
