@@ -33,6 +33,8 @@ foreach(src IN LISTS cpu_tests)
   add_test(NAME cpu.${name} COMMAND cpu_${name})
   set_tests_properties(cpu.${name} PROPERTIES LABELS cpu)
 endforeach()
+# config.hpp's RTAS_USER_CONFIG hook: this test's RTAS_ASSERT comes from the header it names, nothing else.
+target_compile_definitions(cpu_test_config PRIVATE [[RTAS_USER_CONFIG="cpu/user_config.hpp"]])
 
 if(RTAS_BUILD_GPU_TESTS)
   # The GPU fixture: instance with validation (synchronization validation on), lavapipe device, debug messenger

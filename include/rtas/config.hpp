@@ -1,7 +1,19 @@
 #ifndef RTAS_CONFIG_HPP
 #define RTAS_CONFIG_HPP
 
-// Compile-time knobs. Every one may be defined by the engine before the first rtas include.
+// Compile-time knobs. The engine sets them in a config header that every rtas header reads first, wherever the
+// engine includes rtas from, so no include order matters:
+//   - RTAS_USER_CONFIG, if defined (e.g. -DRTAS_USER_CONFIG='"engine/rtas_config.hpp"'), names that header;
+//   - otherwise a header named <rtas_config.hpp> on the include path is used when there is one.
+// A knob may also be defined on the command line or before the first rtas include.
+
+#if defined(RTAS_USER_CONFIG)
+#  include RTAS_USER_CONFIG
+#elif defined(__has_include)
+#  if __has_include(<rtas_config.hpp>)
+#    include <rtas_config.hpp>
+#  endif
+#endif
 
 #include <cstdint>
 

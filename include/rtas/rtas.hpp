@@ -1,21 +1,11 @@
 #ifndef RTAS_RTAS_HPP
 #define RTAS_RTAS_HPP
 
-// Umbrella header: the whole toolkit except the optional GLM adapter (rtas/glm.hpp). The generic core makes no
-// Vulkan calls; rtas/vulkan/ calls Vulkan only through rtas::vk::dispatch, so including this needs the Vulkan
-// headers and no loader. With volk, include volk.h first.
+// Umbrella header: the whole toolkit except the optional GLM adapter (rtas/glm.hpp): the generic core
+// (rtas/core.hpp, no Vulkan calls) and the Vulkan backend, which calls Vulkan only through rtas::vk::dispatch, so
+// including this needs the Vulkan headers and no loader. With volk, include volk.h first.
 
-#include "rtas/version.hpp"
-#include "rtas/config.hpp"
-#include "rtas/result.hpp"
-#include "rtas/fwd.hpp"
-
-#include "rtas/traits.hpp"
-#include "rtas/blas_cache.hpp"
-#include "rtas/build_queue.hpp"
-#include "rtas/deferred_delete.hpp"
-#include "rtas/frame.hpp"
-#include "rtas/tlas_packer.hpp"
+#include "rtas/core.hpp"
 
 #include "rtas/vulkan/dispatch.hpp"
 #include "rtas/vulkan/features.hpp"
