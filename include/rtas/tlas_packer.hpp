@@ -43,8 +43,9 @@
 
 #include "rtas/config.hpp"
 #include "rtas/detail/hash.hpp"
-#include "rtas/detail/morton.hpp"
+#include "rtas/detail/spatial_order.hpp"
 #include "rtas/fwd.hpp"
+#include "rtas/instance_record.hpp"
 #include "rtas/result.hpp"
 #include "rtas/traits.hpp"
 
@@ -58,44 +59,6 @@
 #endif
 
 namespace rtas {
-
-// Bit widths of the packed instance fields (Vulkan and D3D12 alike).
-inline constexpr std::uint32_t instance_custom_index_bits = 24;
-inline constexpr std::uint32_t instance_mask_bits = 8;
-inline constexpr std::uint32_t instance_sbt_offset_bits = 24;
-inline constexpr std::uint32_t instance_flags_bits = 8;
-inline constexpr std::uint64_t max_instance_custom_index = (1u << instance_custom_index_bits) - 1;
-inline constexpr std::uint64_t max_instance_mask = (1u << instance_mask_bits) - 1;
-inline constexpr std::uint64_t max_instance_sbt_offset = (1u << instance_sbt_offset_bits) - 1;
-inline constexpr std::uint64_t max_instance_flags = (1u << instance_flags_bits) - 1;
-
-// One TLAS instance, bit-for-bit VkAccelerationStructureInstanceKHR (and D3D12_RAYTRACING_INSTANCE_DESC).
-struct instance_record {
-    transform3x4 transform;                                       // row-major 3x4, object to world
-    std::uint32_t custom_index : instance_custom_index_bits;      // gl_InstanceCustomIndexEXT
-    std::uint32_t mask : instance_mask_bits;                      // ANDed with the ray's cull mask
-    std::uint32_t sbt_offset : instance_sbt_offset_bits;          // instanceShaderBindingTableRecordOffset
-    std::uint32_t flags : instance_flags_bits;                    // VkGeometryInstanceFlagsKHR
-    std::uint64_t blas_address;                                   // accelerationStructureReference
-};
-static_assert(sizeof(instance_record) == instance_record_size);
-static_assert(sizeof(instance_record) == sizeof(VkAccelerationStructureInstanceKHR));
-static_assert(alignof(instance_record) == alignof(VkAccelerationStructureInstanceKHR));
-static_assert(offsetof(instance_record, transform) == offsetof(VkAccelerationStructureInstanceKHR, transform));
-static_assert(offsetof(instance_record, blas_address) ==
-              offsetof(VkAccelerationStructureInstanceKHR, accelerationStructureReference));
-static_assert(std::is_trivially_copyable_v<instance_record> && std::is_standard_layout_v<instance_record>);
-#if defined(__GNUC__) && !defined(__clang__) // constexpr bit_cast of bit-fields (the packer writes them as one word)
-static_assert([] {
-    instance_record r{};
-    r.custom_index = 1;
-    r.mask = 2;
-    r.sbt_offset = 3;
-    r.flags = 4;
-    const auto w = std::bit_cast<std::array<std::uint64_t, 8>>(r);
-    return w[6] == (1ull | 2ull << 24 | 3ull << 32 | 4ull << 56);
-}(), "instance_record bit-fields: first declared must be the low bits");
-#endif
 
 // Outcome of one pack. Every visited object lands in exactly one of written-or-coalesced, skipped_not_ready,
 // rejected; overflow counts unique records that did not fit the span (part of `required`).
@@ -136,13 +99,7 @@ public:
     void set_spatial_order(bool on) noexcept { info_.spatial_order = on; }
     void reserve(std::size_t objects) {
         if (stage_.size() < objects) stage_.resize(objects);
-        if (info_.spatial_order) {
-            if (pos_.size() < objects) pos_.resize(objects);
-            keys_.reserve(objects);
-            order_.reserve(objects);
-            tmp_keys_.reserve(objects);
-            tmp_order_.reserve(objects);
-        }
+        if (info_.spatial_order) spatial_.reserve(objects);
         const std::size_t cap = table_capacity_for(objects);
         if (slots_.size() < cap) slots_.assign(cap, slot{});
         if (objects > table_hint_) table_hint_ = objects;
@@ -235,7 +192,7 @@ private:
                 stage_ordered(r);
             }
             std::size_t n = staged_;
-            sort_spatially();
+            spatial_.sort(n);
             if (coalesce && n > 1) n = drop_sorted_duplicates();
             const std::size_t w = n < out.size() ? n : out.size();
             gather(out.first(w));
@@ -352,17 +309,8 @@ private:
 
     // Stages r and its translation (Morton order), keeping the translation bounds.
     RTAS_PACKER_INLINE void stage_ordered(const instance_record& r) {
-        const position p{{r.transform.m[0][3], r.transform.m[1][3], r.transform.m[2][3]}};
-        if (staged_ == 0) {
-            for (int a = 0; a < 3; ++a) lo_[a] = hi_[a] = p.v[a];
-        } else {
-            for (int a = 0; a < 3; ++a) {
-                lo_[a] = p.v[a] < lo_[a] ? p.v[a] : lo_[a];
-                hi_[a] = p.v[a] > hi_[a] ? p.v[a] : hi_[a];
-            }
-        }
-        if (staged_ == stage_.size() || staged_ == pos_.size()) grow_stage();
-        pos_[staged_] = p;
+        if (staged_ == stage_.size() || staged_ == spatial_.capacity()) grow_stage();
+        spatial_.put(staged_, r.transform);
         stage_[staged_++] = r;
     }
 
@@ -370,7 +318,7 @@ private:
     RTAS_PACKER_COLD void grow_stage() {
         const std::size_t cap = staged_ < 16 ? 32 : staged_ * 2;
         if (stage_.size() < cap) stage_.resize(cap);
-        if (info_.spatial_order && pos_.size() < cap) pos_.resize(cap);
+        if (info_.spatial_order) spatial_.grow(cap);
     }
 
     // Deduplicates batch_[0, count) (hashed, home slots prefetched as they were batched) in order. New records
@@ -421,13 +369,13 @@ private:
         }
     }
 
-    // After sort_spatially: drops from order_ every record equal to an earlier one. Equal records have equal
+    // After spatial_.sort: drops from its order every record equal to an earlier one. Equal records have equal
     // codes, so only runs of equal codes are compared; within a run the sort kept staging (= input) order, so the
-    // first occurrence survives, as when deduplicating before the sort. Returns the unique count (order_'s size).
+    // first occurrence survives, as when deduplicating before the sort. Returns the unique count (the order's size).
     std::size_t drop_sorted_duplicates() {
-        const std::size_t n = keys_.size();
-        std::uint32_t* ord = order_.data();
-        const std::uint64_t* key = keys_.data();
+        const std::size_t n = spatial_.keys().size();
+        std::uint32_t* ord = spatial_.order().data();
+        const std::uint64_t* key = spatial_.keys().data();
         std::size_t u = 0;
         for (std::size_t i = 0; i < n;) {
             std::size_t j = i + 1;
@@ -454,7 +402,7 @@ private:
             }
             i = j;
         }
-        order_.resize(u);
+        spatial_.order().resize(u);
         return u;
     }
 
@@ -466,34 +414,11 @@ private:
 #endif
     }
 
-    // Morton codes of the staged translations (quantised over their bounds), radix-sorted with their indices.
-    void sort_spatially() {
-        const std::size_t n = staged_;
-        constexpr double cells = double((1u << detail::morton_bits_per_axis) - 1);
-        double lo[3], scale[3];
-        for (int a = 0; a < 3; ++a) {
-            lo[a] = double(lo_[a]);
-            const double extent = double(hi_[a]) - double(lo_[a]);
-            scale[a] = extent > 0 ? cells / extent : 0.0;
-        }
-        keys_.resize(n);
-        order_.resize(n);
-        for (std::size_t i = 0; i < n; ++i) {
-            const float* p = pos_[i].v;
-            const auto qx = static_cast<std::uint32_t>((double(p[0]) - lo[0]) * scale[0]);
-            const auto qy = static_cast<std::uint32_t>((double(p[1]) - lo[1]) * scale[1]);
-            const auto qz = static_cast<std::uint32_t>((double(p[2]) - lo[2]) * scale[2]);
-            keys_[i] = detail::morton3_lut(qx, qy, qz);
-            order_[i] = static_cast<std::uint32_t>(i);
-        }
-        detail::radix_sort_pairs(keys_, order_, tmp_keys_, tmp_order_);
-    }
-
-    // out[i] = stage_[order_[i]], sequential writes, random reads prefetched ahead.
+    // out[i] = stage_[order[i]], sequential writes, random reads prefetched ahead.
     void gather(std::span<instance_record> out) {
         const std::size_t w = out.size();
         const instance_record* src = stage_.data();
-        const std::uint32_t* ord = order_.data();
+        const std::uint32_t* ord = spatial_.order().data();
         const std::size_t ahead = w > gather_prefetch_distance ? w - gather_prefetch_distance : 0;
         std::size_t i = 0;
         std::uint64_t key = 0;
@@ -525,13 +450,7 @@ private:
     std::size_t table_hint_ = 0;                              // unique records expected (last frame's count)
     instance_record batch_[coalesce_batch]{};                 // coalescing candidates awaiting their probe
     std::uint64_t batch_hash_[coalesce_batch]{};              // and their hashes
-    struct position {
-        float v[3];
-    };
-    std::vector<position> pos_;                               // staged translations, Morton order only
-    float lo_[3]{}, hi_[3]{};                                 // their bounds
-    std::vector<std::uint64_t> keys_, tmp_keys_;
-    std::vector<std::uint32_t> order_, tmp_order_;
+    detail::spatial_order spatial_;                           // staged translations and their order (Morton)
     pack_stats stats_{};
     error rejection_{};
     bool has_rejection_ = false;

@@ -1,0 +1,61 @@
+#ifndef RTAS_INSTANCE_RECORD_HPP
+#define RTAS_INSTANCE_RECORD_HPP
+
+// One TLAS instance as the GPU reads it: 64 bytes, bit-for-bit VkAccelerationStructureInstanceKHR (and
+// D3D12_RAYTRACING_INSTANCE_DESC), checked by static_asserts below, and the bit widths that bound its packed
+// fields. The TLAS packer writes these records; the TLAS builder uploads them unchanged.
+
+#include <array>
+#include <bit>
+#include <cstddef>
+#include <cstdint>
+#include <type_traits>
+
+#include <vulkan/vulkan_core.h>
+
+#include "rtas/config.hpp"
+#include "rtas/traits.hpp"
+
+namespace rtas {
+
+// Bit widths of the packed instance fields (Vulkan and D3D12 alike).
+inline constexpr std::uint32_t instance_custom_index_bits = 24;
+inline constexpr std::uint32_t instance_mask_bits = 8;
+inline constexpr std::uint32_t instance_sbt_offset_bits = 24;
+inline constexpr std::uint32_t instance_flags_bits = 8;
+inline constexpr std::uint64_t max_instance_custom_index = (1u << instance_custom_index_bits) - 1;
+inline constexpr std::uint64_t max_instance_mask = (1u << instance_mask_bits) - 1;
+inline constexpr std::uint64_t max_instance_sbt_offset = (1u << instance_sbt_offset_bits) - 1;
+inline constexpr std::uint64_t max_instance_flags = (1u << instance_flags_bits) - 1;
+
+// One TLAS instance, bit-for-bit VkAccelerationStructureInstanceKHR (and D3D12_RAYTRACING_INSTANCE_DESC).
+struct instance_record {
+    transform3x4 transform;                                       // row-major 3x4, object to world
+    std::uint32_t custom_index : instance_custom_index_bits;      // gl_InstanceCustomIndexEXT
+    std::uint32_t mask : instance_mask_bits;                      // ANDed with the ray's cull mask
+    std::uint32_t sbt_offset : instance_sbt_offset_bits;          // instanceShaderBindingTableRecordOffset
+    std::uint32_t flags : instance_flags_bits;                    // VkGeometryInstanceFlagsKHR
+    std::uint64_t blas_address;                                   // accelerationStructureReference
+};
+static_assert(sizeof(instance_record) == instance_record_size);
+static_assert(sizeof(instance_record) == sizeof(VkAccelerationStructureInstanceKHR));
+static_assert(alignof(instance_record) == alignof(VkAccelerationStructureInstanceKHR));
+static_assert(offsetof(instance_record, transform) == offsetof(VkAccelerationStructureInstanceKHR, transform));
+static_assert(offsetof(instance_record, blas_address) ==
+              offsetof(VkAccelerationStructureInstanceKHR, accelerationStructureReference));
+static_assert(std::is_trivially_copyable_v<instance_record> && std::is_standard_layout_v<instance_record>);
+#if defined(__GNUC__) && !defined(__clang__) // constexpr bit_cast of bit-fields (the packer writes them as one word)
+static_assert([] {
+    instance_record r{};
+    r.custom_index = 1;
+    r.mask = 2;
+    r.sbt_offset = 3;
+    r.flags = 4;
+    const auto w = std::bit_cast<std::array<std::uint64_t, 8>>(r);
+    return w[6] == (1ull | 2ull << 24 | 3ull << 32 | 4ull << 56);
+}(), "instance_record bit-fields: first declared must be the low bits");
+#endif
+
+} // namespace rtas
+
+#endif // RTAS_INSTANCE_RECORD_HPP
