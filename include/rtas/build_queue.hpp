@@ -53,6 +53,13 @@ struct build_budget {
     std::uint64_t max_bytes = 0;     // sum of job bytes per slice (BLAS + scratch estimate)
 };
 
+// Counters over a build queue's lifetime (basic_build_queue::stats()).
+struct build_queue_stats {
+    std::uint64_t dropped = 0;    // jobs dropped by next_slice because is_live said no
+    std::uint64_t gave_up = 0;    // jobs given up on (bad input, max_attempts or max_transient_failures reached)
+    std::uint64_t backed_off = 0; // transient failures that backed off
+};
+
 struct build_queue_create_info {
     // Builds tried per job: after this many failures report_failure answers gave_up. At least 1. Transient failures
     // (failure_kind::transient: out of memory) do not count; input errors give up at once.
@@ -200,7 +207,7 @@ public:
         while (!heap_.empty()) {
             const build_job& top = heap_[0].job;
             if (!is_live(top.handle)) {
-                ++dropped_;
+                ++stats_.dropped;
                 erase_at(0);
                 continue;
             }
@@ -231,7 +238,7 @@ public:
     //              slices (shrink_on_transient).
     failure_result report_failure(build_job job, std::uint64_t frame, failure_kind kind = failure_kind::other) {
         if (kind == failure_kind::input) {
-            ++gave_up_;
+            ++stats_.gave_up;
             return failure_result::gave_up;
         }
         if (kind == failure_kind::transient) {
@@ -243,10 +250,10 @@ public:
                 limit_ = limit_ == 0 ? half : std::min(limit_, half);
             }
             if (info_.max_transient_failures != 0 && job.transient_failures_alone >= info_.max_transient_failures) {
-                ++gave_up_;
+                ++stats_.gave_up;
                 return failure_result::gave_up;
             }
-            ++backed_off_;
+            ++stats_.backed_off;
             const std::uint64_t wait = backoff(job.transient_failures);
             if (wait == 0) {
                 requeue(job);
@@ -260,7 +267,7 @@ public:
         }
         ++job.attempts;
         if (job.attempts >= info_.max_attempts) {
-            ++gave_up_;
+            ++stats_.gave_up;
             return failure_result::gave_up;
         }
         requeue(job);
@@ -294,12 +301,8 @@ public:
         limit_ = 0;
         transient_since_slice_ = false;
     }
-    // Jobs dropped by next_slice because is_live said no.
-    std::uint64_t dropped_count() const noexcept { return dropped_; }
-    // Jobs given up on (bad input, max_attempts or max_transient_failures reached).
-    std::uint64_t gave_up_count() const noexcept { return gave_up_; }
-    // Transient failures that backed off (over the queue's lifetime).
-    std::uint64_t backed_off_count() const noexcept { return backed_off_; }
+    // Counters over the queue's lifetime.
+    const build_queue_stats& stats() const noexcept { return stats_; }
     const build_queue_create_info& create_info() const noexcept { return info_; }
     // Effective priority of a queued job at frame (for diagnostics and tests).
     std::int64_t effective_priority(const build_job& j, std::uint64_t frame) const noexcept {
@@ -399,9 +402,7 @@ private:
     std::vector<build_job> slice_;
     std::uint64_t seq_ = 0;
     std::uint64_t frame_ = 0;
-    std::uint64_t dropped_ = 0;
-    std::uint64_t gave_up_ = 0;
-    std::uint64_t backed_off_ = 0;
+    build_queue_stats stats_{};
     std::uint32_t limit_ = 0;          // slice build limit after transient failures (0: none)
     std::uint32_t last_slice_size_ = 0;
     bool transient_since_slice_ = false;

@@ -55,6 +55,7 @@ class basic_blas_cache;
 // build_queue.hpp
 struct build_job;
 struct build_budget;
+struct build_queue_stats;
 struct build_queue_create_info;
 template <class Handle = blas_handle>
 class basic_build_queue;

@@ -44,7 +44,7 @@ TEST_CASE("a newer generation replaces the old job; is_live drops removed entrie
     REQUIRE(s.size() == 1);
     CHECK(s[0].handle == rtas::blas_handle{4, 1});
     CHECK(s[0].triangles == 20);
-    CHECK(q.dropped_count() == 1);
+    CHECK(q.stats().dropped == 1);
 }
 
 TEST_CASE("priority first; duplicate push raises priority") {
@@ -119,7 +119,7 @@ TEST_CASE("failures are re-queued up to max_attempts, keeping their age, then gi
     j = q.next_slice({.max_builds = 1}, 7)[0];
     CHECK(j.attempts == 2);
     CHECK(q.report_failure(j, 8) == rtas::failure_result::gave_up);
-    CHECK(q.gave_up_count() == 1);
+    CHECK(q.stats().gave_up == 1);
     CHECK(indices(q.next_slice({}, 8)) == std::vector<std::uint32_t>{2});
 }
 
@@ -174,7 +174,7 @@ TEST_CASE("failure kinds: out of memory is transient, bad input gives up, driver
     const rtas::build_job j = q.next_slice({}, 0)[0];
     CHECK(q.report_failure(j, 0, rtas::failure_kind::input) == rtas::failure_result::gave_up);
     CHECK(q.empty());
-    CHECK(q.gave_up_count() == 1);
+    CHECK(q.stats().gave_up == 1);
 }
 
 TEST_CASE("transient failures back off exponentially with a cap and use no attempt") {
@@ -209,8 +209,8 @@ TEST_CASE("transient failures back off exponentially with a cap and use no attem
     CHECK(tried[2] - tried[1] == 4);
     CHECK(tried[3] - tried[2] == 8);
     CHECK(tried[29] - tried[28] == 8);
-    CHECK(q.gave_up_count() == 0);
-    CHECK(q.backed_off_count() == 30);
+    CHECK(q.stats().gave_up == 0);
+    CHECK(q.stats().backed_off == 30);
     // Then it builds: a counted failure now gives up (max_attempts 1), proving attempts were never used.
     auto s = q.next_slice({}, frame + 8);
     REQUIRE(s.size() == 1);
@@ -232,7 +232,7 @@ TEST_CASE("with the defaults, out of memory for 1,000 frames never fails a job f
         }
     }
     CHECK(failures > 40); // retried all along, every max_backoff_frames at the slowest
-    CHECK(q.gave_up_count() == 0);
+    CHECK(q.stats().gave_up == 0);
     CHECK(q.size() == 2);
     // Memory is back: both are handed out (and built) within the longest backoff.
     std::size_t built = 0;
@@ -293,7 +293,7 @@ TEST_CASE("a transient failure shrinks the following slices down to one job alon
     CHECK(q.empty());
     CHECK(gave_up == 8);
     CHECK(alone == 16);
-    CHECK(q.gave_up_count() == 8);
+    CHECK(q.stats().gave_up == 8);
 }
 
 TEST_CASE("after a transient failure, passing slices grow the limit back; cancel and push reach backed-off jobs") {
@@ -332,7 +332,7 @@ TEST_CASE("a backed-off job whose entry went away is dropped when it rejoins; cl
     CHECK(q.next_slice({}, 1).empty()); // still waiting
     s = q.next_slice({}, 2, [](rtas::blas_handle h) { return h.index != 1; });
     CHECK(indices(s) == std::vector<std::uint32_t>{2});
-    CHECK(q.dropped_count() == 1);
+    CHECK(q.stats().dropped == 1);
     CHECK(q.empty());
 
     q.push(job(3), 3);

@@ -218,10 +218,10 @@ void run_model(std::uint64_t seed, std::uint64_t frames_in_flight, std::size_t o
     CHECK(w.early == 0);
     CHECK(w.double_destroy == 0);
     MESSAGE("ops " << ops << ", payloads " << created << ", ready answers " << ready_answers << ", evictions "
-                   << evictions << ", address reuses " << aba << ", queue gave up " << queue.gave_up_count());
+                   << evictions << ", address reuses " << aba << ", queue gave up " << queue.stats().gave_up);
     CHECK(ready_answers > ops / 20);
     CHECK(evictions > 0);
-    CHECK(queue.gave_up_count() > 0);
+    CHECK(queue.stats().gave_up > 0);
     ptrs.clear();
 }
 
