@@ -109,9 +109,7 @@ public:
     template <class Mesh, class Retire>
     result<blas_lookup> request(const std::shared_ptr<Mesh>& mesh, std::uint64_t frame, Retire&& retire) {
         using M = std::remove_cv_t<Mesh>;
-        static_assert(mesh_type<M>, "rtas::mesh_type<Mesh> not satisfied: specialise rtas::mesh_traits<Mesh> "
-                                    "(surface_count, surface) or give Mesh a `surfaces` range of rtas::surface_desc");
-        if constexpr (!mesh_type<M>) {
+        if constexpr (!detail::require_mesh_type<M>()) {
             return make_error(errc::invalid_argument, "not a mesh type"); // unreachable: the static_assert fired
         } else {
             if (!mesh) return make_error(errc::invalid_argument, "request: null mesh pointer");
@@ -128,14 +126,8 @@ public:
     }
     template <class Mesh, class Retire>
     result<blas_lookup> request(const Mesh& mesh, std::uint64_t frame, Retire&& retire) {
-        static_assert(mesh_type<Mesh>, "rtas::mesh_type<Mesh> not satisfied: specialise rtas::mesh_traits<Mesh> "
-                                       "(surface_count, surface) or give Mesh a `surfaces` range of "
-                                       "rtas::surface_desc");
-        static_assert(!mesh_type<Mesh> || keyed_mesh_type<Mesh>, "rtas::keyed_mesh_type<Mesh> not satisfied: a mesh "
-                                                                 "without mesh_traits::key must be passed as "
-                                                                 "std::shared_ptr<Mesh>");
         (void)retire; // only the shared_ptr route can meet a stale entry (ABA)
-        if constexpr (keyed_mesh_type<Mesh>) return request_impl(mesh, mesh_access<Mesh>::key(mesh), nullptr, frame);
+        if constexpr (detail::require_keyed_mesh_type<Mesh>()) return request_impl(mesh, mesh_access<Mesh>::key(mesh), nullptr, frame);
         else return make_error(errc::invalid_argument, "not a keyed mesh type"); // unreachable
     }
     template <class Mesh, class Retire>

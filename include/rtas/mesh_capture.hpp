@@ -101,6 +101,22 @@ inline std::string mesh_name(std::uint64_t key, bool by_pointer) {
     return std::string("mesh ") + hex;
 }
 
+// The concept checks at the API boundary, shared by capture_mesh and blas_cache::request: each names the concept
+// and the fix, and answers whether the type passed (so the caller's `if constexpr` skips the rest).
+template <class Mesh>
+constexpr bool require_mesh_type() noexcept {
+    static_assert(mesh_type<Mesh>, "rtas::mesh_type<Mesh> not satisfied: specialise rtas::mesh_traits<Mesh> "
+                                   "(surface_count, surface) or give Mesh a `surfaces` range of rtas::surface_desc");
+    return mesh_type<Mesh>;
+}
+template <class Mesh>
+constexpr bool require_keyed_mesh_type() noexcept {
+    static_assert(!mesh_type<Mesh> || keyed_mesh_type<Mesh>, "rtas::keyed_mesh_type<Mesh> not satisfied: a mesh "
+                                                             "without mesh_traits::key must be passed as "
+                                                             "std::shared_ptr<Mesh>");
+    return require_mesh_type<Mesh>() && keyed_mesh_type<Mesh>;
+}
+
 // Every check a mesh must pass before it is captured: some surfaces, at most max_surfaces_per_mesh, the engine's
 // mesh_traits::validate, then each surface and the totals through the validator. Errors name the mesh.
 template <class Mesh>
@@ -145,12 +161,7 @@ inline std::string captured_mesh::name() const { return detail::mesh_name(key, b
 // for no surfaces or a null pointer, out_of_range, unsupported, ... from the validator), naming it.
 template <class Mesh>
 result<captured_mesh> capture_mesh(const Mesh& mesh, const mesh_capture_rules& rules = {}) {
-    static_assert(mesh_type<Mesh>, "rtas::mesh_type<Mesh> not satisfied: specialise rtas::mesh_traits<Mesh> "
-                                   "(surface_count, surface) or give Mesh a `surfaces` range of rtas::surface_desc");
-    static_assert(!mesh_type<Mesh> || keyed_mesh_type<Mesh>, "rtas::keyed_mesh_type<Mesh> not satisfied: a mesh "
-                                                             "without mesh_traits::key must be passed as "
-                                                             "std::shared_ptr<Mesh>");
-    if constexpr (keyed_mesh_type<Mesh>) {
+    if constexpr (detail::require_keyed_mesh_type<Mesh>()) {
         captured_mesh c;
         c.key = mesh_access<Mesh>::key(mesh);
         if (result<void> v = detail::check_mesh(mesh, c.name(), rules); !v) return std::move(v).error();
@@ -174,9 +185,7 @@ result<captured_mesh> capture_mesh(Mesh* mesh, const mesh_capture_rules& rules =
 template <class Mesh>
 result<captured_mesh> capture_mesh(const std::shared_ptr<Mesh>& mesh, const mesh_capture_rules& rules = {}) {
     using M = std::remove_cv_t<Mesh>;
-    static_assert(mesh_type<M>, "rtas::mesh_type<Mesh> not satisfied: specialise rtas::mesh_traits<Mesh> "
-                                "(surface_count, surface) or give Mesh a `surfaces` range of rtas::surface_desc");
-    if constexpr (!mesh_type<M>) {
+    if constexpr (!detail::require_mesh_type<M>()) {
         return make_error(errc::invalid_argument, "not a mesh type"); // unreachable: the static_assert fired
     } else {
         if (!mesh) return make_error(errc::invalid_argument, "capture_mesh: null mesh pointer");

@@ -1,6 +1,7 @@
 # Compile-fail tests: each probe is built at ctest time and must FAIL to compile with one error line naming the
 # concept; its control build (RTAS_CONTROL, the same code with a correct type) must compile. Label cpu.
-foreach(probe IN ITEMS wrong_mesh:rtas::mesh_type wrong_draw_context:rtas::draw_context_type
+foreach(probe IN ITEMS wrong_mesh:rtas::mesh_type wrong_capture_mesh:rtas::mesh_type
+                        wrong_draw_context:rtas::draw_context_type
                         single_pass_draw_context:rtas::draw_context_type)
   string(REPLACE ":" ";" parts "${probe}")
   list(GET parts 0 name)
