@@ -51,6 +51,9 @@ file make_file(example::context& ctx, std::uint32_t quads) {
 
 seed::AllocatedBuffer allocated(const example::buffer& b) { return {b.handle, b.memory, b.mapped, b.size}; }
 
+// The loader's asset id counter: never repeats within a run (0 means "not loaded").
+std::uint64_t next_asset_id = 1;
+
 // A MeshAsset over quads [first, first + surfaces) of a file, one surface per quad.
 std::shared_ptr<seed::MeshAsset> make_mesh(const std::string& name, const file& f, std::uint32_t first,
                                            std::uint32_t surfaces, std::uint32_t record_base) {
@@ -60,6 +63,7 @@ std::shared_ptr<seed::MeshAsset> make_mesh(const std::string& name, const file& 
     m->vertexCount = static_cast<std::uint32_t>(f.vertices.size / sizeof(seed::Vertex));
     for (std::uint32_t s = 0; s < surfaces; ++s) m->surfaces.push_back({(first + s) * 6, 6, seed::MaterialPass::MainColor});
     m->surfaceRecordBase = record_base;
+    m->assetId = next_asset_id++; // what the engine's loader does once per loaded asset
     return m;
 }
 
@@ -74,12 +78,13 @@ int main(int argc, char** argv) {
     loaded["quad"] = make_mesh("quad", file0, 0, 1, 0);                  // 1 surface
     loaded["panel"] = make_mesh("panel", file0, 1, 3, 1);                // 3 surfaces, one alpha-tested
     loaded["panel"]->surfaces[2].pass = seed::MaterialPass::MaskedAlpha;
-    loaded["panel_copy"] = std::make_shared<seed::MeshAsset>(*loaded["panel"]); // same geometry, another asset
+    loaded["panel_copy"] = std::make_shared<seed::MeshAsset>(*loaded["panel"]); // a copy of the asset: same id
     loaded["panel_copy"]->name = "panel_copy";
     loaded["wall"] = make_mesh("wall", file1, 0, 5, 4);                  // 5 surfaces, one transparent
     loaded["wall"]->surfaces[4].pass = seed::MaterialPass::Transparent;
     loaded["pending"] = std::make_shared<seed::MeshAsset>();            // buffers not uploaded yet
     loaded["pending"]->name = "pending";
+    loaded["pending"]->assetId = next_asset_id++;
     loaded["pending"]->surfaces.push_back({0, 6, seed::MaterialPass::MainColor});
 
     using mesh_access = rtas::mesh_access<seed::MeshAsset>;
@@ -89,7 +94,15 @@ int main(int argc, char** argv) {
     expect(mesh_access::surface(*loaded["wall"], 4).triangle_count == 0, "transparent surface -> empty geometry");
     expect(mesh_access::key(*loaded["panel"]) == mesh_access::key(*loaded["panel_copy"]) &&
                mesh_access::key(*loaded["panel"]) != mesh_access::key(*loaded["quad"]),
-           "same geometry -> same key; different geometry -> different key");
+           "a copy of an asset -> same key (one BLAS); another asset -> different key");
+    {
+        // A new asset whose buffers sit at the very addresses of an old one (an allocator reusing a freed range):
+        // a hash of the addresses would collide; the asset id does not.
+        seed::MeshAsset reused = *loaded["quad"];
+        reused.assetId = next_asset_id++;
+        expect(mesh_access::key(reused) != mesh_access::key(*loaded["quad"]),
+               "a new asset at a reused address -> a new key");
+    }
     expect(mesh_access::buffer(*loaded["wall"], 0) == reinterpret_cast<std::uintptr_t>(file1.vertices.handle),
            "buffers() lists the vertex buffer");
 

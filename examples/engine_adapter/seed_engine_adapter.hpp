@@ -8,13 +8,16 @@
 // include your own headers instead. Part 2 (the two specialisations) is the whole adapter.
 //
 // What the adapter decides, and why:
-//  - Identity (the cache key). The seed keyed its cache by MeshAsset*, which breaks when a mesh is freed and another
-//    is allocated at the same address (seed defect 7). RenderObject holds a raw pointer, so rtas cannot use the
-//    shared_ptr route either. The adapter keys a mesh by its GEOMETRY instead: a hash of the vertex and index
-//    addresses and every surface's index range. Two MeshAssets that draw the same geometry share one BLAS (the
-//    seed built it twice); a MeshAsset at a reused address but with different buffers gets a different key. The
-//    engine's one duty is the seed's: call manager::remove(mesh) or remove_by_buffer(buffer) before it frees a
-//    buffer (removal never dereferences the mesh afterwards).
+//  - Identity (the cache key). Keying by MeshAsset* breaks when a mesh is freed and another is allocated at the same
+//    address; RenderObject holds a raw pointer, so rtas cannot use the shared_ptr route either. Hashing the
+//    geometry's device addresses is no better: once the engine frees a buffer and its allocator hands the same range
+//    to a new mesh with the same index ranges, the new mesh hashes to the old key, and a cache that still holds the
+//    old entry (a removal forgotten or not yet reached) would trace the old BLAS for the new mesh. So the adapter
+//    keys a mesh by a stable asset id: MeshAsset::assetId, assigned once by the engine's loader from a counter that
+//    never repeats within a run (a hash of the asset path plus an import generation works too). Copies of one asset
+//    keep its id and share one BLAS; a new asset at a reused address gets a new id. The engine's one duty: call
+//    manager::remove(mesh) or remove_by_buffer(buffer) before it frees a buffer (removal never dereferences the
+//    mesh afterwards).
 //  - One RenderObject per surface becomes ONE TLAS instance per mesh placement: all of a mesh's render objects give
 //    the same BLAS, transform and fields, and rtas coalesces them (seed defect 8). So custom_index must be per mesh,
 //    not per surface: here MeshAsset::surfaceRecordBase (the mesh's first entry in the engine's GPU surface table,
@@ -35,7 +38,6 @@
 #include <glm/vec4.hpp>
 #include <vulkan/vulkan_core.h>
 
-#include <rtas/detail/hash.hpp>
 #include <rtas/glm.hpp>
 #include <rtas/traits.hpp>
 
@@ -82,6 +84,7 @@ struct MeshAsset {
     GPUMeshBuffers meshBuffers;
     std::uint32_t vertexCount = 0;
     std::uint32_t surfaceRecordBase = 0; // engine-side: first entry of this mesh in the GPU surface table
+    std::uint64_t assetId = 0;           // stable id from the loader, never reused in a run; 0 = not loaded yet
 };
 
 struct RenderObject {
@@ -116,15 +119,8 @@ template <>
 struct rtas::mesh_traits<seed::MeshAsset> {
     static constexpr std::uint64_t vertex_stride = sizeof(seed::Vertex);
 
-    // Geometry identity, see the header comment.
-    static std::uint64_t key(const seed::MeshAsset& m) noexcept {
-        std::uint64_t h = rtas::detail::mix64(m.meshBuffers.vertexBufferAddress);
-        h = rtas::detail::mix64(h ^ m.meshBuffers.indexBufferAddress);
-        h = rtas::detail::mix64(h ^ m.vertexCount);
-        for (const auto& s : m.surfaces)
-            h = rtas::detail::mix64(h ^ ((std::uint64_t{s.startIndex} << 32) | s.count));
-        return h;
-    }
+    // The stable asset id, see the header comment.
+    static std::uint64_t key(const seed::MeshAsset& m) noexcept { return m.assetId; }
     static std::size_t surface_count(const seed::MeshAsset& m) noexcept { return m.surfaces.size(); }
     static rtas::surface_desc surface(const seed::MeshAsset& m, std::size_t i) noexcept {
         const seed::GeoSurface& s = m.surfaces[i];
@@ -148,6 +144,8 @@ struct rtas::mesh_traits<seed::MeshAsset> {
         return static_cast<std::uint64_t>(reinterpret_cast<std::uintptr_t>(b));
     }
     static rtas::result<void> validate(const seed::MeshAsset& m) {
+        if (m.assetId == 0)
+            return rtas::make_error(rtas::errc::invalid_argument, "mesh '" + m.name + "' has no asset id");
         if (m.meshBuffers.vertexBufferAddress == 0 || m.meshBuffers.indexBufferAddress == 0)
             return rtas::make_error(rtas::errc::invalid_argument, "mesh '" + m.name + "' has no GPU buffers yet");
         for (const auto& s : m.surfaces)
