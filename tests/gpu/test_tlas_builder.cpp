@@ -77,7 +77,6 @@ rtas::vk::dispatch logging_dispatch(const rtas::vk::dispatch& in) {
     out.CmdPipelineBarrier = log_barrier;
     out.CmdBuildAccelerationStructuresKHR = log_build;
     out.CmdCopyBuffer = log_copy;
-    out.CmdPipelineBarrier2 = nullptr;
     return out;
 }
 bool has(VkFlags set, VkFlags bits) { return (set & bits) == bits; }

@@ -50,9 +50,6 @@ struct vulkan12_device : rtas_support::device_context {
         REQUIRE(dev);
         static_cast<rtas_support::device_context&>(*this) = std::move(*dev);
         CHECK(queue_family == c.queue_family);
-        // Reached through vkGetDeviceProcAddr on a 1.4 driver, but the feature is off: any use is invalid.
-        MESSAGE("vkCmdPipelineBarrier2 " << std::string(d.CmdPipelineBarrier2 ? "is" : "is not")
-                                         << " exposed; synchronization2 is not enabled");
     }
     ~vulkan12_device() {
         if (device != VK_NULL_HANDLE) fn.DeviceWaitIdle(device);

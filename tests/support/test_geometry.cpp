@@ -349,7 +349,6 @@ rtas::vk::dispatch counting_dispatch(const rtas::vk::dispatch& real) {
     out.name = &trampoline<vk_fn::name, PFN_vk##name>::call;
     RTAS_VK_DEVICE_FUNCTIONS(RTAS_TEST_WRAP)
 #undef RTAS_TEST_WRAP
-    out.CmdPipelineBarrier2 = nullptr;
     return out;
 }
 

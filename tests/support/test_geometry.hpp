@@ -125,7 +125,7 @@ call_counts& counts();
 // Whether `handle` is an acceleration structure created through the counting table and not yet destroyed.
 bool live_structure(VkAccelerationStructureKHR handle);
 // A copy of `real` (by default gpu().d) whose every device function counts into counts() and forwards to the
-// driver; CmdPipelineBarrier2 is null (rtas must never need synchronization2). One real table at a time.
+// driver (the table has no synchronization2 entry: rtas records vkCmdPipelineBarrier only). One real table at a time.
 rtas::vk::dispatch counting_dispatch(const rtas::vk::dispatch& real);
 const rtas::vk::dispatch& counting_dispatch();
 

@@ -66,7 +66,6 @@ constexpr T make_info(VkStructureType type) noexcept {
 // SetDebugUtilsObjectNameEXT: VK_EXT_debug_utils enabled on the instance; rtas names its objects through
 // detail::set_object_name (rtas/vulkan/debug_names.hpp), which does nothing while it is null.
 #define RTAS_VK_OPTIONAL_DEVICE_FUNCTIONS(X)                                                                      \
-    X(CmdPipelineBarrier2)                                                                                        \
     X(SetDebugUtilsObjectNameEXT)
 
 // The function table. Plain data: copy it freely; it must outlive every rtas object created with it (they keep
