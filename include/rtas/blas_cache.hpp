@@ -513,6 +513,7 @@ private:
         const std::uint32_t i = reserve_slot();
         c.surfaces = std::move(slots_[i].e.surfaces);
         c.buffers = std::move(slots_[i].e.buffers);
+        c.debug_name = std::move(slots_[i].e.debug_name);
         detail::capture_into(mesh, c);
         if (owner) c.owner = std::move(*owner);
         return commit(i, std::move(c), frame);
@@ -540,6 +541,7 @@ private:
         e.by_pointer = c.by_pointer;
         e.type = c.type;
         e.geometry_hash = c.geometry_hash;
+        e.debug_name = std::move(c.debug_name);
         e.failure = error{};
         sl.owner = std::move(c.owner);
         if (e.by_pointer) ++owned_;

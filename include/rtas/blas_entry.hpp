@@ -81,6 +81,7 @@ struct blas_entry {
     bool by_pointer = false;              // identified by address (a mesh without mesh_traits::key)
     const void* type = nullptr;           // which mesh type captured it (detail::mesh_type_tag)
     std::uint64_t geometry_hash = 0;      // of the captured surfaces (detail::geometry_hash)
+    std::string debug_name;               // mesh_traits::name, empty without one (the BLAS's debug name)
     error failure{};                      // why the backend gave up, in state failed (code ok otherwise)
 
     // How errors name this entry's mesh: "mesh <key>" or "mesh 0x<address>".

@@ -48,6 +48,7 @@ struct captured_mesh {
     std::uint64_t byte_estimate = 0;
     bool deformable = false;
     std::uint64_t geometry_hash = 0;       // of surfaces (topology only for deformable meshes)
+    std::string debug_name;                // mesh_traits::name, empty without one
 
     // How errors name this mesh: "mesh <key>" or "mesh 0x<address>".
     std::string name() const;
@@ -152,6 +153,7 @@ void capture_into(const Mesh& mesh, captured_mesh& c) {
     c.byte_estimate = A::byte_estimate(mesh);
     c.deformable = A::deformable(mesh);
     c.geometry_hash = geometry_hash(mesh, c.deformable);
+    c.debug_name = A::name(mesh);
 }
 } // namespace detail
 

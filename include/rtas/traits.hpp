@@ -18,6 +18,7 @@
 #include <cstdint>
 #include <memory>
 #include <ranges>
+#include <string_view>
 #include <type_traits>
 #include <utility>
 
@@ -139,7 +140,8 @@ concept random_access_of = std::ranges::random_access_range<const R> && std::ran
                            std::convertible_to<std::ranges::range_reference_t<const R>, V>;
 
 // Member detection for meshes: `id` (integral, optional), `surfaces` (random-access range of surface_desc),
-// optional `buffers` (random-access range of uint64), `deformable` (bool), `triangle_estimate`, `byte_estimate`.
+// optional `buffers` (random-access range of uint64), `deformable` (bool), `triangle_estimate`, `byte_estimate`,
+// `name` (convertible to std::string_view).
 template <class M>
 concept detected_mesh = requires(const M& m) {
     requires random_access_of<decltype(m.surfaces), surface_desc>;
@@ -168,6 +170,8 @@ concept detected_mesh_buffers = requires(const M& m) {
 //   static std::uint64_t byte_estimate(const Mesh&);     // default: triangles * default_bytes_per_triangle
 //   static bool          deformable(const Mesh&);        // default false
 //   static rtas::result<void> validate(const Mesh&);     // engine-specific checks (e.g. index ranges); default ok
+//   static std::string_view name(const Mesh&);   // debug name of its BLAS ("rtas blas <name>"); default: none,
+//                                                // the BLAS is named by its key. Copied at capture
 // Must be stateless and thread-safe for const meshes. The primary template detects members (detail::detected_mesh);
 // a user specialisation replaces detection entirely.
 template <class Mesh>
@@ -209,6 +213,11 @@ struct mesh_traits<Mesh> {
         requires requires { requires std::integral<std::remove_cvref_t<decltype(m.byte_estimate)>>; }
     {
         return static_cast<std::uint64_t>(m.byte_estimate);
+    }
+    static std::string_view name(const Mesh& m) noexcept
+        requires requires { requires std::convertible_to<const decltype(m.name)&, std::string_view>; }
+    {
+        return std::string_view(m.name);
     }
 };
 
@@ -270,6 +279,11 @@ struct mesh_access {
     static result<void> validate(const Mesh& m) {
         if constexpr (requires { { traits::validate(m) } -> std::same_as<result<void>>; }) return traits::validate(m);
         else return (void)m, result<void>{};
+    }
+    static std::string_view name(const Mesh& m) {
+        if constexpr (requires { { traits::name(m) } -> std::convertible_to<std::string_view>; })
+            return std::string_view(traits::name(m));
+        else return (void)m, std::string_view{};
     }
 };
 

@@ -20,7 +20,40 @@ struct retire_log {
     void operator()(payload&& p) { ids.push_back(p.id); }
 };
 using cache = rtas::basic_blas_cache<payload>;
+
+struct named_tile {
+    std::uint64_t id = 0;
+    std::vector<rtas::surface_desc> surfaces;
+    std::string name;
+};
+struct plain_tile {
+    std::uint64_t id = 0;
+    std::vector<rtas::surface_desc> surfaces;
+};
 } // namespace
+
+TEST_CASE("mesh_traits::name is copied at capture and kept by the entry; a reused slot forgets it") {
+    named_tile rock{1, {test::make_surface(1, 0, 4)}, "rock"};
+    auto c = rtas::capture_mesh(rock);
+    REQUIRE(c);
+    CHECK(c->debug_name == "rock");
+    rock.name = "renamed after capture";
+    CHECK(c->debug_name == "rock"); // a copy: the mesh is not read again
+    cache k;
+    retire_log r;
+    auto direct = k.request(named_tile{2, {test::make_surface(1, 1, 4)}, "crate"}, 1, r);
+    REQUIRE(direct);
+    CHECK(k.get(direct->handle)->debug_name == "crate");
+    auto submitted = k.request(std::move(*c), 1, r);
+    REQUIRE(submitted);
+    CHECK(k.get(submitted->handle)->debug_name == "rock");
+    // The freed slot's strings are reused by the next entry, which has no name.
+    k.remove_key(2, r);
+    auto plain = k.request(plain_tile{3, {test::make_surface(1, 2, 4)}}, 2, r);
+    REQUIRE(plain);
+    CHECK(k.get(plain->handle)->debug_name.empty());
+    k.clear(r);
+}
 
 TEST_CASE_TEMPLATE("a capture holds the mesh's surfaces, buffers and estimates, as a request would capture them", F, RTAS_TEST_FAMILIES) {
     auto m = F::make_mesh(3, 2, 5);

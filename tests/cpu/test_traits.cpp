@@ -3,6 +3,9 @@
 
 #include <cmath>
 #include <cstring>
+#include <string>
+#include <string_view>
+#include <type_traits>
 
 #include "cpu/test_types.hpp"
 #include "rtas/glm.hpp"
@@ -19,9 +22,32 @@ struct rich_mesh {
     std::uint64_t byte_estimate = 12345;
     bool deformable = true;
 };
+struct named_mesh { // mesh_traits::name detected from a member convertible to std::string_view
+    std::vector<rtas::surface_desc> surfaces;
+    std::string name;
+};
+struct literal_named_mesh {
+    std::vector<rtas::surface_desc> surfaces;
+    const char* name = "crate";
+};
+struct int_named_mesh { // `name` that is no string: not a debug name
+    std::vector<rtas::surface_desc> surfaces;
+    int name = 3;
+};
+struct outside_named { std::vector<rtas::surface_desc> parts; };
 struct bad_object { const no_key_mesh* mesh; int transform; };
 struct bad_context { std::vector<bad_object> objects; };
 } // namespace
+
+template <>
+struct rtas::mesh_traits<outside_named> {
+    static std::size_t surface_count(const outside_named& m) { return m.parts.size(); }
+    static rtas::surface_desc surface(const outside_named& m, std::size_t i) { return m.parts[i]; }
+    static const char* name(const outside_named&) { return "terrain tile"; }
+};
+
+template <class M>
+concept has_name_trait = requires(const M& m) { rtas::mesh_traits<M>::name(m); };
 
 static_assert(rtas::mesh_type<seedlike::MeshAsset> && !rtas::keyed_mesh_type<seedlike::MeshAsset>);
 static_assert(rtas::keyed_mesh_type<flat::mesh> && rtas::keyed_mesh_type<ext::Geometry>);
@@ -62,6 +88,22 @@ TEST_CASE("detected mesh: optional estimate members override the defaults; missi
     CHECK(A::deformable(m));
     CHECK(A::buffer_count(m) == 0);
     CHECK(A::buffer(m, 0) == 0);
+}
+
+TEST_CASE("mesh_traits::name: detected from a string member, specialised from outside, empty otherwise") {
+    static_assert(std::is_same_v<decltype(rtas::mesh_access<named_mesh>::name(std::declval<const named_mesh&>())),
+                                 std::string_view>);
+    named_mesh n{.surfaces = {}, .name = "rock_01"};
+    CHECK(rtas::mesh_access<named_mesh>::name(n) == "rock_01");
+    n.name = "boulder";
+    CHECK(rtas::mesh_access<named_mesh>::name(n) == "boulder"); // a view of the member, read when asked
+    CHECK(rtas::mesh_access<literal_named_mesh>::name(literal_named_mesh{}) == "crate");
+    CHECK(rtas::mesh_access<outside_named>::name(outside_named{}) == "terrain tile");
+    // No name, or a `name` that is not a string: the BLAS is named by its key.
+    static_assert(!has_name_trait<int_named_mesh> && has_name_trait<named_mesh> && has_name_trait<literal_named_mesh>);
+    CHECK(rtas::mesh_access<int_named_mesh>::name(int_named_mesh{}).empty());
+    CHECK(rtas::mesh_access<rich_mesh>::name(rich_mesh{}).empty());
+    CHECK(rtas::mesh_access<seedlike::MeshAsset>::name(*test::seed_family::make_mesh(1, 1, 1)).empty());
 }
 
 TEST_CASE("specialised mesh (seed shape): surfaces computed like the seed, validate hook runs") {

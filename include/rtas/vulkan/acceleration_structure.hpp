@@ -3,16 +3,19 @@
 
 // Internal: the one place rtas creates an acceleration structure. Allocates `size` bytes of
 // memory_kind::acceleration_structure storage at acceleration_structure_alignment (VUID-VkAccelerationStructureCreateInfoKHR-offset-03734:
-// offset a multiple of 256), creates the structure on it and reads its device address. On failure nothing is left
-// allocated or created, and the error names `what`.
+// offset a multiple of 256), creates the structure on it, names it `debug_name` when that is not empty (through
+// the optional SetDebugUtilsObjectNameEXT, rtas/vulkan/debug_names.hpp) and reads its device address. On failure
+// nothing is left allocated or created, and the error names `what`.
 
 #include <string>
+#include <string_view>
 
 #include <vulkan/vulkan_core.h>
 
 #include "rtas/result.hpp"
-#include "rtas/vulkan/dispatch.hpp"
 #include "rtas/vulkan/allocator.hpp"
+#include "rtas/vulkan/debug_names.hpp"
+#include "rtas/vulkan/dispatch.hpp"
 
 namespace rtas::vk::detail {
 
@@ -25,7 +28,8 @@ struct created_structure {
 
 template <allocator A>
 result<created_structure> create_structure(const dispatch& d, A& alloc, VkDeviceSize size,
-                                           VkAccelerationStructureTypeKHR type, const std::string& what) {
+                                           VkAccelerationStructureTypeKHR type, const std::string& what,
+                                           std::string_view debug_name = {}) {
     auto mem = alloc.allocate({size, acceleration_structure_alignment, memory_kind::acceleration_structure});
     if (!mem) {
         rtas::error e = std::move(mem).error();
@@ -43,6 +47,8 @@ result<created_structure> create_structure(const dispatch& d, A& alloc, VkDevice
         alloc.free(*mem);
         return make_vk_error(r, what + ": vkCreateAccelerationStructureKHR failed");
     }
+    if (!debug_name.empty())
+        set_object_name(d, VK_OBJECT_TYPE_ACCELERATION_STRUCTURE_KHR, object_handle(out.handle), debug_name);
     auto ai = make_info<VkAccelerationStructureDeviceAddressInfoKHR>(
         VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_DEVICE_ADDRESS_INFO_KHR);
     ai.accelerationStructure = out.handle;

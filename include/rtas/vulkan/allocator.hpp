@@ -40,6 +40,17 @@ enum class memory_kind : std::uint8_t {
     device_instances,
 };
 
+// "acceleration_structure", "scratch", "upload", "device_instances".
+constexpr const char* to_string(memory_kind k) noexcept {
+    switch (k) {
+    case memory_kind::acceleration_structure: return "acceleration_structure";
+    case memory_kind::scratch: return "scratch";
+    case memory_kind::upload: return "upload";
+    case memory_kind::device_instances: return "device_instances";
+    }
+    return "unknown";
+}
+
 // One request. `alignment` is a power of two (see the allocator concept for what it applies to); the allocator
 // may align more.
 struct allocation_request {

@@ -207,6 +207,7 @@ private:
         obj.build_size = sizes.accelerationStructureSize;
         obj.build_scratch_size = sizes.buildScratchSize;
         obj.update_scratch_size = sizes.updateScratchSize;
+        if (s_.d->SetDebugUtilsObjectNameEXT != nullptr) obj.name = in.name;
         if (auto c = create_structure(obj, sizes.accelerationStructureSize, "blas input " + std::to_string(index)); !c) {
             s_.batch.discard(j);
             return std::move(c).error();
@@ -291,9 +292,10 @@ private:
         }
     }
 
-    // Allocates storage and creates a BLAS of `size` bytes into obj (handle, address, storage, size).
+    // Allocates storage and creates a BLAS of `size` bytes into obj (handle, address, storage, size), named obj.name.
     result<void> create_structure(blas_object& obj, VkDeviceSize size, const std::string& what) {
-        auto c = detail::create_structure(*s_.d, *s_.alloc, size, VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR, what);
+        auto c = detail::create_structure(*s_.d, *s_.alloc, size, VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR, what,
+                                          obj.name);
         if (!c) return std::move(c).error();
         obj.handle = c->handle;
         obj.address = c->address;

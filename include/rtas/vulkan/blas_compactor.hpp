@@ -177,13 +177,13 @@ private:
                                      sizeof(size), &size, sizeof(size), VK_QUERY_RESULT_64_BIT);
     }
 
-    // A new structure of `size` bytes, the MODE_COMPACT copy into it, the original retired; obj takes the new one.
+    // A new structure of `size` bytes (named obj.name), the MODE_COMPACT copy into it, the original retired; obj takes the new one.
     // On failure nothing is recorded and obj (with its query slot) is unchanged.
     template <class Ring>
     result<void> record_copy(VkCommandBuffer cmd, blas_object& obj, VkDeviceSize size, std::uint64_t frame, Ring& ring) {
         const dispatch& d = *s_.d;
         auto c = detail::create_structure(d, *s_.alloc, size, VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR,
-                                          "blas compaction");
+                                          "blas compaction", obj.name);
         if (!c) return std::move(c).error();
         auto ci = make_info<VkCopyAccelerationStructureInfoKHR>(VK_STRUCTURE_TYPE_COPY_ACCELERATION_STRUCTURE_INFO_KHR);
         ci.src = obj.handle;

@@ -16,6 +16,8 @@
 #include <cstddef>
 #include <cstdint>
 #include <span>
+#include <string>
+#include <string_view>
 
 #include <vulkan/vulkan_core.h>
 
@@ -35,6 +37,9 @@ struct blas_build_input {
     bool allow_compaction = false;  // ALLOW_COMPACTION; a compacted-size query is written (see record_compactions)
     bool allow_update = false;      // ALLOW_UPDATE: the BLAS may be refit (record_refits)
     bool prefer_fast_build = false; // PREFER_FAST_BUILD instead of the default PREFER_FAST_TRACE (deformables)
+    // Debug name of the structure (VK_EXT_debug_utils; the manager passes "rtas blas <mesh_traits::name>" or
+    // "rtas blas mesh <key>"). Empty: unnamed. Ignored while the dispatch table has no SetDebugUtilsObjectNameEXT.
+    std::string_view name{};
 };
 
 // A built BLAS. Plain value owned by the caller: copying it does not duplicate the structure; give it back exactly
@@ -55,6 +60,9 @@ struct blas_object {
     std::uint32_t update_count = 0;    // refits since the last full build
     std::uint64_t built_frame = 0;     // frame value of the last build, refit or copy that wrote it
     bool compacted = false;            // produced by a MODE_COMPACT copy
+    // blas_build_input::name, kept only while the dispatch table has SetDebugUtilsObjectNameEXT (empty otherwise):
+    // the structures that replace this one (compaction copy, full-size rebuild of a compacted object) get it too.
+    std::string name;
 
     explicit operator bool() const noexcept { return handle != VK_NULL_HANDLE; }
 };

@@ -26,13 +26,19 @@
 // empty block. Memory type: the first type in memoryTypeBits with the required properties and the preferred ones,
 // else the first with the required ones only; on VK_ERROR_OUT_OF_DEVICE_MEMORY the next suitable type is tried.
 //
+// With VK_EXT_debug_utils (the optional SetDebugUtilsObjectNameEXT), each block's VkBuffer and VkDeviceMemory are
+// named "rtas block <kind> <i>" (to_string(memory_kind), i its index among the blocks).
+//
 // Move-only. The destructor frees every block, so every range it gave out must no longer be in use by the GPU
 // (free ranges through the deferred-delete ring; destroy the allocator after the device-idle wait at shutdown).
 // Not thread-safe. The dispatch table must outlive the allocator (a pointer is kept).
 
 #include <algorithm>
+#include <charconv>
 #include <cstdint>
+#include <cstring>
 #include <string>
+#include <string_view>
 #include <utility>
 #include <vector>
 
@@ -42,6 +48,7 @@
 #include "rtas/detail/align.hpp"
 #include "rtas/result.hpp"
 #include "rtas/vulkan/allocator.hpp"
+#include "rtas/vulkan/debug_names.hpp"
 #include "rtas/vulkan/dispatch.hpp"
 
 namespace rtas::vk {
@@ -434,7 +441,25 @@ private:
         blk.live = 0;
         blk.free_ranges.clear();
         blk.free_ranges.push_back({0, size});
+        name_block(buffer, memory, kind, index);
         return index;
+    }
+
+    // "rtas block <kind> <index>" on the block's buffer and memory, when debug names are on. Allocates nothing.
+    void name_block(VkBuffer buffer, VkDeviceMemory memory, memory_kind kind, std::uint32_t index) const noexcept {
+        const dispatch& d = *s_.d;
+        if (d.SetDebugUtilsObjectNameEXT == nullptr) return;
+        char text[64] = "rtas block ";
+        char* p = text + std::strlen(text);
+        const char* k = to_string(kind);
+        const std::size_t kn = std::strlen(k);
+        std::memcpy(p, k, kn);
+        p += kn;
+        *p++ = ' ';
+        p = std::to_chars(p, text + sizeof(text), index).ptr;
+        const std::string_view name(text, static_cast<std::size_t>(p - text));
+        detail::set_object_name(d, VK_OBJECT_TYPE_BUFFER, detail::object_handle(buffer), name);
+        detail::set_object_name(d, VK_OBJECT_TYPE_DEVICE_MEMORY, detail::object_handle(memory), name);
     }
 
     void destroy_block(std::uint32_t index) {

@@ -577,6 +577,8 @@ private:
         if (slice.empty()) return;
         s_->slice.assign(slice.begin(), slice.end());
         s_->build_inputs.clear();
+        s_->build_names.clear();
+        s_->build_names.reserve(s_->slice.size()); // never reallocates below: the inputs' name views stay valid
         for (const build_job& j : s_->slice) {
             const auto* e = s_->cache.get(j.handle);
             (void)s_->cache.mark_building(j.handle);
@@ -585,6 +587,8 @@ private:
             in.allow_update = e->deformable;
             in.prefer_fast_build = e->deformable;
             in.allow_compaction = s_->info.compaction && !e->deformable;
+            if (s_->d->SetDebugUtilsObjectNameEXT != nullptr)
+                in.name = s_->build_names.emplace_back("rtas blas " + (e->debug_name.empty() ? e->name() : e->debug_name));
             s_->build_inputs.push_back(in);
         }
         auto results = s_->blas->record_builds(cmd, s_->build_inputs, s_->contract.frame(), *s_->ring);
@@ -655,6 +659,7 @@ private:
         std::vector<surface_desc> deformed;
         std::vector<build_job> slice;
         std::vector<blas_build_input> build_inputs;
+        std::vector<std::string> build_names; // debug names the build inputs view
         std::vector<written_blas> written;         // BLAS this frame wrote (abandon_frame)
         std::vector<surface_desc> written_surfaces;
     };
