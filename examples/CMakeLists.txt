@@ -8,9 +8,16 @@ find_package(Vulkan REQUIRED) # the plain loader (Vulkan::Vulkan)
 find_package(glm QUIET CONFIG)
 find_path(RTAS_STB_INCLUDE_DIR stb_image_write.h PATH_SUFFIXES stb REQUIRED)
 
+# The examples' rtas configuration (config/rtas_config.hpp, found by rtas/config.hpp's __has_include hook), for
+# the examples and for their own build of the shared bootstrap alike: one RTAS_ASSERT in every translation unit.
+add_library(rtas_example_config INTERFACE)
+target_include_directories(rtas_example_config INTERFACE "${CMAKE_CURRENT_SOURCE_DIR}/config")
+rtas_add_vk_support(rtas_example_support)
+target_link_libraries(rtas_example_support PUBLIC rtas_example_config)
+
 function(rtas_example name src)
   add_executable(${name} ${src})
-  target_link_libraries(${name} PRIVATE rtas::rtas rtas_vk_support rtas_warnings Vulkan::Vulkan)
+  target_link_libraries(${name} PRIVATE rtas::rtas rtas_example_support rtas_warnings Vulkan::Vulkan)
   target_include_directories(${name} PRIVATE "${CMAKE_CURRENT_SOURCE_DIR}")
   if(TARGET glm::glm)
     target_link_libraries(${name} PRIVATE glm::glm)

@@ -14,7 +14,7 @@
 #include <cstring>
 #include <vector>
 
-#include "common/example_context.hpp" // first: it routes RTAS_ASSERT
+#include "common/example_context.hpp"
 #include "common/compute_pass.hpp"
 #include "common/hello_scene.hpp"
 

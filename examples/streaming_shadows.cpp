@@ -13,7 +13,7 @@
 //
 // Exits non-zero on a validation message or when the scene does not end as expected (every surviving mesh one
 // instance, none not ready, the removed ones gone and destroyed).
-#include "common/example_context.hpp" // first: it routes RTAS_ASSERT
+#include "common/example_context.hpp"
 #include "common/compute_pass.hpp"
 #include "engine_adapter/seed_engine_adapter.hpp"
 

@@ -7,19 +7,8 @@
 // bench_gpu; this file adds what only the examples want (frames in flight, flags, exit on error).
 #pragma once
 
-// The examples route rtas's programmer-error checks into their own always-on check (rtas::config.hpp lets an
-// engine do this): an example that misuses the API stops with the message, in Release builds too.
-#ifndef RTAS_ASSERT
-#  include <cstdio>
-#  include <cstdlib>
-#  define RTAS_ASSERT(cond, msg)                                                                      \
-      do {                                                                                            \
-          if (!(cond)) {                                                                              \
-              std::fprintf(stderr, "%s:%d: rtas assertion failed: %s\n", __FILE__, __LINE__, msg);    \
-              std::abort();                                                                           \
-          }                                                                                           \
-      } while (0)
-#endif
+// rtas's RTAS_ASSERT comes from the examples' config/rtas_config.hpp (rtas/config.hpp finds it on the include
+// path), so no include order matters.
 
 #include <vulkan/vulkan.h>
 
@@ -33,6 +22,10 @@
 #include <rtas/vulkan/dispatch.hpp>
 #include <rtas/vulkan/features.hpp>
 #include <rtas_support/vk_support.hpp>
+
+#ifndef RTAS_EXAMPLE_CONFIG
+#  error "examples/config/rtas_config.hpp was not found: link the example to rtas_example_config"
+#endif
 
 namespace example {
 

@@ -7,7 +7,7 @@
 #include <cstring>
 #include <vector>
 
-#include "example_context.hpp" // first: it routes RTAS_ASSERT
+#include "example_context.hpp"
 
 #include <rtas/traits.hpp>
 

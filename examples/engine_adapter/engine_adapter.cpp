@@ -8,7 +8,7 @@
 //   - a mesh the adapter's validate() rejects is skipped and reported, not built;
 //   - remove_by_buffer(vertexBuffer) drops every mesh of that buffer (the seed's removeBLASForBuffer).
 // Exits non-zero if a check fails or validation said anything.
-#include "common/example_context.hpp" // first: it routes RTAS_ASSERT
+#include "common/example_context.hpp"
 #include "engine_adapter/seed_engine_adapter.hpp"
 
 #include <rtas/vulkan/manager.hpp>
