@@ -33,6 +33,10 @@ foreach(src IN LISTS cpu_tests)
   add_test(NAME cpu.${name} COMMAND cpu_${name})
   set_tests_properties(cpu.${name} PROPERTIES LABELS cpu)
 endforeach()
+# docs/ARCHITECTURE.md's layer diagram lists exactly the headers under include/rtas.
+add_test(NAME docs.layers COMMAND "${PROJECT_SOURCE_DIR}/scripts/check-layers")
+set_tests_properties(docs.layers PROPERTIES LABELS cpu)
+
 # config.hpp's RTAS_USER_CONFIG hook: this test's RTAS_ASSERT comes from the header it names, nothing else.
 target_compile_definitions(cpu_test_config PRIVATE [[RTAS_USER_CONFIG="cpu/user_config.hpp"]])
 
