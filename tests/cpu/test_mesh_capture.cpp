@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "cpu/test_types.hpp"
+#include "support/named_meshes.hpp"
 #include "rtas/blas_cache.hpp"
 #include "rtas/mesh_capture.hpp"
 
@@ -20,17 +21,9 @@ struct retire_log {
     void operator()(payload&& p) { ids.push_back(p.id); }
 };
 using cache = rtas::basic_blas_cache<payload>;
-
-struct named_tile {
-    std::uint64_t id = 0;
-    std::vector<rtas::surface_desc> surfaces;
-    std::string name;
-};
-struct plain_tile {
-    std::uint64_t id = 0;
-    std::vector<rtas::surface_desc> surfaces;
-};
 } // namespace
+using rtas_test::named_tile;
+using rtas_test::plain_tile;
 
 TEST_CASE("mesh_traits::name is copied at capture and kept by the entry; a reused slot forgets it") {
     named_tile rock{1, {test::make_surface(1, 0, 4)}, "rock"};

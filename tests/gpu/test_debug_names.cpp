@@ -5,6 +5,7 @@
 #include <doctest/doctest.h>
 
 #include "support/gpu_fixture.hpp"
+#include "support/named_meshes.hpp"
 #include "support/test_geometry.hpp"
 #include "support/tlas_test_util.hpp"
 
@@ -69,18 +70,6 @@ rtas::vk::dispatch recording_dispatch() {
 }
 
 using ring_t = rtas::basic_deferred_delete<rtas::vk::garbage, rtas::vk::garbage_deleter<rtas::vk::block_allocator>>;
-
-// Meshes found by member detection: one with a `name`, one with a key only.
-struct named_tile {
-    std::uint64_t id = 0;
-    std::vector<rtas::surface_desc> surfaces;
-    std::string name;
-};
-struct plain_tile {
-    std::uint64_t id = 0;
-    std::vector<rtas::surface_desc> surfaces;
-};
-static_assert(rtas::mesh_access<named_tile>::keyed && rtas::mesh_access<plain_tile>::keyed);
 } // namespace
 
 TEST_CASE("the TLAS slots and the instance ring are named when debug utils is on") {
