@@ -108,21 +108,14 @@ public:
     // removed first, its payload going to retire (ABA). Hit: O(1), allocation-free.
     template <class Mesh, class Retire>
     result<blas_lookup> request(const std::shared_ptr<Mesh>& mesh, std::uint64_t frame, Retire&& retire) {
-        using M = std::remove_cv_t<Mesh>;
-        if constexpr (!detail::require_mesh_type<M>()) {
-            return make_error(errc::invalid_argument, "not a mesh type"); // unreachable: the static_assert fired
-        } else {
-            if (!mesh) return make_error(errc::invalid_argument, "request: null mesh pointer");
-            if constexpr (keyed_mesh_type<M>) {
-                return request_impl(*mesh, mesh_access<M>::key(*mesh), nullptr, frame);
-            } else {
-                const std::uint64_t key = pointer_key(mesh.get());
+        return detail::visit_shared_mesh<result<blas_lookup>>(
+            mesh, "request", [&](const auto& m) { return request(m, frame, retire); },
+            [&](const auto& m, std::uint64_t key) {
                 const std::uint32_t i = map_.find(key);
                 if (i != detail::flat_u64_map::npos && !same_owner(slots_[i].owner, mesh)) remove_slot(i, retire);
                 std::weak_ptr<const void> owner = std::static_pointer_cast<const void>(mesh);
-                return request_impl(*mesh, key, &owner, frame);
-            }
-        }
+                return request_impl(m, key, &owner, frame);
+            });
     }
     template <class Mesh, class Retire>
     result<blas_lookup> request(const Mesh& mesh, std::uint64_t frame, Retire&& retire) {

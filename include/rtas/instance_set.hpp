@@ -70,6 +70,7 @@
 #include "rtas/config.hpp"
 #include "rtas/detail/hash.hpp"
 #include "rtas/detail/morton.hpp"
+#include "rtas/detail/prefetch.hpp"
 #include "rtas/fwd.hpp"
 #include "rtas/result.hpp"
 #include "rtas/tlas_packer.hpp"
@@ -369,7 +370,7 @@ public:
         const std::size_t k = hs.size();
         for (std::size_t i = 0; i < k; ++i) {
             if (i + prefetch_distance < k && hs[i + prefetch_distance].index < nodes_.size())
-                prefetch(&nodes_[hs[i + prefetch_distance].index]);
+                detail::prefetch(&nodes_[hs[i + prefetch_distance].index]);
             if (!live(hs[i])) return stale("set_transforms");
             if (!finite(ts[i]))
                 return make_error(errc::non_finite_transform, "instance_set::set_transforms: transform " +
@@ -378,9 +379,9 @@ public:
         for (std::size_t i = 0; i < k; ++i) {
             if (i + prefetch_distance < k) {
                 const std::uint32_t s = nodes_[hs[i + prefetch_distance].index].slot;
-                prefetch(&records_[s]);
-                prefetch(reinterpret_cast<const unsigned char*>(&records_[s]) + sizeof(instance_record) - 1);
-                prefetch(&slot_[s]);
+                detail::prefetch(&records_[s]);
+                detail::prefetch(reinterpret_cast<const unsigned char*>(&records_[s]) + sizeof(instance_record) - 1);
+                detail::prefetch(&slot_[s]);
             }
             node& nd = nodes_[hs[i].index];
             if (std::memcmp(&nd.transform, &ts[i], sizeof(transform3x4)) == 0) continue;
@@ -563,14 +564,6 @@ private:
     static constexpr std::uint32_t npos = 0xFFFFFFFFu;
     // Pairs ahead that set_transforms prefetches.
     static constexpr std::size_t prefetch_distance = 16;
-
-    static void prefetch(const void* p) noexcept {
-#if defined(__GNUC__) || defined(__clang__)
-        __builtin_prefetch(p);
-#else
-        (void)p;
-#endif
-    }
 
     struct node {
         transform3x4 transform = identity_transform;

@@ -155,6 +155,21 @@ void capture_into(const Mesh& mesh, captured_mesh& c) {
     c.geometry_hash = geometry_hash(mesh, c.deformable);
     c.debug_name = A::name(mesh);
 }
+
+// The std::shared_ptr<Mesh> route shared by capture_mesh and blas_cache::request: the concept check, the null check
+// (the error names `who`), then keyed(mesh) for a mesh with mesh_traits::key, by_address(mesh, key) for one without
+// (key: its address, pointer_key). R is the callers' result type.
+template <class R, class Mesh, class Keyed, class ByAddress>
+R visit_shared_mesh(const std::shared_ptr<Mesh>& mesh, const char* who, Keyed&& keyed, ByAddress&& by_address) {
+    using M = std::remove_cv_t<Mesh>;
+    if constexpr (!require_mesh_type<M>()) {
+        return make_error(errc::invalid_argument, "not a mesh type"); // unreachable: the static_assert fired
+    } else {
+        if (!mesh) return make_error(errc::invalid_argument, std::string(who) + ": null mesh pointer");
+        if constexpr (keyed_mesh_type<M>) return keyed(*mesh);
+        else return by_address(*mesh, pointer_key(mesh.get()));
+    }
+}
 } // namespace detail
 
 inline std::string captured_mesh::name() const { return detail::mesh_name(key, by_pointer); }
@@ -186,23 +201,17 @@ result<captured_mesh> capture_mesh(Mesh* mesh, const mesh_capture_rules& rules =
 // keeping a weak_ptr so that a later mesh at the same address is recognised as another mesh.
 template <class Mesh>
 result<captured_mesh> capture_mesh(const std::shared_ptr<Mesh>& mesh, const mesh_capture_rules& rules = {}) {
-    using M = std::remove_cv_t<Mesh>;
-    if constexpr (!detail::require_mesh_type<M>()) {
-        return make_error(errc::invalid_argument, "not a mesh type"); // unreachable: the static_assert fired
-    } else {
-        if (!mesh) return make_error(errc::invalid_argument, "capture_mesh: null mesh pointer");
-        if constexpr (keyed_mesh_type<M>) {
-            return capture_mesh(*mesh, rules);
-        } else {
+    return detail::visit_shared_mesh<result<captured_mesh>>(
+        mesh, "capture_mesh", [&](const auto& m) { return capture_mesh(m, rules); },
+        [&](const auto& m, std::uint64_t key) -> result<captured_mesh> {
             captured_mesh c;
-            c.key = detail::pointer_key(mesh.get());
+            c.key = key;
             c.by_pointer = true;
-            if (result<void> v = detail::check_mesh(*mesh, c.name(), rules); !v) return std::move(v).error();
-            detail::capture_into(*mesh, c);
+            if (result<void> v = detail::check_mesh(m, c.name(), rules); !v) return std::move(v).error();
+            detail::capture_into(m, c);
             c.owner = std::static_pointer_cast<const void>(mesh);
             return c;
-        }
-    }
+        });
 }
 
 } // namespace rtas

@@ -43,6 +43,7 @@
 
 #include "rtas/config.hpp"
 #include "rtas/detail/hash.hpp"
+#include "rtas/detail/prefetch.hpp"
 #include "rtas/detail/spatial_order.hpp"
 #include "rtas/fwd.hpp"
 #include "rtas/instance_record.hpp"
@@ -170,7 +171,7 @@ private:
                 have_prev = true;
                 // Hash now and prefetch the home slot, so the probe at the flush finds it in cache.
                 batch_hash_[batched] = hash_record(r);
-                prefetch(&slots_[batch_hash_[batched] & (table_cap_ - 1)]);
+                detail::prefetch(&slots_[batch_hash_[batched] & (table_cap_ - 1)]);
                 batch_[batched++] = r;
                 if (batched == coalesce_batch) {
                     flush_batch(batched, out);
@@ -406,14 +407,6 @@ private:
         return u;
     }
 
-    static void prefetch(const void* p) noexcept {
-#if defined(__GNUC__) || defined(__clang__)
-        __builtin_prefetch(p);
-#else
-        (void)p;
-#endif
-    }
-
     // out[i] = stage_[order[i]], sequential writes, random reads prefetched ahead.
     void gather(std::span<instance_record> out) {
         const std::size_t w = out.size();
@@ -423,7 +416,7 @@ private:
         std::size_t i = 0;
         std::uint64_t key = 0;
         for (; i < ahead; ++i) {
-            prefetch(&src[ord[i + gather_prefetch_distance]]);
+            detail::prefetch(&src[ord[i + gather_prefetch_distance]]);
             out[i] = src[ord[i]];
             key += slot_key(src[ord[i]].blas_address, ord[i], i);
         }

@@ -334,6 +334,14 @@ using mesh_of_t = typename detail::mesh_of<std::remove_cvref_t<T>>::type;
 template <class DrawContext>
 struct draw_traits {};
 
+// The optional per-object members of draw_traits and their defaults: detected from members of the render object
+// (integral) by the primary template, defaulted by draw_access. One list, so detection and defaults never diverge.
+#define RTAS_DETAIL_OPTIONAL_DRAW_FIELDS(X)                                                                       \
+    X(mask, default_instance_mask)                                                                                \
+    X(flags, default_instance_flags)                                                                              \
+    X(custom_index, 0)                                                                                            \
+    X(sbt_offset, 0)
+
 template <class DrawContext>
     requires detail::detected_draw_context<DrawContext>
 struct draw_traits<DrawContext> {
@@ -346,30 +354,15 @@ struct draw_traits<DrawContext> {
     static decltype(auto) transform(const O& o) noexcept {
         return (o.transform);
     }
-    template <class O>
-    static std::uint64_t mask(const O& o) noexcept
-        requires requires { requires std::integral<std::remove_cvref_t<decltype(o.mask)>>; }
-    {
-        return static_cast<std::uint64_t>(o.mask);
+#define RTAS_DETAIL_DETECT_DRAW_FIELD(field, fallback)                                                          \
+    template <class O>                                                                                            \
+    static std::uint64_t field(const O& o) noexcept                                                               \
+        requires requires { requires std::integral<std::remove_cvref_t<decltype(o.field)>>; }                     \
+    {                                                                                                             \
+        return static_cast<std::uint64_t>(o.field);                                                               \
     }
-    template <class O>
-    static std::uint64_t flags(const O& o) noexcept
-        requires requires { requires std::integral<std::remove_cvref_t<decltype(o.flags)>>; }
-    {
-        return static_cast<std::uint64_t>(o.flags);
-    }
-    template <class O>
-    static std::uint64_t custom_index(const O& o) noexcept
-        requires requires { requires std::integral<std::remove_cvref_t<decltype(o.custom_index)>>; }
-    {
-        return static_cast<std::uint64_t>(o.custom_index);
-    }
-    template <class O>
-    static std::uint64_t sbt_offset(const O& o) noexcept
-        requires requires { requires std::integral<std::remove_cvref_t<decltype(o.sbt_offset)>>; }
-    {
-        return static_cast<std::uint64_t>(o.sbt_offset);
-    }
+    RTAS_DETAIL_OPTIONAL_DRAW_FIELDS(RTAS_DETAIL_DETECT_DRAW_FIELD)
+#undef RTAS_DETAIL_DETECT_DRAW_FIELD
 };
 
 // The render-object type of a draw context.
@@ -408,22 +401,14 @@ struct draw_access {
     }
     static decltype(auto) mesh_of(const object& o) { return traits::mesh(o); }
     static transform3x4 transform(const object& o) { return to_transform(traits::transform(o)); }
-    static std::uint64_t mask(const object& o) {
-        if constexpr (requires { traits::mask(o); }) return static_cast<std::uint64_t>(traits::mask(o));
-        else return (void)o, default_instance_mask;
+    // mask, flags, custom_index, sbt_offset: the trait when the type has it, else the default.
+#define RTAS_DETAIL_ACCESS_DRAW_FIELD(field, fallback)                                                          \
+    static std::uint64_t field(const object& o) {                                                                 \
+        if constexpr (requires { traits::field(o); }) return static_cast<std::uint64_t>(traits::field(o));         \
+        else return (void)o, std::uint64_t{fallback};                                                             \
     }
-    static std::uint64_t flags(const object& o) {
-        if constexpr (requires { traits::flags(o); }) return static_cast<std::uint64_t>(traits::flags(o));
-        else return (void)o, default_instance_flags;
-    }
-    static std::uint64_t custom_index(const object& o) {
-        if constexpr (requires { traits::custom_index(o); }) return static_cast<std::uint64_t>(traits::custom_index(o));
-        else return (void)o, 0;
-    }
-    static std::uint64_t sbt_offset(const object& o) {
-        if constexpr (requires { traits::sbt_offset(o); }) return static_cast<std::uint64_t>(traits::sbt_offset(o));
-        else return (void)o, 0;
-    }
+    RTAS_DETAIL_OPTIONAL_DRAW_FIELDS(RTAS_DETAIL_ACCESS_DRAW_FIELD)
+#undef RTAS_DETAIL_ACCESS_DRAW_FIELD
 };
 
 } // namespace rtas

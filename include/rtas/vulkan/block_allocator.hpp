@@ -142,11 +142,7 @@ public:
             const VkDeviceSize slack = alignment > granule ? alignment : 0;
             auto b = create_block(request.kind, size + slack, true);
             if (!b) return std::move(b).error();
-            VkDeviceSize offset = 0;
-            const bool ok = take(s_.blocks[*b], size, alignment, as, offset);
-            RTAS_ASSERT(ok, "block_allocator: a dedicated block must hold its request");
-            (void)ok;
-            return finish(*b, offset, size);
+            return place_in_new(*b, size, alignment, as);
         }
         // First fit over the existing blocks of this kind.
         for (std::uint32_t i = 0; i < s_.blocks.size(); ++i) {
@@ -157,11 +153,7 @@ public:
         }
         auto b = create_block(request.kind, block_size, false);
         if (!b) return std::move(b).error();
-        VkDeviceSize offset = 0;
-        const bool ok = take(s_.blocks[*b], size, alignment, as, offset);
-        RTAS_ASSERT(ok, "block_allocator: a fresh block must hold the request");
-        (void)ok;
-        return finish(*b, offset, size);
+        return place_in_new(*b, size, alignment, as);
     }
 
     // Gives a range back. A null allocation is ignored. Freeing a range twice, or one from another allocator, is a
@@ -338,6 +330,15 @@ private:
         } else {
             fr.insert(it, free_range{offset, size});
         }
+    }
+
+    // The range in block `index` just created for it (dedicated, or a fresh shared block): it always fits.
+    result<allocation> place_in_new(std::uint32_t index, VkDeviceSize size, VkDeviceSize alignment, bool align_offset) {
+        VkDeviceSize offset = 0;
+        const bool ok = take(s_.blocks[index], size, alignment, align_offset, offset);
+        RTAS_ASSERT(ok, "block_allocator: a new block must hold the request it was created for");
+        (void)ok;
+        return finish(index, offset, size);
     }
 
     result<allocation> finish(std::uint32_t index, VkDeviceSize offset, VkDeviceSize size) {
