@@ -15,7 +15,7 @@
 #include <vector>
 
 #include "common/example_context.hpp"
-#include "common/compute_pass.hpp"
+#include "common/hello_trace.hpp"
 #include "common/hello_scene.hpp"
 
 #include <rtas/vulkan/manager.hpp>
@@ -232,13 +232,7 @@ int main(int argc, char** argv) {
     if (!created) example::fail(created.error().message);
     manager rt = std::move(*created);
 
-    const std::uint32_t storage[] = {2};
-    example::compute_pass trace(ctx, hello_comp, 1, storage, 0);
-    std::vector<example::buffer> hits;
-    for (std::uint32_t s = 0; s < ctx.frames_in_flight; ++s) {
-        hits.push_back(ctx.make_buffer(16 * 8, VK_BUFFER_USAGE_STORAGE_BUFFER_BIT, true));
-        trace.write_buffer(s, 2, hits.back());
-    }
+    example::hello_trace trace(ctx, hello_comp); // the 4x4 grid, one hit buffer per frame in flight
 
     std::uint32_t live_during = 0;
     for (std::uint64_t f = 1; f <= frames; ++f) {
@@ -247,9 +241,7 @@ int main(int argc, char** argv) {
         (void)rt.pump(cmd);
         auto tlas = rt.build_tlas(cmd, draw);
         if (!tlas) example::fail(tlas.error().message);
-        const auto slot = static_cast<std::uint32_t>(f % ctx.frames_in_flight);
-        if (auto w = rt.write_descriptor(trace.sets[slot], 1); !w) example::fail(w.error().message);
-        trace.dispatch(cmd, slot, nullptr, 0, 1);
+        trace.record(cmd, rt, f);
         ctx.compute_to_host_barrier(cmd);
         ctx.end_frame(f);
         live_during = engine.stats().live;
@@ -257,7 +249,7 @@ int main(int argc, char** argv) {
     ctx.wait_idle();
 
     int wrong = 0;
-    const auto* h = static_cast<const float*>(hits[frames % ctx.frames_in_flight].mapped);
+    const auto* h = trace.hits(frames);
     for (int i = 0; i < 16; ++i) {
         const char want = example::hello_expected[i / 4][i % 4];
         const float want_t = example::hello_expected_t(want);
@@ -266,7 +258,6 @@ int main(int argc, char** argv) {
 
     rt.shutdown();
     trace.destroy();
-    for (auto& b : hits) ctx.destroy(b);
     scene.destroy(ctx);
 
     const auto& st = engine.stats();

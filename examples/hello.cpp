@@ -10,7 +10,7 @@
 #include <vector>
 
 #include "common/example_context.hpp"
-#include "common/compute_pass.hpp"
+#include "common/hello_trace.hpp"
 #include "common/hello_scene.hpp" // Mesh, Object, DrawList: the application's own types
 
 #include <rtas/vulkan/manager.hpp>
@@ -44,18 +44,12 @@ int main(int argc, char** argv) {
     if (!created) example::fail(created.error().message);
     rtas::vk::manager rt = std::move(*created);
 
-    const std::uint32_t storage[] = {2};
-    example::compute_pass trace(ctx, hello_comp, 1, storage, 0);
-    std::vector<example::buffer> hits;
-    for (std::uint32_t s = 0; s < ctx.frames_in_flight; ++s) {
-        hits.push_back(ctx.make_buffer(16 * 8, VK_BUFFER_USAGE_STORAGE_BUFFER_BIT, true));
-        trace.write_buffer(s, 2, hits.back());
-    }
+    example::hello_trace trace(ctx, hello_comp); // the 4x4 grid, one hit buffer per frame in flight
 
     // A frame's hits are read once its fence has been waited on (two frames later, or at the end).
     int wrong = 0;
     auto report = [&](std::uint64_t frame) {
-        const auto* h = static_cast<const float*>(hits[frame % ctx.frames_in_flight].mapped);
+        const auto* h = trace.hits(frame);
         std::printf("frame %llu saw:", static_cast<unsigned long long>(frame));
         for (int row = 0; row < 4; ++row) {
             char line[5] = {};
@@ -81,9 +75,7 @@ int main(int argc, char** argv) {
         std::printf("frame %llu: built %u BLAS, %zu instances (%zu render objects, %zu not ready), TLAS %s\n",
                     static_cast<unsigned long long>(f), built.built, tlas->pack.written, tlas->pack.visited,
                     tlas->pack.skipped_not_ready, tlas->updated ? "update" : "build");
-        const auto slot = static_cast<std::uint32_t>(f % ctx.frames_in_flight);
-        if (auto w = rt.write_descriptor(trace.sets[slot], 1); !w) example::fail(w.error().message);
-        trace.dispatch(cmd, slot, nullptr, 0, 1);
+        trace.record(cmd, rt, f);
         ctx.compute_to_host_barrier(cmd);
         ctx.end_frame(f);
     }
@@ -92,7 +84,6 @@ int main(int argc, char** argv) {
 
     rt.shutdown();
     trace.destroy();
-    for (auto& b : hits) ctx.destroy(b);
     scene.destroy(ctx);
     if (wrong) std::fprintf(stderr, "hello: %d ray(s) saw the wrong thing\n", wrong);
     else std::printf("hello: the final frame's hits match (g ground, A/B tiles, . miss)\n");

@@ -9,6 +9,7 @@
 #include <thread>
 #include <vector>
 
+#include "cpu/test_cache.hpp"
 #include "cpu/test_types.hpp"
 #include "rtas/blas_cache.hpp"
 #include "rtas/build_queue.hpp"
@@ -16,13 +17,8 @@
 #include "rtas/request_queue.hpp"
 
 namespace {
-struct payload {
-    int id = 0;
-};
-struct no_retire {
-    void operator()(payload&&) const {}
-};
-using cache = rtas::basic_blas_cache<payload>;
+using test::cache;
+using test::no_retire;
 constexpr int loaders = 4;
 constexpr int meshes_per_loader = 250;
 } // namespace

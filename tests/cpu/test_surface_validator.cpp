@@ -6,18 +6,14 @@
 #include <string>
 #include <vector>
 
+#include "cpu/test_cache.hpp"
 #include "cpu/test_types.hpp"
 #include "rtas/blas_cache.hpp"
 #include "rtas/surface_validator.hpp"
 
 namespace {
-struct payload {
-    int id = 0;
-};
-struct no_retire {
-    void operator()(payload&&) const {}
-};
-using cache = rtas::basic_blas_cache<payload>;
+using test::cache;
+using test::no_retire;
 
 bool contains(const std::string& s, const char* what) { return s.find(what) != std::string::npos; }
 } // namespace

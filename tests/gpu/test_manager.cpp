@@ -147,6 +147,15 @@ struct scene {
         }
         rebuild_draw_context();
     }
+    // Moves mesh 0's vertices to height z in place (the GPU must be idle: an engine would double-buffer instead).
+    void lift_first(float z) {
+        auto& vb = *meshes[0]->vertexBuffer;
+        for (std::uint32_t s = 0; s < surfaces_per_mesh; ++s)
+            for (std::uint32_t k = 0; k < 4; ++k) {
+                const glm::vec3 p = corner(s, k, z);
+                std::memcpy(static_cast<char*>(vb.mapped) + (s * 4 + k) * 64, &p, sizeof(p));
+            }
+    }
     ~scene() {
         for (auto& v : vertex_buffers) destroy(v);
         for (auto& i : index_buffers) destroy(i);
@@ -220,6 +229,32 @@ rtas::vk::manager make_manager(const rtas::vk::dispatch& d, rtas::vk::manager_cr
     REQUIRE_MESSAGE(m.has_value(), (m ? "" : m.error().message));
     return std::move(*m);
 }
+
+// The frame most tests run, engine side: begin_frame, pump, build_tlas from the scene's draw context, the ray grid
+// traced with this frame's tracer (one per frame in flight: a tracer's set is in use while pending), submit.
+struct traced_frames {
+    frame_loop loop;
+    tracer tracers[frame_loop::in_flight];
+    std::vector<ray> rays = ray_grid();
+
+    template <class Manager>
+    rtas::vk::tlas_report frame(Manager& mgr, const scene& sc, bool trace = true) {
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
+        CHECK_FALSE(mgr.pump(cmd).first_error.has_value());
+        auto t = mgr.build_tlas(cmd, sc.dc);
+        REQUIRE_MESSAGE(t.has_value(), (t ? "" : t.error().message));
+        if (trace) last_tracer().record(cmd, mgr.tlas(), rays);
+        loop.submit();
+        return *t;
+    }
+    tracer& last_tracer() { return tracers[loop.frame() % frame_loop::in_flight]; }
+    // Waits for every frame, then compares the last frame's hits with the CPU reference.
+    int mismatches_now(const std::vector<cpu_triangle>& world) {
+        loop.wait_all();
+        return mismatches(last_tracer().results(), rays, world);
+    }
+};
 
 } // namespace
 
@@ -611,14 +646,9 @@ TEST_CASE("a deformable mesh is refit after its vertices moved") {
     loop.wait_all();
     CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
 
-    // Move mesh 0's vertices towards the rays (the GPU is idle: the engine would double-buffer instead).
+    // Move mesh 0's vertices towards the rays (the GPU is idle).
     const float lift = 1.5f;
-    auto& vb = *sc.meshes[0]->vertexBuffer;
-    for (std::uint32_t s = 0; s < surfaces_per_mesh; ++s)
-        for (std::uint32_t k = 0; k < 4; ++k) {
-            const glm::vec3 p = scene::corner(s, k, lift);
-            std::memcpy(static_cast<char*>(vb.mapped) + (s * 4 + k) * 64, &p, sizeof(p));
-        }
+    sc.lift_first(lift);
     frame(true);
     loop.wait_all();
     CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(all, lift, 0)) == 0);
@@ -626,11 +656,7 @@ TEST_CASE("a deformable mesh is refit after its vertices moved") {
 
     // Marked twice in one frame (say, once per skinned instance): refit once, with the newest vertices — one build
     // call may not write one BLAS twice.
-    for (std::uint32_t s = 0; s < surfaces_per_mesh; ++s)
-        for (std::uint32_t k = 0; k < 4; ++k) {
-            const glm::vec3 p = scene::corner(s, k, 2.0f * lift);
-            std::memcpy(static_cast<char*>(vb.mapped) + (s * 4 + k) * 64, &p, sizeof(p));
-        }
+    sc.lift_first(2.0f * lift);
     {
         VkCommandBuffer cmd = loop.begin();
         REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
@@ -705,20 +731,9 @@ TEST_CASE("LRU under a byte budget evicts idle BLAS through the ring, never one 
     auto created = lru_manager::create(gpu().d, info, nullptr, rtas::lru_policy{.byte_budget = 1, .min_idle_frames = 3});
     REQUIRE(created.has_value());
     auto& mgr = *created;
-    frame_loop loop;
-    tracer tracers[frame_loop::in_flight];
-    const auto rays = ray_grid();
+    traced_frames tf;
     std::vector<bool> drawn(sc.meshes.size(), true);
-    auto frame = [&] {
-        VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
-        (void)mgr.pump(cmd);
-        auto t = mgr.build_tlas(cmd, sc.dc);
-        REQUIRE(t.has_value());
-        tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
-        loop.submit();
-        return *t;
-    };
+    auto frame = [&] { return tf.frame(mgr, sc); };
     for (int f = 0; f < 3; ++f) frame();
     // Over budget from the start, but every BLAS is drawn every frame: pinned, nothing evicted.
     CHECK(mgr.stats().blas_evicted == 0);
@@ -731,8 +746,7 @@ TEST_CASE("LRU under a byte budget evicts idle BLAS through the ring, never one 
     CHECK(mgr.stats().blas_evicted == 3);
     for (std::uint32_t m = 0; m < 3; ++m) CHECK_FALSE(mgr.cache().find(sc.meshes[m]->id).valid());
     for (std::uint32_t m = 3; m < 6; ++m) CHECK(mgr.cache().find(sc.meshes[m]->id).valid());
-    loop.wait_all();
-    CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(drawn)) == 0);
+    CHECK(tf.mismatches_now(sc.world(drawn)) == 0);
 
     // Drawn again: requested again, rebuilt, traced.
     std::fill(drawn.begin(), drawn.end(), true);
@@ -742,32 +756,17 @@ TEST_CASE("LRU under a byte budget evicts idle BLAS through the ring, never one 
     frame();
     t = frame();
     CHECK(t.pack.written == 6);
-    loop.wait_all();
-    CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(drawn)) == 0);
+    CHECK(tf.mismatches_now(sc.world(drawn)) == 0);
     CHECK(mgr.stats().blas_built == 9);
 }
 
 TEST_CASE("moving objects: the TLAS is updated while the instance order holds, rebuilt when Morton order changes") {
     scene sc(4);
     auto mgr = make_manager(gpu().d);
-    frame_loop loop;
-    tracer tracers[frame_loop::in_flight];
-    const auto rays = ray_grid();
+    traced_frames tf;
     const std::vector<bool> all(sc.meshes.size(), true);
-    auto frame = [&] {
-        VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
-        (void)mgr.pump(cmd);
-        auto t = mgr.build_tlas(cmd, sc.dc);
-        REQUIRE(t.has_value());
-        tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
-        loop.submit();
-        return *t;
-    };
-    auto check_trace = [&] {
-        loop.wait_all();
-        CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
-    };
+    auto frame = [&] { return tf.frame(mgr, sc); };
+    auto check_trace = [&] { CHECK(tf.mismatches_now(sc.world(all)) == 0); };
     for (int f = 0; f < 3; ++f) frame(); // built, then an update of the unchanged scene
     CHECK(frame().updated);
 
@@ -931,41 +930,25 @@ TEST_CASE("abandon_frame: a dropped command buffer's BLAS builds are undone, reb
 TEST_CASE("abandon_frame after a refit: the deformed mesh is rebuilt from its new vertices") {
     scene sc(3, /*deformable_first=*/true);
     auto mgr = make_manager(gpu().d);
-    frame_loop loop;
-    tracer tracers[frame_loop::in_flight];
-    const auto rays = ray_grid();
+    traced_frames tf;
     const std::vector<bool> all(sc.meshes.size(), true);
-    auto frame = [&] {
-        VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
-        CHECK_FALSE(mgr.pump(cmd).first_error.has_value());
-        REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
-        tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
-        loop.submit();
-    };
-    for (int f = 0; f < 3; ++f) frame();
-    loop.wait_all();
+    for (int f = 0; f < 3; ++f) tf.frame(mgr, sc);
+    tf.loop.wait_all();
     const float lift = 1.5f;
-    auto& vb = *sc.meshes[0]->vertexBuffer;
-    for (std::uint32_t s = 0; s < surfaces_per_mesh; ++s)
-        for (std::uint32_t k = 0; k < 4; ++k) {
-            const glm::vec3 p = scene::corner(s, k, lift);
-            std::memcpy(static_cast<char*>(vb.mapped) + (s * 4 + k) * 64, &p, sizeof(p));
-        }
+    sc.lift_first(lift);
     {
-        VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
+        VkCommandBuffer cmd = tf.loop.begin();
+        REQUIRE(mgr.begin_frame(tf.loop.frame(), tf.loop.completed()));
         REQUIRE(mgr.mark_deformed(*sc.meshes[0]));
         CHECK(mgr.pump(cmd).refit == 1);
         REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
-        loop.drop();
+        tf.loop.drop();
         REQUIRE(mgr.abandon_frame());
         CHECK(mgr.cache().get(mgr.cache().find(sc.meshes[0]->id))->state == rtas::blas_state::queued);
     }
-    for (int f = 0; f < 3; ++f) frame();
-    loop.wait_all();
+    for (int f = 0; f < 3; ++f) tf.frame(mgr, sc);
+    CHECK(tf.mismatches_now(sc.world(all, lift, 0)) == 0);
     CHECK(rtas::is_ready(mgr.cache().get(mgr.cache().find(sc.meshes[0]->id))->state));
-    CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(all, lift, 0)) == 0);
 }
 
 TEST_CASE("a failed build_tlas (instance ring growth out of memory): tlas() answers none, the next frame recovers") {
