@@ -563,26 +563,16 @@ TEST_CASE("compacted BLAS trace correctly after the originals were destroyed") {
     rtas::vk::manager_create_info info;
     info.blas.min_compaction_saving = 0;
     auto mgr = make_manager(gpu().d, info);
-    frame_loop loop;
-    tracer tracers[frame_loop::in_flight]; // one per frame in flight: a tracer's set is in use while pending
-    const auto rays = ray_grid();
+    traced_frames tf;
     const std::vector<bool> all(sc.meshes.size(), true);
-    for (int f = 0; f < 8; ++f) {
-        VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
-        (void)mgr.pump(cmd);
-        REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
-        tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr.tlas(), rays);
-        loop.submit();
-    }
-    loop.wait_all();
+    for (int f = 0; f < 8; ++f) tf.frame(mgr, sc);
+    CHECK(tf.mismatches_now(sc.world(all)) == 0);
     for (auto& m : sc.meshes) {
         const auto* e = mgr.cache().get(mgr.cache().find(m->id));
         REQUIRE(e != nullptr);
         CHECK(e->state == rtas::blas_state::compacted);
     }
     CHECK(mgr.stats().objects_destroyed >= sc.meshes.size()); // the originals
-    CHECK(mismatches(tracers[loop.frame() % frame_loop::in_flight].results(), rays, sc.world(all)) == 0);
 }
 
 TEST_CASE("mark_deformed checks the new surfaces at the call: bad geometry and changed topology are refused") {

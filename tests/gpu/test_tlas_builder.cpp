@@ -24,6 +24,18 @@ using rtas::vk::memory_kind;
 using builder_t = rtas::vk::basic_tlas_builder<simple_allocator>;
 using retire_ring = rtas::basic_deferred_delete<garbage, garbage_deleter<simple_allocator>>;
 
+namespace {
+// Traces rays through tlas in cmd, submits frame f, waits for it, and answers how many rays hit otherwise than the
+// CPU reference of `scene` (0: the TLAS is right).
+int traced_mismatches(tracer& tr, frame_ring& frames, std::uint64_t f, VkCommandBuffer cmd, VkAccelerationStructureKHR tlas,
+                      const test_blas& blas, const std::vector<scene_instance>& scene, const std::vector<ray>& rays) {
+    tr.record(cmd, tlas, rays);
+    frames.submit(f);
+    frames.wait(f);
+    return compare_hits(tr.results(), world_triangles(blas, scene), rays);
+}
+} // namespace
+
 static_assert(rtas::vk::allocator<simple_allocator>);
 // Move construction only moves members; move assignment frees the old resources through the allocator, which may
 // allocate (block_allocator's sorted free list): not noexcept, so bad_alloc propagates instead of terminating.
@@ -203,11 +215,7 @@ TEST_CASE("a changed instance count rebuilds even when the caller's order_key st
         auto r = b.record(cmd, f, std::uint32_t(scene.size()), key, retire);
         REQUIRE(r);
         CHECK(r->updated == expect_update[f]);
-        auto rays = scene_rays(scene, grid(8));
-        tr.record(cmd, r->tlas, rays);
-        frames.submit(f);
-        frames.wait(f);
-        CHECK(compare_hits(tr.results(), world_triangles(blas, scene), rays) == 0);
+        CHECK(traced_mismatches(tr, frames, f, cmd, r->tlas, blas, scene, scene_rays(scene, grid(8))) == 0);
     }
 }
 
@@ -550,11 +558,7 @@ TEST_CASE("the barriers around each build: readers and BLAS builds before it, re
             CHECK(has(post.dst_access, VK_ACCESS_ACCELERATION_STRUCTURE_READ_BIT_KHR));
             CHECK(r.tlas == b.tlas(f));
             CHECK(r.tlas != b.tlas(f + 1)); // frame f+1 builds into the other TLAS
-            auto rays = scene_rays(scene);
-            tr.record(cmd, r.tlas, rays);
-            frames.submit(f);
-            frames.wait(f);
-            CHECK(compare_hits(tr.results(), world_triangles(blas, scene), rays) == 0);
+            CHECK(traced_mismatches(tr, frames, f, cmd, r.tlas, blas, scene, scene_rays(scene)) == 0);
         }
     }
 }
@@ -583,11 +587,7 @@ TEST_CASE("1 and 3 frames in flight, skipped frames: updates stay legal and trac
             auto r = build_frame(b, retire, cmd, f, blas, scene);
             updates += r.updated ? 1 : 0;
             CHECK(r.updated == (f != 0 && f != 7));
-            auto rays = scene_rays(scene, grid(7));
-            tr.record(cmd, r.tlas, rays);
-            frames.submit(f);
-            frames.wait(f);
-            CHECK(compare_hits(tr.results(), world_triangles(blas, scene), rays) == 0);
+            CHECK(traced_mismatches(tr, frames, f, cmd, r.tlas, blas, scene, scene_rays(scene, grid(7))) == 0);
         }
         CHECK(updates == 5);
     }
@@ -628,11 +628,7 @@ TEST_CASE("TLAS storage reuse compares the size the build needs with the size th
         CHECK(b.tlas_created_size(f) >= sz.accelerationStructureSize);
         CHECK(b.tlas_created_size(f) < 2 * sz.accelerationStructureSize + 4096); // grown x2, not to the allocation
         if (f % 13 == 12) {
-            auto rays = scene_rays(scene);
-            tr.record(cmd, r.tlas, rays);
-            frames.submit(f);
-            frames.wait(f);
-            CHECK(compare_hits(tr.results(), world_triangles(blas, scene), rays) == 0);
+            CHECK(traced_mismatches(tr, frames, f, cmd, r.tlas, blas, scene, scene_rays(scene)) == 0);
         } else {
             frames.submit(f);
         }
@@ -673,11 +669,7 @@ TEST_CASE("with the default rtas::vk::block_allocator (sub-allocated, rounded ra
             CHECK(r->updated == (f % 2 == 1));
             updates += r->updated ? 1 : 0;
             if (f % 30 == 29) {
-                auto rays = scene_rays(scene);
-                tr.record(cmd, r->tlas, rays);
-                frames.submit(f);
-                frames.wait(f);
-                CHECK(compare_hits(tr.results(), world_triangles(blas, scene), rays) == 0);
+                CHECK(traced_mismatches(tr, frames, f, cmd, r->tlas, blas, scene, scene_rays(scene)) == 0);
             } else {
                 frames.submit(f);
             }
@@ -727,11 +719,7 @@ TEST_CASE("a slot from the frame contract: no reader stages before the build, so
         CHECK(g_log[2].dst_stages == readers);     // this frame's readers still wait for this build
         CHECK(b.tlas(frame) == r->tlas);
         used.push_back(r->tlas);
-        auto rays = scene_rays(scene);
-        tr.record(cmd, r->tlas, rays);
-        frames.submit(i);
-        frames.wait(i);
-        CHECK(compare_hits(tr.results(), world_triangles(blas, scene), rays) == 0);
+        CHECK(traced_mismatches(tr, frames, i, cmd, r->tlas, blas, scene, scene_rays(scene)) == 0);
     }
     CHECK(used[0] != used[1]); // two slots in rotation
     CHECK(used[0] == used[2]);
