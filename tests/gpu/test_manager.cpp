@@ -230,6 +230,16 @@ rtas::vk::manager make_manager(const rtas::vk::dispatch& d, rtas::vk::manager_cr
     return std::move(*m);
 }
 
+// A frame without rays: begin_frame, pump, build_tlas from the scene's draw context, submit.
+template <class Manager>
+void untraced_frame(Manager& mgr, const scene& sc, frame_loop& loop) {
+    VkCommandBuffer cmd = loop.begin();
+    REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
+    (void)mgr.pump(cmd);
+    REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
+    loop.submit();
+}
+
 // The frame most tests run, engine side: begin_frame, pump, build_tlas from the scene's draw context, the ray grid
 // traced with this frame's tracer (one per frame in flight: a tracer's set is in use while pending), submit.
 struct traced_frames {
@@ -413,13 +423,7 @@ TEST_CASE("stats_string: the manager's whole state as JSON and text, with the ma
     info.budget = {.max_builds = 4, .max_triangles = 0, .max_bytes = 0};
     auto mgr = make_manager(gpu().d, info);
     frame_loop loop;
-    for (int f = 0; f < 6; ++f) {
-        VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
-        (void)mgr.pump(cmd);
-        REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
-        loop.submit();
-    }
+    for (int f = 0; f < 6; ++f) untraced_frame(mgr, sc, loop);
     const std::string json = rtas::vk::stats_string(mgr, rtas::vk::stats_format::json);
     flat_json j{json};
     REQUIRE_MESSAGE(j.parse(), json);
@@ -542,11 +546,7 @@ TEST_CASE("100 frames: the library never submits or waits, and steady-state fram
     int at_20 = 0;
     for (int f = 0; f < 100; ++f) {
         if (f == 20) at_20 = creations();
-        VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
-        (void)mgr.pump(cmd);
-        REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
-        loop.submit();
+        untraced_frame(mgr, sc, loop);
     }
     loop.wait_all();
     CHECK(creations() == at_20); // frames 20..100: no allocation, no buffer, no AS, no query pool
@@ -579,13 +579,7 @@ TEST_CASE("mark_deformed checks the new surfaces at the call: bad geometry and c
     scene sc(1, /*deformable_first=*/true);
     auto mgr = make_manager(gpu().d);
     frame_loop loop;
-    for (int f = 0; f < 3; ++f) { // requested, built, ready
-        VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
-        (void)mgr.pump(cmd);
-        REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
-        loop.submit();
-    }
+    for (int f = 0; f < 3; ++f) untraced_frame(mgr, sc, loop); // requested, built, ready
     loop.wait_all();
     VkCommandBuffer cmd = loop.begin();
     REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));

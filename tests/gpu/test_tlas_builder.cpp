@@ -25,6 +25,15 @@ using builder_t = rtas::vk::basic_tlas_builder<simple_allocator>;
 using retire_ring = rtas::basic_deferred_delete<garbage, garbage_deleter<simple_allocator>>;
 
 namespace {
+// What most tests start from, in the order that tears down safely: the fixture's device, an allocator, a retire
+// ring over it, the test BLAS.
+struct tlas_env {
+    gpu_context& c = gpu();
+    simple_allocator alloc{&c.d};
+    retire_ring retire{{}, garbage_deleter<simple_allocator>{&c.d, &alloc}};
+    test_blas blas;
+};
+
 // Traces rays through tlas in cmd, submits frame f, waits for it, and answers how many rays hit otherwise than the
 // CPU reference of `scene` (0: the TLAS is right).
 int traced_mismatches(tracer& tr, frame_ring& frames, std::uint64_t f, VkCommandBuffer cmd, VkAccelerationStructureKHR tlas,
@@ -125,10 +134,8 @@ std::vector<scene_instance> grid(std::uint32_t n) {
 } // namespace
 
 TEST_CASE("TLAS over hand-built BLAS traces like the CPU; updates only when legal") {
-    auto& c = gpu();
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
+    tlas_env env;
+    auto& [c, alloc, retire, blas] = env;
     auto made = builder_t::create(c.d, alloc, {.frames_in_flight = 2, .options = {.initial_instance_capacity = 16, .rebuild_every = 4}});
     REQUIRE(made);
     builder_t b = std::move(*made);
@@ -189,10 +196,8 @@ TEST_CASE("TLAS over hand-built BLAS traces like the CPU; updates only when lega
 }
 
 TEST_CASE("a changed instance count rebuilds even when the caller's order_key stays the same") {
-    auto& c = gpu();
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
+    tlas_env env;
+    auto& [c, alloc, retire, blas] = env;
     auto made = builder_t::create(c.d, alloc, {.options = {.initial_instance_capacity = 8}});
     REQUIRE(made);
     builder_t b = std::move(*made);
@@ -220,10 +225,8 @@ TEST_CASE("a changed instance count rebuilds even when the caller's order_key st
 }
 
 TEST_CASE("allow_update = false always rebuilds") {
-    auto& c = gpu();
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
+    tlas_env env;
+    auto& [c, alloc, retire, blas] = env;
     auto made = builder_t::create(c.d, alloc, {.options = {.allow_update = false}});
     REQUIRE(made);
     builder_t b = std::move(*made);
@@ -238,10 +241,8 @@ TEST_CASE("allow_update = false always rebuilds") {
 }
 
 TEST_CASE("300 frames, +1 instance per frame, 2 frames in flight: geometric growth and correct traces") {
-    auto& c = gpu();
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
+    tlas_env env;
+    auto& [c, alloc, retire, blas] = env;
     const std::uint32_t initial = 2, final_count = 300;
     auto made = builder_t::create(c.d, alloc, {.frames_in_flight = 2, .options = {.initial_instance_capacity = initial}});
     REQUIRE(made);
@@ -297,10 +298,8 @@ TEST_CASE("300 frames, +1 instance per frame, 2 frames in flight: geometric grow
 }
 
 TEST_CASE("staged instance memory traces the same as host-visible") {
-    auto& c = gpu();
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
+    tlas_env env;
+    auto& [c, alloc, retire, blas] = env;
     auto hv = builder_t::create(c.d, alloc, {.options = {.initial_instance_capacity = 4}});
     auto sg = builder_t::create(c.d, alloc, {.options = {.initial_instance_capacity = 4,
                                              .instance_memory = rtas::vk::instance_memory_mode::staged}});
@@ -441,10 +440,8 @@ TEST_CASE("counting dispatch: no submit or wait by the builder, no allocation in
 }
 
 TEST_CASE("errors, not crashes: bad create-info, misuse and allocation failure leave the state unchanged") {
-    auto& c = gpu();
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
+    tlas_env env;
+    auto& [c, alloc, retire, blas] = env;
 
     CHECK(builder_t::create(c.d, alloc, {.frames_in_flight = 0}).code() == rtas::errc::invalid_argument);
     CHECK(builder_t::create(c.d, alloc, {.options = {.initial_instance_capacity = 0}}).code() == rtas::errc::invalid_argument);
@@ -564,10 +561,8 @@ TEST_CASE("the barriers around each build: readers and BLAS builds before it, re
 }
 
 TEST_CASE("1 and 3 frames in flight, skipped frames: updates stay legal and trace correctly") {
-    auto& c = gpu();
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
+    tlas_env env;
+    auto& [c, alloc, retire, blas] = env;
     for (std::uint32_t fif : {1u, 3u}) {
         CAPTURE(fif);
         auto made = builder_t::create(c.d, alloc, {.frames_in_flight = fif, .options = {.initial_instance_capacity = 4}});
@@ -738,10 +733,8 @@ TEST_CASE("a slot from the frame contract: no reader stages before the build, so
 }
 
 TEST_CASE("abandon(frame): the next record is a full build, never an update from the dropped frame's TLAS") {
-    auto& c = gpu();
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
+    tlas_env env;
+    auto& [c, alloc, retire, blas] = env;
     auto made = builder_t::create(c.d, alloc, {});
     REQUIRE(made);
     builder_t b = std::move(*made);
