@@ -30,6 +30,7 @@
 
 #include "rtas/detail/align.hpp"
 #include "rtas/detail/hash.hpp"
+#include "rtas/detail/owned_state.hpp"
 #include "rtas/result.hpp"
 #include "rtas/traits.hpp"
 #include "rtas/vulkan/allocator.hpp"
@@ -60,36 +61,25 @@ public:
     // (none when 0). `d` and `alloc` must outlive the batch.
     static result<blas_batch> create(const dispatch& d, Allocator& alloc, VkDeviceSize initial_scratch_size) {
         blas_batch b;
-        b.s_.d = &d;
-        b.s_.alloc = &alloc;
-        b.s_.initial_scratch_size = initial_scratch_size;
+        b.s_->d = &d;
+        b.s_->alloc = &alloc;
+        b.s_->initial_scratch_size = initial_scratch_size;
         const auto as_props = query_acceleration_structure_properties(d);
-        b.s_.scratch_alignment = std::max<VkDeviceSize>(as_props.minAccelerationStructureScratchOffsetAlignment, 1);
+        b.s_->scratch_alignment = std::max<VkDeviceSize>(as_props.minAccelerationStructureScratchOffsetAlignment, 1);
         if (initial_scratch_size > 0) {
-            auto s = alloc.allocate({initial_scratch_size, b.s_.scratch_alignment, memory_kind::scratch});
+            auto s = alloc.allocate({initial_scratch_size, b.s_->scratch_alignment, memory_kind::scratch});
             if (!s) return std::move(s).error();
-            b.s_.scratch = *s;
-            b.s_.scratch_size = initial_scratch_size;
-            ++b.s_.scratch_growths;
+            b.s_->scratch = *s;
+            b.s_->scratch_size = initial_scratch_size;
+            ++b.s_->scratch_growths;
         }
         return b;
     }
 
+    // Move-only; the state moves whole (rtas/detail/owned_state.hpp). Destruction and move assignment free the
+    // scratch held at once: the device must no longer use it. Move assignment is not noexcept: giving the scratch
+    // back to the allocator may allocate (block_allocator keeps a sorted free list); std::bad_alloc then propagates.
     blas_batch() = default;
-    blas_batch(const blas_batch&) = delete;
-    blas_batch& operator=(const blas_batch&) = delete;
-    blas_batch(blas_batch&& o) noexcept : s_(std::exchange(o.s_, state{})) {}
-    // Not noexcept: giving the old scratch back to the allocator may allocate (block_allocator keeps a sorted free
-    // list); std::bad_alloc then propagates.
-    blas_batch& operator=(blas_batch&& o) {
-        if (this != &o) {
-            destroy_now();
-            s_ = std::exchange(o.s_, state{});
-        }
-        return *this;
-    }
-    // Frees the scratch at once: the device must no longer use it.
-    ~blas_batch() { destroy_now(); }
 
     // A job for input `output` with one triangle geometry per surface with triangles (appended to the batch), its
     // topology hash and primitive count, and a BLAS build info of `flags` and `mode` (no structures set yet).
@@ -97,9 +87,9 @@ public:
                   VkBuildAccelerationStructureModeKHR mode) {
         blas_job j;
         j.output = output;
-        j.first_geometry = static_cast<std::uint32_t>(s_.geometries.size());
+        j.first_geometry = static_cast<std::uint32_t>(s_->geometries.size());
         j.topology = append_geometries(surfaces, j.primitive_count);
-        j.geometry_count = static_cast<std::uint32_t>(s_.geometries.size()) - j.first_geometry;
+        j.geometry_count = static_cast<std::uint32_t>(s_->geometries.size()) - j.first_geometry;
         j.info = make_info<VkAccelerationStructureBuildGeometryInfoKHR>(
             VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR);
         j.info.type = VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR;
@@ -109,22 +99,22 @@ public:
     }
     // Takes back the geometries of the last job opened (it must not have been added).
     void discard(const blas_job& j) {
-        s_.geometries.resize(j.first_geometry);
-        s_.ranges.resize(j.first_geometry);
-        s_.counts.resize(j.first_geometry);
+        s_->geometries.resize(j.first_geometry);
+        s_->ranges.resize(j.first_geometry);
+        s_->counts.resize(j.first_geometry);
     }
-    void add(const blas_job& j) { s_.jobs.push_back(j); }
-    std::span<blas_job> jobs() noexcept { return s_.jobs; }
+    void add(const blas_job& j) { s_->jobs.push_back(j); }
+    std::span<blas_job> jobs() noexcept { return s_->jobs; }
 
     // Build sizes of an open job (its geometries as appended by open()).
     VkAccelerationStructureBuildSizesInfoKHR sizes(blas_job& j) const {
-        const dispatch& d = *s_.d;
+        const dispatch& d = *s_->d;
         j.info.geometryCount = j.geometry_count;
-        j.info.pGeometries = s_.geometries.data() + j.first_geometry;
+        j.info.pGeometries = s_->geometries.data() + j.first_geometry;
         auto sizes = make_info<VkAccelerationStructureBuildSizesInfoKHR>(
             VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_SIZES_INFO_KHR);
         d.GetAccelerationStructureBuildSizesKHR(d.device, VK_ACCELERATION_STRUCTURE_BUILD_TYPE_DEVICE_KHR, &j.info,
-                                                s_.counts.data() + j.first_geometry, &sizes);
+                                                s_->counts.data() + j.first_geometry, &sizes);
         j.info.pGeometries = nullptr; // the geometry storage may still move; set again in record()
         return sizes;
     }
@@ -133,28 +123,28 @@ public:
     // `ring` at `frame`). On failure nothing changed and the error names the size.
     template <class Ring>
     result<void> place_scratch(std::uint64_t frame, Ring& ring) {
-        s_.scratch_ranges.clear();
+        s_->scratch_ranges.clear();
         VkDeviceSize cursor = 0;
-        for (const blas_job& j : s_.jobs) {
-            const VkDeviceSize off = rtas::detail::align_up(cursor, s_.scratch_alignment);
-            s_.scratch_ranges.push_back({off, j.scratch_size, 0});
+        for (const blas_job& j : s_->jobs) {
+            const VkDeviceSize off = rtas::detail::align_up(cursor, s_->scratch_alignment);
+            s_->scratch_ranges.push_back({off, j.scratch_size, 0});
             cursor = off + std::max<VkDeviceSize>(j.scratch_size, 1);
         }
-        if (cursor > s_.scratch_size) {
-            const VkDeviceSize want = std::max({cursor, s_.scratch_size * 2, s_.initial_scratch_size});
-            auto s = s_.alloc->allocate({want, s_.scratch_alignment, memory_kind::scratch});
+        if (cursor > s_->scratch_size) {
+            const VkDeviceSize want = std::max({cursor, s_->scratch_size * 2, s_->initial_scratch_size});
+            auto s = s_->alloc->allocate({want, s_->scratch_alignment, memory_kind::scratch});
             if (!s) {
-                s_.scratch_ranges.clear();
+                s_->scratch_ranges.clear();
                 rtas::error e = std::move(s).error();
                 e.message = "blas_builder: scratch of " + std::to_string(want) + " bytes: " + e.message;
                 return e;
             }
-            if (s_.scratch) retire_to(ring, garbage{VK_NULL_HANDLE, s_.scratch, VK_NULL_HANDLE}, frame);
-            s_.scratch = *s;
-            s_.scratch_size = want;
-            ++s_.scratch_growths;
+            if (s_->scratch) retire_to(ring, garbage{VK_NULL_HANDLE, s_->scratch, VK_NULL_HANDLE}, frame);
+            s_->scratch = *s;
+            s_->scratch_size = want;
+            ++s_->scratch_growths;
         }
-        for (blas_scratch_range& r : s_.scratch_ranges) r.address = s_.scratch.address + r.offset;
+        for (blas_scratch_range& r : s_->scratch_ranges) r.address = s_->scratch.address + r.offset;
         return {};
     }
 
@@ -167,33 +157,33 @@ public:
         out.reserve(count);
         begin();
         for (std::size_t i = 0; i < count; ++i) out.push_back(add(i));
-        if (s_.jobs.empty()) return false;
+        if (s_->jobs.empty()) return false;
         auto placed = place_scratch(frame, ring);
         if (placed) return true;
-        for (blas_job& j : s_.jobs) {
+        for (blas_job& j : s_->jobs) {
             undo(j);
             out[j.output] = rtas::error(placed.error());
         }
-        s_.jobs.clear();
+        s_->jobs.clear();
         return false;
     }
 
     // Barrier (src_stages/src_access and earlier AS builds -> AS build), one build call for every job not skipped,
     // barrier (AS write -> AS read). Nothing when every job was skipped. Scratch must have been placed.
     void record(VkCommandBuffer cmd, VkPipelineStageFlags src_stages, VkAccessFlags src_access) {
-        const dispatch& d = *s_.d;
-        s_.infos.clear();
-        s_.range_ptrs.clear();
-        for (std::size_t k = 0; k < s_.jobs.size(); ++k) {
-            blas_job& j = s_.jobs[k];
+        const dispatch& d = *s_->d;
+        s_->infos.clear();
+        s_->range_ptrs.clear();
+        for (std::size_t k = 0; k < s_->jobs.size(); ++k) {
+            blas_job& j = s_->jobs[k];
             if (j.skip) continue;
             j.info.geometryCount = j.geometry_count;
-            j.info.pGeometries = s_.geometries.data() + j.first_geometry;
-            j.info.scratchData.deviceAddress = s_.scratch_ranges[k].address;
-            s_.infos.push_back(j.info);
-            s_.range_ptrs.push_back(s_.ranges.data() + j.first_geometry);
+            j.info.pGeometries = s_->geometries.data() + j.first_geometry;
+            j.info.scratchData.deviceAddress = s_->scratch_ranges[k].address;
+            s_->infos.push_back(j.info);
+            s_->range_ptrs.push_back(s_->ranges.data() + j.first_geometry);
         }
-        if (s_.infos.empty()) return;
+        if (s_->infos.empty()) return;
         // Scratch reuse across batches and frames (build writes -> build writes), and whatever the caller names:
         // for refits the work that reads the BLAS or writes its vertices, for builds GPU writes of their input data
         // (build inputs are read as SHADER_READ at the AS-build stage).
@@ -203,26 +193,26 @@ public:
                             VK_ACCESS_SHADER_READ_BIT;
         d.CmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR | src_stages,
                              VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR, 0, 1, &pre, 0, nullptr, 0, nullptr);
-        d.CmdBuildAccelerationStructuresKHR(cmd, static_cast<std::uint32_t>(s_.infos.size()), s_.infos.data(),
-                                            s_.range_ptrs.data());
+        d.CmdBuildAccelerationStructuresKHR(cmd, static_cast<std::uint32_t>(s_->infos.size()), s_->infos.data(),
+                                            s_->range_ptrs.data());
         record_blas_write_barrier(d, cmd);
-        ++s_.batches;
+        ++s_->batches;
     }
 
-    std::span<const blas_scratch_range> scratch_ranges() const noexcept { return s_.scratch_ranges; }
-    const allocation& scratch() const noexcept { return s_.scratch; }
-    VkDeviceSize scratch_alignment() const noexcept { return s_.scratch_alignment; }
-    VkDeviceSize scratch_capacity() const noexcept { return s_.scratch_size; }
-    std::uint64_t scratch_growths() const noexcept { return s_.scratch_growths; }
-    std::uint64_t batches() const noexcept { return s_.batches; }
+    std::span<const blas_scratch_range> scratch_ranges() const noexcept { return s_->scratch_ranges; }
+    const allocation& scratch() const noexcept { return s_->scratch; }
+    VkDeviceSize scratch_alignment() const noexcept { return s_->scratch_alignment; }
+    VkDeviceSize scratch_capacity() const noexcept { return s_->scratch_size; }
+    std::uint64_t scratch_growths() const noexcept { return s_->scratch_growths; }
+    std::uint64_t batches() const noexcept { return s_->batches; }
 
 private:
     // Forgets the previous batch; its storage is kept.
     void begin() {
-        s_.jobs.clear();
-        s_.geometries.clear();
-        s_.ranges.clear();
-        s_.counts.clear();
+        s_->jobs.clear();
+        s_->geometries.clear();
+        s_->ranges.clear();
+        s_->counts.clear();
     }
 
     // Appends one geometry per surface with triangles; returns the topology hash and adds up the triangles.
@@ -244,9 +234,9 @@ private:
                           : sd.index == index_type::u32 ? VK_INDEX_TYPE_UINT32
                                                         : VK_INDEX_TYPE_NONE_KHR;
             t.indexData.deviceAddress = sd.index == index_type::none ? 0 : sd.index_address;
-            s_.geometries.push_back(g);
-            s_.ranges.push_back(VkAccelerationStructureBuildRangeInfoKHR{sd.triangle_count, 0, 0, 0});
-            s_.counts.push_back(sd.triangle_count);
+            s_->geometries.push_back(g);
+            s_->ranges.push_back(VkAccelerationStructureBuildRangeInfoKHR{sd.triangle_count, 0, 0, 0});
+            s_->counts.push_back(sd.triangle_count);
             primitives += sd.triangle_count;
             mix(sd.triangle_count);
             mix(sd.max_vertex);
@@ -255,11 +245,6 @@ private:
             mix(sd.opaque ? 1u : 0u);
         }
         return h;
-    }
-
-    void destroy_now() {
-        if (s_.d != nullptr && s_.scratch) s_.alloc->free(s_.scratch);
-        s_ = state{};
     }
 
     // Everything the batch owns, in one value so that a move takes all of it.
@@ -281,7 +266,12 @@ private:
         std::vector<const VkAccelerationStructureBuildRangeInfoKHR*> range_ptrs;
         std::vector<blas_scratch_range> scratch_ranges;
     };
-    state s_{};
+    struct release_state {
+        void operator()(state& s) const {
+            if (s.d != nullptr && s.scratch) s.alloc->free(s.scratch);
+        }
+    };
+    rtas::detail::owned_state<state, release_state> s_;
 };
 
 } // namespace rtas::vk::detail

@@ -26,6 +26,7 @@
 #include <vulkan/vulkan_core.h>
 
 #include "rtas/config.hpp"
+#include "rtas/detail/owned_state.hpp"
 #include "rtas/result.hpp"
 #include "rtas/vulkan/acceleration_structure.hpp"
 #include "rtas/vulkan/allocator.hpp"
@@ -42,68 +43,58 @@ public:
     // must outlive the compactor (pointers are kept).
     static result<basic_blas_compactor> create(const dispatch& d, Allocator& alloc, const blas_builder_create_info& info) {
         basic_blas_compactor c;
-        c.s_.d = &d;
-        c.s_.alloc = &alloc;
-        c.s_.capacity = info.compaction_query_capacity;
-        c.s_.max_per_frame = info.max_compactions_per_frame;
-        c.s_.min_saving = info.min_compaction_saving;
+        c.s_->d = &d;
+        c.s_->alloc = &alloc;
+        c.s_->capacity = info.compaction_query_capacity;
+        c.s_->max_per_frame = info.max_compactions_per_frame;
+        c.s_->min_saving = info.min_compaction_saving;
         if (info.compaction_query_capacity > 0) {
             auto qci = make_info<VkQueryPoolCreateInfo>(VK_STRUCTURE_TYPE_QUERY_POOL_CREATE_INFO);
             qci.queryType = VK_QUERY_TYPE_ACCELERATION_STRUCTURE_COMPACTED_SIZE_KHR;
             qci.queryCount = info.compaction_query_capacity;
-            if (VkResult r = d.CreateQueryPool(d.device, &qci, d.allocation_callbacks, &c.s_.pool); r != VK_SUCCESS)
+            if (VkResult r = d.CreateQueryPool(d.device, &qci, d.allocation_callbacks, &c.s_->pool); r != VK_SUCCESS)
                 return make_vk_error(r, "blas_builder::create: vkCreateQueryPool failed");
-            c.s_.free_slots.reserve(info.compaction_query_capacity);
+            c.s_->free_slots.reserve(info.compaction_query_capacity);
             for (std::uint32_t s = info.compaction_query_capacity; s-- > 0;)
-                c.s_.free_slots.push_back(static_cast<std::int32_t>(s));
+                c.s_->free_slots.push_back(static_cast<std::int32_t>(s));
         }
         return c;
     }
 
+    // Move-only (noexcept moves: the state moves whole, rtas/detail/owned_state.hpp). Destruction and move
+    // assignment destroy the query pool held at once: the device must no longer use it.
     basic_blas_compactor() = default;
-    basic_blas_compactor(const basic_blas_compactor&) = delete;
-    basic_blas_compactor& operator=(const basic_blas_compactor&) = delete;
-    basic_blas_compactor(basic_blas_compactor&& o) noexcept : s_(std::exchange(o.s_, state{})) {}
-    basic_blas_compactor& operator=(basic_blas_compactor&& o) noexcept {
-        if (this != &o) {
-            destroy_now();
-            s_ = std::exchange(o.s_, state{});
-        }
-        return *this;
-    }
-    // Destroys the query pool at once: the device must no longer use it.
-    ~basic_blas_compactor() { destroy_now(); }
 
     // A free query slot for a new build's compacted-size query, or -1 when none is free (every slot in use, or no
     // pool); each -1 is counted in stats().queries_exhausted.
     std::int32_t acquire_slot() noexcept {
-        if (s_.free_slots.empty()) {
-            ++s_.stats.queries_exhausted;
+        if (s_->free_slots.empty()) {
+            ++s_->stats.queries_exhausted;
             return -1;
         }
-        const std::int32_t slot = s_.free_slots.back();
-        s_.free_slots.pop_back();
+        const std::int32_t slot = s_->free_slots.back();
+        s_->free_slots.pop_back();
         return slot;
     }
     // Gives obj's slot back (if it holds one) and clears obj.compaction_query. Never allocates: the free list has
     // room for every slot.
     void release_slot(blas_object& obj) noexcept {
-        if (obj.compaction_query >= 0 && s_.pool != VK_NULL_HANDLE && s_.free_slots.size() < s_.free_slots.capacity())
-            s_.free_slots.push_back(obj.compaction_query);
+        if (obj.compaction_query >= 0 && s_->pool != VK_NULL_HANDLE && s_->free_slots.size() < s_->free_slots.capacity())
+            s_->free_slots.push_back(obj.compaction_query);
         obj.compaction_query = -1;
     }
 
     // Before the build that writes obj's query: vkCmdResetQueryPool of its slot. Nothing when it holds none.
     void record_reset(VkCommandBuffer cmd, const blas_object& obj) const {
         if (obj.compaction_query >= 0)
-            s_.d->CmdResetQueryPool(cmd, s_.pool, static_cast<std::uint32_t>(obj.compaction_query), 1);
+            s_->d->CmdResetQueryPool(cmd, s_->pool, static_cast<std::uint32_t>(obj.compaction_query), 1);
     }
     // After the build and its AS write -> AS read barrier: the compacted-size query of obj into its slot.
     void record_size_query(VkCommandBuffer cmd, const blas_object& obj) const {
         if (obj.compaction_query >= 0)
-            s_.d->CmdWriteAccelerationStructuresPropertiesKHR(cmd, 1, &obj.handle,
+            s_->d->CmdWriteAccelerationStructuresPropertiesKHR(cmd, 1, &obj.handle,
                                                               VK_QUERY_TYPE_ACCELERATION_STRUCTURE_COMPACTED_SIZE_KHR,
-                                                              s_.pool, static_cast<std::uint32_t>(obj.compaction_query));
+                                                              s_->pool, static_cast<std::uint32_t>(obj.compaction_query));
     }
 
     // Non-blocking compaction, once per frame. For each object with a pending query (compaction_query >= 0) whose
@@ -116,7 +107,7 @@ public:
     template <garbage_ring Ring>
     blas_compaction_report record_compactions(VkCommandBuffer cmd, std::span<blas_object* const> objects,
                                               std::uint64_t frame, std::uint64_t completed, Ring& ring) {
-        RTAS_ASSERT(s_.d != nullptr, "blas_compactor used before create()");
+        RTAS_ASSERT(s_->d != nullptr, "blas_compactor used before create()");
         blas_compaction_report rep;
         for (std::size_t i = 0; i < objects.size(); ++i) {
             blas_object* const p = objects[i];
@@ -126,7 +117,7 @@ public:
                 ++rep.not_ready;
                 continue;
             }
-            if (rep.recorded >= s_.max_per_frame) {
+            if (rep.recorded >= s_->max_per_frame) {
                 ++rep.deferred;
                 continue;
             }
@@ -140,7 +131,7 @@ public:
                 fail(rep, i, make_vk_error(qr, "blas_builder::record_compactions: vkGetQueryPoolResults failed"));
                 continue;
             }
-            if (size == 0 || size > obj.size || obj.size - size < s_.min_saving) {
+            if (size == 0 || size > obj.size || obj.size - size < s_->min_saving) {
                 release_slot(obj);
                 ++rep.skipped;
                 continue;
@@ -155,25 +146,25 @@ public:
             ++rep.recorded;
         }
         if (rep.recorded > 0) {
-            detail::record_blas_write_barrier(*s_.d, cmd);
-            s_.stats.compactions += rep.recorded;
-            s_.stats.bytes_saved += rep.bytes_saved();
+            detail::record_blas_write_barrier(*s_->d, cmd);
+            s_->stats.compactions += rep.recorded;
+            s_->stats.bytes_saved += rep.bytes_saved();
         }
         return rep;
     }
 
-    VkQueryPool query_pool() const noexcept { return s_.pool; }
+    VkQueryPool query_pool() const noexcept { return s_->pool; }
 
     blas_compactor_stats stats() const noexcept {
-        blas_compactor_stats st = s_.stats;
-        st.queries_in_use = s_.pool == VK_NULL_HANDLE ? 0 : s_.capacity - static_cast<std::uint32_t>(s_.free_slots.size());
+        blas_compactor_stats st = s_->stats;
+        st.queries_in_use = s_->pool == VK_NULL_HANDLE ? 0 : s_->capacity - static_cast<std::uint32_t>(s_->free_slots.size());
         return st;
     }
 
 private:
     VkResult read_size(const blas_object& obj, std::uint64_t& size) const {
-        const dispatch& d = *s_.d;
-        return d.GetQueryPoolResults(d.device, s_.pool, static_cast<std::uint32_t>(obj.compaction_query), 1,
+        const dispatch& d = *s_->d;
+        return d.GetQueryPoolResults(d.device, s_->pool, static_cast<std::uint32_t>(obj.compaction_query), 1,
                                      sizeof(size), &size, sizeof(size), VK_QUERY_RESULT_64_BIT);
     }
 
@@ -181,8 +172,8 @@ private:
     // On failure nothing is recorded and obj (with its query slot) is unchanged.
     template <class Ring>
     result<void> record_copy(VkCommandBuffer cmd, blas_object& obj, VkDeviceSize size, std::uint64_t frame, Ring& ring) {
-        const dispatch& d = *s_.d;
-        auto c = detail::create_structure(d, *s_.alloc, size, VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR,
+        const dispatch& d = *s_->d;
+        auto c = detail::create_structure(d, *s_->alloc, size, VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR,
                                           "blas compaction", obj.name);
         if (!c) return std::move(c).error();
         auto ci = make_info<VkCopyAccelerationStructureInfoKHR>(VK_STRUCTURE_TYPE_COPY_ACCELERATION_STRUCTURE_INFO_KHR);
@@ -207,11 +198,6 @@ private:
         rep.last_error_object = index;
     }
 
-    void destroy_now() noexcept {
-        if (s_.d != nullptr && s_.pool != VK_NULL_HANDLE) s_.d->DestroyQueryPool(s_.d->device, s_.pool, s_.d->allocation_callbacks);
-        s_ = state{};
-    }
-
     // Everything the compactor owns, in one value so that a move takes all of it.
     struct state {
         const dispatch* d = nullptr;
@@ -223,7 +209,12 @@ private:
         std::vector<std::int32_t> free_slots; // capacity() == capacity: release_slot never allocates
         blas_compactor_stats stats{};
     };
-    state s_{};
+    struct release_state {
+        void operator()(state& s) const noexcept {
+            if (s.d != nullptr && s.pool != VK_NULL_HANDLE) s.d->DestroyQueryPool(s.d->device, s.pool, s.d->allocation_callbacks);
+        }
+    };
+    rtas::detail::owned_state<state, release_state> s_;
 };
 
 } // namespace rtas::vk
