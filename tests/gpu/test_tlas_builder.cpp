@@ -24,6 +24,27 @@ using rtas::vk::memory_kind;
 using builder_t = rtas::vk::basic_tlas_builder<simple_allocator>;
 using retire_ring = rtas::basic_deferred_delete<garbage, garbage_deleter<simple_allocator>>;
 
+namespace {
+// What most tests start from, in the order that tears down safely: the fixture's device, an allocator, a retire
+// ring over it, the test BLAS.
+struct tlas_env {
+    gpu_context& c = gpu();
+    simple_allocator alloc{&c.d};
+    retire_ring retire{{}, garbage_deleter<simple_allocator>{&c.d, &alloc}};
+    test_blas blas;
+};
+
+// Traces rays through tlas in cmd, submits frame f, waits for it, and answers how many rays hit otherwise than the
+// CPU reference of `scene` (0: the TLAS is right).
+int traced_mismatches(tracer& tr, frame_ring& frames, std::uint64_t f, VkCommandBuffer cmd, VkAccelerationStructureKHR tlas,
+                      const test_blas& blas, const std::vector<scene_instance>& scene, const std::vector<ray>& rays) {
+    tr.record(cmd, tlas, rays);
+    frames.submit(f);
+    frames.wait(f);
+    return compare_hits(tr.results(), world_triangles(blas, scene), rays);
+}
+} // namespace
+
 static_assert(rtas::vk::allocator<simple_allocator>);
 // Move construction only moves members; move assignment frees the old resources through the allocator, which may
 // allocate (block_allocator's sorted free list): not noexcept, so bad_alloc propagates instead of terminating.
@@ -77,7 +98,6 @@ rtas::vk::dispatch logging_dispatch(const rtas::vk::dispatch& in) {
     out.CmdPipelineBarrier = log_barrier;
     out.CmdBuildAccelerationStructuresKHR = log_build;
     out.CmdCopyBuffer = log_copy;
-    out.CmdPipelineBarrier2 = nullptr;
     return out;
 }
 bool has(VkFlags set, VkFlags bits) { return (set & bits) == bits; }
@@ -114,10 +134,8 @@ std::vector<scene_instance> grid(std::uint32_t n) {
 } // namespace
 
 TEST_CASE("TLAS over hand-built BLAS traces like the CPU; updates only when legal") {
-    auto& c = gpu();
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
+    tlas_env env;
+    auto& [c, alloc, retire, blas] = env;
     auto made = builder_t::create(c.d, alloc, {.frames_in_flight = 2, .options = {.initial_instance_capacity = 16, .rebuild_every = 4}});
     REQUIRE(made);
     builder_t b = std::move(*made);
@@ -178,10 +196,8 @@ TEST_CASE("TLAS over hand-built BLAS traces like the CPU; updates only when lega
 }
 
 TEST_CASE("a changed instance count rebuilds even when the caller's order_key stays the same") {
-    auto& c = gpu();
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
+    tlas_env env;
+    auto& [c, alloc, retire, blas] = env;
     auto made = builder_t::create(c.d, alloc, {.options = {.initial_instance_capacity = 8}});
     REQUIRE(made);
     builder_t b = std::move(*made);
@@ -204,19 +220,13 @@ TEST_CASE("a changed instance count rebuilds even when the caller's order_key st
         auto r = b.record(cmd, f, std::uint32_t(scene.size()), key, retire);
         REQUIRE(r);
         CHECK(r->updated == expect_update[f]);
-        auto rays = scene_rays(scene, grid(8));
-        tr.record(cmd, r->tlas, rays);
-        frames.submit(f);
-        frames.wait(f);
-        CHECK(compare_hits(tr.results(), world_triangles(blas, scene), rays) == 0);
+        CHECK(traced_mismatches(tr, frames, f, cmd, r->tlas, blas, scene, scene_rays(scene, grid(8))) == 0);
     }
 }
 
 TEST_CASE("allow_update = false always rebuilds") {
-    auto& c = gpu();
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
+    tlas_env env;
+    auto& [c, alloc, retire, blas] = env;
     auto made = builder_t::create(c.d, alloc, {.options = {.allow_update = false}});
     REQUIRE(made);
     builder_t b = std::move(*made);
@@ -231,10 +241,8 @@ TEST_CASE("allow_update = false always rebuilds") {
 }
 
 TEST_CASE("300 frames, +1 instance per frame, 2 frames in flight: geometric growth and correct traces") {
-    auto& c = gpu();
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
+    tlas_env env;
+    auto& [c, alloc, retire, blas] = env;
     const std::uint32_t initial = 2, final_count = 300;
     auto made = builder_t::create(c.d, alloc, {.frames_in_flight = 2, .options = {.initial_instance_capacity = initial}});
     REQUIRE(made);
@@ -290,10 +298,8 @@ TEST_CASE("300 frames, +1 instance per frame, 2 frames in flight: geometric grow
 }
 
 TEST_CASE("staged instance memory traces the same as host-visible") {
-    auto& c = gpu();
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
+    tlas_env env;
+    auto& [c, alloc, retire, blas] = env;
     auto hv = builder_t::create(c.d, alloc, {.options = {.initial_instance_capacity = 4}});
     auto sg = builder_t::create(c.d, alloc, {.options = {.initial_instance_capacity = 4,
                                              .instance_memory = rtas::vk::instance_memory_mode::staged}});
@@ -434,10 +440,8 @@ TEST_CASE("counting dispatch: no submit or wait by the builder, no allocation in
 }
 
 TEST_CASE("errors, not crashes: bad create-info, misuse and allocation failure leave the state unchanged") {
-    auto& c = gpu();
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
+    tlas_env env;
+    auto& [c, alloc, retire, blas] = env;
 
     CHECK(builder_t::create(c.d, alloc, {.frames_in_flight = 0}).code() == rtas::errc::invalid_argument);
     CHECK(builder_t::create(c.d, alloc, {.options = {.initial_instance_capacity = 0}}).code() == rtas::errc::invalid_argument);
@@ -551,20 +555,14 @@ TEST_CASE("the barriers around each build: readers and BLAS builds before it, re
             CHECK(has(post.dst_access, VK_ACCESS_ACCELERATION_STRUCTURE_READ_BIT_KHR));
             CHECK(r.tlas == b.tlas(f));
             CHECK(r.tlas != b.tlas(f + 1)); // frame f+1 builds into the other TLAS
-            auto rays = scene_rays(scene);
-            tr.record(cmd, r.tlas, rays);
-            frames.submit(f);
-            frames.wait(f);
-            CHECK(compare_hits(tr.results(), world_triangles(blas, scene), rays) == 0);
+            CHECK(traced_mismatches(tr, frames, f, cmd, r.tlas, blas, scene, scene_rays(scene)) == 0);
         }
     }
 }
 
 TEST_CASE("1 and 3 frames in flight, skipped frames: updates stay legal and trace correctly") {
-    auto& c = gpu();
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
+    tlas_env env;
+    auto& [c, alloc, retire, blas] = env;
     for (std::uint32_t fif : {1u, 3u}) {
         CAPTURE(fif);
         auto made = builder_t::create(c.d, alloc, {.frames_in_flight = fif, .options = {.initial_instance_capacity = 4}});
@@ -584,11 +582,7 @@ TEST_CASE("1 and 3 frames in flight, skipped frames: updates stay legal and trac
             auto r = build_frame(b, retire, cmd, f, blas, scene);
             updates += r.updated ? 1 : 0;
             CHECK(r.updated == (f != 0 && f != 7));
-            auto rays = scene_rays(scene, grid(7));
-            tr.record(cmd, r.tlas, rays);
-            frames.submit(f);
-            frames.wait(f);
-            CHECK(compare_hits(tr.results(), world_triangles(blas, scene), rays) == 0);
+            CHECK(traced_mismatches(tr, frames, f, cmd, r.tlas, blas, scene, scene_rays(scene, grid(7))) == 0);
         }
         CHECK(updates == 5);
     }
@@ -629,11 +623,7 @@ TEST_CASE("TLAS storage reuse compares the size the build needs with the size th
         CHECK(b.tlas_created_size(f) >= sz.accelerationStructureSize);
         CHECK(b.tlas_created_size(f) < 2 * sz.accelerationStructureSize + 4096); // grown x2, not to the allocation
         if (f % 13 == 12) {
-            auto rays = scene_rays(scene);
-            tr.record(cmd, r.tlas, rays);
-            frames.submit(f);
-            frames.wait(f);
-            CHECK(compare_hits(tr.results(), world_triangles(blas, scene), rays) == 0);
+            CHECK(traced_mismatches(tr, frames, f, cmd, r.tlas, blas, scene, scene_rays(scene)) == 0);
         } else {
             frames.submit(f);
         }
@@ -674,11 +664,7 @@ TEST_CASE("with the default rtas::vk::block_allocator (sub-allocated, rounded ra
             CHECK(r->updated == (f % 2 == 1));
             updates += r->updated ? 1 : 0;
             if (f % 30 == 29) {
-                auto rays = scene_rays(scene);
-                tr.record(cmd, r->tlas, rays);
-                frames.submit(f);
-                frames.wait(f);
-                CHECK(compare_hits(tr.results(), world_triangles(blas, scene), rays) == 0);
+                CHECK(traced_mismatches(tr, frames, f, cmd, r->tlas, blas, scene, scene_rays(scene)) == 0);
             } else {
                 frames.submit(f);
             }
@@ -728,11 +714,7 @@ TEST_CASE("a slot from the frame contract: no reader stages before the build, so
         CHECK(g_log[2].dst_stages == readers);     // this frame's readers still wait for this build
         CHECK(b.tlas(frame) == r->tlas);
         used.push_back(r->tlas);
-        auto rays = scene_rays(scene);
-        tr.record(cmd, r->tlas, rays);
-        frames.submit(i);
-        frames.wait(i);
-        CHECK(compare_hits(tr.results(), world_triangles(blas, scene), rays) == 0);
+        CHECK(traced_mismatches(tr, frames, i, cmd, r->tlas, blas, scene, scene_rays(scene)) == 0);
     }
     CHECK(used[0] != used[1]); // two slots in rotation
     CHECK(used[0] == used[2]);
@@ -751,10 +733,8 @@ TEST_CASE("a slot from the frame contract: no reader stages before the build, so
 }
 
 TEST_CASE("abandon(frame): the next record is a full build, never an update from the dropped frame's TLAS") {
-    auto& c = gpu();
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
+    tlas_env env;
+    auto& [c, alloc, retire, blas] = env;
     auto made = builder_t::create(c.d, alloc, {});
     REQUIRE(made);
     builder_t b = std::move(*made);
