@@ -25,6 +25,13 @@
 // (rtas/mesh_capture.hpp: pure, thread-safe) and the owner thread submits the value with request(captured, ...),
 // directly or through rtas::request_queue; the mesh itself is never touched on the owner thread.
 //
+// Retire. Every call that hands a payload back takes a `retire` callable: retire(payload), or, when it accepts
+// one, retire(payload, key) with the entry's key, for a backend that tells others (e.g. retained instances) that
+// the mesh's BLAS is gone.
+//
+// Pins. pin(h) keeps an entry out of the eviction walk (it leaves the LRU order) for users that reference its BLAS
+// without requesting it each frame, such as retained instances; unpin(h, frame) puts it back as used at `frame`.
+//
 // States and handles: rtas/blas_entry.hpp. Eviction: rtas/blas_cache_policy.hpp.
 // Per-frame path (request / find / get / touch on a cached mesh) is allocation-free.
 // Exceptions: rtas throws nothing itself; std::bad_alloc from a capture (a miss) propagates with the cache unchanged.
@@ -191,6 +198,28 @@ public:
         return {};
     }
 
+    // Pins h: the policy never evicts it, whatever its last use, until unpin(h, frame), which puts it back in the
+    // LRU order as used at `frame`. Not counted: one unpin releases any number of pins. Removal still removes it.
+    // Errors: errc::stale_handle. O(1), allocation-free.
+    result<void> pin(blas_handle h) {
+        if (!live(h)) return stale("pin");
+        slot& sl = slots_[h.index];
+        if (sl.pinned) return {};
+        lru_unlink(h.index);
+        sl.pinned = true;
+        return {};
+    }
+    result<void> unpin(blas_handle h, std::uint64_t frame) {
+        if (!live(h)) return stale("unpin");
+        slot& sl = slots_[h.index];
+        if (!sl.pinned) return {};
+        sl.pinned = false;
+        lru_push_front(h.index);
+        if (frame > sl.e.last_used) sl.e.last_used = frame;
+        return {};
+    }
+    bool pinned(blas_handle h) const noexcept { return live(h) && slots_[h.index].pinned; }
+
     // ---- backend transitions ------------------------------------------------------------------------------------
     // queued -> building (the backend recorded its build).
     result<void> mark_building(blas_handle h) { return transition(h, blas_state::queued, blas_state::building, "mark_building"); }
@@ -239,7 +268,7 @@ public:
         e.device_address = device_address;
         e.state = blas_state::compacted;
         touch_slot(h.index, frame_);
-        retire(std::move(old));
+        call_retire(retire, std::move(old), e.key);
         return {};
     }
 
@@ -283,7 +312,7 @@ public:
         if (e.payload) {
             Payload p = std::move(*e.payload);
             e.payload.reset();
-            retire(std::move(p));
+            call_retire(retire, std::move(p), e.key);
         }
         return {};
     }
@@ -454,6 +483,7 @@ private:
         std::uint32_t older = npos;      // LRU list: towards the tail (least recently used)
         std::uint32_t newer = npos;
         bool live = false;
+        bool pinned = false;             // outside the LRU list (pin)
     };
 
     static bool owner_expired(const slot& s) noexcept { return s.e.by_pointer && s.owner.expired(); }
@@ -570,6 +600,7 @@ private:
         lru_unlink(i);
         if (is_ready(e.state)) resident_ -= e.bytes;
         sl.live = false;
+        sl.pinned = false;
         ++sl.generation; // every handle to it is stale from now on
         if (e.by_pointer) --owned_;
         sl.owner.reset();
@@ -582,15 +613,23 @@ private:
             Payload p = std::move(*e.payload);
             e.payload.reset();
             free_.push_back(i);
-            retire(std::move(p));
+            call_retire(retire, std::move(p), e.key);
         } else {
             free_.push_back(i);
         }
     }
 
+    // retire(payload, key) when the callable takes the key, else retire(payload).
+    template <class Retire>
+    static void call_retire(Retire& retire, Payload&& p, std::uint64_t key) {
+        if constexpr (std::is_invocable_v<Retire&, Payload&&, std::uint64_t>) retire(std::move(p), key);
+        else retire(std::move(p));
+    }
+
     void touch_slot(std::uint32_t i, std::uint64_t frame) {
         entry_type& e = slots_[i].e;
         if (frame > e.last_used) e.last_used = frame;
+        if (slots_[i].pinned) return; // outside the LRU order until unpinned
         if (lru_head_ != i) {
             lru_unlink(i);
             lru_push_front(i);

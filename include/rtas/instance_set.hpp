@@ -39,7 +39,8 @@
 // Mesh events. The set keeps a mesh -> instances index (an intrusive list per mesh): on_blas_ready (the BLAS was
 // built, or its address changed by compaction or a refit's rebuild) rewrites every instance of that mesh with the
 // address; on_blas_gone (evicted, removed, failed) turns them into holes that frame. Cost per event: O(instances of
-// that mesh). The engine never touches instances for these.
+// that mesh); on_blas_refit (a refit in place kept the address) marks them changed, so the TLAS is refit over the
+// BLAS's new bounds. The engine never touches instances for these.
 //
 // Build decision. collect() also answers what the TLAS needs this frame (build_decision, from the pure function
 // rtas::decide over instance_set_status and update_policy): none when nothing changed since the last build (the
@@ -448,6 +449,16 @@ public:
         rewrite_instances(m);
         ++stats_.mesh_events;
         release_mesh_if_unused(m);
+    }
+    // The BLAS of `mesh` changed in place (a refit that kept its address): the records are unchanged, but the TLAS
+    // must be refit over the BLAS's new bounds, so the mesh's active instances count as changed (uploaded again;
+    // the next collect is at least an update). A mesh that is not ready is ignored. O(instances of the mesh);
+    // allocation-free.
+    void on_blas_refit(const MeshKey& mesh) noexcept {
+        const std::uint32_t m = mesh_map_.find(detail::mesh_key_bits(mesh));
+        if (m == detail::flat_u64_map::npos || !meshes_[m].ready || meshes_[m].instances == 0) return;
+        for (std::uint32_t n = meshes_[m].first; n != npos; n = nodes_[n].next) mark_dirty(nodes_[n].slot);
+        ++stats_.mesh_events;
     }
     // Whether the set holds `mesh` as ready, and the instances that use it.
     bool mesh_ready(const MeshKey& mesh) const noexcept {

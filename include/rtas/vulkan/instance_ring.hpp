@@ -18,6 +18,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <limits>
+#include <span>
 #include <string_view>
 #include <vector>
 
@@ -133,6 +134,30 @@ public:
         }
         return buffers_.device.address;
     }
+
+    // Staged mode, partial upload: an AS build -> transfer execution barrier (earlier builds have read the device
+    // buffer before it is overwritten), then one vkCmdCopyBuffer of `regions` (none: no copy), given with offsets
+    // relative to `segment`'s first record (srcOffset) and to the device buffer's first record (dstOffset), and
+    // rewritten here to the buffers' offsets. Returns the device buffer's address (the caller's pre-build barrier
+    // covers the transfer write). Marks the ring used.
+    VkDeviceAddress record_copies(VkCommandBuffer cmd, std::uint32_t segment, std::span<VkBufferCopy> regions) {
+        RTAS_ASSERT(mode_ == instance_memory_mode::staged, "instance_ring::record_copies: needs staged mode");
+        used_ = true;
+        d_->CmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR, VK_PIPELINE_STAGE_TRANSFER_BIT,
+                               0, 0, nullptr, 0, nullptr, 0, nullptr);
+        if (!regions.empty()) {
+            const VkDeviceSize src = buffers_.upload.offset + segment_offset(segment);
+            for (VkBufferCopy& r : regions) {
+                r.srcOffset += src;
+                r.dstOffset += buffers_.device.offset;
+            }
+            d_->CmdCopyBuffer(cmd, buffers_.upload.buffer, buffers_.device.buffer,
+                              static_cast<std::uint32_t>(regions.size()), regions.data());
+        }
+        return buffers_.device.address;
+    }
+    // The device buffer's address (staged mode; 0 otherwise).
+    VkDeviceAddress device_address() const noexcept { return buffers_.device.address; }
 
     // Hands the grown-out buffers to `sink` with `frame` (the frame whose commands last read them).
     template <garbage_ring Sink>

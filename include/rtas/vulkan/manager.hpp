@@ -26,6 +26,17 @@
 // A frame whose command buffer the engine drops instead of submitting (resize, minimise) is undone with
 // abandon_frame(); never submit a command buffer after abandoning its frame.
 //
+// The retained path, beside the draw-list path: the engine adds each placement once and changes it by handle; a
+// frame costs what changed (rtas/instance_set.hpp, rtas/vulkan/retained_tlas.hpp):
+//   auto h = *rt.instances().add(mesh, transform);     // in a frame: requests the mesh, pins its BLAS in the cache
+//   rt.instances().set_transform(h, moved);            // any time; remove(h) drops it
+//   ... per frame: begin_frame, pump, then instead of build_tlas:
+//   rt.build_tlas_retained(cmd);                       // uploads the changed records, updates or rebuilds the
+//                                                      // TLAS, or records nothing when nothing changed
+// BLAS events reach the set without the engine: a build, compaction or refit rewrites the mesh's instances; an
+// eviction, removal or abandoned build turns them into holes that frame. A mesh with retained instances is pinned
+// (never evicted by the policy) until its last instance is removed. One TLAS path per frame.
+//
 // Never submits, never waits on a fence, never idles a queue. All commands go into the engine's command buffer,
 // which must be submitted to one queue in frame order. Shut down after the engine's own idle wait with shutdown()
 // (the destructor does the same, assuming the device is idle by then). The whole state as text or JSON:
@@ -56,6 +67,7 @@
 #include "rtas/deferred_delete.hpp"
 #include "rtas/detail/hash.hpp"
 #include "rtas/frame.hpp"
+#include "rtas/instance_set.hpp"
 #include "rtas/result.hpp"
 #include "rtas/tlas_packer.hpp"
 #include "rtas/traits.hpp"
@@ -64,6 +76,7 @@
 #include "rtas/vulkan/dispatch.hpp"
 #include "rtas/vulkan/memory.hpp"
 #include "rtas/vulkan/manager_types.hpp"
+#include "rtas/vulkan/retained_tlas.hpp"
 #include "rtas/vulkan/tlas_builder.hpp"
 #include "rtas/vulkan/visible_mesh_lookup.hpp"
 
@@ -174,6 +187,7 @@ public:
         s_->written.clear();
         s_->written_surfaces.clear();
         s_->tlas->abandon(s_->contract.frame());
+        if (s_->retained) s_->retained->abandon(s_->contract.frame());
         s_->contract.abandon();
         s_->current_tlas = VK_NULL_HANDLE;
         return {};
@@ -322,6 +336,79 @@ public:
     }
 
 
+    // ---- retained instances -------------------------------------------------------------------------------------
+    // The manager's retained instance set, by handle (a view; copy it freely). add() needs a frame; the others may
+    // be called any time. Handles are generation-checked: a stale one is errc::stale_handle.
+    class retained_instances {
+    public:
+        // Adds a placement of `mesh` (any mesh request() takes): requests the mesh at visible priority (a miss
+        // queues its build; its instance is a hole until the BLAS is ready) and pins its cache entry while the mesh
+        // has instances. Errors, nothing added: the request's (invalid geometry; errc::out_of_order outside a frame),
+        // the set's (errc::non_finite_transform, errc::out_of_range for a field), creating the retained TLAS's.
+        template <class MeshRef>
+        result<instance_handle> add(const MeshRef& mesh, const transform3x4& transform = identity_transform,
+                                    const instance_fields& fields = {}) {
+            return m_->add_instance(mesh, transform, fields);
+        }
+        // As rtas::instance_set: O(1) (set_transforms: O(pairs)); a stale handle is errc::stale_handle.
+        result<void> set_transform(instance_handle h, const transform3x4& t) {
+            if (!m_->has_retained()) return m_->no_instance("set_transform");
+            return m_->s_->retained->instances().set_transform(h, t);
+        }
+        result<void> set_transforms(std::span<const instance_handle> hs, std::span<const transform3x4> ts) {
+            if (!m_->has_retained()) return hs.empty() ? result<void>{} : m_->no_instance("set_transforms");
+            return m_->s_->retained->instances().set_transforms(hs, ts);
+        }
+        result<void> set_fields(instance_handle h, const instance_fields& f) {
+            if (!m_->has_retained()) return m_->no_instance("set_fields");
+            return m_->s_->retained->instances().set_fields(h, f);
+        }
+        // Removes the instance (a hole from this frame on); the last instance of a mesh unpins its BLAS, which the
+        // cache policy may then evict like any other.
+        result<void> remove(instance_handle h) { return m_->remove_instance(h); }
+        bool contains(instance_handle h) const { return m_->has_retained() && m_->s_->retained->instances().contains(h); }
+        std::size_t size() const { return m_->has_retained() ? m_->s_->retained->instances().size() : 0; }
+        // The set itself (records, status, stats), once the first add or build_tlas_retained created it.
+        const basic_instance_set<std::uint64_t>* set() const {
+            return m_->has_retained() ? &m_->s_->retained->instances() : nullptr;
+        }
+
+    private:
+        friend class basic_manager;
+        explicit retained_instances(basic_manager* m) : m_(m) {}
+        basic_manager* m_;
+    };
+    retained_instances instances() noexcept { return retained_instances{this}; }
+
+    // The retained path's TLAS for this frame, instead of build_tlas: collects the set's changes, uploads exactly
+    // the changed records (one copy region per run) into the persistent instance buffer and updates the TLAS, or
+    // rebuilds it (first build, slots added, holes or refit growth past the set's update_policy), or records
+    // nothing when nothing changed (the answer is then the last built TLAS, which stays exact). tlas() and
+    // write_descriptor answer it for this frame. Errors as build_tlas's (errc::out_of_order: twice in a frame, or
+    // after build_tlas; errc::slot_in_use; errc::capacity_exceeded), and the allocator's.
+    result<retained_frame> build_tlas_retained(VkCommandBuffer cmd) {
+        if (auto e = frame_call_error("build_tlas_retained")) return std::move(*e);
+        if (s_->current_tlas != VK_NULL_HANDLE)
+            return make_error(errc::out_of_order, "build_tlas_retained: frame " + std::to_string(s_->contract.frame()) +
+                                                      " has a TLAS already; one TLAS path per frame");
+        if (auto r = ensure_retained(); !r) return std::move(r).error();
+        auto slot = s_->contract.acquire();
+        if (!slot) return std::move(slot).error();
+        auto built = s_->retained->record(cmd, *slot, s_->contract.completed(), *s_->ring);
+        if (!built) return std::move(built).error();
+        switch (built->decision.action) {
+        case build_action::none: ++s_->stats.tlas_skipped; break;
+        case build_action::update: ++(built->updated ? s_->stats.tlas_updates : s_->stats.tlas_builds); break;
+        case build_action::rebuild: ++s_->stats.tlas_builds; break;
+        }
+        s_->current_tlas = built->tlas;
+        return built;
+    }
+    // The retained path's builder, or nullptr before its first use.
+    const basic_retained_tlas<Allocator>* retained_tlas() const noexcept {
+        return s_ && s_->retained ? &*s_->retained : nullptr;
+    }
+
     // This frame's TLAS, for the descriptor write: VK_NULL_HANDLE until this frame's build_tlas succeeded (also
     // after a failed one, and after abandon_frame), never an older frame's. One TLAS per frame in flight: rewrite
     // the frame's descriptor each frame (write_descriptor).
@@ -347,6 +434,7 @@ public:
         s_->compacting.clear();
         s_->written.clear();
         s_->current_tlas = VK_NULL_HANDLE;
+        s_->retained.reset();
         s_->tlas.reset();
         s_->blas.reset();
         s_->stats.objects_destroyed += s_->ring->flush();
@@ -415,6 +503,60 @@ private:
 
     basic_manager(const dispatch& d, const manager_create_info& info, Policy policy)
         : s_(std::make_unique<state>(d, info, std::move(policy))) {}
+
+    // ---- retained path ------------------------------------------------------------------------------------------
+    bool has_retained() const noexcept { return s_ != nullptr && s_->retained.has_value(); }
+    static error no_instance(const char* what) {
+        return make_error(errc::stale_handle, std::string("instances().") + what + ": stale instance handle");
+    }
+    // Creates the retained TLAS on first use.
+    result<void> ensure_retained() {
+        if (s_->retained) return {};
+        retained_tlas_create_info ci{s_->info.frames_in_flight, s_->info.tlas, s_->info.retained};
+        if (s_->info.retained.initial_capacity != 0) ci.options.initial_instance_capacity = s_->info.retained.initial_capacity;
+        auto r = basic_retained_tlas<Allocator>::create(*s_->d, *s_->alloc, ci);
+        if (!r) return std::move(r).error();
+        s_->retained.emplace(std::move(*r));
+        return {};
+    }
+    template <class MeshRef>
+    result<instance_handle> add_instance(const MeshRef& mesh, const transform3x4& transform, const instance_fields& fields) {
+        if (auto e = frame_call_error("instances().add")) return std::move(*e);
+        if (auto r = ensure_retained(); !r) return std::move(r).error();
+        auto look = request(mesh, s_->info.visible_priority);
+        if (!look) return std::move(look).error();
+        const std::uint64_t key = s_->cache.get(look->handle)->key;
+        auto& set = s_->retained->instances();
+        // The set learns the mesh's state now (its events reach the set only while it has instances).
+        if (look->ready()) (void)set.on_blas_ready(key, look->device_address);
+        else set.on_blas_gone(key);
+        auto h = set.add(basic_placement<std::uint64_t>{key, transform, fields});
+        if (!h) return h;
+        (void)s_->cache.pin(look->handle);
+        return h;
+    }
+    result<void> remove_instance(instance_handle h) {
+        if (!has_retained()) return no_instance("remove");
+        auto& set = s_->retained->instances();
+        auto p = set.get(h);
+        if (!p) return std::move(p).error();
+        if (auto r = set.remove(h); !r) return r;
+        if (set.mesh_instances(p->mesh) == 0)
+            if (const blas_handle bh = s_->cache.find(p->mesh); bh.valid()) (void)s_->cache.unpin(bh, s_->contract.frame());
+        return {};
+    }
+    // A BLAS became ready or moved (built, compacted, rebuilt by a refit): the instances of its mesh follow; refit
+    // also when it was refit in place. Per event: O(instances of the mesh).
+    void notify_ready(blas_handle h, bool refit = false) {
+        if (!has_retained()) return;
+        const auto* e = s_->cache.get(h);
+        if (e == nullptr || !is_ready(e->state)) return;
+        auto& set = s_->retained->instances();
+        if (set.mesh_instances(e->key) == 0) return;
+        (void)set.on_blas_ready(e->key, e->device_address);
+        if (refit) set.on_blas_refit(e->key);
+        (void)s_->cache.pin(h);
+    }
 
     template <class DrawContext>
     result<tlas_report> build_tlas_impl(VkCommandBuffer cmd, const DrawContext& dc) {
@@ -496,8 +638,12 @@ private:
     }
 
     // The cache hands evicted and removed payloads here; they are destroyed once this frame completes.
+    // With the key: the mesh's retained instances become holes this frame (they never reference the freed BLAS).
     auto retire_payload() {
-        return [this](blas_object&& o) { s_->blas->retire(o, s_->contract.frame(), *s_->ring); };
+        return [this](blas_object&& o, std::uint64_t key) {
+            s_->blas->retire(o, s_->contract.frame(), *s_->ring);
+            if (s_->retained) s_->retained->instances().on_blas_gone(key);
+        };
     }
 
     // After a removal: cancels the queued build and forgets pending refits and compactions of h.
@@ -538,6 +684,7 @@ private:
             }
             if (o->compacted && o->built_frame == s_->contract.frame()) {
                 if (auto r = s_->cache.mark_compacted(s_->compacting[i], o->address, o->size); !r) note_error(rep, r.error());
+                notify_ready(s_->compacting[i]);
                 note_written(s_->compacting[i]);
                 s_->stats.blas_compacted++;
             }
@@ -565,6 +712,7 @@ private:
             }
             const blas_object* o = s_->refit_inputs[i].object;
             if (auto r = s_->cache.set_address(s_->refit_handles[i], o->address, o->size); !r) note_error(rep, r.error());
+            notify_ready(s_->refit_handles[i], /*refit=*/true);
             note_written(s_->refit_handles[i], s_->refit_inputs[i].surfaces);
             ++rep.refit;
         }
@@ -601,6 +749,7 @@ private:
                     continue;
                 }
                 if (compacts) s_->compacting.push_back(j.handle);
+                notify_ready(j.handle);
                 note_written(j.handle);
                 ++rep.built;
                 rep.triangles += j.triangles;
@@ -641,6 +790,7 @@ private:
         tlas_packer packer;
         std::optional<basic_blas_builder<Allocator>> blas;
         std::optional<basic_tlas_builder<Allocator>> tlas;
+        std::optional<basic_retained_tlas<Allocator>> retained; // the retained path, created on first use
         frame_contract contract;     // the frame numbers (frame(), completed_frame()) and the per-frame slots
         VkAccelerationStructureKHR current_tlas = VK_NULL_HANDLE; // this frame's TLAS: null until its build_tlas succeeded
         manager_stats stats{};

@@ -13,6 +13,7 @@
 #include "rtas/build_queue.hpp"
 #include "rtas/config.hpp"
 #include "rtas/deferred_delete.hpp"
+#include "rtas/instance_set.hpp"
 #include "rtas/result.hpp"
 #include "rtas/tlas_packer.hpp"
 #include "rtas/vulkan/blas_builder.hpp"
@@ -38,6 +39,9 @@ struct manager_create_info {
     build_queue_create_info queue{};
     blas_builder_create_info blas{};
     tlas_options tlas{};                  // the TLAS builder's, for frames_in_flight frames
+    // The retained path (instances(), build_tlas_retained), created on first use with `tlas`'s options:
+    // initial_capacity (0: tlas.initial_instance_capacity) and the update policy. hole_address is not read.
+    instance_set_create_info retained{};
     // Morton order is on: a builder that keeps input order traces spatially unordered instances far slower
     // (docs/ARCHITECTURE.md, "Instance order").
     tlas_packer_create_info packer{.coalesce = true, .spatial_order = true};
@@ -81,6 +85,7 @@ struct manager_stats {
     std::uint64_t objects_destroyed = 0; // garbage destroyed by the deferred-delete ring
     std::uint64_t tlas_builds = 0;
     std::uint64_t tlas_updates = 0;
+    std::uint64_t tlas_skipped = 0;      // build_tlas_retained calls that recorded nothing (nothing changed)
 };
 
 } // namespace rtas::vk

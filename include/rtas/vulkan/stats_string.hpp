@@ -88,7 +88,7 @@ private:
 // The fields each section writes, by the stats structs' own member names (a field added to a struct is added here).
 #define RTAS_VK_MANAGER_STATS_FIELDS(X)                                                                           \
     X(frames) X(blas_built) X(blas_failed) X(blas_refit) X(blas_compacted) X(blas_removed) X(blas_evicted)        \
-    X(objects_destroyed) X(tlas_builds) X(tlas_updates)
+    X(objects_destroyed) X(tlas_builds) X(tlas_updates) X(tlas_skipped)
 #define RTAS_VK_MEMORY_STATS_FIELDS(X)                                                                            \
     X(device_memory_allocations) X(dedicated_allocations) X(allocate_memory_calls) X(failed_allocate_memory_calls) \
     X(bytes_reserved) X(bytes_in_use) X(live_ranges)

@@ -43,11 +43,14 @@ class basic_tlas_slots {
 public:
     basic_tlas_slots() = default;
 
-    // `count` slots, each with a TLAS of `size` bytes. Errors: allocator or driver errors; nothing is left.
-    static result<basic_tlas_slots> create(const dispatch& d, Allocator& alloc, std::uint32_t count, VkDeviceSize size) {
+    // `count` slots, each with a TLAS of `size` bytes, named "<name> <i>". Errors: allocator or driver errors;
+    // nothing is left.
+    static result<basic_tlas_slots> create(const dispatch& d, Allocator& alloc, std::uint32_t count, VkDeviceSize size,
+                                           const char* name = "rtas tlas slot") {
         basic_tlas_slots s;
         s.d_ = &d;
         s.alloc_ = &alloc;
+        s.name_ = name;
         s.slots_.resize(count);
         for (std::uint32_t i = 0; i < count; ++i) {
             auto t = s.create_tlas(size, i);
@@ -106,7 +109,7 @@ private:
                                           "tlas_builder");
         if (!c) return std::move(c).error();
         detail::set_object_name(*d_, VK_OBJECT_TYPE_ACCELERATION_STRUCTURE_KHR, detail::object_handle(c->handle),
-                                "rtas tlas slot " + std::to_string(i));
+                                std::string(name_) + " " + std::to_string(i));
         return c;
     }
     void destroy(const detail::created_structure& t) {
@@ -116,6 +119,7 @@ private:
 
     const dispatch* d_ = nullptr;
     Allocator* alloc_ = nullptr;
+    const char* name_ = "rtas tlas slot"; // a string literal
     std::vector<tlas_slot> slots_;
 };
 

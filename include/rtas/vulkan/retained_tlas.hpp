@@ -1,0 +1,533 @@
+#ifndef RTAS_VULKAN_RETAINED_TLAS_HPP
+#define RTAS_VULKAN_RETAINED_TLAS_HPP
+
+// The TLAS of a retained instance set (rtas/instance_set.hpp), recorded into the engine's command buffer: a frame
+// costs what changed, not what exists.
+//
+// What it owns: the instance set; one persistent device-local instance buffer holding the set's whole record array
+// (the TLAS is built from it), with frames_in_flight host-visible staging segments beside it (an instance ring in
+// staged mode, rtas/vulkan/instance_ring.hpp); frames_in_flight TLAS ("rtas retained tlas <i>"); one scratch buffer;
+// and the hole BLAS, one empty bottom-level structure (a triangle geometry with primitiveCount 0) whose address
+// every hole record carries, so that removes, evictions and BLAS arrivals stay TLAS updates (rtas/instance_set.hpp
+// says why: VUID-vkCmdBuildAccelerationStructuresKHR-primitiveCount-03769, -pInfos-03663, -03664). Everything grows
+// geometrically (x growth_factor) and never shrinks; a grown-out object goes to the retire sink with the frame after
+// whose completion nothing uses it. Steady frames allocate nothing and create no Vulkan object. Never submits, never
+// waits.
+//
+// Per frame, record(cmd, slot, completed, retire) asks the set (collect) and follows its decision:
+//   none:    nothing is recorded; the answer is the last built TLAS, which is exact. The frame counts as a reader of
+//            that TLAS, so no later build overwrites it while this frame may still trace it.
+//   update / rebuild: the changed records (all of them after a rebuild) are staged into the slot's segment and
+//            flushed, then recorded:
+//     [once]      the hole BLAS build (first frame, and again after an abandoned first frame), after an AS build ->
+//                 AS build barrier (the shared scratch);
+//     copy:       AS build -> transfer (execution dependency: earlier builds have read the device instance buffer),
+//                 then one vkCmdCopyBuffer with one region per run of changed records: upload = 64 x changed bytes;
+//     pre-build:  src = AS build | transfer, access AS write | transfer write; dst = AS build, access AS read | AS
+//                 write | shader read (instances, the update source, BLAS built earlier, the shared scratch);
+//     build:      into a TLAS no frame in flight reads (below), MODE_UPDATE from the last built TLAS when the set says
+//                 update (same count, same slots: legal), else MODE_BUILD; primitiveCount = the set's slot count;
+//     post-build: src = AS build, access AS write; dst = reader_stages, access AS read | shader read.
+//
+// Which TLAS a build writes. Each TLAS remembers the newest frame that built or bound it. A build takes the TLAS
+// whose newest user has completed (`completed`, the frame contract's), free longest; an update then reads the last
+// built TLAS as its source while frames in flight may still trace it (read-read, legal) and writes another one, so
+// in-flight traces stay safe and frame N's build does not wait for frame N-1's shading. With at most
+// frames_in_flight frames in flight (the frame contract enforces it) and one TLAS read per frame, one is always free;
+// should none be (a caller that gives a stale `completed`), the build takes the slot's TLAS and reader_stages join
+// the pre-build barrier's first scope (a GPU-side dependency on those readers) instead of racing them.
+//
+// Events the set must hear (the manager forwards them; a standalone user calls instances() itself): on_blas_ready
+// (built, compacted, rebuilt: new address), on_blas_refit (refit in place), on_blas_gone (evicted, removed, failed,
+// abandoned); see rtas/instance_set.hpp. A BLAS referenced by a ready instance must live until the frame that
+// hears of its end has completed (retire it with that frame).
+//
+// Frames: a frame whose command buffer is dropped after record() calls abandon(frame): the next record() rebuilds
+// and uploads every record. Call record() every frame that traces the retained TLAS, with increasing frames, all on
+// one queue in frame order. Move-only; not thread-safe (one owner thread).
+
+#include <algorithm>
+#include <cstddef>
+#include <cstdint>
+#include <limits>
+#include <optional>
+#include <span>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include <vulkan/vulkan_core.h>
+
+#include "rtas/config.hpp"
+#include "rtas/frame.hpp"
+#include "rtas/instance_record.hpp"
+#include "rtas/instance_set.hpp"
+#include "rtas/result.hpp"
+#include "rtas/vulkan/acceleration_structure.hpp"
+#include "rtas/vulkan/debug_names.hpp"
+#include "rtas/vulkan/dispatch.hpp"
+#include "rtas/vulkan/instance_ring.hpp"
+#include "rtas/vulkan/memory.hpp"
+#include "rtas/vulkan/tlas_slots.hpp"
+#include "rtas/vulkan/tlas_types.hpp"
+
+namespace rtas::vk {
+
+struct retained_tlas_create_info {
+    // Frames the engine has in flight (>= 1): one staging segment and one TLAS per frame.
+    std::uint32_t frames_in_flight = default_frames_in_flight;
+    // initial_instance_capacity, growth_factor, allow_update (false: every change is a full build), preference,
+    // reader_stages and scratch_alignment as for the TLAS builder. Not read: instance_memory (always one persistent
+    // device-local buffer) and rebuild_every (the set's update_policy decides).
+    tlas_options options{};
+    // The set's capacity and update policy; hole_address is the hole BLAS's, whatever is given here.
+    instance_set_create_info instances{};
+};
+
+// What one record() did.
+struct retained_frame {
+    VkAccelerationStructureKHR tlas = VK_NULL_HANDLE; // bind this for the frame's ray queries
+    VkDeviceAddress address = 0;
+    build_decision decision{};   // none: nothing recorded, tlas is the last built one
+    bool updated = false;        // MODE_UPDATE recorded
+    std::uint32_t count = 0;     // instances (slots) in the TLAS
+    std::uint32_t regions = 0;   // vkCmdCopyBuffer regions
+    std::size_t records = 0;     // records uploaded
+    std::uint64_t bytes = 0;     // bytes uploaded: 64 x records
+};
+
+// Counters since create().
+struct retained_tlas_stats {
+    std::uint64_t frames = 0;            // record() calls that succeeded
+    std::uint64_t skipped = 0;           // of which recorded nothing (decision none)
+    std::uint64_t builds = 0;
+    std::uint64_t updates = 0;
+    std::uint64_t records_uploaded = 0;
+    std::uint64_t bytes_uploaded = 0;
+    std::uint64_t copy_regions = 0;
+    std::uint64_t reader_waits = 0;      // builds whose TLAS had readers in flight (GPU-side dependency; 0 normally)
+    std::uint32_t instance_reallocations = 0;
+    std::uint32_t storage_reallocations = 0;
+    std::uint32_t scratch_reallocations = 0;
+};
+
+// basic_retained_tlas<Allocator, MeshKey>: see the header comment. Allocator satisfies rtas::vk::allocator; it and
+// the dispatch table must outlive this object. MeshKey: the instance set's mesh key.
+template <allocator Allocator, class MeshKey = std::uint64_t>
+class basic_retained_tlas {
+public:
+    using set_type = basic_instance_set<MeshKey>;
+
+    // Validates the create-info; allocates the ring, scratch, the hole BLAS and one TLAS per frame. Records nothing
+    // (the hole BLAS is built by the first record()). Errors: errc::invalid_argument, allocator or driver errors.
+    static result<basic_retained_tlas> create(const dispatch& d, Allocator& alloc, const retained_tlas_create_info& info) {
+        const tlas_options& o = info.options;
+        if (d.device == VK_NULL_HANDLE || d.CmdBuildAccelerationStructuresKHR == nullptr ||
+            d.CmdPipelineBarrier == nullptr || d.CmdCopyBuffer == nullptr)
+            return make_error(errc::invalid_argument, "retained_tlas: the dispatch table is not loaded");
+        if (info.frames_in_flight == 0)
+            return make_error(errc::invalid_argument, "retained_tlas: frames_in_flight must be >= 1");
+        if (o.initial_instance_capacity == 0)
+            return make_error(errc::invalid_argument, "retained_tlas: initial_instance_capacity must be >= 1");
+        if (o.growth_factor < 2)
+            return make_error(errc::invalid_argument, "retained_tlas: growth_factor must be >= 2");
+        if (o.reader_stages == 0)
+            return make_error(errc::invalid_argument, "retained_tlas: reader_stages must name at least one stage");
+        if (o.scratch_alignment & (o.scratch_alignment - 1))
+            return make_error(errc::invalid_argument, "retained_tlas: scratch_alignment must be a power of two");
+
+        basic_retained_tlas t;
+        state& s = t.s_;
+        s.d = &d;
+        s.alloc = &alloc;
+        s.info = info;
+        auto props = make_info<VkPhysicalDeviceAccelerationStructurePropertiesKHR>(
+            VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR);
+        if (d.GetPhysicalDeviceProperties2 != nullptr && d.physical_device != VK_NULL_HANDLE) {
+            auto p2 = make_info<VkPhysicalDeviceProperties2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2);
+            p2.pNext = &props;
+            d.GetPhysicalDeviceProperties2(d.physical_device, &p2);
+        }
+        s.max_instances = props.maxInstanceCount != 0 ? props.maxInstanceCount : std::numeric_limits<std::uint64_t>::max();
+        // VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03710: scratch aligned to the device's minimum.
+        s.scratch_alignment = std::max<std::uint32_t>({o.scratch_alignment,
+                                                       props.minAccelerationStructureScratchOffsetAlignment, 1u});
+
+        auto ring = basic_instance_ring<Allocator>::create(d, alloc, info.frames_in_flight, o.initial_instance_capacity,
+                                                           instance_memory_mode::staged);
+        if (!ring) return std::move(ring).error();
+        s.ring = std::move(*ring);
+
+        // The hole BLAS: one triangle geometry, no primitive.
+        auto hole_geom = hole_geometry(0);
+        auto hole_bi = hole_build_info(&hole_geom);
+        auto hole_sizes = make_info<VkAccelerationStructureBuildSizesInfoKHR>(
+            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_SIZES_INFO_KHR);
+        const std::uint32_t zero = 0;
+        d.GetAccelerationStructureBuildSizesKHR(d.device, VK_ACCELERATION_STRUCTURE_BUILD_TYPE_DEVICE_KHR, &hole_bi, &zero,
+                                                &hole_sizes);
+        auto hole = detail::create_structure(d, alloc, std::max<VkDeviceSize>(hole_sizes.accelerationStructureSize, 256),
+                                             VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR, "retained_tlas hole BLAS");
+        if (!hole) return std::move(hole).error();
+        s.hole = *hole;
+        detail::set_object_name(d, VK_OBJECT_TYPE_ACCELERATION_STRUCTURE_KHR, detail::object_handle(s.hole.handle),
+                                "rtas retained tlas hole blas");
+        s.hole_scratch = hole_sizes.buildScratchSize;
+
+        const auto sizes = t.sizes_for(o.initial_instance_capacity);
+        const VkDeviceSize scratch_bytes = std::max({sizes.buildScratchSize, sizes.updateScratchSize, s.hole_scratch});
+        auto sc = alloc.allocate({std::max<VkDeviceSize>(scratch_bytes, 1), s.scratch_alignment, memory_kind::scratch});
+        if (!sc) return std::move(sc).error();
+        s.scratch = *sc;
+        s.scratch_size = scratch_bytes;
+        auto slots = basic_tlas_slots<Allocator>::create(d, alloc, info.frames_in_flight, sizes.accelerationStructureSize,
+                                                         "rtas retained tlas");
+        if (!slots) return std::move(slots).error();
+        s.slots = std::move(*slots);
+        s.last_use.assign(info.frames_in_flight, 0);
+
+        instance_set_create_info si = info.instances;
+        si.hole_address = s.hole.address;
+        s.set.emplace(si);
+        return t;
+    }
+
+    basic_retained_tlas(const basic_retained_tlas&) = delete;
+    basic_retained_tlas& operator=(const basic_retained_tlas&) = delete;
+    basic_retained_tlas(basic_retained_tlas&& o) noexcept : s_(std::exchange(o.s_, state{})) {}
+    basic_retained_tlas& operator=(basic_retained_tlas&& o) {
+        if (this != &o) {
+            destroy_all();
+            s_ = std::exchange(o.s_, state{});
+        }
+        return *this;
+    }
+    // Destroys everything at once: the GPU must no longer use any of it.
+    ~basic_retained_tlas() { destroy_all(); }
+
+    // The retained instances: add, move, remove by handle, and the mesh events (rtas/instance_set.hpp).
+    set_type& instances() noexcept { return *s_.set; }
+    const set_type& instances() const noexcept { return *s_.set; }
+
+    // Records `slot.frame`'s TLAS as the header comment says. `slot` comes from a rtas::frame_contract (its segment's
+    // last user has completed); `completed`: every frame <= it has completed (the contract's). Grown-out objects go
+    // to `retire` with the frame. Errors, nothing recorded and the set unchanged: errc::invalid_argument (null cmd, a
+    // frame not after the last one, a slot out of range), errc::capacity_exceeded (past maxInstanceCount), allocator
+    // errors on growth. A flush error after the set was collected makes the next record() a full rebuild.
+    template <garbage_ring Sink>
+    result<retained_frame> record(VkCommandBuffer cmd, const frame_slot& slot, std::uint64_t completed, Sink& retire) {
+        RTAS_ASSERT(s_.d != nullptr, "retained_tlas: used after move");
+        const std::uint64_t frame = slot.frame;
+        if (cmd == VK_NULL_HANDLE) return make_error(errc::invalid_argument, "retained_tlas::record: null command buffer");
+        if (s_.has_recorded && frame <= s_.last_frame)
+            return make_error(errc::invalid_argument, "retained_tlas::record: frame " + std::to_string(frame) +
+                                                          " is not after the last recorded frame " +
+                                                          std::to_string(s_.last_frame));
+        if (slot.index >= s_.slots.size())
+            return make_error(errc::invalid_argument, "retained_tlas::record: slot " + std::to_string(slot.index) +
+                                                          " of " + std::to_string(s_.slots.size()));
+        set_type& set = *s_.set;
+        const build_decision expected = set.next_decision();
+        if (expected.action == build_action::none) {
+            (void)set.collect(frame); // O(1): counts the skip
+            s_.has_recorded = true;
+            s_.last_frame = frame;
+            s_.last_use[s_.last_built] = std::max(s_.last_use[s_.last_built], frame);
+            ++s_.stats.frames;
+            ++s_.stats.skipped;
+            const detail::created_structure& t = s_.slots[s_.last_built].tlas;
+            return retained_frame{t.handle, t.address, expected, false, set.slots(), 0, 0, 0};
+        }
+
+        // Allocate first, for the slot count before the collect (a rebuild only compacts it), commit when all
+        // succeeded. Errors leave the set uncollected.
+        const std::uint32_t upper = set.slots();
+        if (upper > s_.max_instances)
+            return make_error(errc::capacity_exceeded, "retained_tlas::record: " + std::to_string(upper) +
+                                                           " instances exceed maxInstanceCount " +
+                                                           std::to_string(s_.max_instances));
+        const std::uint32_t dst = pick_tlas(slot, completed);
+        const bool readers_in_flight = s_.last_use[dst] > completed;
+        const VkAccelerationStructureBuildSizesInfoKHR upper_sizes = sizes_for(upper);
+        detail::created_structure fresh{};
+        const bool grow_storage = upper_sizes.accelerationStructureSize > s_.slots[dst].tlas.size;
+        if (grow_storage) {
+            auto g = s_.slots.allocate_grown(dst, upper_sizes.accelerationStructureSize, s_.info.options.growth_factor);
+            if (!g) return std::move(g).error();
+            fresh = *g;
+        }
+        const VkDeviceSize scratch_needed = std::max({upper_sizes.buildScratchSize, upper_sizes.updateScratchSize,
+                                                      s_.hole_built ? VkDeviceSize{0} : s_.hole_scratch});
+        allocation fresh_scratch{};
+        VkDeviceSize fresh_scratch_size = 0;
+        if (scratch_needed > s_.scratch_size) {
+            fresh_scratch_size = detail::grown(s_.scratch_size, scratch_needed, s_.info.options.growth_factor);
+            auto sc = s_.alloc->allocate({fresh_scratch_size, s_.scratch_alignment, memory_kind::scratch});
+            if (!sc) {
+                if (grow_storage) s_.slots.drop(fresh);
+                return std::move(sc).error();
+            }
+            fresh_scratch = *sc;
+        }
+        auto grew = s_.ring.reserve(std::max<std::uint32_t>(upper, 1), s_.info.options.growth_factor, s_.max_instances);
+        if (!grew) {
+            if (grow_storage) s_.slots.drop(fresh);
+            if (fresh_scratch) s_.alloc->free(fresh_scratch);
+            return std::move(grew).error();
+        }
+        if (*grew) {
+            // A new device buffer holds nothing yet: every record goes up with this frame's plan.
+            set.request_full_upload();
+            s_.stats.instance_reallocations = s_.ring.reallocations();
+        }
+
+        // Collect (cannot fail: the frame was checked) and stage.
+        const upload_plan plan = *set.collect(frame);
+        RTAS_ASSERT(plan.decision.action != build_action::none, "retained_tlas: the decision changed under record()");
+        RTAS_ASSERT(plan.count <= upper && plan.records <= s_.ring.capacity(), "retained_tlas: plan exceeds the ring");
+        std::span<instance_record> staging(static_cast<instance_record*>(s_.ring.segment_data(slot.index)), plan.records);
+        (void)set.stage(staging);
+        if (auto f = s_.ring.flush(slot.index, static_cast<std::uint32_t>(plan.records)); !f) {
+            if (grow_storage) s_.slots.drop(fresh);
+            if (fresh_scratch) s_.alloc->free(fresh_scratch);
+            set.request_rebuild(); // the device buffer never gets this plan's runs
+            return std::move(f).error();
+        }
+        s_.regions.clear();
+        VkDeviceSize src_offset = 0;
+        for (const record_range& r : plan.ranges) {
+            const VkDeviceSize bytes = VkDeviceSize{r.count} * instance_record_size;
+            s_.regions.push_back(VkBufferCopy{src_offset, VkDeviceSize{r.first} * instance_record_size, bytes});
+            src_offset += bytes;
+        }
+
+        // Commit. Everything retired here is last used no later than this frame's commands.
+        if (grow_storage) {
+            s_.slots.install(dst, fresh, retire, frame);
+            ++s_.stats.storage_reallocations;
+        }
+        if (fresh_scratch) {
+            detail::retire_to(retire, garbage{VK_NULL_HANDLE, s_.scratch, VK_NULL_HANDLE}, frame);
+            s_.scratch = fresh_scratch;
+            s_.scratch_size = fresh_scratch_size;
+            ++s_.stats.scratch_reallocations;
+        }
+        s_.ring.retire_pending(retire, frame);
+
+        // Record.
+        const dispatch& d = *s_.d;
+        if (!s_.hole_built) record_hole_build(cmd, frame);
+        const VkDeviceAddress instances = s_.ring.record_copies(cmd, slot.index, s_.regions);
+        {
+            auto mb = make_info<VkMemoryBarrier>(VK_STRUCTURE_TYPE_MEMORY_BARRIER);
+            mb.srcAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR | VK_ACCESS_TRANSFER_WRITE_BIT;
+            mb.dstAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_READ_BIT_KHR |
+                               VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR | VK_ACCESS_SHADER_READ_BIT;
+            const VkPipelineStageFlags readers = readers_in_flight ? s_.info.options.reader_stages : VkPipelineStageFlags{0};
+            d.CmdPipelineBarrier(cmd, readers | VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR |
+                                          VK_PIPELINE_STAGE_TRANSFER_BIT,
+                                 VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR, 0, 1, &mb, 0, nullptr, 0, nullptr);
+        }
+        const bool update = plan.decision.action == build_action::update && s_.info.options.allow_update && s_.has_built;
+        auto geom = instance_geometry(instances);
+        auto bi = tlas_build_info(&geom);
+        bi.mode = update ? VK_BUILD_ACCELERATION_STRUCTURE_MODE_UPDATE_KHR : VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR;
+        bi.srcAccelerationStructure = update ? s_.slots[s_.last_built].tlas.handle : VK_NULL_HANDLE;
+        bi.dstAccelerationStructure = s_.slots[dst].tlas.handle;
+        bi.scratchData.deviceAddress = s_.scratch.address;
+        VkAccelerationStructureBuildRangeInfoKHR range{};
+        range.primitiveCount = plan.count;
+        const VkAccelerationStructureBuildRangeInfoKHR* ranges = &range;
+        d.CmdBuildAccelerationStructuresKHR(cmd, 1, &bi, &ranges);
+        {
+            auto mb = make_info<VkMemoryBarrier>(VK_STRUCTURE_TYPE_MEMORY_BARRIER);
+            mb.srcAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR;
+            mb.dstAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_READ_BIT_KHR | VK_ACCESS_SHADER_READ_BIT;
+            d.CmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR,
+                                 s_.info.options.reader_stages, 0, 1, &mb, 0, nullptr, 0, nullptr);
+        }
+
+        // Bookkeeping.
+        s_.has_recorded = true;
+        s_.has_built = true;
+        s_.last_frame = frame;
+        s_.recorded_frame = frame;
+        s_.last_built = dst;
+        s_.last_use[dst] = frame;
+        ++s_.stats.frames;
+        ++(update ? s_.stats.updates : s_.stats.builds);
+        s_.stats.records_uploaded += plan.records;
+        s_.stats.bytes_uploaded += plan.bytes;
+        s_.stats.copy_regions += s_.regions.size();
+        s_.stats.reader_waits += readers_in_flight;
+        const detail::created_structure& t = s_.slots[dst].tlas;
+        return retained_frame{t.handle, t.address, plan.decision, update, plan.count,
+                              static_cast<std::uint32_t>(s_.regions.size()), plan.records, plan.bytes};
+    }
+
+    // `frame`'s command buffer will never be submitted: if record() recorded into it, the next record() rebuilds
+    // and uploads every record (the device buffer never got its runs, its TLAS was never built), and builds the hole
+    // BLAS again if this frame built it. A frame that recorded nothing (decision none) changes nothing.
+    void abandon(std::uint64_t frame) noexcept {
+        if (s_.set && s_.has_built && s_.recorded_frame == frame) {
+            s_.set->abandon();
+            if (s_.hole_frame == frame) s_.hole_built = false;
+        }
+    }
+
+    // The last built TLAS (VK_NULL_HANDLE before the first build).
+    VkAccelerationStructureKHR tlas() const noexcept {
+        return s_.has_built ? s_.slots[s_.last_built].tlas.handle : VK_NULL_HANDLE;
+    }
+    VkDeviceAddress hole_address() const noexcept { return s_.hole.address; }
+    // The newest frame that built or bound TLAS i.
+    std::uint64_t last_use(std::uint32_t i) const noexcept { return i < s_.last_use.size() ? s_.last_use[i] : 0; }
+    std::uint32_t instance_capacity() const noexcept { return s_.ring.capacity(); }
+    const retained_tlas_stats& stats() const noexcept { return s_.stats; }
+    const retained_tlas_create_info& create_info() const noexcept { return s_.info; }
+
+private:
+    struct state {
+        const dispatch* d = nullptr;
+        Allocator* alloc = nullptr;
+        retained_tlas_create_info info{};
+        std::optional<set_type> set;
+        basic_instance_ring<Allocator> ring;          // staging segments + the persistent device buffer
+        basic_tlas_slots<Allocator> slots;            // frames_in_flight TLAS
+        std::vector<std::uint64_t> last_use;          // per TLAS: the newest frame that built or bound it
+        detail::created_structure hole{};             // the hole BLAS
+        VkDeviceSize hole_scratch = 0;
+        bool hole_built = false;
+        std::uint64_t hole_frame = 0;                 // the frame whose commands built it
+        allocation scratch{};
+        VkDeviceSize scratch_size = 0;
+        VkDeviceSize scratch_alignment = 1;
+        std::uint64_t max_instances = 0;
+        bool has_recorded = false;
+        bool has_built = false;
+        std::uint64_t last_frame = 0;
+        std::uint64_t recorded_frame = 0;             // the last frame that recorded commands
+        std::uint32_t last_built = 0;                 // the TLAS of the last build
+        std::vector<VkBufferCopy> regions;            // this frame's copy regions (capacity kept)
+        std::uint32_t cached_count = std::numeric_limits<std::uint32_t>::max();
+        VkAccelerationStructureBuildSizesInfoKHR cached_sizes = make_info<VkAccelerationStructureBuildSizesInfoKHR>(
+            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_SIZES_INFO_KHR);
+        retained_tlas_stats stats{};
+    };
+
+    basic_retained_tlas() = default;
+
+    // The TLAS this build writes: the one whose newest user completed longest ago; the slot's own when none has.
+    std::uint32_t pick_tlas(const frame_slot& slot, std::uint64_t completed) const noexcept {
+        std::uint32_t best = std::numeric_limits<std::uint32_t>::max();
+        for (std::uint32_t i = 0; i < s_.last_use.size(); ++i)
+            if (s_.last_use[i] <= completed && (best == std::numeric_limits<std::uint32_t>::max() ||
+                                                s_.last_use[i] < s_.last_use[best]))
+                best = i;
+        return best != std::numeric_limits<std::uint32_t>::max() ? best : slot.index;
+    }
+
+    VkBuildAccelerationStructureFlagsKHR build_flags() const noexcept {
+        VkBuildAccelerationStructureFlagsKHR f = s_.info.options.preference == tlas_build_preference::fast_trace
+                                                     ? VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_TRACE_BIT_KHR
+                                                     : VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_BUILD_BIT_KHR;
+        // VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03667: an update's source was built with ALLOW_UPDATE.
+        if (s_.info.options.allow_update) f |= VK_BUILD_ACCELERATION_STRUCTURE_ALLOW_UPDATE_BIT_KHR;
+        return f;
+    }
+    static VkAccelerationStructureGeometryKHR instance_geometry(VkDeviceAddress address) noexcept {
+        auto g = make_info<VkAccelerationStructureGeometryKHR>(VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR);
+        g.geometryType = VK_GEOMETRY_TYPE_INSTANCES_KHR;
+        g.geometry.instances = make_info<VkAccelerationStructureGeometryInstancesDataKHR>(
+            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_INSTANCES_DATA_KHR);
+        g.geometry.instances.arrayOfPointers = VK_FALSE;
+        g.geometry.instances.data.deviceAddress = address;
+        return g;
+    }
+    VkAccelerationStructureBuildGeometryInfoKHR tlas_build_info(const VkAccelerationStructureGeometryKHR* g) const noexcept {
+        auto bi = make_info<VkAccelerationStructureBuildGeometryInfoKHR>(
+            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR);
+        bi.type = VK_ACCELERATION_STRUCTURE_TYPE_TOP_LEVEL_KHR;
+        bi.flags = build_flags();
+        bi.mode = VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR;
+        bi.geometryCount = 1;
+        bi.pGeometries = g;
+        return bi;
+    }
+    // The hole BLAS's geometry: triangles, no primitive; `vertices` a valid device address of a build-input buffer.
+    static VkAccelerationStructureGeometryKHR hole_geometry(VkDeviceAddress vertices) noexcept {
+        auto g = make_info<VkAccelerationStructureGeometryKHR>(VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR);
+        g.geometryType = VK_GEOMETRY_TYPE_TRIANGLES_KHR;
+        g.flags = VK_GEOMETRY_OPAQUE_BIT_KHR;
+        g.geometry.triangles = make_info<VkAccelerationStructureGeometryTrianglesDataKHR>(
+            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_TRIANGLES_DATA_KHR);
+        g.geometry.triangles.vertexFormat = VK_FORMAT_R32G32B32_SFLOAT;
+        g.geometry.triangles.vertexData.deviceAddress = vertices;
+        g.geometry.triangles.vertexStride = 12;
+        g.geometry.triangles.maxVertex = 0;
+        g.geometry.triangles.indexType = VK_INDEX_TYPE_NONE_KHR;
+        return g;
+    }
+    static VkAccelerationStructureBuildGeometryInfoKHR hole_build_info(const VkAccelerationStructureGeometryKHR* g) noexcept {
+        auto bi = make_info<VkAccelerationStructureBuildGeometryInfoKHR>(
+            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR);
+        bi.type = VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR;
+        bi.flags = VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_TRACE_BIT_KHR;
+        bi.mode = VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR;
+        bi.geometryCount = 1;
+        bi.pGeometries = g;
+        return bi;
+    }
+    // The hole BLAS build, after a barrier against earlier builds' use of the shared scratch. Its vertex address is
+    // the device instance buffer (valid build input; nothing is read with no primitive).
+    void record_hole_build(VkCommandBuffer cmd, std::uint64_t frame) {
+        const dispatch& d = *s_.d;
+        auto mb = make_info<VkMemoryBarrier>(VK_STRUCTURE_TYPE_MEMORY_BARRIER);
+        mb.srcAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR;
+        mb.dstAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_READ_BIT_KHR | VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR;
+        d.CmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR,
+                             VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR, 0, 1, &mb, 0, nullptr, 0, nullptr);
+        auto geom = hole_geometry(s_.ring.device_address());
+        auto bi = hole_build_info(&geom);
+        bi.dstAccelerationStructure = s_.hole.handle;
+        bi.scratchData.deviceAddress = s_.scratch.address;
+        VkAccelerationStructureBuildRangeInfoKHR range{};
+        const VkAccelerationStructureBuildRangeInfoKHR* ranges = &range;
+        d.CmdBuildAccelerationStructuresKHR(cmd, 1, &bi, &ranges);
+        s_.hole_built = true;
+        s_.hole_frame = frame;
+    }
+    VkAccelerationStructureBuildSizesInfoKHR sizes_for(std::uint32_t count) {
+        if (count != s_.cached_count) {
+            auto geom = instance_geometry(0);
+            auto bi = tlas_build_info(&geom);
+            auto sizes = make_info<VkAccelerationStructureBuildSizesInfoKHR>(
+                VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_SIZES_INFO_KHR);
+            s_.d->GetAccelerationStructureBuildSizesKHR(s_.d->device, VK_ACCELERATION_STRUCTURE_BUILD_TYPE_DEVICE_KHR, &bi,
+                                                        &count, &sizes);
+            s_.cached_sizes = sizes;
+            s_.cached_count = count;
+        }
+        return s_.cached_sizes;
+    }
+
+    void destroy_all() {
+        if (s_.d == nullptr) return;
+        s_.slots.release();
+        s_.ring.release();
+        if (s_.hole.handle != VK_NULL_HANDLE)
+            s_.d->DestroyAccelerationStructureKHR(s_.d->device, s_.hole.handle, s_.d->allocation_callbacks);
+        if (s_.hole.storage) s_.alloc->free(s_.hole.storage);
+        if (s_.scratch) s_.alloc->free(s_.scratch);
+        s_ = state{};
+    }
+
+    state s_{};
+};
+
+// The common case: rtas's own sub-allocator, meshes named by their 64-bit key.
+using retained_tlas = basic_retained_tlas<block_allocator>;
+
+} // namespace rtas::vk
+
+#endif // RTAS_VULKAN_RETAINED_TLAS_HPP
