@@ -547,14 +547,14 @@ private:
     }
     // A BLAS became ready or moved (built, compacted, rebuilt by a refit): the instances of its mesh follow; refit
     // also when it was refit in place. Per event: O(instances of the mesh).
-    void notify_ready(blas_handle h, bool refit = false) {
+    void notify_ready(blas_handle h, bool refit_in_place = false) {
         if (!has_retained()) return;
         const auto* e = s_->cache.get(h);
         if (e == nullptr || !is_ready(e->state)) return;
         auto& set = s_->retained->instances();
         if (set.mesh_instances(e->key) == 0) return;
         (void)set.on_blas_ready(e->key, e->device_address);
-        if (refit) set.on_blas_refit(e->key);
+        if (refit_in_place) set.on_blas_refit(e->key);
         (void)s_->cache.pin(h);
     }
 
