@@ -366,6 +366,58 @@ TEST_CASE_TEMPLATE("lru_policy: evicts least recently used over budget, honours 
     c.clear(r);
 }
 
+TEST_CASE_TEMPLATE("pin: a pinned entry is never evicted; unpin puts it back as used at that frame", F, RTAS_TEST_FAMILIES) {
+    lru_cache c({}, rtas::lru_policy{.byte_budget = 0, .min_idle_frames = 2});
+    retire_log r;
+    std::vector<typename F::holder> ms;
+    for (int i = 0; i < 3; ++i) ms.push_back(F::make_mesh(std::uint64_t(i), 1, 1));
+    CHECK(c.begin_frame(1, 0, r) == 0);
+    std::vector<rtas::blas_handle> h;
+    for (int i = 0; i < 3; ++i) {
+        h.push_back(c.request(F::arg(ms[std::size_t(i)]), 1, r)->handle);
+        build(c, h.back(), i + 1);
+    }
+    REQUIRE(c.pin(h[1]));
+    REQUIRE(c.pin(h[1])); // idempotent
+    CHECK(c.pinned(h[1]));
+    REQUIRE(c.touch(h[1], 5)); // a touch of a pinned entry keeps it out of the LRU order
+    // Budget 0, everything idle: all but the pinned entry go, whatever their order.
+    CHECK(c.begin_frame(10, 9, r) == 2);
+    CHECK(r.ids == std::vector<int>{1, 3});
+    CHECK(c.contains(h[1]));
+    // Unpinned at frame 10: used at 10, so evicted once frame 10 completed and it was idle min_idle_frames.
+    REQUIRE(c.unpin(h[1], 10));
+    CHECK(!c.pinned(h[1]));
+    CHECK(c.begin_frame(11, 10, r) == 0); // idle 1 frame
+    CHECK(c.begin_frame(12, 11, r) == 1);
+    CHECK(r.ids == std::vector<int>{1, 3, 2});
+    CHECK(c.pin(h[1]).code() == rtas::errc::stale_handle);
+    CHECK(c.unpin(h[1], 12).code() == rtas::errc::stale_handle);
+    CHECK(!c.pinned(h[1]));
+    c.clear(r);
+}
+
+TEST_CASE_TEMPLATE("retire(payload, key): every hand-back names the entry's key when the callable takes it", F, RTAS_TEST_FAMILIES) {
+    lru_cache c({}, rtas::lru_policy{.byte_budget = 0, .min_idle_frames = 1});
+    std::vector<std::pair<int, std::uint64_t>> got;
+    auto keyed = [&](payload&& p, std::uint64_t key) { got.emplace_back(p.id, key); };
+    std::vector<typename F::holder> ms;
+    for (int i = 0; i < 3; ++i) ms.push_back(F::make_mesh(std::uint64_t(i + 10), 1, 1));
+    CHECK(c.begin_frame(1, 0, keyed) == 0);
+    std::vector<rtas::blas_handle> h;
+    for (int i = 0; i < 3; ++i) {
+        h.push_back(c.request(F::arg(ms[std::size_t(i)]), 1, keyed)->handle);
+        build(c, h.back(), i + 1);
+    }
+    REQUIRE(c.mark_unbuilt(h[0], keyed));                              // abandoned build
+    CHECK(c.remove_key(key_of<F>(ms[1]), keyed) == h[1]);              // removal
+    CHECK(c.begin_frame(5, 4, keyed) == 1);                            // eviction
+    const std::vector<std::pair<int, std::uint64_t>> want{
+        {1, key_of<F>(ms[0])}, {2, key_of<F>(ms[1])}, {3, key_of<F>(ms[2])}};
+    CHECK(got == want);
+    c.clear(keyed);
+}
+
 TEST_CASE_TEMPLATE("per-frame path is allocation-free: request hit, find, get, touch, begin_frame", F, RTAS_TEST_FAMILIES) {
     cache c({.initial_capacity = 64});
     retire_log r;

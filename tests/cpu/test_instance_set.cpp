@@ -356,6 +356,29 @@ TEST_CASE("mesh events: ready, address change and gone rewrite exactly that mesh
     CHECK(set.stats().mesh_events == 5);
 }
 
+TEST_CASE("on_blas_refit: a BLAS refit in place marks its mesh's active instances changed, records unchanged") {
+    rtas::instance_set set({.hole_address = hole});
+    std::vector<rtas::instance_handle> a;
+    for (int i = 0; i < 4; ++i) a.push_back(*set.add({.mesh = 100, .transform = at(float(i), 0, 0)}));
+    auto other = set.add({.mesh = 200, .transform = at(0, 5, 0)});
+    REQUIRE(other);
+    set.on_blas_refit(100); // not ready yet: nothing to refit
+    CHECK(set.dirty_records() == 5);
+    REQUIRE(set.on_blas_ready(100, 0x1000));
+    REQUIRE(set.on_blas_ready(200, 0x2000));
+    REQUIRE(set.collect(1));
+    CHECK(set.collect(2)->decision.action == rtas::build_action::none);
+    const std::vector<rtas::instance_record> before(set.records().begin(), set.records().end());
+    set.on_blas_refit(100);
+    CHECK(set.dirty_records() == 4);
+    const auto p = set.collect(3);
+    CHECK(p->decision.action == rtas::build_action::update); // the TLAS is refit over the BLAS's new bounds
+    CHECK(p->records == 4);
+    for (std::size_t i = 0; i < before.size(); ++i) CHECK(same(set.records()[i], before[i]));
+    set.on_blas_refit(999); // unknown mesh: nothing
+    CHECK(set.dirty_records() == 0);
+}
+
 TEST_CASE("mesh keys may be blas_handles") {
     rtas::basic_instance_set<rtas::blas_handle> set({.hole_address = hole});
     const rtas::blas_handle m1{3, 1}, m2{3, 2}; // one cache slot, two generations: two meshes

@@ -1,0 +1,266 @@
+// The manager's retained path on lavapipe, under validation with synchronization validation (the fixture): a scene
+// of retained instances traced every frame, in that frame's command buffer, at 2 and 3 frames in flight with real
+// fences (the README's frame loop), through adds, moves, removes, BLAS arrivals, compaction (the BLAS address
+// changes), LRU eviction of a mesh whose instances were removed and its return, a BLAS removed under its instances,
+// refits and refit rebuilds of a deformable mesh, and an abandoned frame. When a frame's fence is waited, its hits
+// must equal a CPU trace of the live instances whose mesh the cache called ready that frame. Counters prove a frame
+// uploads 64 bytes per changed record and that a frame in which nothing changed records no build at all (no copy,
+// no barrier: the last TLAS is exact), and that such frames allocate nothing on the host.
+#include <doctest/doctest.h>
+
+#include "cpu/alloc_counter.hpp"
+#include "support/gpu_fixture.hpp"
+#include "support/scenario.hpp"
+#include "support/test_geometry.hpp"
+
+#include <rtas/vulkan/manager.hpp>
+
+#include <algorithm>
+#include <cstdint>
+#include <memory>
+#include <vector>
+
+using namespace rtas_test;
+
+namespace {
+
+using lru_manager = rtas::vk::basic_manager<rtas::lru_policy>;
+
+constexpr int grid = 6;
+
+struct placed {
+    rtas::instance_handle handle{};
+    scn::object o{};
+};
+
+struct run_stats {
+    int traced = 0;
+    int mismatched = 0;
+    std::uint64_t hits = 0;
+    int skipped = 0, updates = 0, rebuilds = 0;
+};
+
+void run(std::uint32_t in_flight) {
+    auto& c = counts();
+    const int live_before = c.live_objects();
+    rtas::vk::manager_create_info info;
+    info.frames_in_flight = in_flight;
+    info.blas.min_compaction_saving = 0; // lavapipe's compaction saves nothing: copy anyway (a new address)
+    info.blas.rebuild_after_updates = 2; // the deformable mesh is rebuilt every third refit
+    info.tlas.initial_instance_capacity = 2; // the retained buffers grow during the run
+    // Instances count as points (the manager knows no mesh bounds), so moving one across this small scene passes
+    // the default growth rule: raise it, the moves here must be updates (the rule is tested on the CPU).
+    info.retained.policy.max_growth = 100.0;
+    info.memory.acceleration_structure_block_size = 1u << 20;
+    info.memory.scratch_block_size = 1u << 20;
+    info.memory.upload_block_size = 1u << 16;
+    // Budget of one byte: every idle BLAS not pinned by a retained instance is evicted after two idle frames.
+    auto made = lru_manager::create(counting_dispatch(), info, nullptr, {.byte_budget = 1, .min_idle_frames = 2});
+    REQUIRE(made.has_value());
+    auto& m = *made;
+    run_stats st;
+    {
+        scn::mesh a(1, 2, 2, 0.2f), b(2, 1, 1, 0.4f), cm(3, 1, 2, 0.6f), d(4, 1, 2, 0.3f, /*deform=*/true);
+        std::vector<placed> live;
+        std::uint32_t next_id = 1;
+        auto add = [&](scn::mesh& mesh, int cx, int cy) {
+            placed p;
+            p.o = scn::object{&mesh, cx, cy, next_id++};
+            auto h = m.instances().add(mesh, p.o.transform(), rtas::instance_fields{.custom_index = p.o.id});
+            REQUIRE_MESSAGE(h.has_value(), h.error().message);
+            p.handle = *h;
+            live.push_back(p);
+        };
+        auto remove_at = [&](std::size_t i) {
+            REQUIRE(m.instances().remove(live[i].handle).has_value());
+            CHECK(m.instances().remove(live[i].handle).code() == rtas::errc::stale_handle); // stale forever
+            live.erase(live.begin() + std::ptrdiff_t(i));
+        };
+        auto move = [&](std::size_t i, int cx, int cy) {
+            live[i].o.cx = cx;
+            live[i].o.cy = cy;
+            REQUIRE(m.instances().set_transform(live[i].handle, live[i].o.transform()).has_value());
+        };
+
+        scn::frame_loop loop(in_flight);
+        std::vector<std::unique_ptr<tracer>> tracers;
+        std::vector<std::vector<cpu_triangle>> expected(in_flight);
+        std::vector<bool> pending(in_flight, false);
+        for (std::uint32_t s = 0; s < in_flight; ++s) tracers.push_back(std::make_unique<tracer>(grid * grid * 4));
+        const auto rays = scn::cell_rays(grid, grid);
+        auto check_slot = [&](std::uint32_t s, std::uint64_t frame) {
+            if (!pending[s]) return;
+            pending[s] = false;
+            ++st.traced;
+            CAPTURE(frame);
+            const auto hits = tracers[s]->results();
+            for (const hit& h : hits) st.hits += h.committed;
+            if (scn::mismatches(hits, rays, expected[s], "retained frame") != 0) ++st.mismatched;
+        };
+
+        bool c_evicted = false, c_back = false, b_removed = false, abandoned = false;
+        std::uint64_t compacted_before = 0;
+        const int frames = 48;
+        for (int f = 1; f <= frames; ++f) {
+            const bool deform = f == 20 || f == 24 || f == 28 || f == 32;
+            if (deform) { // the engine idles: the host may write the vertices
+                loop.wait_all();
+                for (std::uint32_t s = 0; s < in_flight; ++s) check_slot(s, loop.frame());
+                d.set_height(0.1f * float(f % 7 + 1));
+            }
+            VkCommandBuffer cmd = loop.begin();
+            const std::uint64_t frame = loop.frame();
+            check_slot(loop.slot(), frame - in_flight);
+            REQUIRE(m.begin_frame(frame, loop.completed()).has_value());
+            CAPTURE(f);
+
+            // The engine's changes, by frame.
+            std::size_t moved = 0; // records this frame changes by handle (moves), when nothing else changes
+            if (f == 1) {
+                add(a, 0, 0);
+                add(a, 1, 0);
+                add(b, 2, 0);
+                add(cm, 3, 0);
+                add(d, 0, 1);
+            }
+            if (f == 9) { move(0, 4, 4); moved = 1; }
+            if (f == 11) { move(1, 5, 4); move(2, 5, 5); moved = 2; }
+            if (f == 13) remove_at(0);           // a hole: the TLAS is updated, the count stays
+            if (f == 14) add(b, 1, 2);           // takes the dead slot: still an update
+            if (f == 15) {                       // C's last instance: C is unpinned and may be evicted
+                for (std::size_t i = live.size(); i-- > 0;)
+                    if (live[i].o.m == &cm) remove_at(i);
+            }
+            if (f == 16) {                       // one takes C's dead slot, one goes past the built count: a rebuild
+                add(a, 2, 3);
+                add(a, 3, 3);
+            }
+            if (!c_evicted && f > 15 && !m.cache().find(cm.id).valid()) c_evicted = true;
+            if (f == 26) {                       // C again: requested, built, and its instance appears
+                CHECK(c_evicted);
+                add(cm, 4, 1);
+                c_back = true;
+            }
+            if (f == 36) {                       // the engine removes B's BLAS under its instances: holes
+                CHECK(m.remove(b));
+                b_removed = true;
+            }
+            if (f == 40) (void)m.request(b);     // and asks for it again: its instances come back when built
+            if (f == 30) move(0, 3, 2);          // recorded, then abandoned below
+            if (deform) REQUIRE(m.mark_deformed(d).has_value());
+
+            const auto p = m.pump(cmd);
+            CHECK_MESSAGE(!p.first_error, (p.first_error ? p.first_error->message : ""));
+            const int builds_before = c.cmd_build, copies_before = c[vk_fn::CmdCopyBuffer],
+                      barriers_before = c.cmd_barrier;
+            const std::size_t allocations_before = test::allocations;
+            auto t = m.build_tlas_retained(cmd);
+            const std::size_t allocations = test::allocations - allocations_before;
+            REQUIRE_MESSAGE(t.has_value(), t.error().message);
+            CAPTURE(rtas::to_string(t->decision.reason));
+            REQUIRE(m.tlas() == t->tlas);
+            CHECK(t->bytes == 64 * t->records);
+            switch (t->decision.action) {
+            case rtas::build_action::none:
+                ++st.skipped;
+                // Nothing changed: nothing recorded (no build, no copy, no barrier), nothing allocated.
+                CHECK(c.cmd_build == builds_before);
+                CHECK(c[vk_fn::CmdCopyBuffer] == copies_before);
+                CHECK(c.cmd_barrier == barriers_before);
+                CHECK(t->records == 0);
+                CHECK(allocations == 0);
+                break;
+            case rtas::build_action::update:
+                ++st.updates;
+                CHECK(t->updated);
+                CHECK(c.cmd_build == builds_before + 1);
+                CHECK(t->records >= 1);
+                break;
+            case rtas::build_action::rebuild:
+                ++st.rebuilds;
+                CHECK(!t->updated);
+                CHECK(t->records == t->count); // a rebuild uploads the whole (compacted) array
+                break;
+            }
+            if (moved != 0 && p.built == 0 && p.refit == 0 && p.compaction.recorded == 0) {
+                // Only moves this frame: an update uploading exactly the moved records.
+                CHECK(t->decision.action == rtas::build_action::update);
+                CHECK(t->records == moved);
+                CHECK(t->bytes == 64 * moved);
+            }
+            if (f == 13) CHECK(t->decision.action == rtas::build_action::update);
+            if (f == 16) CHECK(t->decision.reason == rtas::build_reason::count_grew);
+            if (f == 31) CHECK(t->decision.reason == rtas::build_reason::requested); // after the abandoned frame
+            if (f >= 2 && f <= 8 && p.built == 0 && p.compaction.recorded == 0 && p.refit == 0)
+                CHECK(t->decision.action == rtas::build_action::none); // a static scene records nothing
+            // Meshes with retained instances are pinned: the one-byte budget never evicts them.
+            CHECK(scn::is_ready_key(m, a.id));
+            CHECK(scn::ready_without_blas(m) == 0);
+
+            // What this frame's TLAS must hold: the live instances whose mesh is ready now.
+            std::vector<scn::object> ready;
+            for (const placed& pl : live)
+                if (scn::is_ready_key(m, pl.o.m->id)) ready.push_back(pl.o);
+            if (f == 36) CHECK(ready.size() < live.size()); // B's instances are holes this frame
+
+            if (f == 30 && !abandoned) { // the engine drops this frame's command buffer
+                REQUIRE(m.abandon_frame().has_value());
+                loop.drop();
+                abandoned = true;
+                continue;
+            }
+            expected[loop.slot()] = scn::world(ready);
+            tracers[loop.slot()]->record(cmd, m.tlas(), rays);
+            pending[loop.slot()] = true;
+            loop.submit();
+            if (f == 3) compacted_before = m.stats().blas_compacted;
+        }
+        loop.wait_all();
+        for (std::uint32_t s = 0; s < in_flight; ++s) check_slot(s, loop.frame());
+
+        MESSAGE("retained, " << in_flight << " in flight: traced " << st.traced << ", hits " << st.hits << ", skipped "
+                               << st.skipped << ", updates " << st.updates << ", rebuilds " << st.rebuilds
+                               << ", compacted " << m.stats().blas_compacted << ", refit " << m.stats().blas_refit
+                               << ", evicted " << m.stats().blas_evicted);
+        CHECK(st.mismatched == 0);
+        CHECK(st.traced >= frames - 6);
+        CHECK(st.hits > 0);
+        CHECK(st.skipped > 5);
+        CHECK(st.updates > 5);
+        CHECK(st.rebuilds >= 3); // first build, count grew, after the abandoned frame
+        CHECK(m.stats().blas_compacted > compacted_before); // addresses changed under the instances
+        CHECK(m.stats().blas_compacted > 0);
+        CHECK(m.stats().blas_refit >= 4);
+        CHECK(c_evicted);
+        CHECK(c_back);
+        CHECK(b_removed);
+        CHECK(scn::is_ready_key(m, b.id)); // B came back
+        CHECK(m.stats().blas_evicted >= 1);
+        CHECK(m.stats().tlas_skipped == std::uint64_t(st.skipped));
+        const auto* rt = m.retained_tlas();
+        REQUIRE(rt != nullptr);
+        CHECK(rt->stats().bytes_uploaded == 64 * rt->stats().records_uploaded);
+        CHECK(rt->stats().reader_waits == 0); // a free TLAS was always found: no GPU-side wait on readers
+        CHECK(rt->stats().instance_reallocations >= 1);
+
+        // Teardown as an engine would: remove everything, let the frames in flight retire it, then shut down.
+        while (!live.empty()) remove_at(live.size() - 1);
+        for (scn::mesh* mesh : {&a, &b, &cm, &d}) (void)m.remove(*mesh);
+        for (std::uint32_t k = 0; k <= in_flight; ++k) {
+            VkCommandBuffer cmd = loop.begin();
+            REQUIRE(m.begin_frame(loop.frame(), loop.completed()).has_value());
+            (void)m.pump(cmd);
+            REQUIRE(m.build_tlas_retained(cmd).has_value());
+            loop.submit();
+        }
+        loop.wait_all();
+        CHECK(m.instances().size() == 0);
+        m.shutdown();
+    }
+    CHECK(c.live_objects() == live_before);
+}
+
+} // namespace
+
+TEST_CASE("retained: two frames in flight") { run(2); }
+TEST_CASE("retained: three frames in flight") { run(3); }
