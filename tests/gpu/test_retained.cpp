@@ -262,5 +262,72 @@ void run(std::uint32_t in_flight) {
 
 } // namespace
 
+TEST_CASE("retained: steady frames allocate nothing on the host, static or moving, and upload 64 bytes a mover") {
+    // The library's host side alone: the real device for objects, but the command-recording functions do nothing
+    // (the validation layer below them allocates on its own), and nothing is submitted, so every frame may claim
+    // the one before it complete.
+    rtas::vk::dispatch d = gpu().d;
+    d.CmdPipelineBarrier = [](VkCommandBuffer, VkPipelineStageFlags, VkPipelineStageFlags, VkDependencyFlags, std::uint32_t,
+                              const VkMemoryBarrier*, std::uint32_t, const VkBufferMemoryBarrier*, std::uint32_t,
+                              const VkImageMemoryBarrier*) {};
+    d.CmdCopyBuffer = [](VkCommandBuffer, VkBuffer, VkBuffer, std::uint32_t, const VkBufferCopy*) {};
+    d.CmdBuildAccelerationStructuresKHR = [](VkCommandBuffer, std::uint32_t, const VkAccelerationStructureBuildGeometryInfoKHR*,
+                                             const VkAccelerationStructureBuildRangeInfoKHR* const*) {};
+    d.FlushMappedMemoryRanges = [](VkDevice, std::uint32_t, const VkMappedMemoryRange*) { return VK_SUCCESS; };
+    d.CmdPipelineBarrier2 = nullptr;
+    rtas::vk::manager_create_info info;
+    info.frames_in_flight = 2;
+    info.compaction = false; // no queries: nothing runs to write them
+    info.retained.initial_capacity = 1024;
+    info.retained.policy.max_growth = 1e9;
+    auto made = rtas::vk::manager::create(d, info);
+    REQUIRE(made.has_value());
+    auto& m = *made;
+    const auto cmd = reinterpret_cast<VkCommandBuffer>(std::uintptr_t{1}); // never reaches the driver
+    {
+        std::vector<std::unique_ptr<scn::mesh>> meshes;
+        for (int i = 0; i < 10; ++i) meshes.push_back(std::make_unique<scn::mesh>(std::uint64_t(i + 1), 1, 1, 0.5f));
+        std::vector<rtas::instance_handle> hs;
+        std::vector<rtas::instance_handle> movers;
+        std::vector<rtas::transform3x4> moved(10);
+        REQUIRE(m.begin_frame(1, 0).has_value());
+        for (int i = 0; i < 1000; ++i) {
+            const rtas::transform3x4 t{{{1, 0, 0, float(i % 40)}, {0, 1, 0, float(i / 40)}, {0, 0, 1, 0}}};
+            hs.push_back(*m.instances().add(*meshes[std::size_t(i % 10)], t));
+        }
+        for (int k = 0; k < 10; ++k) movers.push_back(hs[std::size_t(k * 97)]);
+        (void)m.pump(cmd);
+        REQUIRE(m.build_tlas_retained(cmd).has_value());
+        std::size_t steady_allocations = 0;
+        int updates = 0, skips = 0;
+        for (std::uint64_t f = 2; f <= 60; ++f) {
+            const bool moving = f % 2 == 0;
+            for (int k = 0; k < 10; ++k) moved[std::size_t(k)] = {{{1, 0, 0, float(k)}, {0, 1, 0, float(f)}, {0, 0, 1, 1}}};
+            const std::size_t before = test::allocations;
+            REQUIRE(m.begin_frame(f, f - 1).has_value());
+            if (moving) REQUIRE(m.instances().set_transforms(movers, moved).has_value());
+            (void)m.pump(cmd);
+            auto t = m.build_tlas_retained(cmd);
+            const std::size_t n = test::allocations - before;
+            REQUIRE(t.has_value());
+            if (f > 10) steady_allocations += n;
+            if (moving) {
+                CHECK(t->decision.action == rtas::build_action::update);
+                CHECK(t->records == 10);
+                CHECK(t->bytes == 640);
+                ++updates;
+            } else {
+                CHECK(t->decision.action == rtas::build_action::none);
+                CHECK(t->bytes == 0);
+                ++skips;
+            }
+        }
+        CHECK(steady_allocations == 0);
+        CHECK(updates == 30);
+        CHECK(skips == 29);
+        m.shutdown();
+    }
+}
+
 TEST_CASE("retained: two frames in flight") { run(2); }
 TEST_CASE("retained: three frames in flight") { run(3); }
