@@ -12,6 +12,7 @@
 #include "rtas/vulkan/memory.hpp"
 #include "rtas/vulkan/blas_builder.hpp"
 #include "rtas/vulkan/tlas_builder.hpp"
+#include "rtas/vulkan/retained_tlas.hpp"
 #include "rtas/vulkan/descriptors.hpp"
 #include "rtas/vulkan/manager.hpp"
 #include "rtas/vulkan/stats_string.hpp"
