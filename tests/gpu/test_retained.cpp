@@ -5,7 +5,10 @@
 // refits and refit rebuilds of a deformable mesh, and an abandoned frame. When a frame's fence is waited, its hits
 // must equal a CPU trace of the live instances whose mesh the cache called ready that frame. Counters prove a frame
 // uploads 64 bytes per changed record and that a frame in which nothing changed records no build at all (no copy,
-// no barrier: the last TLAS is exact), and that such frames allocate nothing on the host.
+// no barrier: the last TLAS is exact), and that such frames allocate nothing on the host. A frame that records
+// nothing traces a TLAS another frame built, so every build is checked not to write a TLAS that a frame still in
+// flight traces (synchronization validation does not see that hazard across submissions: an in-place update of the
+// last TLAS passes it, and fails this check).
 #include <doctest/doctest.h>
 
 #include "cpu/alloc_counter.hpp"
@@ -86,6 +89,8 @@ void run(std::uint32_t in_flight) {
         std::vector<std::unique_ptr<tracer>> tracers;
         std::vector<std::vector<cpu_triangle>> expected(in_flight);
         std::vector<bool> pending(in_flight, false);
+        std::vector<VkAccelerationStructureKHR> traced(in_flight, VK_NULL_HANDLE); // what each frame in flight traces
+        int overwrites_in_flight = 0;
         for (std::uint32_t s = 0; s < in_flight; ++s) tracers.push_back(std::make_unique<tracer>(grid * grid * 4));
         const auto rays = scn::cell_rays(grid, grid);
         auto check_slot = [&](std::uint32_t s, std::uint64_t frame) {
@@ -160,6 +165,11 @@ void run(std::uint32_t in_flight) {
             CAPTURE(rtas::to_string(t->decision.reason));
             REQUIRE(m.tlas() == t->tlas);
             CHECK(t->bytes == 64 * t->records);
+            // A build never writes a TLAS that a frame still in flight (submitted, its fence not waited) traces.
+            if (t->decision.action != rtas::build_action::none)
+                for (std::uint32_t s = 0; s < in_flight; ++s)
+                    if (pending[s] && traced[s] == t->tlas && ++overwrites_in_flight <= 3)
+                        FAIL_CHECK("frame " << frame << " builds into the TLAS frame slot " << s << " still traces");
             switch (t->decision.action) {
             case rtas::build_action::none:
                 ++st.skipped;
@@ -212,6 +222,7 @@ void run(std::uint32_t in_flight) {
             expected[loop.slot()] = scn::world(ready);
             tracers[loop.slot()]->record(cmd, m.tlas(), rays);
             pending[loop.slot()] = true;
+            traced[loop.slot()] = m.tlas();
             loop.submit();
             if (f == 3) compacted_before = m.stats().blas_compacted;
         }
@@ -223,6 +234,7 @@ void run(std::uint32_t in_flight) {
                                << ", compacted " << m.stats().blas_compacted << ", refit " << m.stats().blas_refit
                                << ", evicted " << m.stats().blas_evicted);
         CHECK(st.mismatched == 0);
+        CHECK(overwrites_in_flight == 0);
         CHECK(st.traced >= frames - 6);
         CHECK(st.hits > 0);
         CHECK(st.skipped > 5);
@@ -329,5 +341,6 @@ TEST_CASE("retained: steady frames allocate nothing on the host, static or movin
     }
 }
 
+TEST_CASE("retained: one frame in flight (updates in place)") { run(1); }
 TEST_CASE("retained: two frames in flight") { run(2); }
 TEST_CASE("retained: three frames in flight") { run(3); }
