@@ -337,8 +337,11 @@ public:
 
 
     // ---- retained instances -------------------------------------------------------------------------------------
-    // The manager's retained instance set, by handle (a view; copy it freely). add() needs a frame; the others may
-    // be called any time. Handles are generation-checked: a stale one is errc::stale_handle.
+    // The manager's retained instance set, by handle: a view of this manager (copy it freely; it follows neither a
+    // move of the manager nor its shutdown: take a new one). add() needs a frame; the others may be called any
+    // time. Handles are generation-checked: a stale one is errc::stale_handle. The set is keyed by the cache's mesh
+    // key: remove the instances of a mesh identified by pointer before it dies (a new mesh at its address would
+    // take them over).
     class retained_instances {
     public:
         // Adds a placement of `mesh` (any mesh request() takes): requests the mesh at visible priority (a miss
