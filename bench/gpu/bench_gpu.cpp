@@ -857,9 +857,11 @@ void bench_retained(context& c, const options& opt, rtas::vk::block_allocator& a
         }
         const double mc = median(cpus), mg = median(gpus);
         const std::string name = share == 0.0 ? "static" : share < 1.0 ? "1pct" : "all";
-        std::printf("  %7u instances, %-6s moving: library CPU %9s ms  GPU %9s ms  CPU/GPU %8s  upload %10s  "
+        char cpu_us[32];
+        std::snprintf(cpu_us, sizeof cpu_us, "%.2f", mc * 1000.0);
+        std::printf("  %7u instances, %-6s moving: library CPU %10s us  GPU %9s ms  CPU/GPU %8s  upload %10s  "
                     "(none %d, update %d, rebuild %d)\n",
-                    n, share == 0.0 ? "0%" : share < 1.0 ? "1%" : "100%", fmt_ms(mc).c_str(), fmt_ms(mg).c_str(),
+                    n, share == 0.0 ? "0%" : share < 1.0 ? "1%" : "100%", cpu_us, fmt_ms(mg).c_str(),
                     mg > 0 ? fmt_x(mc / mg).c_str() : "n/a", fmt_mib(double(bytes)).c_str(), none, updates, rebuilds);
         s.w.num(name + "_cpu_ms", mc);
         s.w.num(name + "_gpu_ms", mg);
