@@ -248,6 +248,7 @@ int main(int argc, char** argv) {
             mesh->meshBuffers = {files[f].indices, files[f].vertices, vb.address + vo, ib.address + io};
             mesh->vertexCount = static_cast<std::uint32_t>(d.vertices.size());
             mesh->surfaceRecordBase = static_cast<std::uint32_t>(records.size());
+            mesh->assetId = m + 1; // the loader's stable id (never reused), the adapter's cache key
             for (std::size_t s = 0; s < d.surfaces.size(); ++s) {
                 const glm::vec3 a = d.albedo[s];
                 records.push_back({mesh->meshBuffers.vertexBufferAddress,

@@ -286,7 +286,6 @@ TEST_CASE("retained: steady frames allocate nothing on the host, static or movin
     d.CmdBuildAccelerationStructuresKHR = [](VkCommandBuffer, std::uint32_t, const VkAccelerationStructureBuildGeometryInfoKHR*,
                                              const VkAccelerationStructureBuildRangeInfoKHR* const*) {};
     d.FlushMappedMemoryRanges = [](VkDevice, std::uint32_t, const VkMappedMemoryRange*) { return VK_SUCCESS; };
-    d.CmdPipelineBarrier2 = nullptr;
     rtas::vk::manager_create_info info;
     info.frames_in_flight = 2;
     info.compaction = false; // no queries: nothing runs to write them
