@@ -68,6 +68,7 @@
 #include "rtas/vulkan/dispatch.hpp"
 #include "rtas/vulkan/instance_ring.hpp"
 #include "rtas/vulkan/memory.hpp"
+#include "rtas/vulkan/tlas_build_info.hpp"
 #include "rtas/vulkan/tlas_slots.hpp"
 #include "rtas/vulkan/tlas_types.hpp"
 
@@ -427,32 +428,12 @@ private:
         return best != std::numeric_limits<std::uint32_t>::max() ? best : slot.index;
     }
 
-    VkBuildAccelerationStructureFlagsKHR build_flags() const noexcept {
-        VkBuildAccelerationStructureFlagsKHR f = s_.info.options.preference == tlas_build_preference::fast_trace
-                                                     ? VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_TRACE_BIT_KHR
-                                                     : VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_BUILD_BIT_KHR;
-        // VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03667: an update's source was built with ALLOW_UPDATE.
-        if (s_.info.options.allow_update) f |= VK_BUILD_ACCELERATION_STRUCTURE_ALLOW_UPDATE_BIT_KHR;
-        return f;
-    }
+    VkBuildAccelerationStructureFlagsKHR build_flags() const noexcept { return detail::tlas_build_flags(s_.info.options); }
     static VkAccelerationStructureGeometryKHR instance_geometry(VkDeviceAddress address) noexcept {
-        auto g = make_info<VkAccelerationStructureGeometryKHR>(VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR);
-        g.geometryType = VK_GEOMETRY_TYPE_INSTANCES_KHR;
-        g.geometry.instances = make_info<VkAccelerationStructureGeometryInstancesDataKHR>(
-            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_INSTANCES_DATA_KHR);
-        g.geometry.instances.arrayOfPointers = VK_FALSE;
-        g.geometry.instances.data.deviceAddress = address;
-        return g;
+        return detail::tlas_instance_geometry(address);
     }
     VkAccelerationStructureBuildGeometryInfoKHR tlas_build_info(const VkAccelerationStructureGeometryKHR* g) const noexcept {
-        auto bi = make_info<VkAccelerationStructureBuildGeometryInfoKHR>(
-            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR);
-        bi.type = VK_ACCELERATION_STRUCTURE_TYPE_TOP_LEVEL_KHR;
-        bi.flags = build_flags();
-        bi.mode = VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR;
-        bi.geometryCount = 1;
-        bi.pGeometries = g;
-        return bi;
+        return detail::tlas_build_info(s_.info.options, g);
     }
     // The hole BLAS's geometry: triangles, no primitive; `vertices` a valid device address of a build-input buffer.
     static VkAccelerationStructureGeometryKHR hole_geometry(VkDeviceAddress vertices) noexcept {
@@ -499,13 +480,7 @@ private:
     }
     VkAccelerationStructureBuildSizesInfoKHR sizes_for(std::uint32_t count) {
         if (count != s_.cached_count) {
-            auto geom = instance_geometry(0);
-            auto bi = tlas_build_info(&geom);
-            auto sizes = make_info<VkAccelerationStructureBuildSizesInfoKHR>(
-                VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_SIZES_INFO_KHR);
-            s_.d->GetAccelerationStructureBuildSizesKHR(s_.d->device, VK_ACCELERATION_STRUCTURE_BUILD_TYPE_DEVICE_KHR, &bi,
-                                                        &count, &sizes);
-            s_.cached_sizes = sizes;
+            s_.cached_sizes = detail::tlas_build_sizes(*s_.d, s_.info.options, count);
             s_.cached_count = count;
         }
         return s_.cached_sizes;

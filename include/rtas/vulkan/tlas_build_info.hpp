@@ -1,0 +1,63 @@
+#ifndef RTAS_VULKAN_TLAS_BUILD_INFO_HPP
+#define RTAS_VULKAN_TLAS_BUILD_INFO_HPP
+
+// Internal: the TLAS build description both TLAS paths use (the draw-list tlas_builder and the retained
+// retained_tlas), so that their flags, geometry and size queries cannot drift apart. One instances geometry
+// (arrayOfPointers false: a packed array of VkAccelerationStructureInstanceKHR), type TOP_LEVEL, MODE_BUILD (the
+// caller switches to MODE_UPDATE and sets src/dst/scratch).
+
+#include <cstdint>
+
+#include <vulkan/vulkan_core.h>
+
+#include "rtas/vulkan/dispatch.hpp"
+#include "rtas/vulkan/tlas_types.hpp"
+
+namespace rtas::vk::detail {
+
+inline VkBuildAccelerationStructureFlagsKHR tlas_build_flags(const tlas_options& o) noexcept {
+    VkBuildAccelerationStructureFlagsKHR f = o.preference == tlas_build_preference::fast_trace
+                                                 ? VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_TRACE_BIT_KHR
+                                                 : VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_BUILD_BIT_KHR;
+    // VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03667: an update's source was built with ALLOW_UPDATE.
+    if (o.allow_update) f |= VK_BUILD_ACCELERATION_STRUCTURE_ALLOW_UPDATE_BIT_KHR;
+    return f;
+}
+
+inline VkAccelerationStructureGeometryKHR tlas_instance_geometry(VkDeviceAddress instances) noexcept {
+    auto g = make_info<VkAccelerationStructureGeometryKHR>(VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR);
+    g.geometryType = VK_GEOMETRY_TYPE_INSTANCES_KHR;
+    g.geometry.instances = make_info<VkAccelerationStructureGeometryInstancesDataKHR>(
+        VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_INSTANCES_DATA_KHR);
+    g.geometry.instances.arrayOfPointers = VK_FALSE;
+    g.geometry.instances.data.deviceAddress = instances;
+    return g;
+}
+
+inline VkAccelerationStructureBuildGeometryInfoKHR tlas_build_info(const tlas_options& o,
+                                                                   const VkAccelerationStructureGeometryKHR* g) noexcept {
+    auto bi = make_info<VkAccelerationStructureBuildGeometryInfoKHR>(
+        VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR);
+    bi.type = VK_ACCELERATION_STRUCTURE_TYPE_TOP_LEVEL_KHR;
+    bi.flags = tlas_build_flags(o);
+    bi.mode = VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR;
+    bi.geometryCount = 1;
+    bi.pGeometries = g;
+    return bi;
+}
+
+// Sizes of a TLAS of `count` instances with these options (they depend on nothing else).
+inline VkAccelerationStructureBuildSizesInfoKHR tlas_build_sizes(const dispatch& d, const tlas_options& o,
+                                                                 std::uint32_t count) {
+    auto geom = tlas_instance_geometry(0);
+    auto bi = tlas_build_info(o, &geom);
+    auto sizes = make_info<VkAccelerationStructureBuildSizesInfoKHR>(
+        VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_SIZES_INFO_KHR);
+    d.GetAccelerationStructureBuildSizesKHR(d.device, VK_ACCELERATION_STRUCTURE_BUILD_TYPE_DEVICE_KHR, &bi, &count,
+                                            &sizes);
+    return sizes;
+}
+
+} // namespace rtas::vk::detail
+
+#endif
