@@ -1,6 +1,7 @@
 // TLAS instance packing: the seed's loop (one VkAccelerationStructureInstanceKHR per render object, into a
 // std::vector sized to exactly the count every frame, then copied to the mapped buffer; REFERENCE.md section 1,
-// defects 3 and 8) against rtas::tlas_packer in its four modes, over the same draw context in the same run.
+// defects 3 and 8) against rtas::tlas_packer in its four modes, over the same draw context in the same run, and the
+// limit: a memcpy of the same instance bytes (BM_memcpy).
 // Items are render objects; instances/s = items_per_second.
 #include <benchmark/benchmark.h>
 
@@ -86,18 +87,42 @@ void BM_rtas(benchmark::State& state, scene_kind k, bool coalesce, bool order) {
     state.counters["instances_written"] = double(written);
 }
 
+// The limit: a memcpy of the same instance bytes (n records of 64 bytes, as the plain packer writes them) into the
+// same destination. Throughput relative to it: memcpy time / packer time (1 = as fast as copying the records).
+void BM_memcpy(benchmark::State& state, scene_kind k) {
+    const std::size_t n = std::size_t(state.range(0));
+    const bench::scene& sc = get_scene(k, n);
+    auto& dst = mapped(n);
+    std::vector<VkAccelerationStructureInstanceKHR> src(n);
+    const std::span<rtas::instance_record> out(reinterpret_cast<rtas::instance_record*>(src.data()), n);
+    rtas::tlas_packer packer({.initial_capacity = n});
+    auto lookup = [](const std::shared_ptr<bench::MeshAsset>& m) { return rtas::blas_ref{m->blas_address != 0, m->blas_address}; };
+    if (!packer.pack(sc.dc, out, lookup)) state.SkipWithError("pack failed"); // the records the packer writes
+    std::memcpy(dst.data(), src.data(), n * sizeof(VkAccelerationStructureInstanceKHR)); // warm-up
+    for (auto _ : state) {
+        std::memcpy(dst.data(), src.data(), n * sizeof(VkAccelerationStructureInstanceKHR));
+        benchmark::DoNotOptimize(dst.data());
+        benchmark::ClobberMemory();
+    }
+    state.SetItemsProcessed(std::int64_t(state.iterations()) * std::int64_t(n));
+    state.SetBytesProcessed(std::int64_t(state.iterations()) * std::int64_t(n * sizeof(VkAccelerationStructureInstanceKHR)));
+    state.counters["instances_written"] = double(n);
+}
+
 void sizes(benchmark::internal::Benchmark* b) {
     b->Arg(10'000)->Arg(100'000)->Arg(1'000'000)->Unit(benchmark::kMillisecond)->UseRealTime();
 }
 
 } // namespace
 
+BENCHMARK_CAPTURE(BM_memcpy, seed, scene_kind::seed)->Apply(sizes);
 BENCHMARK_CAPTURE(BM_seed_baseline, seed, scene_kind::seed)->Apply(sizes);
 BENCHMARK_CAPTURE(BM_rtas, seed/plain, scene_kind::seed, false, false)->Apply(sizes);
 BENCHMARK_CAPTURE(BM_rtas, seed/coalesce, scene_kind::seed, true, false)->Apply(sizes);
 BENCHMARK_CAPTURE(BM_rtas, seed/morton, scene_kind::seed, false, true)->Apply(sizes);
 BENCHMARK_CAPTURE(BM_rtas, seed/both, scene_kind::seed, true, true)->Apply(sizes);
 
+BENCHMARK_CAPTURE(BM_memcpy, unique, scene_kind::unique)->Apply(sizes);
 BENCHMARK_CAPTURE(BM_seed_baseline, unique, scene_kind::unique)->Apply(sizes);
 BENCHMARK_CAPTURE(BM_rtas, unique/plain, scene_kind::unique, false, false)->Apply(sizes);
 BENCHMARK_CAPTURE(BM_rtas, unique/coalesce, scene_kind::unique, true, false)->Apply(sizes);

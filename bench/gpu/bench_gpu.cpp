@@ -418,7 +418,7 @@ struct section {
 std::string fmt_ms(double v) {
     char b[32];
     if (!std::isfinite(v)) return "n/a";
-    std::snprintf(b, sizeof b, v < 10 ? "%.3f" : "%.2f", v);
+    std::snprintf(b, sizeof b, v < 0.1 ? "%.4f" : v < 10 ? "%.3f" : "%.2f", v);
     return b;
 }
 std::string fmt_x(double v) {

@@ -6,8 +6,8 @@
 //   fill                  the steps every batch shares: forget the last batch, add each input (a bad one fails
 //                         alone), place the scratch; if that fails, the rollback: each job's output gets the error
 //                         and its undo runs
-//   open / discard / add  a job's geometries are appended by open(); discard() takes them back (the input failed
-//                         after open), add() keeps the job in the batch
+//   open / discard / add  open() appends a job (built in place) and its geometries; discard() takes them back
+//                         (the input failed after open), add() keeps the job in the batch
 //   sizes                 vkGetAccelerationStructureBuildSizesKHR of an open job
 //   place_scratch         every job gets its own range of one persistent scratch buffer, at
 //                         minAccelerationStructureScratchOffsetAlignment (VUID-vkCmdBuildAccelerationStructuresKHR-
@@ -28,6 +28,7 @@
 
 #include <vulkan/vulkan_core.h>
 
+#include "rtas/config.hpp"
 #include "rtas/detail/align.hpp"
 #include "rtas/detail/hash.hpp"
 #include "rtas/result.hpp"
@@ -93,27 +94,35 @@ public:
 
     // A job for input `output` with one triangle geometry per surface with triangles (appended to the batch), its
     // topology hash and primitive count, and a BLAS build info of `flags` and `mode` (no structures set yet).
-    blas_job open(std::size_t output, std::span<const surface_desc> surfaces, VkBuildAccelerationStructureFlagsKHR flags,
-                  VkBuildAccelerationStructureModeKHR mode) {
-        blas_job j;
+    // The job is built in place at the end of the batch (no copies of it); the reference stays valid until the
+    // next open(), and the job is in the batch until discard() takes it back.
+    blas_job& open(std::size_t output, std::span<const surface_desc> surfaces, VkBuildAccelerationStructureFlagsKHR flags,
+                   VkBuildAccelerationStructureModeKHR mode) {
+        blas_job& j = s_.jobs.emplace_back();
         j.output = output;
         j.first_geometry = static_cast<std::uint32_t>(s_.geometries.size());
         j.topology = append_geometries(surfaces, j.primitive_count);
         j.geometry_count = static_cast<std::uint32_t>(s_.geometries.size()) - j.first_geometry;
-        j.info = make_info<VkAccelerationStructureBuildGeometryInfoKHR>(
-            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR);
+        j.info.sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR;
         j.info.type = VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR;
         j.info.flags = flags;
         j.info.mode = mode;
         return j;
     }
-    // Takes back the geometries of the last job opened (it must not have been added).
+    // Takes back the last job opened and its geometries (it must not have been added).
     void discard(const blas_job& j) {
-        s_.geometries.resize(j.first_geometry);
-        s_.ranges.resize(j.first_geometry);
-        s_.counts.resize(j.first_geometry);
+        RTAS_ASSERT(!s_.jobs.empty() && &j == &s_.jobs.back(), "blas_batch::discard: not the job opened last");
+        const std::uint32_t first = j.first_geometry;
+        s_.geometries.resize(first);
+        s_.ranges.resize(first);
+        s_.counts.resize(first);
+        s_.jobs.pop_back();
     }
-    void add(const blas_job& j) { s_.jobs.push_back(j); }
+    // Keeps the job opened last in the batch (it already is: open() placed it).
+    void add(const blas_job& j) {
+        RTAS_ASSERT(!s_.jobs.empty() && &j == &s_.jobs.back(), "blas_batch::add: not the job opened last");
+        (void)j;
+    }
     std::span<blas_job> jobs() noexcept { return s_.jobs; }
 
     // Build sizes of an open job (its geometries as appended by open()).
@@ -231,7 +240,10 @@ private:
         auto mix = [&h](std::uint64_t v) { h = rtas::detail::mix64(h ^ (v + 0x9e3779b97f4a7c15ull + (h << 6) + (h >> 2))); };
         for (const surface_desc& sd : surfaces) {
             if (sd.triangle_count == 0) continue;
-            auto g = make_info<VkAccelerationStructureGeometryKHR>(VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR);
+            // Written in place (value-initialised, then the fields): a stack copy pushed back would be read as
+            // 16-byte loads right after its narrower stores, a store-forwarding stall per field.
+            VkAccelerationStructureGeometryKHR& g = s_.geometries.emplace_back();
+            g.sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR;
             g.geometryType = VK_GEOMETRY_TYPE_TRIANGLES_KHR;
             g.flags = sd.opaque ? VK_GEOMETRY_OPAQUE_BIT_KHR : VK_GEOMETRY_NO_DUPLICATE_ANY_HIT_INVOCATION_BIT_KHR;
             auto& t = g.geometry.triangles;
@@ -244,7 +256,6 @@ private:
                           : sd.index == index_type::u32 ? VK_INDEX_TYPE_UINT32
                                                         : VK_INDEX_TYPE_NONE_KHR;
             t.indexData.deviceAddress = sd.index == index_type::none ? 0 : sd.index_address;
-            s_.geometries.push_back(g);
             s_.ranges.push_back(VkAccelerationStructureBuildRangeInfoKHR{sd.triangle_count, 0, 0, 0});
             s_.counts.push_back(sd.triangle_count);
             primitives += sd.triangle_count;

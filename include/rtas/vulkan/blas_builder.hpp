@@ -23,10 +23,12 @@
 // The types (inputs, objects, reports, create_info, stats) are in rtas/vulkan/blas_types.hpp; this header includes
 // them and every other piece, and is the one to include.
 
+#include <charconv>
 #include <cstddef>
 #include <cstdint>
 #include <span>
 #include <string>
+#include <string_view>
 #include <utility>
 #include <vector>
 
@@ -88,7 +90,7 @@ public:
     // Checks one input without recording anything, by the rules of rtas::surface_validator with this device's
     // limits (the same the cache applies at request time). Errors name "blas input <index>" and the surface.
     result<void> validate(const blas_build_input& input, std::size_t index = 0) const {
-        return s_.validator.check(input.surfaces, "blas input " + std::to_string(index));
+        return s_.validator.check(input.surfaces, input_name(index).view());
     }
     // The validator with this device's limits (hand it to the cache: blas_cache::set_surface_limits).
     const surface_validator& validator() const noexcept { return s_.validator; }
@@ -197,7 +199,7 @@ private:
                                                          : VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_TRACE_BIT_KHR;
         if (in.allow_compaction) flags |= VK_BUILD_ACCELERATION_STRUCTURE_ALLOW_COMPACTION_BIT_KHR;
         if (in.allow_update) flags |= VK_BUILD_ACCELERATION_STRUCTURE_ALLOW_UPDATE_BIT_KHR;
-        detail::blas_job j = s_.batch.open(index, in.surfaces, flags, VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR);
+        detail::blas_job& j = s_.batch.open(index, in.surfaces, flags, VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR);
         const auto sizes = s_.batch.sizes(j);
         blas_object obj;
         obj.flags = flags;
@@ -207,7 +209,7 @@ private:
         obj.build_size = sizes.accelerationStructureSize;
         obj.build_scratch_size = sizes.buildScratchSize;
         obj.update_scratch_size = sizes.updateScratchSize;
-        if (auto c = create_structure(obj, sizes.accelerationStructureSize, "blas input " + std::to_string(index)); !c) {
+        if (auto c = create_structure(obj, sizes.accelerationStructureSize, input_name(index).view()); !c) {
             s_.batch.discard(j);
             return std::move(c).error();
         }
@@ -239,7 +241,7 @@ private:
         if (auto c = check_refit(in, what); !c) return std::move(c).error();
         blas_object& obj = *in.object;
         const bool rebuild = s_.info.rebuild_after_updates > 0 && obj.update_count >= s_.info.rebuild_after_updates;
-        detail::blas_job j = s_.batch.open(index, in.surfaces, obj.flags,
+        detail::blas_job& j = s_.batch.open(index, in.surfaces, obj.flags,
                                            rebuild ? VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR
                                                    : VK_BUILD_ACCELERATION_STRUCTURE_MODE_UPDATE_KHR);
         if (j.topology != obj.topology_hash) {
@@ -291,10 +293,28 @@ private:
         }
     }
 
-    // Allocates storage and creates a BLAS of `size` bytes into obj (handle, address, storage, size).
-    result<void> create_structure(blas_object& obj, VkDeviceSize size, const std::string& what) {
-        auto c = detail::create_structure(*s_.d, *s_.alloc, size, VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR, what);
-        if (!c) return std::move(c).error();
+    // "blas input <index>" in a fixed buffer: errors name the input, and a valid input builds no std::string.
+    struct input_name {
+        char text[40];
+        std::size_t size = 0;
+        explicit input_name(std::size_t index) noexcept {
+            constexpr std::string_view prefix = "blas input ";
+            prefix.copy(text, prefix.size());
+            size = static_cast<std::size_t>(std::to_chars(text + prefix.size(), text + sizeof text, index).ptr - text);
+        }
+        std::string_view view() const noexcept { return {text, size}; }
+    };
+
+    // Allocates storage and creates a BLAS of `size` bytes into obj (handle, address, storage, size). The error
+    // message starts with `what` (prefixed only on failure).
+    result<void> create_structure(blas_object& obj, VkDeviceSize size, std::string_view what) {
+        static const std::string unnamed;
+        auto c = detail::create_structure(*s_.d, *s_.alloc, size, VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR, unnamed);
+        if (!c) {
+            rtas::error e = std::move(c).error();
+            e.message.insert(0, what);
+            return e;
+        }
         obj.handle = c->handle;
         obj.address = c->address;
         obj.storage = c->storage;
