@@ -41,6 +41,11 @@
 
 #include <vulkan/vulkan_core.h>
 
+#if defined(__SSE2__) || defined(_M_X64)
+#  include <emmintrin.h> // the record's last 16 bytes as one store (make_record)
+#  define RTAS_PACKER_SSE2 1
+#endif
+
 #include "rtas/config.hpp"
 #include "rtas/detail/hash.hpp"
 #include "rtas/detail/spatial_order.hpp"
@@ -232,13 +237,21 @@ private:
             reject_null_address();
             return false;
         }
-        // The four bitfields as one 8-byte store (no partial-word writes for later 16-byte loads to stall on).
+        // The four bitfields and the address as one 16-byte store: the copy of r that follows reads these 16 bytes
+        // with one load, which forwards from one store but stalls on two (or on partial-word bitfield writes).
         // Bitfield order on the ABIs Vulkan supports: first declared in the low bits.
         const std::uint64_t fields = custom | mask << instance_custom_index_bits |
                                      (sbt | flags << instance_sbt_offset_bits) << 32;
-        std::memcpy(reinterpret_cast<unsigned char*>(&r) + offsetof(instance_record, blas_address) - sizeof fields,
-                    &fields, sizeof fields);
-        r.blas_address = ref.address;
+        static_assert(offsetof(instance_record, blas_address) + sizeof(std::uint64_t) == sizeof(instance_record),
+                      "instance_record: the address must be its last 8 bytes (VkAccelerationStructureInstanceKHR layout)");
+        unsigned char* tail = reinterpret_cast<unsigned char*>(&r) + offsetof(instance_record, blas_address) - sizeof fields;
+#if defined(RTAS_PACKER_SSE2)
+        _mm_storeu_si128(reinterpret_cast<__m128i*>(tail),
+                         _mm_set_epi64x(static_cast<long long>(ref.address), static_cast<long long>(fields)));
+#else
+        const std::uint64_t both[2] = {fields, ref.address};
+        std::memcpy(tail, both, sizeof both);
+#endif
         return true;
     }
 
