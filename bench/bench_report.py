@@ -109,15 +109,15 @@ def packer_tables(path, out):
     t = {}
     for r in rows:
         k = key_of(r["name"])
-        if k:
-            t[k] = to_ms(r["time"], r["unit"])
+        if k:  # CPU time: single-threaded work, and on a shared machine real time also counts preemption
+            t[k] = to_ms(r["cpu_time"] or r["time"], r["unit"])
     sizes = sorted({int(k[3]) for k in t})
     modes = ["plain", "coalesce", "morton", "both"]
     for scene, what in (("unique", "all-distinct scene (nothing coalesces)"),
                         ("seed", "seed-shaped scene (3 adjacent surfaces per placement; coalescing writes 1/3)")):
         out.append("")
-        out.append("P1, %s. Each cell: median ms (throughput relative to the memcpy: memcpy time / time; goal for "
-                   "plain >= 0.5x)." % what)
+        out.append("P1, %s. Each cell: median CPU ms (throughput relative to the memcpy: memcpy time / "
+                   "time; goal for plain >= 0.5x)." % what)
         out.append("")
         out.append("| N | memcpy | seed loop | " + " | ".join(modes) + " |")
         out.append("|---|---:|---:|" + "---:|" * len(modes))
