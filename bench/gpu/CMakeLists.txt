@@ -32,7 +32,9 @@ add_custom_command(OUTPUT "${gen_dir}/bench_trace_spv.h"
   DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/trace.comp"
   COMMENT "glslang bench/gpu/trace.comp" VERBATIM)
 
-add_executable(bench_gpu bench_gpu.cpp "${gen_dir}/bench_trace_spv.h")
+# One file per section (bench_gpu.hpp: what they share; bench_gpu.cpp: options, device, main).
+set(bench_gpu_sources bench_gpu.cpp blas.cpp tlas.cpp compaction.cpp trace.cpp)
+add_executable(bench_gpu ${bench_gpu_sources} bench_gpu.hpp "${gen_dir}/bench_trace_spv.h")
 target_include_directories(bench_gpu PRIVATE "${gen_dir}" "${RTAS_VOLK_INCLUDE_DIR}")
 target_link_libraries(bench_gpu PRIVATE rtas::rtas rtas_vk_support ${CMAKE_DL_LIBS})
 if(TARGET rtas_warnings)

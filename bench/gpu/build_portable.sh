@@ -12,9 +12,12 @@ mkdir -p "$out"
 glslang="$(command -v glslangValidator || true)"
 if [[ -z "$glslang" ]]; then echo "build_portable.sh: glslangValidator not found" >&2; exit 1; fi
 "$glslang" -V --target-env vulkan1.2 --quiet --vn bench_trace_spv -o "$out/bench_trace_spv.h" "$root/bench/gpu/trace.comp"
-# bench_gpu.cpp and the shared Vulkan bootstrap (support/, rtas_vk_support in CMake) in one link.
+# The sections of bench_gpu (the same list as CMakeLists.txt) and the shared Vulkan bootstrap (support/,
+# rtas_vk_support in CMake) in one link.
+sources=()
+for f in bench_gpu blas tlas compaction trace; do sources+=("$root/bench/gpu/$f.cpp"); done
 "${CXX:-g++}" -O2 -std=c++20 -DNDEBUG -Wall -Wextra -I"$root/include" -I"$root/support" -I"$out" \
-  "$root/bench/gpu/bench_gpu.cpp" "$root/support/vk_support.cpp" -o "$out/bench_gpu" \
+  "${sources[@]}" "$root/support/vk_support.cpp" -o "$out/bench_gpu" \
   -DRTAS_BENCH_PORTABLE -static-libstdc++ $([[ "${LIBGCC:-static}" == shared ]] || echo -static-libgcc) -ldl "$@"
 echo "built $out/bench_gpu"
 echo "dynamic dependencies:"; (ldd "$out/bench_gpu" || true) | sed 's/^/  /'
