@@ -19,13 +19,15 @@
 namespace rtas::vk {
 
 // vkGetPhysicalDeviceProperties2 with VkPhysicalDeviceAccelerationStructurePropertiesKHR chained; returns the latter
-// (pNext null).
+// (pNext null). A table without the function or the physical device gives the struct zeroed (limits unknown).
 inline VkPhysicalDeviceAccelerationStructurePropertiesKHR query_acceleration_structure_properties(const dispatch& d) {
     auto as_props = make_info<VkPhysicalDeviceAccelerationStructurePropertiesKHR>(
         VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR);
+    if (d.GetPhysicalDeviceProperties2 == nullptr || d.physical_device == VK_NULL_HANDLE) return as_props;
     auto props = make_info<VkPhysicalDeviceProperties2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2);
     props.pNext = &as_props;
     d.GetPhysicalDeviceProperties2(d.physical_device, &props);
+    as_props.pNext = nullptr;
     return as_props;
 }
 

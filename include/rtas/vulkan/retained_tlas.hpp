@@ -126,33 +126,16 @@ public:
         if (d.device == VK_NULL_HANDLE || d.CmdBuildAccelerationStructuresKHR == nullptr ||
             d.CmdPipelineBarrier == nullptr || d.CmdCopyBuffer == nullptr)
             return make_error(errc::invalid_argument, "retained_tlas: the dispatch table is not loaded");
-        if (info.frames_in_flight == 0)
-            return make_error(errc::invalid_argument, "retained_tlas: frames_in_flight must be >= 1");
-        if (o.initial_instance_capacity == 0)
-            return make_error(errc::invalid_argument, "retained_tlas: initial_instance_capacity must be >= 1");
-        if (o.growth_factor < 2)
-            return make_error(errc::invalid_argument, "retained_tlas: growth_factor must be >= 2");
-        if (o.reader_stages == 0)
-            return make_error(errc::invalid_argument, "retained_tlas: reader_stages must name at least one stage");
-        if (o.scratch_alignment & (o.scratch_alignment - 1))
-            return make_error(errc::invalid_argument, "retained_tlas: scratch_alignment must be a power of two");
+        if (auto bad = detail::check_tlas_create_info("retained_tlas", info.frames_in_flight, o)) return std::move(*bad);
 
         basic_retained_tlas t;
         state& s = t.s_;
         s.d = &d;
         s.alloc = &alloc;
         s.info = info;
-        auto props = make_info<VkPhysicalDeviceAccelerationStructurePropertiesKHR>(
-            VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR);
-        if (d.GetPhysicalDeviceProperties2 != nullptr && d.physical_device != VK_NULL_HANDLE) {
-            auto p2 = make_info<VkPhysicalDeviceProperties2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2);
-            p2.pNext = &props;
-            d.GetPhysicalDeviceProperties2(d.physical_device, &p2);
-        }
-        s.max_instances = props.maxInstanceCount != 0 ? props.maxInstanceCount : std::numeric_limits<std::uint64_t>::max();
-        // VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03710: scratch aligned to the device's minimum.
-        s.scratch_alignment = std::max<std::uint32_t>({o.scratch_alignment,
-                                                       props.minAccelerationStructureScratchOffsetAlignment, 1u});
+        const detail::tlas_device_limits limits = detail::query_tlas_device_limits(d, o);
+        s.max_instances = limits.max_instances;
+        s.scratch_alignment = limits.scratch_alignment;
 
         auto ring = basic_instance_ring<Allocator>::create(d, alloc, info.frames_in_flight, o.initial_instance_capacity,
                                                            instance_memory_mode::staged);

@@ -6,10 +6,17 @@
 // (arrayOfPointers false: a packed array of VkAccelerationStructureInstanceKHR), type TOP_LEVEL, MODE_BUILD (the
 // caller switches to MODE_UPDATE and sets src/dst/scratch).
 
+#include <algorithm>
 #include <cstdint>
+#include <limits>
+#include <optional>
+#include <string>
+#include <string_view>
 
 #include <vulkan/vulkan_core.h>
 
+#include "rtas/result.hpp"
+#include "rtas/vulkan/device_limits.hpp"
 #include "rtas/vulkan/dispatch.hpp"
 #include "rtas/vulkan/tlas_types.hpp"
 
@@ -56,6 +63,32 @@ inline VkAccelerationStructureBuildSizesInfoKHR tlas_build_sizes(const dispatch&
     d.GetAccelerationStructureBuildSizesKHR(d.device, VK_ACCELERATION_STRUCTURE_BUILD_TYPE_DEVICE_KHR, &bi, &count,
                                             &sizes);
     return sizes;
+}
+
+// The create-info rules both TLAS paths share; `who` prefixes the message ("tlas_builder", "retained_tlas").
+inline std::optional<error> check_tlas_create_info(std::string_view who, std::uint32_t frames_in_flight,
+                                                   const tlas_options& o) {
+    auto fail = [&](const std::string& what) { return make_error(errc::invalid_argument, std::string(who) + ": " + what); };
+    if (frames_in_flight == 0) return fail("frames_in_flight must be >= 1");
+    if (o.initial_instance_capacity == 0) return fail("initial_instance_capacity must be >= 1");
+    if (o.growth_factor < 2) return fail("growth_factor must be >= 2, got " + std::to_string(o.growth_factor));
+    if (o.reader_stages == 0) return fail("reader_stages must name at least one stage");
+    if (o.scratch_alignment & (o.scratch_alignment - 1)) return fail("scratch_alignment must be a power of two");
+    return std::nullopt;
+}
+
+// What a TLAS path reads from the device: maxInstanceCount (unbounded when unknown) and the scratch alignment, never
+// below the device's minimum (VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03710), whatever was asked.
+struct tlas_device_limits {
+    std::uint64_t max_instances = std::numeric_limits<std::uint64_t>::max();
+    std::uint32_t scratch_alignment = 1;
+};
+inline tlas_device_limits query_tlas_device_limits(const dispatch& d, const tlas_options& o) {
+    const auto props = query_acceleration_structure_properties(d);
+    tlas_device_limits l;
+    if (props.maxInstanceCount != 0) l.max_instances = props.maxInstanceCount;
+    l.scratch_alignment = std::max<std::uint32_t>({o.scratch_alignment, props.minAccelerationStructureScratchOffsetAlignment, 1u});
+    return l;
 }
 
 } // namespace rtas::vk::detail
