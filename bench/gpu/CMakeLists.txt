@@ -26,16 +26,27 @@ find_path(RTAS_VOLK_INCLUDE_DIR volk.h REQUIRED)
 find_program(RTAS_BENCH_GLSLANG NAMES glslangValidator glslang REQUIRED)
 
 set(gen_dir "${CMAKE_CURRENT_BINARY_DIR}/bench_gpu_gen")
-add_custom_command(OUTPUT "${gen_dir}/bench_trace_spv.h"
-  COMMAND "${CMAKE_COMMAND}" -E make_directory "${gen_dir}"
-  COMMAND "${RTAS_BENCH_GLSLANG}" -V --target-env vulkan1.2 --quiet --vn bench_trace_spv
-          -o "${gen_dir}/bench_trace_spv.h" "${CMAKE_CURRENT_SOURCE_DIR}/trace.comp"
-  DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/trace.comp"
-  COMMENT "glslang bench/gpu/trace.comp" VERBATIM)
+# The tracing kernels of section 4: trace.comp (ray query) and trace.rgen/.rmiss/.rchit (ray-tracing pipeline), each
+# compiled into a header of SPIR-V words (bench_trace_spv, bench_trace_rgen_spv, ...); build_portable.sh does the same.
+set(bench_gpu_spv_headers)
+foreach(stage comp rgen rmiss rchit)
+  if(stage STREQUAL "comp")
+    set(var bench_trace_spv)
+  else()
+    set(var bench_trace_${stage}_spv)
+  endif()
+  add_custom_command(OUTPUT "${gen_dir}/${var}.h"
+    COMMAND "${CMAKE_COMMAND}" -E make_directory "${gen_dir}"
+    COMMAND "${RTAS_BENCH_GLSLANG}" -V --target-env vulkan1.2 --quiet --vn ${var}
+            -o "${gen_dir}/${var}.h" "${CMAKE_CURRENT_SOURCE_DIR}/trace.${stage}"
+    DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/trace.${stage}" "${CMAKE_CURRENT_SOURCE_DIR}/trace_rays.glsl"
+    COMMENT "glslang bench/gpu/trace.${stage}" VERBATIM)
+  list(APPEND bench_gpu_spv_headers "${gen_dir}/${var}.h")
+endforeach()
 
 # One file per section (bench_gpu.hpp: what they share; bench_gpu.cpp: options, device, main).
 set(bench_gpu_sources bench_gpu.cpp blas.cpp tlas.cpp compaction.cpp trace.cpp retained.cpp)
-add_executable(bench_gpu ${bench_gpu_sources} bench_gpu.hpp "${gen_dir}/bench_trace_spv.h")
+add_executable(bench_gpu ${bench_gpu_sources} bench_gpu.hpp ${bench_gpu_spv_headers})
 target_include_directories(bench_gpu PRIVATE "${gen_dir}" "${RTAS_VOLK_INCLUDE_DIR}")
 target_link_libraries(bench_gpu PRIVATE rtas::rtas rtas_vk_support ${CMAKE_DL_LIBS})
 if(TARGET rtas_warnings)

@@ -51,7 +51,7 @@ namespace bench_gpu {
                  "  --json PATH     write the results as JSON\n"
                  "  --validate      enable VK_LAYER_KHRONOS_validation (+ synchronization validation) if installed\n"
                  "  --rays N        rays per ray-query measurement (default 4M, quick 4096)\n"
-                 "  --no-trace      skip the ray-query throughput measurement\n"
+                 "  --no-trace      skip the trace throughput measurement (section 4)\n"
                  "  --sections LIST comma-separated parts to run, of blas (1: seed vs rtas), limit (1b: rtas vs raw\n"
                  "                  Vulkan), tlas (2), compaction (3), trace (4), retained (5); default all\n"
                  "  --record-rounds N  record-only rounds (no submit) of rtas vs the limit per batch (default 50)\n",
@@ -115,14 +115,17 @@ void create_context(context& c, const options& opt) {
         std::fprintf(stderr, "bench_gpu: --validate: VK_LAYER_KHRONOS_validation is not installed; running without\n");
     volkLoadInstanceOnly(c.inst.handle);
 
-    // Ray query first; acceleration structures without it still run parts 1-3.
-    const rtas::vk::feature_request wanted[] = {{.ray_query = true}, {.ray_query = false}};
+    // Ray query and the ray-tracing pipeline where both exist (lavapipe: section 4 traces both ways), else whichever
+    // one the device has (the NVIDIA H100/H200 of the device machine: the pipeline only).
+    const rtas::vk::feature_request wanted[] = {{.ray_query = true, .ray_tracing_pipeline = true},
+                                                {.ray_query = true, .ray_tracing_pipeline = false},
+                                                {.ray_query = false, .ray_tracing_pipeline = true}};
     auto candidates = must(rtas_support::list_devices(c.inst, wanted), "list_devices");
     std::printf("Vulkan devices:\n");
     for (std::size_t i = 0; i < candidates.size(); ++i) {
         const auto& k = candidates[i];
         std::printf("  [%zu] %s (%s)%s\n", i, k.properties.deviceName, device_type_name(k.properties.deviceType),
-                    k.supported ? (k.request == 0 ? "" : "  [no ray query]") : ("  [unsupported: " + k.why + "]").c_str());
+                    k.supported ? (k.features.ray_query ? "" : "  [no ray query]") : ("  [unsupported: " + k.why + "]").c_str());
     }
     auto chosen = rtas_support::pick_device(candidates, opt.device_index);
     if (!chosen) {
@@ -135,9 +138,15 @@ void create_context(context& c, const options& opt) {
         std::exit(77);
     }
     const auto& candidate = candidates[*chosen];
-    c.ray_query = candidate.request == 0;
+    c.ray_query = candidate.features.ray_query;
+    c.ray_tracing_pipeline = candidate.features.ray_tracing_pipeline;
     static_cast<rtas_support::device_context&>(c) = must(rtas_support::create_device(c.inst, candidate), "create_device");
     volkLoadDevice(c.device);
+    if (c.ray_tracing_pipeline) {
+        auto p2 = make_info<VkPhysicalDeviceProperties2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2);
+        p2.pNext = &c.rt_properties;
+        vkGetPhysicalDeviceProperties2(c.physical_device, &p2);
+    }
 
     const std::uint32_t valid_bits = c.queue_family_properties.timestampValidBits;
     c.has_timestamps = valid_bits > 0 && c.properties.limits.timestampPeriod > 0.0f;
@@ -187,8 +196,9 @@ int main(int argc, char** argv) {
                 ap.maxInstanceCount, ap.maxPrimitiveCount, ap.maxGeometryCount);
     std::printf("  minAccelerationStructureScratchOffsetAlignment %u, maxDescriptorSetAccelerationStructures %u\n",
                 ap.minAccelerationStructureScratchOffsetAlignment, ap.maxDescriptorSetAccelerationStructures);
-    std::printf("  timestampPeriod %g ns, timestamps %s, ray query %s, validation %s\n", c.properties.limits.timestampPeriod,
-                c.has_timestamps ? "yes" : "no (CPU wall time only)", c.ray_query ? "yes" : "no", c.validation ? "on" : "off");
+    std::printf("  timestampPeriod %g ns, timestamps %s, ray query %s, ray-tracing pipeline %s, validation %s\n",
+                c.properties.limits.timestampPeriod, c.has_timestamps ? "yes" : "no (CPU wall time only)",
+                c.ray_query ? "yes" : "no", c.ray_tracing_pipeline ? "yes" : "no", c.validation ? "on" : "off");
     std::printf("  mode %s, reps %d\n", opt.quick ? "quick" : "full", opt.reps);
     {
         section s("device");
@@ -255,8 +265,9 @@ int main(int argc, char** argv) {
             bench_compaction(c, opt, 64, 16384);
         }
         // 4. Ray query
-        if (opt.trace && c.ray_query && opt.runs("trace")) bench_trace(c, opt, alloc, ring, pool.addresses, opt.quick ? 4096 : 100000, frame);
-        else std::printf("\n[4] Ray-query throughput: skipped (%s)\n", c.ray_query ? "--no-trace" : "no ray query");
+        if (opt.trace && (c.ray_query || c.ray_tracing_pipeline) && opt.runs("trace"))
+            bench_trace(c, opt, alloc, ring, pool.addresses, opt.quick ? 4096 : 100000, frame);
+        else std::printf("\n[4] Trace throughput: skipped (%s)\n", opt.trace ? "no ray query and no ray-tracing pipeline" : "--no-trace");
         // 5. Retained instances
         if (opt.runs("retained")) {
             std::printf("\n[5] Retained instances (retained_tlas, library CPU per frame vs GPU, median of %d)\n", opt.reps);

@@ -87,7 +87,10 @@ struct context : rtas_support::device_context {
     bool has_timestamps = false;
     std::uint64_t timestamp_mask = ~0ull;
     double timestamp_period_ns = 1.0;
-    bool ray_query = false;
+    bool ray_query = false;            // rayQuery enabled (section 4 traces by ray query)
+    bool ray_tracing_pipeline = false; // rayTracingPipeline enabled (section 4 traces by the pipeline too)
+    VkPhysicalDeviceRayTracingPipelinePropertiesKHR rt_properties =
+        make_info<VkPhysicalDeviceRayTracingPipelinePropertiesKHR>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_RAY_TRACING_PIPELINE_PROPERTIES_KHR);
     bool validation = false;
 };
 
@@ -372,7 +375,7 @@ void bench_tlas(context& c, const options& opt, rtas::vk::block_allocator& alloc
                 std::uint64_t& frame);
 // 3. Compaction (compaction.cpp).
 void bench_compaction(context& c, const options& opt, std::uint32_t count, std::uint32_t triangles);
-// 4. Ray-query throughput, Morton-ordered vs shuffled instances (trace.cpp).
+// 4. Trace throughput, Morton-ordered vs shuffled instances, by ray query and by the ray-tracing pipeline (trace.cpp).
 void bench_trace(context& c, const options& opt, rtas::vk::block_allocator& alloc, garbage_ring& ring,
                  const std::vector<VkDeviceAddress>& blas, std::uint32_t n, std::uint64_t& frame);
 // 5. Retained instances: library CPU per frame vs GPU, static / 1% / 100% moving (retained.cpp).

@@ -11,7 +11,11 @@ out="$root/build/bench-gpu"
 mkdir -p "$out"
 glslang="$(command -v glslangValidator || true)"
 if [[ -z "$glslang" ]]; then echo "build_portable.sh: glslangValidator not found" >&2; exit 1; fi
-"$glslang" -V --target-env vulkan1.2 --quiet --vn bench_trace_spv -o "$out/bench_trace_spv.h" "$root/bench/gpu/trace.comp"
+# The tracing kernels (the same list as CMakeLists.txt): ray query (trace.comp) and the ray-tracing pipeline.
+for stage in comp rgen rmiss rchit; do
+  var=bench_trace_${stage}_spv; [[ $stage == comp ]] && var=bench_trace_spv
+  "$glslang" -V --target-env vulkan1.2 --quiet --vn "$var" -o "$out/$var.h" "$root/bench/gpu/trace.$stage"
+done
 # The sections of bench_gpu (the same list as CMakeLists.txt) and the shared Vulkan bootstrap (support/,
 # rtas_vk_support in CMake) in one link.
 sources=()

@@ -1,13 +1,21 @@
-// bench_gpu section 4: ray-query throughput on Morton-ordered vs shuffled instances.
+// bench_gpu section 4: trace throughput on Morton-ordered vs shuffled instances, by ray query (trace.comp) and by
+// the ray-tracing pipeline (trace.rgen/.rmiss/.rchit), each where the device has it.
 #include "bench_gpu.hpp"
 
+#include "bench_trace_rchit_spv.h"
+#include "bench_trace_rgen_spv.h"
+#include "bench_trace_rmiss_spv.h"
 #include "bench_trace_spv.h"
 
 namespace bench_gpu {
 
-// ------------------------------------------------------------------------------------------------- 4. ray query
+// ------------------------------------------------------------------------------------------------- 4. tracing
 
 struct tracer {
+    bool rt = false; // traced by the ray-tracing pipeline (else a compute shader with ray queries)
+    VkShaderStageFlags stages = VK_SHADER_STAGE_COMPUTE_BIT;
+    VkStridedDeviceAddressRegionKHR raygen{}, miss{}, hit{}, callable{};
+    raw_buffer sbt;
     VkDescriptorSetLayout set_layout = VK_NULL_HANDLE;
     VkPipelineLayout layout = VK_NULL_HANDLE;
     VkPipeline pipeline = VK_NULL_HANDLE;
@@ -16,36 +24,103 @@ struct tracer {
     raw_buffer hits;
 };
 
-tracer make_tracer(context& c, std::uint32_t rays) {
+VkShaderModule make_module(context& c, const std::uint32_t* code, std::size_t bytes) {
+    auto smci = make_info<VkShaderModuleCreateInfo>(VK_STRUCTURE_TYPE_SHADER_MODULE_CREATE_INFO);
+    smci.codeSize = bytes;
+    smci.pCode = code;
+    VkShaderModule module = VK_NULL_HANDLE;
+    check(vkCreateShaderModule(c.device, &smci, nullptr, &module), "vkCreateShaderModule");
+    return module;
+}
+
+inline VkDeviceSize round_up(VkDeviceSize v, VkDeviceSize a) { return a ? (v + a - 1) / a * a : v; }
+
+// Raygen (group 0), miss (group 1), one triangles hit group with the closest-hit shader (group 2), each region at a
+// shaderGroupBaseAlignment boundary with records of the handle size rounded up to shaderGroupHandleAlignment
+// (VUID-VkStridedDeviceAddressRegionKHR-*, VUID-vkCmdTraceRaysKHR-pRayGenShaderBindingTable-03682), the raygen
+// region's size equal to its stride (VUID-vkCmdTraceRaysKHR-size-04023).
+void make_rt_pipeline(context& c, tracer& t) {
+    VkShaderModule modules[3] = {make_module(c, bench_trace_rgen_spv, sizeof bench_trace_rgen_spv),
+                                 make_module(c, bench_trace_rmiss_spv, sizeof bench_trace_rmiss_spv),
+                                 make_module(c, bench_trace_rchit_spv, sizeof bench_trace_rchit_spv)};
+    const VkShaderStageFlagBits bits[3] = {VK_SHADER_STAGE_RAYGEN_BIT_KHR, VK_SHADER_STAGE_MISS_BIT_KHR,
+                                           VK_SHADER_STAGE_CLOSEST_HIT_BIT_KHR};
+    VkPipelineShaderStageCreateInfo st[3];
+    VkRayTracingShaderGroupCreateInfoKHR groups[3];
+    for (int i = 0; i < 3; ++i) {
+        st[i] = make_info<VkPipelineShaderStageCreateInfo>(VK_STRUCTURE_TYPE_PIPELINE_SHADER_STAGE_CREATE_INFO);
+        st[i].stage = bits[i];
+        st[i].module = modules[i];
+        st[i].pName = "main";
+        groups[i] = make_info<VkRayTracingShaderGroupCreateInfoKHR>(VK_STRUCTURE_TYPE_RAY_TRACING_SHADER_GROUP_CREATE_INFO_KHR);
+        groups[i].type = VK_RAY_TRACING_SHADER_GROUP_TYPE_GENERAL_KHR;
+        groups[i].generalShader = groups[i].closestHitShader = groups[i].anyHitShader = groups[i].intersectionShader =
+            VK_SHADER_UNUSED_KHR;
+    }
+    groups[0].generalShader = 0;
+    groups[1].generalShader = 1;
+    groups[2].type = VK_RAY_TRACING_SHADER_GROUP_TYPE_TRIANGLES_HIT_GROUP_KHR;
+    groups[2].closestHitShader = 2;
+    auto rci = make_info<VkRayTracingPipelineCreateInfoKHR>(VK_STRUCTURE_TYPE_RAY_TRACING_PIPELINE_CREATE_INFO_KHR);
+    rci.stageCount = 3;
+    rci.pStages = st;
+    rci.groupCount = 3;
+    rci.pGroups = groups;
+    rci.maxPipelineRayRecursionDepth = 1;
+    rci.layout = t.layout;
+    check(vkCreateRayTracingPipelinesKHR(c.device, VK_NULL_HANDLE, VK_NULL_HANDLE, 1, &rci, nullptr, &t.pipeline),
+          "vkCreateRayTracingPipelinesKHR");
+    for (auto m : modules) vkDestroyShaderModule(c.device, m, nullptr);
+
+    const auto& p = c.rt_properties;
+    const VkDeviceSize handle = p.shaderGroupHandleSize;
+    const VkDeviceSize stride = round_up(handle, p.shaderGroupHandleAlignment);
+    const VkDeviceSize base = p.shaderGroupBaseAlignment;
+    const VkDeviceSize region = round_up(stride, base);
+    std::vector<std::uint8_t> handles(3 * handle);
+    check(vkGetRayTracingShaderGroupHandlesKHR(c.device, t.pipeline, 0, 3, handles.size(), handles.data()),
+          "vkGetRayTracingShaderGroupHandlesKHR");
+    // One base alignment extra: the buffer's address is aligned only to its memory requirements.
+    t.sbt = make_buffer(c, 3 * region + base, VK_BUFFER_USAGE_SHADER_BINDING_TABLE_BIT_KHR, true);
+    const VkDeviceAddress start = round_up(t.sbt.address, base);
+    auto* bytes = static_cast<std::uint8_t*>(t.sbt.mapped) + (start - t.sbt.address);
+    for (int g = 0; g < 3; ++g) std::memcpy(bytes + g * region, handles.data() + g * handle, handle);
+    t.raygen = {start, stride, stride};
+    t.miss = {start + region, stride, stride};
+    t.hit = {start + 2 * region, stride, stride};
+}
+
+tracer make_tracer(context& c, std::uint32_t rays, bool pipeline) {
     tracer t;
+    t.rt = pipeline;
+    t.stages = pipeline ? VkShaderStageFlags{VK_SHADER_STAGE_RAYGEN_BIT_KHR} : VkShaderStageFlags{VK_SHADER_STAGE_COMPUTE_BIT};
     VkDescriptorSetLayoutBinding b[2] = {
-        {0, VK_DESCRIPTOR_TYPE_ACCELERATION_STRUCTURE_KHR, 1, VK_SHADER_STAGE_COMPUTE_BIT, nullptr},
-        {1, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 1, VK_SHADER_STAGE_COMPUTE_BIT, nullptr},
+        {0, VK_DESCRIPTOR_TYPE_ACCELERATION_STRUCTURE_KHR, 1, t.stages, nullptr},
+        {1, VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 1, t.stages, nullptr},
     };
     auto lci = make_info<VkDescriptorSetLayoutCreateInfo>(VK_STRUCTURE_TYPE_DESCRIPTOR_SET_LAYOUT_CREATE_INFO);
     lci.bindingCount = 2;
     lci.pBindings = b;
     check(vkCreateDescriptorSetLayout(c.device, &lci, nullptr, &t.set_layout), "vkCreateDescriptorSetLayout");
-    VkPushConstantRange pcr{VK_SHADER_STAGE_COMPUTE_BIT, 0, 16};
+    VkPushConstantRange pcr{t.stages, 0, 16};
     auto plci = make_info<VkPipelineLayoutCreateInfo>(VK_STRUCTURE_TYPE_PIPELINE_LAYOUT_CREATE_INFO);
     plci.setLayoutCount = 1;
     plci.pSetLayouts = &t.set_layout;
     plci.pushConstantRangeCount = 1;
     plci.pPushConstantRanges = &pcr;
     check(vkCreatePipelineLayout(c.device, &plci, nullptr, &t.layout), "vkCreatePipelineLayout");
-    auto smci = make_info<VkShaderModuleCreateInfo>(VK_STRUCTURE_TYPE_SHADER_MODULE_CREATE_INFO);
-    smci.codeSize = sizeof(bench_trace_spv);
-    smci.pCode = bench_trace_spv;
-    VkShaderModule module = VK_NULL_HANDLE;
-    check(vkCreateShaderModule(c.device, &smci, nullptr, &module), "vkCreateShaderModule");
-    auto cpci = make_info<VkComputePipelineCreateInfo>(VK_STRUCTURE_TYPE_COMPUTE_PIPELINE_CREATE_INFO);
-    cpci.stage = make_info<VkPipelineShaderStageCreateInfo>(VK_STRUCTURE_TYPE_PIPELINE_SHADER_STAGE_CREATE_INFO);
-    cpci.stage.stage = VK_SHADER_STAGE_COMPUTE_BIT;
-    cpci.stage.module = module;
-    cpci.stage.pName = "main";
-    cpci.layout = t.layout;
-    check(vkCreateComputePipelines(c.device, VK_NULL_HANDLE, 1, &cpci, nullptr, &t.pipeline), "vkCreateComputePipelines");
-    vkDestroyShaderModule(c.device, module, nullptr);
+    if (pipeline) {
+        make_rt_pipeline(c, t);
+    } else {
+        auto cpci = make_info<VkComputePipelineCreateInfo>(VK_STRUCTURE_TYPE_COMPUTE_PIPELINE_CREATE_INFO);
+        cpci.stage = make_info<VkPipelineShaderStageCreateInfo>(VK_STRUCTURE_TYPE_PIPELINE_SHADER_STAGE_CREATE_INFO);
+        cpci.stage.stage = VK_SHADER_STAGE_COMPUTE_BIT;
+        cpci.stage.module = make_module(c, bench_trace_spv, sizeof bench_trace_spv);
+        cpci.stage.pName = "main";
+        cpci.layout = t.layout;
+        check(vkCreateComputePipelines(c.device, VK_NULL_HANDLE, 1, &cpci, nullptr, &t.pipeline), "vkCreateComputePipelines");
+        vkDestroyShaderModule(c.device, cpci.stage.module, nullptr);
+    }
     VkDescriptorPoolSize sizes[2] = {{VK_DESCRIPTOR_TYPE_ACCELERATION_STRUCTURE_KHR, 1}, {VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, 1}};
     auto dpci = make_info<VkDescriptorPoolCreateInfo>(VK_STRUCTURE_TYPE_DESCRIPTOR_POOL_CREATE_INFO);
     dpci.maxSets = 1;
@@ -63,6 +138,7 @@ tracer make_tracer(context& c, std::uint32_t rays) {
 
 void destroy_tracer(context& c, tracer& t) {
     destroy(c, t.hits);
+    if (t.sbt.handle) destroy(c, t.sbt);
     vkDestroyDescriptorPool(c.device, t.pool, nullptr);
     vkDestroyPipeline(c.device, t.pipeline, nullptr);
     vkDestroyPipelineLayout(c.device, t.layout, nullptr);
@@ -99,15 +175,24 @@ std::pair<double, std::uint64_t> trace(context& c, tracer& t, VkAccelerationStru
         begin(c);
         // The previous dispatch's writes (and the host's reads of them) are done: the fence wait ordered them.
         ts_begin(c, 0);
-        vkCmdBindPipeline(c.cmd, VK_PIPELINE_BIND_POINT_COMPUTE, t.pipeline);
-        vkCmdBindDescriptorSets(c.cmd, VK_PIPELINE_BIND_POINT_COMPUTE, t.layout, 0, 1, &t.set, 0, nullptr);
-        vkCmdPushConstants(c.cmd, t.layout, VK_SHADER_STAGE_COMPUTE_BIT, 0, sizeof push, &push);
-        vkCmdDispatch(c.cmd, gx, gy, 1);
+        const VkPipelineBindPoint bind = t.rt ? VK_PIPELINE_BIND_POINT_RAY_TRACING_KHR : VK_PIPELINE_BIND_POINT_COMPUTE;
+        vkCmdBindPipeline(c.cmd, bind, t.pipeline);
+        vkCmdBindDescriptorSets(c.cmd, bind, t.layout, 0, 1, &t.set, 0, nullptr);
+        vkCmdPushConstants(c.cmd, t.layout, t.stages, 0, sizeof push, &push);
+        if (t.rt) {
+            // width <= maxComputeWorkGroupCount[0] * maxComputeWorkGroupSize[0] (VUID-vkCmdTraceRaysKHR-width-03638,
+            // both at least 65535 and 128); the raygen shader skips the tail past `count`.
+            const std::uint32_t width = std::min<std::uint32_t>(rays, 4096), height = (rays + width - 1) / width;
+            vkCmdTraceRaysKHR(c.cmd, &t.raygen, &t.miss, &t.hit, &t.callable, width, height, 1);
+        } else {
+            vkCmdDispatch(c.cmd, gx, gy, 1);
+        }
         ts_end(c, 0);
         auto mb = make_info<VkMemoryBarrier>(VK_STRUCTURE_TYPE_MEMORY_BARRIER);
         mb.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
         mb.dstAccessMask = VK_ACCESS_HOST_READ_BIT;
-        vkCmdPipelineBarrier(c.cmd, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_PIPELINE_STAGE_HOST_BIT, 0, 1, &mb, 0, nullptr, 0, nullptr);
+        vkCmdPipelineBarrier(c.cmd, t.rt ? VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR : VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT,
+                             VK_PIPELINE_STAGE_HOST_BIT, 0, 1, &mb, 0, nullptr, 0, nullptr);
         submit_wait(c);
         const double cpu = ms_since(t0);
         const auto ts = ts_read(c, 1);
@@ -124,9 +209,17 @@ std::pair<double, std::uint64_t> trace(context& c, tracer& t, VkAccelerationStru
 void bench_trace(context& c, const options& opt, rtas::vk::block_allocator& alloc, garbage_ring& ring,
                  const std::vector<VkDeviceAddress>& blas, std::uint32_t n, std::uint64_t& frame) {
     instance_field field = make_instances(n, blas);
-    tracer t = make_tracer(c, opt.rays);
-    double ms[2] = {0, 0};
-    std::uint64_t hits[2] = {0, 0};
+    // Each way of tracing the device has: [0] ray query, [1] the ray-tracing pipeline.
+    const bool has[2] = {c.ray_query, c.ray_tracing_pipeline};
+    tracer t[2];
+    VkPipelineStageFlags readers = 0;
+    for (int m = 0; m < 2; ++m)
+        if (has[m]) {
+            t[m] = make_tracer(c, opt.rays, m == 1);
+            readers |= m == 1 ? VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR : VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
+        }
+    double ms[2][2] = {{0, 0}, {0, 0}};           // [method][order]
+    std::uint64_t hits[2][2] = {{0, 0}, {0, 0}};
     for (int order = 0; order < 2; ++order) { // 0: Morton, 1: shuffled
         if (order == 1) {
             // Fisher-Yates with splitmix64 (std::mt19937 would pull libstdc++'s random.o and with it arc4random,
@@ -142,7 +235,7 @@ void bench_trace(context& c, const options& opt, rtas::vk::block_allocator& allo
         }
         auto tlas = must(rtas::vk::basic_tlas_builder<rtas::vk::block_allocator>::create(
                              c.d, alloc, {.frames_in_flight = 1, .options = {.initial_instance_capacity = n, .allow_update = false,
-                                          .reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT}}),
+                                          .reader_stages = readers}}),
                          "tlas_builder::create");
         ++frame;
         auto view = must(tlas.instances(frame, n), "tlas_builder::instances");
@@ -151,25 +244,39 @@ void bench_trace(context& c, const options& opt, rtas::vk::block_allocator& allo
         auto tf = must(tlas.record(c.cmd, frame, n, 0, ring), "tlas_builder::record");
         submit_wait(c);
         ring.collect(frame);
-        std::tie(ms[order], hits[order]) = trace(c, t, tf.tlas, opt.rays, field.extent, opt.reps);
+        for (int m = 0; m < 2; ++m)
+            if (has[m]) std::tie(ms[m][order], hits[m][order]) = trace(c, t[m], tf.tlas, opt.rays, field.extent, opt.reps);
     }
-    destroy_tracer(c, t);
-    const double mr0 = opt.rays / (ms[0] * 1e-3) * 1e-6, mr1 = opt.rays / (ms[1] * 1e-3) * 1e-6;
-    std::printf("\n[4] Ray-query throughput: %u rays (incoherent, closest hit) into a TLAS of %u instances x %u BLAS, median of %d (%s)\n",
+    for (int m = 0; m < 2; ++m)
+        if (has[m]) destroy_tracer(c, t[m]);
+    std::printf("\n[4] Trace throughput: %u rays (incoherent, opaque, closest hit) into a TLAS of %u instances x %u BLAS, median of %d (%s)\n",
                 opt.rays, n, static_cast<unsigned>(blas.size()), opt.reps, c.has_timestamps ? "GPU timestamps" : "CPU wall");
-    std::printf("  Morton-ordered instances  %10s ms  %10.4g Mrays/s  hits %" PRIu64 "\n", fmt_ms(ms[0]).c_str(), mr0, hits[0]);
-    std::printf("  shuffled instances        %10s ms  %10.4g Mrays/s  hits %" PRIu64 "\n", fmt_ms(ms[1]).c_str(), mr1, hits[1]);
-    std::printf("  shuffled / Morton time    %10s\n", fmt_x(ms[1] / ms[0]).c_str());
-    section s("ray_query_" + std::to_string(n));
-    s.w.num("instances", n);
-    s.w.num("rays", opt.rays);
-    s.w.num("morton_ms", ms[0]);
-    s.w.num("shuffled_ms", ms[1]);
-    s.w.num("morton_mrays_per_s", mr0);
-    s.w.num("shuffled_mrays_per_s", mr1);
-    s.w.num("shuffled_over_morton", ms[1] / ms[0]);
-    s.w.num("morton_hits", double(hits[0]));
-    s.w.num("shuffled_hits", double(hits[1]));
+    const char* names[2] = {"ray query", "ray-tracing pipeline"};
+    const char* keys[2] = {"ray_query_", "rt_pipeline_"};
+    for (int m = 0; m < 2; ++m) {
+        if (!has[m]) {
+            std::printf("  %-21s skipped (the device does not have it)\n", names[m]);
+            continue;
+        }
+        const double mr0 = opt.rays / (ms[m][0] * 1e-3) * 1e-6, mr1 = opt.rays / (ms[m][1] * 1e-3) * 1e-6;
+        std::printf("  %-21s Morton-ordered %10s ms %10.4g Mrays/s hits %" PRIu64 "\n", names[m], fmt_ms(ms[m][0]).c_str(), mr0, hits[m][0]);
+        std::printf("  %-21s shuffled       %10s ms %10.4g Mrays/s hits %" PRIu64 "\n", names[m], fmt_ms(ms[m][1]).c_str(), mr1, hits[m][1]);
+        std::printf("  %-21s shuffled / Morton time %s\n", names[m], fmt_x(ms[m][1] / ms[m][0]).c_str());
+        // The same rays against the same instances in another order: the hit counts must agree.
+        if (hits[m][0] != hits[m][1]) std::printf("  WARNING: %s hit counts differ between the orders\n", names[m]);
+        section s(keys[m] + std::to_string(n));
+        s.w.num("instances", n);
+        s.w.num("rays", opt.rays);
+        s.w.num("morton_ms", ms[m][0]);
+        s.w.num("shuffled_ms", ms[m][1]);
+        s.w.num("morton_mrays_per_s", mr0);
+        s.w.num("shuffled_mrays_per_s", mr1);
+        s.w.num("shuffled_over_morton", ms[m][1] / ms[m][0]);
+        s.w.num("morton_hits", double(hits[m][0]));
+        s.w.num("shuffled_hits", double(hits[m][1]));
+    }
+    if (has[0] && has[1] && hits[0][0] != hits[1][0])
+        std::printf("  WARNING: ray query and pipeline hit counts differ (%" PRIu64 " vs %" PRIu64 ")\n", hits[0][0], hits[1][0]);
 }
 
 } // namespace bench_gpu
