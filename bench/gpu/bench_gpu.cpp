@@ -264,10 +264,11 @@ int main(int argc, char** argv) {
             bench_compaction(c, opt, 256, 1024);
             bench_compaction(c, opt, 64, 16384);
         }
-        // 4. Ray query
-        if (opt.trace && (c.ray_query || c.ray_tracing_pipeline) && opt.runs("trace"))
+        // 4. Trace throughput by instance order, and after refits
+        if (opt.trace && (c.ray_query || c.ray_tracing_pipeline) && opt.runs("trace")) {
             bench_trace(c, opt, alloc, ring, pool.addresses, opt.quick ? 4096 : 100000, frame);
-        else std::printf("\n[4] Trace throughput: skipped (%s)\n", opt.trace ? "no ray query and no ray-tracing pipeline" : "--no-trace");
+            bench_refit_decay(c, opt, alloc, ring, pool.addresses, opt.quick ? 4096 : 100000, frame);
+        } else std::printf("\n[4] Trace throughput: skipped (%s)\n", opt.trace ? "no ray query and no ray-tracing pipeline" : "--no-trace");
         // 5. Retained instances
         if (opt.runs("retained")) {
             std::printf("\n[5] Retained instances (retained_tlas, library CPU per frame vs GPU, median of %d)\n", opt.reps);

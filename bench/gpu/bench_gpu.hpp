@@ -378,6 +378,9 @@ void bench_compaction(context& c, const options& opt, std::uint32_t count, std::
 // 4. Trace throughput, Morton-ordered vs shuffled instances, by ray query and by the ray-tracing pipeline (trace.cpp).
 void bench_trace(context& c, const options& opt, rtas::vk::block_allocator& alloc, garbage_ring& ring,
                  const std::vector<VkDeviceAddress>& blas, std::uint32_t n, std::uint64_t& frame);
+// 4b. Trace time after N TLAS updates under motion vs after a fresh build (trace.cpp).
+void bench_refit_decay(context& c, const options& opt, rtas::vk::block_allocator& alloc, garbage_ring& ring,
+                       const std::vector<VkDeviceAddress>& blas, std::uint32_t n, std::uint64_t& frame);
 // 5. Retained instances: library CPU per frame vs GPU, static / 1% / 100% moving (retained.cpp).
 void bench_retained(context& c, const options& opt, rtas::vk::block_allocator& alloc, garbage_ring& ring,
                     const std::vector<VkDeviceAddress>& blas, std::uint32_t n, std::uint64_t& frame);

@@ -279,4 +279,74 @@ void bench_trace(context& c, const options& opt, rtas::vk::block_allocator& allo
         std::printf("  WARNING: ray query and pipeline hit counts differ (%" PRIu64 " vs %" PRIu64 ")\n", hits[0][0], hits[1][0]);
 }
 
+// How refit quality decays: a TLAS updated every step while every instance random-walks (up to 0.3 per axis per
+// step, the grid's spacing is 1.5), traced after 0, 8, 32 and 128 updates, against a TLAS built from scratch over the
+// same records at each checkpoint. Both see the same rays and the same instances: their hit counts must agree.
+void bench_refit_decay(context& c, const options& opt, rtas::vk::block_allocator& alloc, garbage_ring& ring,
+                       const std::vector<VkDeviceAddress>& blas, std::uint32_t n, std::uint64_t& frame) {
+    instance_field field = make_instances(n, blas);
+    const bool rt = c.ray_tracing_pipeline && !c.ray_query; // ray query where it exists (lavapipe's is faster)
+    const VkPipelineStageFlags readers = rt ? VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR : VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
+    tracer t = make_tracer(c, opt.rays, rt);
+    using builder = rtas::vk::basic_tlas_builder<rtas::vk::block_allocator>;
+    auto refit = must(builder::create(c.d, alloc, {.frames_in_flight = 1, .options = {.initial_instance_capacity = n,
+                                                   .allow_update = true,
+                                                   .rebuild_every = 0, // no forced rebuilds: the decay itself
+                                                   .reader_stages = readers}}),
+                      "tlas_builder::create(refit)");
+    auto fresh = must(builder::create(c.d, alloc, {.frames_in_flight = 1, .options = {.initial_instance_capacity = n,
+                                                   .allow_update = false, .reader_stages = readers}}),
+                      "tlas_builder::create(fresh)");
+    auto record = [&](builder& b) {
+        ++frame;
+        auto view = must(b.instances(frame, n), "tlas_builder::instances");
+        std::memcpy(view.data, field.records.data(), std::size_t{n} * sizeof(VkAccelerationStructureInstanceKHR));
+        begin(c);
+        auto tf = must(b.record(c.cmd, frame, n, 0, ring), "tlas_builder::record");
+        submit_wait(c);
+        ring.collect(frame);
+        return tf;
+    };
+    std::uint64_t state = 777;
+    auto jitter = [&state]() {
+        std::uint64_t z = (state += 0x9e3779b97f4a7c15ull);
+        z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ull;
+        z = (z ^ (z >> 27)) * 0x94d049bb133111ebull;
+        z ^= z >> 31;
+        return (static_cast<float>(z >> 40) / static_cast<float>(1ull << 24) - 0.5f) * 0.6f;
+    };
+    const int checkpoints[] = {0, 8, 32, 128};
+    std::printf("\n[4b] Refit decay: %u instances random-walking, traced by %s after N updates vs a fresh build (%u rays)\n",
+                n, rt ? "the ray-tracing pipeline" : "ray query", opt.rays);
+    std::printf("  %8s %8s %12s %12s %10s %8s\n", "updates", "updated?", "refit ms", "fresh ms", "refit/fresh", "hits ok");
+    section s("refit_decay_" + std::to_string(n));
+    s.w.num("instances", n);
+    s.w.num("rays", opt.rays);
+    s.w.str("tracer", rt ? "pipeline" : "ray_query");
+    int done = 0;
+    rtas::vk::tlas_frame tr = record(refit); // the full build the updates start from
+    for (int k : checkpoints) {
+        bool all_updates = true;
+        for (; done < k; ++done) {
+            for (auto& r : field.records)
+                for (int row = 0; row < 3; ++row) r.transform.matrix[row][3] += jitter();
+            tr = record(refit);
+            all_updates &= tr.updated;
+        }
+        const auto tf = record(fresh);
+        const auto [ms_refit, hits_refit] = trace(c, t, tr.tlas, opt.rays, field.extent, opt.reps);
+        const auto [ms_fresh, hits_fresh] = trace(c, t, tf.tlas, opt.rays, field.extent, opt.reps);
+        std::printf("  %8d %8s %12s %12s %10s %8s\n", k, k == 0 ? "build" : all_updates ? "yes" : "NO",
+                    fmt_ms(ms_refit).c_str(), fmt_ms(ms_fresh).c_str(), fmt_x(ms_refit / ms_fresh).c_str(),
+                    hits_refit == hits_fresh ? "yes" : "NO");
+        const std::string key = "after_" + std::to_string(k);
+        s.w.num(key + "_refit_ms", ms_refit);
+        s.w.num(key + "_fresh_ms", ms_fresh);
+        s.w.num(key + "_refit_over_fresh", ms_refit / ms_fresh);
+        s.w.num(key + "_hits_agree", hits_refit == hits_fresh ? 1 : 0);
+        s.w.num(key + "_all_updates", all_updates ? 1 : 0);
+    }
+    destroy_tracer(c, t);
+}
+
 } // namespace bench_gpu
