@@ -45,7 +45,7 @@ foreach(stage comp rgen rmiss rchit)
 endforeach()
 
 # One file per section (bench_gpu.hpp: what they share; bench_gpu.cpp: options, device, main).
-set(bench_gpu_sources bench_gpu.cpp blas.cpp tlas.cpp compaction.cpp trace.cpp retained.cpp)
+set(bench_gpu_sources bench_gpu.cpp blas.cpp tlas.cpp compaction.cpp trace.cpp retained.cpp frame.cpp)
 add_executable(bench_gpu ${bench_gpu_sources} bench_gpu.hpp ${bench_gpu_spv_headers})
 target_include_directories(bench_gpu PRIVATE "${gen_dir}" "${RTAS_VOLK_INCLUDE_DIR}")
 target_link_libraries(bench_gpu PRIVATE rtas::rtas rtas_vk_support ${CMAKE_DL_LIBS})

@@ -49,7 +49,7 @@ struct options {
     std::uint32_t rays = 0; // 0: default for the mode
     std::string json;
     int record_rounds = 50; // --record-rounds: record-only rounds of the limit comparison
-    std::string sections = "blas,limit,tlas,compaction,trace,retained"; // --sections: which parts run
+    std::string sections = "blas,limit,tlas,compaction,trace,retained,frame"; // --sections: which parts run
     bool runs(const char* name) const { return ("," + sections + ",").find("," + std::string(name) + ",") != std::string::npos; }
 };
 
@@ -378,6 +378,9 @@ void bench_compaction(context& c, const options& opt, std::uint32_t count, std::
 // 4. Trace throughput, Morton-ordered vs shuffled instances, by ray query and by the ray-tracing pipeline (trace.cpp).
 void bench_trace(context& c, const options& opt, rtas::vk::block_allocator& alloc, garbage_ring& ring,
                  const std::vector<VkDeviceAddress>& blas, std::uint32_t n, std::uint64_t& frame);
+// 6. The whole frame through the manager, draw-list and retained paths (frame.cpp).
+void bench_frame(context& c, const options& opt, std::uint32_t n, std::uint32_t mesh_count, std::uint64_t& frame);
+
 // 4b. Trace time after N TLAS updates under motion vs after a fresh build (trace.cpp).
 void bench_refit_decay(context& c, const options& opt, rtas::vk::block_allocator& alloc, garbage_ring& ring,
                        const std::vector<VkDeviceAddress>& blas, std::uint32_t n, std::uint64_t& frame);

@@ -1,0 +1,172 @@
+// bench_gpu section 6: the whole frame through the manager (P6): begin_frame + pump + the frame's TLAS, on the
+// draw-list path (build_tlas over the engine's draw list, with the manager's default packer and with the plain one)
+// and on the retained path (build_tlas_retained), static, 1% and 100% moving, against the GPU time of what the
+// frame recorded.
+#include "bench_gpu.hpp"
+
+#include <rtas/vulkan/manager.hpp>
+
+namespace bench_gpu {
+
+// ------------------------------------------------------------------------------------------------- 6. frame
+
+namespace {
+
+// The engine's own types, shaped for rtas's default traits (members id / surfaces, mesh / transform).
+struct frame_mesh {
+    std::uint64_t id = 0;
+    std::vector<rtas::surface_desc> surfaces;
+};
+struct frame_object {
+    const frame_mesh* mesh = nullptr;
+    rtas::transform3x4 transform = rtas::identity_transform;
+    std::uint32_t custom_index = 0;
+};
+struct frame_draw_list {
+    std::vector<frame_object> objects;
+};
+
+enum class frame_path { draw_list_defaults, draw_list_plain, retained };
+
+const char* path_name(frame_path p) {
+    switch (p) {
+    case frame_path::draw_list_defaults: return "draw list, defaults";
+    case frame_path::draw_list_plain: return "draw list, plain packer";
+    case frame_path::retained: return "retained";
+    }
+    return "?";
+}
+const char* path_key(frame_path p) {
+    switch (p) {
+    case frame_path::draw_list_defaults: return "draw_list_defaults";
+    case frame_path::draw_list_plain: return "draw_list_plain";
+    case frame_path::retained: return "retained";
+    }
+    return "?";
+}
+
+struct frame_sample {
+    double cpu = 0, gpu = 0;
+    const char* action = "";
+};
+
+} // namespace
+
+void bench_frame(context& c, const options& opt, std::uint32_t n, std::uint32_t mesh_count, std::uint64_t& frame) {
+    std::vector<std::uint32_t> tris(mesh_count, 64);
+    mesh_set ms = make_meshes(c, tris);
+    std::vector<frame_mesh> meshes(mesh_count);
+    for (std::uint32_t k = 0; k < mesh_count; ++k) meshes[k] = {k + 1, {ms.surfaces[k]}};
+    // Placements: the grid of make_instances (Morton order of cells), meshes round-robin.
+    const std::vector<VkDeviceAddress> no_blas(1, 0);
+    const instance_field field = make_instances(n, no_blas);
+    std::vector<rtas::transform3x4> base(n);
+    for (std::uint32_t i = 0; i < n; ++i) std::memcpy(&base[i], field.records[i].transform.matrix, sizeof(rtas::transform3x4));
+
+    std::printf("  %7u instances over %u meshes of 64 triangles:\n", n, mesh_count);
+    std::printf("    %-26s %-12s %14s %12s %10s %8s\n", "path", "moving", "library CPU ms", "GPU ms", "CPU / GPU", "TLAS");
+    section s("frame_" + std::to_string(n));
+    s.w.num("instances", n);
+    s.w.num("meshes", mesh_count);
+    for (frame_path path : {frame_path::draw_list_defaults, frame_path::draw_list_plain, frame_path::retained}) {
+        rtas::vk::manager_create_info info;
+        info.frames_in_flight = 2;
+        info.compaction = false; // steady state: no BLAS address changes while measuring
+        info.budget = {.max_builds = 1024, .max_triangles = 1u << 24, .max_bytes = 1ull << 32};
+        info.tlas.initial_instance_capacity = n;
+        info.tlas.reader_stages = c.ray_tracing_pipeline && !c.ray_query ? VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR
+                                                                         : VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
+        if (path == frame_path::draw_list_plain) info.packer = {.coalesce = false, .spatial_order = false};
+        auto rt = must(rtas::vk::manager::create(c.d, info), "manager::create");
+        frame_draw_list draw;
+        std::vector<rtas::instance_handle> handles;
+        if (path != frame_path::retained) {
+            draw.objects.resize(n);
+            for (std::uint32_t i = 0; i < n; ++i) draw.objects[i] = {&meshes[i % mesh_count], base[i], i & 0xffffffu};
+        }
+        // One frame: library CPU from begin_frame to the TLAS call's return (moves included on the retained path:
+        // the engine's set_transforms is the library's work there; on the draw-list path the engine writes its own
+        // list), GPU from timestamps around everything recorded.
+        auto one_frame = [&](std::span<const rtas::instance_handle> movers, std::span<const rtas::transform3x4> to) {
+            frame_sample out;
+            ++frame;
+            begin(c);
+            ts_begin(c, 0);
+            const auto t0 = clock_type::now();
+            must(rt.begin_frame(frame, frame - 1), "begin_frame");
+            if (path == frame_path::retained && handles.empty()) {
+                handles.resize(n);
+                for (std::uint32_t i = 0; i < n; ++i)
+                    handles[i] = must(rt.instances().add(meshes[i % mesh_count], base[i], {.custom_index = i & 0xffffffu}),
+                                      "instances().add");
+            }
+            if (!movers.empty()) must(rt.instances().set_transforms(movers, to), "set_transforms");
+            const auto pumped = rt.pump(c.cmd);
+            if (pumped.first_error) {
+                std::fprintf(stderr, "bench_gpu: pump: %s\n", pumped.first_error->message.c_str());
+                std::exit(1);
+            }
+            if (path == frame_path::retained) {
+                const auto r = must(rt.build_tlas_retained(c.cmd), "build_tlas_retained");
+                out.action = r.decision.action == rtas::build_action::none ? "none" : r.updated ? "update" : "build";
+            } else {
+                const auto r = must(rt.build_tlas(c.cmd, draw), "build_tlas");
+                out.action = r.updated ? "update" : "build";
+            }
+            out.cpu = ms_since(t0);
+            ts_end(c, 0);
+            submit_wait(c);
+            const auto t = ts_read(c, 1);
+            out.gpu = c.has_timestamps ? ticks_ms(c, t[0], t[1]) : nan_v;
+            return out;
+        };
+        // Until every BLAS is built and the TLAS has settled.
+        for (int guard = 0; rt.stats().blas_built < mesh_count && guard < 1000; ++guard) one_frame({}, {});
+        for (int k = 0; k < 3; ++k) one_frame({}, {});
+
+        for (double fraction : {0.0, 0.01, 1.0}) {
+            const std::uint32_t moving = static_cast<std::uint32_t>(fraction * n);
+            const std::uint32_t stride = moving ? n / moving : 1;
+            std::vector<rtas::instance_handle> movers;
+            std::vector<rtas::transform3x4> to;
+            std::vector<double> cpu, gpu;
+            const char* action = "";
+            for (int rep = 0; rep < opt.reps + 1; ++rep) {
+                const float dz = (rep % 2 ? 0.25f : -0.25f);
+                movers.clear();
+                to.clear();
+                for (std::uint32_t m = 0; m < moving; ++m) {
+                    const std::uint32_t i = m * stride;
+                    rtas::transform3x4 t = base[i];
+                    t.m[2][3] += dz;
+                    if (path == frame_path::retained) {
+                        movers.push_back(handles[i]);
+                        to.push_back(t);
+                    } else {
+                        draw.objects[i].transform = t; // the engine's own write, outside the library's time
+                    }
+                }
+                const frame_sample f = one_frame(movers, to);
+                if (rep == 0) continue; // the first frame of a scenario changes from the last one's state
+                cpu.push_back(f.cpu);
+                gpu.push_back(f.gpu);
+                action = f.action;
+            }
+            const double mc = median(cpu), mg = median(gpu);
+            const std::string moving_name = moving == 0 ? "0%" : moving == n ? "100%" : "1%";
+            std::printf("    %-26s %-12s %14s %12s %10s %8s\n", path_name(path), moving_name.c_str(), fmt_ms(mc).c_str(),
+                        fmt_ms(mg).c_str(), fmt_x(mc / mg).c_str(), action);
+            const std::string key = std::string(path_key(path)) + "_" + (moving == 0 ? "static" : moving == n ? "all" : "one_percent");
+            s.w.num(key + "_cpu_ms", mc);
+            s.w.num(key + "_gpu_ms", mg);
+            s.w.num(key + "_cpu_over_gpu", mc / mg);
+            s.w.str(key + "_tlas", action);
+        }
+        rt.shutdown();
+        vkDeviceWaitIdle(c.device);
+    }
+    destroy(c, ms.vertices);
+    destroy(c, ms.indices);
+}
+
+} // namespace bench_gpu
