@@ -64,7 +64,7 @@ void bench_frame(context& c, const options& opt, std::uint32_t n, std::uint32_t 
     for (std::uint32_t i = 0; i < n; ++i) std::memcpy(&base[i], field.records[i].transform.matrix, sizeof(rtas::transform3x4));
 
     std::printf("  %7u instances over %u meshes of 64 triangles:\n", n, mesh_count);
-    std::printf("    %-26s %-12s %14s %12s %10s %8s\n", "path", "moving", "library CPU ms", "GPU ms", "CPU / GPU", "TLAS");
+    std::printf("    %-26s %-12s %14s %12s %10s %10s\n", "path", "moving", "library CPU ms", "GPU ms", "CPU / GPU", "TLAS u/b/n");
     section s("frame_" + std::to_string(n));
     s.w.num("instances", n);
     s.w.num("meshes", mesh_count);
@@ -130,7 +130,7 @@ void bench_frame(context& c, const options& opt, std::uint32_t n, std::uint32_t 
             std::vector<rtas::instance_handle> movers;
             std::vector<rtas::transform3x4> to;
             std::vector<double> cpu, gpu;
-            const char* action = "";
+            int builds = 0, updates = 0, nothing = 0; // what the measured frames recorded
             for (int rep = 0; rep < opt.reps + 1; ++rep) {
                 const float dz = (rep % 2 ? 0.25f : -0.25f);
                 movers.clear();
@@ -150,17 +150,25 @@ void bench_frame(context& c, const options& opt, std::uint32_t n, std::uint32_t 
                 if (rep == 0) continue; // the first frame of a scenario changes from the last one's state
                 cpu.push_back(f.cpu);
                 gpu.push_back(f.gpu);
-                action = f.action;
+                ++(f.action[0] == 'b' ? builds : f.action[0] == 'u' ? updates : nothing);
             }
             const double mc = median(cpu), mg = median(gpu);
+            // e.g. "4u 1b": four frames updated the TLAS, one rebuilt it (tlas.rebuild_every, the set's policy).
+            std::string action;
+            if (updates) action += std::to_string(updates) + "u ";
+            if (builds) action += std::to_string(builds) + "b ";
+            if (nothing) action += std::to_string(nothing) + "n ";
+            action.pop_back();
             const std::string moving_name = moving == 0 ? "0%" : moving == n ? "100%" : "1%";
-            std::printf("    %-26s %-12s %14s %12s %10s %8s\n", path_name(path), moving_name.c_str(), fmt_ms(mc).c_str(),
-                        fmt_ms(mg).c_str(), fmt_x(mc / mg).c_str(), action);
+            std::printf("    %-26s %-12s %14s %12s %10s %10s\n", path_name(path), moving_name.c_str(), fmt_ms(mc).c_str(),
+                        fmt_ms(mg).c_str(), fmt_x(mc / mg).c_str(), action.c_str());
             const std::string key = std::string(path_key(path)) + "_" + (moving == 0 ? "static" : moving == n ? "all" : "one_percent");
             s.w.num(key + "_cpu_ms", mc);
             s.w.num(key + "_gpu_ms", mg);
             s.w.num(key + "_cpu_over_gpu", mc / mg);
-            s.w.str(key + "_tlas", action);
+            s.w.num(key + "_tlas_updates", updates);
+            s.w.num(key + "_tlas_builds", builds);
+            s.w.num(key + "_tlas_unchanged", nothing);
         }
         rt.shutdown();
         vkDeviceWaitIdle(c.device);
