@@ -7,7 +7,7 @@
 //   4. Trace throughput (ray query and ray-tracing pipeline) on Morton-ordered versus shuffled instances; 4b. trace
 //      time after N TLAS updates under motion versus a fresh build.
 //   5. Retained instances: library CPU per frame (set_transforms + record) vs GPU time, static / 1% / 100% moving.
-//   6. The whole frame through the manager (begin_frame + pump + TLAS): draw-list and retained paths, vs GPU time.
+//   7. The whole frame through the manager (begin_frame + pump + TLAS): draw-list and retained paths, vs GPU time.
 //   1b. The limit: record_builds against hand-written raw Vulkan for the same batch (sizes queried, structures at
 //      256-aligned offsets of one pre-allocated buffer, one build call with one pre-allocated scratch buffer), CPU
 //      record time and GPU time, and where the record time goes (driver calls vs the caller's own work).
@@ -55,7 +55,7 @@ namespace bench_gpu {
                  "  --rays N        rays per ray-query measurement (default 4M, quick 4096)\n"
                  "  --no-trace      skip the trace throughput measurement (section 4)\n"
                  "  --sections LIST comma-separated parts to run, of blas (1: seed vs rtas), limit (1b: rtas vs raw\n"
-                 "                  Vulkan), tlas (2), compaction (3), trace (4), retained (5), frame (6); default all\n"
+                 "                  Vulkan), tlas (2), compaction (3), trace (4), retained (5), frame (7); default all\n"
                  "  --record-rounds N  record-only rounds (no submit) of rtas vs the limit per batch (default 50)\n",
                  argv0);
     std::exit(code);
@@ -283,9 +283,9 @@ int main(int argc, char** argv) {
         ring.flush();
     }
 
-    // 6. The whole frame through the manager
+    // 7. The whole frame through the manager
     if (opt.runs("frame")) {
-        std::printf("\n[6] The whole frame through the manager (begin_frame + pump + TLAS; library CPU vs GPU, median of %d)\n",
+        std::printf("\n[7] The whole frame through the manager (begin_frame + pump + TLAS; library CPU vs GPU, median of %d)\n",
                     opt.reps);
         std::uint64_t frame = 1;
         const std::vector<std::uint32_t> frame_counts = opt.quick ? std::vector<std::uint32_t>{1000, 10000}

@@ -378,7 +378,7 @@ void bench_compaction(context& c, const options& opt, std::uint32_t count, std::
 // 4. Trace throughput, Morton-ordered vs shuffled instances, by ray query and by the ray-tracing pipeline (trace.cpp).
 void bench_trace(context& c, const options& opt, rtas::vk::block_allocator& alloc, garbage_ring& ring,
                  const std::vector<VkDeviceAddress>& blas, std::uint32_t n, std::uint64_t& frame);
-// 6. The whole frame through the manager, draw-list and retained paths (frame.cpp).
+// 7. The whole frame through the manager, draw-list and retained paths (frame.cpp).
 void bench_frame(context& c, const options& opt, std::uint32_t n, std::uint32_t mesh_count, std::uint64_t& frame);
 
 // 4b. Trace time after N TLAS updates under motion vs after a fresh build (trace.cpp).

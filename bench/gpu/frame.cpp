@@ -1,4 +1,4 @@
-// bench_gpu section 6: the whole frame through the manager (P6): begin_frame + pump + the frame's TLAS, on the
+// bench_gpu section 7: the whole frame through the manager (P6): begin_frame + pump + the frame's TLAS, on the
 // draw-list path (build_tlas over the engine's draw list, with the manager's default packer and with the plain one)
 // and on the retained path (build_tlas_retained), static, 1% and 100% moving, against the GPU time of what the
 // frame recorded.
@@ -8,7 +8,7 @@
 
 namespace bench_gpu {
 
-// ------------------------------------------------------------------------------------------------- 6. frame
+// ------------------------------------------------------------------------------------------------- 7. frame
 
 namespace {
 
