@@ -28,7 +28,8 @@ function(rtas_example name src)
 endfunction()
 
 rtas_example(rtas_hello hello.cpp ${CMAKE_CURRENT_SOURCE_DIR}/shaders/hello.comp)
-rtas_example(rtas_streaming_shadows streaming_shadows.cpp ${CMAKE_CURRENT_SOURCE_DIR}/shaders/render.comp)
+rtas_example(rtas_streaming_shadows streaming_shadows.cpp ${CMAKE_CURRENT_SOURCE_DIR}/shaders/render.comp
+  ${CMAKE_CURRENT_SOURCE_DIR}/shaders/csm.comp)
 target_include_directories(rtas_streaming_shadows SYSTEM PRIVATE "${RTAS_STB_INCLUDE_DIR}")
 rtas_example(rtas_engine_adapter engine_adapter/engine_adapter.cpp)
 rtas_example(rtas_custom_allocator custom_allocator.cpp ${CMAKE_CURRENT_SOURCE_DIR}/shaders/hello.comp)

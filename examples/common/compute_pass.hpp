@@ -1,17 +1,26 @@
-// A compute pipeline for the examples' tracers: one descriptor set layout (the TLAS at the seed's set 0, binding 1,
-// plus storage buffers), push constants, and one descriptor set per frame in flight, so a frame's set is rewritten
-// only after that frame's fence wait (a set in use by a pending command buffer must not be updated).
+// A compute pipeline for the examples' passes: one descriptor set layout (the TLAS at the seed's set 0, binding 1,
+// unless the pass traces nothing, plus storage buffers), push constants, and one descriptor set per frame in
+// flight, so a frame's set is rewritten only after that frame's fence wait (a set in use by a pending command
+// buffer must not be updated). Calls Vulkan by its global names: include it after <volk.h> (the tests) or let it
+// include <vulkan/vulkan.h> (the examples, plain loader).
 #pragma once
+
+#ifndef VOLK_H_
+#  include <vulkan/vulkan.h>
+#endif
 
 #include <cstdint>
 #include <span>
 #include <vector>
 
 #include <rtas/vulkan/descriptors.hpp>
+#include <rtas_support/vk_support.hpp>
 
-#include "example_context.hpp"
+#include "vk_check.hpp"
 
 namespace example {
+
+using buffer = rtas_support::buffer;
 
 class compute_pass {
 public:
@@ -21,13 +30,17 @@ public:
     VkDescriptorPool pool = VK_NULL_HANDLE;
     std::vector<VkDescriptorSet> sets; // one per frame in flight
 
-    // spirv: a compute shader with the TLAS at set 0 `tlas_binding` and `storage_buffers` storage buffers at the
-    // bindings listed; push_bytes of push constants.
-    compute_pass(const context& ctx, std::span<const std::uint32_t> spirv, std::uint32_t tlas_binding,
-                 std::span<const std::uint32_t> storage_buffers, std::uint32_t push_bytes)
-        : device_(ctx.device) {
+    static constexpr std::uint32_t no_tlas = ~0u; // tlas_binding of a pass that traces no rays
+
+    // spirv: a compute shader with the TLAS at set 0 `tlas_binding` (or none: no_tlas) and `storage_buffers`
+    // storage buffers at the bindings listed; push_bytes of push constants. set_count descriptor sets: one per
+    // frame in flight.
+    compute_pass(VkDevice device, std::uint32_t set_count, std::span<const std::uint32_t> spirv,
+                 std::uint32_t tlas_binding, std::span<const std::uint32_t> storage_buffers, std::uint32_t push_bytes)
+        : device_(device) {
         std::vector<VkDescriptorSetLayoutBinding> b;
-        b.push_back(rtas::vk::tlas_layout_binding({.set = 0, .binding = tlas_binding, .stages = VK_SHADER_STAGE_COMPUTE_BIT}));
+        if (tlas_binding != no_tlas)
+            b.push_back(rtas::vk::tlas_layout_binding({.set = 0, .binding = tlas_binding, .stages = VK_SHADER_STAGE_COMPUTE_BIT}));
         for (std::uint32_t s : storage_buffers) {
             VkDescriptorSetLayoutBinding lb{};
             lb.binding = s;
@@ -67,15 +80,16 @@ public:
         check(vkCreateComputePipelines(device_, VK_NULL_HANDLE, 1, &cp, nullptr, &pipeline), "vkCreateComputePipelines");
         vkDestroyShaderModule(device_, module, nullptr);
 
-        const std::uint32_t n = ctx.frames_in_flight;
-        VkDescriptorPoolSize sizes[2] = {{VK_DESCRIPTOR_TYPE_ACCELERATION_STRUCTURE_KHR, n},
-                                         {VK_DESCRIPTOR_TYPE_STORAGE_BUFFER,
-                                          n * static_cast<std::uint32_t>(storage_buffers.size())}};
+        const std::uint32_t n = set_count;
+        std::vector<VkDescriptorPoolSize> sizes;
+        if (tlas_binding != no_tlas) sizes.push_back({VK_DESCRIPTOR_TYPE_ACCELERATION_STRUCTURE_KHR, n});
+        if (!storage_buffers.empty())
+            sizes.push_back({VK_DESCRIPTOR_TYPE_STORAGE_BUFFER, n * static_cast<std::uint32_t>(storage_buffers.size())});
         VkDescriptorPoolCreateInfo dp{};
         dp.sType = VK_STRUCTURE_TYPE_DESCRIPTOR_POOL_CREATE_INFO;
         dp.maxSets = n;
-        dp.poolSizeCount = storage_buffers.empty() ? 1u : 2u;
-        dp.pPoolSizes = sizes;
+        dp.poolSizeCount = static_cast<std::uint32_t>(sizes.size());
+        dp.pPoolSizes = sizes.data();
         check(vkCreateDescriptorPool(device_, &dp, nullptr, &pool), "vkCreateDescriptorPool");
         std::vector<VkDescriptorSetLayout> layouts(n, set_layout);
         sets.resize(n);
@@ -91,7 +105,7 @@ public:
     compute_pass& operator=(const compute_pass&) = delete;
     ~compute_pass() { destroy(); }
 
-    // Call before context::finish() (the device must be idle).
+    // Call before the device is destroyed (context::finish()), once the device is idle.
     void destroy() {
         if (device_ == VK_NULL_HANDLE) return;
         vkDestroyDescriptorPool(device_, pool, nullptr);
@@ -116,11 +130,11 @@ public:
 
     // Binds the pipeline and set `slot`, pushes `push` and dispatches.
     void dispatch(VkCommandBuffer cmd, std::uint32_t slot, const void* push, std::uint32_t push_bytes, std::uint32_t x,
-                  std::uint32_t y = 1) const {
+                  std::uint32_t y = 1, std::uint32_t z = 1) const {
         vkCmdBindPipeline(cmd, VK_PIPELINE_BIND_POINT_COMPUTE, pipeline);
         vkCmdBindDescriptorSets(cmd, VK_PIPELINE_BIND_POINT_COMPUTE, layout, 0, 1, &sets[slot], 0, nullptr);
         if (push_bytes) vkCmdPushConstants(cmd, layout, VK_SHADER_STAGE_COMPUTE_BIT, 0, push_bytes, push);
-        vkCmdDispatch(cmd, x, y, 1);
+        vkCmdDispatch(cmd, x, y, z);
     }
 
 private:

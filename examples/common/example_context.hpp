@@ -23,20 +23,13 @@
 #include <rtas/vulkan/features.hpp>
 #include <rtas_support/vk_support.hpp>
 
+#include "vk_check.hpp"
+
 #ifndef RTAS_EXAMPLE_CONFIG
 #  error "examples/config/rtas_config.hpp was not found: link the example to rtas_example_config"
 #endif
 
 namespace example {
-
-[[noreturn]] inline void fail(const std::string& what) {
-    std::fprintf(stderr, "error: %s\n", what.c_str());
-    std::exit(1);
-}
-
-inline void check(VkResult r, const char* what) {
-    if (r != VK_SUCCESS) fail(std::string(what) + " failed: VkResult " + std::to_string(static_cast<int>(r)));
-}
 
 template <class T>
 T must(rtas::result<T> r) {

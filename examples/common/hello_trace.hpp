@@ -14,7 +14,7 @@ namespace example {
 class hello_trace {
 public:
     hello_trace(const context& ctx, std::span<const std::uint32_t> spirv)
-        : ctx_(ctx), pass_(ctx, spirv, 1, storage_bindings, 0) {
+        : ctx_(ctx), pass_(ctx.device, ctx.frames_in_flight, spirv, 1, storage_bindings, 0) {
         for (std::uint32_t s = 0; s < ctx.frames_in_flight; ++s) {
             hits_.push_back(ctx.make_buffer(16 * 8, VK_BUFFER_USAGE_STORAGE_BUFFER_BIT, true));
             pass_.write_buffer(s, 2, hits_.back());
