@@ -75,6 +75,14 @@ if(RTAS_BUILD_GPU_TESTS)
         ENVIRONMENT "VK_DRIVER_FILES=${RTAS_LVP_ICD};VK_ICD_FILENAMES=${RTAS_LVP_ICD};RTAS_TEST_TRACE=pipeline")
     endif()
   endforeach()
+
+  # test_demo_shadows renders the streaming-shadows demo's scene through the demo's own passes
+  # (examples/common/shadow_*.hpp and their shaders), so the demo and its test share one render path.
+  find_package(glm REQUIRED CONFIG)
+  target_link_libraries(gpu_test_demo_shadows PRIVATE glm::glm)
+  target_include_directories(gpu_test_demo_shadows PRIVATE "${PROJECT_SOURCE_DIR}/examples")
+  rtas_embed_shaders(gpu_test_demo_shadows "${PROJECT_SOURCE_DIR}/examples/shaders/render.comp"
+    "${PROJECT_SOURCE_DIR}/examples/shaders/csm.comp")
 endif()
 
 if(EXISTS "${CMAKE_CURRENT_SOURCE_DIR}/compile_fail/CMakeLists.txt")

@@ -83,11 +83,10 @@ public:
             if (!c.supported) std::fprintf(stderr, "skipping %s: %s\n", c.properties.deviceName, c.why.c_str());
         auto chosen = rtas_support::pick_device(candidates);
         if (!chosen) fail("no Vulkan device with acceleration structures and ray query");
-        // render.comp reads buffer device addresses as 64-bit integers (SPIR-V Int64).
-        VkPhysicalDeviceFeatures core{};
-        core.shaderInt64 = VK_TRUE;
+        // The examples' shaders read buffer device addresses as uvec2 (GL_EXT_buffer_reference_uvec2), so no core
+        // feature beyond rtas's is needed (the tests' fixture device runs them too).
         static_cast<rtas_support::device_context&>(*this) =
-            must(rtas_support::create_device(inst, candidates[*chosen], {.core_features = core}));
+            must(rtas_support::create_device(inst, candidates[*chosen]));
         device_name = properties.deviceName;
 
         frame_cmd.resize(frames_in_flight);

@@ -219,9 +219,9 @@ static_assert(sizeof(cascade_gpu) == 80);
 
 // Fits cascade i to the part of the view frustum whose ray distance lies in [split[i-1], split[i]] (from where the
 // frustum first enters the scene's bounds, for cascade 0): an orthographic box along the sun, square in light space
-// around the slice (a 9x9 fan of frustum rays sampled at both distances, so the far cap's bulge is inside), grown by
-// `border_texels` for the PCF kernel. Its depth range spans the scene's bounds, so casters outside the slice but
-// between it and the sun are in the map.
+// around the slice (a 9x9 fan of frustum rays sampled at both distances, so the far cap's bulge is inside) clipped
+// to the scene's bounds, grown by `border_texels` for the PCF kernel. Its depth range spans the scene's bounds, so
+// casters outside the slice but between it and the sun are in the map.
 inline std::array<cascade_gpu, cascade_count> fit_cascades(const scene_geometry& g, int width, int height,
                                                            std::uint32_t map_size, float border_texels = 2.0f) {
     const glm::vec3 l = sun_direction;
@@ -250,12 +250,14 @@ inline std::array<cascade_gpu, cascade_count> fit_cascades(const scene_geometry&
     if (enter == std::numeric_limits<float>::max()) enter = 0.0f;
 
     std::array<cascade_gpu, cascade_count> out{};
-    // Light-space depth: the scene's bounds along -l.
+    // The scene's bounds in light space: the depth range, and the most a cascade needs to cover across.
     float zmin = std::numeric_limits<float>::max(), zmax = -zmin;
+    glm::vec2 scene_lo{std::numeric_limits<float>::max()}, scene_hi{-std::numeric_limits<float>::max()};
     for (int c = 0; c < 8; ++c) {
         const glm::vec3 p{(c & 1) ? g.hi.x : g.lo.x, (c & 2) ? g.hi.y : g.lo.y, (c & 4) ? g.hi.z : g.lo.z};
-        const float z = -(view * glm::vec4(p, 1.0f)).z;
-        zmin = std::min(zmin, z), zmax = std::max(zmax, z);
+        const glm::vec3 q = glm::vec3(view * glm::vec4(p, 1.0f));
+        zmin = std::min(zmin, -q.z), zmax = std::max(zmax, -q.z);
+        scene_lo = glm::min(scene_lo, glm::vec2(q)), scene_hi = glm::max(scene_hi, glm::vec2(q));
     }
     zmin -= 0.5f, zmax += 0.5f;
     for (std::uint32_t k = 0; k < cascade_count; ++k) {
@@ -268,6 +270,8 @@ inline std::array<cascade_gpu, cascade_count> fit_cascades(const scene_geometry&
                     const glm::vec2 q = glm::vec2(view * glm::vec4(eye + fan_ray(i, j) * t, 1.0f));
                     lo = glm::min(lo, q), hi = glm::max(hi, q);
                 }
+        // Nothing to shadow outside the scene: a slice reaching past it (the far cascade) fits to the scene.
+        lo = glm::max(lo, scene_lo), hi = glm::min(hi, scene_hi);
         const glm::vec2 mid = 0.5f * (lo + hi);
         float half = 0.5f * std::max(hi.x - lo.x, hi.y - lo.y);
         half *= static_cast<float>(map_size) / (static_cast<float>(map_size) - 2.0f * border_texels);

@@ -7,14 +7,14 @@
 // depth) before the dispatch; texel (x, y) of cascade k is maps[(k * map_size + y) * map_size + x].
 // Dispatch (ceil(max triangles per caster / 64), caster_count, cascade count).
 #extension GL_EXT_buffer_reference : require
-#extension GL_EXT_shader_explicit_arithmetic_types_int64 : require
+#extension GL_EXT_buffer_reference_uvec2 : require
 layout(local_size_x = 64) in;
 
 // One render object of the engine's draw list (std430, 96 bytes): its world transform and its surface's geometry.
 struct Caster {
     mat4 world;
-    uint64_t vertex_address; // the mesh's first vertex
-    uint64_t index_address;  // the surface's first index; 32-bit indices
+    uvec2 vertex_address; // the mesh's first vertex
+    uvec2 index_address;  // the surface's first index; 32-bit indices
     uint vertex_stride;      // bytes; the position is the vertex's first three floats
     uint triangle_count;
     uint pad0, pad1;

@@ -8,7 +8,7 @@
 #extension GL_EXT_ray_query : require
 #extension GL_GOOGLE_include_directive : require
 #extension GL_EXT_buffer_reference : require
-#extension GL_EXT_shader_explicit_arithmetic_types_int64 : require
+#extension GL_EXT_buffer_reference_uvec2 : require
 layout(local_size_x = 8, local_size_y = 8) in;
 
 layout(set = 0, binding = 1) uniform accelerationStructureEXT tlas;
@@ -17,8 +17,8 @@ layout(set = 0, binding = 1) uniform accelerationStructureEXT tlas;
 // One record per surface. An instance's custom index is its mesh's first surface record; the geometry index
 // picks the surface within the mesh (rtas builds one geometry per surface, in order).
 struct Surface {
-    uint64_t vertex_address;
-    uint64_t index_address; // this surface's first index; 32-bit indices
+    uvec2 vertex_address;
+    uvec2 index_address; // this surface's first index; 32-bit indices
     uint vertex_stride;     // bytes
     uint normal_offset;     // floats from the vertex start to its normal; 0: use the geometric normal
     uint checker;           // 1: modulate the albedo with a world-space checker (the ground)
