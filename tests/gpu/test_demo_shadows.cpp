@@ -94,15 +94,33 @@ const rendered_frame& frame() {
     return f;
 }
 
-// ---- the CPU ray cast: the scene's world-space triangles, per mesh behind its bounding box ----
+// ---- the CPU ray cast: the scene's world-space triangles, per mesh behind its bounding box, per row behind theirs ----
 struct cpu_mesh {
     std::vector<glm::vec3> p, n; // 3 per triangle: positions and vertex normals, world space
     glm::vec3 lo{std::numeric_limits<float>::max()}, hi{-std::numeric_limits<float>::max()};
     bool smooth = false; // render.comp shades props with their vertex normals, the ground with its face normal
 };
 
+// Consecutive meshes behind one box (props are placed row by row, so a group is about one row of the grid).
+struct cpu_group {
+    std::size_t first = 0, end = 0;
+    glm::vec3 lo{std::numeric_limits<float>::max()}, hi{-std::numeric_limits<float>::max()};
+};
+
+// The slab test: the part of [t0, t1] where o + t d lies in the box [lo, hi] (grown by a margin), or t0 > t1.
+bool clip_to_box(glm::vec3 o, glm::vec3 d, glm::vec3 lo, glm::vec3 hi, float& t0, float& t1) {
+    for (int a = 0; a < 3 && t0 <= t1; ++a) {
+        const float inv = 1.0f / d[a];
+        float ta = (lo[a] - 1e-3f - o[a]) * inv, tb = (hi[a] + 1e-3f - o[a]) * inv;
+        if (ta > tb) std::swap(ta, tb);
+        t0 = std::max(t0, ta), t1 = std::min(t1, tb);
+    }
+    return t0 <= t1;
+}
+
 struct cpu_scene {
     std::vector<cpu_mesh> meshes;
+    std::vector<cpu_group> groups;
     explicit cpu_scene(const example::scene_geometry& g) {
         for (std::size_t m = 0; m < g.meshes.size(); ++m) {
             cpu_mesh cm;
@@ -116,6 +134,11 @@ struct cpu_scene {
             }
             meshes.push_back(std::move(cm));
         }
+        for (std::size_t m = 0; m < meshes.size(); m = groups.back().end) { // the ground alone, then grid rows
+            cpu_group gr{m, m == 0 ? 1 : std::min(meshes.size(), m + g.grid_side)};
+            for (std::size_t i = gr.first; i < gr.end; ++i) gr.lo = glm::min(gr.lo, meshes[i].lo), gr.hi = glm::max(gr.hi, meshes[i].hi);
+            groups.push_back(gr);
+        }
     }
 
     struct hit {
@@ -125,22 +148,20 @@ struct cpu_scene {
     // Closest hit in [tmin, tmax] along unit d, or the first one found when `any`.
     std::optional<hit> trace(glm::vec3 o, glm::vec3 d, float tmin, float tmax, bool any) const {
         std::optional<hit> best;
-        for (std::size_t m = 0; m < meshes.size(); ++m) {
-            const cpu_mesh& cm = meshes[m];
-            float t0 = tmin, t1 = best ? best->t : tmax;
-            for (int a = 0; a < 3 && t0 <= t1; ++a) {
-                const float inv = 1.0f / d[a];
-                float ta = (cm.lo[a] - 1e-3f - o[a]) * inv, tb = (cm.hi[a] + 1e-3f - o[a]) * inv;
-                if (ta > tb) std::swap(ta, tb);
-                t0 = std::max(t0, ta), t1 = std::min(t1, tb);
-            }
-            if (t0 > t1) continue;
-            for (std::size_t i = 0; i < cm.p.size(); i += 3) {
-                auto v = [](glm::vec3 q) { return rtas_test::vec3{q.x, q.y, q.z}; };
-                const float t = intersect_triangle(v(o), v(d), v(cm.p[i]), v(cm.p[i + 1]), v(cm.p[i + 2]));
-                if (t >= tmin && t <= tmax && (!best || t < best->t)) {
-                    best = hit{t, m, i / 3};
-                    if (any) return best;
+        for (const cpu_group& gr : groups) {
+            float g0 = tmin, g1 = best ? best->t : tmax;
+            if (!clip_to_box(o, d, gr.lo, gr.hi, g0, g1)) continue;
+            for (std::size_t m = gr.first; m < gr.end; ++m) {
+                const cpu_mesh& cm = meshes[m];
+                float t0 = tmin, t1 = best ? best->t : tmax;
+                if (!clip_to_box(o, d, cm.lo, cm.hi, t0, t1)) continue;
+                for (std::size_t i = 0; i < cm.p.size(); i += 3) {
+                    auto v = [](glm::vec3 q) { return rtas_test::vec3{q.x, q.y, q.z}; };
+                    const float t = intersect_triangle(v(o), v(d), v(cm.p[i]), v(cm.p[i + 1]), v(cm.p[i + 2]));
+                    if (t >= tmin && t <= tmax && (!best || t < best->t)) {
+                        best = hit{t, m, i / 3};
+                        if (any) return best;
+                    }
                 }
             }
         }
