@@ -2,7 +2,7 @@
 #define RTAS_BUILD_QUEUE_HPP
 
 // Frame-sliced BLAS build queue: dedup by handle, cancel, priority with aging, a per-frame budget in builds,
-// triangles and bytes, and bounded retries.
+// triangles, bytes and a linear cost (predicted time), and bounded retries.
 //
 // Order: highest effective priority first, effective = priority + aging_per_frame * (frame - enqueued_frame);
 // ties go first-come first-served. With aging_per_frame > 0 every job eventually outranks any newer job, so none
@@ -51,6 +51,11 @@ struct build_budget {
     std::uint32_t max_builds = 0;    // BLAS builds per slice
     std::uint64_t max_triangles = 0; // sum of job triangles per slice
     std::uint64_t max_bytes = 0;     // sum of job bytes per slice (BLAS + scratch estimate)
+    // A linear cost limit, e.g. predicted GPU nanoseconds (rtas::time_slice fills it from rtas::cost_model): a job
+    // costs cost_per_build + cost_per_triangle * triangles, and the slice's sum stays within max_cost.
+    double max_cost = 0;
+    double cost_per_build = 0;
+    double cost_per_triangle = 0;
 };
 
 // Counters over a build queue's lifetime (basic_build_queue::stats()).
@@ -204,6 +209,7 @@ public:
                                          : budget.max_builds == 0 ? limit_
                                                                   : std::min(limit_, budget.max_builds);
         std::uint64_t tris = 0, bytes = 0;
+        double cost = 0;
         while (!heap_.empty()) {
             const build_job& top = heap_[0].job;
             if (!is_live(top.handle)) {
@@ -213,10 +219,12 @@ public:
             }
             const bool fits = (max_builds == 0 || slice_.size() + 1 <= max_builds) &&
                               (budget.max_triangles == 0 || tris + top.triangles <= budget.max_triangles) &&
-                              (budget.max_bytes == 0 || bytes + top.bytes <= budget.max_bytes);
+                              (budget.max_bytes == 0 || bytes + top.bytes <= budget.max_bytes) &&
+                              (budget.max_cost == 0 || cost + job_cost(budget, top) <= budget.max_cost);
             if (!fits && !slice_.empty()) break;
             tris += top.triangles;
             bytes += top.bytes;
+            cost += job_cost(budget, top);
             slice_.push_back(top);
             erase_at(0);
             if (!fits) break; // an oversized job goes alone
@@ -326,6 +334,9 @@ private:
         std::uint64_t ready_frame; // the first frame it may be built again
     };
 
+    static double job_cost(const build_budget& b, const build_job& j) noexcept {
+        return b.cost_per_build + b.cost_per_triangle * static_cast<double>(j.triangles);
+    }
     std::int64_t score(const build_job& j) const noexcept {
         return std::int64_t(j.priority) - std::int64_t(info_.aging_per_frame) * std::int64_t(j.enqueued_frame);
     }
