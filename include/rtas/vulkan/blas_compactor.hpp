@@ -131,6 +131,11 @@ public:
                 fail(rep, i, make_vk_error(qr, "blas_builder::record_compactions: vkGetQueryPoolResults failed"));
                 continue;
             }
+            if (size != 0 && size <= obj.size) {
+                ++rep.queried;
+                rep.queried_bytes_before += obj.size;
+                rep.queried_bytes_after += size;
+            }
             if (size == 0 || size > obj.size || obj.size - size < s_->min_saving) {
                 release_slot(obj);
                 ++rep.skipped;

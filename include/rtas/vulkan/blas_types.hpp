@@ -124,6 +124,11 @@ struct blas_compaction_report {
     std::uint32_t failed = 0;    // allocation or creation failed: original kept, query kept (retried next call)
     VkDeviceSize bytes_before = 0; // sizes of the recorded originals
     VkDeviceSize bytes_after = 0;  // sizes of their compacted copies
+    // Every compacted size read this call (recorded or skipped): how many, their originals' and compacted sizes
+    // (what compaction would save on this device; rtas::compaction_advisor learns from it).
+    std::uint32_t queried = 0;
+    VkDeviceSize queried_bytes_before = 0;
+    VkDeviceSize queried_bytes_after = 0;
     rtas::error last_error{};      // the last failure, if failed > 0
     std::size_t last_error_object = 0; // its index in the objects span (to name the mesh), if failed > 0
 

@@ -64,6 +64,10 @@ struct block_allocator_create_info {
     VkDeviceSize dedicated_threshold = VkDeviceSize{16} << 20; // 16 MiB
     // Empty shared blocks kept per kind for reuse instead of being freed.
     std::uint32_t empty_blocks_kept = 1;
+    // Two different queue families: every buffer is VK_SHARING_MODE_CONCURRENT over both (BLAS built on an async
+    // compute queue, read on the graphics queue, without ownership transfers: rtas/vulkan/async_builds.hpp).
+    // Otherwise (the default) EXCLUSIVE.
+    std::uint32_t concurrent_queue_families[2] = {VK_QUEUE_FAMILY_IGNORED, VK_QUEUE_FAMILY_IGNORED};
 };
 
 // Counters of a block_allocator. Plain snapshot.
@@ -364,6 +368,12 @@ private:
         bci.size = size;
         bci.usage = usage_of(kind);
         bci.sharingMode = VK_SHARING_MODE_EXCLUSIVE;
+        const std::uint32_t* shared = s_.info.concurrent_queue_families;
+        if (shared[0] != VK_QUEUE_FAMILY_IGNORED && shared[1] != VK_QUEUE_FAMILY_IGNORED && shared[0] != shared[1]) {
+            bci.sharingMode = VK_SHARING_MODE_CONCURRENT; // two distinct families (VUID-VkBufferCreateInfo-sharingMode-00914)
+            bci.queueFamilyIndexCount = 2;
+            bci.pQueueFamilyIndices = shared;
+        }
         VkBuffer buffer = VK_NULL_HANDLE;
         if (VkResult r = d.CreateBuffer(d.device, &bci, d.allocation_callbacks, &buffer); r != VK_SUCCESS)
             return make_vk_error(r, "block_allocator: vkCreateBuffer of " + std::to_string(size) + " bytes failed");

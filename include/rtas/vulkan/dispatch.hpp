@@ -26,12 +26,15 @@ constexpr T make_info(VkStructureType type) noexcept {
     return t;
 }
 
-// Instance-level functions rtas uses: feature, property and format queries, memory types.
+// Instance-level functions rtas uses: feature, property and format queries, memory types, memory budgets
+// (GetPhysicalDeviceMemoryProperties2 with VK_EXT_memory_budget), queue families' timestamp bits.
 #define RTAS_VK_INSTANCE_FUNCTIONS(X)                                                                             \
     X(GetPhysicalDeviceProperties2)                                                                               \
     X(GetPhysicalDeviceFeatures2)                                                                                 \
     X(GetPhysicalDeviceFormatProperties)                                                                          \
     X(GetPhysicalDeviceMemoryProperties)                                                                          \
+    X(GetPhysicalDeviceMemoryProperties2)                                                                         \
+    X(GetPhysicalDeviceQueueFamilyProperties)                                                                     \
     X(EnumerateDeviceExtensionProperties)
 
 // Device-level functions rtas calls (Vulkan 1.2 core + VK_KHR_acceleration_structure): exactly these, so a driver
@@ -52,6 +55,7 @@ constexpr T make_info(VkStructureType type) noexcept {
     X(GetQueryPoolResults)                                                                                        \
     X(CmdResetQueryPool)                                                                                          \
     X(CmdPipelineBarrier)                                                                                         \
+    X(CmdWriteTimestamp)                                                                                          \
     X(CmdCopyBuffer)                                                                                              \
     X(UpdateDescriptorSets)                                                                                       \
     X(CreateAccelerationStructureKHR)                                                                             \

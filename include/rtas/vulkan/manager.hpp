@@ -73,6 +73,7 @@
 #include "rtas/traits.hpp"
 #include "rtas/vulkan/blas_builder.hpp"
 #include "rtas/vulkan/descriptors.hpp"
+#include "rtas/vulkan/device_budgets.hpp"
 #include "rtas/vulkan/dispatch.hpp"
 #include "rtas/vulkan/memory.hpp"
 #include "rtas/vulkan/manager_types.hpp"
@@ -120,6 +121,14 @@ public:
         if (!b) return std::move(b).error();
         s.blas.emplace(std::move(*b));
         s.cache.set_surface_limits(s.blas->validator().limits()); // reject at request() what the builder would
+        auto budgets = detail::device_budgets::create(d, info.device, info.frames_in_flight);
+        if (!budgets) return std::move(budgets).error();
+        s.budgets.emplace(std::move(*budgets));
+        if (info.device.async.enabled) { // refits keep their own scratch: the build queue's is never shared
+            auto rb = basic_blas_builder<Allocator>::create(d, *s.alloc, info.blas);
+            if (!rb) return std::move(rb).error();
+            s.refit_blas.emplace(std::move(*rb));
+        }
         auto t = basic_tlas_builder<Allocator>::create(d, *s.alloc, {info.frames_in_flight, info.tlas});
         if (!t) return std::move(t).error();
         s.tlas.emplace(std::move(*t));
@@ -160,6 +169,7 @@ public:
         s_->stats.frames++;
         s_->stats.objects_destroyed += s_->ring->collect(completed);
         s_->stats.blas_removed += s_->cache.collect_expired(retire_payload()); // meshes whose shared_ptr owner died
+        s_->budgets->begin_frame(completed, s_->cache); // timestamps read; the byte budget from the device's
         s_->stats.blas_evicted += s_->cache.begin_frame(frame, completed, retire_payload());
         return {};
     }
@@ -188,6 +198,7 @@ public:
         s_->written_surfaces.clear();
         s_->tlas->abandon(s_->contract.frame());
         if (s_->retained) s_->retained->abandon(s_->contract.frame());
+        s_->budgets->abandon(s_->contract.frame());
         s_->contract.abandon();
         s_->current_tlas = VK_NULL_HANDLE;
         return {};
@@ -294,8 +305,38 @@ public:
     // within `budget`. Ends with the barrier that makes the results visible to the TLAS build. Call once per
     // frame, before build_tlas: after it (or outside a frame, or after shutdown) nothing is recorded and
     // first_error says errc::out_of_order (BLAS written after the TLAS build would have no barrier to the readers).
+    // With manager_create_info::device.gpu_time.frame_ns set, `budget` is where the GPU-time budget starts from
+    // and what it keeps (rtas::time_slice): the slice is what the measured cost model fits into that time.
     pump_report pump(VkCommandBuffer cmd) { return pump(cmd, s_->info.budget); }
-    pump_report pump(VkCommandBuffer cmd, const build_budget& budget) {
+    pump_report pump(VkCommandBuffer cmd, const build_budget& budget) { return pump_into(cmd, cmd, budget); }
+
+    // pump with the new BLAS builds on a second queue (device.async.enabled; rtas/vulkan/async_builds.hpp): the
+    // builds and their compacted-size queries go into build_cmd, which the engine submits to its build queue
+    // and signals a semaphore that the submission of graphics_cmd waits for at the AS-build stage; compaction
+    // copies, refits and, when the families differ with exclusive ownership, the acquire of each new BLAS go into
+    // graphics_cmd (the release into build_cmd). On one queue: submit build_cmd before graphics_cmd. Errors as
+    // pump's; errc::invalid_argument when async builds were not enabled at create().
+    pump_report pump_async(VkCommandBuffer build_cmd, VkCommandBuffer graphics_cmd) {
+        return pump_async(build_cmd, graphics_cmd, s_->info.budget);
+    }
+    pump_report pump_async(VkCommandBuffer build_cmd, VkCommandBuffer graphics_cmd, const build_budget& budget) {
+        if (s_ != nullptr && !s_->info.device.async.enabled) {
+            pump_report rep;
+            rep.first_error = make_error(errc::invalid_argument, "pump_async: device.async.enabled was not set at create()");
+            return rep;
+        }
+        return pump_into(build_cmd, graphics_cmd, budget);
+    }
+
+    // What the device budgets say now: the cost model's estimates, the last budget, the memory budget, the
+    // compaction advice (rtas/vulkan/device_budgets.hpp).
+    device_budget_stats device_stats() const noexcept {
+        RTAS_ASSERT(s_ != nullptr && s_->budgets.has_value(), "manager::device_stats: after a move");
+        return s_->budgets->stats();
+    }
+
+private:
+    pump_report pump_into(VkCommandBuffer build_cmd, VkCommandBuffer cmd, const build_budget& budget) {
         pump_report rep;
         if (auto e = frame_call_error("pump")) {
             rep.first_error = std::move(*e);
@@ -308,11 +349,27 @@ public:
                                              "frame's ray queries; call pump before build_tlas");
             return rep;
         }
+        detail::device_budgets& db = *s_->budgets;
+        const std::uint64_t f = s_->contract.frame();
+        db.start_pump();
+        if (!s_->compacting.empty()) db.begin_phase(cmd, f, work_kind::compaction);
         record_compactions(cmd, rep);
+        db.end_phase(cmd, f, work_kind::compaction, rep.compaction.recorded, double(rep.compaction.bytes_before));
+        db.on_compactions(rep.compaction);
+        if (s_->refit_count != 0) db.begin_phase(cmd, f, work_kind::refit);
         record_refits(cmd, rep);
-        record_builds(cmd, budget, rep);
+        db.end_phase(cmd, f, work_kind::refit, rep.refit, double(rep.refit_triangles));
+        if (!s_->queue.empty()) db.begin_phase(build_cmd, f, work_kind::build);
+        record_builds(build_cmd, db.slice_budget(budget), rep);
+        db.end_phase(build_cmd, f, work_kind::build, rep.built, double(rep.triangles));
+        if (db.async().transfers() && !s_->built_storage.empty()) { // queue-family ownership of the new BLAS
+            detail::record_ownership_transfer(*s_->d, build_cmd, s_->built_storage, db.async(), true, s_->barriers);
+            detail::record_ownership_transfer(*s_->d, cmd, s_->built_storage, db.async(), false, s_->barriers);
+        }
         return rep;
     }
+
+public:
 
     // ---- TLAS ---------------------------------------------------------------------------------------------------
     // Packs `dc` into this frame's instance buffer (one instance per mesh placement; objects whose BLAS is not
@@ -439,7 +496,9 @@ public:
         s_->current_tlas = VK_NULL_HANDLE;
         s_->retained.reset();
         s_->tlas.reset();
+        s_->refit_blas.reset();
         s_->blas.reset();
+        s_->budgets.reset();
         s_->stats.objects_destroyed += s_->ring->flush();
         s_->ring.reset();
         s_->owned_alloc.reset();
@@ -707,7 +766,8 @@ private:
         }
         s_->refit_count = 0;
         if (s_->refit_inputs.empty()) return;
-        auto results = s_->blas->record_refits(cmd, s_->refit_inputs, s_->contract.frame(), *s_->ring);
+        auto& builder = s_->refit_blas ? *s_->refit_blas : *s_->blas; // async builds: refits' own scratch
+        auto results = builder.record_refits(cmd, s_->refit_inputs, s_->contract.frame(), *s_->ring);
         for (std::size_t i = 0; i < results.size(); ++i) {
             if (!results[i]) {
                 note_error(rep, about(s_->refit_handles[i], results[i].error()));
@@ -718,11 +778,13 @@ private:
             notify_ready(s_->refit_handles[i], /*refit=*/true);
             note_written(s_->refit_handles[i], s_->refit_inputs[i].surfaces);
             ++rep.refit;
+            for (const surface_desc& sd : s_->refit_inputs[i].surfaces) rep.refit_triangles += sd.triangle_count;
         }
         s_->stats.blas_refit += rep.refit;
     }
 
     void record_builds(VkCommandBuffer cmd, const build_budget& budget, pump_report& rep) {
+        s_->built_storage.clear();
         if (s_->queue.empty()) return;
         auto slice = s_->queue.next_slice(budget, s_->contract.frame(), [this](blas_handle h) { return s_->cache.wants_build(h); });
         if (slice.empty()) return;
@@ -737,7 +799,7 @@ private:
             in.surfaces = e->surfaces;
             in.allow_update = e->deformable;
             in.prefer_fast_build = e->deformable;
-            in.allow_compaction = s_->info.compaction && !e->deformable;
+            in.allow_compaction = s_->info.compaction && !e->deformable && s_->budgets->want_compaction();
             if (s_->d->SetDebugUtilsObjectNameEXT != nullptr)
                 in.name = s_->build_names.emplace_back("rtas blas " + (e->debug_name.empty() ? e->name() : e->debug_name));
             s_->build_inputs.push_back(in);
@@ -750,6 +812,7 @@ private:
                 const VkDeviceAddress address = o.address;
                 const VkDeviceSize size = o.size;
                 const bool compacts = o.compaction_query >= 0;
+                if (s_->budgets->async().transfers()) s_->built_storage.push_back(o.storage);
                 if (auto r = s_->cache.mark_built(j.handle, std::move(o), address, size); !r) {
                     note_error(rep, about(j.handle, r.error()));
                     s_->blas->retire(results[i].value(), s_->contract.frame(), *s_->ring);
@@ -798,6 +861,8 @@ private:
         std::optional<basic_blas_builder<Allocator>> blas;
         std::optional<basic_tlas_builder<Allocator>> tlas;
         std::optional<basic_retained_tlas<Allocator>> retained; // the retained path, created on first use
+        std::optional<detail::device_budgets> budgets; // GPU time, memory budget, compaction advice, async builds
+        std::optional<basic_blas_builder<Allocator>> refit_blas; // async builds only: refits' own scratch
         frame_contract contract;     // the frame numbers (frame(), completed_frame()) and the per-frame slots
         VkAccelerationStructureKHR current_tlas = VK_NULL_HANDLE; // this frame's TLAS: null until its build_tlas succeeded
         manager_stats stats{};
@@ -814,6 +879,8 @@ private:
         std::vector<blas_build_input> build_inputs;
         std::vector<std::string> build_names; // debug names the build inputs view
         std::vector<written_blas> written;         // BLAS this frame wrote (abandon_frame)
+        std::vector<allocation> built_storage;     // async builds across families: storage of this pump's new BLAS
+        std::vector<VkBufferMemoryBarrier> barriers; // their release and acquire
         std::vector<surface_desc> written_surfaces;
     };
 

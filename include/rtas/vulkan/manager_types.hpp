@@ -17,6 +17,7 @@
 #include "rtas/result.hpp"
 #include "rtas/tlas_packer.hpp"
 #include "rtas/vulkan/blas_builder.hpp"
+#include "rtas/vulkan/device_budgets.hpp"
 #include "rtas/vulkan/memory.hpp"
 #include "rtas/vulkan/tlas_builder.hpp"
 
@@ -47,6 +48,9 @@ struct manager_create_info {
     tlas_packer_create_info packer{.coalesce = true, .spatial_order = true};
     block_allocator_create_info memory{}; // used when the manager owns its allocator
     deferred_delete_create_info deletes{};
+    // Budgets that follow the device: a GPU-time budget, the byte budget from VK_EXT_memory_budget, compaction
+    // only where it saves memory (on by default), builds on a second queue (rtas/vulkan/device_budgets.hpp).
+    device_budget_options device{};
 };
 
 // What one pump() recorded.
@@ -56,6 +60,7 @@ struct pump_report {
     std::uint32_t backed_off = 0;       // of which out of memory: retried after a backoff (queue.backoff_frames)
     std::uint32_t gave_up = 0;          // of which the queue gave up on (entry marked failed)
     std::uint32_t refit = 0;            // deformable BLAS refit (MODE_UPDATE) or rebuilt
+    std::uint64_t refit_triangles = 0;  // triangles of those refits
     std::uint64_t triangles = 0;        // triangles of the builds recorded
     blas_compaction_report compaction{}; // compaction copies recorded this frame
     std::optional<error> first_error;   // the first failure's error, if any
