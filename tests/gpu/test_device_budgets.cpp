@@ -1,0 +1,389 @@
+// rtas/vulkan/device_budgets.hpp on lavapipe, under validation: the GPU-time budget (timestamps read back without
+// waiting, the cost model fitted from them, slices clamped to the time), the byte budget from VK_EXT_memory_budget
+// (budget numbers injected through the dispatch table), compaction turning itself off where it saves nothing
+// (lavapipe's compacted size is the original's), and the single-queue path of async builds.
+#include <doctest/doctest.h>
+
+#include "support/gpu_fixture.hpp"
+#include "support/scenario.hpp"
+#include "support/test_geometry.hpp"
+
+#include <rtas/vulkan/manager.hpp>
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <map>
+#include <memory>
+#include <vector>
+
+using namespace rtas_test;
+
+namespace {
+
+// Meshes of varied size (one strip of n x n quads per surface, n = 2..25: 8 to 1250 triangles a surface), placed one
+// per cell of a `cols`-wide grid.
+struct stream_scene {
+    std::vector<std::unique_ptr<scn::mesh>> meshes;
+    scn::draw_list draws;
+    int cols = 0;
+    stream_scene(int count, int cols_, bool varied = true) : cols(cols_) {
+        for (int i = 0; i < count; ++i) {
+            const int n = varied ? 2 + (i * 7) % 24 : 4;
+            meshes.push_back(std::make_unique<scn::mesh>(std::uint64_t(i + 1), 1 + i % 2, n, 0.1f + 0.01f * float(i % 10)));
+            draws.objects.push_back({meshes.back().get(), i % cols, i / cols, std::uint32_t(i + 1)});
+        }
+    }
+    int rows() const { return (int(meshes.size()) + cols - 1) / cols; }
+};
+
+rtas::vk::manager_create_info base_info() {
+    rtas::vk::manager_create_info info;
+    info.frames_in_flight = 2;
+    info.tlas.reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT | VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR;
+    return info;
+}
+
+template <class Manager>
+rtas::vk::pump_report frame(Manager& mgr, scn::frame_loop& loop, const scn::draw_list& draws) {
+    VkCommandBuffer cmd = loop.begin();
+    REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
+    auto rep = mgr.pump(cmd);
+    CHECK_FALSE(rep.first_error.has_value());
+    REQUIRE(mgr.build_tlas(cmd, draws).has_value());
+    loop.submit();
+    return rep;
+}
+
+// ---- memory budget injection: the real query, then the test's numbers for the followed heap -------------------
+PFN_vkGetPhysicalDeviceMemoryProperties2 g_real_memory_properties2 = nullptr;
+VkDeviceSize g_heap_budget = 0; // injected heapBudget (0: the driver's)
+VkDeviceSize g_heap_usage = 0;  // injected heapUsage
+
+void VKAPI_CALL injected_memory_properties2(VkPhysicalDevice pd, VkPhysicalDeviceMemoryProperties2* p) {
+    g_real_memory_properties2(pd, p);
+    for (auto* s = static_cast<VkBaseOutStructure*>(p->pNext); s != nullptr; s = s->pNext)
+        if (s->sType == VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_MEMORY_BUDGET_PROPERTIES_EXT && g_heap_budget != 0) {
+            auto* b = reinterpret_cast<VkPhysicalDeviceMemoryBudgetPropertiesEXT*>(s);
+            for (std::uint32_t h = 0; h < p->memoryProperties.memoryHeapCount; ++h) {
+                b->heapBudget[h] = g_heap_budget;
+                b->heapUsage[h] = g_heap_usage;
+            }
+        }
+}
+
+PFN_vkEnumerateDeviceExtensionProperties g_real_enumerate = nullptr;
+// The physical device's extensions without VK_EXT_memory_budget.
+VkResult VKAPI_CALL enumerate_without_budget(VkPhysicalDevice pd, const char* layer, std::uint32_t* count,
+                                             VkExtensionProperties* out) {
+    std::uint32_t n = 0;
+    g_real_enumerate(pd, layer, &n, nullptr);
+    std::vector<VkExtensionProperties> all(n);
+    g_real_enumerate(pd, layer, &n, all.data());
+    std::erase_if(all, [](const VkExtensionProperties& e) {
+        return std::strcmp(e.extensionName, VK_EXT_MEMORY_BUDGET_EXTENSION_NAME) == 0;
+    });
+    if (out == nullptr) {
+        *count = std::uint32_t(all.size());
+        return VK_SUCCESS;
+    }
+    const std::uint32_t k = std::min<std::uint32_t>(*count, std::uint32_t(all.size()));
+    std::copy_n(all.begin(), k, out);
+    *count = k;
+    return k < all.size() ? VK_INCOMPLETE : VK_SUCCESS;
+}
+
+} // namespace
+
+TEST_CASE("GPU-time budget: timestamps read without waiting fit the cost model, and the time clamps each slice") {
+    stream_scene sc(160, 16);
+    rtas::vk::manager_create_info info = base_info();
+    info.compaction = false;
+    info.budget = {.max_builds = 64, .max_triangles = 4000}; // the warm-up slices: a few meshes a frame
+    info.device.gpu_time.frame_ns = 400e3; // 0.4 ms of lavapipe time per frame
+    info.device.gpu_time.queue_family_index = gpu().queue_family;
+    info.device.gpu_time.fit.min_samples = 4;
+    auto made = rtas::vk::manager::create(gpu().d, info);
+    REQUIRE_MESSAGE(made, (made ? "" : made.error().message));
+    auto mgr = std::move(*made);
+    scn::frame_loop loop(2);
+
+    std::map<std::uint64_t, rtas::vk::pump_report> pumped;
+    int clamped = 0, warmup_frames = 0, over_alone = 0;
+    std::vector<double> rel_errors;
+    for (int f = 0; f < 400; ++f) {
+        auto rep = frame(mgr, loop, sc.draws);
+        pumped[loop.frame()] = rep;
+        const auto st = mgr.device_stats(); // as pump saw it: samples arrive in begin_frame only
+        REQUIRE(st.timed);
+        if (!st.ready[0]) {
+            ++warmup_frames;
+            CHECK(st.last_budget.max_cost == 0); // the configured budget until the fit has samples
+        } else if (rep.built > 0) {
+            // The slice the time allowed: within max_cost as the model priced it, or one job alone.
+            const double priced = st.last_budget.cost_per_build * rep.built + st.last_budget.cost_per_triangle * double(rep.triangles);
+            CHECK(st.last_budget.max_cost > 0);
+            if (rep.built == 1) over_alone += priced > st.last_budget.max_cost;
+            else CHECK(priced <= st.last_budget.max_cost * (1 + 1e-9));
+            if (mgr.queue().size() > 0 && rep.built < 64) ++clamped; // the configured 64 builds would have taken more
+        }
+        // The newest timed frame against what the model predicts for its builds now.
+        const std::uint64_t timed = st.timer.last_frame;
+        if (st.ready[0] && timed != 0 && pumped.count(timed) && pumped[timed].built > 0) {
+            const auto& p = pumped[timed];
+            const double predicted = st.estimate[0].predict(p.built, double(p.triangles));
+            const double measured = st.timer.last_ns[0];
+            if (measured > 0) rel_errors.push_back(std::fabs(predicted - measured) / measured);
+        }
+        if (mgr.queue().empty() && f > 10) break;
+    }
+    loop.wait_all();
+    const auto st = mgr.device_stats();
+    MESSAGE("lavapipe build cost: " << st.estimate[0].per_item << " ns per build + " << st.estimate[0].per_unit
+                                    << " ns per triangle, " << st.samples[0] << " samples; " << warmup_frames
+                                    << " warm-up frames, " << clamped << " clamped, " << over_alone << " alone over");
+    CHECK(mgr.queue().empty());
+    CHECK(mgr.stats().blas_built == sc.meshes.size());
+    CHECK(st.samples[0] >= 4);
+    CHECK(st.timer.timed >= st.samples[0]);
+    CHECK(st.timer.given_up == 0);
+    CHECK(st.estimate[0].per_item + st.estimate[0].per_unit > 0);
+    CHECK(warmup_frames >= 4);
+    CHECK(clamped > 0);
+    // The fit predicts lavapipe's build time of a frame: the median error of the later frames is bounded (lavapipe
+    // builds on CPU threads that share the machine: its times are noisy; the CPU test checks convergence itself).
+    REQUIRE(rel_errors.size() >= 4);
+    std::sort(rel_errors.begin(), rel_errors.end());
+    MESSAGE("median relative prediction error " << rel_errors[rel_errors.size() / 2]);
+    CHECK(rel_errors[rel_errors.size() / 2] < 0.75);
+}
+
+TEST_CASE("memory budget: the LRU byte budget follows the reported heap budget, and a drop evicts idle BLAS") {
+    rtas::vk::dispatch d = gpu().d;
+    g_real_memory_properties2 = d.GetPhysicalDeviceMemoryProperties2;
+    d.GetPhysicalDeviceMemoryProperties2 = &injected_memory_properties2;
+    g_heap_budget = VkDeviceSize{16} << 30;
+    g_heap_usage = VkDeviceSize{1} << 30;
+
+    stream_scene sc(24, 8);
+    rtas::vk::manager_create_info info = base_info();
+    info.device.memory = {.enabled = true, .fraction = 0.5};
+    const rtas::lru_policy configured{.byte_budget = 4096, .min_idle_frames = 2}; // alone, it would evict every idle BLAS
+    using lru_manager = rtas::vk::basic_manager<rtas::lru_policy>;
+    auto made = lru_manager::create(d, info, nullptr, configured);
+    REQUIRE_MESSAGE(made, (made ? "" : made.error().message));
+    auto mgr = std::move(*made);
+    scn::frame_loop loop(2);
+    for (int f = 0; f < 40 && !(mgr.queue().empty() && f > 4); ++f) frame(mgr, loop, sc.draws);
+    REQUIRE(mgr.queue().empty());
+    frame(mgr, loop, sc.draws);
+    auto st = mgr.device_stats();
+    REQUIRE(st.memory_budget); // lavapipe lists VK_EXT_memory_budget
+    const std::uint64_t resident = mgr.cache().resident_bytes();
+    CHECK(resident > 0);
+    CHECK(st.memory.heap_budget == g_heap_budget);
+    CHECK(st.memory.heap_usage == g_heap_usage);
+    // fraction x (budget - (usage - what rtas holds)), read at this frame's begin_frame (nothing was built since).
+    CHECK(st.byte_budget == std::uint64_t(0.5 * double(g_heap_budget - (g_heap_usage - resident))));
+    CHECK(mgr.cache().policy().byte_budget == st.byte_budget);
+    CHECK(mgr.stats().blas_evicted == 0);
+
+    // The device reports less headroom: others use all but a quarter of what rtas holds. Only the first 4 meshes
+    // stay on screen; the idle ones go, least recently used first, until rtas fits the eighth it may keep.
+    g_heap_budget = g_heap_usage - resident + resident / 4;
+    scn::draw_list few;
+    few.objects.assign(sc.draws.objects.begin(), sc.draws.objects.begin() + 4);
+    for (int f = 0; f < 8; ++f) frame(mgr, loop, few);
+    loop.wait_all();
+    st = mgr.device_stats();
+    CHECK(mgr.stats().blas_evicted > 0);
+    CHECK(st.byte_budget < resident / 4);
+    CHECK(mgr.cache().resident_bytes() < resident);
+    CHECK(mgr.cache().resident_bytes() <= std::max<std::uint64_t>(st.byte_budget, 1) + resident / 2);
+    mgr.shutdown();
+    g_heap_budget = 0;
+}
+
+TEST_CASE("memory budget: without VK_EXT_memory_budget the configured byte budget stands") {
+    rtas::vk::dispatch d = gpu().d;
+    g_real_enumerate = d.EnumerateDeviceExtensionProperties;
+    d.EnumerateDeviceExtensionProperties = &enumerate_without_budget;
+    rtas::vk::manager_create_info info = base_info();
+    info.device.memory = {.enabled = true, .fraction = 0.5};
+    using lru_manager = rtas::vk::basic_manager<rtas::lru_policy>;
+    auto made = lru_manager::create(d, info, nullptr, rtas::lru_policy{.byte_budget = 12345});
+    REQUIRE(made);
+    auto mgr = std::move(*made);
+    stream_scene sc(4, 4);
+    scn::frame_loop loop(2);
+    for (int f = 0; f < 4; ++f) frame(mgr, loop, sc.draws);
+    loop.wait_all();
+    CHECK_FALSE(mgr.device_stats().memory_budget);
+    CHECK(mgr.cache().policy().byte_budget == 12345);
+}
+
+TEST_CASE("compaction turns itself off where it saves nothing (lavapipe: 0%), and keeps sampling rarely") {
+    const auto& d = counting_dispatch();
+    counts().reset();
+    stream_scene sc(64, 8);
+    rtas::vk::manager_create_info info = base_info();
+    info.budget = {.max_builds = 4};
+    info.device.compaction = {.min_saving = 0.02, .min_samples = 4, .sample_every = 8, .decay = 1};
+    auto made = rtas::vk::manager::create(d, info);
+    REQUIRE(made);
+    auto mgr = std::move(*made);
+    scn::frame_loop loop(2);
+    std::vector<int> queries_per_frame;
+    for (int f = 0; f < 60 && !(mgr.queue().empty() && f > 20); ++f) {
+        const int before = counts()[vk_fn::CmdWriteAccelerationStructuresPropertiesKHR];
+        frame(mgr, loop, sc.draws);
+        queries_per_frame.push_back(counts()[vk_fn::CmdWriteAccelerationStructuresPropertiesKHR] - before);
+    }
+    loop.wait_all();
+    for (int f = 0; f < 3; ++f) frame(mgr, loop, sc.draws); // the last queries are read
+    loop.wait_all();
+    const auto st = mgr.device_stats();
+    MESSAGE("lavapipe compaction saving " << st.compaction_saving << " over " << st.compaction_samples << " queries");
+    CHECK(mgr.stats().blas_built == sc.meshes.size());
+    CHECK_FALSE(st.compaction_enabled);
+    CHECK(st.compaction_saving < 0.02);
+    CHECK(st.compaction_samples >= 4);
+    CHECK(mgr.stats().blas_compacted == 0); // nothing saved: never copied
+    // The first builds asked (4 queries before the first answers arrive, a frame or two of builds more), then
+    // only one build in eight.
+    int queries = 0;
+    for (int q : queries_per_frame) queries += q;
+    CHECK(queries < 32);
+    CHECK(st.builds_without_compaction > 24);
+    CHECK(mgr.blas_builder().stats().compaction_queries_in_use == 0);
+    // The last frames of the stream asked for no query at all, or for the rare sample.
+    const std::size_t n = queries_per_frame.size();
+    REQUIRE(n > 8);
+    for (std::size_t i = n - 6; i < n; ++i) CHECK(queries_per_frame[i] <= 1);
+}
+
+TEST_CASE("learn_compaction false: every static build asks for compaction, as before") {
+    const auto& d = counting_dispatch();
+    counts().reset();
+    stream_scene sc(24, 8);
+    rtas::vk::manager_create_info info = base_info();
+    info.budget = {.max_builds = 4};
+    info.device.learn_compaction = false;
+    auto made = rtas::vk::manager::create(d, info);
+    REQUIRE(made);
+    auto mgr = std::move(*made);
+    scn::frame_loop loop(2);
+    for (int f = 0; f < 12; ++f) frame(mgr, loop, sc.draws);
+    loop.wait_all();
+    CHECK(counts()[vk_fn::CmdWriteAccelerationStructuresPropertiesKHR] == 24);
+    CHECK(mgr.device_stats().compaction_enabled);
+}
+
+// async_build_options::transfers(): ownership barriers only across two families with exclusive ownership.
+static_assert(!rtas::vk::async_build_options{}.transfers());
+static_assert(!rtas::vk::async_build_options{.enabled = true, .build_queue_family = 1, .graphics_queue_family = 1}.transfers());
+static_assert(rtas::vk::async_build_options{.enabled = true, .build_queue_family = 1, .graphics_queue_family = 0}.transfers());
+static_assert(!rtas::vk::async_build_options{.enabled = true, .build_queue_family = 1, .graphics_queue_family = 0,
+                                             .ownership = rtas::vk::queue_ownership::concurrent}
+                   .transfers());
+
+TEST_CASE("async builds, single-queue path: builds in their own command buffer and a semaphore; validation-clean") {
+    auto& c = gpu();
+    stream_scene sc(20, 5);
+    auto deform = std::make_unique<scn::mesh>(100, 1, 3, 0.3f, /*deform=*/true);
+    sc.draws.objects.push_back({deform.get(), 0, sc.rows(), 100});
+    rtas::vk::manager_create_info info = base_info();
+    info.budget = {.max_builds = 3};
+    info.blas.min_compaction_saving = 0; // lavapipe saves nothing: copy anyway (copies go into the graphics buffer)
+    info.device.learn_compaction = false;
+    info.device.async = {.enabled = true, .build_queue_family = c.queue_family, .graphics_queue_family = c.queue_family};
+    info.device.gpu_time = {.frame_ns = 1e6, .queue_family_index = c.queue_family};
+    auto made = rtas::vk::manager::create(c.d, info);
+    REQUIRE_MESSAGE(made, (made ? "" : made.error().message));
+    auto mgr = std::move(*made);
+
+    // Without the option, pump_async is refused.
+    {
+        auto plain = rtas::vk::manager::create(c.d, base_info());
+        REQUIRE(plain);
+        REQUIRE(plain->begin_frame(1, 0));
+        VkCommandBuffer cmd = begin_commands();
+        auto rep = plain->pump_async(cmd, cmd);
+        REQUIRE(rep.first_error.has_value());
+        CHECK(rep.first_error->code == rtas::errc::invalid_argument);
+        REQUIRE(plain->build_tlas(cmd, sc.draws));
+        submit_and_wait(cmd);
+    }
+
+    // Two frames in flight; per slot a build and a graphics command buffer, a semaphore between them, one fence.
+    constexpr std::uint32_t slots = 2;
+    VkCommandBuffer build_cmd[slots], graphics_cmd[slots];
+    VkSemaphore built[slots];
+    VkFence fence[slots];
+    for (std::uint32_t s = 0; s < slots; ++s) {
+        build_cmd[s] = *rtas_support::allocate_commands(c);
+        graphics_cmd[s] = *rtas_support::allocate_commands(c);
+        VkSemaphoreCreateInfo sci{VK_STRUCTURE_TYPE_SEMAPHORE_CREATE_INFO};
+        vkCreateSemaphore(c.device, &sci, nullptr, &built[s]);
+        VkFenceCreateInfo fci{VK_STRUCTURE_TYPE_FENCE_CREATE_INFO};
+        fci.flags = VK_FENCE_CREATE_SIGNALED_BIT;
+        vkCreateFence(c.device, &fci, nullptr, &fence[s]);
+    }
+    tracer tracers[slots];
+    const auto rays = scn::cell_rays(sc.cols, sc.rows() + 1);
+    std::uint64_t completed = 0;
+    int refits = 0, compactions = 0;
+    std::uint64_t last = 0;
+    for (std::uint64_t frame = 1; frame <= 40; ++frame) {
+        const std::uint32_t s = std::uint32_t(frame % slots);
+        vkWaitForFences(c.device, 1, &fence[s], VK_TRUE, UINT64_MAX);
+        vkResetFences(c.device, 1, &fence[s]);
+        if (frame > slots) completed = frame - slots;
+        VkCommandBufferBeginInfo bi{VK_STRUCTURE_TYPE_COMMAND_BUFFER_BEGIN_INFO};
+        vkResetCommandBuffer(build_cmd[s], 0);
+        vkResetCommandBuffer(graphics_cmd[s], 0);
+        vkBeginCommandBuffer(build_cmd[s], &bi);
+        vkBeginCommandBuffer(graphics_cmd[s], &bi);
+        REQUIRE(mgr.begin_frame(frame, completed));
+        if (frame % 3 == 0 && mgr.cache().find(100).valid()) (void)mgr.mark_deformed(*deform); // a refit, same vertices
+        auto rep = mgr.pump_async(build_cmd[s], graphics_cmd[s]);
+        CHECK_FALSE(rep.first_error.has_value());
+        refits += int(rep.refit);
+        compactions += int(rep.compaction.recorded);
+        REQUIRE(mgr.build_tlas(graphics_cmd[s], sc.draws));
+        tracers[s].record(graphics_cmd[s], mgr.tlas(), rays);
+        vkEndCommandBuffer(build_cmd[s]);
+        vkEndCommandBuffer(graphics_cmd[s]);
+        // The engine's semaphore: on one queue submission order would do; the two-queue engine needs it.
+        const VkPipelineStageFlags wait_stage = VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR;
+        VkSubmitInfo submits[2]{{VK_STRUCTURE_TYPE_SUBMIT_INFO}, {VK_STRUCTURE_TYPE_SUBMIT_INFO}};
+        submits[0].commandBufferCount = 1;
+        submits[0].pCommandBuffers = &build_cmd[s];
+        submits[0].signalSemaphoreCount = 1;
+        submits[0].pSignalSemaphores = &built[s];
+        submits[1].waitSemaphoreCount = 1;
+        submits[1].pWaitSemaphores = &built[s];
+        submits[1].pWaitDstStageMask = &wait_stage;
+        submits[1].commandBufferCount = 1;
+        submits[1].pCommandBuffers = &graphics_cmd[s];
+        REQUIRE(vkQueueSubmit(c.queue, 2, submits, fence[s]) == VK_SUCCESS);
+        last = frame;
+        if (frame > 12 && mgr.queue().empty() && compactions > 0 && refits > 2) break;
+    }
+    vkWaitForFences(c.device, slots, fence, VK_TRUE, UINT64_MAX);
+    CHECK(mgr.queue().empty());
+    CHECK(mgr.stats().blas_built == sc.meshes.size() + 1);
+    CHECK(refits > 2);
+    CHECK(compactions > 0);
+    CHECK(mgr.device_stats().samples[0] > 0); // the build phase was timed in the build command buffer
+    // The last frame's TLAS holds every mesh and traces like the CPU.
+    const auto ref = scn::world(sc.draws.objects);
+    CHECK(scn::mismatches(tracers[last % slots].results(), rays, ref, "async single queue") == 0);
+    mgr.shutdown();
+    for (std::uint32_t s = 0; s < slots; ++s) {
+        vkDestroySemaphore(c.device, built[s], nullptr);
+        vkDestroyFence(c.device, fence[s], nullptr);
+        VkCommandBuffer both[2] = {build_cmd[s], graphics_cmd[s]};
+        vkFreeCommandBuffers(c.device, c.pool, 2, both);
+    }
+}
