@@ -1,5 +1,5 @@
 # bench/gpu: bench_gpu, the GPU benchmark (BLAS batching, TLAS rebuild vs update, compaction, ray-query throughput,
-# the retained TLAS: library CPU per frame against the GPU).
+# the retained TLAS: library CPU per frame against the GPU, the GPU-time budget against fixed triangle budgets).
 # Works as a subdirectory of the rtas project (add_subdirectory(gpu) from bench/) and standalone:
 #   cmake -S bench/gpu -B build/bench-gpu-cmake && cmake --build build/bench-gpu-cmake -j2
 # Vulkan is loaded at run time through volk (header-only, VOLK_IMPLEMENTATION in bench_gpu.cpp): no link-time
@@ -34,7 +34,7 @@ add_custom_command(OUTPUT "${gen_dir}/bench_trace_spv.h"
   COMMENT "glslang bench/gpu/trace.comp" VERBATIM)
 
 # One file per section (bench_gpu.hpp: what they share; bench_gpu.cpp: options, device, main).
-set(bench_gpu_sources bench_gpu.cpp blas.cpp tlas.cpp compaction.cpp trace.cpp retained.cpp)
+set(bench_gpu_sources bench_gpu.cpp blas.cpp tlas.cpp compaction.cpp trace.cpp retained.cpp budget.cpp)
 add_executable(bench_gpu ${bench_gpu_sources} bench_gpu.hpp "${gen_dir}/bench_trace_spv.h")
 target_include_directories(bench_gpu PRIVATE "${gen_dir}" "${RTAS_VOLK_INCLUDE_DIR}")
 target_link_libraries(bench_gpu PRIVATE rtas::rtas rtas_vk_support ${CMAKE_DL_LIBS})

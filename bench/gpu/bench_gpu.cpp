@@ -6,6 +6,8 @@
 //   3. Compaction: bytes before / after record_compactions (min_compaction_saving = 0).
 //   4. Ray-query throughput on a TLAS of Morton-ordered versus shuffled instances.
 //   5. Retained instances: library CPU per frame (set_transforms + record) vs GPU time, static / 1% / 100% moving.
+//   6. GPU-time budget: the manager's time budget (2 ms) against fixed triangle budgets while 1,000 meshes stream
+//      in: p95 per-frame BLAS GPU time and frames until all are ready.
 //   1b. The limit: record_builds against hand-written raw Vulkan for the same batch (sizes queried, structures at
 //      256-aligned offsets of one pre-allocated buffer, one build call with one pre-allocated scratch buffer), CPU
 //      record time and GPU time, and where the record time goes (driver calls vs the caller's own work).
@@ -17,7 +19,7 @@
 // validation layer needed (--validate enables VK_LAYER_KHRONOS_validation when installed).
 //
 //   bench_gpu [--quick] [--reps N] [--device-index I] [--json PATH] [--validate] [--rays N] [--no-trace]
-//             [--sections blas,limit,tlas,compaction,trace,retained] [--record-rounds N]
+//             [--sections blas,limit,tlas,compaction,trace,retained,budget] [--record-rounds N]
 //
 // Exit status: 0 ok; 1 error or (with --validate) any validation message; 77 no ray-tracing capable device.
 
@@ -53,7 +55,8 @@ namespace bench_gpu {
                  "  --rays N        rays per ray-query measurement (default 4M, quick 4096)\n"
                  "  --no-trace      skip the ray-query throughput measurement\n"
                  "  --sections LIST comma-separated parts to run, of blas (1: seed vs rtas), limit (1b: rtas vs raw\n"
-                 "                  Vulkan), tlas (2), compaction (3), trace (4), retained (5); default all\n"
+                 "                  Vulkan), tlas (2), compaction (3), trace (4), retained (5), budget (6);\n"
+                 "                  default all\n"
                  "  --record-rounds N  record-only rounds (no submit) of rtas vs the limit per batch (default 50)\n",
                  argv0);
     std::exit(code);
@@ -268,6 +271,9 @@ int main(int argc, char** argv) {
         destroy_blas_pool(c, ring, pool);
         ring.flush();
     }
+
+    // 6. GPU-time budget while meshes stream in
+    if (opt.runs("budget")) bench_budget(c, opt, 1000, 2.0);
 
     destroy_context(c);
     const int validation_messages = c.inst.validation_messages(); // including those from destroying the device

@@ -49,7 +49,7 @@ struct options {
     std::uint32_t rays = 0; // 0: default for the mode
     std::string json;
     int record_rounds = 50; // --record-rounds: record-only rounds of the limit comparison
-    std::string sections = "blas,limit,tlas,compaction,trace,retained"; // --sections: which parts run
+    std::string sections = "blas,limit,tlas,compaction,trace,retained,budget"; // --sections: which parts run
     bool runs(const char* name) const { return ("," + sections + ",").find("," + std::string(name) + ",") != std::string::npos; }
 };
 
@@ -378,6 +378,8 @@ void bench_trace(context& c, const options& opt, rtas::vk::block_allocator& allo
 // 5. Retained instances: library CPU per frame vs GPU, static / 1% / 100% moving (retained.cpp).
 void bench_retained(context& c, const options& opt, rtas::vk::block_allocator& alloc, garbage_ring& ring,
                     const std::vector<VkDeviceAddress>& blas, std::uint32_t n, std::uint64_t& frame);
+// budget.cpp
+void bench_budget(context& c, const options& opt, std::uint32_t count, double budget_ms);
 
 } // namespace bench_gpu
 

@@ -15,7 +15,7 @@ if [[ -z "$glslang" ]]; then echo "build_portable.sh: glslangValidator not found
 # The sections of bench_gpu (the same list as CMakeLists.txt) and the shared Vulkan bootstrap (support/,
 # rtas_vk_support in CMake) in one link.
 sources=()
-for f in bench_gpu blas tlas compaction trace retained; do sources+=("$root/bench/gpu/$f.cpp"); done
+for f in bench_gpu blas tlas compaction trace retained budget; do sources+=("$root/bench/gpu/$f.cpp"); done
 "${CXX:-g++}" -O2 -std=c++20 -DNDEBUG -Wall -Wextra -I"$root/include" -I"$root/support" -I"$out" \
   "${sources[@]}" "$root/support/vk_support.cpp" -o "$out/bench_gpu" \
   -DRTAS_BENCH_PORTABLE -static-libstdc++ $([[ "${LIBGCC:-static}" == shared ]] || echo -static-libgcc) -ldl "$@"

@@ -9,6 +9,7 @@
 #include "support/test_geometry.hpp"
 
 #include <rtas/vulkan/manager.hpp>
+#include <rtas/vulkan/stats_string.hpp>
 
 #include <algorithm>
 #include <cmath>
@@ -150,6 +151,12 @@ TEST_CASE("GPU-time budget: timestamps read without waiting fit the cost model, 
     CHECK(st.estimate[0].per_item + st.estimate[0].per_unit > 0);
     CHECK(warmup_frames >= 4);
     CHECK(clamped > 0);
+    // The estimates in the stats string, as integers.
+    const std::string text = rtas::vk::stats_string(mgr);
+    CHECK(text.find("device:\n  timed: true\n") != std::string::npos);
+    CHECK(text.find("  build_samples: " + std::to_string(st.samples[0]) + "\n") != std::string::npos);
+    CHECK(text.find("  build_ps_per_unit: " + std::to_string(std::uint64_t(st.estimate[0].per_unit * 1000.0 + 0.5)) + "\n") !=
+          std::string::npos);
     // The fit predicts lavapipe's build time of a frame: the median error of the later frames is bounded (lavapipe
     // builds on CPU threads that share the machine: its times are noisy; the CPU test checks convergence itself).
     REQUIRE(rel_errors.size() >= 4);

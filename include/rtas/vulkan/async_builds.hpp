@@ -34,9 +34,13 @@
 //   concurrent          the AS storage buffers are VK_SHARING_MODE_CONCURRENT over both families (the allocator's
 //                       choice: block_allocator_create_info::concurrent_queue_families): no barrier is recorded,
 //                       the semaphore alone orders the queues.
+// Both families must be valid ones (VUID-VkBufferMemoryBarrier-buffer-09095, -09096), each range inside its
+// buffer (-offset-01187, -size-01189), and the stages and accesses supported by the queue each side runs on
+// (VUID-vkCmdPipelineBarrier-srcStageMask-06461, -dstStageMask-06462, -dstAccessMask-02816: AS read / write at the
+// AS-build stage, which both a compute and a graphics family support). The validation layer checks the pairing
+// itself at submit time (an acquire without its release, or a release never acquired).
 // With one family (two queues of it, or one queue and both command buffers submitted to it in order) no ownership
-// transfer exists (VUID-VkBufferMemoryBarrier-buffer-04088: both indices IGNORED or equal) and nothing is recorded
-// beyond what pump(cmd) records; on one queue the semaphore is not needed either (submission order and the
+// transfer exists (equal indices transfer nothing) and nothing is recorded beyond what pump(cmd) records; on one queue the semaphore is not needed either (submission order and the
 // builder's AS write -> AS read barrier order the TLAS build after the builds).
 
 #include <cstdint>

@@ -6,8 +6,10 @@
 // allocator (when it offers stats(), as block_allocator does), the BLAS builder and the TLAS builder.
 //
 // Keys are the stats structs' member names (manager_stats, block_allocator_stats, blas_builder_stats,
-// tlas_builder_stats), plus cache (entries, resident_bytes, one count per blas_state), queue (jobs, waiting) and
-// deletes (pending, capacity).
+// tlas_builder_stats), plus cache (entries, resident_bytes, one count per blas_state), queue (jobs, waiting),
+// deletes (pending, capacity) and device (device_budget_stats in integers: the cost model's estimates per kind as
+// <kind>_ns_per_item and <kind>_ps_per_unit with <kind>_samples, timed_frames, last_frame_ns, memory_budget,
+// byte_budget, compaction_enabled, compaction_saving_permille, compaction_samples, builds_without_compaction).
 // stats_format::text: one "section:" line per part, then indented "key: value" lines.
 // stats_format::json: one object, {"frame": ..., "completed_frame": ..., "shut_down": ..., "<section>": {...}};
 // every value is an unsigned integer or a boolean, every key a fixed ASCII name (no escaping needed).
@@ -149,6 +151,28 @@ std::string stats_string(const basic_manager<Policy, Allocator>& m, stats_format
             const tlas_builder_stats& st = m.tlas_builder().stats();
             w.begin("tlas_builder");
             RTAS_VK_TLAS_BUILDER_STATS_FIELDS(RTAS_VK_STATS_FIELD)
+            w.end();
+        }
+        {
+            const device_budget_stats st = m.device_stats();
+            auto whole = [](double v) { return v > 0 ? static_cast<std::uint64_t>(v + 0.5) : std::uint64_t{0}; };
+            w.begin("device");
+            w.flag("timed", st.timed);
+            const char* kinds[work_kind_count] = {"build", "refit", "compaction"};
+            for (std::size_t k = 0; k < work_kind_count; ++k) {
+                const std::string kind = kinds[k];
+                w.value((kind + "_ns_per_item").c_str(), whole(st.estimate[k].per_item));
+                w.value((kind + "_ps_per_unit").c_str(), whole(st.estimate[k].per_unit * 1000.0));
+                w.value((kind + "_samples").c_str(), st.samples[k]);
+            }
+            w.value("timed_frames", st.timer.timed);
+            w.value("last_frame_ns", whole(st.timer.last_frame_ns));
+            w.flag("memory_budget", st.memory_budget);
+            w.value("byte_budget", st.byte_budget);
+            w.flag("compaction_enabled", st.compaction_enabled);
+            w.value("compaction_saving_permille", whole(st.compaction_saving * 1000.0));
+            w.value("compaction_samples", st.compaction_samples);
+            w.value("builds_without_compaction", st.builds_without_compaction);
             w.end();
         }
     }
