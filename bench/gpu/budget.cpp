@@ -159,6 +159,9 @@ void bench_budget(context& c, const options& opt, std::uint32_t count, double bu
     std::printf("  model: build %.0f ns + %.1f ns/triangle (%" PRIu64 " samples), refit %.0f + %.1f, copy %.0f + %.4f ns/byte\n",
                 e.per_item, e.per_unit, r.device.samples[0], r.device.estimate[1].per_item, r.device.estimate[1].per_unit,
                 r.device.estimate[2].per_item, r.device.estimate[2].per_unit);
+    std::printf("  build fit: spread (relative prediction error) %.3f, 95th percentile of measured / predicted %.2f: "
+                "slices aimed at %.3f ms\n", r.device.spread[0], r.device.ratio_quantile[0],
+                budget_ms / std::max(1.0, r.device.ratio_quantile[0]));
     std::printf("  compaction: %s, measured saving %.1f%% over %" PRIu64 " queries\n",
                 r.device.compaction_enabled ? "on" : "off", 100.0 * r.device.compaction_saving, r.device.compaction_samples);
     std::printf("  goal: p95 %.3f ms %s cap %.2f ms; frames %d vs best fixed (%" PRIu64 " triangles) %d: %s\n", r.p95_ms,
@@ -176,6 +179,8 @@ void bench_budget(context& c, const options& opt, std::uint32_t count, double bu
     s.w.num("model_build_ns_per_build", e.per_item);
     s.w.num("model_build_ns_per_triangle", e.per_unit);
     s.w.num("compaction_saving", r.device.compaction_saving);
+    s.w.num("model_build_spread", r.device.spread[0]);
+    s.w.num("model_build_ratio_p95", r.device.ratio_quantile[0]);
     destroy(c, m.vertices);
     destroy(c, m.indices);
 }

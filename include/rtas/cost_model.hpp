@@ -14,9 +14,16 @@
 // Each sample is one frame's phase: how many items it recorded, their units, and the time it took. The fit keeps
 // five weighted sums (decayed by `decay` at each sample, so it follows a device whose costs drift, e.g. a clock
 // change) and solves the 2x2 normal equations; a coefficient that comes out negative is pinned at 0 and the other
-// refit alone; samples along one line (every build the same size) fit per_unit alone. O(1) per sample, no
+// refit alone; samples along one line (every build the same size) fit per_unit alone. Once ready, each sample is
+// first predicted with the coefficients before it: the decayed mean square of the relative error (measured /
+// predicted - 1, clamped to [-1, 3] so that one stall does not dominate) is the fit's spread, and an online
+// estimate of a quantile of measured / predicted (stochastic approximation: up by step x quantile when a ratio
+// lands above it, down by step x (1 - quantile) otherwise) is the headroom time_slice divides the budget by, so
+// that the frames' times, heavy tails included, land within the budget at that quantile. O(1) per sample, no
 // allocation. Not thread-safe.
 
+#include <algorithm>
+#include <cmath>
 #include <cstddef>
 #include <cstdint>
 
@@ -42,6 +49,9 @@ struct cost_fit_create_info {
     double decay = 0.95;
     // Samples before estimate() is trusted (ready()).
     std::uint32_t min_samples = 4;
+    // The quantile of measured / predicted that ratio_quantile() tracks, in (0, 1), and its relative step.
+    double quantile = 0.95;
+    double quantile_step = 0.05;
 };
 
 // One kind's fit. add() a sample per frame in which that kind ran; estimate() answers the current coefficients.
@@ -54,6 +64,17 @@ public:
     constexpr bool add(double items, double units, double time) noexcept {
         if (!(items > 0) || !(time >= 0) || !(time < 1e300) || !(units >= 0) || !(units < 1e300)) return false;
         const double k = info_.decay;
+        if (ready()) { // out of sample: the error of the prediction made before this sample
+            const double predicted = est_.predict(items, units);
+            if (predicted > 0) {
+                const double r = std::clamp(time / predicted - 1.0, -1.0, 3.0);
+                var_ = var_ * k + (1 - k) * r * r;
+                ++checked_;
+                const double ratio = time / predicted;
+                q_ *= ratio > q_ ? 1 + info_.quantile_step * info_.quantile : 1 - info_.quantile_step * (1 - info_.quantile);
+                q_ = std::clamp(q_, 0.1, 10.0);
+            }
+        }
         sii_ = sii_ * k + items * items;
         siu_ = siu_ * k + items * units;
         suu_ = suu_ * k + units * units;
@@ -66,6 +87,11 @@ public:
     // The current coefficients (zero before the first sample).
     constexpr const linear_cost& estimate() const noexcept { return est_; }
     constexpr std::uint64_t samples() const noexcept { return samples_; }
+    // The root of the decayed mean square relative prediction error (0.1: predictions are off by about 10%); 0 until
+    // a sample after ready() was predicted.
+    // The tracked quantile of measured / predicted (1 until a sample after ready() was predicted; within [0.1, 10]).
+    constexpr double ratio_quantile() const noexcept { return q_; }
+    double spread() const noexcept { return checked_ == 0 ? 0.0 : std::sqrt(var_ / (1 - std::pow(info_.decay, double(checked_)) + 1e-300)); }
     // At least min_samples samples: estimate() may be used for budgets.
     constexpr bool ready() const noexcept { return samples_ >= info_.min_samples; }
     constexpr void reset() noexcept { *this = cost_fit(info_); }
@@ -96,7 +122,10 @@ private:
 
     cost_fit_create_info info_;
     double sii_ = 0, siu_ = 0, suu_ = 0, sit_ = 0, sut_ = 0;
+    double var_ = 0; // decayed mean square relative error, weights (1 - decay) each
+    double q_ = 1;   // the tracked quantile of measured / predicted
     std::uint64_t samples_ = 0;
+    std::uint64_t checked_ = 0;
     linear_cost est_{};
 };
 
@@ -125,14 +154,16 @@ private:
 // The build budget for a frame with `frame_budget` time in all, of which `spent` is predicted for work already
 // recorded (compaction copies, refits). Until the build fit is ready: `configured` unchanged (the model starts from
 // the triangle/byte budget). Then: `configured` with max_triangles lifted (time takes its place) and the cost limit
-// set to what is left of frame_budget (at least 1: the queue's first job still goes alone, so a frame whose budget
-// other work used up builds one job), costed by the build fit. max_builds and max_bytes stay as configured.
+// set to what is left of frame_budget / headroom (1: aim the predicted mean at the budget; the build fit's
+// ratio_quantile(): aim that quantile of the frames at it), at least 1: the queue's first job still goes alone, so
+// a frame whose budget other work used up builds one job; costed by the build fit. max_builds and max_bytes stay
+// as configured.
 constexpr build_budget time_slice(const cost_model& model, double frame_budget, double spent,
-                                  const build_budget& configured) noexcept {
+                                  const build_budget& configured, double headroom = 1) noexcept {
     if (!model.ready(work_kind::build) || !(frame_budget > 0)) return configured;
     build_budget b = configured;
     const linear_cost c = model.estimate(work_kind::build);
-    const double left = frame_budget - spent;
+    const double left = frame_budget / (headroom > 1 ? headroom : 1) - spent;
     b.max_triangles = 0;
     b.max_cost = left > 1 ? left : 1;
     b.cost_per_build = c.per_item;

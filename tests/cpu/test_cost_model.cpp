@@ -82,6 +82,24 @@ TEST_CASE("samples along one line fit per unit alone; a negative coefficient is 
     CHECK(near(items_only.estimate().per_item, 50, 1e-9));
 }
 
+TEST_CASE("spread and the tracked quantile of measured / predicted: small for steady times, large for heavy tails") {
+    stream rng;
+    rtas::cost_fit steady, spiky;
+    for (int f = 0; f < 2000; ++f) {
+        const double items = 1 + std::floor(rng.uniform() * 8), units = 1000 * items * (1 + rng.uniform());
+        const double t = 1000 * items + 2 * units;
+        steady.add(items, units, t * (0.99 + 0.02 * rng.uniform()));
+        spiky.add(items, units, t * (rng.uniform() < 0.15 ? 3.0 : 1.0)); // a stalled frame in seven
+    }
+    CHECK(steady.spread() < 0.02);
+    CHECK(steady.ratio_quantile() < 1.05);
+    CHECK(steady.ratio_quantile() > 0.95);
+    CHECK(spiky.spread() > 0.3);
+    CHECK(spiky.ratio_quantile() > 1.5); // the 95th percentile is a stalled frame
+    rtas::cost_model m;
+    CHECK(m.fit(rtas::work_kind::build).ratio_quantile() == 1); // before any sample
+}
+
 TEST_CASE("time_slice: the configured budget until the build fit is ready, then what is left of the time") {
     rtas::cost_model m({.decay = 1, .min_samples = 3});
     const rtas::build_budget configured{.max_builds = 64, .max_triangles = 1u << 20, .max_bytes = 128ull << 20};
@@ -99,6 +117,9 @@ TEST_CASE("time_slice: the configured budget until the build fit is ready, then 
     CHECK(near(b.cost_per_triangle, 100, 1e-6));
     // Other work used the whole frame: the limit stays positive (the first job still goes alone).
     CHECK(rtas::time_slice(m, 2e6, 3e6, configured).max_cost == 1);
+    // Headroom: the budget is divided by it before the other work is taken off (below 1: none).
+    CHECK(near(rtas::time_slice(m, 2e6, 5e5, configured, 2.0).max_cost, 5e5, 1e-12));
+    CHECK(near(rtas::time_slice(m, 2e6, 5e5, configured, 0.5).max_cost, 1.5e6, 1e-12));
 }
 
 TEST_CASE("the queue's cost limit clamps slices; a job over the limit goes alone") {

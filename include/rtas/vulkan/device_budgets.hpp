@@ -42,6 +42,10 @@ struct gpu_time_budget_options {
     std::uint32_t queue_family_index = 0;
     // Frames whose timestamps may be pending at once (query sets). 0: frames_in_flight + 2.
     std::uint32_t query_frames = 0;
+    // Aim a percentile of the frames at frame_ns, not their mean: the builds get frame_ns / the build fit's
+    // ratio_quantile() (fit.quantile, default the 95th percentile of measured / predicted; at least 1) minus the
+    // frame's other work (rtas::time_slice). false: frame_ns minus the other work, the mean aimed at the budget.
+    bool aim_quantile = true;
     cost_fit_create_info fit{};
 };
 
@@ -61,6 +65,8 @@ struct device_budget_stats {
     std::array<linear_cost, work_kind_count> estimate{}; // nanoseconds per item and per unit (build, refit, copy)
     std::array<std::uint64_t, work_kind_count> samples{};
     std::array<bool, work_kind_count> ready{};
+    std::array<double, work_kind_count> spread{};       // relative prediction error (rtas::cost_fit::spread)
+    std::array<double, work_kind_count> ratio_quantile{}; // measured / predicted at fit.quantile (the headroom)
     gpu_timer_stats timer{};
     build_budget last_budget{};                   // the budget the last pump sliced with
     double last_predicted_ns = 0;                 // the model's prediction of the last pump's BLAS work
@@ -130,7 +136,9 @@ public:
     // The budget for this pump's builds: rtas::time_slice over what the frame's copies and refits are predicted
     // to take (recorded already: end_phase summed them), or `configured` while not timing.
     build_budget slice_budget(const build_budget& configured) {
-        last_budget_ = timing() ? time_slice(model_, options_.gpu_time.frame_ns, last_predicted_ns_, configured) : configured;
+        const double headroom = options_.gpu_time.aim_quantile ? model_.fit(work_kind::build).ratio_quantile() : 1.0;
+        last_budget_ = timing() ? time_slice(model_, options_.gpu_time.frame_ns, last_predicted_ns_, configured, headroom)
+                                : configured;
         return last_budget_;
     }
 
@@ -151,6 +159,8 @@ public:
             s.estimate[k] = model_.estimate(work_kind(k));
             s.samples[k] = model_.fit(work_kind(k)).samples();
             s.ready[k] = model_.ready(work_kind(k));
+            s.spread[k] = model_.fit(work_kind(k)).spread();
+            s.ratio_quantile[k] = model_.fit(work_kind(k)).ratio_quantile();
         }
         if (timer_) s.timer = timer_->stats();
         s.last_budget = last_budget_;
