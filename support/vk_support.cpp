@@ -233,19 +233,31 @@ rtas::result<device_context> create_device(const instance& inst, const device_ca
     if (dev.queue_family == UINT32_MAX) return rtas::make_error(rtas::errc::unsupported, "no compute queue");
     dev.queue_family_properties = qfs[dev.queue_family];
 
+    if (info.async_compute_queue) {
+        for (std::uint32_t i = 0; i < qn && dev.async_family == UINT32_MAX; ++i)
+            if (i != dev.queue_family && (qfs[i].queueFlags & VK_QUEUE_COMPUTE_BIT) && !(qfs[i].queueFlags & VK_QUEUE_GRAPHICS_BIT))
+                dev.async_family = i;
+        for (std::uint32_t i = 0; i < qn && dev.async_family == UINT32_MAX; ++i)
+            if (i != dev.queue_family && (qfs[i].queueFlags & VK_QUEUE_COMPUTE_BIT)) dev.async_family = i;
+    }
+
     float priority = 1.0f;
-    auto qci = make_info<VkDeviceQueueCreateInfo>(VK_STRUCTURE_TYPE_DEVICE_QUEUE_CREATE_INFO);
-    qci.queueFamilyIndex = dev.queue_family;
-    qci.queueCount = 1;
-    qci.pQueuePriorities = &priority;
+    VkDeviceQueueCreateInfo qcis[2];
+    for (auto& q : qcis) {
+        q = make_info<VkDeviceQueueCreateInfo>(VK_STRUCTURE_TYPE_DEVICE_QUEUE_CREATE_INFO);
+        q.queueCount = 1;
+        q.pQueuePriorities = &priority;
+    }
+    qcis[0].queueFamilyIndex = dev.queue_family;
+    qcis[1].queueFamilyIndex = dev.async_family;
     auto chain = rtas::vk::make_feature_chain(candidate.features, info.request); // what query_features picked
     auto f2 = make_info<VkPhysicalDeviceFeatures2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_FEATURES_2);
     f2.features = info.core_features;
     f2.pNext = chain.link(info.extra_features);
     auto dci = make_info<VkDeviceCreateInfo>(VK_STRUCTURE_TYPE_DEVICE_CREATE_INFO);
     dci.pNext = &f2;
-    dci.queueCreateInfoCount = 1;
-    dci.pQueueCreateInfos = &qci;
+    dci.queueCreateInfoCount = dev.async_family == UINT32_MAX ? 1u : 2u;
+    dci.pQueueCreateInfos = qcis;
     dci.enabledExtensionCount = static_cast<std::uint32_t>(dev.features.extensions.size());
     dci.ppEnabledExtensionNames = dev.features.extensions.data();
     if (VkResult r = inst.fn.CreateDevice(dev.physical_device, &dci, nullptr, &dev.device); r != VK_SUCCESS)
@@ -278,6 +290,12 @@ rtas::result<device_context> create_device(const instance& inst, const device_ca
     pci.queueFamilyIndex = dev.queue_family;
     if (VkResult r = dev.fn.CreateCommandPool(dev.device, &pci, nullptr, &dev.pool); r != VK_SUCCESS)
         return fail(vk_failure(r, "vkCreateCommandPool"));
+    if (dev.async_family != UINT32_MAX) {
+        dev.fn.GetDeviceQueue(dev.device, dev.async_family, 0, &dev.async_queue);
+        pci.queueFamilyIndex = dev.async_family;
+        if (VkResult r = dev.fn.CreateCommandPool(dev.device, &pci, nullptr, &dev.async_pool); r != VK_SUCCESS)
+            return fail(vk_failure(r, "vkCreateCommandPool (async compute)"));
+    }
     auto fci = make_info<VkFenceCreateInfo>(VK_STRUCTURE_TYPE_FENCE_CREATE_INFO);
     if (VkResult r = dev.fn.CreateFence(dev.device, &fci, nullptr, &dev.fence); r != VK_SUCCESS)
         return fail(vk_failure(r, "vkCreateFence"));
@@ -289,7 +307,9 @@ void destroy(device_context& dev) noexcept {
     dev.fn.DeviceWaitIdle(dev.device);
     if (dev.fence != VK_NULL_HANDLE) dev.fn.DestroyFence(dev.device, dev.fence, nullptr);
     if (dev.pool != VK_NULL_HANDLE) dev.fn.DestroyCommandPool(dev.device, dev.pool, nullptr);
+    if (dev.async_pool != VK_NULL_HANDLE) dev.fn.DestroyCommandPool(dev.device, dev.async_pool, nullptr);
     dev.fn.DestroyDevice(dev.device, nullptr);
+    dev.async_pool = VK_NULL_HANDLE;
     dev.device = VK_NULL_HANDLE;
     dev.fence = VK_NULL_HANDLE;
     dev.pool = VK_NULL_HANDLE;

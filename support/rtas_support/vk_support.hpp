@@ -157,6 +157,9 @@ struct device_create_info {
     VkPhysicalDeviceFeatures core_features{};
     // Appended after rtas's feature chain (e.g. a VkPhysicalDeviceVulkan13Features); must outlive the call.
     void* extra_features = nullptr;
+    // Also one queue of another family with compute (an async-compute queue) when the device has one: a compute
+    // family without graphics first (device_context::async_family stays UINT32_MAX without one).
+    bool async_compute_queue = false;
 };
 
 // A device with its queue, command pool and fence. The tests', examples' and bench_gpu's contexts derive from it.
@@ -175,6 +178,10 @@ struct device_context {
     device_functions fn{};
     VkCommandPool pool = VK_NULL_HANDLE; // RESET_COMMAND_BUFFER, on queue_family
     VkFence fence = VK_NULL_HANDLE;      // submit_and_wait's, unsignalled between calls
+    // device_create_info::async_compute_queue: the second family's queue and a RESET_COMMAND_BUFFER pool on it.
+    std::uint32_t async_family = UINT32_MAX;
+    VkQueue async_queue = VK_NULL_HANDLE;
+    VkCommandPool async_pool = VK_NULL_HANDLE;
 };
 
 rtas::result<device_context> create_device(const instance& inst, const device_candidate& candidate,

@@ -125,7 +125,9 @@ public:
         if (!budgets) return std::move(budgets).error();
         s.budgets.emplace(std::move(*budgets));
         if (info.device.async.enabled) { // refits keep their own scratch: the build queue's is never shared
-            auto rb = basic_blas_builder<Allocator>::create(d, *s.alloc, info.blas);
+            blas_builder_create_info refit_info = info.blas;
+            refit_info.compaction_query_capacity = 0; // it never builds a new BLAS: no query pool
+            auto rb = basic_blas_builder<Allocator>::create(d, *s.alloc, refit_info);
             if (!rb) return std::move(rb).error();
             s.refit_blas.emplace(std::move(*rb));
         }
