@@ -1,4 +1,4 @@
-// bench_gpu section 6 (--sections budget): the manager's GPU-time budget (manager_create_info::device.gpu_time)
+// bench_gpu section 7 (--sections budget): the manager's GPU-time budget (manager_create_info::device.gpu_time)
 // against fixed triangle budgets, while a stream of meshes comes in.
 //
 // Goal (issue 14): with a 2 ms budget, the 95th percentile of the per-frame BLAS GPU time (timestamps around
@@ -105,7 +105,7 @@ stream_result run_stream(context& c, const std::vector<stream_mesh>& meshes, con
 } // namespace
 
 void bench_budget(context& c, const options& opt, std::uint32_t count, double budget_ms) {
-    std::printf("\n[6] GPU-time budget vs fixed triangle budgets: %u meshes streaming in, budget %.2f ms\n", count, budget_ms);
+    std::printf("\n[7] GPU-time budget vs fixed triangle budgets: %u meshes streaming in, budget %.2f ms\n", count, budget_ms);
     if (!c.has_timestamps) {
         std::printf("  skipped: the queue has no timestamps\n");
         return;
