@@ -171,7 +171,7 @@ public:
         s_->stats.frames++;
         s_->stats.objects_destroyed += s_->ring->collect(completed);
         s_->stats.blas_removed += s_->cache.collect_expired(retire_payload()); // meshes whose shared_ptr owner died
-        s_->budgets->begin_frame(completed, s_->cache); // timestamps read; the byte budget from the device's
+        s_->budgets->begin_frame(completed, s_->cache); // timestamps read; the byte budget before the policy runs
         s_->stats.blas_evicted += s_->cache.begin_frame(frame, completed, retire_payload());
         return {};
     }
