@@ -59,6 +59,7 @@
 #include <vulkan/vulkan_core.h>
 
 #include "rtas/config.hpp"
+#include "rtas/detail/owned_state.hpp"
 #include "rtas/frame.hpp"
 #include "rtas/instance_record.hpp"
 #include "rtas/instance_set.hpp"
@@ -66,9 +67,11 @@
 #include "rtas/vulkan/acceleration_structure.hpp"
 #include "rtas/vulkan/debug_names.hpp"
 #include "rtas/vulkan/dispatch.hpp"
+#include "rtas/vulkan/hole_blas.hpp"
 #include "rtas/vulkan/instance_ring.hpp"
 #include "rtas/vulkan/memory.hpp"
 #include "rtas/vulkan/tlas_build_info.hpp"
+#include "rtas/vulkan/tlas_record.hpp"
 #include "rtas/vulkan/tlas_slots.hpp"
 #include "rtas/vulkan/tlas_types.hpp"
 
@@ -123,75 +126,39 @@ public:
     // (the hole BLAS is built by the first record()). Errors: errc::invalid_argument, allocator or driver errors.
     static result<basic_retained_tlas> create(const dispatch& d, Allocator& alloc, const retained_tlas_create_info& info) {
         const tlas_options& o = info.options;
-        if (d.device == VK_NULL_HANDLE || d.CmdBuildAccelerationStructuresKHR == nullptr ||
-            d.CmdPipelineBarrier == nullptr || d.CmdCopyBuffer == nullptr)
-            return make_error(errc::invalid_argument, "retained_tlas: the dispatch table is not loaded");
-        if (auto bad = detail::check_tlas_create_info("retained_tlas", info.frames_in_flight, o)) return std::move(*bad);
+        if (auto bad = detail::check_tlas_create_info("retained_tlas", d, /*copies=*/true, info.frames_in_flight, o))
+            return std::move(*bad);
 
-        basic_retained_tlas t;
-        state& s = t.s_;
-        s.d = &d;
-        s.alloc = &alloc;
-        s.info = info;
-        const detail::tlas_device_limits limits = detail::query_tlas_device_limits(d, o);
-        s.max_instances = limits.max_instances;
-        s.scratch_alignment = limits.scratch_alignment;
-
-        auto ring = basic_instance_ring<Allocator>::create(d, alloc, info.frames_in_flight, o.initial_instance_capacity,
-                                                           instance_memory_mode::staged);
-        if (!ring) return std::move(ring).error();
-        s.ring = std::move(*ring);
-
-        // The hole BLAS: one triangle geometry, no primitive.
-        auto hole_geom = hole_geometry(0);
-        auto hole_bi = hole_build_info(&hole_geom);
-        auto hole_sizes = make_info<VkAccelerationStructureBuildSizesInfoKHR>(
-            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_SIZES_INFO_KHR);
-        const std::uint32_t zero = 0;
-        d.GetAccelerationStructureBuildSizesKHR(d.device, VK_ACCELERATION_STRUCTURE_BUILD_TYPE_DEVICE_KHR, &hole_bi, &zero,
-                                                &hole_sizes);
-        auto hole = detail::create_structure(d, alloc, std::max<VkDeviceSize>(hole_sizes.accelerationStructureSize, 256),
-                                             VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR, "retained_tlas hole BLAS");
+        auto hole = detail::hole_blas::create(d, alloc);
         if (!hole) return std::move(hole).error();
+        auto res = detail::tlas_resources<Allocator>::create(d, alloc, detail::query_tlas_device_limits(d, o),
+                                                             info.frames_in_flight, o, instance_memory_mode::staged,
+                                                             hole->scratch_size, "rtas retained tlas");
+        if (!res) {
+            hole->release(d, alloc);
+            return std::move(res).error();
+        }
+        basic_retained_tlas t;
+        state& s = *t.s_.operator->();
+        s.res = std::move(*res);
         s.hole = *hole;
-        detail::set_object_name(d, VK_OBJECT_TYPE_ACCELERATION_STRUCTURE_KHR, detail::object_handle(s.hole.handle),
-                                "rtas retained tlas hole blas");
-        s.hole_scratch = hole_sizes.buildScratchSize;
-
-        const auto sizes = t.sizes_for(o.initial_instance_capacity);
-        const VkDeviceSize scratch_bytes = std::max({sizes.buildScratchSize, sizes.updateScratchSize, s.hole_scratch});
-        auto sc = alloc.allocate({std::max<VkDeviceSize>(scratch_bytes, 1), s.scratch_alignment, memory_kind::scratch});
-        if (!sc) return std::move(sc).error();
-        s.scratch = *sc;
-        s.scratch_size = scratch_bytes;
-        auto slots = basic_tlas_slots<Allocator>::create(d, alloc, info.frames_in_flight, sizes.accelerationStructureSize,
-                                                         "rtas retained tlas");
-        if (!slots) return std::move(slots).error();
-        s.slots = std::move(*slots);
+        s.info = info;
         s.last_use.assign(info.frames_in_flight, 0);
 
         instance_set_create_info si = info.instances;
-        si.hole_address = s.hole.address;
+        si.hole_address = s.hole.blas.address;
         s.set.emplace(si);
         return t;
     }
 
-    basic_retained_tlas(const basic_retained_tlas&) = delete;
-    basic_retained_tlas& operator=(const basic_retained_tlas&) = delete;
-    basic_retained_tlas(basic_retained_tlas&& o) noexcept : s_(std::exchange(o.s_, state{})) {}
-    basic_retained_tlas& operator=(basic_retained_tlas&& o) {
-        if (this != &o) {
-            destroy_all();
-            s_ = std::exchange(o.s_, state{});
-        }
-        return *this;
-    }
-    // Destroys everything at once: the GPU must no longer use any of it.
-    ~basic_retained_tlas() { destroy_all(); }
+    // Move-only: the state moves whole (rtas/detail/owned_state.hpp); a moved-from object owns nothing. Move
+    // assignment and destruction destroy what this one owns at once: the GPU must no longer use any of it (objects
+    // already handed to a retire sink belong to the sink). Not noexcept: freeing gives memory back to the
+    // allocator, which may allocate (block_allocator keeps a sorted free list).
 
     // The retained instances: add, move, remove by handle, and the mesh events (rtas/instance_set.hpp).
-    set_type& instances() noexcept { return *s_.set; }
-    const set_type& instances() const noexcept { return *s_.set; }
+    set_type& instances() noexcept { return *s_->set; }
+    const set_type& instances() const noexcept { return *s_->set; }
 
     // Records `slot.frame`'s TLAS as the header comment says. `slot` comes from a rtas::frame_contract (its segment's
     // last user has completed); `completed`: every frame <= it has completed (the contract's). Grown-out objects go
@@ -200,202 +167,146 @@ public:
     // errors on growth. A flush error after the set was collected makes the next record() a full rebuild.
     template <garbage_ring Sink>
     result<retained_frame> record(VkCommandBuffer cmd, const frame_slot& slot, std::uint64_t completed, Sink& retire) {
-        RTAS_ASSERT(s_.d != nullptr, "retained_tlas: used after move");
+        RTAS_ASSERT(s_->res.d != nullptr, "retained_tlas: used after move");
         const std::uint64_t frame = slot.frame;
         if (cmd == VK_NULL_HANDLE) return make_error(errc::invalid_argument, "retained_tlas::record: null command buffer");
-        if (s_.has_recorded && frame <= s_.last_frame)
-            return make_error(errc::invalid_argument, "retained_tlas::record: frame " + std::to_string(frame) +
-                                                          " is not after the last recorded frame " +
-                                                          std::to_string(s_.last_frame));
-        if (slot.index >= s_.slots.size())
+        if (auto bad = detail::check_frame_after("retained_tlas::record", s_->has_recorded, frame, s_->last_frame))
+            return std::move(*bad);
+        if (slot.index >= s_->res.slots.size())
             return make_error(errc::invalid_argument, "retained_tlas::record: slot " + std::to_string(slot.index) +
-                                                          " of " + std::to_string(s_.slots.size()));
-        set_type& set = *s_.set;
+                                                          " of " + std::to_string(s_->res.slots.size()));
+        set_type& set = *s_->set;
         const build_decision expected = set.next_decision();
         if (expected.action == build_action::none) {
             (void)set.collect(frame); // O(1): counts the skip
-            s_.has_recorded = true;
-            s_.last_frame = frame;
-            s_.last_use[s_.last_built] = std::max(s_.last_use[s_.last_built], frame);
-            ++s_.stats.frames;
-            ++s_.stats.skipped;
-            const detail::created_structure& t = s_.slots[s_.last_built].tlas;
+            s_->has_recorded = true;
+            s_->last_frame = frame;
+            s_->last_use[s_->last_built] = std::max(s_->last_use[s_->last_built], frame);
+            ++s_->stats.frames;
+            ++s_->stats.skipped;
+            const detail::created_structure& t = s_->res.slots[s_->last_built].tlas;
             return retained_frame{t.handle, t.address, expected, false, set.slots(), 0, 0, 0};
         }
 
         // Allocate first, for the slot count before the collect (a rebuild only compacts it), commit when all
         // succeeded. Errors leave the set uncollected.
         const std::uint32_t upper = set.slots();
-        if (upper > s_.max_instances)
-            return make_error(errc::capacity_exceeded, "retained_tlas::record: " + std::to_string(upper) +
-                                                           " instances exceed maxInstanceCount " +
-                                                           std::to_string(s_.max_instances));
+        if (auto bad = detail::check_instance_count("retained_tlas::record", upper, s_->res.limits.max_instances))
+            return std::move(*bad);
         const std::uint32_t dst = pick_tlas(slot, completed);
-        const bool readers_in_flight = s_.last_use[dst] > completed;
-        const VkAccelerationStructureBuildSizesInfoKHR upper_sizes = sizes_for(upper);
-        detail::created_structure fresh{};
-        const bool grow_storage = upper_sizes.accelerationStructureSize > s_.slots[dst].tlas.size;
-        if (grow_storage) {
-            auto g = s_.slots.allocate_grown(dst, upper_sizes.accelerationStructureSize, s_.info.options.growth_factor);
-            if (!g) return std::move(g).error();
-            fresh = *g;
-        }
+        const bool readers_in_flight = s_->last_use[dst] > completed;
+        const VkAccelerationStructureBuildSizesInfoKHR upper_sizes = s_->res.sizes.get(*s_->res.d, s_->info.options, upper);
         const VkDeviceSize scratch_needed = std::max({upper_sizes.buildScratchSize, upper_sizes.updateScratchSize,
-                                                      s_.hole_built ? VkDeviceSize{0} : s_.hole_scratch});
-        allocation fresh_scratch{};
-        VkDeviceSize fresh_scratch_size = 0;
-        if (scratch_needed > s_.scratch_size) {
-            fresh_scratch_size = detail::grown(s_.scratch_size, scratch_needed, s_.info.options.growth_factor);
-            auto sc = s_.alloc->allocate({fresh_scratch_size, s_.scratch_alignment, memory_kind::scratch});
-            if (!sc) {
-                if (grow_storage) s_.slots.drop(fresh);
-                return std::move(sc).error();
-            }
-            fresh_scratch = *sc;
-        }
-        auto grew = s_.ring.reserve(std::max<std::uint32_t>(upper, 1), s_.info.options.growth_factor, s_.max_instances);
+                                                      s_->hole_built ? VkDeviceSize{0} : s_->hole.scratch_size});
+        auto growth = detail::tlas_growth<Allocator>::allocate(s_->res, dst,
+                                                               upper_sizes.accelerationStructureSize, scratch_needed,
+                                                               scratch_needed, s_->info.options.growth_factor);
+        if (!growth) return std::move(growth).error();
+        auto grew = s_->res.ring.reserve(std::max<std::uint32_t>(upper, 1), s_->info.options.growth_factor, s_->res.limits.max_instances);
         if (!grew) {
-            if (grow_storage) s_.slots.drop(fresh);
-            if (fresh_scratch) s_.alloc->free(fresh_scratch);
+            growth->drop(s_->res);
             return std::move(grew).error();
         }
         if (*grew) {
             // A new device buffer holds nothing yet: every record goes up with this frame's plan.
             set.request_full_upload();
-            s_.stats.instance_reallocations = s_.ring.reallocations();
+            s_->stats.instance_reallocations = s_->res.ring.reallocations();
         }
 
         // Collect (cannot fail: the frame was checked) and stage.
         const upload_plan plan = *set.collect(frame);
         RTAS_ASSERT(plan.decision.action != build_action::none, "retained_tlas: the decision changed under record()");
-        RTAS_ASSERT(plan.count <= upper && plan.records <= s_.ring.capacity(), "retained_tlas: plan exceeds the ring");
-        std::span<instance_record> staging(static_cast<instance_record*>(s_.ring.segment_data(slot.index)), plan.records);
+        RTAS_ASSERT(plan.count <= upper && plan.records <= s_->res.ring.capacity(), "retained_tlas: plan exceeds the ring");
+        std::span<instance_record> staging(static_cast<instance_record*>(s_->res.ring.segment_data(slot.index)), plan.records);
         (void)set.stage(staging);
-        if (auto f = s_.ring.flush(slot.index, static_cast<std::uint32_t>(plan.records)); !f) {
-            if (grow_storage) s_.slots.drop(fresh);
-            if (fresh_scratch) s_.alloc->free(fresh_scratch);
+        if (auto f = s_->res.ring.flush(slot.index, static_cast<std::uint32_t>(plan.records)); !f) {
+            growth->drop(s_->res);
             set.request_rebuild(); // the device buffer never gets this plan's runs
             return std::move(f).error();
         }
-        s_.regions.clear();
+        s_->regions.clear();
         VkDeviceSize src_offset = 0;
         for (const record_range& r : plan.ranges) {
             const VkDeviceSize bytes = VkDeviceSize{r.count} * instance_record_size;
-            s_.regions.push_back(VkBufferCopy{src_offset, VkDeviceSize{r.first} * instance_record_size, bytes});
+            s_->regions.push_back(VkBufferCopy{src_offset, VkDeviceSize{r.first} * instance_record_size, bytes});
             src_offset += bytes;
         }
 
         // Commit. Everything retired here is last used no later than this frame's commands.
-        if (grow_storage) {
-            s_.slots.install(dst, fresh, retire, frame);
-            ++s_.stats.storage_reallocations;
-        }
-        if (fresh_scratch) {
-            detail::retire_to(retire, garbage{VK_NULL_HANDLE, s_.scratch, VK_NULL_HANDLE}, frame);
-            s_.scratch = fresh_scratch;
-            s_.scratch_size = fresh_scratch_size;
-            ++s_.stats.scratch_reallocations;
-        }
-        s_.ring.retire_pending(retire, frame);
+        growth->commit(s_->res, dst, retire, frame, s_->stats);
+        s_->res.ring.retire_pending(retire, frame);
 
-        // Record.
-        const dispatch& d = *s_.d;
-        if (!s_.hole_built) record_hole_build(cmd, frame);
-        const VkDeviceAddress instances = s_.ring.record_copies(cmd, slot.index, s_.regions);
-        {
-            auto mb = make_info<VkMemoryBarrier>(VK_STRUCTURE_TYPE_MEMORY_BARRIER);
-            mb.srcAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR | VK_ACCESS_TRANSFER_WRITE_BIT;
-            mb.dstAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_READ_BIT_KHR |
-                               VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR | VK_ACCESS_SHADER_READ_BIT;
-            const VkPipelineStageFlags readers = readers_in_flight ? s_.info.options.reader_stages : VkPipelineStageFlags{0};
-            d.CmdPipelineBarrier(cmd, readers | VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR |
-                                          VK_PIPELINE_STAGE_TRANSFER_BIT,
-                                 VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR, 0, 1, &mb, 0, nullptr, 0, nullptr);
-        }
-        const bool update = plan.decision.action == build_action::update && s_.info.options.allow_update && s_.has_built;
-        auto geom = instance_geometry(instances);
-        auto bi = tlas_build_info(&geom);
-        bi.mode = update ? VK_BUILD_ACCELERATION_STRUCTURE_MODE_UPDATE_KHR : VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR;
-        bi.srcAccelerationStructure = update ? s_.slots[s_.last_built].tlas.handle : VK_NULL_HANDLE;
-        bi.dstAccelerationStructure = s_.slots[dst].tlas.handle;
-        bi.scratchData.deviceAddress = s_.scratch.address;
-        VkAccelerationStructureBuildRangeInfoKHR range{};
-        range.primitiveCount = plan.count;
-        const VkAccelerationStructureBuildRangeInfoKHR* ranges = &range;
-        d.CmdBuildAccelerationStructuresKHR(cmd, 1, &bi, &ranges);
-        {
-            auto mb = make_info<VkMemoryBarrier>(VK_STRUCTURE_TYPE_MEMORY_BARRIER);
-            mb.srcAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR;
-            mb.dstAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_READ_BIT_KHR | VK_ACCESS_SHADER_READ_BIT;
-            d.CmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR,
-                                 s_.info.options.reader_stages, 0, 1, &mb, 0, nullptr, 0, nullptr);
-        }
+        // Record: the hole BLAS once, the copies, then the build, waiting for the copies (and for the readers of
+        // the TLAS it writes when some may be in flight: header comment).
+        if (!s_->hole_built) record_hole_build(cmd, frame);
+        const bool update = plan.decision.action == build_action::update && s_->info.options.allow_update && s_->has_built;
+        detail::tlas_build_call call;
+        call.instances = s_->res.ring.record_copies(cmd, slot.index, s_->regions);
+        call.source = s_->res.slots[s_->last_built].tlas.handle;
+        call.destination = s_->res.slots[dst].tlas.handle;
+        call.scratch = s_->res.scratch.buffer.address;
+        call.count = plan.count;
+        call.update = update;
+        call.wait_stages = VK_PIPELINE_STAGE_TRANSFER_BIT |
+                           (readers_in_flight ? s_->info.options.reader_stages : VkPipelineStageFlags{0});
+        call.wait_access = VK_ACCESS_TRANSFER_WRITE_BIT;
+        detail::record_tlas_build(*s_->res.d, cmd, s_->info.options, call);
 
         // Bookkeeping.
-        s_.has_recorded = true;
-        s_.has_built = true;
-        s_.last_frame = frame;
-        s_.recorded_frame = frame;
-        s_.last_built = dst;
-        s_.last_use[dst] = frame;
-        ++s_.stats.frames;
-        ++(update ? s_.stats.updates : s_.stats.builds);
-        s_.stats.records_uploaded += plan.records;
-        s_.stats.bytes_uploaded += plan.bytes;
-        s_.stats.copy_regions += s_.regions.size();
-        s_.stats.reader_waits += readers_in_flight;
-        const detail::created_structure& t = s_.slots[dst].tlas;
+        s_->has_recorded = true;
+        s_->has_built = true;
+        s_->last_frame = frame;
+        s_->recorded_frame = frame;
+        s_->last_built = dst;
+        s_->last_use[dst] = frame;
+        ++s_->stats.frames;
+        ++(update ? s_->stats.updates : s_->stats.builds);
+        s_->stats.records_uploaded += plan.records;
+        s_->stats.bytes_uploaded += plan.bytes;
+        s_->stats.copy_regions += s_->regions.size();
+        s_->stats.reader_waits += readers_in_flight;
+        const detail::created_structure& t = s_->res.slots[dst].tlas;
         return retained_frame{t.handle, t.address, plan.decision, update, plan.count,
-                              static_cast<std::uint32_t>(s_.regions.size()), plan.records, plan.bytes};
+                              static_cast<std::uint32_t>(s_->regions.size()), plan.records, plan.bytes};
     }
 
     // `frame`'s command buffer will never be submitted: if record() recorded into it, the next record() rebuilds
     // and uploads every record (the device buffer never got its runs, its TLAS was never built), and builds the hole
     // BLAS again if this frame built it. A frame that recorded nothing (decision none) changes nothing.
     void abandon(std::uint64_t frame) noexcept {
-        if (s_.set && s_.has_built && s_.recorded_frame == frame) {
-            s_.set->abandon();
-            if (s_.hole_frame == frame) s_.hole_built = false;
+        if (s_->set && s_->has_built && s_->recorded_frame == frame) {
+            s_->set->abandon();
+            if (s_->hole_frame == frame) s_->hole_built = false;
         }
     }
 
     // The last built TLAS (VK_NULL_HANDLE before the first build).
     VkAccelerationStructureKHR tlas() const noexcept {
-        return s_.has_built ? s_.slots[s_.last_built].tlas.handle : VK_NULL_HANDLE;
+        return s_->has_built ? s_->res.slots[s_->last_built].tlas.handle : VK_NULL_HANDLE;
     }
-    VkDeviceAddress hole_address() const noexcept { return s_.hole.address; }
+    VkDeviceAddress hole_address() const noexcept { return s_->hole.blas.address; }
     // The newest frame that built or bound TLAS i.
-    std::uint64_t last_use(std::uint32_t i) const noexcept { return i < s_.last_use.size() ? s_.last_use[i] : 0; }
-    std::uint32_t instance_capacity() const noexcept { return s_.ring.capacity(); }
-    const retained_tlas_stats& stats() const noexcept { return s_.stats; }
-    const retained_tlas_create_info& create_info() const noexcept { return s_.info; }
+    std::uint64_t last_use(std::uint32_t i) const noexcept { return i < s_->last_use.size() ? s_->last_use[i] : 0; }
+    std::uint32_t instance_capacity() const noexcept { return s_->res.ring.capacity(); }
+    const retained_tlas_stats& stats() const noexcept { return s_->stats; }
+    const retained_tlas_create_info& create_info() const noexcept { return s_->info; }
 
 private:
     struct state {
-        const dispatch* d = nullptr;
-        Allocator* alloc = nullptr;
+        // The ring (staging segments + the persistent device buffer), frames_in_flight TLAS, scratch, limits.
+        detail::tlas_resources<Allocator> res;
         retained_tlas_create_info info{};
         std::optional<set_type> set;
-        basic_instance_ring<Allocator> ring;          // staging segments + the persistent device buffer
-        basic_tlas_slots<Allocator> slots;            // frames_in_flight TLAS
         std::vector<std::uint64_t> last_use;          // per TLAS: the newest frame that built or bound it
-        detail::created_structure hole{};             // the hole BLAS
-        VkDeviceSize hole_scratch = 0;
+        detail::hole_blas hole{};
         bool hole_built = false;
         std::uint64_t hole_frame = 0;                 // the frame whose commands built it
-        allocation scratch{};
-        VkDeviceSize scratch_size = 0;
-        VkDeviceSize scratch_alignment = 1;
-        std::uint64_t max_instances = 0;
         bool has_recorded = false;
         bool has_built = false;
         std::uint64_t last_frame = 0;
         std::uint64_t recorded_frame = 0;             // the last frame that recorded commands
         std::uint32_t last_built = 0;                 // the TLAS of the last build
         std::vector<VkBufferCopy> regions;            // this frame's copy regions (capacity kept)
-        std::uint32_t cached_count = std::numeric_limits<std::uint32_t>::max();
-        VkAccelerationStructureBuildSizesInfoKHR cached_sizes = make_info<VkAccelerationStructureBuildSizesInfoKHR>(
-            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_SIZES_INFO_KHR);
         retained_tlas_stats stats{};
     };
 
@@ -404,83 +315,28 @@ private:
     // The TLAS this build writes: the one whose newest user completed longest ago; the slot's own when none has.
     std::uint32_t pick_tlas(const frame_slot& slot, std::uint64_t completed) const noexcept {
         std::uint32_t best = std::numeric_limits<std::uint32_t>::max();
-        for (std::uint32_t i = 0; i < s_.last_use.size(); ++i)
-            if (s_.last_use[i] <= completed && (best == std::numeric_limits<std::uint32_t>::max() ||
-                                                s_.last_use[i] < s_.last_use[best]))
+        for (std::uint32_t i = 0; i < s_->last_use.size(); ++i)
+            if (s_->last_use[i] <= completed && (best == std::numeric_limits<std::uint32_t>::max() ||
+                                                s_->last_use[i] < s_->last_use[best]))
                 best = i;
         return best != std::numeric_limits<std::uint32_t>::max() ? best : slot.index;
     }
 
-    VkBuildAccelerationStructureFlagsKHR build_flags() const noexcept { return detail::tlas_build_flags(s_.info.options); }
-    static VkAccelerationStructureGeometryKHR instance_geometry(VkDeviceAddress address) noexcept {
-        return detail::tlas_instance_geometry(address);
-    }
-    VkAccelerationStructureBuildGeometryInfoKHR tlas_build_info(const VkAccelerationStructureGeometryKHR* g) const noexcept {
-        return detail::tlas_build_info(s_.info.options, g);
-    }
-    // The hole BLAS's geometry: triangles, no primitive; `vertices` a valid device address of a build-input buffer.
-    static VkAccelerationStructureGeometryKHR hole_geometry(VkDeviceAddress vertices) noexcept {
-        auto g = make_info<VkAccelerationStructureGeometryKHR>(VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR);
-        g.geometryType = VK_GEOMETRY_TYPE_TRIANGLES_KHR;
-        g.flags = VK_GEOMETRY_OPAQUE_BIT_KHR;
-        g.geometry.triangles = make_info<VkAccelerationStructureGeometryTrianglesDataKHR>(
-            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_TRIANGLES_DATA_KHR);
-        g.geometry.triangles.vertexFormat = VK_FORMAT_R32G32B32_SFLOAT;
-        g.geometry.triangles.vertexData.deviceAddress = vertices;
-        g.geometry.triangles.vertexStride = 12;
-        g.geometry.triangles.maxVertex = 0;
-        g.geometry.triangles.indexType = VK_INDEX_TYPE_NONE_KHR;
-        return g;
-    }
-    static VkAccelerationStructureBuildGeometryInfoKHR hole_build_info(const VkAccelerationStructureGeometryKHR* g) noexcept {
-        auto bi = make_info<VkAccelerationStructureBuildGeometryInfoKHR>(
-            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR);
-        bi.type = VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR;
-        bi.flags = VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_TRACE_BIT_KHR;
-        bi.mode = VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR;
-        bi.geometryCount = 1;
-        bi.pGeometries = g;
-        return bi;
-    }
-    // The hole BLAS build, after a barrier against earlier builds' use of the shared scratch. Its vertex address is
-    // the device instance buffer (valid build input; nothing is read with no primitive).
+    // The hole BLAS build; its vertex address is the device instance buffer (a valid build input).
     void record_hole_build(VkCommandBuffer cmd, std::uint64_t frame) {
-        const dispatch& d = *s_.d;
-        auto mb = make_info<VkMemoryBarrier>(VK_STRUCTURE_TYPE_MEMORY_BARRIER);
-        mb.srcAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR;
-        mb.dstAccessMask = VK_ACCESS_ACCELERATION_STRUCTURE_READ_BIT_KHR | VK_ACCESS_ACCELERATION_STRUCTURE_WRITE_BIT_KHR;
-        d.CmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR,
-                             VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR, 0, 1, &mb, 0, nullptr, 0, nullptr);
-        auto geom = hole_geometry(s_.ring.device_address());
-        auto bi = hole_build_info(&geom);
-        bi.dstAccelerationStructure = s_.hole.handle;
-        bi.scratchData.deviceAddress = s_.scratch.address;
-        VkAccelerationStructureBuildRangeInfoKHR range{};
-        const VkAccelerationStructureBuildRangeInfoKHR* ranges = &range;
-        d.CmdBuildAccelerationStructuresKHR(cmd, 1, &bi, &ranges);
-        s_.hole_built = true;
-        s_.hole_frame = frame;
+        s_->hole.record_build(*s_->res.d, cmd, s_->res.ring.device_address(), s_->res.scratch.buffer.address);
+        s_->hole_built = true;
+        s_->hole_frame = frame;
     }
-    VkAccelerationStructureBuildSizesInfoKHR sizes_for(std::uint32_t count) {
-        if (count != s_.cached_count) {
-            s_.cached_sizes = detail::tlas_build_sizes(*s_.d, s_.info.options, count);
-            s_.cached_count = count;
+
+    struct release_state {
+        void operator()(state& s) const {
+            if (s.res.d == nullptr) return;
+            s.hole.release(*s.res.d, *s.res.alloc);
+            s.res.release();
         }
-        return s_.cached_sizes;
-    }
-
-    void destroy_all() {
-        if (s_.d == nullptr) return;
-        s_.slots.release();
-        s_.ring.release();
-        if (s_.hole.handle != VK_NULL_HANDLE)
-            s_.d->DestroyAccelerationStructureKHR(s_.d->device, s_.hole.handle, s_.d->allocation_callbacks);
-        if (s_.hole.storage) s_.alloc->free(s_.hole.storage);
-        if (s_.scratch) s_.alloc->free(s_.scratch);
-        s_ = state{};
-    }
-
-    state s_{};
+    };
+    rtas::detail::owned_state<state, release_state> s_;
 };
 
 // The common case: rtas's own sub-allocator, meshes named by their 64-bit key.

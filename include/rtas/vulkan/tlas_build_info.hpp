@@ -2,7 +2,7 @@
 #define RTAS_VULKAN_TLAS_BUILD_INFO_HPP
 
 // Internal: the TLAS build description both TLAS paths use (the draw-list tlas_builder and the retained
-// retained_tlas), so that their flags, geometry and size queries cannot drift apart. One instances geometry
+// retained_tlas), so that their flags, geometry, size queries and checks cannot drift apart. One instances geometry
 // (arrayOfPointers false: a packed array of VkAccelerationStructureInstanceKHR), type TOP_LEVEL, MODE_BUILD (the
 // caller switches to MODE_UPDATE and sets src/dst/scratch).
 
@@ -65,10 +65,44 @@ inline VkAccelerationStructureBuildSizesInfoKHR tlas_build_sizes(const dispatch&
     return sizes;
 }
 
+// The last size query, by instance count: with the options fixed, the sizes depend on the count alone.
+struct tlas_size_cache {
+    std::uint32_t count = std::numeric_limits<std::uint32_t>::max();
+    VkAccelerationStructureBuildSizesInfoKHR sizes = make_info<VkAccelerationStructureBuildSizesInfoKHR>(
+        VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_SIZES_INFO_KHR);
+
+    const VkAccelerationStructureBuildSizesInfoKHR& get(const dispatch& d, const tlas_options& o, std::uint32_t n) {
+        if (n != count) {
+            sizes = tlas_build_sizes(d, o, n);
+            count = n;
+        }
+        return sizes;
+    }
+};
+
+// The per-frame checks both TLAS paths share; `who` prefixes the message ("tlas_builder::record").
+// errc::invalid_argument when a frame was recorded and `frame` is not after it.
+inline std::optional<error> check_frame_after(std::string_view who, bool has_recorded, std::uint64_t frame,
+                                              std::uint64_t last) {
+    if (!has_recorded || frame > last) return std::nullopt;
+    return make_error(errc::invalid_argument, std::string(who) + ": frame " + std::to_string(frame) +
+                                                  " is not after the last recorded frame " + std::to_string(last));
+}
+// errc::capacity_exceeded past the device's maxInstanceCount.
+inline std::optional<error> check_instance_count(std::string_view who, std::uint64_t count, std::uint64_t max) {
+    if (count <= max) return std::nullopt;
+    return make_error(errc::capacity_exceeded, std::string(who) + ": " + std::to_string(count) +
+                                                   " instances exceed maxInstanceCount " + std::to_string(max));
+}
+
 // The create-info rules both TLAS paths share; `who` prefixes the message ("tlas_builder", "retained_tlas").
-inline std::optional<error> check_tlas_create_info(std::string_view who, std::uint32_t frames_in_flight,
-                                                   const tlas_options& o) {
+// `copies`: the path records vkCmdCopyBuffer itself.
+inline std::optional<error> check_tlas_create_info(std::string_view who, const dispatch& d, bool copies,
+                                                   std::uint32_t frames_in_flight, const tlas_options& o) {
     auto fail = [&](const std::string& what) { return make_error(errc::invalid_argument, std::string(who) + ": " + what); };
+    if (d.device == VK_NULL_HANDLE || d.CmdBuildAccelerationStructuresKHR == nullptr ||
+        d.CmdPipelineBarrier == nullptr || (copies && d.CmdCopyBuffer == nullptr))
+        return fail("the dispatch table is not loaded");
     if (frames_in_flight == 0) return fail("frames_in_flight must be >= 1");
     if (o.initial_instance_capacity == 0) return fail("initial_instance_capacity must be >= 1");
     if (o.growth_factor < 2) return fail("growth_factor must be >= 2, got " + std::to_string(o.growth_factor));

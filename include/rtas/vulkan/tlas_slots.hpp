@@ -10,7 +10,7 @@
 // Each slot also remembers the frame that prepared its instances (instances()) and the frame that last recorded
 // into it (record()), so the builder's observers can find "frame's TLAS".
 //
-// A part of basic_tlas_builder: plain data (moved by copying its members and resetting the source), freed only by
+// A part of both TLAS paths (rtas/vulkan/tlas_record.hpp's tlas_resources): plain data (moved by copying its members and resetting the source), freed only by
 // release(). The dispatch table and allocator it was created with must outlive it. Not thread-safe.
 
 #include <cstdint>
