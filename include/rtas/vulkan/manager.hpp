@@ -72,6 +72,7 @@
 #include "rtas/tlas_packer.hpp"
 #include "rtas/traits.hpp"
 #include "rtas/vulkan/blas_builder.hpp"
+#include "rtas/vulkan/blas_pump.hpp"
 #include "rtas/vulkan/descriptors.hpp"
 #include "rtas/vulkan/dispatch.hpp"
 #include "rtas/vulkan/memory.hpp"
@@ -155,8 +156,7 @@ public:
         if (is_shut_down()) return used_after_shutdown("begin_frame");
         s_->current_tlas = VK_NULL_HANDLE;
         if (auto r = s_->contract.begin(frame, completed); !r) return r;
-        s_->written.clear();
-        s_->written_surfaces.clear();
+        s_->pump.begin_frame();
         s_->stats.frames++;
         s_->stats.objects_destroyed += s_->ring->collect(completed);
         s_->stats.blas_removed += s_->cache.collect_expired(retire_payload()); // meshes whose shared_ptr owner died
@@ -175,17 +175,7 @@ public:
         if (is_shut_down()) return used_after_shutdown("abandon_frame");
         if (!s_->contract.in_frame())
             return make_error(errc::out_of_order, "abandon_frame: no frame is being recorded (call begin_frame first)");
-        for (const written_blas& w : s_->written) {
-            std::erase(s_->compacting, w.handle);
-            if (!s_->cache.mark_unbuilt(w.handle, retire_payload())) continue; // removed, evicted or failed meanwhile
-            if (w.surface_count != 0)
-                (void)s_->cache.set_surfaces(w.handle, std::span<const surface_desc>(s_->written_surfaces)
-                                                        .subspan(w.first_surface, w.surface_count));
-            const auto* e = s_->cache.get(w.handle);
-            s_->queue.push(build_job{w.handle, e->triangle_estimate, e->byte_estimate, 0, 0, s_->contract.frame()}, s_->contract.frame());
-        }
-        s_->written.clear();
-        s_->written_surfaces.clear();
+        s_->pump.abandon(pump_parts(), retire_payload());
         s_->tlas->abandon(s_->contract.frame());
         if (s_->retained) s_->retained->abandon(s_->contract.frame());
         s_->contract.abandon();
@@ -251,42 +241,7 @@ public:
         using A = mesh_access<Mesh>;
         static_assert(A::keyed, "rtas::manager::mark_deformed: deformable meshes need a key (mesh_traits::key)");
         if (auto err = frame_call_error("mark_deformed")) return std::move(*err);
-        const blas_handle h = s_->cache.find(A::key(mesh));
-        if (!h.valid()) return make_error(errc::not_found, "mark_deformed: mesh " + std::to_string(A::key(mesh)) +
-                                                               " has no BLAS");
-        const auto* e = s_->cache.get(h);
-        if (!e->deformable)
-            return make_error(errc::update_not_allowed, "mark_deformed: mesh " + std::to_string(A::key(mesh)) +
-                                                            " is not deformable (mesh_traits::deformable)");
-        if (e->state == blas_state::failed)
-            return make_error(errc::invalid_argument, "mark_deformed: mesh " + std::to_string(A::key(mesh)) +
-                                                          " failed to build (remove it and request it again)");
-        const std::size_t n = A::surface_count(mesh);
-        // The new surfaces pass the same rules as at request time, here and now, not three builds later; a refit
-        // keeps the BLAS's topology (VUID-VkAccelerationStructureBuildGeometryInfoKHR-mode-04628 and the -03758..
-        // -03769 family: same geometry count, types, flags, counts, formats, index types).
-        s_->deformed.clear();
-        for (std::size_t i = 0; i < n; ++i) s_->deformed.push_back(A::surface(mesh, i));
-        if (auto v = s_->cache.validator().check(s_->deformed, "mark_deformed"); !v) return about(h, std::move(v).error());
-        if (e->state == blas_state::queued) // not built yet: its build reads the current surfaces
-            return s_->cache.set_surfaces(h, s_->deformed);
-        if (rtas::detail::geometry_hash(mesh, /*deformable=*/true) != e->geometry_hash)
-            return about(h, make_error(errc::update_not_allowed,
-                                       "mark_deformed: surface count or topology changed (triangle or vertex counts, "
-                                       "format, index type, opacity); a refit cannot follow: remove the mesh and "
-                                       "request it again"));
-        if (!is_ready(e->state)) return {}; // building this frame: the next mark_deformed refits it
-        // Once per frame per BLAS: a second mark replaces the first (one build call may not write a BLAS twice).
-        refit* r = nullptr;
-        for (std::size_t i = 0; i < s_->refit_count && r == nullptr; ++i)
-            if (s_->refits[i].handle == h) r = &s_->refits[i];
-        if (r == nullptr) {
-            if (s_->refit_count == s_->refits.size()) s_->refits.emplace_back();
-            r = &s_->refits[s_->refit_count++];
-            r->handle = h;
-        }
-        r->surfaces.assign(s_->deformed.begin(), s_->deformed.end());
-        return {};
+        return s_->pump.mark_deformed(pump_parts(), mesh);
     }
 
     // Records this frame's BLAS work into cmd: compaction copies of BLAS whose compacted size is known (polled,
@@ -308,9 +263,7 @@ public:
                                              "frame's ray queries; call pump before build_tlas");
             return rep;
         }
-        record_compactions(cmd, rep);
-        record_refits(cmd, rep);
-        record_builds(cmd, budget, rep);
+        s_->pump.record(cmd, budget, pump_parts(), rep, [this](blas_handle h, bool refit) { notify_ready(h, refit); });
         return rep;
     }
 
@@ -433,9 +386,7 @@ public:
         if (is_shut_down()) return;
         s_->cache.clear(retire_payload());
         s_->queue.clear();
-        s_->refit_count = 0;
-        s_->compacting.clear();
-        s_->written.clear();
+        s_->pump.clear();
         s_->current_tlas = VK_NULL_HANDLE;
         s_->retained.reset();
         s_->tlas.reset();
@@ -492,17 +443,7 @@ public:
     static constexpr std::size_t max_instance_count = std::size_t{1} << 24;
 
 private:
-    struct refit {
-        blas_handle handle{};
-        std::vector<surface_desc> surfaces;
-    };
-    // A BLAS this frame wrote (build, refit, compaction): what abandon_frame undoes. Refits keep their surfaces
-    // (s_->written_surfaces[first_surface, + surface_count)) for the rebuild.
-    struct written_blas {
-        blas_handle handle{};
-        std::uint32_t first_surface = 0;
-        std::uint32_t surface_count = 0;
-    };
+    using pump_type = detail::blas_pump<cache_type, Allocator>;
 
     basic_manager(const dispatch& d, const manager_create_info& info, Policy policy)
         : s_(std::make_unique<state>(d, info, std::move(policy))) {}
@@ -633,11 +574,17 @@ private:
     static error used_after_shutdown(const char* what) {
         return make_error(errc::out_of_order, std::string(what) + ": the manager was shut down");
     }
-    // Notes a BLAS this frame wrote, for abandon_frame (surfaces: a refit's, kept for the rebuild).
-    void note_written(blas_handle h, std::span<const surface_desc> surfaces = {}) {
-        s_->written.push_back({h, static_cast<std::uint32_t>(s_->written_surfaces.size()),
-                            static_cast<std::uint32_t>(surfaces.size())});
-        s_->written_surfaces.insert(s_->written_surfaces.end(), surfaces.begin(), surfaces.end());
+    // The parts the BLAS pump works on, in the current frame.
+    typename pump_type::parts pump_parts() {
+        return {.cache = s_->cache,
+                .queue = s_->queue,
+                .blas = *s_->blas,
+                .ring = *s_->ring,
+                .stats = s_->stats,
+                .frame = s_->contract.frame(),
+                .completed = s_->contract.completed(),
+                .compaction = s_->info.compaction,
+                .debug_names = s_->d->SetDebugUtilsObjectNameEXT != nullptr};
     }
 
     // The cache hands evicted and removed payloads here; they are destroyed once this frame completes.
@@ -653,130 +600,9 @@ private:
     bool forget(blas_handle h) {
         if (!h.valid()) return false;
         s_->queue.cancel(h);
-        for (std::size_t i = 0; i < s_->refit_count; ++i)
-            if (s_->refits[i].handle == h) s_->refits[i].handle = blas_handle{};
-        std::erase_if(s_->compacting, [&](blas_handle c) { return c == h; });
+        s_->pump.forget(h);
         s_->stats.blas_removed++;
         return true;
-    }
-
-    void note_error(pump_report& rep, const error& e) {
-        if (!rep.first_error) rep.first_error = e;
-    }
-    // e, its message prefixed with the name of h's mesh ("mesh 800: ...").
-    error about(blas_handle h, error e) const {
-        if (const auto* entry = s_->cache.get(h)) e.message = entry->name() + ": " + e.message;
-        return e;
-    }
-
-    void record_compactions(VkCommandBuffer cmd, pump_report& rep) {
-        if (s_->compacting.empty()) return;
-        s_->compact_objects.clear();
-        for (blas_handle h : s_->compacting) s_->compact_objects.push_back(s_->cache.payload(h)); // null if stale: ignored
-        rep.compaction = s_->blas->record_compactions(cmd, s_->compact_objects, s_->contract.frame(), s_->contract.completed(), *s_->ring);
-        if (rep.compaction.failed != 0) // before s_->compacting is compacted below: the index is into it
-            note_error(rep, about(s_->compacting[rep.compaction.last_error_object], rep.compaction.last_error));
-        // Swapped in place: tell the cache the new address; drop entries whose query is done (compacted or not).
-        std::size_t keep = 0;
-        for (std::size_t i = 0; i < s_->compacting.size(); ++i) {
-            blas_object* o = s_->compact_objects[i];
-            if (o == nullptr) continue;
-            if (o->compaction_query >= 0) {
-                s_->compacting[keep++] = s_->compacting[i];
-                continue;
-            }
-            if (o->compacted && o->built_frame == s_->contract.frame()) {
-                if (auto r = s_->cache.mark_compacted(s_->compacting[i], o->address, o->size); !r) note_error(rep, r.error());
-                notify_ready(s_->compacting[i]);
-                note_written(s_->compacting[i]);
-                s_->stats.blas_compacted++;
-            }
-        }
-        s_->compacting.resize(keep);
-    }
-
-    void record_refits(VkCommandBuffer cmd, pump_report& rep) {
-        if (s_->refit_count == 0) return;
-        s_->refit_inputs.clear();
-        s_->refit_handles.clear();
-        for (std::size_t i = 0; i < s_->refit_count; ++i) {
-            blas_object* o = s_->cache.payload(s_->refits[i].handle); // null once removed or evicted: skipped
-            if (o == nullptr) continue;
-            s_->refit_inputs.push_back({o, s_->refits[i].surfaces});
-            s_->refit_handles.push_back(s_->refits[i].handle);
-        }
-        s_->refit_count = 0;
-        if (s_->refit_inputs.empty()) return;
-        auto results = s_->blas->record_refits(cmd, s_->refit_inputs, s_->contract.frame(), *s_->ring);
-        for (std::size_t i = 0; i < results.size(); ++i) {
-            if (!results[i]) {
-                note_error(rep, about(s_->refit_handles[i], results[i].error()));
-                continue;
-            }
-            const blas_object* o = s_->refit_inputs[i].object;
-            if (auto r = s_->cache.set_address(s_->refit_handles[i], o->address, o->size); !r) note_error(rep, r.error());
-            notify_ready(s_->refit_handles[i], /*refit=*/true);
-            note_written(s_->refit_handles[i], s_->refit_inputs[i].surfaces);
-            ++rep.refit;
-        }
-        s_->stats.blas_refit += rep.refit;
-    }
-
-    void record_builds(VkCommandBuffer cmd, const build_budget& budget, pump_report& rep) {
-        if (s_->queue.empty()) return;
-        auto slice = s_->queue.next_slice(budget, s_->contract.frame(), [this](blas_handle h) { return s_->cache.wants_build(h); });
-        if (slice.empty()) return;
-        s_->slice.assign(slice.begin(), slice.end());
-        s_->build_inputs.clear();
-        s_->build_names.clear();
-        s_->build_names.reserve(s_->slice.size()); // never reallocates below: the inputs' name views stay valid
-        for (const build_job& j : s_->slice) {
-            const auto* e = s_->cache.get(j.handle);
-            (void)s_->cache.mark_building(j.handle);
-            blas_build_input in;
-            in.surfaces = e->surfaces;
-            in.allow_update = e->deformable;
-            in.prefer_fast_build = e->deformable;
-            in.allow_compaction = s_->info.compaction && !e->deformable;
-            if (s_->d->SetDebugUtilsObjectNameEXT != nullptr)
-                in.name = s_->build_names.emplace_back("rtas blas " + (e->debug_name.empty() ? e->name() : e->debug_name));
-            s_->build_inputs.push_back(in);
-        }
-        auto results = s_->blas->record_builds(cmd, s_->build_inputs, s_->contract.frame(), *s_->ring);
-        for (std::size_t i = 0; i < results.size(); ++i) {
-            const build_job& j = s_->slice[i];
-            if (results[i]) {
-                blas_object& o = results[i].value();
-                const VkDeviceAddress address = o.address;
-                const VkDeviceSize size = o.size;
-                const bool compacts = o.compaction_query >= 0;
-                if (auto r = s_->cache.mark_built(j.handle, std::move(o), address, size); !r) {
-                    note_error(rep, about(j.handle, r.error()));
-                    s_->blas->retire(results[i].value(), s_->contract.frame(), *s_->ring);
-                    continue;
-                }
-                if (compacts) s_->compacting.push_back(j.handle);
-                notify_ready(j.handle);
-                note_written(j.handle);
-                ++rep.built;
-                rep.triangles += j.triangles;
-                continue;
-            }
-            error failure = about(j.handle, results[i].error());
-            note_error(rep, failure);
-            ++rep.failed;
-            (void)s_->cache.mark_queued(j.handle);
-            // Out of memory backs off and retries in smaller slices; bad input gives up at once (failure_kind_of).
-            const failure_result fr = s_->queue.report_failure(j, s_->contract.frame(), failure_kind_of(results[i].code()));
-            rep.backed_off += fr == failure_result::backed_off;
-            if (fr == failure_result::gave_up) {
-                (void)s_->cache.mark_building(j.handle);
-                (void)s_->cache.mark_failed(j.handle, std::move(failure));
-                ++rep.gave_up;
-            }
-        }
-        s_->stats.blas_built += rep.built;
-        s_->stats.blas_failed += rep.failed;
     }
 
     // Everything the manager is, in one place that never moves: its parts point at one another (the builders and
@@ -801,20 +627,7 @@ private:
         frame_contract contract;     // the frame numbers (frame(), completed_frame()) and the per-frame slots
         VkAccelerationStructureKHR current_tlas = VK_NULL_HANDLE; // this frame's TLAS: null until its build_tlas succeeded
         manager_stats stats{};
-
-        // Scratch reused across frames (no steady-state allocation).
-        std::vector<blas_handle> compacting;
-        std::vector<blas_object*> compact_objects;
-        std::vector<refit> refits; // the first refit_count are pending; the rest keep their storage for reuse
-        std::size_t refit_count = 0;
-        std::vector<blas_refit_input> refit_inputs;
-        std::vector<blas_handle> refit_handles;
-        std::vector<surface_desc> deformed;
-        std::vector<build_job> slice;
-        std::vector<blas_build_input> build_inputs;
-        std::vector<std::string> build_names; // debug names the build inputs view
-        std::vector<written_blas> written;         // BLAS this frame wrote (abandon_frame)
-        std::vector<surface_desc> written_surfaces;
+        pump_type pump;              // pending refits and compactions, the frame's written BLAS
     };
 
     std::unique_ptr<state> s_;
