@@ -77,6 +77,7 @@
 #include "rtas/vulkan/dispatch.hpp"
 #include "rtas/vulkan/memory.hpp"
 #include "rtas/vulkan/manager_types.hpp"
+#include "rtas/vulkan/retained_path.hpp"
 #include "rtas/vulkan/retained_tlas.hpp"
 #include "rtas/vulkan/tlas_builder.hpp"
 #include "rtas/vulkan/visible_mesh_lookup.hpp"
@@ -177,7 +178,7 @@ public:
             return make_error(errc::out_of_order, "abandon_frame: no frame is being recorded (call begin_frame first)");
         s_->pump.abandon(pump_parts(), retire_payload());
         s_->tlas->abandon(s_->contract.frame());
-        if (s_->retained) s_->retained->abandon(s_->contract.frame());
+        s_->retained.abandon(s_->contract.frame());
         s_->contract.abandon();
         s_->current_tlas = VK_NULL_HANDLE;
         return {};
@@ -263,7 +264,7 @@ public:
                                              "frame's ray queries; call pump before build_tlas");
             return rep;
         }
-        s_->pump.record(cmd, budget, pump_parts(), rep, [this](blas_handle h, bool refit) { notify_ready(h, refit); });
+        s_->pump.record(cmd, budget, pump_parts(), rep, [this](blas_handle h, bool refit) { s_->retained.on_ready(s_->cache, h, refit); });
         return rep;
     }
 
@@ -308,30 +309,32 @@ public:
         }
         // As rtas::instance_set: O(1) (set_transforms: O(pairs)); a stale handle is errc::stale_handle.
         result<void> set_transform(instance_handle h, const transform3x4& t) {
-            if (!m_->has_retained()) return m_->no_instance("set_transform");
-            return m_->s_->retained->instances().set_transform(h, t);
+            return live() != nullptr ? live()->set_transform(h, t) : path::stale("set_transform");
         }
         result<void> set_transforms(std::span<const instance_handle> hs, std::span<const transform3x4> ts) {
-            if (!m_->has_retained()) return hs.empty() ? result<void>{} : m_->no_instance("set_transforms");
-            return m_->s_->retained->instances().set_transforms(hs, ts);
+            if (live() == nullptr) return hs.empty() ? result<void>{} : path::stale("set_transforms");
+            return live()->set_transforms(hs, ts);
         }
         result<void> set_fields(instance_handle h, const instance_fields& f) {
-            if (!m_->has_retained()) return m_->no_instance("set_fields");
-            return m_->s_->retained->instances().set_fields(h, f);
+            return live() != nullptr ? live()->set_fields(h, f) : path::stale("set_fields");
         }
         // Removes the instance (a hole from this frame on); the last instance of a mesh unpins its BLAS, which the
         // cache policy may then evict like any other.
-        result<void> remove(instance_handle h) { return m_->remove_instance(h); }
-        bool contains(instance_handle h) const { return m_->has_retained() && m_->s_->retained->instances().contains(h); }
-        std::size_t size() const { return m_->has_retained() ? m_->s_->retained->instances().size() : 0; }
-        // The set itself (records, status, stats), once the first add or build_tlas_retained created it.
-        const basic_instance_set<std::uint64_t>* set() const {
-            return m_->has_retained() ? &m_->s_->retained->instances() : nullptr;
+        result<void> remove(instance_handle h) {
+            if (m_->s_ == nullptr) return path::stale("remove");
+            return m_->s_->retained.remove(m_->s_->cache, h, m_->s_->contract.frame());
         }
+        bool contains(instance_handle h) const { return live() != nullptr && live()->contains(h); }
+        std::size_t size() const { return live() != nullptr ? live()->size() : 0; }
+        // The set itself (records, status, stats), once the first add or build_tlas_retained created it.
+        const basic_instance_set<std::uint64_t>* set() const { return live(); }
 
     private:
         friend class basic_manager;
+        using path = typename basic_manager::retained_path;
         explicit retained_instances(basic_manager* m) : m_(m) {}
+        // Null until the retained path exists (the first add or build_tlas_retained creates it).
+        basic_instance_set<std::uint64_t>* live() const { return m_->s_ != nullptr ? m_->s_->retained.set() : nullptr; }
         basic_manager* m_;
     };
     retained_instances instances() noexcept { return retained_instances{this}; }
@@ -347,10 +350,10 @@ public:
         if (s_->current_tlas != VK_NULL_HANDLE)
             return make_error(errc::out_of_order, "build_tlas_retained: frame " + std::to_string(s_->contract.frame()) +
                                                       " has a TLAS already; one TLAS path per frame");
-        if (auto r = ensure_retained(); !r) return std::move(r).error();
+        if (auto r = s_->retained.ensure(*s_->d, *s_->alloc, s_->info); !r) return std::move(r).error();
         auto slot = s_->contract.acquire();
         if (!slot) return std::move(slot).error();
-        auto built = s_->retained->record(cmd, *slot, s_->contract.completed(), *s_->ring);
+        auto built = s_->retained.tlas()->record(cmd, *slot, s_->contract.completed(), *s_->ring);
         if (!built) return std::move(built).error();
         switch (built->decision.action) {
         case build_action::none: ++s_->stats.tlas_skipped; break;
@@ -362,7 +365,7 @@ public:
     }
     // The retained path's builder, or nullptr before its first use.
     const basic_retained_tlas<Allocator>* retained_tlas() const noexcept {
-        return s_ && s_->retained ? &*s_->retained : nullptr;
+        return s_ ? s_->retained.tlas() : nullptr;
     }
 
     // This frame's TLAS, for the descriptor write: VK_NULL_HANDLE until this frame's build_tlas succeeded (also
@@ -449,57 +452,14 @@ private:
         : s_(std::make_unique<state>(d, info, std::move(policy))) {}
 
     // ---- retained path ------------------------------------------------------------------------------------------
-    bool has_retained() const noexcept { return s_ != nullptr && s_->retained.has_value(); }
-    static error no_instance(const char* what) {
-        return make_error(errc::stale_handle, std::string("instances().") + what + ": stale instance handle");
-    }
-    // Creates the retained TLAS on first use.
-    result<void> ensure_retained() {
-        if (s_->retained) return {};
-        retained_tlas_create_info ci{s_->info.frames_in_flight, s_->info.tlas, s_->info.retained};
-        if (s_->info.retained.initial_capacity != 0) ci.options.initial_instance_capacity = s_->info.retained.initial_capacity;
-        auto r = basic_retained_tlas<Allocator>::create(*s_->d, *s_->alloc, ci);
-        if (!r) return std::move(r).error();
-        s_->retained.emplace(std::move(*r));
-        return {};
-    }
+    using retained_path = detail::retained_path<cache_type, Allocator>;
     template <class MeshRef>
     result<instance_handle> add_instance(const MeshRef& mesh, const transform3x4& transform, const instance_fields& fields) {
         if (auto e = frame_call_error("instances().add")) return std::move(*e);
-        if (auto r = ensure_retained(); !r) return std::move(r).error();
+        if (auto r = s_->retained.ensure(*s_->d, *s_->alloc, s_->info); !r) return std::move(r).error();
         auto look = request(mesh, s_->info.visible_priority);
         if (!look) return std::move(look).error();
-        const std::uint64_t key = s_->cache.get(look->handle)->key;
-        auto& set = s_->retained->instances();
-        // The set learns the mesh's state now (its events reach the set only while it has instances).
-        if (look->ready()) (void)set.on_blas_ready(key, look->device_address);
-        else set.on_blas_gone(key);
-        auto h = set.add(basic_placement<std::uint64_t>{key, transform, fields});
-        if (!h) return h;
-        (void)s_->cache.pin(look->handle);
-        return h;
-    }
-    result<void> remove_instance(instance_handle h) {
-        if (!has_retained()) return no_instance("remove");
-        auto& set = s_->retained->instances();
-        auto p = set.get(h);
-        if (!p) return std::move(p).error();
-        if (auto r = set.remove(h); !r) return r;
-        if (set.mesh_instances(p->mesh) == 0)
-            if (const blas_handle bh = s_->cache.find(p->mesh); bh.valid()) (void)s_->cache.unpin(bh, s_->contract.frame());
-        return {};
-    }
-    // A BLAS became ready or moved (built, compacted, rebuilt by a refit): the instances of its mesh follow; refit
-    // also when it was refit in place. Per event: O(instances of the mesh).
-    void notify_ready(blas_handle h, bool refit_in_place = false) {
-        if (!has_retained()) return;
-        const auto* e = s_->cache.get(h);
-        if (e == nullptr || !is_ready(e->state)) return;
-        auto& set = s_->retained->instances();
-        if (set.mesh_instances(e->key) == 0) return;
-        (void)set.on_blas_ready(e->key, e->device_address);
-        if (refit_in_place) set.on_blas_refit(e->key);
-        (void)s_->cache.pin(h);
+        return s_->retained.add(s_->cache, *look, transform, fields);
     }
 
     template <class DrawContext>
@@ -592,7 +552,7 @@ private:
     auto retire_payload() {
         return [this](blas_object&& o, std::uint64_t key) {
             s_->blas->retire(o, s_->contract.frame(), *s_->ring);
-            if (s_->retained) s_->retained->instances().on_blas_gone(key);
+            s_->retained.on_gone(key);
         };
     }
 
@@ -623,7 +583,7 @@ private:
         tlas_packer packer;
         std::optional<basic_blas_builder<Allocator>> blas;
         std::optional<basic_tlas_builder<Allocator>> tlas;
-        std::optional<basic_retained_tlas<Allocator>> retained; // the retained path, created on first use
+        retained_path retained;      // the retained TLAS, created on first use, and its set
         frame_contract contract;     // the frame numbers (frame(), completed_frame()) and the per-frame slots
         VkAccelerationStructureKHR current_tlas = VK_NULL_HANDLE; // this frame's TLAS: null until its build_tlas succeeded
         manager_stats stats{};

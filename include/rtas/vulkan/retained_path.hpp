@@ -1,0 +1,110 @@
+#ifndef RTAS_VULKAN_RETAINED_PATH_HPP
+#define RTAS_VULKAN_RETAINED_PATH_HPP
+
+// Internal: the manager's retained path (rtas/vulkan/manager.hpp's instances() and build_tlas_retained()): the
+// retained TLAS, created on first use, and the glue between its instance set and the BLAS cache:
+//   add()       after the manager requested the mesh: the set learns the mesh's state, takes the placement, and the
+//               cache entry is pinned (out of the policy's reach) while the mesh has instances
+//   remove()    the last instance of a mesh unpins its entry, as used in that frame
+//   on_ready()  a BLAS became ready or moved (built, compacted, rebuilt by a refit; refit in place): its mesh's
+//               instances follow. O(instances of the mesh)
+//   on_gone()   a BLAS was evicted, removed or abandoned: its mesh's instances become holes that frame
+// The set is keyed by the cache key. Not thread-safe (the manager's render thread).
+
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <utility>
+
+#include "rtas/blas_cache.hpp"
+#include "rtas/instance_set.hpp"
+#include "rtas/result.hpp"
+#include "rtas/vulkan/dispatch.hpp"
+#include "rtas/vulkan/manager_types.hpp"
+#include "rtas/vulkan/memory.hpp"
+#include "rtas/vulkan/retained_tlas.hpp"
+
+namespace rtas::vk::detail {
+
+template <class Cache, allocator Allocator>
+class retained_path {
+public:
+    using tlas_type = basic_retained_tlas<Allocator>;
+    using set_type = basic_instance_set<std::uint64_t>;
+
+    // The retained TLAS and its set; null before the first use.
+    tlas_type* tlas() noexcept { return t_ ? &*t_ : nullptr; }
+    const tlas_type* tlas() const noexcept { return t_ ? &*t_ : nullptr; }
+    set_type* set() noexcept { return t_ ? &t_->instances() : nullptr; }
+    const set_type* set() const noexcept { return t_ ? &t_->instances() : nullptr; }
+
+    // Creates the retained TLAS on first use: manager_create_info's frames_in_flight, tlas options and retained set
+    // (retained.initial_capacity, when not 0, replaces tlas.initial_instance_capacity). Errors: the TLAS's.
+    result<void> ensure(const dispatch& d, Allocator& alloc, const manager_create_info& info) {
+        if (t_) return {};
+        retained_tlas_create_info ci{info.frames_in_flight, info.tlas, info.retained};
+        if (info.retained.initial_capacity != 0) ci.options.initial_instance_capacity = info.retained.initial_capacity;
+        auto r = tlas_type::create(d, alloc, ci);
+        if (!r) return std::move(r).error();
+        t_.emplace(std::move(*r));
+        return {};
+    }
+
+    // A placement of the mesh `look` answers (the manager's request, after ensure()). Errors: the set's.
+    result<instance_handle> add(Cache& cache, const blas_lookup& look, const transform3x4& transform,
+                                const instance_fields& fields) {
+        const std::uint64_t key = cache.get(look.handle)->key;
+        set_type& s = t_->instances();
+        // The set learns the mesh's state now (its events reach the set only while it has instances).
+        if (look.ready()) (void)s.on_blas_ready(key, look.device_address);
+        else s.on_blas_gone(key);
+        auto h = s.add(basic_placement<std::uint64_t>{key, transform, fields});
+        if (!h) return h;
+        (void)cache.pin(look.handle);
+        return h;
+    }
+
+    // Removes instance h in `frame`. Errors: errc::stale_handle.
+    result<void> remove(Cache& cache, instance_handle h, std::uint64_t frame) {
+        if (!t_) return stale("remove");
+        set_type& s = t_->instances();
+        auto p = s.get(h);
+        if (!p) return std::move(p).error();
+        if (auto r = s.remove(h); !r) return r;
+        if (s.mesh_instances(p->mesh) == 0)
+            if (const blas_handle bh = cache.find(p->mesh); bh.valid()) (void)cache.unpin(bh, frame);
+        return {};
+    }
+
+    void on_ready(Cache& cache, blas_handle h, bool refit_in_place) {
+        if (!t_) return;
+        const auto* e = cache.get(h);
+        if (e == nullptr || !is_ready(e->state)) return;
+        set_type& s = t_->instances();
+        if (s.mesh_instances(e->key) == 0) return;
+        (void)s.on_blas_ready(e->key, e->device_address);
+        if (refit_in_place) s.on_blas_refit(e->key);
+        (void)cache.pin(h);
+    }
+    void on_gone(std::uint64_t key) {
+        if (t_) t_->instances().on_blas_gone(key);
+    }
+
+    void abandon(std::uint64_t frame) noexcept {
+        if (t_) t_->abandon(frame);
+    }
+    // Destroys the retained TLAS (shutdown: the device is idle).
+    void reset() { t_.reset(); }
+
+    // errc::stale_handle for instances().<what>: no set, so no handle is live.
+    static error stale(const char* what) {
+        return make_error(errc::stale_handle, std::string("instances().") + what + ": stale instance handle");
+    }
+
+private:
+    std::optional<tlas_type> t_;
+};
+
+} // namespace rtas::vk::detail
+
+#endif // RTAS_VULKAN_RETAINED_PATH_HPP
