@@ -24,6 +24,7 @@
 #include "rtas/blas_cache.hpp"
 #include "rtas/build_queue.hpp"
 #include "rtas/deferred_delete.hpp"
+#include "rtas/mesh_capture.hpp"
 #include "rtas/result.hpp"
 #include "rtas/traits.hpp"
 #include "rtas/vulkan/blas_builder.hpp"

@@ -47,10 +47,8 @@
 // shared_ptr ownership (a new mesh at a freed mesh's address never gets the old BLAS). Not thread-safe: one render
 // thread.
 
-#include <algorithm>
 #include <cstddef>
 #include <cstdint>
-#include <limits>
 #include <memory>
 #include <optional>
 #include <span>
@@ -65,22 +63,18 @@
 #include "rtas/build_queue.hpp"
 #include "rtas/config.hpp"
 #include "rtas/deferred_delete.hpp"
-#include "rtas/detail/hash.hpp"
 #include "rtas/frame.hpp"
 #include "rtas/instance_set.hpp"
 #include "rtas/result.hpp"
-#include "rtas/tlas_packer.hpp"
 #include "rtas/traits.hpp"
 #include "rtas/vulkan/blas_builder.hpp"
-#include "rtas/vulkan/blas_pump.hpp"
 #include "rtas/vulkan/descriptors.hpp"
 #include "rtas/vulkan/dispatch.hpp"
-#include "rtas/vulkan/memory.hpp"
+#include "rtas/vulkan/manager_state.hpp"
 #include "rtas/vulkan/manager_types.hpp"
-#include "rtas/vulkan/retained_path.hpp"
+#include "rtas/vulkan/memory.hpp"
 #include "rtas/vulkan/retained_tlas.hpp"
 #include "rtas/vulkan/tlas_builder.hpp"
-#include "rtas/vulkan/visible_mesh_lookup.hpp"
 
 namespace rtas::vk {
 
@@ -90,8 +84,8 @@ namespace rtas::vk {
 template <blas_cache_policy Policy = keep_all_policy, allocator Allocator = block_allocator>
 class basic_manager {
 public:
-    using cache_type = basic_blas_cache<blas_object, Policy>;
-    using ring_type = basic_deferred_delete<garbage, garbage_deleter<Allocator>>;
+    using cache_type = typename detail::manager_state<Policy, Allocator>::cache_type;
+    using ring_type = typename detail::manager_state<Policy, Allocator>::ring_type;
 
     // Creates the manager on a device that has the extensions and features of rtas::vk::query_features. `d` must
     // outlive the manager. With external_allocator null the manager creates and owns an Allocator (only for
@@ -104,27 +98,7 @@ public:
         if (info.queue.max_attempts == 0)
             return make_error(errc::invalid_argument, "manager: queue.max_attempts must be at least 1");
         basic_manager m(d, info, std::move(policy));
-        state& s = *m.s_;
-        if (external_allocator != nullptr) {
-            s.alloc = external_allocator;
-        } else {
-            if constexpr (requires { Allocator::create(d, info.memory); }) {
-                auto a = Allocator::create(d, info.memory);
-                if (!a) return std::move(a).error();
-                s.owned_alloc.emplace(std::move(*a));
-                s.alloc = &*s.owned_alloc;
-            } else {
-                return make_error(errc::invalid_argument, "manager: this Allocator type needs external_allocator");
-            }
-        }
-        s.ring.emplace(info.deletes, garbage_deleter<Allocator>{&d, s.alloc});
-        auto b = basic_blas_builder<Allocator>::create(d, *s.alloc, info.blas);
-        if (!b) return std::move(b).error();
-        s.blas.emplace(std::move(*b));
-        s.cache.set_surface_limits(s.blas->validator().limits()); // reject at request() what the builder would
-        auto t = basic_tlas_builder<Allocator>::create(d, *s.alloc, {info.frames_in_flight, info.tlas});
-        if (!t) return std::move(t).error();
-        s.tlas.emplace(std::move(*t));
+        if (auto r = m.s_->create_parts(external_allocator); !r) return std::move(r).error();
         return m;
     }
 
@@ -160,8 +134,8 @@ public:
         s_->pump.begin_frame();
         s_->stats.frames++;
         s_->stats.objects_destroyed += s_->ring->collect(completed);
-        s_->stats.blas_removed += s_->cache.collect_expired(retire_payload()); // meshes whose shared_ptr owner died
-        s_->stats.blas_evicted += s_->cache.begin_frame(frame, completed, retire_payload());
+        s_->stats.blas_removed += s_->cache.collect_expired(s_->retire_payload()); // meshes whose shared_ptr owner died
+        s_->stats.blas_evicted += s_->cache.begin_frame(frame, completed, s_->retire_payload());
         return {};
     }
 
@@ -176,7 +150,7 @@ public:
         if (is_shut_down()) return used_after_shutdown("abandon_frame");
         if (!s_->contract.in_frame())
             return make_error(errc::out_of_order, "abandon_frame: no frame is being recorded (call begin_frame first)");
-        s_->pump.abandon(pump_parts(), retire_payload());
+        s_->pump.abandon(s_->pump_parts(), s_->retire_payload());
         s_->tlas->abandon(s_->contract.frame());
         s_->retained.abandon(s_->contract.frame());
         s_->contract.abandon();
@@ -194,10 +168,7 @@ public:
     template <class MeshRef>
     result<blas_lookup> request(const MeshRef& mesh, std::uint32_t priority = 0) {
         if (auto e = frame_call_error("request")) return std::move(*e);
-        auto r = s_->cache.request(mesh, s_->contract.frame(), retire_payload());
-        if (r && r->state == blas_state::queued) // new: queued; already queued: priority raised if higher
-            s_->queue.push(build_job{r->handle, r->triangles, r->bytes, priority, 0, s_->contract.frame()}, s_->contract.frame());
-        return r;
+        return s_->request(mesh, priority);
     }
 
     // Removes the BLAS of `mesh`. A queued build is cancelled; a built BLAS is destroyed once every frame in flight
@@ -210,11 +181,11 @@ public:
     template <class MeshRef>
     bool remove(const MeshRef& mesh) {
         if (s_ == nullptr) return false;
-        return forget(s_->cache.remove(mesh, retire_payload()));
+        return s_->forget(s_->cache.remove(mesh, s_->retire_payload()));
     }
 
     // Removes the BLAS under `key` (mesh_traits::key) without touching any mesh.
-    bool remove_key(std::uint64_t key) { return s_ != nullptr && forget(s_->cache.remove_key(key, retire_payload())); }
+    bool remove_key(std::uint64_t key) { return s_ != nullptr && s_->forget(s_->cache.remove_key(key, s_->retire_payload())); }
 
     // Removes every BLAS whose mesh uses `buffer` (as listed by mesh_traits buffers), e.g. when the engine retires
     // that vertex buffer: a VkBuffer, or the uint64 value mesh_traits::buffer reports. Queued builds of those meshes
@@ -227,7 +198,7 @@ public:
         std::uint64_t bits = 0;
         if constexpr (std::is_pointer_v<Buffer>) bits = static_cast<std::uint64_t>(reinterpret_cast<std::uintptr_t>(buffer));
         else bits = static_cast<std::uint64_t>(buffer); // VkBuffer is a uint64_t on 32-bit targets
-        const std::size_t n = s_->cache.remove_by_buffer(bits, retire_payload());
+        const std::size_t n = s_->cache.remove_by_buffer(bits, s_->retire_payload());
         s_->stats.blas_removed += n;
         return n; // queue entries of removed handles are dropped by next_slice's liveness check
     }
@@ -242,7 +213,7 @@ public:
         using A = mesh_access<Mesh>;
         static_assert(A::keyed, "rtas::manager::mark_deformed: deformable meshes need a key (mesh_traits::key)");
         if (auto err = frame_call_error("mark_deformed")) return std::move(*err);
-        return s_->pump.mark_deformed(pump_parts(), mesh);
+        return s_->pump.mark_deformed(s_->pump_parts(), mesh);
     }
 
     // Records this frame's BLAS work into cmd: compaction copies of BLAS whose compacted size is known (polled,
@@ -264,7 +235,7 @@ public:
                                              "frame's ray queries; call pump before build_tlas");
             return rep;
         }
-        s_->pump.record(cmd, budget, pump_parts(), rep, [this](blas_handle h, bool refit) { s_->retained.on_ready(s_->cache, h, refit); });
+        s_->pump.record(cmd, budget, s_->pump_parts(), rep, [this](blas_handle h, bool refit) { s_->retained.on_ready(s_->cache, h, refit); });
         return rep;
     }
 
@@ -387,7 +358,7 @@ public:
     // The manager is unusable afterwards. Idempotent.
     void shutdown() {
         if (is_shut_down()) return;
-        s_->cache.clear(retire_payload());
+        s_->cache.clear(s_->retire_payload());
         s_->queue.clear();
         s_->pump.clear();
         s_->current_tlas = VK_NULL_HANDLE;
@@ -446,18 +417,16 @@ public:
     static constexpr std::size_t max_instance_count = std::size_t{1} << 24;
 
 private:
-    using pump_type = detail::blas_pump<cache_type, Allocator>;
-
     basic_manager(const dispatch& d, const manager_create_info& info, Policy policy)
         : s_(std::make_unique<state>(d, info, std::move(policy))) {}
 
     // ---- retained path ------------------------------------------------------------------------------------------
-    using retained_path = detail::retained_path<cache_type, Allocator>;
+    using retained_path = typename detail::manager_state<Policy, Allocator>::retained_type;
     template <class MeshRef>
     result<instance_handle> add_instance(const MeshRef& mesh, const transform3x4& transform, const instance_fields& fields) {
         if (auto e = frame_call_error("instances().add")) return std::move(*e);
         if (auto r = s_->retained.ensure(*s_->d, *s_->alloc, s_->info); !r) return std::move(r).error();
-        auto look = request(mesh, s_->info.visible_priority);
+        auto look = s_->request(mesh, s_->info.visible_priority);
         if (!look) return std::move(look).error();
         return s_->retained.add(s_->cache, *look, transform, fields);
     }
@@ -472,7 +441,7 @@ private:
         auto slot = s_->contract.acquire();
         if (!slot) return std::move(slot).error();
         tlas_report rep;
-        if (auto packed = pack_instances(*slot, dc, rep); !packed) return std::move(packed).error();
+        if (auto packed = s_->pack_draw_list(*slot, dc, rep); !packed) return std::move(packed).error();
         // An update needs the same BLAS in the same instance slots as the build it refits: the packer's order key
         // (a Morton reorder or a swapped BLAS forces a rebuild; moved transforms alone do not).
         auto built = s_->tlas->record(cmd, *slot, static_cast<std::uint32_t>(rep.pack.written), rep.pack.order_key,
@@ -486,43 +455,6 @@ private:
         return rep;
     }
 
-    // Packs dc into slot's instance segment and fills rep's pack counts. Sized by the packed count, which
-    // coalescing makes smaller than the object count: packs into the capacity the ring has; only when the unique
-    // records overflow it, grows the ring to what the packer says is required and packs again (counting afresh).
-    // Errors: the ring's (growth, maxInstanceCount) and the packer's.
-    template <class DrawContext>
-    result<void> pack_instances(const frame_slot& slot, const DrawContext& dc, tlas_report& rep) {
-        const std::size_t objects = draw_access<DrawContext>::object_count(dc); // unsized (filtered) ranges are counted
-        auto view = s_->tlas->instances(slot, static_cast<std::uint32_t>(
-                                                  std::min<std::size_t>(objects, s_->tlas->instance_capacity())));
-        if (!view) return std::move(view).error();
-        detail::visible_mesh_lookup<detail::memoizes_v<DrawContext>, mesh_request> lookup{mesh_request{this}, rep};
-        auto packed = s_->packer.pack(dc, view->template as<instance_record>(), lookup);
-        if (!packed && s_->packer.stats().overflow != 0) {
-            const std::size_t required = s_->packer.stats().required;
-            if (required > std::numeric_limits<std::uint32_t>::max())
-                return make_error(errc::capacity_exceeded, "build_tlas: " + std::to_string(required) + " instances");
-            view = s_->tlas->instances(slot, static_cast<std::uint32_t>(required)); // checks maxInstanceCount
-            if (!view) return std::move(view).error();
-            rep = tlas_report{};
-            lookup.restart();
-            packed = s_->packer.pack(dc, view->template as<instance_record>(), lookup);
-        }
-        if (!packed) return std::move(packed).error();
-        rep.pack = *packed;
-        if (rep.pack.rejected != 0) rep.first_rejection = s_->packer.first_rejection();
-        return {};
-    }
-
-    // build_tlas's request: the mesh is on screen (visible_priority).
-    struct mesh_request {
-        basic_manager* m;
-        template <class MeshRef>
-        result<blas_lookup> operator()(const MeshRef& mesh) const {
-            return m->request(mesh, m->s_->info.visible_priority);
-        }
-    };
-
     // Why a per-frame call cannot run now (after shutdown, outside a frame), or nothing.
     std::optional<error> frame_call_error(const char* what) const {
         if (is_shut_down()) return used_after_shutdown(what);
@@ -534,62 +466,7 @@ private:
     static error used_after_shutdown(const char* what) {
         return make_error(errc::out_of_order, std::string(what) + ": the manager was shut down");
     }
-    // The parts the BLAS pump works on, in the current frame.
-    typename pump_type::parts pump_parts() {
-        return {.cache = s_->cache,
-                .queue = s_->queue,
-                .blas = *s_->blas,
-                .ring = *s_->ring,
-                .stats = s_->stats,
-                .frame = s_->contract.frame(),
-                .completed = s_->contract.completed(),
-                .compaction = s_->info.compaction,
-                .debug_names = s_->d->SetDebugUtilsObjectNameEXT != nullptr};
-    }
-
-    // The cache hands evicted and removed payloads here; they are destroyed once this frame completes.
-    // With the key: the mesh's retained instances become holes this frame (they never reference the freed BLAS).
-    auto retire_payload() {
-        return [this](blas_object&& o, std::uint64_t key) {
-            s_->blas->retire(o, s_->contract.frame(), *s_->ring);
-            s_->retained.on_gone(key);
-        };
-    }
-
-    // After a removal: cancels the queued build and forgets pending refits and compactions of h.
-    bool forget(blas_handle h) {
-        if (!h.valid()) return false;
-        s_->queue.cancel(h);
-        s_->pump.forget(h);
-        s_->stats.blas_removed++;
-        return true;
-    }
-
-    // Everything the manager is, in one place that never moves: its parts point at one another (the builders and
-    // the ring at the allocator, the ring's deleter at the dispatch table), so a moved manager moves the pointer to
-    // it, and a member added here needs no move code.
-    struct state {
-        state(const dispatch& dt, const manager_create_info& ci, Policy policy)
-            : d(&dt), info(ci), cache(ci.cache, std::move(policy)), queue(ci.queue), packer(ci.packer),
-              contract(ci.frames_in_flight) {}
-
-        const dispatch* d = nullptr;
-        manager_create_info info{};
-        std::optional<Allocator> owned_alloc;
-        Allocator* alloc = nullptr;
-        std::optional<ring_type> ring;
-        cache_type cache;
-        build_queue queue;
-        tlas_packer packer;
-        std::optional<basic_blas_builder<Allocator>> blas;
-        std::optional<basic_tlas_builder<Allocator>> tlas;
-        retained_path retained;      // the retained TLAS, created on first use, and its set
-        frame_contract contract;     // the frame numbers (frame(), completed_frame()) and the per-frame slots
-        VkAccelerationStructureKHR current_tlas = VK_NULL_HANDLE; // this frame's TLAS: null until its build_tlas succeeded
-        manager_stats stats{};
-        pump_type pump;              // pending refits and compactions, the frame's written BLAS
-    };
-
+    using state = detail::manager_state<Policy, Allocator>;
     std::unique_ptr<state> s_;
 };
 
