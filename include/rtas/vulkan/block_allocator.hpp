@@ -34,11 +34,8 @@
 // Not thread-safe. The dispatch table must outlive the allocator (a pointer is kept).
 
 #include <algorithm>
-#include <charconv>
 #include <cstdint>
-#include <cstring>
 #include <string>
-#include <string_view>
 #include <utility>
 #include <vector>
 
@@ -48,8 +45,9 @@
 #include "rtas/detail/align.hpp"
 #include "rtas/result.hpp"
 #include "rtas/vulkan/allocator.hpp"
-#include "rtas/vulkan/debug_names.hpp"
+#include "rtas/vulkan/device_limits.hpp"
 #include "rtas/vulkan/dispatch.hpp"
+#include "rtas/vulkan/memory_block.hpp"
 
 namespace rtas::vk {
 
@@ -96,12 +94,8 @@ public:
         a.s_.d = &d;
         a.s_.info = info;
         d.GetPhysicalDeviceMemoryProperties(d.physical_device, &a.s_.memory_properties);
-        if (d.GetPhysicalDeviceProperties2 != nullptr) {
-            auto p2 = make_info<VkPhysicalDeviceProperties2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2);
-            d.GetPhysicalDeviceProperties2(d.physical_device, &p2);
-            const VkDeviceSize atom = p2.properties.limits.nonCoherentAtomSize;
-            if (atom != 0 && (atom & (atom - 1)) == 0) a.s_.atom_size = atom;
-        }
+        const VkDeviceSize atom = query_device_limits(d).nonCoherentAtomSize; // 0 when unknown
+        if (atom != 0 && (atom & (atom - 1)) == 0) a.s_.atom_size = atom;
         return a;
     }
 
@@ -149,7 +143,7 @@ public:
             block& blk = s_.blocks[i];
             if (blk.buffer == VK_NULL_HANDLE || blk.dedicated || blk.kind != request.kind) continue;
             VkDeviceSize offset = 0;
-            if (take(blk, size, alignment, as, offset)) return finish(i, offset, size);
+            if (blk.take(size, alignment, as, offset)) return finish(i, offset, size);
         }
         auto b = create_block(request.kind, block_size, false);
         if (!b) return std::move(b).error();
@@ -171,7 +165,7 @@ public:
             destroy_block(a.block);
             return;
         }
-        give_back(blk, a.offset, a.size);
+        blk.give_back(a.offset, a.size);
         if (blk.live == 0) {
             std::uint32_t empty = 0;
             for (const block& other : s_.blocks)
@@ -226,8 +220,8 @@ public:
             if (b.dedicated) ++s.dedicated_allocations;
             s.bytes_reserved += b.size;
         }
-        s.allocate_memory_calls = s_.allocate_calls;
-        s.failed_allocate_memory_calls = s_.failed_allocate_calls;
+        s.allocate_memory_calls = s_.allocate_counts.succeeded;
+        s.failed_allocate_memory_calls = s_.allocate_counts.failed;
         s.bytes_in_use = s_.bytes_in_use;
         s.live_ranges = s_.live_ranges;
         return s;
@@ -236,42 +230,12 @@ public:
     const block_allocator_create_info& create_info() const noexcept { return s_.info; }
 
     // Buffer usage flags of the blocks of kind k.
-    static constexpr VkBufferUsageFlags usage_of(memory_kind k) noexcept {
-        switch (k) {
-        case memory_kind::acceleration_structure:
-            return VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_STORAGE_BIT_KHR | VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT;
-        case memory_kind::scratch: return VK_BUFFER_USAGE_STORAGE_BUFFER_BIT | VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT;
-        case memory_kind::upload:
-            return VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR |
-                   VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT | VK_BUFFER_USAGE_TRANSFER_SRC_BIT |
-                   VK_BUFFER_USAGE_STORAGE_BUFFER_BIT;
-        case memory_kind::device_instances:
-            return VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR | VK_BUFFER_USAGE_TRANSFER_DST_BIT |
-                   VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT | VK_BUFFER_USAGE_STORAGE_BUFFER_BIT;
-        }
-        return 0;
-    }
+    static constexpr VkBufferUsageFlags usage_of(memory_kind k) noexcept { return detail::block_usage(k); }
 
 private:
     static constexpr VkDeviceSize small_granule = 16;
 
-    struct free_range {
-        VkDeviceSize offset;
-        VkDeviceSize size;
-    };
-    struct block {
-        VkBuffer buffer = VK_NULL_HANDLE;
-        VkDeviceMemory memory = VK_NULL_HANDLE;
-        VkDeviceSize size = 0;
-        VkDeviceAddress address = 0;
-        void* mapped = nullptr;
-        VkDeviceSize memory_size = 0; // allocationSize of memory
-        memory_kind kind = memory_kind::acceleration_structure;
-        bool dedicated = false;
-        bool coherent = false;        // memory type has HOST_COHERENT
-        std::uint32_t live = 0;
-        std::vector<free_range> free_ranges; // sorted by offset, never adjacent (coalesced)
-    };
+    using block = detail::memory_block;
 
 
     VkDeviceSize block_size_of(memory_kind k) const noexcept {
@@ -284,58 +248,10 @@ private:
         return s_.info.acceleration_structure_block_size;
     }
 
-    // First fit in one block: the range's offset (acceleration structures) or address (other kinds) is aligned.
-    static bool take(block& blk, VkDeviceSize size, VkDeviceSize alignment, bool align_offset, VkDeviceSize& out) {
-        for (std::size_t i = 0; i < blk.free_ranges.size(); ++i) {
-            free_range& f = blk.free_ranges[i];
-            const VkDeviceSize start =
-                align_offset ? rtas::detail::align_up(f.offset, alignment) : rtas::detail::align_up(blk.address + f.offset, alignment) - blk.address;
-            if (start < f.offset || start - f.offset > f.size || f.size - (start - f.offset) < size) continue;
-            const VkDeviceSize head = start - f.offset;
-            const VkDeviceSize tail = f.size - head - size;
-            const VkDeviceSize tail_offset = start + size;
-            if (head == 0 && tail == 0) {
-                blk.free_ranges.erase(blk.free_ranges.begin() + static_cast<std::ptrdiff_t>(i));
-            } else if (head == 0) {
-                f = {tail_offset, tail};
-            } else {
-                f.size = head;
-                if (tail != 0)
-                    blk.free_ranges.insert(blk.free_ranges.begin() + static_cast<std::ptrdiff_t>(i + 1),
-                                           free_range{tail_offset, tail});
-            }
-            out = start;
-            return true;
-        }
-        return false;
-    }
-
-    static void give_back(block& blk, VkDeviceSize offset, VkDeviceSize size) {
-        auto& fr = blk.free_ranges;
-        auto it = std::lower_bound(fr.begin(), fr.end(), offset,
-                                   [](const free_range& f, VkDeviceSize o) { return f.offset < o; });
-        RTAS_ASSERT(it == fr.end() || offset + size <= it->offset, "block_allocator::free: range overlaps a free range");
-        RTAS_ASSERT(it == fr.begin() || std::prev(it)->offset + std::prev(it)->size <= offset,
-                    "block_allocator::free: range overlaps a free range");
-        const bool merge_prev = it != fr.begin() && std::prev(it)->offset + std::prev(it)->size == offset;
-        const bool merge_next = it != fr.end() && offset + size == it->offset;
-        if (merge_prev && merge_next) {
-            std::prev(it)->size += size + it->size;
-            fr.erase(it);
-        } else if (merge_prev) {
-            std::prev(it)->size += size;
-        } else if (merge_next) {
-            it->offset = offset;
-            it->size += size;
-        } else {
-            fr.insert(it, free_range{offset, size});
-        }
-    }
-
     // The range in block `index` just created for it (dedicated, or a fresh shared block): it always fits.
     result<allocation> place_in_new(std::uint32_t index, VkDeviceSize size, VkDeviceSize alignment, bool align_offset) {
         VkDeviceSize offset = 0;
-        const bool ok = take(s_.blocks[index], size, alignment, align_offset, offset);
+        const bool ok = s_.blocks[index].take(size, alignment, align_offset, offset);
         RTAS_ASSERT(ok, "block_allocator: a new block must hold the request it was created for");
         (void)ok;
         return finish(index, offset, size);
@@ -357,127 +273,19 @@ private:
         return a;
     }
 
-    // Creates a block (buffer + memory + address, mapped for upload) in a free slot; returns its index.
+    // Creates a block in a free slot (or a new one); returns its index. Errors: memory_block::create's, the
+    // allocator unchanged.
     result<std::uint32_t> create_block(memory_kind kind, VkDeviceSize size, bool dedicated) {
-        const dispatch& d = *s_.d;
-        auto bci = make_info<VkBufferCreateInfo>(VK_STRUCTURE_TYPE_BUFFER_CREATE_INFO);
-        bci.size = size;
-        bci.usage = usage_of(kind);
-        bci.sharingMode = VK_SHARING_MODE_EXCLUSIVE;
-        VkBuffer buffer = VK_NULL_HANDLE;
-        if (VkResult r = d.CreateBuffer(d.device, &bci, d.allocation_callbacks, &buffer); r != VK_SUCCESS)
-            return make_vk_error(r, "block_allocator: vkCreateBuffer of " + std::to_string(size) + " bytes failed");
-        VkMemoryRequirements req{};
-        d.GetBufferMemoryRequirements(d.device, buffer, &req);
-
-        const bool host = kind == memory_kind::upload;
-        const VkMemoryPropertyFlags required = host ? VkMemoryPropertyFlags(VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT) : 0u;
-        const VkMemoryPropertyFlags preferred = VkMemoryPropertyFlags(host ? VK_MEMORY_PROPERTY_HOST_COHERENT_BIT
-                                                                           : VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT);
-        std::uint32_t candidates[VK_MAX_MEMORY_TYPES];
-        std::uint32_t count = 0;
-        for (int pass = 0; pass < 2; ++pass)
-            for (std::uint32_t t = 0; t < s_.memory_properties.memoryTypeCount; ++t) {
-                if ((req.memoryTypeBits & (1u << t)) == 0) continue;
-                const VkMemoryPropertyFlags f = s_.memory_properties.memoryTypes[t].propertyFlags;
-                if ((f & required) != required) continue;
-                const bool pref = (f & preferred) == preferred;
-                if ((pass == 0) == pref) candidates[count++] = t;
-            }
-        if (count == 0) {
-            d.DestroyBuffer(d.device, buffer, d.allocation_callbacks);
-            return make_error(errc::unsupported, "block_allocator: no memory type suits the buffer");
-        }
-
-        auto flags = make_info<VkMemoryAllocateFlagsInfo>(VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_FLAGS_INFO);
-        flags.flags = VK_MEMORY_ALLOCATE_DEVICE_ADDRESS_BIT;
-        auto mai = make_info<VkMemoryAllocateInfo>(VK_STRUCTURE_TYPE_MEMORY_ALLOCATE_INFO);
-        mai.pNext = &flags;
-        mai.allocationSize = req.size;
-        VkDeviceMemory memory = VK_NULL_HANDLE;
-        VkResult r = VK_ERROR_OUT_OF_DEVICE_MEMORY;
-        bool coherent = false;
-        for (std::uint32_t c = 0; c < count; ++c) {
-            mai.memoryTypeIndex = candidates[c];
-            r = d.AllocateMemory(d.device, &mai, d.allocation_callbacks, &memory);
-            coherent = (s_.memory_properties.memoryTypes[candidates[c]].propertyFlags & VK_MEMORY_PROPERTY_HOST_COHERENT_BIT) != 0;
-            if (r == VK_SUCCESS) break;
-            ++s_.failed_allocate_calls;
-            memory = VK_NULL_HANDLE;
-            if (r != VK_ERROR_OUT_OF_DEVICE_MEMORY) break;
-        }
-        if (r != VK_SUCCESS) {
-            d.DestroyBuffer(d.device, buffer, d.allocation_callbacks);
-            return make_vk_error(r, "block_allocator: vkAllocateMemory of " + std::to_string(req.size) + " bytes failed");
-        }
-        ++s_.allocate_calls;
-        auto fail = [&](VkResult e, const char* what) -> rtas::error {
-            d.DestroyBuffer(d.device, buffer, d.allocation_callbacks);
-            d.FreeMemory(d.device, memory, d.allocation_callbacks);
-            return make_vk_error(e, std::string("block_allocator: ") + what + " failed");
-        };
-        if (VkResult rb = d.BindBufferMemory(d.device, buffer, memory, 0); rb != VK_SUCCESS)
-            return fail(rb, "vkBindBufferMemory");
-        void* mapped = nullptr;
-        if (host)
-            if (VkResult rm = d.MapMemory(d.device, memory, 0, VK_WHOLE_SIZE, 0, &mapped); rm != VK_SUCCESS)
-                return fail(rm, "vkMapMemory");
-        auto ai = make_info<VkBufferDeviceAddressInfo>(VK_STRUCTURE_TYPE_BUFFER_DEVICE_ADDRESS_INFO);
-        ai.buffer = buffer;
-        const VkDeviceAddress address = d.GetBufferDeviceAddress(d.device, &ai);
-
         std::uint32_t index = 0;
         while (index < s_.blocks.size() && s_.blocks[index].buffer != VK_NULL_HANDLE) ++index;
+        auto b = block::create(*s_.d, s_.memory_properties, kind, size, dedicated, index, s_.allocate_counts);
+        if (!b) return std::move(b).error();
         if (index == s_.blocks.size()) s_.blocks.emplace_back();
-        block& blk = s_.blocks[index];
-        blk.buffer = buffer;
-        blk.memory = memory;
-        blk.size = size;
-        blk.address = address;
-        blk.mapped = mapped;
-        blk.memory_size = req.size;
-        blk.coherent = coherent;
-        blk.kind = kind;
-        blk.dedicated = dedicated;
-        blk.live = 0;
-        blk.free_ranges.clear();
-        blk.free_ranges.push_back({0, size});
-        name_block(buffer, memory, kind, index);
+        s_.blocks[index] = std::move(*b);
         return index;
     }
 
-    // "rtas block <kind> <index>" on the block's buffer and memory, when debug names are on. Allocates nothing.
-    void name_block(VkBuffer buffer, VkDeviceMemory memory, memory_kind kind, std::uint32_t index) const noexcept {
-        const dispatch& d = *s_.d;
-        if (d.SetDebugUtilsObjectNameEXT == nullptr) return;
-        char text[64] = "rtas block ";
-        char* p = text + std::strlen(text);
-        const char* k = to_string(kind);
-        const std::size_t kn = std::strlen(k);
-        std::memcpy(p, k, kn);
-        p += kn;
-        *p++ = ' ';
-        p = std::to_chars(p, text + sizeof(text), index).ptr;
-        const std::string_view name(text, static_cast<std::size_t>(p - text));
-        detail::set_object_name(d, VK_OBJECT_TYPE_BUFFER, detail::object_handle(buffer), name);
-        detail::set_object_name(d, VK_OBJECT_TYPE_DEVICE_MEMORY, detail::object_handle(memory), name);
-    }
-
-    void destroy_block(std::uint32_t index) {
-        block& blk = s_.blocks[index];
-        if (blk.buffer == VK_NULL_HANDLE) return;
-        const dispatch& d = *s_.d;
-        d.DestroyBuffer(d.device, blk.buffer, d.allocation_callbacks);
-        if (blk.mapped != nullptr) d.UnmapMemory(d.device, blk.memory);
-        d.FreeMemory(d.device, blk.memory, d.allocation_callbacks);
-        blk.buffer = VK_NULL_HANDLE;
-        blk.memory = VK_NULL_HANDLE;
-        blk.mapped = nullptr;
-        blk.size = 0;
-        blk.address = 0;
-        blk.live = 0;
-        blk.free_ranges.clear();
-    }
+    void destroy_block(std::uint32_t index) { s_.blocks[index].destroy(*s_.d); }
 
     void release_all() {
         if (s_.d == nullptr) return;
@@ -496,8 +304,7 @@ private:
         std::uint64_t next_id = 0;
         std::uint64_t live_ranges = 0;
         VkDeviceSize bytes_in_use = 0;
-        std::uint64_t allocate_calls = 0;
-        std::uint64_t failed_allocate_calls = 0;
+        detail::allocate_memory_counts allocate_counts{};
         std::uint64_t flush_calls = 0;
         VkDeviceSize atom_size = 256; // nonCoherentAtomSize
     };

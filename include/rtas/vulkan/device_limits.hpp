@@ -1,9 +1,11 @@
 #ifndef RTAS_VULKAN_DEVICE_LIMITS_HPP
 #define RTAS_VULKAN_DEVICE_LIMITS_HPP
 
-// The device limits the BLAS pieces read, through the dispatch table (instance functions and a device with
-// VK_KHR_acceleration_structure):
-//   query_acceleration_structure_properties  VkPhysicalDeviceAccelerationStructurePropertiesKHR
+// The device properties rtas reads, through the dispatch table's GetPhysicalDeviceProperties2, the one place it is
+// called:
+//   query_device_limits                      VkPhysicalDeviceLimits (the allocator's nonCoherentAtomSize)
+//   query_acceleration_structure_properties  VkPhysicalDeviceAccelerationStructurePropertiesKHR (a device with
+//                                            VK_KHR_acceleration_structure)
 //   query_surface_limits                     the limits for rtas::surface_validator (rtas/surface_validator.hpp):
 //                                            the builder validates with them and the manager hands the same to the
 //                                            cache, so one rule set decides at request time what the builder accepts
@@ -18,15 +20,31 @@
 
 namespace rtas::vk {
 
-// vkGetPhysicalDeviceProperties2 with VkPhysicalDeviceAccelerationStructurePropertiesKHR chained; returns the latter
-// (pNext null). A table without the function or the physical device gives the struct zeroed (limits unknown).
+namespace detail {
+// vkGetPhysicalDeviceProperties2 with `chain` (null, or one structure whose pNext is null) in its pNext. False, and
+// nothing written, when the table lacks the function or the physical device.
+inline bool physical_device_properties(const dispatch& d, VkPhysicalDeviceProperties2& props, void* chain) {
+    if (d.GetPhysicalDeviceProperties2 == nullptr || d.physical_device == VK_NULL_HANDLE) return false;
+    props = make_info<VkPhysicalDeviceProperties2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2);
+    props.pNext = chain;
+    d.GetPhysicalDeviceProperties2(d.physical_device, &props);
+    return true;
+}
+} // namespace detail
+
+// The core limits; zeroed (unknown) when the table lacks the function or the physical device.
+inline VkPhysicalDeviceLimits query_device_limits(const dispatch& d) {
+    VkPhysicalDeviceProperties2 props{};
+    return detail::physical_device_properties(d, props, nullptr) ? props.properties.limits : VkPhysicalDeviceLimits{};
+}
+
+// VkPhysicalDeviceAccelerationStructurePropertiesKHR (pNext null); zeroed (limits unknown) when the table lacks the
+// function or the physical device.
 inline VkPhysicalDeviceAccelerationStructurePropertiesKHR query_acceleration_structure_properties(const dispatch& d) {
     auto as_props = make_info<VkPhysicalDeviceAccelerationStructurePropertiesKHR>(
         VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR);
-    if (d.GetPhysicalDeviceProperties2 == nullptr || d.physical_device == VK_NULL_HANDLE) return as_props;
-    auto props = make_info<VkPhysicalDeviceProperties2>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2);
-    props.pNext = &as_props;
-    d.GetPhysicalDeviceProperties2(d.physical_device, &props);
+    VkPhysicalDeviceProperties2 props{};
+    (void)detail::physical_device_properties(d, props, &as_props);
     as_props.pNext = nullptr;
     return as_props;
 }
