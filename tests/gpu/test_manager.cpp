@@ -1139,3 +1139,156 @@ TEST_CASE("smaller defects: max_attempts 0, use after shutdown, mark_deformed on
     CHECK(mgr.is_shut_down());
     CHECK_FALSE(mgr.remove(*sc.meshes[0])); // nothing left to remove, nothing dereferenced
 }
+
+TEST_CASE("pending()/settled(): false while builds, compactions, refits or their GPU work are to come, true exactly when none is") {
+    scene sc(6, /*deformable_first=*/true);
+    rtas::vk::manager_create_info info;
+    info.budget = {.max_builds = 2, .max_triangles = 0, .max_bytes = 0}; // three frames of builds; compaction on
+    auto mgr = make_manager(gpu().d, info);
+    frame_loop loop;
+    CHECK(mgr.settled()); // nothing asked for yet
+    CHECK(mgr.pending().last_write_frame == 0);
+
+    std::uint64_t last_write = 0; // test side: the newest frame whose pump wrote a BLAS, from its reports
+    int settled_frames = 0, unsettled_after_settled = 0;
+    bool was_settled = false, deformed = false;
+    for (int f = 0; f < 24; ++f) {
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
+        if (was_settled && !deformed) {
+            // A refit marked and not yet recorded is pending work, visible before the pump.
+            REQUIRE(mgr.mark_deformed(*sc.meshes[0]));
+            deformed = true;
+            CHECK(mgr.pending().refits == 1);
+            CHECK_FALSE(mgr.settled());
+        }
+        const auto p = mgr.pump(cmd);
+        CHECK_FALSE(p.first_error.has_value());
+        REQUIRE(mgr.build_tlas(cmd, sc.dc).has_value());
+        loop.submit();
+        if (p.built + p.refit + p.compaction.recorded != 0) last_write = loop.frame();
+
+        // The answer against the counters it sums, each read from the part that owns it.
+        const auto w = mgr.pending();
+        std::size_t queued = 0;
+        mgr.cache().for_each([&](rtas::blas_handle, const auto& e) { queued += e.state == rtas::blas_state::queued; });
+        CHECK(w.builds == queued);
+        CHECK(w.builds == mgr.queue().size());
+        CHECK(w.compactions == mgr.blas_builder().stats().compaction_queries_in_use);
+        CHECK(w.refits == 0); // recorded by this frame's pump
+        CHECK(w.last_write_frame == last_write);
+        CHECK(w.gpu_pending == (last_write > mgr.completed_frame()));
+        const bool expected = queued == 0 && mgr.blas_builder().stats().compaction_queries_in_use == 0 &&
+                              last_write <= mgr.completed_frame();
+        CHECK(mgr.settled() == expected);
+        if (mgr.settled()) {
+            ++settled_frames;
+            // Settled means built: every mesh is ready and in the TLAS.
+            mgr.cache().for_each([&](rtas::blas_handle, const auto& e) { CHECK(rtas::is_ready(e.state)); });
+        } else if (was_settled && deformed && f > 0) {
+            ++unsettled_after_settled;
+        }
+        was_settled = was_settled || mgr.settled();
+    }
+    loop.wait_all();
+    CHECK(deformed);                     // it settled once, then the refit unsettled it
+    CHECK(unsettled_after_settled >= 1); // the refit's frame until its completion
+    CHECK(settled_frames >= 2);          // and it settled again
+    CHECK(mgr.settled());
+    CHECK(mgr.stats().blas_built == sc.meshes.size());
+    CHECK(mgr.stats().blas_refit == 1);
+}
+
+TEST_CASE("problems(): one call names each in-band error of the frame, and a clean frame has none") {
+    scene sc(2);
+    rtas_test::simple_allocator alloc(&gpu().d); // outlives the manager
+    rtas::vk::manager_create_info info;
+    info.tlas.reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
+    info.queue.max_attempts = 1;
+    info.queue.max_transient_failures = 1; // the injected out-of-memory gives the mesh up at once
+    auto created = rtas::vk::basic_manager<rtas::keep_all_policy, rtas_test::simple_allocator>::create(gpu().d, info, &alloc);
+    REQUIRE(created.has_value());
+    auto& mgr = *created;
+    frame_loop loop;
+    const engine::DrawContext clean = sc.dc; // meshes 0 and 1
+
+    engine::MeshAsset bad = *sc.meshes[1];
+    bad.id = 7777;
+    bad.vertexBuffer = nullptr; // invalid geometry: a bad mesh
+    glm::mat4 nan_transform(1.0f);
+    nan_transform[3][0] = std::numeric_limits<float>::quiet_NaN();
+    engine::DrawContext faulty = sc.dc;
+    faulty.OpaqueSurfaces.push_back({6, 0, &bad, glm::mat4(1.0f), 99});
+    faulty.OpaqueSurfaces.push_back({6, 0, sc.meshes[1].get(), nan_transform, 98}); // rejected
+
+    {   // Frame 1: every source at once.
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
+        CHECK_FALSE(mgr.problems().any());
+        CHECK(mgr.problems().message().empty());
+        REQUIRE(mgr.request(*sc.meshes[0]));
+        alloc.fail_next = true; // mesh 0's build fails and is given up on
+        const auto p = mgr.pump(cmd);
+        REQUIRE(p.first_error.has_value());
+        CHECK(mgr.problems().any());
+        CHECK(mgr.problems().failed_builds == 1);
+        CHECK(mgr.problems().gave_up == 1);
+        CHECK(mgr.problems().pump_error->code == rtas::errc::out_of_device_memory);
+        const auto t = mgr.build_tlas(cmd, faulty);
+        REQUIRE(t.has_value());
+        loop.submit();
+
+        const auto& pr = mgr.problems();
+        CHECK(pr.bad_meshes == 1);
+        REQUIRE(pr.mesh_error.has_value());
+        CHECK(pr.mesh_error->code == rtas::errc::invalid_argument);
+        CHECK(pr.rejected == 1);
+        REQUIRE(pr.rejection.has_value());
+        CHECK(pr.rejection->code == rtas::errc::non_finite_transform);
+        CHECK(pr.failed_meshes == surfaces_per_mesh); // mesh 0's objects: its build was given up on
+        CHECK(pr.failed_meshes == t->failed_meshes);
+        const std::string m = pr.message();
+        CHECK(m.find("pump: 1 failed build (1 given up on): mesh 1000") != std::string::npos);
+        CHECK(m.find("1 object with a bad mesh: mesh 7777") != std::string::npos);
+        CHECK(m.find("1 object rejected") != std::string::npos);
+        CHECK(m.find("3 objects of meshes given up on") != std::string::npos);
+        // The same summary, built from the reports.
+        const rtas::vk::frame_problems from_reports{p, *t};
+        CHECK(from_reports.message() == m);
+    }
+    {   // Frame 2: a new frame starts clean; the draw list alone still has a bad mesh and a rejected object.
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
+        CHECK_FALSE(mgr.problems().any());
+        CHECK_FALSE(mgr.pump(cmd).first_error.has_value()); // mesh 1 builds
+        CHECK_FALSE(mgr.problems().any());
+        REQUIRE(mgr.build_tlas(cmd, faulty).has_value());
+        loop.submit();
+        CHECK(mgr.problems().any());
+        CHECK_FALSE(mgr.problems().pump_error.has_value());
+        CHECK(mgr.problems().bad_meshes == 1);
+        CHECK(mgr.problems().rejected == 1);
+        CHECK(mgr.problems().message().find("pump") == std::string::npos);
+    }
+    REQUIRE(mgr.remove(*sc.meshes[0])); // the given-up mesh leaves the draw list's way
+    engine::DrawContext only_mesh1;
+    for (const auto& o : clean.OpaqueSurfaces)
+        if (o.sourceMesh == sc.meshes[1].get()) only_mesh1.OpaqueSurfaces.push_back(o);
+    {   // Frame 3: nothing wrong; then pump called after build_tlas is the pump's in-band error.
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
+        CHECK_FALSE(mgr.pump(cmd).first_error.has_value());
+        REQUIRE(mgr.build_tlas(cmd, only_mesh1).has_value());
+        CHECK_FALSE(mgr.problems().any());
+        CHECK(mgr.problems().message().empty());
+        CHECK(mgr.pump(cmd).first_error->code == rtas::errc::out_of_order);
+        loop.submit();
+        REQUIRE(mgr.problems().pump_error.has_value());
+        CHECK(mgr.problems().failed_builds == 0);
+        CHECK(mgr.problems().message().rfind("pump: pump: called after build_tlas", 0) == 0);
+    }
+    loop.wait_all();
+    mgr.shutdown();
+    CHECK_FALSE(mgr.problems().any());
+    CHECK(mgr.settled());
+}

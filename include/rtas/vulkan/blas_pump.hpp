@@ -66,6 +66,7 @@ public:
         record_compactions(cmd, p, rep, notify);
         record_refits(cmd, p, rep, notify);
         record_builds(cmd, budget, p, rep, notify);
+        if (!written_.empty()) last_write_frame_ = p.frame;
     }
 
     // manager::mark_deformed after its frame check (its contract).
@@ -154,6 +155,9 @@ public:
         for (std::size_t i = 0; i < refit_count_; ++i) n += refits_[i].handle.valid();
         return n;
     }
+
+    // The newest frame whose record() wrote a BLAS (built, refit, compacted); 0 before any.
+    std::uint64_t last_write_frame() const noexcept { return last_write_frame_; }
 
 private:
     struct refit {
@@ -304,6 +308,7 @@ private:
     std::vector<std::string> build_names_;      // debug names the build inputs view
     std::vector<written_blas> written_;         // BLAS this frame wrote (abandon)
     std::vector<surface_desc> written_surfaces_;
+    std::uint64_t last_write_frame_ = 0;
 };
 
 } // namespace rtas::vk::detail

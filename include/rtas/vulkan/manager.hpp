@@ -132,6 +132,7 @@ public:
         s_->current_tlas = VK_NULL_HANDLE;
         if (auto r = s_->contract.begin(frame, completed); !r) return r;
         s_->pump.begin_frame();
+        s_->problems = frame_problems{};
         s_->stats.frames++;
         s_->stats.objects_destroyed += s_->ring->collect(completed);
         s_->stats.blas_removed += s_->cache.collect_expired(s_->retire_payload()); // meshes whose shared_ptr owner died
@@ -233,9 +234,12 @@ public:
                                          "pump: called after build_tlas in frame " + std::to_string(s_->contract.frame()) +
                                              ": BLAS written after the TLAS build are not ordered before this "
                                              "frame's ray queries; call pump before build_tlas");
+            s_->problems.add(rep);
             return rep;
         }
-        s_->pump.record(cmd, budget, s_->pump_parts(), rep, [this](blas_handle h, bool refit) { s_->retained.on_ready(s_->cache, h, refit); });
+        s_->pump.record(cmd, budget, s_->pump_parts(), rep,
+                        [this](blas_handle h, bool refit) { s_->retained.on_ready(s_->cache, h, refit); });
+        s_->problems.add(rep);
         return rep;
     }
 
@@ -361,6 +365,7 @@ public:
         s_->cache.clear(s_->retire_payload());
         s_->queue.clear();
         s_->pump.clear();
+        s_->problems = frame_problems{};
         s_->current_tlas = VK_NULL_HANDLE;
         s_->retained.reset();
         s_->tlas.reset();
@@ -389,6 +394,29 @@ public:
         RTAS_ASSERT(s_ != nullptr, "manager::stats: after a move");
         return s_->stats;
     }
+    // What went wrong in the current frame so far, in band: this frame's pump() and build_tlas() reports combined
+    // (frame_problems says which sources count). Reset by begin_frame; empty after shutdown or a move.
+    //   if (const auto& p = rt.problems(); p.any()) log(p.message());
+    const frame_problems& problems() const noexcept {
+        static const frame_problems none{};
+        return s_ ? s_->problems : none;
+    }
+
+    // The BLAS work still to come for the meshes asked for (pending_work says what counts), and whether there is
+    // none: every requested mesh is built (compacted, refit as marked) or given up on, and the frame that recorded
+    // the last of it has completed. O(cached meshes). Nothing is pending after shutdown or a move.
+    pending_work pending() const {
+        pending_work w;
+        if (is_shut_down()) return w;
+        s_->cache.for_each([&](blas_handle h, const auto&) { w.builds += s_->cache.wants_build(h); });
+        w.compactions = s_->pump.compactions_pending();
+        w.refits = s_->pump.refits_pending();
+        w.last_write_frame = s_->pump.last_write_frame();
+        w.gpu_pending = w.last_write_frame > s_->contract.completed();
+        return w;
+    }
+    bool settled() const { return pending().settled(); }
+
     // Every mesh whose build was given up on (state failed), with the error that ended it. Remove one and request
     // it again to retry. O(cached meshes); allocates the answer.
     std::vector<failed_mesh> failed_meshes() const { return s_->cache.failed(); }
@@ -452,6 +480,7 @@ private:
         rep.updated = built->updated;
         (built->updated ? s_->stats.tlas_updates : s_->stats.tlas_builds)++;
         s_->current_tlas = built->tlas;
+        s_->problems.add(rep);
         return rep;
     }
 

@@ -67,6 +67,7 @@ struct manager_state {
     VkAccelerationStructureKHR current_tlas = VK_NULL_HANDLE; // this frame's TLAS: null until its build succeeded
     manager_stats stats{};
     pump_type pump;                  // pending refits and compactions, the frame's written BLAS
+    frame_problems problems{};       // this frame's in-band errors (problems())
 
     // manager::create after its argument checks. Errors: the allocator's, the builders'.
     result<void> create_parts(Allocator* external_allocator) {

@@ -2,10 +2,13 @@
 #define RTAS_VULKAN_MANAGER_TYPES_HPP
 
 // The manager's vocabulary (rtas/vulkan/manager.hpp): its create-info, what one pump() and one build_tlas()
-// recorded, and its lifetime counters.
+// recorded, what went wrong in a frame (frame_problems), what BLAS work is still to come (pending_work), and its
+// lifetime counters.
 
+#include <cstddef>
 #include <cstdint>
 #include <optional>
+#include <string>
 
 #include <vulkan/vulkan_core.h>
 
@@ -71,6 +74,94 @@ struct tlas_report {
     std::uint32_t failed_meshes = 0;    // objects whose BLAS build was given up on (remove and request again)
     std::optional<error> first_error;   // the first bad mesh's error (invalid geometry)
     std::optional<error> first_rejection; // the first rejected object's error (bad transform or field)
+};
+
+// What went wrong in one frame, as the frame's reports say it in band (errors that pump() and build_tlas() carry
+// rather than return). manager::problems() answers the current frame's; or build one from the reports. Sources:
+//   pump_report  first_error: a build, refit or compaction that failed (failed, gave_up count the builds), or pump()
+//                called out of order
+//   tlas_report  bad_meshes / first_error: objects whose mesh has invalid geometry (never requested again until
+//                the mesh changes); pack.rejected / first_rejection: objects with a bad transform or field (skipped);
+//                failed_meshes: objects whose mesh's build was given up on (manager::failed_meshes() lists them)
+// Not in it: errors build_tlas() or build_tlas_retained() return (no report), and meshes merely not ready yet.
+struct frame_problems {
+    std::uint32_t failed_builds = 0;      // pump_report::failed: re-queued, backed off or given up
+    std::uint32_t gave_up = 0;            // pump_report::gave_up: of which given up on (now failed meshes)
+    std::uint32_t bad_meshes = 0;         // tlas_report::bad_meshes
+    std::size_t rejected = 0;             // tlas_report::pack.rejected
+    std::uint32_t failed_meshes = 0;      // tlas_report::failed_meshes
+    std::optional<error> pump_error;      // pump_report::first_error
+    std::optional<error> mesh_error;      // tlas_report::first_error
+    std::optional<error> rejection;       // tlas_report::first_rejection
+
+    frame_problems() = default;
+    explicit frame_problems(const pump_report& p) { add(p); }
+    frame_problems(const pump_report& p, const tlas_report& t) {
+        add(p);
+        add(t);
+    }
+    // Adds one report's problems (the first error of each kind is kept).
+    void add(const pump_report& p) {
+        failed_builds += p.failed;
+        gave_up += p.gave_up;
+        if (!pump_error && p.first_error) pump_error = p.first_error;
+    }
+    void add(const tlas_report& t) {
+        bad_meshes += t.bad_meshes;
+        rejected += t.pack.rejected;
+        failed_meshes += t.failed_meshes;
+        if (!mesh_error && t.first_error) mesh_error = t.first_error;
+        if (!rejection && t.first_rejection) rejection = t.first_rejection;
+    }
+    // Whether anything of the above went wrong.
+    bool any() const noexcept {
+        return pump_error.has_value() || mesh_error.has_value() || rejection.has_value() || bad_meshes != 0 ||
+               rejected != 0 || failed_meshes != 0;
+    }
+    // One line naming each source with its count and first error, "" when nothing went wrong; e.g.
+    // "pump: 1 failed build (1 given up on): mesh 7: ...; 2 objects with a bad mesh: mesh 9: ...". Allocates.
+    std::string message() const {
+        std::string m;
+        auto part = [&m](const std::string& what, const std::optional<error>& e) {
+            if (!m.empty()) m += "; ";
+            m += what;
+            if (e) m += ": " + e->message;
+        };
+        if (failed_builds != 0)
+            part("pump: " + std::to_string(failed_builds) + " failed build" + (failed_builds == 1 ? "" : "s") + " (" +
+                     std::to_string(gave_up) + " given up on)",
+                 pump_error);
+        else if (pump_error)
+            part("pump", pump_error);
+        if (bad_meshes != 0 || mesh_error)
+            part(std::to_string(bad_meshes) + " object" + (bad_meshes == 1 ? "" : "s") + " with a bad mesh", mesh_error);
+        if (rejected != 0 || rejection)
+            part(std::to_string(rejected) + " object" + (rejected == 1 ? "" : "s") + " rejected", rejection);
+        if (failed_meshes != 0)
+            part(std::to_string(failed_meshes) + " object" + (failed_meshes == 1 ? "" : "s") +
+                     " of meshes given up on (failed_meshes())",
+                 std::nullopt);
+        return m;
+    }
+};
+
+// The BLAS work still to come for the meshes asked for (manager::pending()); settled() when there is none:
+//   builds        meshes queued for a build: new, retried after a failure, or waiting out an out-of-memory backoff
+//                 (a mesh given up on is not pending: nothing retries it; manager::failed_meshes() lists it)
+//   compactions   BLAS built for compaction whose compacted copy is still to be recorded or decided against (their
+//                 address changes when it is)
+//   refits        mark_deformed calls pump() has not recorded yet
+//   gpu_pending   the newest frame whose pump() wrote a BLAS (last_write_frame) has not completed
+// Not counted: objects retired to the deferred-delete ring (manager::deletes()), the TLAS, and the retained set's
+// pending changes.
+struct pending_work {
+    std::size_t builds = 0;
+    std::size_t compactions = 0;
+    std::size_t refits = 0;
+    std::uint64_t last_write_frame = 0; // 0: no BLAS written yet
+    bool gpu_pending = false;           // last_write_frame > the manager's completed_frame()
+
+    bool settled() const noexcept { return builds == 0 && compactions == 0 && refits == 0 && !gpu_pending; }
 };
 
 // Counters over the manager's lifetime.
