@@ -4,7 +4,8 @@
 // The facade: a BLAS cache per mesh, a build queue sliced across frames, non-blocking compaction and refit, a TLAS
 // packed every frame from the engine's own draw context, and a deferred-delete ring that honours every frame in
 // flight. Assembled from the generic core (blas_cache, build_queue, tlas_packer, deferred_delete) and the Vulkan
-// pieces (block_allocator, blas_builder, tlas_builder).
+// pieces (block_allocator, blas_builder, tlas_builder, retained_tlas). Its internals: manager_state.hpp (the parts),
+// blas_pump.hpp (BLAS work per frame), retained_path.hpp (the retained TLAS and its cache glue).
 //
 // Creation: `auto rt = std::move(*rtas::vk::manager::create(dispatch, info));` -- a value, movable at any time
 // (mid-run included); the moved-from manager is shut down. Its types: rtas/vulkan/manager_types.hpp.
@@ -17,6 +18,7 @@
 //   rt.build_tlas(cmd, draw_context);                   // pack instances (skipping not-ready meshes), build or
 //                                                       // update, barrier for this frame's ray-query readers
 //   rt.write_descriptor(frame_set, 1);                  // this frame's TLAS at binding 1 of the frame's set
+//   if (rt.problems().any()) log(rt.problems().message()); // the frame's in-band errors (bad meshes, failures)
 //   ... record the passes that trace, submit with the engine's own fence ...
 //   rt.remove(mesh) / rt.remove_by_buffer(buffer)       // before the engine frees geometry; its buffers may be
 //                                                       // destroyed once the current frame() has completed
@@ -37,15 +39,13 @@
 // eviction, removal or abandoned build turns them into holes that frame. A mesh with retained instances is pinned
 // (never evicted by the policy) until its last instance is removed. One TLAS path per frame.
 //
-// Never submits, never waits on a fence, never idles a queue. All commands go into the engine's command buffer,
-// which must be submitted to one queue in frame order. Shut down after the engine's own idle wait with shutdown()
-// (the destructor does the same, assuming the device is idle by then). The whole state as text or JSON:
-// rtas::vk::stats_string (rtas/vulkan/stats_string.hpp).
+// Never submits, never waits, never idles a queue: commands go into the engine's command buffer, submitted to one
+// queue in frame order. shutdown() after the engine's idle wait (the destructor assumes the device idle). settled():
+// no BLAS work left for what was asked; the whole state as text or JSON: rtas/vulkan/stats_string.hpp.
 //
-// Generic over mesh and draw-context types: request/remove/build_tlas are templates checked by rtas::mesh_type and
-// rtas::draw_context_type. Meshes are identified by their key (mesh_traits::key) or, for meshes without one, by
-// shared_ptr ownership (a new mesh at a freed mesh's address never gets the old BLAS). Not thread-safe: one render
-// thread.
+// Generic over mesh and draw-context types (templates checked by rtas::mesh_type, rtas::draw_context_type). Meshes
+// are identified by mesh_traits::key or, without one, by shared_ptr ownership (a new mesh at a freed mesh's address
+// never gets the old BLAS). Not thread-safe: one render thread.
 
 #include <cstddef>
 #include <cstdint>
