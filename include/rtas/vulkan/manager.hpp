@@ -4,7 +4,8 @@
 // The facade: a BLAS cache per mesh, a build queue sliced across frames, non-blocking compaction and refit, a TLAS
 // packed every frame from the engine's own draw context, and a deferred-delete ring that honours every frame in
 // flight. Assembled from the generic core (blas_cache, build_queue, tlas_packer, deferred_delete) and the Vulkan
-// pieces (block_allocator, blas_builder, tlas_builder).
+// pieces (block_allocator, blas_builder, tlas_builder, retained_tlas). Its internals: manager_state.hpp (the parts),
+// blas_pump.hpp (BLAS work per frame), retained_path.hpp (the retained TLAS and its cache glue).
 //
 // Creation: `auto rt = std::move(*rtas::vk::manager::create(dispatch, info));` -- a value, movable at any time
 // (mid-run included); the moved-from manager is shut down. Its types: rtas/vulkan/manager_types.hpp.
@@ -17,6 +18,7 @@
 //   rt.build_tlas(cmd, draw_context);                   // pack instances (skipping not-ready meshes), build or
 //                                                       // update, barrier for this frame's ray-query readers
 //   rt.write_descriptor(frame_set, 1);                  // this frame's TLAS at binding 1 of the frame's set
+//   if (rt.problems().any()) log(rt.problems().message()); // the frame's in-band errors (bad meshes, failures)
 //   ... record the passes that trace, submit with the engine's own fence ...
 //   rt.remove(mesh) / rt.remove_by_buffer(buffer)       // before the engine frees geometry; its buffers may be
 //                                                       // destroyed once the current frame() has completed
@@ -37,20 +39,16 @@
 // eviction, removal or abandoned build turns them into holes that frame. A mesh with retained instances is pinned
 // (never evicted by the policy) until its last instance is removed. One TLAS path per frame.
 //
-// Never submits, never waits on a fence, never idles a queue. All commands go into the engine's command buffer,
-// which must be submitted to one queue in frame order. Shut down after the engine's own idle wait with shutdown()
-// (the destructor does the same, assuming the device is idle by then). The whole state as text or JSON:
-// rtas::vk::stats_string (rtas/vulkan/stats_string.hpp).
+// Never submits, never waits, never idles a queue: commands go into the engine's command buffer, submitted to one
+// queue in frame order. shutdown() after the engine's idle wait (the destructor assumes the device idle). settled():
+// no BLAS work left for what was asked; the whole state as text or JSON: rtas/vulkan/stats_string.hpp.
 //
-// Generic over mesh and draw-context types: request/remove/build_tlas are templates checked by rtas::mesh_type and
-// rtas::draw_context_type. Meshes are identified by their key (mesh_traits::key) or, for meshes without one, by
-// shared_ptr ownership (a new mesh at a freed mesh's address never gets the old BLAS). Not thread-safe: one render
-// thread.
+// Generic over mesh and draw-context types (templates checked by rtas::mesh_type, rtas::draw_context_type). Meshes
+// are identified by mesh_traits::key or, without one, by shared_ptr ownership (a new mesh at a freed mesh's address
+// never gets the old BLAS). Not thread-safe: one render thread.
 
-#include <algorithm>
 #include <cstddef>
 #include <cstdint>
-#include <limits>
 #include <memory>
 #include <optional>
 #include <span>
@@ -65,21 +63,19 @@
 #include "rtas/build_queue.hpp"
 #include "rtas/config.hpp"
 #include "rtas/deferred_delete.hpp"
-#include "rtas/detail/hash.hpp"
 #include "rtas/frame.hpp"
 #include "rtas/instance_set.hpp"
 #include "rtas/result.hpp"
-#include "rtas/tlas_packer.hpp"
 #include "rtas/traits.hpp"
 #include "rtas/vulkan/blas_builder.hpp"
 #include "rtas/vulkan/descriptors.hpp"
 #include "rtas/vulkan/device_budgets.hpp"
 #include "rtas/vulkan/dispatch.hpp"
-#include "rtas/vulkan/memory.hpp"
+#include "rtas/vulkan/manager_state.hpp"
 #include "rtas/vulkan/manager_types.hpp"
+#include "rtas/vulkan/memory.hpp"
 #include "rtas/vulkan/retained_tlas.hpp"
 #include "rtas/vulkan/tlas_builder.hpp"
-#include "rtas/vulkan/visible_mesh_lookup.hpp"
 
 namespace rtas::vk {
 
@@ -89,8 +85,8 @@ namespace rtas::vk {
 template <blas_cache_policy Policy = keep_all_policy, allocator Allocator = block_allocator>
 class basic_manager {
 public:
-    using cache_type = basic_blas_cache<blas_object, Policy>;
-    using ring_type = basic_deferred_delete<garbage, garbage_deleter<Allocator>>;
+    using cache_type = typename detail::manager_state<Policy, Allocator>::cache_type;
+    using ring_type = typename detail::manager_state<Policy, Allocator>::ring_type;
 
     // Creates the manager on a device that has the extensions and features of rtas::vk::query_features. `d` must
     // outlive the manager. With external_allocator null the manager creates and owns an Allocator (only for
@@ -103,37 +99,7 @@ public:
         if (info.queue.max_attempts == 0)
             return make_error(errc::invalid_argument, "manager: queue.max_attempts must be at least 1");
         basic_manager m(d, info, std::move(policy));
-        state& s = *m.s_;
-        if (external_allocator != nullptr) {
-            s.alloc = external_allocator;
-        } else {
-            if constexpr (requires { Allocator::create(d, info.memory); }) {
-                auto a = Allocator::create(d, info.memory);
-                if (!a) return std::move(a).error();
-                s.owned_alloc.emplace(std::move(*a));
-                s.alloc = &*s.owned_alloc;
-            } else {
-                return make_error(errc::invalid_argument, "manager: this Allocator type needs external_allocator");
-            }
-        }
-        s.ring.emplace(info.deletes, garbage_deleter<Allocator>{&d, s.alloc});
-        auto b = basic_blas_builder<Allocator>::create(d, *s.alloc, info.blas);
-        if (!b) return std::move(b).error();
-        s.blas.emplace(std::move(*b));
-        s.cache.set_surface_limits(s.blas->validator().limits()); // reject at request() what the builder would
-        auto budgets = detail::device_budgets::create(d, info.device, info.frames_in_flight);
-        if (!budgets) return std::move(budgets).error();
-        s.budgets.emplace(std::move(*budgets));
-        if (info.device.async.enabled) { // refits keep their own scratch: the build queue's is never shared
-            blas_builder_create_info refit_info = info.blas;
-            refit_info.compaction_query_capacity = 0; // it never builds a new BLAS: no query pool
-            auto rb = basic_blas_builder<Allocator>::create(d, *s.alloc, refit_info);
-            if (!rb) return std::move(rb).error();
-            s.refit_blas.emplace(std::move(*rb));
-        }
-        auto t = basic_tlas_builder<Allocator>::create(d, *s.alloc, {info.frames_in_flight, info.tlas});
-        if (!t) return std::move(t).error();
-        s.tlas.emplace(std::move(*t));
+        if (auto r = m.s_->create_parts(external_allocator); !r) return std::move(r).error();
         return m;
     }
 
@@ -166,13 +132,13 @@ public:
         if (is_shut_down()) return used_after_shutdown("begin_frame");
         s_->current_tlas = VK_NULL_HANDLE;
         if (auto r = s_->contract.begin(frame, completed); !r) return r;
-        s_->written.clear();
-        s_->written_surfaces.clear();
+        s_->pump.begin_frame();
+        s_->problems = frame_problems{};
         s_->stats.frames++;
         s_->stats.objects_destroyed += s_->ring->collect(completed);
-        s_->stats.blas_removed += s_->cache.collect_expired(retire_payload()); // meshes whose shared_ptr owner died
+        s_->stats.blas_removed += s_->cache.collect_expired(s_->retire_payload()); // meshes whose shared_ptr owner died
         s_->budgets->begin_frame(completed, s_->cache); // timestamps read; the byte budget before the policy runs
-        s_->stats.blas_evicted += s_->cache.begin_frame(frame, completed, retire_payload());
+        s_->stats.blas_evicted += s_->cache.begin_frame(frame, completed, s_->retire_payload());
         return {};
     }
 
@@ -187,19 +153,9 @@ public:
         if (is_shut_down()) return used_after_shutdown("abandon_frame");
         if (!s_->contract.in_frame())
             return make_error(errc::out_of_order, "abandon_frame: no frame is being recorded (call begin_frame first)");
-        for (const written_blas& w : s_->written) {
-            std::erase(s_->compacting, w.handle);
-            if (!s_->cache.mark_unbuilt(w.handle, retire_payload())) continue; // removed, evicted or failed meanwhile
-            if (w.surface_count != 0)
-                (void)s_->cache.set_surfaces(w.handle, std::span<const surface_desc>(s_->written_surfaces)
-                                                        .subspan(w.first_surface, w.surface_count));
-            const auto* e = s_->cache.get(w.handle);
-            s_->queue.push(build_job{w.handle, e->triangle_estimate, e->byte_estimate, 0, 0, s_->contract.frame()}, s_->contract.frame());
-        }
-        s_->written.clear();
-        s_->written_surfaces.clear();
+        s_->pump.abandon(s_->pump_parts(), s_->retire_payload());
         s_->tlas->abandon(s_->contract.frame());
-        if (s_->retained) s_->retained->abandon(s_->contract.frame());
+        s_->retained.abandon(s_->contract.frame());
         s_->budgets->abandon(s_->contract.frame());
         s_->contract.abandon();
         s_->current_tlas = VK_NULL_HANDLE;
@@ -216,10 +172,7 @@ public:
     template <class MeshRef>
     result<blas_lookup> request(const MeshRef& mesh, std::uint32_t priority = 0) {
         if (auto e = frame_call_error("request")) return std::move(*e);
-        auto r = s_->cache.request(mesh, s_->contract.frame(), retire_payload());
-        if (r && r->state == blas_state::queued) // new: queued; already queued: priority raised if higher
-            s_->queue.push(build_job{r->handle, r->triangles, r->bytes, priority, 0, s_->contract.frame()}, s_->contract.frame());
-        return r;
+        return s_->request(mesh, priority);
     }
 
     // Removes the BLAS of `mesh`. A queued build is cancelled; a built BLAS is destroyed once every frame in flight
@@ -232,11 +185,11 @@ public:
     template <class MeshRef>
     bool remove(const MeshRef& mesh) {
         if (s_ == nullptr) return false;
-        return forget(s_->cache.remove(mesh, retire_payload()));
+        return s_->forget(s_->cache.remove(mesh, s_->retire_payload()));
     }
 
     // Removes the BLAS under `key` (mesh_traits::key) without touching any mesh.
-    bool remove_key(std::uint64_t key) { return s_ != nullptr && forget(s_->cache.remove_key(key, retire_payload())); }
+    bool remove_key(std::uint64_t key) { return s_ != nullptr && s_->forget(s_->cache.remove_key(key, s_->retire_payload())); }
 
     // Removes every BLAS whose mesh uses `buffer` (as listed by mesh_traits buffers), e.g. when the engine retires
     // that vertex buffer: a VkBuffer, or the uint64 value mesh_traits::buffer reports. Queued builds of those meshes
@@ -249,7 +202,7 @@ public:
         std::uint64_t bits = 0;
         if constexpr (std::is_pointer_v<Buffer>) bits = static_cast<std::uint64_t>(reinterpret_cast<std::uintptr_t>(buffer));
         else bits = static_cast<std::uint64_t>(buffer); // VkBuffer is a uint64_t on 32-bit targets
-        const std::size_t n = s_->cache.remove_by_buffer(bits, retire_payload());
+        const std::size_t n = s_->cache.remove_by_buffer(bits, s_->retire_payload());
         s_->stats.blas_removed += n;
         return n; // queue entries of removed handles are dropped by next_slice's liveness check
     }
@@ -264,42 +217,7 @@ public:
         using A = mesh_access<Mesh>;
         static_assert(A::keyed, "rtas::manager::mark_deformed: deformable meshes need a key (mesh_traits::key)");
         if (auto err = frame_call_error("mark_deformed")) return std::move(*err);
-        const blas_handle h = s_->cache.find(A::key(mesh));
-        if (!h.valid()) return make_error(errc::not_found, "mark_deformed: mesh " + std::to_string(A::key(mesh)) +
-                                                               " has no BLAS");
-        const auto* e = s_->cache.get(h);
-        if (!e->deformable)
-            return make_error(errc::update_not_allowed, "mark_deformed: mesh " + std::to_string(A::key(mesh)) +
-                                                            " is not deformable (mesh_traits::deformable)");
-        if (e->state == blas_state::failed)
-            return make_error(errc::invalid_argument, "mark_deformed: mesh " + std::to_string(A::key(mesh)) +
-                                                          " failed to build (remove it and request it again)");
-        const std::size_t n = A::surface_count(mesh);
-        // The new surfaces pass the same rules as at request time, here and now, not three builds later; a refit
-        // keeps the BLAS's topology (VUID-VkAccelerationStructureBuildGeometryInfoKHR-mode-04628 and the -03758..
-        // -03769 family: same geometry count, types, flags, counts, formats, index types).
-        s_->deformed.clear();
-        for (std::size_t i = 0; i < n; ++i) s_->deformed.push_back(A::surface(mesh, i));
-        if (auto v = s_->cache.validator().check(s_->deformed, "mark_deformed"); !v) return about(h, std::move(v).error());
-        if (e->state == blas_state::queued) // not built yet: its build reads the current surfaces
-            return s_->cache.set_surfaces(h, s_->deformed);
-        if (rtas::detail::geometry_hash(mesh, /*deformable=*/true) != e->geometry_hash)
-            return about(h, make_error(errc::update_not_allowed,
-                                       "mark_deformed: surface count or topology changed (triangle or vertex counts, "
-                                       "format, index type, opacity); a refit cannot follow: remove the mesh and "
-                                       "request it again"));
-        if (!is_ready(e->state)) return {}; // building this frame: the next mark_deformed refits it
-        // Once per frame per BLAS: a second mark replaces the first (one build call may not write a BLAS twice).
-        refit* r = nullptr;
-        for (std::size_t i = 0; i < s_->refit_count && r == nullptr; ++i)
-            if (s_->refits[i].handle == h) r = &s_->refits[i];
-        if (r == nullptr) {
-            if (s_->refit_count == s_->refits.size()) s_->refits.emplace_back();
-            r = &s_->refits[s_->refit_count++];
-            r->handle = h;
-        }
-        r->surfaces.assign(s_->deformed.begin(), s_->deformed.end());
-        return {};
+        return s_->pump.mark_deformed(s_->pump_parts(), mesh);
     }
 
     // Records this frame's BLAS work into cmd: compaction copies of BLAS whose compacted size is known (polled,
@@ -349,25 +267,12 @@ private:
                                          "pump: called after build_tlas in frame " + std::to_string(s_->contract.frame()) +
                                              ": BLAS written after the TLAS build are not ordered before this "
                                              "frame's ray queries; call pump before build_tlas");
+            s_->problems.add(rep);
             return rep;
         }
-        detail::device_budgets& db = *s_->budgets;
-        const std::uint64_t f = s_->contract.frame();
-        db.start_pump();
-        if (!s_->compacting.empty()) db.begin_phase(cmd, f, work_kind::compaction);
-        record_compactions(cmd, rep);
-        db.end_phase(cmd, f, work_kind::compaction, rep.compaction.recorded, double(rep.compaction.bytes_before));
-        db.on_compactions(rep.compaction);
-        if (s_->refit_count != 0) db.begin_phase(cmd, f, work_kind::refit);
-        record_refits(cmd, rep);
-        db.end_phase(cmd, f, work_kind::refit, rep.refit, double(rep.refit_triangles));
-        if (!s_->queue.empty()) db.begin_phase(build_cmd, f, work_kind::build);
-        record_builds(build_cmd, db.slice_budget(budget), rep);
-        db.end_phase(build_cmd, f, work_kind::build, rep.built, double(rep.triangles));
-        if (db.async().transfers() && !s_->built_storage.empty()) { // queue-family ownership of the new BLAS
-            detail::record_ownership_transfer(*s_->d, build_cmd, s_->built_storage, db.async(), true, s_->barriers);
-            detail::record_ownership_transfer(*s_->d, cmd, s_->built_storage, db.async(), false, s_->barriers);
-        }
+        s_->pump.record(build_cmd, cmd, budget, s_->pump_parts(), rep,
+                        [this](blas_handle h, bool refit) { s_->retained.on_ready(s_->cache, h, refit); });
+        s_->problems.add(rep);
         return rep;
     }
 
@@ -414,30 +319,32 @@ public:
         }
         // As rtas::instance_set: O(1) (set_transforms: O(pairs)); a stale handle is errc::stale_handle.
         result<void> set_transform(instance_handle h, const transform3x4& t) {
-            if (!m_->has_retained()) return m_->no_instance("set_transform");
-            return m_->s_->retained->instances().set_transform(h, t);
+            return live() != nullptr ? live()->set_transform(h, t) : path::stale("set_transform");
         }
         result<void> set_transforms(std::span<const instance_handle> hs, std::span<const transform3x4> ts) {
-            if (!m_->has_retained()) return hs.empty() ? result<void>{} : m_->no_instance("set_transforms");
-            return m_->s_->retained->instances().set_transforms(hs, ts);
+            if (live() == nullptr) return hs.empty() ? result<void>{} : path::stale("set_transforms");
+            return live()->set_transforms(hs, ts);
         }
         result<void> set_fields(instance_handle h, const instance_fields& f) {
-            if (!m_->has_retained()) return m_->no_instance("set_fields");
-            return m_->s_->retained->instances().set_fields(h, f);
+            return live() != nullptr ? live()->set_fields(h, f) : path::stale("set_fields");
         }
         // Removes the instance (a hole from this frame on); the last instance of a mesh unpins its BLAS, which the
         // cache policy may then evict like any other.
-        result<void> remove(instance_handle h) { return m_->remove_instance(h); }
-        bool contains(instance_handle h) const { return m_->has_retained() && m_->s_->retained->instances().contains(h); }
-        std::size_t size() const { return m_->has_retained() ? m_->s_->retained->instances().size() : 0; }
-        // The set itself (records, status, stats), once the first add or build_tlas_retained created it.
-        const basic_instance_set<std::uint64_t>* set() const {
-            return m_->has_retained() ? &m_->s_->retained->instances() : nullptr;
+        result<void> remove(instance_handle h) {
+            if (m_->s_ == nullptr) return path::stale("remove");
+            return m_->s_->retained.remove(m_->s_->cache, h, m_->s_->contract.frame());
         }
+        bool contains(instance_handle h) const { return live() != nullptr && live()->contains(h); }
+        std::size_t size() const { return live() != nullptr ? live()->size() : 0; }
+        // The set itself (records, status, stats), once the first add or build_tlas_retained created it.
+        const basic_instance_set<std::uint64_t>* set() const { return live(); }
 
     private:
         friend class basic_manager;
+        using path = typename basic_manager::retained_path;
         explicit retained_instances(basic_manager* m) : m_(m) {}
+        // Null until the retained path exists (the first add or build_tlas_retained creates it).
+        basic_instance_set<std::uint64_t>* live() const { return m_->s_ != nullptr ? m_->s_->retained.set() : nullptr; }
         basic_manager* m_;
     };
     retained_instances instances() noexcept { return retained_instances{this}; }
@@ -453,10 +360,10 @@ public:
         if (s_->current_tlas != VK_NULL_HANDLE)
             return make_error(errc::out_of_order, "build_tlas_retained: frame " + std::to_string(s_->contract.frame()) +
                                                       " has a TLAS already; one TLAS path per frame");
-        if (auto r = ensure_retained(); !r) return std::move(r).error();
+        if (auto r = s_->retained.ensure(*s_->d, *s_->alloc, s_->info); !r) return std::move(r).error();
         auto slot = s_->contract.acquire();
         if (!slot) return std::move(slot).error();
-        auto built = s_->retained->record(cmd, *slot, s_->contract.completed(), *s_->ring);
+        auto built = s_->retained.tlas()->record(cmd, *slot, s_->contract.completed(), *s_->ring);
         if (!built) return std::move(built).error();
         switch (built->decision.action) {
         case build_action::none: ++s_->stats.tlas_skipped; break;
@@ -468,7 +375,7 @@ public:
     }
     // The retained path's builder, or nullptr before its first use.
     const basic_retained_tlas<Allocator>* retained_tlas() const noexcept {
-        return s_ && s_->retained ? &*s_->retained : nullptr;
+        return s_ ? s_->retained.tlas() : nullptr;
     }
 
     // This frame's TLAS, for the descriptor write: VK_NULL_HANDLE until this frame's build_tlas succeeded (also
@@ -490,11 +397,10 @@ public:
     // The manager is unusable afterwards. Idempotent.
     void shutdown() {
         if (is_shut_down()) return;
-        s_->cache.clear(retire_payload());
+        s_->cache.clear(s_->retire_payload());
         s_->queue.clear();
-        s_->refit_count = 0;
-        s_->compacting.clear();
-        s_->written.clear();
+        s_->pump.clear();
+        s_->problems = frame_problems{};
         s_->current_tlas = VK_NULL_HANDLE;
         s_->retained.reset();
         s_->tlas.reset();
@@ -525,6 +431,29 @@ public:
         RTAS_ASSERT(s_ != nullptr, "manager::stats: after a move");
         return s_->stats;
     }
+    // What went wrong in the current frame so far, in band: this frame's pump() and build_tlas() reports combined
+    // (frame_problems says which sources count). Reset by begin_frame; empty after shutdown or a move.
+    //   if (const auto& p = rt.problems(); p.any()) log(p.message());
+    const frame_problems& problems() const noexcept {
+        static const frame_problems none{};
+        return s_ ? s_->problems : none;
+    }
+
+    // The BLAS work still to come for the meshes asked for (pending_work says what counts), and whether there is
+    // none: every requested mesh is built (compacted, refit as marked) or given up on, and the frame that recorded
+    // the last of it has completed. O(cached meshes). Nothing is pending after shutdown or a move.
+    pending_work pending() const {
+        pending_work w;
+        if (is_shut_down()) return w;
+        s_->cache.for_each([&](blas_handle h, const auto&) { w.builds += s_->cache.wants_build(h); });
+        w.compactions = s_->pump.compactions_pending();
+        w.refits = s_->pump.refits_pending();
+        w.last_write_frame = s_->pump.last_write_frame();
+        w.gpu_pending = w.last_write_frame > s_->contract.completed();
+        return w;
+    }
+    bool settled() const { return pending().settled(); }
+
     // Every mesh whose build was given up on (state failed), with the error that ended it. Remove one and request
     // it again to retry. O(cached meshes); allocates the answer.
     std::vector<failed_mesh> failed_meshes() const { return s_->cache.failed(); }
@@ -553,73 +482,18 @@ public:
     static constexpr std::size_t max_instance_count = std::size_t{1} << 24;
 
 private:
-    struct refit {
-        blas_handle handle{};
-        std::vector<surface_desc> surfaces;
-    };
-    // A BLAS this frame wrote (build, refit, compaction): what abandon_frame undoes. Refits keep their surfaces
-    // (s_->written_surfaces[first_surface, + surface_count)) for the rebuild.
-    struct written_blas {
-        blas_handle handle{};
-        std::uint32_t first_surface = 0;
-        std::uint32_t surface_count = 0;
-    };
-
     basic_manager(const dispatch& d, const manager_create_info& info, Policy policy)
         : s_(std::make_unique<state>(d, info, std::move(policy))) {}
 
     // ---- retained path ------------------------------------------------------------------------------------------
-    bool has_retained() const noexcept { return s_ != nullptr && s_->retained.has_value(); }
-    static error no_instance(const char* what) {
-        return make_error(errc::stale_handle, std::string("instances().") + what + ": stale instance handle");
-    }
-    // Creates the retained TLAS on first use.
-    result<void> ensure_retained() {
-        if (s_->retained) return {};
-        retained_tlas_create_info ci{s_->info.frames_in_flight, s_->info.tlas, s_->info.retained};
-        if (s_->info.retained.initial_capacity != 0) ci.options.initial_instance_capacity = s_->info.retained.initial_capacity;
-        auto r = basic_retained_tlas<Allocator>::create(*s_->d, *s_->alloc, ci);
-        if (!r) return std::move(r).error();
-        s_->retained.emplace(std::move(*r));
-        return {};
-    }
+    using retained_path = typename detail::manager_state<Policy, Allocator>::retained_type;
     template <class MeshRef>
     result<instance_handle> add_instance(const MeshRef& mesh, const transform3x4& transform, const instance_fields& fields) {
         if (auto e = frame_call_error("instances().add")) return std::move(*e);
-        if (auto r = ensure_retained(); !r) return std::move(r).error();
-        auto look = request(mesh, s_->info.visible_priority);
+        if (auto r = s_->retained.ensure(*s_->d, *s_->alloc, s_->info); !r) return std::move(r).error();
+        auto look = s_->request(mesh, s_->info.visible_priority);
         if (!look) return std::move(look).error();
-        const std::uint64_t key = s_->cache.get(look->handle)->key;
-        auto& set = s_->retained->instances();
-        // The set learns the mesh's state now (its events reach the set only while it has instances).
-        if (look->ready()) (void)set.on_blas_ready(key, look->device_address);
-        else set.on_blas_gone(key);
-        auto h = set.add(basic_placement<std::uint64_t>{key, transform, fields});
-        if (!h) return h;
-        (void)s_->cache.pin(look->handle);
-        return h;
-    }
-    result<void> remove_instance(instance_handle h) {
-        if (!has_retained()) return no_instance("remove");
-        auto& set = s_->retained->instances();
-        auto p = set.get(h);
-        if (!p) return std::move(p).error();
-        if (auto r = set.remove(h); !r) return r;
-        if (set.mesh_instances(p->mesh) == 0)
-            if (const blas_handle bh = s_->cache.find(p->mesh); bh.valid()) (void)s_->cache.unpin(bh, s_->contract.frame());
-        return {};
-    }
-    // A BLAS became ready or moved (built, compacted, rebuilt by a refit): the instances of its mesh follow; refit
-    // also when it was refit in place. Per event: O(instances of the mesh).
-    void notify_ready(blas_handle h, bool refit_in_place = false) {
-        if (!has_retained()) return;
-        const auto* e = s_->cache.get(h);
-        if (e == nullptr || !is_ready(e->state)) return;
-        auto& set = s_->retained->instances();
-        if (set.mesh_instances(e->key) == 0) return;
-        (void)set.on_blas_ready(e->key, e->device_address);
-        if (refit_in_place) set.on_blas_refit(e->key);
-        (void)s_->cache.pin(h);
+        return s_->retained.add(s_->cache, *look, transform, fields);
     }
 
     template <class DrawContext>
@@ -632,7 +506,7 @@ private:
         auto slot = s_->contract.acquire();
         if (!slot) return std::move(slot).error();
         tlas_report rep;
-        if (auto packed = pack_instances(*slot, dc, rep); !packed) return std::move(packed).error();
+        if (auto packed = s_->pack_draw_list(*slot, dc, rep); !packed) return std::move(packed).error();
         // An update needs the same BLAS in the same instance slots as the build it refits: the packer's order key
         // (a Morton reorder or a swapped BLAS forces a rebuild; moved transforms alone do not).
         auto built = s_->tlas->record(cmd, *slot, static_cast<std::uint32_t>(rep.pack.written), rep.pack.order_key,
@@ -643,45 +517,9 @@ private:
         rep.updated = built->updated;
         (built->updated ? s_->stats.tlas_updates : s_->stats.tlas_builds)++;
         s_->current_tlas = built->tlas;
+        s_->problems.add(rep);
         return rep;
     }
-
-    // Packs dc into slot's instance segment and fills rep's pack counts. Sized by the packed count, which
-    // coalescing makes smaller than the object count: packs into the capacity the ring has; only when the unique
-    // records overflow it, grows the ring to what the packer says is required and packs again (counting afresh).
-    // Errors: the ring's (growth, maxInstanceCount) and the packer's.
-    template <class DrawContext>
-    result<void> pack_instances(const frame_slot& slot, const DrawContext& dc, tlas_report& rep) {
-        const std::size_t objects = draw_access<DrawContext>::object_count(dc); // unsized (filtered) ranges are counted
-        auto view = s_->tlas->instances(slot, static_cast<std::uint32_t>(
-                                                  std::min<std::size_t>(objects, s_->tlas->instance_capacity())));
-        if (!view) return std::move(view).error();
-        detail::visible_mesh_lookup<detail::memoizes_v<DrawContext>, mesh_request> lookup{mesh_request{this}, rep};
-        auto packed = s_->packer.pack(dc, view->template as<instance_record>(), lookup);
-        if (!packed && s_->packer.stats().overflow != 0) {
-            const std::size_t required = s_->packer.stats().required;
-            if (required > std::numeric_limits<std::uint32_t>::max())
-                return make_error(errc::capacity_exceeded, "build_tlas: " + std::to_string(required) + " instances");
-            view = s_->tlas->instances(slot, static_cast<std::uint32_t>(required)); // checks maxInstanceCount
-            if (!view) return std::move(view).error();
-            rep = tlas_report{};
-            lookup.restart();
-            packed = s_->packer.pack(dc, view->template as<instance_record>(), lookup);
-        }
-        if (!packed) return std::move(packed).error();
-        rep.pack = *packed;
-        if (rep.pack.rejected != 0) rep.first_rejection = s_->packer.first_rejection();
-        return {};
-    }
-
-    // build_tlas's request: the mesh is on screen (visible_priority).
-    struct mesh_request {
-        basic_manager* m;
-        template <class MeshRef>
-        result<blas_lookup> operator()(const MeshRef& mesh) const {
-            return m->request(mesh, m->s_->info.visible_priority);
-        }
-    };
 
     // Why a per-frame call cannot run now (after shutdown, outside a frame), or nothing.
     std::optional<error> frame_call_error(const char* what) const {
@@ -694,198 +532,7 @@ private:
     static error used_after_shutdown(const char* what) {
         return make_error(errc::out_of_order, std::string(what) + ": the manager was shut down");
     }
-    // Notes a BLAS this frame wrote, for abandon_frame (surfaces: a refit's, kept for the rebuild).
-    void note_written(blas_handle h, std::span<const surface_desc> surfaces = {}) {
-        s_->written.push_back({h, static_cast<std::uint32_t>(s_->written_surfaces.size()),
-                            static_cast<std::uint32_t>(surfaces.size())});
-        s_->written_surfaces.insert(s_->written_surfaces.end(), surfaces.begin(), surfaces.end());
-    }
-
-    // The cache hands evicted and removed payloads here; they are destroyed once this frame completes.
-    // With the key: the mesh's retained instances become holes this frame (they never reference the freed BLAS).
-    auto retire_payload() {
-        return [this](blas_object&& o, std::uint64_t key) {
-            s_->blas->retire(o, s_->contract.frame(), *s_->ring);
-            if (s_->retained) s_->retained->instances().on_blas_gone(key);
-        };
-    }
-
-    // After a removal: cancels the queued build and forgets pending refits and compactions of h.
-    bool forget(blas_handle h) {
-        if (!h.valid()) return false;
-        s_->queue.cancel(h);
-        for (std::size_t i = 0; i < s_->refit_count; ++i)
-            if (s_->refits[i].handle == h) s_->refits[i].handle = blas_handle{};
-        std::erase_if(s_->compacting, [&](blas_handle c) { return c == h; });
-        s_->stats.blas_removed++;
-        return true;
-    }
-
-    void note_error(pump_report& rep, const error& e) {
-        if (!rep.first_error) rep.first_error = e;
-    }
-    // e, its message prefixed with the name of h's mesh ("mesh 800: ...").
-    error about(blas_handle h, error e) const {
-        if (const auto* entry = s_->cache.get(h)) e.message = entry->name() + ": " + e.message;
-        return e;
-    }
-
-    void record_compactions(VkCommandBuffer cmd, pump_report& rep) {
-        if (s_->compacting.empty()) return;
-        s_->compact_objects.clear();
-        for (blas_handle h : s_->compacting) s_->compact_objects.push_back(s_->cache.payload(h)); // null if stale: ignored
-        rep.compaction = s_->blas->record_compactions(cmd, s_->compact_objects, s_->contract.frame(), s_->contract.completed(), *s_->ring);
-        if (rep.compaction.failed != 0) // before s_->compacting is compacted below: the index is into it
-            note_error(rep, about(s_->compacting[rep.compaction.last_error_object], rep.compaction.last_error));
-        // Swapped in place: tell the cache the new address; drop entries whose query is done (compacted or not).
-        std::size_t keep = 0;
-        for (std::size_t i = 0; i < s_->compacting.size(); ++i) {
-            blas_object* o = s_->compact_objects[i];
-            if (o == nullptr) continue;
-            if (o->compaction_query >= 0) {
-                s_->compacting[keep++] = s_->compacting[i];
-                continue;
-            }
-            if (o->compacted && o->built_frame == s_->contract.frame()) {
-                if (auto r = s_->cache.mark_compacted(s_->compacting[i], o->address, o->size); !r) note_error(rep, r.error());
-                notify_ready(s_->compacting[i]);
-                note_written(s_->compacting[i]);
-                s_->stats.blas_compacted++;
-            }
-        }
-        s_->compacting.resize(keep);
-    }
-
-    void record_refits(VkCommandBuffer cmd, pump_report& rep) {
-        if (s_->refit_count == 0) return;
-        s_->refit_inputs.clear();
-        s_->refit_handles.clear();
-        for (std::size_t i = 0; i < s_->refit_count; ++i) {
-            blas_object* o = s_->cache.payload(s_->refits[i].handle); // null once removed or evicted: skipped
-            if (o == nullptr) continue;
-            s_->refit_inputs.push_back({o, s_->refits[i].surfaces});
-            s_->refit_handles.push_back(s_->refits[i].handle);
-        }
-        s_->refit_count = 0;
-        if (s_->refit_inputs.empty()) return;
-        auto& builder = s_->refit_blas ? *s_->refit_blas : *s_->blas; // async builds: refits' own scratch
-        auto results = builder.record_refits(cmd, s_->refit_inputs, s_->contract.frame(), *s_->ring);
-        for (std::size_t i = 0; i < results.size(); ++i) {
-            if (!results[i]) {
-                note_error(rep, about(s_->refit_handles[i], results[i].error()));
-                continue;
-            }
-            const blas_object* o = s_->refit_inputs[i].object;
-            if (auto r = s_->cache.set_address(s_->refit_handles[i], o->address, o->size); !r) note_error(rep, r.error());
-            notify_ready(s_->refit_handles[i], /*refit=*/true);
-            note_written(s_->refit_handles[i], s_->refit_inputs[i].surfaces);
-            ++rep.refit;
-            for (const surface_desc& sd : s_->refit_inputs[i].surfaces) rep.refit_triangles += sd.triangle_count;
-        }
-        s_->stats.blas_refit += rep.refit;
-    }
-
-    void record_builds(VkCommandBuffer cmd, const build_budget& budget, pump_report& rep) {
-        s_->built_storage.clear();
-        if (s_->queue.empty()) return;
-        auto slice = s_->queue.next_slice(budget, s_->contract.frame(), [this](blas_handle h) { return s_->cache.wants_build(h); });
-        if (slice.empty()) return;
-        s_->slice.assign(slice.begin(), slice.end());
-        s_->build_inputs.clear();
-        s_->build_names.clear();
-        s_->build_names.reserve(s_->slice.size()); // never reallocates below: the inputs' name views stay valid
-        for (const build_job& j : s_->slice) {
-            const auto* e = s_->cache.get(j.handle);
-            (void)s_->cache.mark_building(j.handle);
-            blas_build_input in;
-            in.surfaces = e->surfaces;
-            in.allow_update = e->deformable;
-            in.prefer_fast_build = e->deformable;
-            in.allow_compaction = s_->info.compaction && !e->deformable && s_->budgets->want_compaction();
-            if (s_->d->SetDebugUtilsObjectNameEXT != nullptr)
-                in.name = s_->build_names.emplace_back("rtas blas " + (e->debug_name.empty() ? e->name() : e->debug_name));
-            s_->build_inputs.push_back(in);
-        }
-        auto results = s_->blas->record_builds(cmd, s_->build_inputs, s_->contract.frame(), *s_->ring);
-        for (std::size_t i = 0; i < results.size(); ++i) {
-            const build_job& j = s_->slice[i];
-            if (results[i]) {
-                blas_object& o = results[i].value();
-                const VkDeviceAddress address = o.address;
-                const VkDeviceSize size = o.size;
-                const bool compacts = o.compaction_query >= 0;
-                if (s_->budgets->async().transfers()) s_->built_storage.push_back(o.storage);
-                if (auto r = s_->cache.mark_built(j.handle, std::move(o), address, size); !r) {
-                    note_error(rep, about(j.handle, r.error()));
-                    s_->blas->retire(results[i].value(), s_->contract.frame(), *s_->ring);
-                    continue;
-                }
-                if (compacts) s_->compacting.push_back(j.handle);
-                notify_ready(j.handle);
-                note_written(j.handle);
-                ++rep.built;
-                rep.triangles += j.triangles;
-                continue;
-            }
-            error failure = about(j.handle, results[i].error());
-            note_error(rep, failure);
-            ++rep.failed;
-            (void)s_->cache.mark_queued(j.handle);
-            // Out of memory backs off and retries in smaller slices; bad input gives up at once (failure_kind_of).
-            const failure_result fr = s_->queue.report_failure(j, s_->contract.frame(), failure_kind_of(results[i].code()));
-            rep.backed_off += fr == failure_result::backed_off;
-            if (fr == failure_result::gave_up) {
-                (void)s_->cache.mark_building(j.handle);
-                (void)s_->cache.mark_failed(j.handle, std::move(failure));
-                ++rep.gave_up;
-            }
-        }
-        s_->stats.blas_built += rep.built;
-        s_->stats.blas_failed += rep.failed;
-    }
-
-    // Everything the manager is, in one place that never moves: its parts point at one another (the builders and
-    // the ring at the allocator, the ring's deleter at the dispatch table), so a moved manager moves the pointer to
-    // it, and a member added here needs no move code.
-    struct state {
-        state(const dispatch& dt, const manager_create_info& ci, Policy policy)
-            : d(&dt), info(ci), cache(ci.cache, std::move(policy)), queue(ci.queue), packer(ci.packer),
-              contract(ci.frames_in_flight) {}
-
-        const dispatch* d = nullptr;
-        manager_create_info info{};
-        std::optional<Allocator> owned_alloc;
-        Allocator* alloc = nullptr;
-        std::optional<ring_type> ring;
-        cache_type cache;
-        build_queue queue;
-        tlas_packer packer;
-        std::optional<basic_blas_builder<Allocator>> blas;
-        std::optional<basic_tlas_builder<Allocator>> tlas;
-        std::optional<basic_retained_tlas<Allocator>> retained; // the retained path, created on first use
-        std::optional<detail::device_budgets> budgets; // GPU time, memory budget, compaction advice, async builds
-        std::optional<basic_blas_builder<Allocator>> refit_blas; // async builds only: refits' own scratch
-        frame_contract contract;     // the frame numbers (frame(), completed_frame()) and the per-frame slots
-        VkAccelerationStructureKHR current_tlas = VK_NULL_HANDLE; // this frame's TLAS: null until its build_tlas succeeded
-        manager_stats stats{};
-
-        // Scratch reused across frames (no steady-state allocation).
-        std::vector<blas_handle> compacting;
-        std::vector<blas_object*> compact_objects;
-        std::vector<refit> refits; // the first refit_count are pending; the rest keep their storage for reuse
-        std::size_t refit_count = 0;
-        std::vector<blas_refit_input> refit_inputs;
-        std::vector<blas_handle> refit_handles;
-        std::vector<surface_desc> deformed;
-        std::vector<build_job> slice;
-        std::vector<blas_build_input> build_inputs;
-        std::vector<std::string> build_names; // debug names the build inputs view
-        std::vector<written_blas> written;         // BLAS this frame wrote (abandon_frame)
-        std::vector<allocation> built_storage;     // async builds across families: storage of this pump's new BLAS
-        std::vector<VkBufferMemoryBarrier> barriers; // their release and acquire
-        std::vector<surface_desc> written_surfaces;
-    };
-
+    using state = detail::manager_state<Policy, Allocator>;
     std::unique_ptr<state> s_;
 };
 
