@@ -6,13 +6,14 @@
 //
 // States: absent -> queued -> building -> built (-> compacted); building -> queued (retry); building -> failed.
 // Only built and compacted are ready (may be instanced by a TLAS).
-// Handles are dense {index, generation}: O(1) access; a removed entry's handle is stale forever (generation).
+// Handles are dense {index, generation} (rtas/handle.hpp): O(1) access; a removed entry's handle is stale forever.
 
 #include <cstdint>
 #include <optional>
 #include <string>
 #include <vector>
 
+#include "rtas/handle.hpp"
 #include "rtas/mesh_capture.hpp"
 #include "rtas/result.hpp"
 #include "rtas/traits.hpp"
@@ -37,17 +38,6 @@ constexpr const char* to_string(blas_state s) noexcept {
     }
     return "?";
 }
-
-// Dense handle of a cache entry. Trivially copyable; stale once its entry is removed (the slot's generation moves
-// on), which every API detects.
-struct blas_handle {
-    static constexpr std::uint32_t invalid_index = 0xFFFFFFFFu;
-    std::uint32_t index = invalid_index;
-    std::uint32_t generation = 0;
-
-    constexpr bool valid() const noexcept { return index != invalid_index; }
-    friend constexpr bool operator==(const blas_handle&, const blas_handle&) = default;
-};
 
 // Answer of blas_cache::request. queued_now: this call created the entry (the caller pushes it to the build queue).
 struct blas_lookup {

@@ -10,6 +10,14 @@
 
 namespace rtas {
 
+// handle.hpp
+template <class Tag>
+struct generational_handle;
+struct blas_handle_tag;
+struct instance_handle_tag;
+using blas_handle = generational_handle<blas_handle_tag>;
+using instance_handle = generational_handle<instance_handle_tag>;
+
 // traits.hpp
 enum class index_type : std::uint8_t;
 struct surface_desc;
@@ -39,7 +47,6 @@ class request_queue;
 
 // blas_entry.hpp, blas_cache_policy.hpp, blas_cache.hpp
 enum class blas_state : std::uint8_t;
-struct blas_handle;
 struct blas_lookup;
 template <class Payload>
 struct blas_entry;

@@ -3,12 +3,14 @@
 
 // One TLAS instance as the GPU reads it: 64 bytes, bit-for-bit VkAccelerationStructureInstanceKHR (and
 // D3D12_RAYTRACING_INSTANCE_DESC), checked by static_asserts below, and the bit widths that bound its packed
-// fields. The TLAS packer writes these records; the TLAS builder uploads them unchanged.
+// fields, and the checks every record's values pass (finite transform, fields in range). The TLAS packer and the
+// retained instance set write these records; the TLAS builders upload them unchanged.
 
 #include <array>
 #include <bit>
 #include <cstddef>
 #include <cstdint>
+#include <cstring>
 #include <type_traits>
 
 #include <vulkan/vulkan_core.h>
@@ -55,6 +57,31 @@ static_assert([] {
     return w[6] == (1ull | 2ull << 24 | 3ull << 32 | 4ull << 56);
 }(), "instance_record bit-fields: first declared must be the low bits");
 #endif
+
+namespace detail {
+// Whether every value of t is finite. A float is not finite when its exponent bits are all set; branch-free over
+// the 12 values.
+inline bool finite(const transform3x4& t) noexcept {
+    std::uint32_t bits[12];
+    std::memcpy(bits, &t, sizeof bits);
+    constexpr std::uint32_t exponent = 0x7f800000u;
+    std::uint32_t bad = 0;
+    for (std::uint32_t b : bits) bad |= static_cast<std::uint32_t>((b & exponent) == exponent);
+    return bad == 0;
+}
+// Whether the four packed fields fit their bit widths.
+constexpr bool fields_in_range(std::uint64_t custom, std::uint64_t mask, std::uint64_t sbt,
+                               std::uint64_t flags) noexcept {
+    return custom <= max_instance_custom_index && sbt <= max_instance_sbt_offset && mask <= max_instance_mask &&
+           flags <= max_instance_flags;
+}
+// The four bit-fields as the one 8-byte word that precedes blas_address (first declared in the low bits, as the
+// static_assert above pins). Values must be in range.
+constexpr std::uint64_t fields_word(std::uint64_t custom, std::uint64_t mask, std::uint64_t sbt,
+                                    std::uint64_t flags) noexcept {
+    return custom | mask << instance_custom_index_bits | (sbt | flags << instance_sbt_offset_bits) << 32;
+}
+} // namespace detail
 
 } // namespace rtas
 

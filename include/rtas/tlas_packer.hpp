@@ -220,12 +220,11 @@ private:
         r.transform = D::transform(obj);
         const std::uint64_t mask = D::mask(obj), flags = D::flags(obj), custom = D::custom_index(obj),
                             sbt = D::sbt_offset(obj);
-        if (!finite(r.transform)) {
+        if (!detail::finite(r.transform)) {
             reject_non_finite();
             return false;
         }
-        if (custom > max_instance_custom_index || sbt > max_instance_sbt_offset || mask > max_instance_mask ||
-            flags > max_instance_flags) {
+        if (!detail::fields_in_range(custom, mask, sbt, flags)) {
             reject_out_of_range(custom, sbt, mask, flags);
             return false;
         }
@@ -241,8 +240,7 @@ private:
         // The four bitfields and the address as one 16-byte store: the copy of r that follows reads these 16 bytes
         // with one load, which forwards from one store but stalls on two (or on partial-word bitfield writes).
         // Bitfield order on the ABIs Vulkan supports: first declared in the low bits.
-        const std::uint64_t fields = custom | mask << instance_custom_index_bits |
-                                     (sbt | flags << instance_sbt_offset_bits) << 32;
+        const std::uint64_t fields = detail::fields_word(custom, mask, sbt, flags);
         static_assert(offsetof(instance_record, blas_address) + sizeof(std::uint64_t) == sizeof(instance_record),
                       "instance_record: the address must be its last 8 bytes (VkAccelerationStructureInstanceKHR layout)");
         unsigned char* tail = reinterpret_cast<unsigned char*>(&r) + offsetof(instance_record, blas_address) - sizeof fields;
@@ -261,16 +259,6 @@ private:
         std::uint32_t index_plus_one = 0;
         std::uint32_t tag = 0;
     };
-
-    // A float is not finite when its exponent bits are all set; branch-free over the 12 values.
-    static bool finite(const transform3x4& t) noexcept {
-        std::uint32_t bits[12];
-        std::memcpy(bits, &t, sizeof bits);
-        constexpr std::uint32_t exponent = 0x7f800000u;
-        std::uint32_t bad = 0;
-        for (std::uint32_t b : bits) bad |= static_cast<std::uint32_t>((b & exponent) == exponent);
-        return bad == 0;
-    }
 
     // The rejection paths build messages; kept out of line so the per-object path stays small and inlined.
     RTAS_PACKER_COLD void reject_non_finite() {

@@ -1,0 +1,260 @@
+#ifndef RTAS_DETAIL_INSTANCE_SLOTS_HPP
+#define RTAS_DETAIL_INSTANCE_SLOTS_HPP
+
+// Internal: the retained instance set's slot layout. The dense record array (the TLAS's instance buffer), the owner
+// of each slot (an instance node index, or npos for a dead hole), the free dead slots, the changed slots
+// (dirty_bitmap) and the state rtas::decide reads: what was built (count, each slot's activity and box) and how far
+// it has drifted (dead holes, activity flips, summed box growth). collect() decides, rebuilds when told to
+// (compacting dead holes away and ordering the live instances along a Morton curve of their translations,
+// detail::spatial_order) and answers the changed runs; stage() copies them out.
+//
+// The set stays the source of what a slot must hold: each call that writes records takes a Source with
+//   bool hole(owner)                                   no instance (npos), or its mesh has no ready BLAS
+//   instance_record record(owner, const instance_record& now)  what the slot must hold (a hole keeps now's point)
+//   aabb bounds(owner)                                 the owner's mesh's object-space box (empty: unknown)
+//   const transform3x4& transform(owner)               the owner's transform (live owners only)
+//   void moved(owner, slot)                            a rebuild moved the owner to slot
+// Allocation: reserve() allocates first and commits by swaps; collect allocates only for a rebuild past the peak.
+
+#include <algorithm>
+#include <cstddef>
+#include <cstdint>
+#include <cstring>
+#include <span>
+#include <string>
+#include <vector>
+
+#include "rtas/aabb.hpp"
+#include "rtas/config.hpp"
+#include "rtas/detail/dirty_bitmap.hpp"
+#include "rtas/detail/prefetch.hpp"
+#include "rtas/detail/spatial_order.hpp"
+#include "rtas/instance_decision.hpp"
+#include "rtas/instance_record.hpp"
+#include "rtas/instance_types.hpp"
+#include "rtas/result.hpp"
+
+namespace rtas::detail {
+
+class instance_slots {
+public:
+    static constexpr std::uint32_t npos = 0xFFFFFFFFu;
+
+    // Room for n slots: every per-slot array grows before any is replaced (unchanged on bad_alloc).
+    void reserve(std::size_t n) {
+        if (n <= records_.size()) return;
+        std::size_t cap = std::max<std::size_t>(records_.size() * 2, 64);
+        while (cap < n) cap *= 2;
+        std::vector<instance_record> rec(records_);
+        rec.resize(cap);
+        std::vector<slot_state> st(slot_);
+        st.resize(cap);
+        dirty_bitmap d = dirty_.grown(cap);
+        free_.reserve(cap);
+        records_.swap(rec);
+        slot_.swap(st);
+        dirty_ = std::move(d);
+    }
+    // Whether take() needs a new slot (then reserve(slots() + 1) first).
+    bool needs_new_slot() const noexcept { return free_.empty(); }
+    // A slot for `owner`: a dead one if any, else the next past slots(). Call write() next.
+    std::uint32_t take(std::uint32_t owner) noexcept {
+        std::uint32_t s;
+        if (free_.empty()) {
+            s = st_.slots++;
+        } else {
+            s = free_.back();
+            free_.pop_back();
+            if (s < st_.built_slots) --st_.dead_holes;
+        }
+        slot_[s].owner = owner;
+        return s;
+    }
+    // Slot s loses its owner: the newest slot, never built, is dropped (an add and remove within one frame cost
+    // nothing); any other becomes a dead hole this frame.
+    template <class Source>
+    void release(std::uint32_t s, const Source& src) noexcept {
+        slot_[s].owner = npos;
+        if (s + 1 == st_.slots && s >= st_.built_slots) {
+            dirty_.clear(s);
+            --st_.slots;
+        } else {
+            free_.push_back(s); // capacity reserved by reserve
+            if (s < st_.built_slots) ++st_.dead_holes;
+            write(s, src);
+        }
+    }
+
+    // Rewrites slot s from its owner; marks it dirty if its bytes changed; keeps the decision's counters.
+    template <class Source>
+    void write(std::uint32_t s, const Source& src) noexcept {
+        const std::uint32_t owner = slot_[s].owner;
+        instance_record& cur = records_[s];
+        const instance_record r = src.record(owner, cur);
+        if (std::memcmp(&cur, &r, sizeof r) == 0) return;
+        if (s < st_.built_slots) {
+            slot_state& q = slot_[s];
+            const bool was = (cur.blas_address != 0) != q.built_active;
+            const bool now = (r.blas_address != 0) != q.built_active;
+            st_.activity_flips = st_.activity_flips - std::uint32_t(was) + std::uint32_t(now);
+            st_.growth -= double(q.growth);
+            q.growth = src.hole(owner) ? 0.0f
+                                       : static_cast<float>(box_growth(q.built, transform_box(r.transform,
+                                                                                              src.bounds(owner))));
+            st_.growth += double(q.growth);
+        }
+        cur = r;
+        dirty_.mark(s);
+    }
+    template <class Source>
+    void write_all(const Source& src) noexcept {
+        for (std::uint32_t s = 0; s < st_.slots; ++s) write(s, src);
+    }
+    // Asks for slot s's record and state, which a write() will soon read and change.
+    void prefetch(std::uint32_t s) const noexcept {
+        detail::prefetch(&records_[s]);
+        detail::prefetch(reinterpret_cast<const unsigned char*>(&records_[s]) + sizeof(instance_record) - 1);
+        detail::prefetch(&slot_[s]);
+    }
+    // Slot s must be uploaded again although its bytes did not change.
+    void mark_dirty(std::uint32_t s) noexcept { dirty_.mark(s); }
+    // Every record is uploaded again.
+    void mark_all_dirty() noexcept { dirty_.mark_all(st_.slots); }
+    // The next collect rebuilds, uploading every record.
+    void request_rebuild() noexcept {
+        dirty_.mark_all(st_.slots);
+        st_.rebuild_requested = true;
+    }
+
+    // See basic_instance_set::collect. Counts into stats.
+    template <class Source>
+    result<upload_plan> collect(std::uint64_t frame, const update_policy& policy, bool inactive_holes,
+                                instance_set_stats& stats, const Source& src) {
+        if (collected_any_ && frame <= last_frame_)
+            return make_error(errc::out_of_order, "instance_set::collect: frame " + std::to_string(frame) +
+                                                      " is not after the previous collect's frame " +
+                                                      std::to_string(last_frame_));
+        const build_decision d = decide(policy, status(inactive_holes));
+        if (d.action == build_action::rebuild) rebuild(src);
+        ranges_.clear();
+        std::size_t records = 0;
+        if (d.action != build_action::none)
+            records = dirty_.drain(st_.slots, [&](std::uint32_t first, std::uint32_t count) {
+                ranges_.push_back({first, count});
+            });
+        collected_any_ = true;
+        last_frame_ = frame;
+        ++stats.collects;
+        switch (d.action) {
+        case build_action::none: ++stats.skipped; break;
+        case build_action::update: ++stats.updates; ++st_.updates; break;
+        case build_action::rebuild: ++stats.rebuilds; st_.updates = 0; break;
+        }
+        stats.records_uploaded += records;
+        stats.bytes_uploaded += records * instance_record_size;
+        plan_ = upload_plan{d, st_.slots, std::span<const record_range>(ranges_.data(), ranges_.size()), records,
+                            records * instance_record_size};
+        return plan_;
+    }
+
+    // See basic_instance_set::stage.
+    std::size_t stage(std::span<instance_record> out) const noexcept {
+        RTAS_ASSERT(out.size() >= plan_.records, "instance_set::stage: the span is smaller than upload_plan::records");
+        std::size_t w = 0;
+        for (const record_range& r : ranges_) {
+            const std::size_t n = std::min<std::size_t>(r.count, out.size() - w);
+            std::memcpy(out.data() + w, records_.data() + r.first, n * sizeof(instance_record));
+            w += n;
+            if (w == out.size()) break;
+        }
+        return w;
+    }
+
+    std::span<const instance_record> records() const noexcept { return {records_.data(), st_.slots}; }
+    std::uint32_t slots() const noexcept { return st_.slots; }
+    std::uint32_t built_slots() const noexcept { return st_.built_slots; }
+    std::size_t dirty_records() const noexcept { return dirty_.count(); }
+    instance_set_status status(bool inactive_holes) const noexcept {
+        instance_set_status s = st_;
+        s.inactive_holes = inactive_holes;
+        s.dirty = dirty_.count();
+        return s;
+    }
+    const upload_plan& last_plan() const noexcept { return plan_; }
+
+private:
+    // Per slot, in one place (a change touches one cache line of it): its owner, and for built slots the state
+    // the decision compares with (activity and box at the build, the box's growth now).
+    struct slot_state {
+        std::uint32_t owner = npos; // node index; npos for a dead hole
+        float growth = 0;           // box_growth of the slot's record against `built`
+        aabb built{};
+        bool built_active = false;  // its record was active (address != 0) at the build
+    };
+
+    // Compacts dead slots away, orders the live instances along a Morton curve of their translations, rewrites
+    // every record and marks all dirty; the build-time state (boxes, activity, counts) starts again.
+    template <class Source>
+    void rebuild(const Source& src) {
+        live_.clear();
+        spatial_.grow(st_.slots);
+        for (std::uint32_t s = 0; s < st_.slots; ++s) {
+            const std::uint32_t n = slot_[s].owner;
+            if (n == npos) continue;
+            spatial_.put(live_.size(), src.transform(n));
+            live_.push_back(n);
+        }
+        const auto live_slots = static_cast<std::uint32_t>(live_.size());
+        spatial_.sort(live_slots);
+        // New layout: slot i is the i-th live instance along the curve.
+        for (std::uint32_t s = 0; s < st_.slots; ++s) slot_[s].owner = npos;
+        const std::vector<std::uint32_t>& order = spatial_.order();
+        for (std::uint32_t i = 0; i < live_slots; ++i) {
+            slot_[i].owner = live_[order[i]];
+            src.moved(slot_[i].owner, i);
+        }
+        // Dirty bits of dropped slots are cleared by the drain (they lie at or past the new slot count).
+        for (std::uint32_t s = live_slots; s < st_.slots; ++s) dirty_.clear(s);
+        st_.slots = live_slots;
+        free_.clear();
+        for (std::uint32_t s = 0; s < st_.slots; ++s) {
+            records_[s] = src.record(slot_[s].owner, records_[s]);
+            dirty_.mark(s);
+        }
+        // Build-time state.
+        st_.built = true;
+        st_.rebuild_requested = false;
+        st_.built_slots = st_.slots;
+        st_.dead_holes = 0;
+        st_.activity_flips = 0;
+        st_.growth = 0;
+        aabb scene{};
+        double sum = 0;
+        for (std::uint32_t s = 0; s < st_.slots; ++s) {
+            const instance_record& r = records_[s];
+            slot_state& q = slot_[s];
+            q.built_active = r.blas_address != 0;
+            q.built = transform_box(r.transform, src.bounds(q.owner));
+            q.growth = 0;
+            sum += half_perimeter(q.built);
+            scene = join(scene, q.built);
+        }
+        st_.built_extent = sum + half_perimeter(scene);
+    }
+
+    std::vector<instance_record> records_;  // [0, slots) in use; its size is the slot capacity
+    std::vector<slot_state> slot_;          // per slot; its size is the slot capacity
+    std::vector<std::uint32_t> free_;       // dead slots a new instance may take
+    dirty_bitmap dirty_;
+    std::vector<record_range> ranges_;      // the last collect's runs
+    spatial_order spatial_;                 // rebuild scratch: the live instances' Morton order
+    std::vector<std::uint32_t> live_;       // rebuild scratch: the live owners in slot order
+    upload_plan plan_{};
+    instance_set_status st_{};              // what decide reads (dirty and inactive_holes filled by status())
+    std::uint64_t last_frame_ = 0;
+    bool collected_any_ = false;
+};
+
+} // namespace rtas::detail
+
+#endif // RTAS_DETAIL_INSTANCE_SLOTS_HPP
