@@ -45,12 +45,14 @@ struct captured_mesh;
 struct mesh_request;
 class request_queue;
 
-// blas_entry.hpp, blas_cache_policy.hpp, blas_cache.hpp
+// blas_entry.hpp, blas_entry_table.hpp, blas_cache_policy.hpp, blas_cache.hpp
 enum class blas_state : std::uint8_t;
 struct blas_lookup;
 template <class Payload>
 struct blas_entry;
 struct failed_mesh;
+template <class Payload>
+class basic_blas_entry_table;
 struct policy_frame;
 struct policy_entry;
 struct keep_all_policy;
