@@ -7,7 +7,7 @@
 
 #include <algorithm>
 
-#include "rtas/traits.hpp"
+#include "rtas/transform.hpp"
 
 namespace rtas {
 

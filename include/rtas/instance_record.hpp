@@ -16,7 +16,7 @@
 #include <vulkan/vulkan_core.h>
 
 #include "rtas/config.hpp"
-#include "rtas/traits.hpp"
+#include "rtas/transform.hpp"
 
 namespace rtas {
 
