@@ -86,22 +86,9 @@ void run(std::uint32_t in_flight) {
         };
 
         scn::frame_loop loop(in_flight);
-        std::vector<std::unique_ptr<tracer>> tracers;
-        std::vector<std::vector<cpu_triangle>> expected(in_flight);
-        std::vector<bool> pending(in_flight, false);
+        scn::frame_traces traces(in_flight, scn::cell_rays(grid, grid), "retained frame");
         std::vector<VkAccelerationStructureKHR> traced(in_flight, VK_NULL_HANDLE); // what each frame in flight traces
         int overwrites_in_flight = 0;
-        for (std::uint32_t s = 0; s < in_flight; ++s) tracers.push_back(std::make_unique<tracer>(grid * grid * 4));
-        const auto rays = scn::cell_rays(grid, grid);
-        auto check_slot = [&](std::uint32_t s, std::uint64_t frame) {
-            if (!pending[s]) return;
-            pending[s] = false;
-            ++st.traced;
-            CAPTURE(frame);
-            const auto hits = tracers[s]->results();
-            for (const hit& h : hits) st.hits += h.committed;
-            if (scn::mismatches(hits, rays, expected[s], "retained frame") != 0) ++st.mismatched;
-        };
 
         bool c_evicted = false, c_back = false, b_removed = false, abandoned = false;
         std::uint64_t compacted_before = 0;
@@ -110,12 +97,12 @@ void run(std::uint32_t in_flight) {
             const bool deform = f == 20 || f == 24 || f == 28 || f == 32;
             if (deform) { // the engine idles: the host may write the vertices
                 loop.wait_all();
-                for (std::uint32_t s = 0; s < in_flight; ++s) check_slot(s, loop.frame());
+                traces.check_all(loop.frame());
                 d.set_height(0.1f * float(f % 7 + 1));
             }
             VkCommandBuffer cmd = loop.begin();
             const std::uint64_t frame = loop.frame();
-            check_slot(loop.slot(), frame - in_flight);
+            traces.check(loop.slot(), frame - in_flight);
             REQUIRE(m.begin_frame(frame, loop.completed()).has_value());
             CAPTURE(f);
 
@@ -168,7 +155,7 @@ void run(std::uint32_t in_flight) {
             // A build never writes a TLAS that a frame still in flight (submitted, its fence not waited) traces.
             if (t->decision.action != rtas::build_action::none)
                 for (std::uint32_t s = 0; s < in_flight; ++s)
-                    if (pending[s] && traced[s] == t->tlas && ++overwrites_in_flight <= 3)
+                    if (traces.pending(s) && traced[s] == t->tlas && ++overwrites_in_flight <= 3)
                         FAIL_CHECK("frame " << frame << " builds into the TLAS frame slot " << s << " still traces");
             switch (t->decision.action) {
             case rtas::build_action::none:
@@ -219,15 +206,16 @@ void run(std::uint32_t in_flight) {
                 abandoned = true;
                 continue;
             }
-            expected[loop.slot()] = scn::world(ready);
-            tracers[loop.slot()]->record(cmd, m.tlas(), rays);
-            pending[loop.slot()] = true;
+            traces.record(cmd, loop.slot(), m.tlas(), scn::world(ready));
             traced[loop.slot()] = m.tlas();
             loop.submit();
             if (f == 3) compacted_before = m.stats().blas_compacted;
         }
         loop.wait_all();
-        for (std::uint32_t s = 0; s < in_flight; ++s) check_slot(s, loop.frame());
+        traces.check_all(loop.frame());
+        st.traced = traces.traced();
+        st.hits = traces.hits();
+        st.mismatched = traces.mismatched();
 
         MESSAGE("retained, " << in_flight << " in flight: traced " << st.traced << ", hits " << st.hits << ", skipped "
                                << st.skipped << ", updates " << st.updates << ", rebuilds " << st.rebuilds

@@ -117,20 +117,7 @@ run_stats stress(std::uint32_t in_flight, std::uint64_t seed, int max_frames, do
     auto& m = *made;
     {
         scn::frame_loop loop(in_flight);
-        std::vector<std::unique_ptr<tracer>> tracers;
-        std::vector<std::vector<cpu_triangle>> expected(in_flight);
-        std::vector<bool> pending(in_flight, false);
-        for (std::uint32_t s = 0; s < in_flight; ++s) tracers.push_back(std::make_unique<tracer>(grid * grid * 4));
-        const auto rays = scn::cell_rays(grid, grid);
-        auto check_slot = [&](std::uint32_t s, std::uint64_t frame) {
-            if (!pending[s]) return;
-            pending[s] = false;
-            ++st.traced;
-            CAPTURE(frame);
-            const auto hits = tracers[s]->results();
-            for (const hit& h : hits) st.hits += h.committed;
-            if (scn::mismatches(hits, rays, expected[s], "stress frame") != 0) ++st.mismatched_frames;
-        };
+        scn::frame_traces traces(in_flight, scn::cell_rays(grid, grid), "stress frame");
         rtas::build_budget budget = info.budget;
         for (int i = 0; i < 6; ++i) eng.add_mesh();
         const auto t0 = std::chrono::steady_clock::now();
@@ -139,11 +126,11 @@ run_stats stress(std::uint32_t in_flight, std::uint64_t seed, int max_frames, do
             const bool sync = f % sync_every == 0;
             if (sync) { // the engine idles (a loading point): results of every frame in flight are in
                 loop.wait_all();
-                for (std::uint32_t s = 0; s < in_flight; ++s) check_slot(s, loop.frame());
+                traces.check_all(loop.frame());
             }
             VkCommandBuffer cmd = loop.begin();
             const std::uint64_t frame = loop.frame();
-            check_slot(loop.slot(), frame - in_flight); // the slot's last frame completed: compare its trace
+            traces.check(loop.slot(), frame - in_flight); // the slot's last frame completed: compare its trace
             REQUIRE(m.begin_frame(frame, loop.completed()).has_value());
             eng.collect(loop.completed());
 
@@ -205,14 +192,15 @@ run_stats stress(std::uint32_t in_flight, std::uint64_t seed, int max_frames, do
             for (const auto& o : dl.objects)
                 if (scn::is_ready_key(m, o.m->id)) ready.push_back(o);
             CHECK(t->pack.written <= dl.objects.size());
-            expected[loop.slot()] = scn::world(ready);
-            tracers[loop.slot()]->record(cmd, m.tlas(), rays);
-            pending[loop.slot()] = true;
+            traces.record(cmd, loop.slot(), m.tlas(), scn::world(ready));
             loop.submit();
             ++st.frames;
         }
         loop.wait_all();
-        for (std::uint32_t s = 0; s < in_flight; ++s) check_slot(s, loop.frame());
+        traces.check_all(loop.frame());
+        st.traced = traces.traced();
+        st.hits = traces.hits();
+        st.mismatched_frames = traces.mismatched();
 
         // Teardown as an engine would: remove everything, let the frames in flight retire it, then shut down.
         for (auto& mesh : eng.meshes) (void)m.remove(*mesh);

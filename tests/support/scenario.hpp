@@ -208,6 +208,50 @@ inline int mismatches(std::span<const hit> got, std::span<const ray> rays, std::
     return bad;
 }
 
+// What each frame in flight traces and must see: one tracer per frame slot. record() traces the rays against the
+// frame's TLAS into its slot's tracer and keeps the CPU reference; check(slot, frame) compares them once the slot's
+// last frame completed (FAIL_CHECKs the first mismatches, naming `what`) and counts; a slot with nothing pending
+// is skipped. check_all after the loop waited for every frame.
+class frame_traces {
+public:
+    frame_traces(std::uint32_t in_flight, std::vector<ray> rays, const char* what)
+        : rays_(std::move(rays)), expected_(in_flight), pending_(in_flight, false), what_(what) {
+        for (std::uint32_t s = 0; s < in_flight; ++s)
+            tracers_.push_back(std::make_unique<tracer>(static_cast<std::uint32_t>(rays_.size())));
+    }
+    void record(VkCommandBuffer cmd, std::uint32_t slot, VkAccelerationStructureKHR tlas,
+                std::vector<cpu_triangle> expected) {
+        expected_[slot] = std::move(expected);
+        tracers_[slot]->record(cmd, tlas, rays_);
+        pending_[slot] = true;
+    }
+    void check(std::uint32_t slot, std::uint64_t frame) {
+        if (!pending_[slot]) return;
+        pending_[slot] = false;
+        ++traced_;
+        CAPTURE(frame);
+        const auto hits = tracers_[slot]->results();
+        for (const hit& h : hits) hits_ += h.committed;
+        if (mismatches(hits, rays_, expected_[slot], what_) != 0) ++mismatched_;
+    }
+    void check_all(std::uint64_t frame) {
+        for (std::uint32_t s = 0; s < pending_.size(); ++s) check(s, frame);
+    }
+    bool pending(std::uint32_t slot) const { return pending_[slot]; }
+    int traced() const { return traced_; }
+    int mismatched() const { return mismatched_; } // frames with at least one mismatch
+    std::uint64_t hits() const { return hits_; }   // rays that hit, over all checked frames
+
+private:
+    std::vector<ray> rays_;
+    std::vector<std::unique_ptr<tracer>> tracers_;
+    std::vector<std::vector<cpu_triangle>> expected_;
+    std::vector<bool> pending_;
+    const char* what_;
+    int traced_ = 0, mismatched_ = 0;
+    std::uint64_t hits_ = 0;
+};
+
 // Every entry the cache calls ready has a payload whose acceleration structure is live (created through the
 // counting table, not destroyed) and whose address the cache reports. Returns the number that break this.
 template <class Manager>
