@@ -193,14 +193,23 @@ struct scene {
     }
 };
 
-std::vector<ray> ray_grid() {
-    std::vector<ray> rays;
-    for (int y = 0; y < 24; ++y)
-        for (int x = 0; x < 64; ++x)
-            rays.push_back({{-7.5f + 15.0f * (float(x) + 0.5f) / 64.0f, -3.0f + 6.0f * (float(y) + 0.5f) / 24.0f, 5.0f},
-                            0.0f, {0.0f, 0.0f, -1.0f}, 100.0f});
-    return rays;
+// One frame's rtas work recorded into cmd, as the README's loop does it: begin_frame, pump (no build error) and
+// build_tlas from sc's draw context (it must succeed).
+struct recorded_frame {
+    rtas::vk::pump_report pumped;
+    rtas::vk::tlas_report tlas;
+};
+recorded_frame record_frame(rtas::vk::manager& m, const frame_loop& loop, VkCommandBuffer cmd, const scene& sc) {
+    REQUIRE(m.begin_frame(loop.frame(), loop.completed()));
+    auto pumped = m.pump(cmd);
+    CHECK_FALSE(pumped.first_error.has_value());
+    auto t = m.build_tlas(cmd, sc.dc);
+    REQUIRE_MESSAGE(t.has_value(), (t ? "" : t.error().message));
+    return {std::move(pumped), *t};
 }
+
+// 64 x 24 rays straight down -z from z = 5 over the scene's [-7.5, 7.5] x [-3, 3].
+std::vector<ray> ray_grid() { return rtas_test::ray_grid(-7.5f, -3.0f, 7.5f, 3.0f, 64, 24); }
 
 // Compares GPU hits with the CPU reference (instance ids are not compared: the packer orders instances spatially).
 int mismatches(const std::vector<hit>& got, const std::vector<ray>& rays, const std::vector<cpu_triangle>& world,
@@ -280,17 +289,13 @@ TEST_CASE("meshes stream in under the per-frame budget; the TLAS from the draw c
 
     for (int f = 0; f < 8; ++f) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
-        auto pumped = mgr.pump(cmd);
-        CHECK_FALSE(pumped.first_error.has_value());
-        auto t = mgr.build_tlas(cmd, sc.dc);
-        REQUIRE_MESSAGE(t.has_value(), (t ? "" : t.error().message));
+        const auto [pumped, tlas] = record_frame(mgr, loop, cmd, sc);
         // Frame 1 requests everything (all not ready); each later frame builds two more, ready the frame after.
         const std::size_t ready = std::min<std::size_t>(2u * std::size_t(f), sc.meshes.size());
         CHECK(pumped.built == (f == 0 ? 0u : (2u * std::size_t(f) <= sc.meshes.size() ? 2u : 0u)));
-        CHECK(t->pack.written == ready);                        // one instance per mesh placement (defect 8)
-        CHECK(t->pack.coalesced == ready * (surfaces_per_mesh - 1));
-        CHECK(t->pack.skipped_not_ready == (sc.meshes.size() - ready) * surfaces_per_mesh);
+        CHECK(tlas.pack.written == ready);                        // one instance per mesh placement (defect 8)
+        CHECK(tlas.pack.coalesced == ready * (surfaces_per_mesh - 1));
+        CHECK(tlas.pack.skipped_not_ready == (sc.meshes.size() - ready) * surfaces_per_mesh);
         tracers[loop.frame() % frame_loop::in_flight].record(cmd, mgr.tlas(), rays); // same command buffer: only the manager's barrier orders the build
         loop.submit();
         if (f == 7) {
@@ -317,14 +322,10 @@ TEST_CASE("a manager moved mid-run keeps building and tracing: its parts' pointe
     std::vector<bool> all(sc.meshes.size(), true);
     auto run = [&](rtas::vk::manager& m, bool trace) {
         VkCommandBuffer cmd = loop.begin();
-        REQUIRE(m.begin_frame(loop.frame(), loop.completed()));
-        auto pumped = m.pump(cmd);
-        CHECK_FALSE(pumped.first_error.has_value());
-        auto t = m.build_tlas(cmd, sc.dc);
-        REQUIRE_MESSAGE(t.has_value(), (t ? "" : t.error().message));
+        const rtas::vk::tlas_report t = record_frame(m, loop, cmd, sc).tlas;
         if (trace) tracers[loop.frame() % frame_loop::in_flight].record(cmd, m.tlas(), rays);
         loop.submit();
-        return *t;
+        return t;
     };
     for (int f = 0; f < 3; ++f) (void)run(first, false); // frames 1..3: builds queued and in flight
     const std::uint64_t built_before = first.stats().blas_built;

@@ -4,6 +4,7 @@
 #include <doctest/doctest.h>
 
 #include "support/gpu_fixture.hpp"
+#include "support/test_geometry.hpp"
 
 #include <cmath>
 #include <cstring>
@@ -60,11 +61,7 @@ TEST_CASE("one BLAS and one TLAS built through the dispatch table trace like the
     submit_and_wait(cmd);
 
     // A 48 x 16 grid of rays straight down -z from z = 5, across all three instances and the gaps between them.
-    std::vector<ray> rays;
-    for (int y = 0; y < 16; ++y)
-        for (int x = 0; x < 48; ++x)
-            rays.push_back({{-4.0f + 8.0f * (float(x) + 0.5f) / 48.0f, -1.2f + 2.4f * (float(y) + 0.5f) / 16.0f, 5.0f},
-                            0.0f, {0.0f, 0.0f, -1.0f}, 100.0f});
+    const std::vector<ray> rays = ray_grid(-4.0f, -1.2f, 4.0f, 1.2f, 48, 16);
     tracer tr;
     auto hits = tr.trace(tlas.handle, rays);
     REQUIRE(hits.size() == rays.size());
