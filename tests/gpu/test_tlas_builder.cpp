@@ -100,6 +100,18 @@ rtas::vk::dispatch logging_dispatch(const rtas::vk::dispatch& in) {
     out.CmdCopyBuffer = log_copy;
     return out;
 }
+
+// What the barrier tests share: the logging table over the fixture's, an allocator whose garbage goes through a
+// retire ring, a BLAS to instance; the build stage and the reader stages the builders are given (compute only here).
+struct logged_setup {
+    gpu_context& c = gpu();
+    const rtas::vk::dispatch ld = logging_dispatch(c.d);
+    simple_allocator alloc{&c.d};
+    retire_ring retire{{}, garbage_deleter<simple_allocator>{&c.d, &alloc}};
+    test_blas blas;
+};
+constexpr VkPipelineStageFlags build_stage = VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR;
+constexpr VkPipelineStageFlags readers = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
 bool has(VkFlags set, VkFlags bits) { return (set & bits) == bits; }
 
 // Counts only the builder's own calls (the test's submits and waits go through volk, not the table).
@@ -501,13 +513,8 @@ TEST_CASE("errors, not crashes: bad create-info, misuse and allocation failure l
 }
 
 TEST_CASE("the barriers around each build: readers and BLAS builds before it, readers after it (both modes)") {
-    auto& c = gpu();
-    const rtas::vk::dispatch ld = logging_dispatch(c.d);
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
-    constexpr VkPipelineStageFlags build_stage = VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR;
-    constexpr VkPipelineStageFlags readers = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT; // configurable: compute only here
+    logged_setup setup;
+    auto& [c, ld, alloc, retire, blas] = setup;
     for (auto mode : {rtas::vk::instance_memory_mode::host_visible, rtas::vk::instance_memory_mode::staged}) {
         const bool staged = mode == rtas::vk::instance_memory_mode::staged;
         CAPTURE(staged);
@@ -678,13 +685,8 @@ TEST_CASE("with the default rtas::vk::block_allocator (sub-allocated, rounded ra
 }
 
 TEST_CASE("a slot from the frame contract: no reader stages before the build, so frame N never waits for N-1's shading") {
-    auto& c = gpu();
-    const rtas::vk::dispatch ld = logging_dispatch(c.d);
-    simple_allocator alloc(&c.d);
-    retire_ring retire({}, garbage_deleter<simple_allocator>{&c.d, &alloc});
-    test_blas blas;
-    constexpr VkPipelineStageFlags build_stage = VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR;
-    constexpr VkPipelineStageFlags readers = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
+    logged_setup setup;
+    auto& [c, ld, alloc, retire, blas] = setup;
     auto made = builder_t::create(ld, alloc, {.options = {.reader_stages = readers}});
     REQUIRE(made);
     builder_t b = std::move(*made);
