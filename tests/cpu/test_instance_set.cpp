@@ -472,22 +472,27 @@ TEST_CASE("decide: every rule, in order") {
     CHECK(rtas::decide(pol, t).action == A::update); // holes are degenerate (hole_address set): legal
     t.inactive_holes = true;
     CHECK(rtas::decide(pol, t) == rtas::build_decision{A::rebuild, R::activity_changed});
-    t = s;
-    t.dead_holes = 25;
-    CHECK(rtas::decide(pol, t).action == A::update);
-    t.dead_holes = 26;
-    CHECK(rtas::decide(pol, t) == rtas::build_decision{A::rebuild, R::holes});
-    t = s;
-    t.growth = 10;
-    CHECK(rtas::decide(pol, t).action == A::update);
-    t.growth = 10.5;
-    CHECK(rtas::decide(pol, t) == rtas::build_decision{A::rebuild, R::degraded});
-    t = s;
-    t.updates = 3;
-    CHECK(rtas::decide(pol, t).action == A::update);
-    t.updates = 4;
-    CHECK(rtas::decide(pol, t) == rtas::build_decision{A::rebuild, R::update_limit});
-    CHECK(rtas::decide({}, t).action == A::update); // default: no update limit
+    // The threshold rules: at the limit an update, one step past it a rebuild that names the rule.
+    using status = rtas::instance_set_status;
+    struct threshold {
+        void (*set)(status&, double);
+        double at, past;
+        R reason;
+    };
+    const threshold rules[] = {
+        {[](status& u, double v) { u.dead_holes = std::uint32_t(v); }, 25, 26, R::holes},  // 0.25 of 100 built
+        {[](status& u, double v) { u.growth = v; }, 10, 10.5, R::degraded},                // 1.0 x the extent
+        {[](status& u, double v) { u.updates = std::uint32_t(v); }, 3, 4, R::update_limit}, // max_updates 4
+    };
+    for (const threshold& rule : rules) {
+        CAPTURE(rtas::to_string(rule.reason));
+        t = s;
+        rule.set(t, rule.at);
+        CHECK(rtas::decide(pol, t).action == A::update);
+        rule.set(t, rule.past);
+        CHECK(rtas::decide(pol, t) == rtas::build_decision{A::rebuild, rule.reason});
+    }
+    CHECK(rtas::decide({}, t).action == A::update); // default: no update limit (t: 4 updates, the last rule's)
     CHECK(std::string(rtas::to_string(R::degraded)) == "degraded");
 }
 
