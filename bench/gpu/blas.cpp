@@ -3,6 +3,39 @@
 
 namespace bench_gpu {
 
+// What both hand-written paths (the seed's loop and the limit) record per mesh: one opaque triangle geometry with
+// 32-bit indices, and a one-geometry fast-trace BLAS build of it.
+namespace {
+VkAccelerationStructureGeometryKHR raw_geometry(const rtas::surface_desc& s) {
+    const VkAccelerationStructureGeometryTrianglesDataKHR t{
+        .sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_TRIANGLES_DATA_KHR,
+        .pNext = nullptr,
+        .vertexFormat = s.vertex_format,
+        .vertexData = {.deviceAddress = s.vertex_address},
+        .vertexStride = s.vertex_stride,
+        .maxVertex = s.max_vertex,
+        .indexType = VK_INDEX_TYPE_UINT32,
+        .indexData = {.deviceAddress = s.index_address},
+        .transformData = {}};
+    return {.sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR, .pNext = nullptr,
+            .geometryType = VK_GEOMETRY_TYPE_TRIANGLES_KHR, .geometry = {.triangles = t},
+            .flags = VK_GEOMETRY_OPAQUE_BIT_KHR};
+}
+VkAccelerationStructureBuildGeometryInfoKHR raw_build_info(const VkAccelerationStructureGeometryKHR* g) {
+    return {.sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR,
+            .pNext = nullptr,
+            .type = VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR,
+            .flags = VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_TRACE_BIT_KHR,
+            .mode = VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR,
+            .srcAccelerationStructure = VK_NULL_HANDLE,
+            .dstAccelerationStructure = VK_NULL_HANDLE,
+            .geometryCount = 1,
+            .pGeometries = g,
+            .ppGeometries = nullptr,
+            .scratchData = {}};
+}
+} // namespace
+
 // ------------------------------------------------------------------------------------------------- 1. BLAS builds
 
 void bench_blas(context& c, const options& opt, std::uint32_t count, std::uint32_t triangles) {
@@ -24,24 +57,8 @@ void bench_blas(context& c, const options& opt, std::uint32_t count, std::uint32
         const auto t0 = clock_type::now();
         for (std::uint32_t i = 0; i < count; ++i) {
             const rtas::surface_desc& s = m.surfaces[i];
-            auto g = make_info<VkAccelerationStructureGeometryKHR>(VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR);
-            g.geometryType = VK_GEOMETRY_TYPE_TRIANGLES_KHR;
-            g.flags = VK_GEOMETRY_OPAQUE_BIT_KHR;
-            g.geometry.triangles = make_info<VkAccelerationStructureGeometryTrianglesDataKHR>(
-                VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_TRIANGLES_DATA_KHR);
-            g.geometry.triangles.vertexFormat = s.vertex_format;
-            g.geometry.triangles.vertexData.deviceAddress = s.vertex_address;
-            g.geometry.triangles.vertexStride = s.vertex_stride;
-            g.geometry.triangles.maxVertex = s.max_vertex;
-            g.geometry.triangles.indexType = VK_INDEX_TYPE_UINT32;
-            g.geometry.triangles.indexData.deviceAddress = s.index_address;
-            auto bi = make_info<VkAccelerationStructureBuildGeometryInfoKHR>(
-                VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR);
-            bi.type = VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR;
-            bi.flags = VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_TRACE_BIT_KHR;
-            bi.mode = VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR;
-            bi.geometryCount = 1;
-            bi.pGeometries = &g;
+            const VkAccelerationStructureGeometryKHR g = raw_geometry(s);
+            auto bi = raw_build_info(&g);
             auto sizes = make_info<VkAccelerationStructureBuildSizesInfoKHR>(VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_SIZES_INFO_KHR);
             c.d.GetAccelerationStructureBuildSizesKHR(c.device, VK_ACCELERATION_STRUCTURE_BUILD_TYPE_DEVICE_KHR, &bi,
                                                       &s.triangle_count, &sizes);
@@ -263,25 +280,9 @@ bool limit_record(const rtas::vk::dispatch& d, VkCommandBuffer cmd, const std::v
     VkDeviceSize storage_at = 0, scratch_at = 0;
     for (std::size_t i = 0; i < n; ++i) {
         const rtas::surface_desc& s = surfaces[i];
-        auto& g = L.geoms[i];
-        g = make_info<VkAccelerationStructureGeometryKHR>(VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR);
-        g.geometryType = VK_GEOMETRY_TYPE_TRIANGLES_KHR;
-        g.flags = VK_GEOMETRY_OPAQUE_BIT_KHR;
-        g.geometry.triangles = make_info<VkAccelerationStructureGeometryTrianglesDataKHR>(
-            VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_TRIANGLES_DATA_KHR);
-        g.geometry.triangles.vertexFormat = s.vertex_format;
-        g.geometry.triangles.vertexData.deviceAddress = s.vertex_address;
-        g.geometry.triangles.vertexStride = s.vertex_stride;
-        g.geometry.triangles.maxVertex = s.max_vertex;
-        g.geometry.triangles.indexType = VK_INDEX_TYPE_UINT32;
-        g.geometry.triangles.indexData.deviceAddress = s.index_address;
+        L.geoms[i] = raw_geometry(s);
         auto& bi = L.infos[i];
-        bi = make_info<VkAccelerationStructureBuildGeometryInfoKHR>(VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR);
-        bi.type = VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR;
-        bi.flags = VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_TRACE_BIT_KHR;
-        bi.mode = VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR;
-        bi.geometryCount = 1;
-        bi.pGeometries = &g;
+        bi = raw_build_info(&L.geoms[i]);
         auto sizes = make_info<VkAccelerationStructureBuildSizesInfoKHR>(VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_SIZES_INFO_KHR);
         d.GetAccelerationStructureBuildSizesKHR(d.device, VK_ACCELERATION_STRUCTURE_BUILD_TYPE_DEVICE_KHR, &bi,
                                                 &s.triangle_count, &sizes);

@@ -8,11 +8,11 @@ namespace bench_gpu {
 // ------------------------------------------------------------------------------------------------- 4. ray query
 
 struct tracer {
-    VkDescriptorSetLayout set_layout = VK_NULL_HANDLE;
-    VkPipelineLayout layout = VK_NULL_HANDLE;
-    VkPipeline pipeline = VK_NULL_HANDLE;
-    VkDescriptorPool pool = VK_NULL_HANDLE;
-    VkDescriptorSet set = VK_NULL_HANDLE;
+    VkDescriptorSetLayout set_layout{};
+    VkPipelineLayout layout{};
+    VkPipeline pipeline{};
+    VkDescriptorPool pool{};
+    VkDescriptorSet set{};
     raw_buffer hits;
 };
 
