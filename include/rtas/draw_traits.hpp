@@ -15,23 +15,21 @@
 #include <ranges>
 #include <type_traits>
 
-#include <vulkan/vulkan_core.h>
-
 #include "rtas/fwd.hpp"
 #include "rtas/mesh_traits.hpp"
-#include "rtas/transform.hpp"
+#include "rtas/transform.hpp" // and <vulkan/vulkan_core.h>, for the default instance flags
 
 namespace rtas {
+
+// Default per-instance fields: visible to every ray mask, no face culling.
+inline constexpr std::uint32_t default_instance_mask = 0xFF;
+inline constexpr std::uint32_t default_instance_flags = VK_GEOMETRY_INSTANCE_TRIANGLE_FACING_CULL_DISABLE_BIT_KHR;
 
 // A BLAS answer as the TLAS packer needs it: ready (built, may be instanced) and its device address.
 struct blas_ref {
     bool ready = false;
     std::uint64_t address = 0;
 };
-
-// Default per-instance fields: visible to every ray mask, no face culling.
-inline constexpr std::uint32_t default_instance_mask = 0xFF;
-inline constexpr std::uint32_t default_instance_flags = VK_GEOMETRY_INSTANCE_TRIANGLE_FACING_CULL_DISABLE_BIT_KHR;
 
 // ---------------------------------------------------------------------------------------------------------------
 namespace detail {

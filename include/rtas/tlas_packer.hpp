@@ -47,6 +47,7 @@
 #endif
 
 #include "rtas/config.hpp"
+#include "rtas/detail/coalesce_table.hpp"
 #include "rtas/detail/hash.hpp"
 #include "rtas/detail/prefetch.hpp"
 #include "rtas/detail/spatial_order.hpp"
@@ -106,8 +107,7 @@ public:
     void reserve(std::size_t objects) {
         if (stage_.size() < objects) stage_.resize(objects);
         if (info_.spatial_order) spatial_.reserve(objects);
-        const std::size_t cap = table_capacity_for(objects);
-        if (slots_.size() < cap) slots_.assign(cap, slot{});
+        table_.reserve(objects);
         if (objects > table_hint_) table_hint_ = objects;
     }
 
@@ -163,7 +163,7 @@ private:
         } else if (!order) {
             // Coalescing, first-occurrence order, written to the span as it goes.
             staged_ = 0;
-            begin_coalesce(table_hint_);
+            table_.begin(table_hint_);
             std::size_t batched = 0;
             bool have_prev = false;
             for (const auto& obj : D::objects(dc)) {
@@ -175,8 +175,8 @@ private:
                 }
                 have_prev = true;
                 // Hash now and prefetch the home slot, so the probe at the flush finds it in cache.
-                batch_hash_[batched] = hash_record(r);
-                detail::prefetch(&slots_[batch_hash_[batched] & (table_cap_ - 1)]);
+                batch_hash_[batched] = detail::coalesce_table::hash(r);
+                table_.prefetch_home(batch_hash_[batched]);
                 batch_[batched++] = r;
                 if (batched == coalesce_batch) {
                     flush_batch(batched, out);
@@ -254,12 +254,6 @@ private:
         return true;
     }
 
-    // Coalescing table slot: 0 = empty, else staged index + 1; tag = high hash bits (cheap pre-compare).
-    struct slot {
-        std::uint32_t index_plus_one = 0;
-        std::uint32_t tag = 0;
-    };
-
     // The rejection paths build messages; kept out of line so the per-object path stays small and inlined.
     RTAS_PACKER_COLD void reject_non_finite() {
         reject(errc::non_finite_transform,
@@ -285,28 +279,8 @@ private:
         }
     }
 
-    static std::uint64_t hash_record(const instance_record& r) noexcept {
-        std::uint64_t w[8];
-        std::memcpy(w, &r, sizeof w);
-        return detail::hash_words8(w);
-    }
-
-    // Slots for `records` unique records at most 50% full.
-    static std::size_t table_capacity_for(std::size_t records) noexcept {
-        std::size_t cap = detail::flat_u64_map::min_capacity;
-        while (cap < records * 2) cap *= 2;
-        return cap;
-    }
-
     static bool same(const instance_record& a, const instance_record& b) noexcept {
-        return std::memcmp(&a, &b, sizeof a) == 0;
-    }
-
-    // Activates (allocating only past the peak) and clears a table for `records` unique records.
-    void begin_coalesce(std::size_t records) {
-        table_cap_ = table_capacity_for(records);
-        if (slots_.size() < table_cap_) slots_.resize(table_cap_);
-        std::fill_n(slots_.begin(), table_cap_, slot{}); // sequential clear
+        return detail::coalesce_table::same(a, b);
     }
 
     // Stages r and its translation (Morton order), keeping the translation bounds.
@@ -329,8 +303,8 @@ private:
         const std::uint64_t* h = batch_hash_;
         for (std::size_t i = 0; i < count; ++i) {
             const instance_record& r = batch_[i];
-            if ((staged_ + 1) * 2 > table_cap_) grow_table(staged_);
-            if (!insert_unique(r, h[i], static_cast<std::uint32_t>(staged_))) {
+            if (table_.full_for(staged_)) grow_table();
+            if (!table_.insert_unique(stage_, r, h[i], static_cast<std::uint32_t>(staged_))) {
                 ++stats_.coalesced;
                 continue;
             }
@@ -345,31 +319,8 @@ private:
         }
     }
 
-    // True if no record equal to r (hash h) is in the table; then r is entered as staged record `index`.
-    bool insert_unique(const instance_record& r, std::uint64_t h, std::uint32_t index) {
-        const std::uint32_t tag = static_cast<std::uint32_t>(h >> 32);
-        const std::size_t mask = table_cap_ - 1;
-        for (std::size_t i = h & mask;; i = (i + 1) & mask) {
-            slot& sl = slots_[i];
-            if (sl.index_plus_one == 0) {
-                sl = slot{index + 1, tag};
-                return true;
-            }
-            if (sl.tag == tag && same(stage_[sl.index_plus_one - 1], r)) return false;
-        }
-    }
-
-    // Doubles the active table (allocating only past the peak) and re-enters stage_[0, staged).
-    RTAS_PACKER_COLD void grow_table(std::size_t staged) {
-        begin_coalesce(table_cap_);
-        const std::size_t mask = table_cap_ - 1;
-        for (std::size_t k = 0; k < staged; ++k) {
-            const std::uint64_t h = hash_record(stage_[k]);
-            std::size_t i = h & mask;
-            while (slots_[i].index_plus_one != 0) i = (i + 1) & mask;
-            slots_[i] = slot{static_cast<std::uint32_t>(k + 1), static_cast<std::uint32_t>(h >> 32)};
-        }
-    }
+    // Doubles the coalescing table, re-entering the staged records (rare: the table starts at last frame's size).
+    RTAS_PACKER_COLD void grow_table() { table_.grow(stage_, staged_); }
 
     // After spatial_.sort: drops from its order every record equal to an earlier one. Equal records have equal
     // codes, so only runs of equal codes are compared; within a run the sort kept staging (= input) order, so the
@@ -395,10 +346,10 @@ private:
                 }
             } else {
                 // Many records in one cell (e.g. everything at one position): hash them.
-                begin_coalesce(j - i);
+                table_.begin(j - i);
                 for (std::size_t k = i; k < j; ++k) {
                     const std::uint32_t s = ord[k];
-                    if (insert_unique(stage_[s], hash_record(stage_[s]), s)) ord[u++] = s;
+                    if (table_.insert_unique(stage_, stage_[s], detail::coalesce_table::hash(stage_[s]), s)) ord[u++] = s;
                     else ++stats_.coalesced;
                 }
             }
@@ -439,8 +390,7 @@ private:
     tlas_packer_create_info info_;
     std::vector<instance_record, record_alloc> stage_;        // staged records [0, staged_), input order
     std::size_t staged_ = 0;
-    std::vector<slot> slots_;                                 // coalescing table; the first table_cap_ are in use
-    std::size_t table_cap_ = 0;
+    detail::coalesce_table table_;                            // finds records staged before (coalescing)
     std::size_t table_hint_ = 0;                              // unique records expected (last frame's count)
     instance_record batch_[coalesce_batch]{};                 // coalescing candidates awaiting their probe
     std::uint64_t batch_hash_[coalesce_batch]{};              // and their hashes
