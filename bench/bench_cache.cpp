@@ -70,15 +70,21 @@ void request_all(benchmark::State& state, cache_t& c, const Meshes& meshes) {
     state.SetItemsProcessed(std::int64_t(state.iterations()) * std::int64_t(meshes.size()));
 }
 
+// Every mesh built in a cache of its own, then requested once per iteration.
+template <class Meshes>
+void request_built(benchmark::State& state, const Meshes& meshes) {
+    cache_t c({.initial_capacity = std::uint32_t(meshes.size())});
+    fill_built(c, meshes);
+    request_all(state, c, meshes);
+    c.clear(drop{});
+}
+
 // Keyed meshes (const Mesh&): map lookup by key.
 void BM_cache_request_built_keyed(benchmark::State& state) {
     const std::size_t n = std::size_t(state.range(0));
     std::vector<keyed_mesh> meshes(n);
     for (std::size_t i = 0; i < n; ++i) meshes[i] = {i + 1, {surface_of(i)}};
-    cache_t c({.initial_capacity = std::uint32_t(n)});
-    fill_built(c, meshes);
-    request_all(state, c, meshes);
-    c.clear(drop{});
+    request_built(state, meshes);
 }
 
 // Unkeyed meshes (std::shared_ptr<Mesh>, the seed): lookup by address plus the owner check (ABA-safe).
@@ -86,10 +92,7 @@ void BM_cache_request_built_shared_ptr(benchmark::State& state) {
     const std::size_t n = std::size_t(state.range(0));
     std::vector<std::shared_ptr<unkeyed_mesh>> meshes;
     for (std::size_t i = 0; i < n; ++i) meshes.push_back(std::make_shared<unkeyed_mesh>(unkeyed_mesh{{surface_of(i)}}));
-    cache_t c({.initial_capacity = std::uint32_t(n)});
-    fill_built(c, meshes);
-    request_all(state, c, meshes);
-    c.clear(drop{});
+    request_built(state, meshes);
 }
 
 // Push `jobs` jobs, then drain the queue a slice at a time under the budget; items are jobs.

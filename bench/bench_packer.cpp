@@ -7,6 +7,8 @@
 
 #include <cstring>
 #include <span>
+#include <string>
+#include <utility>
 #include <vector>
 
 #include <vulkan/vulkan_core.h>
@@ -115,18 +117,23 @@ void sizes(benchmark::internal::Benchmark* b) {
 
 } // namespace
 
-BENCHMARK_CAPTURE(BM_memcpy, seed, scene_kind::seed)->Apply(sizes);
-BENCHMARK_CAPTURE(BM_seed_baseline, seed, scene_kind::seed)->Apply(sizes);
-BENCHMARK_CAPTURE(BM_rtas, seed/plain, scene_kind::seed, false, false)->Apply(sizes);
-BENCHMARK_CAPTURE(BM_rtas, seed/coalesce, scene_kind::seed, true, false)->Apply(sizes);
-BENCHMARK_CAPTURE(BM_rtas, seed/morton, scene_kind::seed, false, true)->Apply(sizes);
-BENCHMARK_CAPTURE(BM_rtas, seed/both, scene_kind::seed, true, true)->Apply(sizes);
-
-BENCHMARK_CAPTURE(BM_memcpy, unique, scene_kind::unique)->Apply(sizes);
-BENCHMARK_CAPTURE(BM_seed_baseline, unique, scene_kind::unique)->Apply(sizes);
-BENCHMARK_CAPTURE(BM_rtas, unique/plain, scene_kind::unique, false, false)->Apply(sizes);
-BENCHMARK_CAPTURE(BM_rtas, unique/coalesce, scene_kind::unique, true, false)->Apply(sizes);
-BENCHMARK_CAPTURE(BM_rtas, unique/morton, scene_kind::unique, false, true)->Apply(sizes);
-BENCHMARK_CAPTURE(BM_rtas, unique/both, scene_kind::unique, true, true)->Apply(sizes);
-
-BENCHMARK_MAIN();
+// Per scene: the memcpy limit, the seed's loop and rtas's four modes, named BM_<what>/<scene>[/<mode>].
+int main(int argc, char** argv) {
+    const std::pair<scene_kind, std::string> scenes[] = {{scene_kind::seed, "seed"}, {scene_kind::unique, "unique"}};
+    const struct {
+        const char* name;
+        bool coalesce, order;
+    } modes[] = {{"plain", false, false}, {"coalesce", true, false}, {"morton", false, true}, {"both", true, true}};
+    for (const auto& [kind, scene] : scenes) {
+        benchmark::RegisterBenchmark(("BM_memcpy/" + scene).c_str(), BM_memcpy, kind)->Apply(sizes);
+        benchmark::RegisterBenchmark(("BM_seed_baseline/" + scene).c_str(), BM_seed_baseline, kind)->Apply(sizes);
+        for (const auto& m : modes)
+            benchmark::RegisterBenchmark(("BM_rtas/" + scene + "/" + m.name).c_str(), BM_rtas, kind, m.coalesce, m.order)
+                ->Apply(sizes);
+    }
+    benchmark::Initialize(&argc, argv);
+    if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
+    benchmark::RunSpecifiedBenchmarks();
+    benchmark::Shutdown();
+    return 0;
+}

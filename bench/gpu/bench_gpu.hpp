@@ -14,11 +14,13 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <initializer_list>
 #include <ctime>
 #include <limits>
 #include <stdint.h>
 #include <tuple>
 #include <type_traits>
+#include <utility>
 #include <span>
 #include <numeric>
 #include <string>
@@ -243,6 +245,10 @@ struct json_writer {
         char b[40];
         std::snprintf(b, sizeof b, "%.9g", v);
         s += std::isfinite(v) ? b : "null";
+    }
+    // Several numbers, in order.
+    void nums(std::initializer_list<std::pair<const char*, double>> kv) {
+        for (const auto& [k, v] : kv) num(k, v);
     }
     void str(const std::string& k, const std::string& v) {
         key(k);

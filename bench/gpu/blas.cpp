@@ -496,16 +496,10 @@ void bench_blas_limit(context& c, const options& opt, const std::string& name, s
     section s("limit_" + name);
     s.w.num("meshes", count);
     s.w.num("triangles", double(total_tris));
-    s.w.num("rtas_record_cpu_ms", rr);
-    s.w.num("limit_record_cpu_ms", lr);
-    s.w.num("cpu_ratio", rr / lr);
-    s.w.num("record_rounds", opt.record_rounds);
-    s.w.num("rtas_record_only_ms", ror);
-    s.w.num("limit_record_only_ms", rol);
-    s.w.num("record_only_ratio", ror / rol);
-    s.w.num("rtas_gpu_ms", rg);
-    s.w.num("limit_gpu_ms", lg);
-    s.w.num("gpu_ratio", rg / lg);
+    s.w.nums({{"rtas_record_cpu_ms", rr}, {"limit_record_cpu_ms", lr}, {"cpu_ratio", rr / lr},
+              {"record_rounds", double(opt.record_rounds)},
+              {"rtas_record_only_ms", ror}, {"limit_record_only_ms", rol}, {"record_only_ratio", ror / rol},
+              {"rtas_gpu_ms", rg}, {"limit_gpu_ms", lg}, {"gpu_ratio", rg / lg}});
     for (auto [who, p] : {std::pair<const char*, const record_profile*>{"rtas", &rp}, {"limit", &lp}}) {
         const std::string k = std::string("profile_") + who + "_";
         s.w.num(k + "total_ms", p->total);

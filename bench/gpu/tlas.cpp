@@ -60,12 +60,8 @@ void bench_tlas(context& c, const options& opt, rtas::vk::block_allocator& alloc
     section s(std::string("tlas_") + std::to_string(n) + (staged ? "_staged" : "_host_visible"));
     s.w.num("instances", n);
     s.w.str("instance_memory", staged ? "staged" : "host_visible");
-    s.w.num("rebuild_gpu_ms", bg);
-    s.w.num("update_gpu_ms", ug);
-    s.w.num("rebuild_over_update_gpu", bg / ug);
-    s.w.num("rebuild_cpu_ms", bc);
-    s.w.num("update_cpu_ms", uc);
-    s.w.num("rebuild_over_update_cpu", bc / uc);
+    s.w.nums({{"rebuild_gpu_ms", bg}, {"update_gpu_ms", ug}, {"rebuild_over_update_gpu", bg / ug},
+              {"rebuild_cpu_ms", bc}, {"update_cpu_ms", uc}, {"rebuild_over_update_cpu", bc / uc}});
 }
 
 } // namespace bench_gpu
