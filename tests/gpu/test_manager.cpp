@@ -232,6 +232,13 @@ int mismatches(const std::vector<hit>& got, const std::vector<ray>& rays, const 
     return bad;
 }
 
+// A manager create-info whose budget is `builds` BLAS builds a frame, nothing else limited.
+rtas::vk::manager_create_info builds_per_frame(std::uint32_t builds) {
+    rtas::vk::manager_create_info info;
+    info.budget = {.max_builds = builds, .max_triangles = 0, .max_bytes = 0};
+    return info;
+}
+
 rtas::vk::manager make_manager(const rtas::vk::dispatch& d, rtas::vk::manager_create_info info = {}) {
     info.tlas.reader_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
     auto m = rtas::vk::manager::create(d, info);
@@ -279,8 +286,7 @@ struct traced_frames {
 
 TEST_CASE("meshes stream in under the per-frame budget; the TLAS from the draw context traces like the CPU") {
     scene sc(8);
-    rtas::vk::manager_create_info info;
-    info.budget = {.max_builds = 2, .max_triangles = 0, .max_bytes = 0}; // two meshes a frame
+    const auto info = builds_per_frame(2); // two meshes a frame
     auto mgr = make_manager(gpu().d, info);
     frame_loop loop;
     tracer tracers[frame_loop::in_flight]; // one per frame in flight: a tracer's set is in use while pending
@@ -313,8 +319,7 @@ TEST_CASE("a manager moved mid-run keeps building and tracing: its parts' pointe
     static_assert(std::is_nothrow_move_constructible_v<rtas::vk::manager>);
     static_assert(std::is_move_assignable_v<rtas::vk::manager>);
     scene sc(8);
-    rtas::vk::manager_create_info info;
-    info.budget = {.max_builds = 2, .max_triangles = 0, .max_bytes = 0}; // two meshes a frame: frames 2..5 build
+    const auto info = builds_per_frame(2); // two meshes a frame: frames 2..5 build
     auto first = make_manager(gpu().d, info);
     frame_loop loop;
     tracer tracers[frame_loop::in_flight];
@@ -420,8 +425,7 @@ struct flat_json {
 
 TEST_CASE("stats_string: the manager's whole state as JSON and text, with the manager's own numbers") {
     scene sc(6);
-    rtas::vk::manager_create_info info;
-    info.budget = {.max_builds = 4, .max_triangles = 0, .max_bytes = 0};
+    const auto info = builds_per_frame(4);
     auto mgr = make_manager(gpu().d, info);
     frame_loop loop;
     for (int f = 0; f < 6; ++f) untraced_frame(mgr, sc, loop);
@@ -868,8 +872,7 @@ TEST_CASE("frame order: tlas() is none until this frame's build_tlas; pump after
 
 TEST_CASE("abandon_frame: a dropped command buffer's BLAS builds are undone, rebuilt later, and the TLAS traces") {
     scene sc(4);
-    rtas::vk::manager_create_info info;
-    info.budget = {.max_builds = 2, .max_triangles = 0, .max_bytes = 0};
+    const auto info = builds_per_frame(2);
     auto mgr = make_manager(gpu().d, info);
     frame_loop loop;
     tracer tracers[frame_loop::in_flight];
@@ -985,8 +988,7 @@ TEST_CASE("a failed build_tlas (instance ring growth out of memory): tlas() answ
 
 TEST_CASE("a mesh requested ahead gets the on-screen priority once it is drawn (no priority inversion)") {
     scene sc(4);
-    rtas::vk::manager_create_info info;
-    info.budget = {.max_builds = 1, .max_triangles = 0, .max_bytes = 0};
+    auto info = builds_per_frame(1);
     info.visible_priority = 10;
     auto mgr = make_manager(gpu().d, info);
     frame_loop loop;

@@ -72,6 +72,13 @@ VKAPI_ATTR VkResult VKAPI_CALL create_as_failing(VkDevice dev, const VkAccelerat
     if (fail_create_as) return VK_ERROR_INVALID_OPAQUE_CAPTURE_ADDRESS_KHR;
     return real_create_as(dev, ci, cb, as);
 }
+// The counting table with create_as_failing in place of vkCreateAccelerationStructureKHR.
+rtas::vk::dispatch failing_create_dispatch() {
+    rtas::vk::dispatch d = counting_dispatch();
+    real_create_as = d.CreateAccelerationStructureKHR;
+    d.CreateAccelerationStructureKHR = create_as_failing;
+    return d;
+}
 } // namespace
 
 TEST_CASE("a shared_ptr mesh that dies while queued is never built; a built one is collected through the ring") {
@@ -149,9 +156,7 @@ TEST_CASE("request() rejects with the device's limits what the builder would, na
 }
 
 TEST_CASE("failed meshes are listed with an error that names the mesh") {
-    rtas::vk::dispatch d = counting_dispatch();
-    real_create_as = d.CreateAccelerationStructureKHR;
-    d.CreateAccelerationStructureKHR = create_as_failing;
+    const rtas::vk::dispatch d = failing_create_dispatch();
     rtas::vk::manager_create_info info;
     info.queue.max_attempts = 1;
     auto mgr = rtas::vk::manager::create(d, info);
@@ -209,9 +214,7 @@ TEST_CASE("build_tlas takes an unsized (filtered) draw list: counted first, then
 }
 
 TEST_CASE("a compaction failure names the mesh") {
-    rtas::vk::dispatch d = counting_dispatch();
-    real_create_as = d.CreateAccelerationStructureKHR;
-    d.CreateAccelerationStructureKHR = create_as_failing;
+    const rtas::vk::dispatch d = failing_create_dispatch();
     rtas::vk::manager_create_info info;
     info.blas.min_compaction_saving = 0; // lavapipe saves nothing: copy anyway
     auto mgr = rtas::vk::manager::create(d, info);

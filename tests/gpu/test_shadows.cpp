@@ -8,6 +8,7 @@
 #include "gpu_test_shadows_shaders.hpp"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstring>
 #include <vector>
@@ -53,6 +54,14 @@ void normalize(float v[3]) {
     const float len = std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
     for (int i = 0; i < 3; ++i) v[i] /= len;
 }
+
+// The direction towards the light, normalised; high_sun (N.L >= 0.25 on the floor) is the one most cases use.
+std::array<float, 3> towards_light(float x, float y, float z) {
+    float v[3] = {x, y, z};
+    normalize(v);
+    return {v[0], v[1], v[2]};
+}
+const std::array<float, 3> high_sun = towards_light(0.5f, 1.0f, 0.2f);
 
 struct scene {
     hand_as floor, occluder, far_floor, tlas;
@@ -116,14 +125,18 @@ std::vector<item> floor_grid(float mode, const float l[3], float split, float ma
         }
     return v;
 }
+// Traces `items` and checks that every point comes back with visibility v.
+void check_visibility(scene& s, const std::vector<item>& items, float v) {
+    const auto res = run(s, items);
+    for (std::size_t i = 0; i < items.size(); ++i) CHECK_MESSAGE(res[i].visibility == v, "point " << i);
+}
 } // namespace
 
 TEST_CASE("ray-query-only shadows match the analytic occluder shadow") {
     if (!require_ray_query("test_shadows: ray-query-only shadows match the analytic occluder shadow"))
         return;
     scene s;
-    float l[3] = {0.5f, 1.0f, 0.2f};
-    normalize(l);
+    const float* l = high_sun.data();
     auto items = floor_grid(2.0f, l, 1000.0f, 1.0f, 0);
     auto res = run(s, items);
     int lit = 0, dark = 0;
@@ -141,22 +154,14 @@ TEST_CASE("ray-query-only rays stop at the farthest cascade split") {
     if (!require_ray_query("test_shadows: ray-query-only rays stop at the farthest cascade split"))
         return;
     scene s;
-    float l[3] = {0.5f, 1.0f, 0.2f};
-    normalize(l);
-    auto items = floor_grid(2.0f, l, 1.5f, 1.0f, 0); // the occluder is > 2 units away along l
-    auto res = run(s, items);
-    for (std::size_t i = 0; i < items.size(); ++i) CHECK(res[i].visibility == 1.0f);
+    check_visibility(s, floor_grid(2.0f, high_sun.data(), 1.5f, 1.0f, 0), 1.0f); // the occluder is > 2 units away
 }
 
 TEST_CASE("shadow-map mode passes the map through and traces nothing") {
     if (!require_ray_query("test_shadows: shadow-map mode passes the map through and traces nothing"))
         return;
     scene s;
-    float l[3] = {0.5f, 1.0f, 0.2f};
-    normalize(l);
-    auto items = floor_grid(0.0f, l, 1000.0f, 0.625f, 0xE);
-    auto res = run(s, items);
-    for (std::size_t i = 0; i < items.size(); ++i) CHECK(res[i].visibility == 0.625f);
+    check_visibility(s, floor_grid(0.0f, high_sun.data(), 1000.0f, 0.625f, 0xE), 0.625f);
 }
 
 TEST_CASE("hybrid mode traces only masked cascades at grazing angles, and a hit darkens") {
@@ -164,8 +169,8 @@ TEST_CASE("hybrid mode traces only masked cascades at grazing angles, and a hit 
         return;
     scene s;
     SUBCASE("grazing sun: N.L < 0.25") {
-        float l[3] = {1.0f, 0.2f, 0.1f};
-        normalize(l);
+        const auto grazing = towards_light(1.0f, 0.2f, 0.1f);
+        const float* l = grazing.data();
         REQUIRE(l[1] < 0.25f);
         auto items = floor_grid(1.0f, l, 1000.0f, 0.75f, 0xE); // the seed's default mask 0b1110
         auto res = run(s, items);
@@ -184,11 +189,7 @@ TEST_CASE("hybrid mode traces only masked cascades at grazing angles, and a hit 
         CHECK(kept_by_mask > 3); // cascade 0 is not in the mask: occluded points keep the map's answer
     }
     SUBCASE("high sun: N.L >= 0.25, no ray is traced") {
-        float l[3] = {0.5f, 1.0f, 0.2f};
-        normalize(l);
-        auto items = floor_grid(1.0f, l, 1000.0f, 0.75f, 0xF);
-        auto res = run(s, items);
-        for (std::size_t i = 0; i < items.size(); ++i) CHECK(res[i].visibility == 0.75f);
+        check_visibility(s, floor_grid(1.0f, high_sun.data(), 1000.0f, 0.75f, 0xF), 0.75f);
     }
 }
 
@@ -252,8 +253,7 @@ TEST_CASE("alpha-tested occluders: solid without a hook, cut out where the RTAS_
     if (!require_ray_query("test_shadows: alpha-tested occluders: solid without a hook, cut out where the RTAS_SHADOW_ALPHA_TEST hook says so"))
         return;
     scene s(/*alpha_tested_occluder=*/true);
-    float l[3] = {0.5f, 1.0f, 0.2f};
-    normalize(l);
+    const float* l = high_sun.data();
     auto items = floor_grid(2.0f, l, 1000.0f, 1.0f, 0);
     // Without a hook the shadow ray is opaque: the non-opaque occluder casts its full shadow.
     auto plain = run(s, items, false);
