@@ -51,7 +51,7 @@ struct options {
     std::uint32_t rays = 0; // 0: default for the mode
     std::string json;
     int record_rounds = 50; // --record-rounds: record-only rounds of the limit comparison
-    std::string sections = "blas,limit,tlas,compaction,trace,retained"; // --sections: which parts run
+    std::string sections = "blas,limit,tlas,compaction,trace,retained,frame"; // --sections: which parts run
     bool runs(const char* name) const { return ("," + sections + ",").find("," + std::string(name) + ",") != std::string::npos; }
 };
 
@@ -89,7 +89,10 @@ struct context : rtas_support::device_context {
     bool has_timestamps = false;
     std::uint64_t timestamp_mask = ~0ull;
     double timestamp_period_ns = 1.0;
-    bool ray_query = false;
+    bool ray_query = false;            // rayQuery enabled (section 4 traces by ray query)
+    bool ray_tracing_pipeline = false; // rayTracingPipeline enabled (section 4 traces by the pipeline too)
+    VkPhysicalDeviceRayTracingPipelinePropertiesKHR rt_properties =
+        make_info<VkPhysicalDeviceRayTracingPipelinePropertiesKHR>(VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_RAY_TRACING_PIPELINE_PROPERTIES_KHR);
     bool validation = false;
 };
 
@@ -378,9 +381,15 @@ void bench_tlas(context& c, const options& opt, rtas::vk::block_allocator& alloc
                 std::uint64_t& frame);
 // 3. Compaction (compaction.cpp).
 void bench_compaction(context& c, const options& opt, std::uint32_t count, std::uint32_t triangles);
-// 4. Ray-query throughput, Morton-ordered vs shuffled instances (trace.cpp).
+// 4. Trace throughput, Morton-ordered vs shuffled instances, by ray query and by the ray-tracing pipeline (trace.cpp).
 void bench_trace(context& c, const options& opt, rtas::vk::block_allocator& alloc, garbage_ring& ring,
                  const std::vector<VkDeviceAddress>& blas, std::uint32_t n, std::uint64_t& frame);
+// 7. The whole frame through the manager, draw-list and retained paths (frame.cpp).
+void bench_frame(context& c, const options& opt, std::uint32_t n, std::uint32_t mesh_count, std::uint64_t& frame);
+
+// 4b. Trace time after N TLAS updates under motion vs after a fresh build (trace.cpp).
+void bench_refit_decay(context& c, const options& opt, rtas::vk::block_allocator& alloc, garbage_ring& ring,
+                       const std::vector<VkDeviceAddress>& blas, std::uint32_t n, std::uint64_t& frame);
 // 5. Retained instances: library CPU per frame vs GPU, static / 1% / 100% moving (retained.cpp).
 void bench_retained(context& c, const options& opt, rtas::vk::block_allocator& alloc, garbage_ring& ring,
                     const std::vector<VkDeviceAddress>& blas, std::uint32_t n, std::uint64_t& frame);
