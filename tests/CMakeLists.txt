@@ -68,7 +68,8 @@ if(RTAS_BUILD_GPU_TESTS)
       ENVIRONMENT "VK_DRIVER_FILES=${RTAS_LVP_ICD};VK_ICD_FILENAMES=${RTAS_LVP_ICD}")
     # Once more with rays traced by the ray-tracing pipeline, the only path on devices without ray query (the
     # NVIDIA machine): lavapipe has both, so the pipeline tracer is checked here against the same CPU references.
-    file(STRINGS "${src}" uses_tracer REGEX "tracer[ >]")
+    # A test traces when it names the fixture's tracer or the scenario helper that owns tracers (scn::frame_traces).
+    file(STRINGS "${src}" uses_tracer REGEX "tracer[ >]|frame_traces")
     if(uses_tracer)
       add_test(NAME gpu.${name}.pipeline COMMAND gpu_${name})
       set_tests_properties(gpu.${name}.pipeline PROPERTIES LABELS gpu SKIP_RETURN_CODE 77
