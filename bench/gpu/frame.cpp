@@ -28,22 +28,15 @@ struct frame_draw_list {
 
 enum class frame_path { draw_list_defaults, draw_list_plain, retained };
 
-const char* path_name(frame_path p) {
-    switch (p) {
-    case frame_path::draw_list_defaults: return "draw list, defaults";
-    case frame_path::draw_list_plain: return "draw list, plain packer";
-    case frame_path::retained: return "retained";
-    }
-    return "?";
-}
-const char* path_key(frame_path p) {
-    switch (p) {
-    case frame_path::draw_list_defaults: return "draw_list_defaults";
-    case frame_path::draw_list_plain: return "draw_list_plain";
-    case frame_path::retained: return "retained";
-    }
-    return "?";
-}
+struct path_names {
+    const char* name; // for people
+    const char* key;  // JSON
+};
+constexpr path_names names_of[] = {{"draw list, defaults", "draw_list_defaults"},
+                                   {"draw list, plain packer", "draw_list_plain"},
+                                   {"retained", "retained"}};
+const char* path_name(frame_path p) { return names_of[static_cast<int>(p)].name; }
+const char* path_key(frame_path p) { return names_of[static_cast<int>(p)].key; }
 
 struct frame_sample {
     double cpu = 0, gpu = 0;

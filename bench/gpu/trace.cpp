@@ -206,6 +206,20 @@ std::pair<double, std::uint64_t> trace(context& c, tracer& t, VkAccelerationStru
     return {median(times), hit_count};
 }
 
+// Builds (or updates) `b`'s TLAS over `records` in one submit and waits for it.
+template <class Builder>
+rtas::vk::tlas_frame record_tlas(context& c, Builder& b, garbage_ring& ring, const instance_field& field, std::uint32_t n,
+                                 std::uint64_t& frame) {
+    ++frame;
+    auto view = must(b.instances(frame, n), "tlas_builder::instances");
+    std::memcpy(view.data, field.records.data(), std::size_t{n} * sizeof(VkAccelerationStructureInstanceKHR));
+    begin(c);
+    auto tf = must(b.record(c.cmd, frame, n, 0, ring), "tlas_builder::record");
+    submit_wait(c);
+    ring.collect(frame);
+    return tf;
+}
+
 void bench_trace(context& c, const options& opt, rtas::vk::block_allocator& alloc, garbage_ring& ring,
                  const std::vector<VkDeviceAddress>& blas, std::uint32_t n, std::uint64_t& frame) {
     instance_field field = make_instances(n, blas);
@@ -237,13 +251,7 @@ void bench_trace(context& c, const options& opt, rtas::vk::block_allocator& allo
                              c.d, alloc, {.frames_in_flight = 1, .options = {.initial_instance_capacity = n, .allow_update = false,
                                           .reader_stages = readers}}),
                          "tlas_builder::create");
-        ++frame;
-        auto view = must(tlas.instances(frame, n), "tlas_builder::instances");
-        std::memcpy(view.data, field.records.data(), std::size_t{n} * sizeof(VkAccelerationStructureInstanceKHR));
-        begin(c);
-        auto tf = must(tlas.record(c.cmd, frame, n, 0, ring), "tlas_builder::record");
-        submit_wait(c);
-        ring.collect(frame);
+        const auto tf = record_tlas(c, tlas, ring, field, n, frame);
         for (int m = 0; m < 2; ++m)
             if (has[m]) std::tie(ms[m][order], hits[m][order]) = trace(c, t[m], tf.tlas, opt.rays, field.extent, opt.reps);
     }
@@ -297,16 +305,7 @@ void bench_refit_decay(context& c, const options& opt, rtas::vk::block_allocator
     auto fresh = must(builder::create(c.d, alloc, {.frames_in_flight = 1, .options = {.initial_instance_capacity = n,
                                                    .allow_update = false, .reader_stages = readers}}),
                       "tlas_builder::create(fresh)");
-    auto record = [&](builder& b) {
-        ++frame;
-        auto view = must(b.instances(frame, n), "tlas_builder::instances");
-        std::memcpy(view.data, field.records.data(), std::size_t{n} * sizeof(VkAccelerationStructureInstanceKHR));
-        begin(c);
-        auto tf = must(b.record(c.cmd, frame, n, 0, ring), "tlas_builder::record");
-        submit_wait(c);
-        ring.collect(frame);
-        return tf;
-    };
+    auto record = [&](builder& b) { return record_tlas(c, b, ring, field, n, frame); };
     std::uint64_t state = 777;
     auto jitter = [&state]() {
         std::uint64_t z = (state += 0x9e3779b97f4a7c15ull);

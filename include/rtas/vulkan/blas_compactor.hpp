@@ -214,12 +214,7 @@ private:
         std::vector<std::int32_t> free_slots; // capacity() == capacity: release_slot never allocates
         blas_compactor_stats stats{};
     };
-    struct release_state {
-        void operator()(state& s) const noexcept {
-            if (s.d != nullptr && s.pool != VK_NULL_HANDLE) s.d->DestroyQueryPool(s.d->device, s.pool, s.d->allocation_callbacks);
-        }
-    };
-    rtas::detail::owned_state<state, release_state> s_;
+    rtas::detail::owned_state<state, detail::release_query_pool> s_;
 };
 
 } // namespace rtas::vk

@@ -155,6 +155,17 @@ inline result<dispatch> load_instance_dispatch(VkInstance instance, VkPhysicalDe
     return d;
 }
 
+namespace detail {
+// rtas::detail::owned_state's release for a state that owns one query pool (members `d`, the dispatch table, and
+// `pool`): destroys the pool (the compaction-size queries', the GPU timer's).
+struct release_query_pool {
+    template <class State>
+    void operator()(State& s) const noexcept {
+        if (s.d != nullptr && s.pool != VK_NULL_HANDLE) s.d->DestroyQueryPool(s.d->device, s.pool, s.d->allocation_callbacks);
+    }
+};
+} // namespace detail
+
 } // namespace rtas::vk
 
 #endif // RTAS_VULKAN_DISPATCH_HPP

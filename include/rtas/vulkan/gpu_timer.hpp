@@ -255,12 +255,7 @@ private:
         std::uint64_t last_untimed = 0;
         gpu_timer_stats stats{};
     };
-    struct release_state {
-        void operator()(state& s) const noexcept {
-            if (s.d != nullptr && s.pool != VK_NULL_HANDLE) s.d->DestroyQueryPool(s.d->device, s.pool, s.d->allocation_callbacks);
-        }
-    };
-    rtas::detail::owned_state<state, release_state> s_;
+    rtas::detail::owned_state<state, detail::release_query_pool> s_;
 };
 
 } // namespace rtas::vk
