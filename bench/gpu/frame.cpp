@@ -16,6 +16,7 @@ namespace {
 struct frame_mesh {
     std::uint64_t id = 0;
     std::vector<rtas::surface_desc> surfaces;
+    rtas::aabb bounds{{0, 0, -0.1f}, {1, 1, 0.1f}}; // make_meshes' height fields (the retained path's refit rule)
 };
 struct frame_object {
     const frame_mesh* mesh = nullptr;

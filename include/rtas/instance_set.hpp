@@ -226,26 +226,27 @@ public:
     // ---- mesh events ------------------------------------------------------------------------------------------
     // The BLAS of `mesh` is ready at `address`: built, or its address changed (compaction, a refit's rebuild).
     // Every instance of the mesh is rewritten with it (and becomes active). local_bounds: the mesh's object-space
-    // box, for the refit-quality rule (unknown: instances count as points at their translation). Errors:
-    // errc::invalid_argument for address 0. O(instances of the mesh); allocates only for a mesh with no instance
-    // yet (its entry remembers the address for later adds).
-    result<void> on_blas_ready(const MeshKey& mesh, std::uint64_t address, const aabb& local_bounds = {}) {
+    // box, for the refit-quality rule; none keeps what the set knows (set_mesh_bounds or an earlier call; unknown:
+    // instances count as points at their translation). Errors: errc::invalid_argument for address 0. O(instances
+    // of the mesh); allocates only for a mesh with no instance yet (its entry remembers the address for later adds).
+    result<void> on_blas_ready(const MeshKey& mesh, std::uint64_t address, std::optional<aabb> local_bounds = std::nullopt) {
         if (address == 0) return make_error(errc::invalid_argument, "instance_set::on_blas_ready: BLAS address 0");
-        const std::uint64_t bits = detail::mesh_key_bits(mesh);
-        std::uint32_t m = meshes_.find(bits);
-        if (m == npos) {
-            meshes_.reserve_one();
-            m = meshes_.add(mesh, bits);
-        }
+        const std::uint32_t m = mesh_entry(mesh);
         auto& me = meshes_[m];
-        if (me.ready && me.address == address && std::memcmp(&me.bounds, &local_bounds, sizeof(aabb)) == 0) return {};
+        const aabb bounds = local_bounds ? *local_bounds : me.bounds;
+        if (me.ready && me.address == address && std::memcmp(&me.bounds, &bounds, sizeof(aabb)) == 0) return {};
         me.ready = true;
         me.address = address;
-        me.bounds = local_bounds;
+        me.bounds = bounds;
         rewrite_instances(m);
         ++stats_.mesh_events;
         return {};
     }
+    // The mesh's object-space box, known apart from its BLAS (the manager passes mesh_traits::bounds when an
+    // instance is added): the refit-quality rule measures its instances' boxes with it from then on (at their next
+    // move or rebuild; their records hold no box, so nothing is uploaded). O(1); allocates only for a mesh the set
+    // does not know yet.
+    void set_mesh_bounds(const MeshKey& mesh, const aabb& local_bounds) { meshes_[mesh_entry(mesh)].bounds = local_bounds; }
     // The BLAS of `mesh` is gone (evicted, removed, failed): its instances become holes this frame and never
     // reference the freed BLAS. An unknown mesh is not an error (nothing references it). O(instances of the mesh);
     // allocation-free.
@@ -400,6 +401,16 @@ private:
         return std::nullopt;
     }
 
+    // The mesh's entry, made when the set does not know it yet.
+    std::uint32_t mesh_entry(const MeshKey& mesh) {
+        const std::uint64_t bits = detail::mesh_key_bits(mesh);
+        std::uint32_t m = meshes_.find(bits);
+        if (m == npos) {
+            meshes_.reserve_one();
+            m = meshes_.add(mesh, bits);
+        }
+        return m;
+    }
     void rewrite_instances(std::uint32_t m) noexcept {
         meshes_.for_each_instance(nodes_, m, [&](std::uint32_t n) { slots_.write(nodes_[n].slot, source()); });
     }

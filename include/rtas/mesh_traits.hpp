@@ -2,7 +2,7 @@
 #define RTAS_MESH_TRAITS_HPP
 
 // How rtas reads the engine's meshes: surface_desc (one triangle geometry, as the backend builds it) and
-// mesh_traits<Mesh> (key, surfaces, buffers, estimates, deformable flag, name), detected from members where the
+// mesh_traits<Mesh> (key, surfaces, buffers, estimates, deformable flag, name, bounds), detected from members where the
 // mesh has them or specialised by the engine; mesh_access<Mesh> supplies the optional members' defaults. The
 // concepts rtas::mesh_type and rtas::keyed_mesh_type are checked with a static_assert at every API boundary, so a
 // wrong type fails with one line that names the concept. Nothing here calls Vulkan; <vulkan/vulkan_core.h> is
@@ -18,6 +18,7 @@
 
 #include <vulkan/vulkan_core.h>
 
+#include "rtas/aabb.hpp"
 #include "rtas/config.hpp"
 #include "rtas/fwd.hpp"
 #include "rtas/result.hpp"
@@ -92,6 +93,9 @@ concept detected_mesh_buffers = requires(const M& m) {
 //   static rtas::result<void> validate(const Mesh&);     // engine-specific checks (e.g. index ranges); default ok
 //   static std::string_view name(const Mesh&);   // debug name of its BLAS ("rtas blas <name>"); default: none,
 //                                                // the BLAS is named by its key. Copied at capture
+//   static rtas::aabb    bounds(const Mesh&);        // object-space box of all surfaces, for the retained path's
+//                                                // refit-quality rule; default empty (instances count as points,
+//                                                // so any motion counts as growth: give it)
 // Must be stateless and thread-safe for const meshes. The primary template detects members (detail::detected_mesh);
 // a user specialisation replaces detection entirely.
 template <class Mesh>
@@ -138,6 +142,11 @@ struct mesh_traits<Mesh> {
         requires requires { requires std::convertible_to<const decltype(m.name)&, std::string_view>; }
     {
         return std::string_view(m.name);
+    }
+    static aabb bounds(const Mesh& m) noexcept
+        requires requires { requires std::convertible_to<const decltype(m.bounds)&, aabb>; }
+    {
+        return static_cast<aabb>(m.bounds);
     }
 };
 
@@ -204,6 +213,10 @@ struct mesh_access {
         if constexpr (requires { { traits::name(m) } -> std::convertible_to<std::string_view>; })
             return std::string_view(traits::name(m));
         else return (void)m, std::string_view{};
+    }
+    static aabb bounds(const Mesh& m) {
+        if constexpr (requires { { traits::bounds(m) } -> std::convertible_to<aabb>; }) return static_cast<aabb>(traits::bounds(m));
+        else return (void)m, aabb{};
     }
 };
 

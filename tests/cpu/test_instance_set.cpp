@@ -8,6 +8,7 @@
 #include <deque>
 #include <map>
 #include <random>
+#include <tuple>
 #include <vector>
 
 #include "cpu/alloc_counter.hpp"
@@ -524,6 +525,57 @@ TEST_CASE("refit quality: moving boxes far from where they were built forces a r
     REQUIRE(set.set_transform(hs[3], rot));
     // hs[3] was built at (12, 0, 0) with half-perimeter 6; now a 4x4x4 box at the origin: joined 15 + 4 + 4 = 23.
     CHECK(set.status().growth == doctest::Approx(23.0 - 6.0));
+}
+
+TEST_CASE("set_mesh_bounds: boxes known before the BLAS; on_blas_ready without bounds keeps them") {
+    // Ten placements on a line, all moved 0.25 along z: with the mesh's unit box known, the growth is small against
+    // the built extent (an update); as points the same motion is all growth (a rebuild).
+    const rtas::aabb unit{{-1, -1, -1}, {1, 1, 1}};
+    auto frame_after_small_motion = [&](bool give_bounds) {
+        rtas::instance_set set({.hole_address = hole, .policy = {.max_growth = 1.0}});
+        if (give_bounds) set.set_mesh_bounds(1, unit);
+        std::vector<rtas::instance_handle> hs;
+        for (int i = 0; i < 10; ++i) hs.push_back(*set.add({.mesh = 1, .transform = at(float(4 * i), 0, 0)}));
+        REQUIRE(set.on_blas_ready(1, 0x1000)); // the manager's event carries no bounds
+        REQUIRE(set.collect(1)->decision.action == rtas::build_action::rebuild); // the first build
+        for (int i = 0; i < 10; ++i) REQUIRE(set.set_transform(hs[std::size_t(i)], at(float(4 * i), 0, 0.25f)));
+        const double growth = set.status().growth, extent = set.status().built_extent;
+        return std::tuple{set.collect(2)->decision, growth, extent};
+    };
+    const auto [with_box, growth_box, extent_box] = frame_after_small_motion(true);
+    CHECK(extent_box == doctest::Approx(10 * 6.0 + (38 + 2 + 2))); // ten boxes of half-perimeter 6 + the scene box
+    CHECK(growth_box == doctest::Approx(10 * 0.25));
+    CHECK(with_box.action == rtas::build_action::update);
+    const auto [as_points, growth_pts, extent_pts] = frame_after_small_motion(false);
+    CHECK(extent_pts == doctest::Approx(36.0)); // the scene box of the points only
+    CHECK(growth_pts == doctest::Approx(10 * 0.25));
+    CHECK(as_points.action == rtas::build_action::update); // 2.5 < 36: still an update at this scale...
+    // ...but at a thousand placements the points' growth passes their scene box while boxes stay far below theirs.
+    auto many = [&](bool give_bounds) {
+        rtas::instance_set set({.hole_address = hole, .policy = {.max_growth = 1.0}});
+        if (give_bounds) set.set_mesh_bounds(1, unit);
+        std::vector<rtas::instance_handle> hs;
+        for (int i = 0; i < 1000; ++i) hs.push_back(*set.add({.mesh = 1, .transform = at(float(4 * (i % 10)), float(4 * (i / 10 % 10)), float(4 * (i / 100)))}));
+        REQUIRE(set.on_blas_ready(1, 0x1000));
+        REQUIRE(set.collect(1));
+        for (int i = 0; i < 1000; ++i)
+            REQUIRE(set.set_transform(hs[std::size_t(i)], at(float(4 * (i % 10)), float(4 * (i / 10 % 10)), float(4 * (i / 100)) + 0.25f)));
+        return set.collect(2)->decision;
+    };
+    CHECK(many(true).action == rtas::build_action::update);
+    CHECK(many(false) == rtas::build_decision{rtas::build_action::rebuild, rtas::build_reason::degraded});
+    // A new box is what the next move is measured with; the records (which hold no box) are not uploaded again.
+    rtas::instance_set set({.hole_address = hole});
+    set.set_mesh_bounds(7, unit);
+    auto h = *set.add({.mesh = 7, .transform = at(0, 0, 0)});
+    REQUIRE(set.on_blas_ready(7, 0x2000));
+    REQUIRE(set.collect(1));
+    set.set_mesh_bounds(7, rtas::aabb{{0, 0, 0}, {2, 2, 2}});
+    CHECK(set.collect(2)->decision.action == rtas::build_action::none);
+    REQUIRE(set.set_transform(h, at(0, 0, 0.5f)));
+    // Built as [-1,1]^3 (half-perimeter 6); now [0,2]^2 x [0.5,2.5], joined [-1,2]^2 x [-1,2.5]: 9.5. With the old
+    // unit box the same move would join to [-1,1]^2 x [-1,1.5]: 6.5.
+    CHECK(set.status().growth == doctest::Approx(9.5 - 6.0));
 }
 
 TEST_CASE("hole_address 0: holes are inactive, so any activity change rebuilds; with a hole BLAS it updates") {

@@ -35,6 +35,11 @@ struct int_named_mesh { // `name` that is no string: not a debug name
     int name = 3;
 };
 struct outside_named { std::vector<rtas::surface_desc> parts; };
+struct boxed_mesh { // mesh_traits::bounds detected from an rtas::aabb member
+    std::vector<rtas::surface_desc> surfaces;
+    rtas::aabb bounds{{-1, -2, -3}, {1, 2, 3}};
+};
+struct outside_boxed { std::vector<rtas::surface_desc> parts; };
 struct bad_object { const no_key_mesh* mesh; int transform; };
 struct bad_context { std::vector<bad_object> objects; };
 } // namespace
@@ -44,6 +49,13 @@ struct rtas::mesh_traits<outside_named> {
     static std::size_t surface_count(const outside_named& m) { return m.parts.size(); }
     static rtas::surface_desc surface(const outside_named& m, std::size_t i) { return m.parts[i]; }
     static const char* name(const outside_named&) { return "terrain tile"; }
+};
+
+template <>
+struct rtas::mesh_traits<outside_boxed> {
+    static std::size_t surface_count(const outside_boxed& m) { return m.parts.size(); }
+    static rtas::surface_desc surface(const outside_boxed& m, std::size_t i) { return m.parts[i]; }
+    static rtas::aabb bounds(const outside_boxed&) { return {{0, 0, 0}, {4, 4, 4}}; }
 };
 
 template <class M>
@@ -104,6 +116,14 @@ TEST_CASE("mesh_traits::name: detected from a string member, specialised from ou
     CHECK(rtas::mesh_access<int_named_mesh>::name(int_named_mesh{}).empty());
     CHECK(rtas::mesh_access<rich_mesh>::name(rich_mesh{}).empty());
     CHECK(rtas::mesh_access<seedlike::MeshAsset>::name(*test::seed_family::make_mesh(1, 1, 1)).empty());
+}
+
+TEST_CASE("mesh_traits::bounds: detected from an aabb member, specialised from outside, empty otherwise") {
+    const auto b = rtas::mesh_access<boxed_mesh>::bounds(boxed_mesh{});
+    CHECK((b.lo[1] == -2.0f && b.hi[2] == 3.0f));
+    CHECK(rtas::mesh_access<outside_boxed>::bounds(outside_boxed{}).hi[0] == 4.0f);
+    CHECK(rtas::mesh_access<named_mesh>::bounds(named_mesh{}).empty()); // no bounds: instances count as points
+    CHECK(rtas::mesh_access<outside_named>::bounds(outside_named{}).empty());
 }
 
 TEST_CASE("specialised mesh (seed shape): surfaces computed like the seed, validate hook runs") {

@@ -310,7 +310,8 @@ public:
     public:
         // Adds a placement of `mesh` (any mesh request() takes): requests the mesh at visible priority (a miss
         // queues its build; its instance is a hole until the BLAS is ready) and pins its cache entry while the mesh
-        // has instances. Errors, nothing added: the request's (invalid geometry; errc::out_of_order outside a frame),
+        // has instances. The mesh's box (mesh_traits::bounds) goes to the set's refit-quality rule; without one,
+        // instances count as points and motion as growth, so moving scenes rebuild more often. Errors, nothing added: the request's (invalid geometry; errc::out_of_order outside a frame),
         // the set's (errc::non_finite_transform, errc::out_of_range for a field), creating the retained TLAS's.
         template <class MeshRef>
         result<instance_handle> add(const MeshRef& mesh, const transform3x4& transform = identity_transform,
@@ -493,7 +494,14 @@ private:
         if (auto r = s_->retained.ensure(*s_->d, *s_->alloc, s_->info); !r) return std::move(r).error();
         auto look = s_->request(mesh, s_->info.visible_priority);
         if (!look) return std::move(look).error();
-        return s_->retained.add(s_->cache, *look, transform, fields);
+        return s_->retained.add(s_->cache, *look, mesh_bounds(mesh), transform, fields);
+    }
+    // mesh_traits::bounds of what request() took (a mesh, a pointer to one, or a shared_ptr; non-null once the
+    // request succeeded).
+    template <class MeshRef>
+    static aabb mesh_bounds(const MeshRef& mesh) {
+        if constexpr (requires { *mesh; }) return mesh_access<mesh_of_t<MeshRef>>::bounds(*mesh);
+        else return mesh_access<mesh_of_t<MeshRef>>::bounds(mesh);
     }
 
     template <class DrawContext>

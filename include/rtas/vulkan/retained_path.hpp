@@ -50,11 +50,13 @@ public:
         return {};
     }
 
-    // A placement of the mesh `look` answers (the manager's request, after ensure()). Errors: the set's.
-    result<instance_handle> add(Cache& cache, const blas_lookup& look, const transform3x4& transform,
+    // A placement of the mesh `look` answers (the manager's request, after ensure()); `bounds`: the mesh's box
+    // (mesh_traits::bounds; empty: unknown). Errors: the set's.
+    result<instance_handle> add(Cache& cache, const blas_lookup& look, const aabb& bounds, const transform3x4& transform,
                                 const instance_fields& fields) {
         const std::uint64_t key = cache.get(look.handle)->key;
         set_type& s = t_->instances();
+        if (!bounds.empty()) s.set_mesh_bounds(key, bounds);
         // The set learns the mesh's state now (its events reach the set only while it has instances).
         if (look.ready()) (void)s.on_blas_ready(key, look.device_address);
         else s.on_blas_gone(key);
