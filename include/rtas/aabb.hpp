@@ -2,10 +2,12 @@
 #define RTAS_AABB_HPP
 
 // Axis-aligned boxes, as the retained instance set measures refit quality with them: a mesh's object-space box,
-// an instance's world-space box (the mesh's box through the instance's transform), their half-perimeters and the
-// growth of a box since a build. An empty box (lo > hi) means unknown and measures 0. Pure, allocation-free.
+// an instance's world-space box (the mesh's box through the instance's transform, in centre / half-extent form),
+// their half-perimeters and the growth of a box since a build. An empty box (lo > hi) means unknown and measures 0.
+// Pure, allocation-free.
 
 #include <algorithm>
+#include <cmath>
 
 #include "rtas/transform.hpp"
 
@@ -36,24 +38,53 @@ constexpr aabb join(const aabb& a, const aabb& b) noexcept {
     }
     return r;
 }
-// How much `now` grew `built`: the half-perimeter of their join minus built's.
-constexpr double box_growth(const aabb& built, const aabb& now) noexcept {
-    return half_perimeter(join(built, now)) - half_perimeter(built);
+
+// A box as centre and half-extent, the form the refit-quality rule computes in: a mesh's box through a transform
+// is its centre through the transform and its half-extent through the transform's absolute values (Arvo's method),
+// with no compare. An unknown (empty) mesh box is the point at the origin (c = e = 0), so an instance of it is its
+// translation point.
+struct centred_box {
+    float c[3] = {0, 0, 0};
+    float e[3] = {0, 0, 0};
+};
+constexpr centred_box centred(const aabb& b) noexcept {
+    centred_box r;
+    if (b.empty()) return r;
+    for (int j = 0; j < 3; ++j) {
+        r.c[j] = 0.5f * (b.lo[j] + b.hi[j]);
+        r.e[j] = 0.5f * (b.hi[j] - b.lo[j]);
+    }
+    return r;
 }
-// The world box of a mesh with object-space box `local` placed by t; an empty `local` gives the translation point.
-constexpr aabb transform_box(const transform3x4& t, const aabb& local) noexcept {
-    const float tx = t.m[0][3], ty = t.m[1][3], tz = t.m[2][3];
-    aabb w{{tx, ty, tz}, {tx, ty, tz}};
-    if (local.empty()) return w;
-    // Arvo's method: each output axis gathers the min / max of every matrix term.
+constexpr aabb to_aabb(const centred_box& b) noexcept {
+    aabb r;
     for (int i = 0; i < 3; ++i) {
-        for (int j = 0; j < 3; ++j) {
-            const float a = t.m[i][j] * local.lo[j], b = t.m[i][j] * local.hi[j];
-            w.lo[i] += std::min(a, b);
-            w.hi[i] += std::max(a, b);
-        }
+        r.lo[i] = b.c[i] - b.e[i];
+        r.hi[i] = b.c[i] + b.e[i];
+    }
+    return r;
+}
+// The world box of a mesh with object-space box `local` placed by t. Branch-free.
+inline centred_box transform_box(const transform3x4& t, const centred_box& local) noexcept {
+    centred_box w;
+    for (int i = 0; i < 3; ++i) {
+        const float* r = t.m[i];
+        w.c[i] = r[3] + r[0] * local.c[0] + r[1] * local.c[1] + r[2] * local.c[2];
+        w.e[i] = std::fabs(r[0]) * local.e[0] + std::fabs(r[1]) * local.e[1] + std::fabs(r[2]) * local.e[2];
     }
     return w;
+}
+// How much `now` grew `built`: the half-perimeter of their join minus built's, i.e. per axis how far `now` reaches
+// past `built` on either side, max(0, d + k) + max(0, k - d) with d the centres' distance and k the half-extents'
+// difference, computed as k + (|d + k| + |k - d|) / 2 (no compare: a compare and select compiles to a branch,
+// mispredicted as often as the sign of the growth changes). Branch-free.
+inline float box_growth(const centred_box& built, const centred_box& now) noexcept {
+    float g = 0;
+    for (int i = 0; i < 3; ++i) {
+        const float d = now.c[i] - built.c[i], k = now.e[i] - built.e[i];
+        g += k + 0.5f * (std::fabs(d + k) + std::fabs(k - d));
+    }
+    return g;
 }
 } // namespace detail
 

@@ -44,7 +44,7 @@
 // none, update or rebuild, with its reason. The Vulkan layer must follow it: after a rebuild the slots have moved.
 //
 // Costs. add / remove / set_transform / set_fields: O(1); set_transforms moves many at once with their memory
-// prefetched. collect: O(changed records + slots / 4096) (a two-level dirty bitmap, scanned in index order, so no
+// prefetched; set_all_transforms moves every instance in one pass by handle index, for frames where most move. collect: O(changed records + slots / 4096) (a two-level dirty bitmap, scanned in index order, so no
 // sort); O(slots) only when it rebuilds. No host allocation once the capacities have reached their peak (reserve()
 // sets them up front); add, on_blas_ready for a new mesh and a rebuild may allocate. Errors leave the set as it
 // was. Not thread-safe: one owner thread.
@@ -99,6 +99,7 @@ public:
     // Capacity for n instances (and slots) without further allocation by add / remove / collect.
     void reserve(std::size_t n) {
         nodes_.reserve(n);
+        handles_.reserve(n);
         free_nodes_.reserve(n);
         slots_.reserve(n);
         meshes_.reserve(n);
@@ -108,41 +109,13 @@ public:
     // Adds a placement; its record is active once its mesh's BLAS is ready (on_blas_ready), a hole until then.
     // Errors, nothing added: errc::non_finite_transform, errc::out_of_range (a field too wide),
     // errc::capacity_exceeded (2^32 - 1 instances). O(1) amortised.
-    result<instance_handle> add(const placement& p) {
-        if (auto e = check(p.transform, p.fields, "add")) return std::move(*e);
-        if (nodes_.size() == npos && free_nodes_.empty())
-            return make_error(errc::capacity_exceeded, "instance_set::add: too many instances");
-        // Allocate first: every container that may grow is grown before anything is committed.
-        const bool new_node = free_nodes_.empty();
-        if (new_node) {
-            detail::room_for_one(nodes_, nodes_.size());
-            detail::room_for_one(free_nodes_, nodes_.size()); // remove() pushes without allocating
-        }
-        if (slots_.needs_new_slot()) slots_.reserve(std::size_t(slots_.slots()) + 1);
-        const std::uint64_t bits = detail::mesh_key_bits(p.mesh);
-        std::uint32_t m = meshes_.find(bits);
-        if (m == npos) meshes_.reserve_one();
-        // Commit: nothing below allocates.
-        if (m == npos) m = meshes_.add(p.mesh, bits);
-        std::uint32_t n;
-        if (new_node) {
-            nodes_.emplace_back();
-            n = static_cast<std::uint32_t>(nodes_.size() - 1);
-        } else {
-            n = free_nodes_.back();
-            free_nodes_.pop_back();
-        }
-        node& nd = nodes_[n];
-        nd.transform = p.transform;
-        nd.fields = p.fields;
-        nd.mesh = m;
-        nd.slot = slots_.take(n);
-        nd.live = true;
-        meshes_.link(nodes_, n, m);
-        slots_.write(nd.slot, source());
-        ++live_;
-        return instance_handle{n, nd.generation};
-    }
+    result<instance_handle> add(const placement& p) { return add_impl(p, nullptr); }
+    // Adds a placement and tells the set its mesh's state at once: the mesh's BLAS is ready at mesh.address
+    // (0: not ready) and mesh.bounds is its object-space box (empty: keep what the set knows). The same as
+    // set_mesh_bounds, then on_blas_ready or on_blas_gone, then add(p), but all or nothing: on an error (add's)
+    // neither the instance nor the mesh's entry is made or changed. O(1) amortised, plus O(instances of the mesh)
+    // when its state changed (they are rewritten, as on_blas_ready does).
+    result<instance_handle> add(const placement& p, const instance_mesh_state& mesh) { return add_impl(p, &mesh); }
 
     // Removes an instance: its slot becomes a dead hole this frame; the handle is stale from now on. O(1).
     result<void> remove(instance_handle h) {
@@ -151,6 +124,7 @@ public:
         meshes_.unlink(nodes_, h.index);
         nd.live = false;
         ++nd.generation;
+        handles_[h.index] = instance_handle{};
         free_nodes_.push_back(h.index); // capacity reserved by add
         --live_;
         slots_.release(nd.slot, source());
@@ -164,10 +138,9 @@ public:
         if (!live(h)) return stale("set_transform");
         if (!detail::finite(t)) return make_error(errc::non_finite_transform, "instance_set::set_transform: transform holds "
                                                                       "NaN or infinity");
-        node& nd = nodes_[h.index];
-        if (std::memcmp(&nd.transform, &t, sizeof t) == 0) return {};
-        nd.transform = t;
-        slots_.write(nd.slot, source());
+        double growth = 0;
+        move(nodes_[h.index], t, growth);
+        slots_.add_growth(growth);
         return {};
     }
 
@@ -189,17 +162,48 @@ public:
                 return make_error(errc::non_finite_transform, "instance_set::set_transforms: transform " +
                                                                   std::to_string(i) + " holds NaN or infinity");
         }
+        double growth = 0;
         for (std::size_t i = 0; i < k; ++i) {
             if (i + prefetch_distance < k) {
                 slots_.prefetch(nodes_[hs[i + prefetch_distance].index].slot);
             }
-            node& nd = nodes_[hs[i].index];
-            if (std::memcmp(&nd.transform, &ts[i], sizeof(transform3x4)) == 0) continue;
-            nd.transform = ts[i];
-            slots_.write(nd.slot, source());
+            move(nodes_[hs[i].index], ts[i], growth);
         }
+        slots_.add_growth(growth);
         return {};
     }
+
+    // Moves every live instance at once: ts[i] is the transform of the instance whose handle has index i (handles()
+    // answers the live handle at each index; an entry at an index with no live instance is ignored). For frames
+    // where most instances move: one pass in index order, no handle to check per instance, each slot's record and
+    // state prefetched ahead. ts.size() must be handles().size(). Errors, nothing changed: errc::invalid_argument
+    // (another size), errc::non_finite_transform (a live instance's transform holds NaN or infinity; the message
+    // names its index). Setting the transforms they already have changes nothing. O(handles().size());
+    // allocation-free.
+    result<void> set_all_transforms(std::span<const transform3x4> ts) {
+        const std::size_t k = nodes_.size();
+        if (ts.size() != k)
+            return make_error(errc::invalid_argument, "instance_set::set_all_transforms: " + std::to_string(ts.size()) +
+                                                          " transforms for " + std::to_string(k) +
+                                                          " handle indices (handles().size())");
+        for (std::size_t i = 0; i < k; ++i)
+            if (handles_[i].valid() && !detail::finite(ts[i]))
+                return make_error(errc::non_finite_transform, "instance_set::set_all_transforms: transform " +
+                                                                  std::to_string(i) + " holds NaN or infinity");
+        double growth = 0;
+        for (std::size_t i = 0; i < k; ++i) {
+            if (i + prefetch_distance < k && handles_[i + prefetch_distance].valid())
+                slots_.prefetch(nodes_[i + prefetch_distance].slot);
+            node& nd = nodes_[i];
+            if (nd.live) move(nd, ts[i], growth);
+        }
+        slots_.add_growth(growth);
+        return {};
+    }
+    // Per handle index, the live instance's handle, or an invalid one (valid() false) where none lives: the indices
+    // set_all_transforms reads its span by. Grows with add (an index freed by remove is reused by a later add);
+    // valid until the next add.
+    std::span<const instance_handle> handles() const noexcept { return {handles_.data(), handles_.size()}; }
 
     // Changes an instance's mask, flags, custom index and SBT offset. Errors, nothing changed: errc::stale_handle,
     // errc::out_of_range. O(1); allocation-free.
@@ -237,7 +241,7 @@ public:
         if (me.ready && me.address == address && std::memcmp(&me.bounds, &bounds, sizeof(aabb)) == 0) return {};
         me.ready = true;
         me.address = address;
-        me.bounds = bounds;
+        me.set_bounds(bounds);
         rewrite_instances(m);
         ++stats_.mesh_events;
         return {};
@@ -246,7 +250,7 @@ public:
     // instance is added): the refit-quality rule measures its instances' boxes with it from then on (at their next
     // move or rebuild; their records hold no box, so nothing is uploaded). O(1); allocates only for a mesh the set
     // does not know yet.
-    void set_mesh_bounds(const MeshKey& mesh, const aabb& local_bounds) { meshes_[mesh_entry(mesh)].bounds = local_bounds; }
+    void set_mesh_bounds(const MeshKey& mesh, const aabb& local_bounds) { meshes_[mesh_entry(mesh)].set_bounds(local_bounds); }
     // The BLAS of `mesh` is gone (evicted, removed, failed): its instances become holes this frame and never
     // reference the freed BLAS. An unknown mesh is not an error (nothing references it). O(instances of the mesh);
     // allocation-free.
@@ -364,14 +368,16 @@ private:
             } else {
                 // A hole: a point at the translation (a removed one keeps its last), invisible to every ray.
                 const transform3x4& t = n != npos ? set.nodes_[n].transform : now.transform;
-                r.transform = transform3x4{{{0, 0, 0, t.m[0][3]}, {0, 0, 0, t.m[1][3]}, {0, 0, 0, t.m[2][3]}}};
+                r.transform = detail::hole_transform(t);
                 put_fields(r, 0);
                 r.blas_address = set.info_.hole_address;
             }
             return r;
         }
-        // The mesh's object-space box; empty for a hole (it counts as its translation point).
-        aabb bounds(std::uint32_t n) const noexcept { return hole(n) ? aabb{} : set.meshes_[set.nodes_[n].mesh].bounds; }
+        // The mesh's object-space box; none (the origin) for a hole (it counts as its translation point).
+        detail::centred_box bounds(std::uint32_t n) const noexcept {
+            return hole(n) ? detail::centred_box{} : set.meshes_[set.nodes_[n].mesh].box;
+        }
         const transform3x4& transform(std::uint32_t n) const noexcept { return set.nodes_[n].transform; }
         void moved(std::uint32_t n, std::uint32_t slot) const noexcept { set.nodes_[n].slot = slot; }
 
@@ -411,12 +417,76 @@ private:
         }
         return m;
     }
+    // Node nd (live) moves to t: its record's transform and its slot's refit-quality state follow; the change of
+    // the summed growth is added to `growth` (the caller hands it to the slots once per call).
+    void move(node& nd, const transform3x4& t, double& growth) noexcept {
+        if (std::memcmp(&nd.transform, &t, sizeof t) == 0) return;
+        nd.transform = t;
+        const auto& me = meshes_[nd.mesh];
+        slots_.move(nd.slot, t, !me.ready, me.box, growth);
+    }
+
+    // add(p) and add(p, mesh): allocate first (every container that may grow), commit when nothing can fail.
+    result<instance_handle> add_impl(const placement& p, const instance_mesh_state* mesh) {
+        if (auto e = check(p.transform, p.fields, "add")) return std::move(*e);
+        if (nodes_.size() == npos && free_nodes_.empty())
+            return make_error(errc::capacity_exceeded, "instance_set::add: too many instances");
+        const bool new_node = free_nodes_.empty();
+        if (new_node) {
+            detail::room_for_one(nodes_, nodes_.size());
+            detail::room_for_one(handles_, nodes_.size());
+            detail::room_for_one(free_nodes_, nodes_.size()); // remove() pushes without allocating
+        }
+        if (slots_.needs_new_slot()) slots_.reserve(std::size_t(slots_.slots()) + 1);
+        const std::uint64_t bits = detail::mesh_key_bits(p.mesh);
+        std::uint32_t m = meshes_.find(bits);
+        if (m == npos) meshes_.reserve_one();
+        // Commit: nothing below allocates or fails.
+        if (m == npos) m = meshes_.add(p.mesh, bits);
+        if (mesh != nullptr) apply_mesh_state(m, *mesh);
+        std::uint32_t n;
+        if (new_node) {
+            nodes_.emplace_back();
+            handles_.emplace_back();
+            n = static_cast<std::uint32_t>(nodes_.size() - 1);
+        } else {
+            n = free_nodes_.back();
+            free_nodes_.pop_back();
+        }
+        node& nd = nodes_[n];
+        nd.transform = p.transform;
+        nd.fields = p.fields;
+        nd.mesh = m;
+        nd.slot = slots_.take(n);
+        nd.live = true;
+        handles_[n] = instance_handle{n, nd.generation};
+        meshes_.link(nodes_, n, m);
+        slots_.write(nd.slot, source());
+        ++live_;
+        return handles_[n];
+    }
+    // The mesh's state as add(p, mesh) was told it: on_blas_ready / on_blas_gone without their lookups.
+    void apply_mesh_state(std::uint32_t m, const instance_mesh_state& ms) noexcept {
+        auto& me = meshes_[m];
+        const aabb bounds = ms.bounds.empty() ? me.bounds : ms.bounds;
+        const bool ready = ms.address != 0;
+        if (me.ready == ready && me.address == ms.address && std::memcmp(&me.bounds, &bounds, sizeof(aabb)) == 0) return;
+        const bool rewrite = me.ready != ready || me.address != ms.address;
+        me.ready = ready;
+        me.address = ms.address;
+        me.set_bounds(bounds);
+        if (rewrite) {
+            rewrite_instances(m);
+            ++stats_.mesh_events;
+        }
+    }
     void rewrite_instances(std::uint32_t m) noexcept {
         meshes_.for_each_instance(nodes_, m, [&](std::uint32_t n) { slots_.write(nodes_[n].slot, source()); });
     }
 
     instance_set_create_info info_;
     std::vector<node> nodes_;                 // by handle index
+    std::vector<instance_handle> handles_;    // by handle index: the live handle, or an invalid one
     std::vector<std::uint32_t> free_nodes_;
     detail::instance_meshes<MeshKey> meshes_; // mesh key -> its ready address, box and instance list
     detail::instance_slots slots_;            // records, dirty runs, the decision's state

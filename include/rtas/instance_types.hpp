@@ -1,14 +1,15 @@
 #ifndef RTAS_INSTANCE_TYPES_HPP
 #define RTAS_INSTANCE_TYPES_HPP
 
-// The retained instance set's values: an instance's packed fields, a placement (mesh, transform, fields), the
-// change runs and upload plan one collect() answers, the set's counters and its create-info. Plain values; the
+// The retained instance set's values: an instance's packed fields, a placement (mesh, transform, fields), a mesh's
+// state told with an add, the change runs and upload plan one collect() answers, the set's counters and its create-info. Plain values; the
 // set (rtas/instance_set.hpp) owns the instances, rtas/instance_decision.hpp holds the build decision.
 
 #include <cstddef>
 #include <cstdint>
 #include <span>
 
+#include "rtas/aabb.hpp"
 #include "rtas/config.hpp"
 #include "rtas/instance_decision.hpp"
 #include "rtas/traits.hpp"
@@ -32,6 +33,12 @@ struct basic_placement {
     MeshKey mesh{};                          // the mesh's key, as the BLAS cache identifies it
     transform3x4 transform = identity_transform; // row-major 3x4, object to world; must be finite
     instance_fields fields{};
+};
+
+// A mesh's state as the BLAS cache knows it, told to the set together with an add (instance_set::add(p, mesh)).
+struct instance_mesh_state {
+    std::uint64_t address = 0; // its BLAS's device address; 0: no ready BLAS
+    aabb bounds{};             // its object-space box; empty: unknown (the set keeps what it knows)
 };
 
 // A run of changed records: indices [first, first + count) of records().

@@ -699,7 +699,15 @@ TEST_CASE("model: 10^5 random operations against a naive reference, checked afte
                     const std::uint64_t m = 1 + pick(12);
                     ref_instance ri{m, at(pos(rng), pos(rng), pos(rng)),
                                     {.mask = std::uint32_t(1 + pick(255)), .custom_index = std::uint32_t(pick(1u << 24))}};
-                    auto h = set.add({.mesh = m, .transform = ri.transform, .fields = ri.fields});
+                    rtas::result<rtas::instance_handle> h = rtas::instance_handle{};
+                    if (pick(4) == 0) { // with the mesh's state, as the manager adds
+                        const std::uint64_t address = pick(2) ? (m << 24) + (1 + pick(1000)) * 256 : 0;
+                        h = set.add({.mesh = m, .transform = ri.transform, .fields = ri.fields},
+                                    {.address = address, .bounds = rtas::aabb{{-1, -1, -1}, {1, 1, 1}}});
+                        meshes[m] = {address != 0, address};
+                    } else {
+                        h = set.add({.mesh = m, .transform = ri.transform, .fields = ri.fields});
+                    }
                     REQUIRE(h);
                     ref[key(*h)] = ri;
                     live_list.push_back(*h);
@@ -711,11 +719,24 @@ TEST_CASE("model: 10^5 random operations against a naive reference, checked afte
                     REQUIRE(set.remove(h));
                     ref.erase(key(h));
                     dead.push_back(h);
-                } else if (kind < 70) { // move
+                } else if (kind < 69) { // move
                     auto h = live_list[pick(live_list.size())];
                     auto& ri = ref[key(h)];
                     ri.transform = pick(4) == 0 ? ri.transform : at(pos(rng), pos(rng), pos(rng));
                     REQUIRE(set.set_transform(h, ri.transform));
+                } else if (kind < 70) { // move many at once: set_all_transforms by handle index
+                    const auto handles = set.handles();
+                    std::vector<rtas::transform3x4> ts(handles.size());
+                    for (std::size_t i = 0; i < handles.size(); ++i) {
+                        if (!handles[i].valid()) {
+                            ts[i] = at(1e6f, 1e6f, 1e6f); // no live instance there: ignored
+                            continue;
+                        }
+                        auto& ri = ref.at(key(handles[i]));
+                        if (pick(3) == 0) ri.transform = at(pos(rng), pos(rng), pos(rng));
+                        ts[i] = ri.transform;
+                    }
+                    REQUIRE(set.set_all_transforms(ts));
                 } else if (kind < 76) { // fields
                     auto h = live_list[pick(live_list.size())];
                     auto& ri = ref[key(h)];
@@ -807,4 +828,109 @@ TEST_CASE("set_transforms: the same as one set_transform per pair; a bad pair ch
     CHECK(many.set_transforms(hs, std::span(ts).first(2)).code() == rtas::errc::invalid_argument);
     CHECK(many.dirty_records() == 1); // only the remove
     CHECK(many.get(h2[0])->transform.m[0][3] == 0.0f);
+}
+
+TEST_CASE("set_all_transforms: by handle index, the same as one set_transform each; bad input changes nothing") {
+    rtas::instance_set one({.hole_address = hole}), all({.hole_address = hole});
+    std::vector<rtas::instance_handle> h1, h2;
+    for (auto* s : {&one, &all}) {
+        REQUIRE(s->on_blas_ready(1, 0x1000, rtas::aabb{{-1, -1, -1}, {1, 1, 1}}));
+        s->set_mesh_bounds(2, rtas::aabb{{0, 0, 0}, {1, 2, 3}}); // mesh 2 has no BLAS: its instances are holes
+    }
+    for (int i = 0; i < 200; ++i) {
+        const rtas::placement p{.mesh = std::uint64_t(1 + i % 2), .transform = at(float(i), 0, 0)};
+        h1.push_back(*one.add(p));
+        h2.push_back(*all.add(p));
+    }
+    // Removed instances leave invalid handles at their indices; the span keeps its size (the peak).
+    for (int i = 0; i < 200; i += 7) {
+        REQUIRE(one.remove(h1[std::size_t(i)]));
+        REQUIRE(all.remove(h2[std::size_t(i)]));
+    }
+    REQUIRE(one.collect(1));
+    REQUIRE(all.collect(1));
+    const auto handles = all.handles();
+    REQUIRE(handles.size() == 200);
+    for (std::size_t i = 0; i < handles.size(); ++i) {
+        CHECK(handles[i].valid() == (i % 7 != 0));
+        if (handles[i].valid()) CHECK(handles[i] == h2[i]);
+    }
+    // Every third instance moves (a rotation for some); the others get the transform they have.
+    std::vector<rtas::transform3x4> ts(handles.size());
+    for (std::size_t i = 0; i < ts.size(); ++i) {
+        ts[i] = at(float(i), 0, 0);
+        if (i % 3 == 0) ts[i] = i % 2 ? rtas::transform3x4{{{0, -1, 0, float(i)}, {1, 0, 0, 1}, {0, 0, 1, 2}}} : at(float(i), 1, 2);
+        if (i % 7 == 0) ts[i].m[0][0] = std::numeric_limits<float>::quiet_NaN(); // dead index: not read
+        else if (i % 3 == 0) REQUIRE(one.set_transform(h1[i], ts[i]));
+    }
+    REQUIRE(all.set_all_transforms(ts));
+    CHECK(all.dirty_records() == one.dirty_records());
+    CHECK(all.status().growth == doctest::Approx(one.status().growth));
+    CHECK(all.status().growth > 0);
+    for (std::uint32_t s = 0; s < one.slots(); ++s) CHECK(same(one.records()[s], all.records()[s]));
+    for (std::size_t i = 0; i < ts.size(); ++i)
+        if (i % 7 != 0) CHECK(std::memcmp(&all.get(h2[i])->transform, &ts[i], sizeof ts[i]) == 0);
+    CHECK(all.collect(2)->records == one.collect(2)->records);
+    // The same transforms again: nothing changes.
+    REQUIRE(all.set_all_transforms(ts));
+    CHECK(all.dirty_records() == 0);
+
+    // Bad input: an error that names the problem, and nothing applied.
+    std::vector<rtas::transform3x4> moved(ts);
+    for (std::size_t i = 0; i < moved.size(); ++i)
+        if (i % 7 != 0) moved[i] = at(float(i), 5, 5);
+    auto short_span = all.set_all_transforms(std::span(moved).first(199));
+    CHECK(short_span.code() == rtas::errc::invalid_argument);
+    CHECK(short_span.error().message.find("199 transforms for 200") != std::string::npos);
+    moved[10].m[2][1] = std::numeric_limits<float>::infinity(); // a live index
+    auto bad = all.set_all_transforms(moved);
+    CHECK(bad.code() == rtas::errc::non_finite_transform);
+    CHECK(bad.error().message.find("transform 10") != std::string::npos);
+    CHECK(all.dirty_records() == 0);
+    CHECK(all.get(h2[1])->transform.m[1][3] == 0.0f);
+    // A stale handle at an index is simply not there: the index a later add reuses gets the new instance's entry.
+    auto fresh = all.add({.mesh = 1, .transform = at(0, 9, 9)});
+    REQUIRE(fresh);
+    CHECK(fresh->index % 7 == 0);
+    CHECK(all.handles()[fresh->index] == *fresh);
+    CHECK(all.handles().size() == 200);
+}
+
+TEST_CASE("add with the mesh's state: all or nothing") {
+    const rtas::aabb unit{{-1, -1, -1}, {1, 1, 1}};
+    rtas::instance_set set({.hole_address = hole});
+    rtas::transform3x4 nan = at(0, 0, 0);
+    nan.m[0][3] = std::numeric_limits<float>::quiet_NaN();
+    // A failed add of an unknown mesh leaves no entry: the mesh is not ready, and has no box.
+    CHECK(set.add({.mesh = 5, .transform = nan}, {.address = 0x5000, .bounds = unit}).code() ==
+          rtas::errc::non_finite_transform);
+    CHECK_FALSE(set.mesh_ready(5));
+    CHECK(set.mesh_instances(5) == 0);
+    CHECK(set.add({.mesh = 5, .fields = {.mask = 999}}, {.address = 0x5000, .bounds = unit}).code() ==
+          rtas::errc::out_of_range);
+    CHECK_FALSE(set.mesh_ready(5));
+    CHECK(set.size() == 0);
+    CHECK(set.stats().mesh_events == 0);
+    // A failed add of a known, ready mesh told "not ready" does not turn its instances into holes.
+    auto a = set.add({.mesh = 6, .transform = at(1, 0, 0)}, {.address = 0x6000, .bounds = unit});
+    REQUIRE(a);
+    CHECK(set.mesh_ready(6));
+    CHECK(same(set.records()[set.slot_of(*a)], active_record(at(1, 0, 0), {}, 0x6000)));
+    REQUIRE(set.collect(1));
+    CHECK(set.add({.mesh = 6, .transform = nan}, {.address = 0, .bounds = {}}).code() == rtas::errc::non_finite_transform);
+    CHECK(set.mesh_ready(6));
+    CHECK(set.dirty_records() == 0);
+    CHECK(set.collect(2)->decision.action == rtas::build_action::none);
+    // A successful add with a new address rewrites the mesh's other instances too (one mesh event), and the box it
+    // brings measures the next move.
+    auto b = set.add({.mesh = 6, .transform = at(4, 0, 0)}, {.address = 0x6100, .bounds = rtas::aabb{{0, 0, 0}, {2, 2, 2}}});
+    REQUIRE(b);
+    CHECK(set.records()[set.slot_of(*a)].blas_address == 0x6100);
+    CHECK(set.records()[set.slot_of(*b)].blas_address == 0x6100);
+    CHECK(set.stats().mesh_events == 2);
+    // Told "not ready": both become holes, as on_blas_gone would make them.
+    auto c = set.add({.mesh = 6, .transform = at(8, 0, 0)}, {.address = 0});
+    REQUIRE(c);
+    for (auto h : {*a, *b, *c}) CHECK(is_hole_record(set.records()[set.slot_of(h)], hole));
+    CHECK_FALSE(set.mesh_ready(6));
 }

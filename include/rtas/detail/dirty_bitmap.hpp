@@ -64,6 +64,18 @@ public:
                 const std::size_t i0 = i1 * 64 + std::size_t(std::countr_zero(b1));
                 std::uint64_t b0 = level0_[i0];
                 level0_[i0] = 0;
+                const auto word_first = static_cast<std::uint32_t>(i0 * 64);
+                if (b0 == ~std::uint64_t(0) && std::size_t(word_first) + 64 <= slots) { // a whole word: one step
+                    if (word_first == run_end && run_end != run_first) {
+                        run_end += 64;
+                    } else {
+                        if (run_end != run_first) emit(run_first, run_end - run_first);
+                        run_first = word_first;
+                        run_end = word_first + 64;
+                    }
+                    marked += 64;
+                    continue;
+                }
                 for (; b0; b0 &= b0 - 1) {
                     const auto s = static_cast<std::uint32_t>(i0 * 64 + std::size_t(std::countr_zero(b0)));
                     if (s >= slots) continue;

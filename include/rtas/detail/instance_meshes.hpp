@@ -46,10 +46,16 @@ public:
         std::uint64_t bits = 0;
         std::uint64_t address = 0;
         aabb bounds{};
+        centred_box box{};          // bounds, as the refit-quality rule computes with it (set_bounds keeps both)
         std::uint32_t first = npos; // first instance (node index)
         std::uint32_t instances = 0;
         bool ready = false;
         bool used = false;          // the entry is in the map
+
+        void set_bounds(const aabb& b) noexcept {
+            bounds = b;
+            box = centred(b);
+        }
     };
 
     void reserve(std::size_t n) { map_.reserve(std::min<std::size_t>(n, 1u << 16)); }

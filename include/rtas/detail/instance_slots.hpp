@@ -11,7 +11,7 @@
 // The set stays the source of what a slot must hold: each call that writes records takes a Source with
 //   bool hole(owner)                                   no instance (npos), or its mesh has no ready BLAS
 //   instance_record record(owner, const instance_record& now)  what the slot must hold (a hole keeps now's point)
-//   aabb bounds(owner)                                 the owner's mesh's object-space box (empty: unknown)
+//   centred_box bounds(owner)                          the owner's mesh's object-space box (zero: unknown)
 //   const transform3x4& transform(owner)               the owner's transform (live owners only)
 //   void moved(owner, slot)                            a rebuild moved the owner to slot
 // Allocation: reserve() allocates first and commits by swaps; collect allocates only for a rebuild past the peak.
@@ -35,6 +35,12 @@
 #include "rtas/result.hpp"
 
 namespace rtas::detail {
+
+// A hole's transform: the point at t's translation (the linear part collapsed to 0), so it stays where its
+// instance was and has no extent.
+inline transform3x4 hole_transform(const transform3x4& t) noexcept {
+    return transform3x4{{{0, 0, 0, t.m[0][3]}, {0, 0, 0, t.m[1][3]}, {0, 0, 0, t.m[2][3]}}};
+}
 
 class instance_slots {
 public:
@@ -97,15 +103,37 @@ public:
             const bool was = (cur.blas_address != 0) != q.built_active;
             const bool now = (r.blas_address != 0) != q.built_active;
             st_.activity_flips = st_.activity_flips - std::uint32_t(was) + std::uint32_t(now);
-            st_.growth -= double(q.growth);
-            q.growth = src.hole(owner) ? 0.0f
-                                       : static_cast<float>(box_growth(q.built, transform_box(r.transform,
-                                                                                              src.bounds(owner))));
-            st_.growth += double(q.growth);
+            const float g = src.hole(owner) ? 0.0f : box_growth(q.built, transform_box(r.transform, src.bounds(owner)));
+            st_.growth += double(g) - double(q.growth);
+            q.growth = g;
         }
         cur = r;
         dirty_.mark(s);
     }
+    // Slot s's owner moved to t, nothing else changed (its mesh, fields and readiness are as the record has them):
+    // what write() does, for the transform alone; the change of the summed growth is added to `growth` (hand the
+    // sum to add_growth()). hole: the owner's mesh has no ready BLAS (the record keeps the point at t's
+    // translation); local: its mesh's object-space box. An active record's transform is its owner's, so a moved
+    // owner always changes it.
+    void move(std::uint32_t s, const transform3x4& t, bool hole, const centred_box& local, double& growth) noexcept {
+        instance_record& cur = records_[s];
+        if (hole) {
+            const transform3x4 h = hole_transform(t);
+            if (std::memcmp(&cur.transform, &h, sizeof h) == 0) return;
+            cur.transform = h;
+        } else {
+            cur.transform = t;
+        }
+        if (s < st_.built_slots) { // activity is unchanged: the address is
+            slot_state& q = slot_[s];
+            const float g = hole ? 0.0f : box_growth(q.built, transform_box(t, local));
+            growth += double(g) - double(q.growth);
+            q.growth = g;
+        }
+        dirty_.mark(s);
+    }
+    // Adds move()'s summed growth changes.
+    void add_growth(double delta) noexcept { st_.growth += delta; }
     template <class Source>
     void write_all(const Source& src) noexcept {
         for (std::uint32_t s = 0; s < st_.slots; ++s) write(s, src);
@@ -115,6 +143,7 @@ public:
         detail::prefetch(&records_[s]);
         detail::prefetch(reinterpret_cast<const unsigned char*>(&records_[s]) + sizeof(instance_record) - 1);
         detail::prefetch(&slot_[s]);
+        detail::prefetch(reinterpret_cast<const unsigned char*>(&slot_[s]) + sizeof(slot_state) - 1);
     }
     // Slot s must be uploaded again although its bytes did not change.
     void mark_dirty(std::uint32_t s) noexcept { dirty_.mark(s); }
@@ -188,7 +217,7 @@ private:
     struct slot_state {
         std::uint32_t owner = npos; // node index; npos for a dead hole
         float growth = 0;           // box_growth of the slot's record against `built`
-        aabb built{};
+        centred_box built{};
         bool built_active = false;  // its record was active (address != 0) at the build
     };
 
@@ -236,8 +265,8 @@ private:
             q.built_active = r.blas_address != 0;
             q.built = transform_box(r.transform, src.bounds(q.owner));
             q.growth = 0;
-            sum += half_perimeter(q.built);
-            scene = join(scene, q.built);
+            sum += 2.0 * (double(q.built.e[0]) + double(q.built.e[1]) + double(q.built.e[2])); // its half-perimeter
+            scene = join(scene, to_aabb(q.built));
         }
         st_.built_extent = sum + half_perimeter(scene);
     }

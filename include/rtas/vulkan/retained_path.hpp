@@ -56,11 +56,10 @@ public:
                                 const instance_fields& fields) {
         const std::uint64_t key = cache.get(look.handle)->key;
         set_type& s = t_->instances();
-        if (!bounds.empty()) s.set_mesh_bounds(key, bounds);
-        // The set learns the mesh's state now (its events reach the set only while it has instances).
-        if (look.ready()) (void)s.on_blas_ready(key, look.device_address);
-        else s.on_blas_gone(key);
-        auto h = s.add(basic_placement<std::uint64_t>{key, transform, fields});
+        // The set learns the mesh's state with the add (its events reach the set only while it has instances); a
+        // failed add leaves no mesh entry behind.
+        auto h = s.add(basic_placement<std::uint64_t>{key, transform, fields},
+                       instance_mesh_state{look.ready() ? look.device_address : 0, bounds});
         if (!h) return h;
         (void)cache.pin(look.handle);
         return h;
