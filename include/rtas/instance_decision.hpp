@@ -21,6 +21,15 @@ enum class build_action : std::uint8_t {
     rebuild, // full build (slots were compacted and reordered by this collect)
 };
 
+constexpr const char* to_string(build_action a) noexcept {
+    switch (a) {
+    case build_action::none: return "none";
+    case build_action::update: return "update";
+    case build_action::rebuild: return "rebuild";
+    }
+    return "?";
+}
+
 enum class build_reason : std::uint8_t {
     unchanged,        // none: no record changed
     changed,          // update: records changed, no rebuild rule fired

@@ -364,12 +364,13 @@ TEST_CASE("a manager moved mid-run keeps building and tracing: its parts' pointe
 }
 
 namespace {
-// A tiny reader for stats_string's JSON: nested objects of unsigned integers and booleans (true: 1, false: 0),
-// flattened to "section.key". Returns false on anything else, so malformed output fails the test.
+// A tiny reader for stats_string's JSON: nested objects of unsigned integers, booleans (true: 1, false: 0) and
+// names (strings without escapes), flattened to "section.key". Returns false on anything else, so malformed output fails the test.
 struct flat_json {
     const std::string& text;
     std::size_t at = 0;
     std::map<std::string, std::uint64_t> values;
+    std::map<std::string, std::string> names;
 
     void blank() {
         while (at < text.size() && std::isspace(static_cast<unsigned char>(text[at]))) ++at;
@@ -400,6 +401,11 @@ struct flat_json {
             blank();
             if (at < text.size() && text[at] == '{') {
                 if (!object(name)) return false;
+            } else if (text[at] == '"') { // a fixed ASCII name
+                const std::size_t end = text.find('"', at + 1);
+                if (end == std::string::npos) return false;
+                names[name] = text.substr(at + 1, end - at - 1);
+                at = end + 1;
             } else if (text.compare(at, 4, "true") == 0) {
                 values[name] = 1;
                 at += 4;
@@ -429,6 +435,23 @@ TEST_CASE("stats_string: the manager's whole state as JSON and text, with the ma
     auto mgr = make_manager(gpu().d, info);
     frame_loop loop;
     for (int f = 0; f < 6; ++f) untraced_frame(mgr, sc, loop);
+    CHECK(rtas::vk::stats_string(mgr).find("retained:") == std::string::npos); // no retained path yet
+    // Two retained frames: four instances added (a build), then one removed and one moved (an update).
+    std::vector<rtas::instance_handle> hs;
+    for (int f = 0; f < 2; ++f) {
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
+        if (f == 0) {
+            for (std::size_t i = 0; i < 4; ++i)
+                hs.push_back(*mgr.instances().add(*sc.meshes[i], rtas::to_transform3x4(sc.placements[i])));
+        } else {
+            REQUIRE(mgr.instances().remove(hs[0]));
+            REQUIRE(mgr.instances().set_transform(hs[1], rtas::to_transform3x4(glm::translate(sc.placements[1], glm::vec3(0, 0, 0.01f)))));
+        }
+        (void)mgr.pump(cmd);
+        REQUIRE(mgr.build_tlas_retained(cmd).has_value());
+        loop.submit();
+    }
     const std::string json = rtas::vk::stats_string(mgr, rtas::vk::stats_format::json);
     flat_json j{json};
     REQUIRE_MESSAGE(j.parse(), json);
@@ -443,7 +466,7 @@ TEST_CASE("stats_string: the manager's whole state as JSON and text, with the ma
     CHECK(at("shut_down") == 0);
     CHECK(at("manager.frames") == mgr.stats().frames);
     CHECK(at("manager.blas_built") == sc.meshes.size());
-    CHECK(at("manager.tlas_builds") + at("manager.tlas_updates") == 6);
+    CHECK(at("manager.tlas_builds") + at("manager.tlas_updates") == 8);
     CHECK(at("manager.tlas_updates") == mgr.stats().tlas_updates);
     CHECK(at("cache.entries") == mgr.cache().size());
     CHECK(at("cache.resident_bytes") == mgr.cache().resident_bytes());
@@ -462,7 +485,26 @@ TEST_CASE("stats_string: the manager's whole state as JSON and text, with the ma
     CHECK(at("tlas_builder.builds") == mgr.tlas_builder().stats().builds);
     CHECK(at("tlas_builder.instance_capacity") == mgr.tlas_builder().stats().instance_capacity);
 
+    // The retained path: its TLAS's counters and the set's state, with the last frame's decision.
+    const auto* rt = mgr.retained_tlas();
+    REQUIRE(rt != nullptr);
+    CHECK(at("retained.frames") == 2);
+    CHECK(at("retained.builds") == rt->stats().builds);
+    CHECK(at("retained.updates") == 1);
+    CHECK(at("retained.bytes_uploaded") == rt->stats().bytes_uploaded);
+    CHECK(at("retained.instances") == 3);
+    CHECK(at("retained.slots") == 4);
+    CHECK(at("retained.holes") == 1);
+    CHECK(at("retained.dead_holes") == 1);
+    CHECK(at("retained.dirty_records") == 0);
+    CHECK(j.names["retained.last_decision"] == "update");
+    CHECK(j.names["retained.last_reason"] == "changed");
+    CHECK(at("retained.last_records") == 2); // the removed instance's hole and the moved one
+    CHECK(at("retained.last_bytes") == 128);
+    CHECK(at("retained.last_regions") == rt->instances().last_plan().ranges.size());
+
     const std::string text = rtas::vk::stats_string(mgr);
+    CHECK(text.find("  last_decision: update\n") != std::string::npos);
     CHECK(text.find("cache:\n  entries: " + std::to_string(mgr.cache().size()) + "\n") != std::string::npos);
     CHECK(text.find("tlas_builder:\n  builds: " + std::to_string(mgr.tlas_builder().stats().builds) + "\n") !=
           std::string::npos);

@@ -262,7 +262,7 @@ void run(std::uint32_t in_flight) {
 
 } // namespace
 
-TEST_CASE("retained: steady frames allocate nothing on the host, static or moving, and upload 64 bytes a mover") {
+TEST_CASE("retained: steady frames allocate nothing on the host, static, some or all moving, and upload 64 bytes a mover") {
     // The library's host side alone: the real device for objects, but the command-recording functions do nothing
     // (the validation layer below them allocates on its own), and nothing is submitted, so every frame may claim
     // the one before it complete.
@@ -297,20 +297,32 @@ TEST_CASE("retained: steady frames allocate nothing on the host, static or movin
         for (int k = 0; k < 10; ++k) movers.push_back(hs[std::size_t(k * 97)]);
         (void)m.pump(cmd);
         REQUIRE(m.build_tlas_retained(cmd).has_value());
+        // Every instance's transform by handle index (set_all_transforms), as an engine moving all of them keeps it.
+        REQUIRE(m.instances().handles().size() == 1000);
+        std::vector<rtas::transform3x4> all(1000);
         std::size_t steady_allocations = 0;
-        int updates = 0, skips = 0;
-        for (std::uint64_t f = 2; f <= 60; ++f) {
-            const bool moving = f % 2 == 0;
+        int updates = 0, skips = 0, all_moved = 0;
+        for (std::uint64_t f = 2; f <= 61; ++f) {
+            const int kind = int(f % 3); // 0: every instance moves, 1: ten move, 2: nothing moves
             for (int k = 0; k < 10; ++k) moved[std::size_t(k)] = {{{1, 0, 0, float(k)}, {0, 1, 0, float(f)}, {0, 0, 1, 1}}};
+            for (std::size_t i = 0; i < all.size(); ++i)
+                all[i] = {{{1, 0, 0, float(i % 40)}, {0, 1, 0, float(i / 40)}, {0, 0, 1, 0.01f * float(f % 2)}}};
             const std::size_t before = test::allocations;
             REQUIRE(m.begin_frame(f, f - 1).has_value());
-            if (moving) REQUIRE(m.instances().set_transforms(movers, moved).has_value());
+            if (kind == 0) REQUIRE(m.instances().set_all_transforms(all).has_value());
+            if (kind == 1) REQUIRE(m.instances().set_transforms(movers, moved).has_value());
             (void)m.pump(cmd);
             auto t = m.build_tlas_retained(cmd);
             const std::size_t n = test::allocations - before;
             REQUIRE(t.has_value());
             if (f > 10) steady_allocations += n;
-            if (moving) {
+            if (kind == 0) {
+                CHECK(t->decision.action == rtas::build_action::update);
+                CHECK(t->records == 1000); // the ten movers moved back too
+                CHECK(t->bytes == 64000);
+                CHECK(t->regions == 1); // one run: one copy region
+                ++all_moved;
+            } else if (kind == 1) {
                 CHECK(t->decision.action == rtas::build_action::update);
                 CHECK(t->records == 10);
                 CHECK(t->bytes == 640);
@@ -322,8 +334,9 @@ TEST_CASE("retained: steady frames allocate nothing on the host, static or movin
             }
         }
         CHECK(steady_allocations == 0);
-        CHECK(updates == 30);
-        CHECK(skips == 29);
+        CHECK(all_moved == 20);
+        CHECK(updates == 20);
+        CHECK(skips == 20);
         m.shutdown();
     }
 }

@@ -31,7 +31,8 @@
 // The retained path, beside the draw-list path: the engine adds each placement once and changes it by handle; a
 // frame costs what changed (rtas/instance_set.hpp, rtas/vulkan/retained_tlas.hpp):
 //   auto h = *rt.instances().add(mesh, transform);     // in a frame: requests the mesh, pins its BLAS in the cache
-//   rt.instances().set_transform(h, moved);            // any time; remove(h) drops it
+//   rt.instances().set_transform(h, moved);            // any time; remove(h) drops it; set_all_transforms(ts)
+//                                                      // moves every instance (ts by handle index, handles())
 //   ... per frame: begin_frame, pump, then instead of build_tlas:
 //   rt.build_tlas_retained(cmd);                       // uploads the changed records, updates or rebuilds the
 //                                                      // TLAS, or records nothing when nothing changed
@@ -325,6 +326,21 @@ public:
         result<void> set_transforms(std::span<const instance_handle> hs, std::span<const transform3x4> ts) {
             if (live() == nullptr) return hs.empty() ? result<void>{} : path::stale("set_transforms");
             return live()->set_transforms(hs, ts);
+        }
+        // As rtas::instance_set::set_all_transforms: every instance at once, ts[i] for the handle of index i
+        // (handles()); ts.size() must be handles().size() (errc::invalid_argument). O(handles().size()).
+        result<void> set_all_transforms(std::span<const transform3x4> ts) {
+            if (live() == nullptr)
+                return ts.empty() ? result<void>{}
+                                  : make_error(errc::invalid_argument, "instances().set_all_transforms: " +
+                                                                           std::to_string(ts.size()) +
+                                                                           " transforms for 0 handle indices (no instance "
+                                                                           "added yet)");
+            return live()->set_all_transforms(ts);
+        }
+        // Per handle index, the live handle or an invalid one: what set_all_transforms's span is parallel to.
+        std::span<const instance_handle> handles() const {
+            return live() != nullptr ? live()->handles() : std::span<const instance_handle>{};
         }
         result<void> set_fields(instance_handle h, const instance_fields& f) {
             return live() != nullptr ? live()->set_fields(h, f) : path::stale("set_fields");

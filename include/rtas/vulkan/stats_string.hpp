@@ -3,16 +3,22 @@
 
 // The manager's whole state as one string, for logs and bug reports (in the manner of VMA's vmaBuildStatsString):
 // its counters, the cache (entries by state, resident bytes), the build queue, the deferred-delete ring, the
-// allocator (when it offers stats(), as block_allocator does), the BLAS builder and the TLAS builder.
+// allocator (when it offers stats(), as block_allocator does), the BLAS builder, the TLAS builder and the retained
+// path.
 //
 // Keys are the stats structs' member names (manager_stats, block_allocator_stats, blas_builder_stats,
 // tlas_builder_stats), plus cache (entries, resident_bytes, one count per blas_state), queue (jobs, waiting),
 // deletes (pending, capacity) and device (device_budget_stats in integers: the cost model's estimates per kind as
 // <kind>_ns_per_item and <kind>_ps_per_unit with <kind>_samples, timed_frames, last_frame_ns, memory_budget,
-// byte_budget, compaction_enabled, compaction_saving_permille, compaction_samples, builds_without_compaction).
+// byte_budget, compaction_enabled, compaction_saving_permille, compaction_samples, builds_without_compaction), and,
+// once the retained path exists, retained (retained_tlas_stats's members, then the set: instances, slots,
+// built_slots, holes (slots without a ready instance: removed or waiting for their BLAS), dead_holes (removed, below
+// the built count), dirty_records, instance_capacity, and the last collect's last_decision (none / update /
+// rebuild), last_reason (rtas::to_string(build_reason)), last_records, last_bytes, last_regions).
 // stats_format::text: one "section:" line per part, then indented "key: value" lines.
 // stats_format::json: one object, {"frame": ..., "completed_frame": ..., "shut_down": ..., "<section>": {...}};
-// every value is an unsigned integer or a boolean, every key a fixed ASCII name (no escaping needed).
+// every value is an unsigned integer, a boolean or a fixed ASCII name (a string), every key a fixed ASCII name (no
+// escaping needed).
 // After shutdown() only the frame numbers, "shut_down": true and the sections that survive shutdown (manager,
 // cache, queue) appear; `m` must not be a moved-from manager (asserted by its stats()). Allocates the answer; O(cached meshes). Not thread-safe with the manager's own
 // calls (the render thread's).
@@ -35,6 +41,8 @@ public:
         if (json_) out_ = "{";
     }
     void value(const char* key, std::uint64_t v) { put(key, std::to_string(v)); }
+    // A fixed ASCII name (no quote or backslash: written without escaping).
+    void name(const char* key, const char* v) { put(key, json_ ? std::string("\"") + v + '"' : std::string(v)); }
     void flag(const char* key, bool v) { put(key, v ? "true" : "false"); }
     void begin(const char* section) {
         if (json_) {
@@ -97,6 +105,9 @@ private:
 #define RTAS_VK_BLAS_BUILDER_STATS_FIELDS(X)                                                                      \
     X(batches) X(builds) X(updates) X(rebuilds) X(compactions) X(compaction_bytes_saved) X(scratch_growths)       \
     X(scratch_capacity) X(compaction_queries_in_use) X(compaction_queries_exhausted)
+#define RTAS_VK_RETAINED_TLAS_STATS_FIELDS(X)                                                                     \
+    X(frames) X(skipped) X(builds) X(updates) X(records_uploaded) X(bytes_uploaded) X(copy_regions) X(reader_waits) \
+    X(instance_reallocations) X(storage_reallocations) X(scratch_reallocations)
 #define RTAS_VK_TLAS_BUILDER_STATS_FIELDS(X)                                                                      \
     X(builds) X(updates) X(instance_reallocations) X(storage_reallocations) X(scratch_reallocations)              \
     X(instance_capacity) X(scratch_size)
@@ -151,6 +162,26 @@ std::string stats_string(const basic_manager<Policy, Allocator>& m, stats_format
             const tlas_builder_stats& st = m.tlas_builder().stats();
             w.begin("tlas_builder");
             RTAS_VK_TLAS_BUILDER_STATS_FIELDS(RTAS_VK_STATS_FIELD)
+            w.end();
+        }
+        if (const auto* rt = m.retained_tlas(); rt != nullptr) {
+            const retained_tlas_stats& st = rt->stats();
+            const auto& set = rt->instances();
+            const upload_plan& last = set.last_plan();
+            w.begin("retained");
+            RTAS_VK_RETAINED_TLAS_STATS_FIELDS(RTAS_VK_STATS_FIELD)
+            w.value("instances", set.size());
+            w.value("slots", set.slots());
+            w.value("built_slots", set.built_slots());
+            w.value("holes", set.slots() - set.size());
+            w.value("dead_holes", set.status().dead_holes);
+            w.value("dirty_records", set.dirty_records());
+            w.value("instance_capacity", rt->instance_capacity());
+            w.name("last_decision", to_string(last.decision.action));
+            w.name("last_reason", to_string(last.decision.reason));
+            w.value("last_records", last.records);
+            w.value("last_bytes", last.bytes);
+            w.value("last_regions", last.ranges.size());
             w.end();
         }
         {
