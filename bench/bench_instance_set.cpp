@@ -67,13 +67,14 @@ retained_scene& get_scene(std::size_t n) {
 
 // One frame: `moving` instances move by a small oscillation, so refit quality holds and the frames update; then
 // collect and stage. Movers are the first of the shuffled order (spread over memory: the worst case), or with
-// range(2) == 0 the first in add order (an engine walking its own object array). range(3) != 0: all movers in one
-// set_transforms call (prefetched), else one set_transform call each.
+// range(2) == 0 the first in add order (an engine walking its own object array). range(3): 0 one set_transform call
+// each, 1 all movers in one set_transforms call (prefetched), 2 every instance's transform in one
+// set_all_transforms call (by handle index: the engine's array of all transforms, movers changed in it).
 void BM_retained(benchmark::State& state) {
     const std::size_t n = std::size_t(state.range(0));
     const std::size_t moving = std::size_t(double(n) * double(state.range(1)) / 100.0);
     retained_scene& sc = get_scene(n);
-    const bool shuffled = state.range(2) != 0, batch = state.range(3) != 0;
+    const bool shuffled = state.range(2) != 0, batch = state.range(3) == 1, all = state.range(3) == 2;
     // The batch route: this frame's movers and their transforms as two spans (one set_transforms call).
     std::vector<rtas::instance_handle> hs(moving);
     std::vector<rtas::transform3x4> ts[2];
@@ -85,10 +86,22 @@ void BM_retained(benchmark::State& state) {
             ts[phase][i].m[2][3] += phase ? 0.25f : 0.0f;
         }
     }
+    // The set_all_transforms route: one transform per handle index (add order here), two phases.
+    std::vector<rtas::transform3x4> every[2];
+    if (all) {
+        const auto handles = sc.set.handles();
+        for (int phase = 0; phase < 2; ++phase) {
+            every[phase].resize(handles.size());
+            for (std::size_t i = 0; i < handles.size(); ++i) every[phase][i] = grid(i);
+            for (std::size_t i = 0; i < moving; ++i) every[phase][hs[i].index] = ts[phase][i];
+        }
+    }
     std::uint64_t records = 0, bytes = 0, updates = 0, rebuilds = 0, frames = 0;
     for (auto _ : state) {
         const float dz = (sc.frame & 1) ? 0.25f : 0.0f;
-        if (batch) {
+        if (all) {
+            (void)sc.set.set_all_transforms(every[sc.frame & 1]);
+        } else if (batch) {
             (void)sc.set.set_transforms(hs, ts[sc.frame & 1]);
         } else if (shuffled) {
             for (std::size_t i = 0; i < moving; ++i) {
@@ -154,10 +167,12 @@ void moving(benchmark::internal::Benchmark* b) {
         b->Args({n, 0, 1, 0});
         for (std::int64_t pct : {1, 100})
             for (std::int64_t batch : {0, 1}) b->Args({n, pct, 1, batch});
+        b->Args({n, 1, 1, 2});
         b->Args({n, 100, 0, 0});
         b->Args({n, 100, 0, 1});
+        b->Args({n, 100, 0, 2});
     }
-    b->ArgNames({"instances", "moving_pct", "shuffled", "batch"})->Unit(benchmark::kMicrosecond)->UseRealTime();
+    b->ArgNames({"instances", "moving_pct", "shuffled", "call"})->Unit(benchmark::kMicrosecond)->UseRealTime();
 }
 void sizes(benchmark::internal::Benchmark* b) {
     b->Arg(10'000)->Arg(100'000)->Arg(1'000'000)->ArgName("instances")->Unit(benchmark::kMicrosecond)->UseRealTime();

@@ -130,6 +130,18 @@ inline double ms_since(clock_type::time_point t0) {
     return std::chrono::duration<double, std::milli>(clock_type::now() - t0).count();
 }
 
+// The calling thread's CPU time in ms (CLOCK_THREAD_CPUTIME_ID where there is one, else the steady clock): on a
+// loaded machine a wall-clock interval also counts the time the thread was not running.
+inline double thread_ms() {
+#if defined(CLOCK_THREAD_CPUTIME_ID)
+    timespec t{};
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t);
+    return double(t.tv_sec) * 1e3 + double(t.tv_nsec) * 1e-6;
+#else
+    return std::chrono::duration<double, std::milli>(clock_type::now().time_since_epoch()).count();
+#endif
+}
+
 inline double median(std::vector<double> v) {
     if (v.empty()) return 0.0;
     std::sort(v.begin(), v.end());

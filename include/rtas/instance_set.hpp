@@ -44,8 +44,9 @@
 // none, update or rebuild, with its reason. The Vulkan layer must follow it: after a rebuild the slots have moved.
 //
 // Costs. add / remove / set_transform / set_fields: O(1); set_transforms moves many at once with their memory
-// prefetched; set_all_transforms moves every instance in one pass by handle index, for frames where most move. collect: O(changed records + slots / 4096) (a two-level dirty bitmap, scanned in index order, so no
-// sort); O(slots) only when it rebuilds. No host allocation once the capacities have reached their peak (reserve()
+// prefetched; set_all_transforms moves every instance in one pass by handle index, for frames where most move.
+// collect: O(changed records + slots / 4096) (a two-level dirty bitmap, scanned in index order, so no sort);
+// O(slots) only when it rebuilds. No host allocation once the capacities have reached their peak (reserve()
 // sets them up front); add, on_blas_ready for a new mesh and a rebuild may allocate. Errors leave the set as it
 // was. Not thread-safe: one owner thread.
 //
@@ -175,8 +176,9 @@ public:
 
     // Moves every live instance at once: ts[i] is the transform of the instance whose handle has index i (handles()
     // answers the live handle at each index; an entry at an index with no live instance is ignored). For frames
-    // where most instances move: one pass in index order, no handle to check per instance, each slot's record and
-    // state prefetched ahead. ts.size() must be handles().size(). Errors, nothing changed: errc::invalid_argument
+    // where most instances move: one pass in index order, no handle to check per instance. The slots are in
+    // spatial order, not index order, so each moved record is a random access: at sizes past the caches that, not
+    // the work, sets the cost (docs/PERFORMANCE.md). ts.size() must be handles().size(). Errors, nothing changed: errc::invalid_argument
     // (another size), errc::non_finite_transform (a live instance's transform holds NaN or infinity; the message
     // names its index). Setting the transforms they already have changes nothing. O(handles().size());
     // allocation-free.
@@ -192,8 +194,6 @@ public:
                                                                   std::to_string(i) + " holds NaN or infinity");
         double growth = 0;
         for (std::size_t i = 0; i < k; ++i) {
-            if (i + prefetch_distance < k && handles_[i + prefetch_distance].valid())
-                slots_.prefetch(nodes_[i + prefetch_distance].slot);
             node& nd = nodes_[i];
             if (nd.live) move(nd, ts[i], growth);
         }
