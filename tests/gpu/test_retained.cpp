@@ -284,6 +284,11 @@ TEST_CASE("retained: steady frames allocate nothing on the host, static, some or
     auto& m = *made;
     const auto cmd = reinterpret_cast<VkCommandBuffer>(std::uintptr_t{1}); // never reaches the driver
     {
+        // Before any add there is no handle index: an empty span is nothing to do, any other is the wrong size.
+        CHECK(m.instances().handles().empty());
+        CHECK(m.instances().set_all_transforms({}).has_value());
+        const rtas::transform3x4 one[1] = {rtas::identity_transform};
+        CHECK(m.instances().set_all_transforms(one).code() == rtas::errc::invalid_argument);
         std::vector<std::unique_ptr<scn::mesh>> meshes;
         for (int i = 0; i < 10; ++i) meshes.push_back(std::make_unique<scn::mesh>(std::uint64_t(i + 1), 1, 1, 0.5f));
         std::vector<rtas::instance_handle> hs;
@@ -300,6 +305,7 @@ TEST_CASE("retained: steady frames allocate nothing on the host, static, some or
         // Every instance's transform by handle index (set_all_transforms), as an engine moving all of them keeps it.
         REQUIRE(m.instances().handles().size() == 1000);
         std::vector<rtas::transform3x4> all(1000);
+        CHECK(m.instances().set_all_transforms(std::span(all).first(999)).code() == rtas::errc::invalid_argument);
         std::size_t steady_allocations = 0;
         int updates = 0, skips = 0, all_moved = 0;
         for (std::uint64_t f = 2; f <= 61; ++f) {
