@@ -439,4 +439,33 @@ void memory_barrier(const device_context& dev, VkCommandBuffer cmd, VkPipelineSt
     dev.d.CmdPipelineBarrier(cmd, src_stage, dst_stage, 0, 1, &mb, 0, nullptr, 0, nullptr);
 }
 
+// ---- shader binding table ----
+
+namespace {
+VkDeviceSize round_up_to(VkDeviceSize v, VkDeviceSize a) noexcept { return a <= 1 ? v : (v + a - 1) / a * a; }
+} // namespace
+
+sbt_layout sbt_layout_for(const VkPhysicalDeviceRayTracingPipelinePropertiesKHR& p, std::uint32_t group_count) noexcept {
+    sbt_layout l;
+    l.handle_size = p.shaderGroupHandleSize;
+    l.stride = round_up_to(l.handle_size, p.shaderGroupHandleAlignment);
+    l.base = p.shaderGroupBaseAlignment;
+    l.region = round_up_to(l.stride, l.base);
+    l.buffer_size = group_count * l.region + l.base;
+    return l;
+}
+
+sbt_regions write_raygen_miss_hit_sbt(const sbt_layout& layout, std::span<const std::uint8_t> handles, void* mapped,
+                                      VkDeviceAddress address) noexcept {
+    const VkDeviceAddress start = round_up_to(address, layout.base);
+    auto* bytes = static_cast<std::uint8_t*>(mapped) + (start - address);
+    for (std::size_t g = 0; g < 3 && (g + 1) * layout.handle_size <= handles.size(); ++g)
+        std::memcpy(bytes + g * layout.region, handles.data() + g * layout.handle_size, layout.handle_size);
+    sbt_regions r;
+    r.raygen = {start, layout.stride, layout.stride};
+    r.miss = {start + layout.region, layout.stride, layout.stride};
+    r.hit = {start + 2 * layout.region, layout.stride, layout.stride};
+    return r;
+}
+
 } // namespace rtas_support

@@ -7,7 +7,7 @@
 # libgcc_s.so.1 dynamically instead (present wherever glibc is), which lowers that to glibc 2.34.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
-out="$root/build/bench-gpu"
+out="${RTAS_BENCH_OUT:-$root/build/bench-gpu}" # RTAS_BENCH_OUT: another output folder
 mkdir -p "$out"
 glslang="$(command -v glslangValidator || true)"
 if [[ -z "$glslang" ]]; then echo "build_portable.sh: glslangValidator not found" >&2; exit 1; fi

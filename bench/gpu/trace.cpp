@@ -33,12 +33,8 @@ VkShaderModule make_module(context& c, const std::uint32_t* code, std::size_t by
     return module;
 }
 
-inline VkDeviceSize round_up(VkDeviceSize v, VkDeviceSize a) { return a ? (v + a - 1) / a * a : v; }
-
-// Raygen (group 0), miss (group 1), one triangles hit group with the closest-hit shader (group 2), each region at a
-// shaderGroupBaseAlignment boundary with records of the handle size rounded up to shaderGroupHandleAlignment
-// (VUID-VkStridedDeviceAddressRegionKHR-*, VUID-vkCmdTraceRaysKHR-pRayGenShaderBindingTable-03682), the raygen
-// region's size equal to its stride (VUID-vkCmdTraceRaysKHR-size-04023).
+// Raygen (group 0), miss (group 1), one triangles hit group with the closest-hit shader (group 2); the SBT's layout
+// is rtas_support's (one region per group, each at shaderGroupBaseAlignment).
 void make_rt_pipeline(context& c, tracer& t) {
     VkShaderModule modules[3] = {make_module(c, bench_trace_rgen_spv, sizeof bench_trace_rgen_spv),
                                  make_module(c, bench_trace_rmiss_spv, sizeof bench_trace_rmiss_spv),
@@ -72,22 +68,15 @@ void make_rt_pipeline(context& c, tracer& t) {
           "vkCreateRayTracingPipelinesKHR");
     for (auto m : modules) vkDestroyShaderModule(c.device, m, nullptr);
 
-    const auto& p = c.rt_properties;
-    const VkDeviceSize handle = p.shaderGroupHandleSize;
-    const VkDeviceSize stride = round_up(handle, p.shaderGroupHandleAlignment);
-    const VkDeviceSize base = p.shaderGroupBaseAlignment;
-    const VkDeviceSize region = round_up(stride, base);
-    std::vector<std::uint8_t> handles(3 * handle);
+    const auto layout = rtas_support::sbt_layout_for(c.rt_properties, 3);
+    std::vector<std::uint8_t> handles(3 * layout.handle_size);
     check(vkGetRayTracingShaderGroupHandlesKHR(c.device, t.pipeline, 0, 3, handles.size(), handles.data()),
           "vkGetRayTracingShaderGroupHandlesKHR");
-    // One base alignment extra: the buffer's address is aligned only to its memory requirements.
-    t.sbt = make_buffer(c, 3 * region + base, VK_BUFFER_USAGE_SHADER_BINDING_TABLE_BIT_KHR, true);
-    const VkDeviceAddress start = round_up(t.sbt.address, base);
-    auto* bytes = static_cast<std::uint8_t*>(t.sbt.mapped) + (start - t.sbt.address);
-    for (int g = 0; g < 3; ++g) std::memcpy(bytes + g * region, handles.data() + g * handle, handle);
-    t.raygen = {start, stride, stride};
-    t.miss = {start + region, stride, stride};
-    t.hit = {start + 2 * region, stride, stride};
+    t.sbt = make_buffer(c, layout.buffer_size, VK_BUFFER_USAGE_SHADER_BINDING_TABLE_BIT_KHR, true);
+    const auto regions = rtas_support::write_raygen_miss_hit_sbt(layout, handles, t.sbt.mapped, t.sbt.address);
+    t.raygen = regions.raygen;
+    t.miss = regions.miss;
+    t.hit = regions.hit;
 }
 
 tracer make_tracer(context& c, std::uint32_t rays, bool pipeline) {

@@ -236,6 +236,35 @@ rtas::result<buffer> make_device_buffer(const device_context& dev, VkCommandBuff
                                         VkBufferUsageFlags usage, VkPipelineStageFlags dst_stage,
                                         VkAccessFlags dst_access);
 
+// ---- shader binding table ----
+
+// The layout of a shader binding table of `group_count` groups with one record each, every group in its own region:
+// each region starts at shaderGroupBaseAlignment and its record is the handle size rounded up to
+// shaderGroupHandleAlignment (VUID-VkStridedDeviceAddressRegionKHR-stride-03694, VUID-vkCmdTraceRaysKHR-pRayGenShaderBindingTable-03682,
+// -pMissShaderBindingTable-03685, -pHitShaderBindingTable-03689). `buffer_size` holds one base alignment extra: a
+// buffer's device address is only aligned to its memory requirements, so the regions start at the first
+// shaderGroupBaseAlignment boundary inside it.
+struct sbt_layout {
+    VkDeviceSize handle_size = 0;
+    VkDeviceSize stride = 0;      // one record
+    VkDeviceSize region = 0;      // distance between the starts of two regions
+    VkDeviceSize base = 0;        // shaderGroupBaseAlignment
+    VkDeviceSize buffer_size = 0; // what the SBT buffer needs
+};
+sbt_layout sbt_layout_for(const VkPhysicalDeviceRayTracingPipelinePropertiesKHR& p, std::uint32_t group_count) noexcept;
+
+// The three regions a raygen / miss / hit pipeline traces with (callable empty).
+struct sbt_regions {
+    VkStridedDeviceAddressRegionKHR raygen{}, miss{}, hit{}, callable{};
+};
+
+// The handles of groups 0 (raygen), 1 (miss) and 2 (hit), as vkGetRayTracingShaderGroupHandlesKHR returned them
+// (3 x layout.handle_size bytes), written into `mapped`, the host-visible memory of a buffer at device address
+// `address` holding layout.buffer_size bytes (layout = sbt_layout_for(p, 3)). The raygen region's size equals its
+// stride (VUID-vkCmdTraceRaysKHR-size-04023).
+sbt_regions write_raygen_miss_hit_sbt(const sbt_layout& layout, std::span<const std::uint8_t> handles, void* mapped,
+                                      VkDeviceAddress address) noexcept;
+
 // ---- barriers ----
 
 // One global memory barrier (vkCmdPipelineBarrier, Vulkan 1.0).

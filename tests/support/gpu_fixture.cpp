@@ -163,6 +163,19 @@ bool require_ray_query(const char* what) {
     return false;
 }
 
+bool require_second_compute_family(const char* what) {
+    auto& c = gpu();
+    std::uint32_t n = 0;
+    vkGetPhysicalDeviceQueueFamilyProperties(c.physical_device, &n, nullptr);
+    std::vector<VkQueueFamilyProperties> families(n);
+    vkGetPhysicalDeviceQueueFamilyProperties(c.physical_device, &n, families.data());
+    for (std::uint32_t i = 0; i < n; ++i)
+        if (i != c.queue_family && (families[i].queueFlags & VK_QUEUE_COMPUTE_BIT)) return true;
+    std::fprintf(stderr, "rtas_test: SKIP-CASE [one-queue-family] (needs a second queue family with compute): %s\n", what);
+    MESSAGE("skipped on this device (one queue family): " << what);
+    return false;
+}
+
 int validation_message_count() {
     std::lock_guard lock(g_mutex);
     return g_messages;
@@ -252,7 +265,6 @@ VkShaderModule make_module(std::span<const std::uint32_t> spirv) {
 }
 template <std::size_t N>
 std::span<const std::uint32_t> words(const std::uint32_t (&a)[N]) { return {a, N}; }
-VkDeviceSize round_up(VkDeviceSize v, VkDeviceSize a) { return (v + a - 1) / a * a; }
 } // namespace
 
 void tracer::init(std::span<const std::uint32_t> spirv, std::size_t in_stride, std::size_t out_stride) {
@@ -267,9 +279,8 @@ void tracer::init(std::span<const std::uint32_t> spirv, std::size_t in_stride, s
     vkDestroyShaderModule(c.device, module, nullptr);
 }
 
-// Raygen (group 0), miss (group 1), one triangles hit group of closest hit + any hit (group 2). The SBT is one
-// device-local-or-host buffer: each region starts at shaderGroupBaseAlignment, records are handle size rounded up to
-// shaderGroupHandleAlignment (VUID-VkStridedDeviceAddressRegionKHR-*, VUID-vkCmdTraceRaysKHR-pRayGenShaderBindingTable-03682).
+// Raygen (group 0), miss (group 1), one triangles hit group of closest hit + any hit (group 2); the SBT's layout is
+// rtas_support's (one region per group, each at shaderGroupBaseAlignment).
 void tracer::init_pipeline() {
     auto& c = gpu();
     const VkShaderStageFlags stages = VK_SHADER_STAGE_RAYGEN_BIT_KHR | VK_SHADER_STAGE_MISS_BIT_KHR |
@@ -305,25 +316,16 @@ void tracer::init_pipeline() {
           "vkCreateRayTracingPipelinesKHR");
     for (auto m : modules) vkDestroyShaderModule(c.device, m, nullptr);
 
-    const auto& p = c.rt_properties;
-    const VkDeviceSize handle = p.shaderGroupHandleSize;
-    const VkDeviceSize stride = round_up(handle, p.shaderGroupHandleAlignment);
-    const VkDeviceSize base = p.shaderGroupBaseAlignment;
-    std::vector<std::uint8_t> handles(3 * handle);
+    const auto layout = rtas_support::sbt_layout_for(c.rt_properties, 3);
+    std::vector<std::uint8_t> handles(3 * layout.handle_size);
     check(vkGetRayTracingShaderGroupHandlesKHR(c.device, pipeline_, 0, 3, handles.size(), handles.data()),
           "vkGetRayTracingShaderGroupHandlesKHR");
-    const VkDeviceSize region = round_up(stride, base);
-    // One extra base alignment: the buffer's device address is only guaranteed to be aligned to its memory
-    // requirements, so the regions start at the first shaderGroupBaseAlignment boundary inside it.
-    sbt_ = make_buffer(3 * region + base, VK_BUFFER_USAGE_SHADER_BINDING_TABLE_BIT_KHR);
-    const VkDeviceAddress start = round_up(sbt_.address, base);
-    auto* bytes = static_cast<std::uint8_t*>(sbt_.mapped) + (start - sbt_.address);
-    for (int g = 0; g < 3; ++g) std::memcpy(bytes + g * region, handles.data() + g * handle, handle);
-    // The raygen region's size must equal its stride (VUID-vkCmdTraceRaysKHR-size-04023).
-    raygen_region_ = {start, stride, stride};
-    miss_region_ = {start + region, stride, stride};
-    hit_region_ = {start + 2 * region, stride, stride};
-    callable_region_ = {0, 0, 0};
+    sbt_ = make_buffer(layout.buffer_size, VK_BUFFER_USAGE_SHADER_BINDING_TABLE_BIT_KHR);
+    const auto regions = rtas_support::write_raygen_miss_hit_sbt(layout, handles, sbt_.mapped, sbt_.address);
+    raygen_region_ = regions.raygen;
+    miss_region_ = regions.miss;
+    hit_region_ = regions.hit;
+    callable_region_ = regions.callable;
 }
 
 void tracer::init_descriptors(VkShaderStageFlags stages, std::size_t in_stride, std::size_t out_stride) {
