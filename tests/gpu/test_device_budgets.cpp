@@ -432,18 +432,6 @@ struct rtas::draw_traits<qdraws> {
 };
 
 namespace {
-bool has_second_compute_family(const char* what) {
-    auto& c = gpu();
-    std::uint32_t n = 0;
-    vkGetPhysicalDeviceQueueFamilyProperties(c.physical_device, &n, nullptr);
-    std::vector<VkQueueFamilyProperties> families(n);
-    vkGetPhysicalDeviceQueueFamilyProperties(c.physical_device, &n, families.data());
-    for (std::uint32_t i = 0; i < n; ++i)
-        if (i != c.queue_family && (families[i].queueFlags & VK_QUEUE_COMPUTE_BIT)) return true;
-    std::fprintf(stderr, "rtas_test: SKIP-CASE (needs a second queue family with compute): %s\n", what);
-    MESSAGE("skipped on this device (one queue family): " << std::string(what));
-    return false;
-}
 
 void two_queue_streaming(rtas::vk::queue_ownership ownership) {
     auto& c = gpu();
@@ -586,11 +574,11 @@ void two_queue_streaming(rtas::vk::queue_ownership ownership) {
 } // namespace
 
 TEST_CASE("async builds on a second queue family, exclusive ownership: release and acquire per BLAS (device run)") {
-    if (!has_second_compute_family("two-family async builds, exclusive_transfer")) return;
+    if (!require_second_compute_family("two-family async builds, exclusive_transfer")) return;
     two_queue_streaming(rtas::vk::queue_ownership::exclusive_transfer);
 }
 
 TEST_CASE("async builds on a second queue family, concurrent AS memory: the semaphore alone (device run)") {
-    if (!has_second_compute_family("two-family async builds, concurrent")) return;
+    if (!require_second_compute_family("two-family async builds, concurrent")) return;
     two_queue_streaming(rtas::vk::queue_ownership::concurrent);
 }

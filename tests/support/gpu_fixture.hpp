@@ -43,6 +43,12 @@ gpu_context& gpu();
 // the test returns early. Tests that only trace rays use `tracer`, which runs on either path, and never skip.
 bool require_ray_query(const char* what);
 
+// For a test that needs a queue family besides the fixture's, with compute (two-queue builds): true when the device
+// has one; otherwise prints "rtas_test: SKIP-CASE [one-queue-family] (needs a second queue family with compute):
+// <what>" and returns false. The bracketed tag marks the one skip scripts/test accepts under CI: lavapipe has a
+// single queue family, so no CI machine can run these cases (scripts/device-test runs them on the NVIDIA machine).
+bool require_second_compute_family(const char* what);
+
 // Validation messages seen so far (warnings and errors), in this process.
 int validation_message_count();
 
