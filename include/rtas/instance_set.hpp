@@ -178,10 +178,10 @@ public:
     // answers the live handle at each index; an entry at an index with no live instance is ignored). For frames
     // where most instances move: one pass in index order, no handle to check per instance. The slots are in
     // spatial order, not index order, so each moved record is a random access: at sizes past the caches that, not
-    // the work, sets the cost (docs/PERFORMANCE.md). ts.size() must be handles().size(). Errors, nothing changed: errc::invalid_argument
-    // (another size), errc::non_finite_transform (a live instance's transform holds NaN or infinity; the message
-    // names its index). Setting the transforms they already have changes nothing. O(handles().size());
-    // allocation-free.
+    // the work, sets the cost (docs/PERFORMANCE.md). ts.size() must be handles().size(). Errors, nothing changed:
+    // errc::invalid_argument (another size), errc::non_finite_transform (a live instance's transform holds NaN or
+    // infinity; the message names its index). Setting the transforms they already have changes nothing.
+    // O(handles().size()); allocation-free.
     result<void> set_all_transforms(std::span<const transform3x4> ts) {
         const std::size_t k = nodes_.size();
         if (ts.size() != k)
@@ -470,7 +470,8 @@ private:
         auto& me = meshes_[m];
         const aabb bounds = ms.bounds.empty() ? me.bounds : ms.bounds;
         const bool ready = ms.address != 0;
-        if (me.ready == ready && me.address == ms.address && std::memcmp(&me.bounds, &bounds, sizeof(aabb)) == 0) return;
+        if (me.ready == ready && me.address == ms.address && std::memcmp(&me.bounds, &bounds, sizeof(aabb)) == 0)
+            return;
         const bool rewrite = me.ready != ready || me.address != ms.address;
         me.ready = ready;
         me.address = ms.address;

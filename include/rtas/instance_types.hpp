@@ -2,8 +2,9 @@
 #define RTAS_INSTANCE_TYPES_HPP
 
 // The retained instance set's values: an instance's packed fields, a placement (mesh, transform, fields), a mesh's
-// state told with an add, the change runs and upload plan one collect() answers, the set's counters and its create-info. Plain values; the
-// set (rtas/instance_set.hpp) owns the instances, rtas/instance_decision.hpp holds the build decision.
+// state told with an add, the change runs and upload plan one collect() answers, the set's counters and its
+// create-info. Plain values; the set (rtas/instance_set.hpp) owns the instances, rtas/instance_decision.hpp holds
+// the build decision.
 
 #include <cstddef>
 #include <cstdint>
