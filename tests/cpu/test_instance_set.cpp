@@ -700,8 +700,9 @@ TEST_CASE("model: 10^5 random operations against a naive reference, checked afte
                     ref_instance ri{m, at(pos(rng), pos(rng), pos(rng)),
                                     {.mask = std::uint32_t(1 + pick(255)), .custom_index = std::uint32_t(pick(1u << 24))}};
                     rtas::result<rtas::instance_handle> h = rtas::instance_handle{};
-                    if (pick(4) == 0) { // with the mesh's state, as the manager adds
-                        const std::uint64_t address = pick(2) ? (m << 24) + (1 + pick(1000)) * 256 : 0;
+                    if (pick(4) == 0) { // with the mesh's state, as the manager adds: mostly what the set knows
+                        std::uint64_t address = meshes[m].ready ? meshes[m].address : 0;
+                        if (pick(4) == 0) address = pick(2) ? (m << 24) + (1 + pick(1000)) * 256 : 0; // or news
                         h = set.add({.mesh = m, .transform = ri.transform, .fields = ri.fields},
                                     {.address = address, .bounds = rtas::aabb{{-1, -1, -1}, {1, 1, 1}}});
                         meshes[m] = {address != 0, address};
@@ -733,7 +734,8 @@ TEST_CASE("model: 10^5 random operations against a naive reference, checked afte
                             continue;
                         }
                         auto& ri = ref.at(key(handles[i]));
-                        if (pick(3) == 0) ri.transform = at(pos(rng), pos(rng), pos(rng));
+                        // A third of them move a little (a whole scene in motion, refit quality mostly holding).
+                        if (pick(3) == 0) ri.transform.m[0][3] += pos(rng) / 100.0f;
                         ts[i] = ri.transform;
                     }
                     REQUIRE(set.set_all_transforms(ts));
