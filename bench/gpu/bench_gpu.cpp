@@ -10,6 +10,9 @@
 //   6. The whole frame through the manager (begin_frame + pump + TLAS): draw-list and retained paths, vs GPU time.
 //   7. GPU-time budget: the manager's time budget (2 ms) against fixed triangle budgets while 1,000 meshes stream
 //      in: p95 per-frame BLAS GPU time and frames until all are ready.
+//   8. P3 streaming: 1,000 meshes arriving while the frame loop runs, built one per frame (the seed), all at once,
+//      under a triangle, a byte and the GPU-time budget: per-frame GPU and CPU cost (series in the JSON), largest
+//      and p95 frame against the budget, frames until all are ready.
 //   1b. The limit: record_builds against hand-written raw Vulkan for the same batch (sizes queried, structures at
 //      256-aligned offsets of one pre-allocated buffer, one build call with one pre-allocated scratch buffer), CPU
 //      record time and GPU time, and where the record time goes (driver calls vs the caller's own work).
@@ -21,7 +24,7 @@
 // validation layer needed (--validate enables VK_LAYER_KHRONOS_validation when installed).
 //
 //   bench_gpu [--quick] [--reps N] [--device-index I] [--json PATH] [--validate] [--rays N] [--no-trace]
-//             [--sections blas,limit,tlas,compaction,trace,retained,frame,budget] [--record-rounds N]
+//             [--sections blas,limit,tlas,compaction,trace,retained,frame,budget,stream] [--record-rounds N]
 //
 // Exit status: 0 ok; 1 error or (with --validate) any validation message; 77 no ray-tracing capable device.
 
@@ -58,7 +61,7 @@ namespace bench_gpu {
                  "  --no-trace      skip the trace throughput measurement (section 4)\n"
                  "  --sections LIST comma-separated parts to run, of blas (1: seed vs rtas), limit (1b: rtas vs raw\n"
                  "                  Vulkan), tlas (2), compaction (3), trace (4), retained (5), frame (6),\n"
-                 "                  budget (7); default all\n"
+                 "                  budget (7), stream (8: P3); default all\n"
                  "  --record-rounds N  record-only rounds (no submit) of rtas vs the limit per batch (default 50)\n",
                  argv0);
     std::exit(code);
@@ -298,6 +301,8 @@ int main(int argc, char** argv) {
 
     // 7. GPU-time budget while meshes stream in
     if (opt.runs("budget")) bench_budget(c, opt, 1000, 2.0);
+    // 8. P3: strategies for a stream arriving in a running frame loop
+    if (opt.runs("stream")) bench_stream(c, opt, 1000, 2.0);
 
     destroy_context(c);
     const int validation_messages = c.inst.validation_messages(); // including those from destroying the device

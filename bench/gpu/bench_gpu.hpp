@@ -51,7 +51,7 @@ struct options {
     std::uint32_t rays = 0; // 0: default for the mode
     std::string json;
     int record_rounds = 50; // --record-rounds: record-only rounds of the limit comparison
-    std::string sections = "blas,limit,tlas,compaction,trace,retained,frame,budget"; // --sections: which parts run
+    std::string sections = "blas,limit,tlas,compaction,trace,retained,frame,budget,stream"; // --sections: which parts run
     bool runs(const char* name) const { return ("," + sections + ",").find("," + std::string(name) + ",") != std::string::npos; }
 };
 
@@ -253,6 +253,23 @@ struct json_writer {
     void nums(std::initializer_list<std::pair<const char*, double>> kv) {
         for (const auto& [k, v] : kv) num(k, v);
     }
+    // A series of numbers: [v0, v1, ...] (a per-frame series, say).
+    void array(const std::string& k, std::span<const double> v) {
+        key(k);
+        s += '[';
+        char b[40];
+        for (std::size_t i = 0; i < v.size(); ++i) {
+            std::snprintf(b, sizeof b, "%.6g", v[i]);
+            s += i ? "," : "";
+            s += std::isfinite(v[i]) ? b : "null";
+        }
+        s += ']';
+    }
+    // A nested object: what `inner` wrote, in braces.
+    void object(const std::string& k, const json_writer& inner) {
+        key(k);
+        s += "{" + inner.s + "\n    }";
+    }
     void str(const std::string& k, const std::string& v) {
         key(k);
         s += '"';
@@ -393,8 +410,11 @@ void bench_refit_decay(context& c, const options& opt, rtas::vk::block_allocator
 // 5. Retained instances: library CPU per frame vs GPU, static / 1% / 100% moving (retained.cpp).
 void bench_retained(context& c, const options& opt, rtas::vk::block_allocator& alloc, garbage_ring& ring,
                     const std::vector<VkDeviceAddress>& blas, std::uint32_t n, std::uint64_t& frame);
-// budget.cpp
+// 7. The GPU-time budget against fixed triangle budgets while meshes stream in (budget.cpp).
 void bench_budget(context& c, const options& opt, std::uint32_t count, double budget_ms);
+// 8. P3: one per frame, all at once, triangle, byte and GPU-time budgets while meshes arrive in a running frame
+// loop, per-frame series in the JSON (budget.cpp).
+void bench_stream(context& c, const options& opt, std::uint32_t count, double budget_ms);
 
 } // namespace bench_gpu
 
