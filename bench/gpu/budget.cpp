@@ -204,7 +204,7 @@ std::vector<std::uint64_t> stream_arrivals(std::uint32_t count) {
     return a;
 }
 
-// What the device builds per millisecond of GPU time, and each mesh's size.
+// What the device builds per millisecond of GPU time, in triangles and in the meshes' byte estimates.
 struct device_rate {
     double triangles_per_ms = 0, bytes_per_ms = 0;
     std::uint64_t batch_triangles = 0; // the calibration batches' target size
@@ -286,7 +286,7 @@ struct stream_summary {
     double max_ms = 0, p95_ms = 0, mean_ms = 0;   // GPU, frames with work
     double max_cpu_ms = 0, p95_cpu_ms = 0;        // library CPU, every frame
     int lone = 0;                   // frames holding one job larger than the limit
-    double max_other_ms = 0;        // the largest frame that is not such a frame
+    double max_other_ms = 0, p95_other_ms = 0; // over the frames with work that are not such frames
     double max_other_load = 0;      // its load (frame_load), the largest over those frames
     double mean_wait = 0, max_wait = 0; // frames from request to ready, per mesh
 };
@@ -294,7 +294,7 @@ struct stream_summary {
 stream_summary summarize(const strategy& s, const stream_run& r, std::span<const std::uint64_t> arrival,
                          const device_rate& rate, double budget_ms) {
     stream_summary m;
-    std::vector<double> gpu, cpu;
+    std::vector<double> gpu, other, cpu;
     for (std::size_t k = 0; k < r.frames.size(); ++k) {
         const stream_frame& f = r.frames[k];
         cpu.push_back(f.cpu_ms);
@@ -306,9 +306,11 @@ stream_summary summarize(const strategy& s, const stream_run& r, std::span<const
             ++m.lone;
             continue;
         }
-        m.max_other_ms = std::max(m.max_other_ms, f.gpu_ms);
+        other.push_back(f.gpu_ms);
         m.max_other_load = std::max(m.max_other_load, load);
     }
+    m.max_other_ms = percentile(other, 1.0);
+    m.p95_other_ms = percentile(other, 0.95);
     m.max_ms = percentile(gpu, 1.0);
     m.p95_ms = percentile(gpu, 0.95);
     m.mean_ms = mean(gpu);
@@ -330,6 +332,7 @@ json_writer series_json(const stream_run& r, const stream_summary& m, double bud
     w.nums({{"ready_frame", m.ready_frame}, {"work_frames", m.work_frames}, {"max_ms", m.max_ms}, {"p95_ms", m.p95_ms},
             {"mean_ms", m.mean_ms}, {"max_over_budget", m.max_ms / budget_ms}, {"p95_over_budget", m.p95_ms / budget_ms},
             {"lone_frames", m.lone}, {"max_other_ms", m.max_other_ms}, {"max_other_over_budget", m.max_other_ms / budget_ms},
+            {"p95_other_ms", m.p95_other_ms}, {"p95_other_over_budget", m.p95_other_ms / budget_ms},
             {"max_other_load", m.max_other_load}, {"max_cpu_ms", m.max_cpu_ms}, {"p95_cpu_ms", m.p95_cpu_ms},
             {"mean_wait_frames", m.mean_wait}, {"max_wait_frames", m.max_wait}, {"wall_ms", r.wall_ms}});
     std::vector<double> gpu, cpu, built, tris, bytes, ready;
@@ -487,18 +490,19 @@ void bench_stream(context& c, const options& opt, std::uint32_t count, double bu
     for (const std::uint64_t a : arrival) requested[a - 1] += 1;
     s.w.array("requested", requested);
     json_writer runs_json; // strategy key -> its figures and per-frame series, in the order run
-    std::printf("  %-21s %6s %8s %8s %7s %5s %9s %7s %7s %8s %9s  %s\n", "strategy", "ready@", "max ms", "p95 ms", "max/B",
-                "lone", "other/B", "load", "p95/B", "cpu p95", "mean wait", "other/B over reps");
+    std::printf("  %-21s %6s %8s %8s %5s %9s %9s %6s %8s %9s  %s\n", "strategy", "ready@", "max ms", "p95 ms", "lone",
+                "other/B", "p95 oth/B", "load", "cpu p95", "mean wait", "other/B over reps");
     for (const strategy& st : strategies) {
         // --reps runs; the one whose largest other frame is the median stands for the strategy (one stall of a
         // shared machine sets a run's largest frame; the spread over the runs is reported beside it).
         std::vector<stream_run> runs;
         std::vector<stream_summary> sums;
-        std::vector<double> other_ms;
+        std::vector<double> other_ms, other_load;
         for (int k = 0; k < opt.reps; ++k) {
             runs.push_back(run_stream(c, meshes, arrival, st.budget, st.frame_ns));
             sums.push_back(summarize(st, runs.back(), arrival, rate, budget_ms));
             other_ms.push_back(sums.back().max_other_ms);
+            other_load.push_back(sums.back().max_other_load);
         }
         std::vector<std::size_t> by(runs.size());
         std::iota(by.begin(), by.end(), std::size_t{0});
@@ -506,21 +510,23 @@ void bench_stream(context& c, const options& opt, std::uint32_t count, double bu
         const std::size_t mid = by[by.size() / 2];
         const stream_summary& m = sums[mid];
         const bool goal = m.max_other_ms <= cap;
-        std::printf("  %-21s %6d %8.3f %8.3f %6.2fx %5d %8.2fx %6.2fx %6.2fx %8.4f %9.1f  %5.2f..%.2fx%s\n", st.name,
-                    m.ready_frame, m.max_ms, m.p95_ms, m.max_ms / budget_ms, m.lone, m.max_other_ms / budget_ms,
-                    m.max_other_load, m.p95_ms / budget_ms, m.p95_cpu_ms, m.mean_wait, other_ms[by.front()] / budget_ms,
+        std::printf("  %-21s %6d %8.3f %8.3f %5d %8.2fx %8.2fx %5.2fx %8.4f %9.1f  %5.2f..%.2fx%s\n", st.name,
+                    m.ready_frame, m.max_ms, m.p95_ms, m.lone, m.max_other_ms / budget_ms, m.p95_other_ms / budget_ms,
+                    m.max_other_load, m.p95_cpu_ms, m.mean_wait, other_ms[by.front()] / budget_ms,
                     other_ms[by.back()] / budget_ms, st.limit == limit_kind::none ? "" : goal ? "  meets 1.25x" : "  over 1.25x");
         json_writer w = series_json(runs[mid], m, budget_ms);
         w.str("name", st.name);
         w.num("goal_met", st.limit == limit_kind::none ? nan_v : goal ? 1 : 0);
         w.array("reps_max_other_ms", other_ms);
+        w.array("reps_max_other_load", other_load); // a slice over its limit, or a frame the machine slowed down
         runs_json.object(st.key, w);
     }
     s.w.object("strategies", runs_json);
-    std::printf("  ready@: frame the last mesh was ready; B: the budget; lone: frames holding one job larger than the "
-                "limit (left out of other/B, the goal's ratio: <= 1.25x); load: the largest other frame in the "
-                "strategy's own unit / its limit (time where it has none); the run of median other/B of %d shown\n",
-                opt.reps);
+    std::printf("  ready@: frame the last mesh was ready; max, p95: GPU ms over the frames with BLAS work; lone: frames "
+                "holding one job larger than the limit; other/B, p95 oth/B: the largest and the p95 of the other frames "
+                "over the budget (the goal: other/B <= 1.25x); load: the largest other frame in the strategy's own "
+                "unit / its limit (predicted time where it has none); cpu p95: library CPU ms per frame; mean wait: "
+                "frames from request to ready; the run of median other/B of %d shown\n", opt.reps);
     destroy(c, set.vertices);
     destroy(c, set.indices);
 }
