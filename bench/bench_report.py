@@ -419,8 +419,9 @@ def plot_stream(data, name):
         details = ["all ready at frame %d; mean wait %.0f frames" % (r["ready_frame"], r["mean_wait_frames"]),
                    "largest %.2fx, p95 %.2fx of the budget" % (r["max_over_budget"], r["p95_over_budget"])]
         if r.get("lone_frames"):
-            details.append("%d lone-job frames; the others: largest %.2fx, p95 %.2fx" % (
-                r["lone_frames"], r["max_other_over_budget"], r.get("p95_other_over_budget", float("nan"))))
+            details.append("%d lone-job frames; the others:" % r["lone_frames"])
+            details.append("  largest %.2fx, p95 %.2fx of the budget" % (
+                r["max_other_over_budget"], r.get("p95_other_over_budget", float("nan"))))
         entries.append((colour, None, r.get("name", key), details))
     svg.line(xs.a, ys(budget), xs.b, ys(budget), stroke="#000", width=1.5, dash="6,3")
     svg.text(xs.b - 4, ys(budget) + 13, "budget %g ms" % budget, size=11, anchor="end")

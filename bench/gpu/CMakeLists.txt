@@ -1,5 +1,6 @@
 # bench/gpu: bench_gpu, the GPU benchmark (BLAS batching, TLAS rebuild vs update, compaction, ray-query throughput,
-# the retained TLAS: library CPU per frame against the GPU, the GPU-time budget against fixed triangle budgets).
+# the retained TLAS: library CPU per frame against the GPU, the GPU-time budget against fixed triangle budgets,
+# streaming strategies).
 # Works as a subdirectory of the rtas project (add_subdirectory(gpu) from bench/) and standalone:
 #   cmake -S bench/gpu -B build/bench-gpu-cmake && cmake --build build/bench-gpu-cmake -j2
 # Vulkan is loaded at run time through volk (header-only, VOLK_IMPLEMENTATION in bench_gpu.cpp): no link-time
