@@ -74,7 +74,6 @@ std::vector<std::uint32_t> squeezed_triangles(std::uint32_t count, double top) {
 struct stream_frame {
     double gpu_ms = 0;             // timestamps around pump
     double cpu_ms = 0;             // host time of begin_frame, the frame's requests and pump
-    std::uint32_t requested = 0;   // meshes requested this frame
     std::uint32_t built = 0;       // builds pump recorded
     std::uint64_t triangles = 0;   // of those builds
     std::uint64_t bytes = 0;       // of those builds: their meshes' byte estimates
@@ -129,7 +128,6 @@ stream_run run_stream(context& c, std::span<const stream_mesh> meshes, std::span
         }
         const auto t = ts_read(c, 1);
         f.gpu_ms = ticks_ms(c, t[0], t[1]);
-        f.requested = static_cast<std::uint32_t>(next - first);
         f.built = rep.built;
         f.triangles = rep.triangles;
         f.copies = rep.compaction.recorded;
@@ -335,13 +333,14 @@ json_writer series_json(const stream_run& r, const stream_summary& m, double bud
             {"p95_other_ms", m.p95_other_ms}, {"p95_other_over_budget", m.p95_other_ms / budget_ms},
             {"max_other_load", m.max_other_load}, {"max_cpu_ms", m.max_cpu_ms}, {"p95_cpu_ms", m.p95_cpu_ms},
             {"mean_wait_frames", m.mean_wait}, {"max_wait_frames", m.max_wait}, {"wall_ms", r.wall_ms}});
-    std::vector<double> gpu, cpu, built, tris, bytes, ready;
+    std::vector<double> gpu, cpu, built, tris, bytes, copies, ready;
     for (const stream_frame& f : r.frames) {
         gpu.push_back(f.gpu_ms);
         cpu.push_back(f.cpu_ms);
         built.push_back(f.built);
         tris.push_back(double(f.triangles));
         bytes.push_back(double(f.bytes));
+        copies.push_back(f.copies);
         ready.push_back(f.ready);
     }
     w.array("gpu_ms", gpu);
@@ -349,6 +348,7 @@ json_writer series_json(const stream_run& r, const stream_summary& m, double bud
     w.array("built", built);
     w.array("triangles", tris);
     w.array("bytes", bytes);
+    w.array("copies", copies);
     w.array("ready", ready);
     return w;
 }
