@@ -367,7 +367,7 @@ def keep_extremes(col):
     return [col[i] for i in keep]
 
 
-def legend(svg, x, y, entries, width):
+def legend(svg, x, y, entries):
     """Entries (colour, dash, title, detail lines) in a column from (x, y)."""
     for colour, dash, title, details in entries:
         svg.line(x, y - 4, x + 22, y - 4, stroke=colour, width=2.5, dash=dash)
@@ -441,10 +441,9 @@ def plot_stream(data, name):
     for i, r in enumerate(runs.values()):
         pts = [(xs(k + 1), rs(v)) for k, v in enumerate(r["ready"])]
         svg.polyline(decimate(pts, xs.b - xs.a), PALETTE[i % len(PALETTE)], width=1.5)
-    y = legend(svg, 730, 80, entries, 300)
+    y = legend(svg, 730, 80, entries)
     legend(svg, 730, y, [("#000", "6,3", "budget %g ms" % budget, ["cap 1.25x = %g ms" % cap]),
-                         ("#888", "4,3", "meshes requested", ["%d in frame 1, then bursts" % sec["first_frame_requests"]])],
-           300)
+                         ("#888", "4,3", "meshes requested", ["%d in frame 1, then bursts" % sec["first_frame_requests"]])])
     svg.text(20, 735, "Budgets: %s triangles and %s per frame, %g ms at the rate measured here (%.0f triangles/ms). "
              "Frames with no BLAS work sit at the floor." % (fmt_tick(round(sec["budget_triangles"])),
                                                             fmt_bytes(sec["budget_bytes"]), budget,
@@ -493,7 +492,7 @@ def plot_trace(data, names):
     svg.text(xs.a - 46, (ys.a + ys.b) / 2, "trace time (ms, log)", size=12, anchor="middle", rotate=True)
     series = [("Morton-ordered", PALETTE[0]), ("shuffled", PALETTE[1])]
     bars(svg, (xs.a, xs.b), ys, groups, series, fmt_ms)
-    legend(svg, xs.b + 20, 90, [(c, None, n, []) for n, c in series], 140)
+    legend(svg, xs.b + 20, 90, [(c, None, n, []) for n, c in series])
     return str(svg)
 
 
@@ -542,7 +541,7 @@ def plot_frame(data, names):
             a, b = xs.a + first * gw + 6, xs.a + (first + count) * gw - 6
             svg.line(a, ys.a + 24, b, ys.a + 24, stroke="#888")
             svg.text((a + b) / 2, ys.a + 38, path, size=11, anchor="middle", weight="bold")
-        legend(svg, xs.b + 20, top + 40, [(c, None, s, []) for s, c in series], 140)
+        legend(svg, xs.b + 20, top + 40, [(c, None, s, []) for s, c in series])
     return str(svg)
 
 
