@@ -174,7 +174,7 @@ void bench_frame(context& c, const options& opt, std::uint32_t n, std::uint32_t 
                         fmt_ms(mt).c_str(), fmt_ms(mg).c_str(), fmt_x(mc / mg).c_str(), action.c_str());
             const std::string key = std::string(path_key(path)) + "_" + (moving == 0 ? "static" : moving == n ? "all" : "one_percent");
             s.w.num(key + "_cpu_ms", mc);
-            s.w.num(key + "_thread_cpu_ms", mt);
+            s.w.num(key + "_thread_ms", mt); // not "_cpu_ms": bench_report.py reads those as the paths
             s.w.num(key + "_gpu_ms", mg);
             s.w.num(key + "_cpu_over_gpu", mc / mg);
             s.w.num(key + "_tlas_updates", updates);
