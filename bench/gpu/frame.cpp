@@ -182,7 +182,6 @@ void bench_frame(context& c, const options& opt, std::uint32_t n, std::uint32_t 
             s.w.num(key + "_tlas_unchanged", nothing);
         }
         rt.shutdown();
-        vkDeviceWaitIdle(c.device);
     }
     destroy(c, ms.vertices);
     destroy(c, ms.indices);
