@@ -37,6 +37,8 @@ struct draw_access;
 // surface_validator.hpp
 struct surface_limits;
 struct surface_totals;
+enum class surface_rule : std::uint8_t;
+struct surface_fault;
 class surface_validator;
 
 // mesh_capture.hpp, request_queue.hpp
