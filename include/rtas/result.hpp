@@ -120,6 +120,9 @@ public:
     result(const T& v) : storage_(std::in_place_index<0>, v) {}
     result(T&& v) : storage_(std::in_place_index<0>, std::move(v)) {}
     result(rtas::error e) : storage_(std::in_place_index<1>, std::move(e)) {}
+    // A T made in place from args, never moved in (a batch's results are filled where they lie).
+    template <class... Args>
+    explicit result(std::in_place_t, Args&&... args) : storage_(std::in_place_index<0>, std::forward<Args>(args)...) {}
 
     bool has_value() const noexcept { return storage_.index() == 0; }
     explicit operator bool() const noexcept { return has_value(); }

@@ -26,14 +26,14 @@ struct created_structure {
     VkDeviceSize size = 0; // the size passed to vkCreateAccelerationStructureKHR
 };
 
+// Into `out`, written only on success (for a caller that keeps its results where they lie).
 template <allocator A>
-result<created_structure> create_structure(const dispatch& d, A& alloc, VkDeviceSize size,
-                                           VkAccelerationStructureTypeKHR type, const std::string& what,
-                                           std::string_view debug_name = {}) {
+result<void> create_structure(const dispatch& d, A& alloc, VkDeviceSize size, VkAccelerationStructureTypeKHR type,
+                              std::string_view what, std::string_view debug_name, created_structure& out) {
     auto mem = alloc.allocate({size, acceleration_structure_alignment, memory_kind::acceleration_structure});
     if (!mem) {
         rtas::error e = std::move(mem).error();
-        e.message = what + ": storage of " + std::to_string(size) + " bytes: " + e.message;
+        e.message = std::string(what) + ": storage of " + std::to_string(size) + " bytes: " + e.message;
         return e;
     }
     auto ci = make_info<VkAccelerationStructureCreateInfoKHR>(VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_CREATE_INFO_KHR);
@@ -41,20 +41,28 @@ result<created_structure> create_structure(const dispatch& d, A& alloc, VkDevice
     ci.offset = mem->offset;
     ci.size = size;
     ci.type = type;
-    created_structure out{};
-    if (VkResult r = d.CreateAccelerationStructureKHR(d.device, &ci, d.allocation_callbacks, &out.handle);
-        r != VK_SUCCESS) {
+    VkAccelerationStructureKHR handle = VK_NULL_HANDLE;
+    if (VkResult r = d.CreateAccelerationStructureKHR(d.device, &ci, d.allocation_callbacks, &handle); r != VK_SUCCESS) {
         alloc.free(*mem);
-        return make_vk_error(r, what + ": vkCreateAccelerationStructureKHR failed");
+        return make_vk_error(r, std::string(what) + ": vkCreateAccelerationStructureKHR failed");
     }
-    if (!debug_name.empty())
-        set_object_name(d, VK_OBJECT_TYPE_ACCELERATION_STRUCTURE_KHR, object_handle(out.handle), debug_name);
+    if (!debug_name.empty()) set_object_name(d, VK_OBJECT_TYPE_ACCELERATION_STRUCTURE_KHR, object_handle(handle), debug_name);
     auto ai = make_info<VkAccelerationStructureDeviceAddressInfoKHR>(
         VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_DEVICE_ADDRESS_INFO_KHR);
-    ai.accelerationStructure = out.handle;
+    ai.accelerationStructure = handle;
+    out.handle = handle;
     out.address = d.GetAccelerationStructureDeviceAddressKHR(d.device, &ai);
     out.storage = *mem;
     out.size = size;
+    return {};
+}
+
+template <allocator A>
+result<created_structure> create_structure(const dispatch& d, A& alloc, VkDeviceSize size,
+                                           VkAccelerationStructureTypeKHR type, std::string_view what,
+                                           std::string_view debug_name = {}) {
+    created_structure out{};
+    if (auto c = create_structure(d, alloc, size, type, what, debug_name, out); !c) return std::move(c).error();
     return out;
 }
 

@@ -14,7 +14,9 @@
 //                         pInfos-03710); the buffer grows (the old one retired into the ring) only when a batch
 //                         needs more, at least doubling
 //   record                barrier, one vkCmdBuildAccelerationStructuresKHR for every job not skipped, barrier
-// The storage is kept from batch to batch: no host allocation in steady state.
+// The storage is kept from batch to batch and sized to the largest batch seen (jobs and geometries are counted, not
+// pushed: a slot is written field by field where it lies, never value-initialised and copied): no host allocation
+// in steady state.
 //
 // Not part of the public API.
 
@@ -84,36 +86,48 @@ public:
 
     // A job for input `output` with one triangle geometry per surface with triangles (appended to the batch), its
     // topology hash and primitive count, and a BLAS build info of `flags` and `mode` (no structures set yet).
-    // The job is built in place at the end of the batch (no copies of it); the reference stays valid until the
-    // next open(), and the job is in the batch until discard() takes it back.
+    // The job is written in place at the end of the batch; the reference stays valid until the next open(), and the
+    // job is in the batch until discard() takes it back.
     blas_job& open(std::size_t output, std::span<const surface_desc> surfaces, VkBuildAccelerationStructureFlagsKHR flags,
                    VkBuildAccelerationStructureModeKHR mode) {
-        blas_job& j = s_->jobs.emplace_back();
+        state& s = st();
+        if (s.job_count == s.jobs.size()) s.jobs.resize(std::max<std::size_t>(16, s.jobs.size() * 2));
+        blas_job& j = s.jobs[s.job_count++];
         j.output = output;
-        j.first_geometry = static_cast<std::uint32_t>(s_->geometries.size());
+        j.object = nullptr;
+        j.first_geometry = s.geometry_count;
+        j.primitive_count = 0;
         j.topology = append_geometries(surfaces, j.primitive_count);
-        j.geometry_count = static_cast<std::uint32_t>(s_->geometries.size()) - j.first_geometry;
-        j.info.sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR;
-        j.info.type = VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR;
-        j.info.flags = flags;
-        j.info.mode = mode;
+        j.geometry_count = s.geometry_count - j.first_geometry;
+        j.scratch_size = 0;
+        j.needs_fresh = false;
+        j.skip = false;
+        VkAccelerationStructureBuildGeometryInfoKHR& i = j.info;
+        i.sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR;
+        i.pNext = nullptr;
+        i.type = VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR;
+        i.flags = flags;
+        i.mode = mode;
+        i.srcAccelerationStructure = VK_NULL_HANDLE;
+        i.dstAccelerationStructure = VK_NULL_HANDLE;
+        i.geometryCount = 0;
+        i.pGeometries = nullptr;
+        i.ppGeometries = nullptr;
+        i.scratchData.deviceAddress = 0;
         return j;
     }
     // Takes back the last job opened and its geometries (it must not have been added).
     void discard(const blas_job& j) {
-        RTAS_ASSERT(!s_->jobs.empty() && &j == &s_->jobs.back(), "blas_batch::discard: not the job opened last");
-        const std::uint32_t first = j.first_geometry;
-        s_->geometries.resize(first);
-        s_->ranges.resize(first);
-        s_->counts.resize(first);
-        s_->jobs.pop_back();
+        RTAS_ASSERT(s_->job_count > 0 && &j == &s_->jobs[s_->job_count - 1], "blas_batch::discard: not the job opened last");
+        s_->geometry_count = j.first_geometry;
+        --s_->job_count;
     }
     // Keeps the job opened last in the batch (it already is: open() placed it).
     void add(const blas_job& j) {
-        RTAS_ASSERT(!s_->jobs.empty() && &j == &s_->jobs.back(), "blas_batch::add: not the job opened last");
+        RTAS_ASSERT(s_->job_count > 0 && &j == &s_->jobs[s_->job_count - 1], "blas_batch::add: not the job opened last");
         (void)j;
     }
-    std::span<blas_job> jobs() noexcept { return s_->jobs; }
+    std::span<blas_job> jobs() noexcept { return {s_->jobs.data(), s_->job_count}; }
 
     // Build sizes of an open job (its geometries as appended by open()).
     VkAccelerationStructureBuildSizesInfoKHR sizes(blas_job& j) const {
@@ -132,67 +146,78 @@ public:
     // `ring` at `frame`). On failure nothing changed and the error names the size.
     template <class Ring>
     result<void> place_scratch(std::uint64_t frame, Ring& ring) {
-        s_->scratch_ranges.clear();
+        state& s = st();
+        s.scratch_ranges.resize(s.job_count); // the same size as the last batch's: nothing to do
         VkDeviceSize cursor = 0;
-        for (const blas_job& j : s_->jobs) {
-            const VkDeviceSize off = rtas::detail::align_up(cursor, s_->scratch_alignment);
-            s_->scratch_ranges.push_back({off, j.scratch_size, 0});
-            cursor = off + std::max<VkDeviceSize>(j.scratch_size, 1);
+        for (std::size_t k = 0; k < s.job_count; ++k) {
+            const VkDeviceSize off = rtas::detail::align_up(cursor, s.scratch_alignment);
+            s.scratch_ranges[k] = {off, s.jobs[k].scratch_size, 0};
+            cursor = off + std::max<VkDeviceSize>(s.jobs[k].scratch_size, 1);
         }
-        if (cursor > s_->scratch_size) {
-            const VkDeviceSize want = std::max({cursor, s_->scratch_size * 2, s_->initial_scratch_size});
-            auto s = s_->alloc->allocate({want, s_->scratch_alignment, memory_kind::scratch});
-            if (!s) {
-                s_->scratch_ranges.clear();
-                rtas::error e = std::move(s).error();
+        if (cursor > s.scratch_size) {
+            const VkDeviceSize want = std::max({cursor, s.scratch_size * 2, s.initial_scratch_size});
+            auto a = s.alloc->allocate({want, s.scratch_alignment, memory_kind::scratch});
+            if (!a) {
+                s.scratch_ranges.clear();
+                rtas::error e = std::move(a).error();
                 e.message = "blas_builder: scratch of " + std::to_string(want) + " bytes: " + e.message;
                 return e;
             }
-            if (s_->scratch) retire_to(ring, garbage{VK_NULL_HANDLE, s_->scratch, VK_NULL_HANDLE}, frame);
-            s_->scratch = *s;
-            s_->scratch_size = want;
-            ++s_->scratch_growths;
+            if (s.scratch) retire_to(ring, garbage{VK_NULL_HANDLE, s.scratch, VK_NULL_HANDLE}, frame);
+            s.scratch = *a;
+            s.scratch_size = want;
+            ++s.scratch_growths;
         }
-        for (blas_scratch_range& r : s_->scratch_ranges) r.address = s_->scratch.address + r.offset;
+        for (blas_scratch_range& r : s.scratch_ranges) r.address = s.scratch.address + r.offset;
         return {};
     }
 
-    // Fills a batch of `count` inputs: forgets the last one, out[i] = add(i) for each input (a bad input fails alone; add opens
-    // and adds its job), then place_scratch. Returns whether there is anything to record: false when no input was
-    // valid, or when the scratch could not be had; then every added job's output gets that error after undo(job)
-    // ran (the batch's rollback), and the batch is empty.
+    // Fills a batch of `count` inputs: forgets the last one; for each input a value-initialised T is placed in out[i]
+    // and add(i, that T) fills it, returning result<void> (a bad input fails alone: its out[i] becomes the error;
+    // add opens and adds its job); then place_scratch. Returns whether there is anything to record: false when no
+    // input was valid, or when the scratch could not be had; then every added job's output gets that error after
+    // undo(job) ran (the batch's rollback), and the batch is empty.
     template <class T, class Add, class Undo, class Ring>
     bool fill(std::vector<result<T>>& out, std::size_t count, Add&& add, Undo&& undo, std::uint64_t frame, Ring& ring) {
         out.reserve(count);
         begin();
-        for (std::size_t i = 0; i < count; ++i) out.push_back(add(i));
-        if (s_->jobs.empty()) return false;
+        for (std::size_t i = 0; i < count; ++i) {
+            result<T>& r = out.emplace_back(std::in_place);
+            if (result<void> a = add(i, *r); !a) r = std::move(a).error();
+        }
+        if (s_->job_count == 0) return false;
         auto placed = place_scratch(frame, ring);
         if (placed) return true;
-        for (blas_job& j : s_->jobs) {
+        for (blas_job& j : jobs()) {
             undo(j);
             out[j.output] = rtas::error(placed.error());
         }
-        s_->jobs.clear();
+        s_->job_count = 0;
+        s_->geometry_count = 0;
         return false;
     }
 
     // Barrier (src_stages/src_access and earlier AS builds -> AS build), one build call for every job not skipped,
     // barrier (AS write -> AS read). Nothing when every job was skipped. Scratch must have been placed.
     void record(VkCommandBuffer cmd, VkPipelineStageFlags src_stages, VkAccessFlags src_access) {
-        const dispatch& d = *s_->d;
-        s_->infos.clear();
-        s_->range_ptrs.clear();
-        for (std::size_t k = 0; k < s_->jobs.size(); ++k) {
-            blas_job& j = s_->jobs[k];
+        state& s = st();
+        const dispatch& d = *s.d;
+        if (s.infos.size() < s.job_count) {
+            s.infos.resize(s.job_count);
+            s.range_ptrs.resize(s.job_count);
+        }
+        std::uint32_t n = 0;
+        for (std::size_t k = 0; k < s.job_count; ++k) {
+            blas_job& j = s.jobs[k];
             if (j.skip) continue;
             j.info.geometryCount = j.geometry_count;
-            j.info.pGeometries = s_->geometries.data() + j.first_geometry;
-            j.info.scratchData.deviceAddress = s_->scratch_ranges[k].address;
-            s_->infos.push_back(j.info);
-            s_->range_ptrs.push_back(s_->ranges.data() + j.first_geometry);
+            j.info.pGeometries = s.geometries.data() + j.first_geometry;
+            j.info.scratchData.deviceAddress = s.scratch_ranges[k].address;
+            s.infos[n] = j.info;
+            s.range_ptrs[n] = s.ranges.data() + j.first_geometry;
+            ++n;
         }
-        if (s_->infos.empty()) return;
+        if (n == 0) return;
         // Scratch reuse across batches and frames (build writes -> build writes), and whatever the caller names:
         // for refits the work that reads the BLAS or writes its vertices, for builds GPU writes of their input data
         // (build inputs are read as SHADER_READ at the AS-build stage).
@@ -202,10 +227,9 @@ public:
                             VK_ACCESS_SHADER_READ_BIT;
         d.CmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR | src_stages,
                              VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR, 0, 1, &pre, 0, nullptr, 0, nullptr);
-        d.CmdBuildAccelerationStructuresKHR(cmd, static_cast<std::uint32_t>(s_->infos.size()), s_->infos.data(),
-                                            s_->range_ptrs.data());
+        d.CmdBuildAccelerationStructuresKHR(cmd, n, s.infos.data(), s.range_ptrs.data());
         record_blas_write_barrier(d, cmd);
-        ++s_->batches;
+        ++s.batches;
     }
 
     std::span<const blas_scratch_range> scratch_ranges() const noexcept { return s_->scratch_ranges; }
@@ -217,27 +241,34 @@ public:
 
 private:
     // Forgets the previous batch; its storage is kept.
-    void begin() {
-        s_->jobs.clear();
-        s_->geometries.clear();
-        s_->ranges.clear();
-        s_->counts.clear();
+    void begin() noexcept {
+        s_->job_count = 0;
+        s_->geometry_count = 0;
     }
 
-    // Appends one geometry per surface with triangles; returns the topology hash and adds up the triangles.
+    // Appends one geometry per surface with triangles, each written field by field where it lies (a value-initialised
+    // slot, or a stack copy pushed back, would be read as 16-byte loads right after narrower stores: a
+    // store-forwarding stall per field); returns the topology hash and adds up the triangles.
     std::uint64_t append_geometries(std::span<const surface_desc> surfaces, std::uint32_t& primitives) {
+        state& s = st();
+        if (s.geometry_count + surfaces.size() > s.geometries.size()) {
+            const std::size_t n = std::max<std::size_t>({16, s.geometries.size() * 2, s.geometry_count + surfaces.size()});
+            s.geometries.resize(n);
+            s.ranges.resize(n);
+            s.counts.resize(n);
+        }
         std::uint64_t h = 0x9e3779b97f4a7c15ull;
-        auto mix = [&h](std::uint64_t v) { h = rtas::detail::mix64(h ^ (v + 0x9e3779b97f4a7c15ull + (h << 6) + (h >> 2))); };
         for (const surface_desc& sd : surfaces) {
             if (sd.triangle_count == 0) continue;
-            // Written in place (value-initialised, then the fields): a stack copy pushed back would be read as
-            // 16-byte loads right after its narrower stores, a store-forwarding stall per field.
-            VkAccelerationStructureGeometryKHR& g = s_->geometries.emplace_back();
+            const std::uint32_t k = s.geometry_count++;
+            VkAccelerationStructureGeometryKHR& g = s.geometries[k];
             g.sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR;
+            g.pNext = nullptr;
             g.geometryType = VK_GEOMETRY_TYPE_TRIANGLES_KHR;
             g.flags = sd.opaque ? VK_GEOMETRY_OPAQUE_BIT_KHR : VK_GEOMETRY_NO_DUPLICATE_ANY_HIT_INVOCATION_BIT_KHR;
-            auto& t = g.geometry.triangles;
+            auto& t = g.geometry.triangles; // the union's largest member: the whole union is written
             t.sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_TRIANGLES_DATA_KHR;
+            t.pNext = nullptr;
             t.vertexFormat = sd.vertex_format;
             t.vertexData.deviceAddress = sd.vertex_address;
             t.vertexStride = sd.vertex_stride;
@@ -246,16 +277,31 @@ private:
                           : sd.index == index_type::u32 ? VK_INDEX_TYPE_UINT32
                                                         : VK_INDEX_TYPE_NONE_KHR;
             t.indexData.deviceAddress = sd.index == index_type::none ? 0 : sd.index_address;
-            s_->ranges.push_back(VkAccelerationStructureBuildRangeInfoKHR{sd.triangle_count, 0, 0, 0});
-            s_->counts.push_back(sd.triangle_count);
+            t.transformData.deviceAddress = 0;
+            s.ranges[k] = VkAccelerationStructureBuildRangeInfoKHR{sd.triangle_count, 0, 0, 0};
+            s.counts[k] = sd.triangle_count;
             primitives += sd.triangle_count;
-            mix(sd.triangle_count);
-            mix(sd.max_vertex);
-            mix(static_cast<std::uint64_t>(sd.vertex_format));
-            mix(static_cast<std::uint64_t>(sd.index));
-            mix(sd.opaque ? 1u : 0u);
+            h = topology_step(h, sd);
         }
         return h;
+    }
+
+    // One surface into the topology hash: its triangle count, max_vertex, vertex format, index type and opacity as
+    // two words, one 64x64 -> 128-bit multiply with the halves folded (wyhash's step) chained through h.
+    static std::uint64_t topology_step(std::uint64_t h, const surface_desc& sd) noexcept {
+        const std::uint64_t a = std::uint64_t{sd.triangle_count} | std::uint64_t{sd.max_vertex} << 32;
+        const std::uint64_t b = std::uint64_t{static_cast<std::uint32_t>(sd.vertex_format)} |
+                                std::uint64_t{static_cast<std::uint8_t>(sd.index)} << 32 |
+                                std::uint64_t{sd.opaque ? 1u : 0u} << 40;
+        const std::uint64_t x = a ^ h ^ 0xa0761d6478bd642full;
+        const std::uint64_t y = b ^ (h >> 32 | h << 32) ^ 0xe7037ed1a0b428dbull;
+#if defined(__SIZEOF_INT128__)
+        __extension__ typedef unsigned __int128 u128;
+        const u128 p = static_cast<u128>(x) * y;
+        return static_cast<std::uint64_t>(p) ^ static_cast<std::uint64_t>(p >> 64);
+#else
+        return rtas::detail::mix64(x ^ rtas::detail::mix64(y));
+#endif
     }
 
     // Everything the batch owns, in one value so that a move takes all of it.
@@ -268,7 +314,10 @@ private:
         VkDeviceSize scratch_size = 0;
         std::uint64_t scratch_growths = 0;
         std::uint64_t batches = 0;
-        // Per-batch working storage, kept to avoid host allocations in steady state.
+        // Per-batch working storage, kept to avoid host allocations in steady state. jobs and geometries (with
+        // ranges and counts) hold the largest batch seen; the current batch is the first job_count / geometry_count.
+        std::size_t job_count = 0;
+        std::uint32_t geometry_count = 0;
         std::vector<blas_job> jobs;
         std::vector<VkAccelerationStructureGeometryKHR> geometries;
         std::vector<VkAccelerationStructureBuildRangeInfoKHR> ranges;
@@ -283,6 +332,7 @@ private:
         }
     };
     rtas::detail::owned_state<state, release_state> s_;
+    state& st() noexcept { return *s_.operator->(); }
 };
 
 } // namespace rtas::vk::detail

@@ -90,7 +90,9 @@ public:
     // Checks one input without recording anything, by the rules of rtas::surface_validator with this device's
     // limits (the same the cache applies at request time). Errors name "blas input <index>" and the surface.
     result<void> validate(const blas_build_input& input, std::size_t index = 0) const {
-        return s_.validator.check(input.surfaces, input_name(index).view());
+        if (const surface_fault f = s_.validator.find(input.surfaces))
+            return s_.validator.explain(f, input.surfaces, input_name(build_prefix, index).view());
+        return {};
     }
     // The validator with this device's limits (hand it to the cache: blas_cache::set_surface_limits).
     const surface_validator& validator() const noexcept { return s_.validator; }
@@ -107,7 +109,7 @@ public:
                                                    std::uint64_t frame, Ring& ring) {
         RTAS_ASSERT(s_.d != nullptr, "blas_builder used before create()");
         std::vector<result<blas_object>> out;
-        auto add = [&](std::size_t i) { return add_build(inputs[i], i, frame); };
+        auto add = [&](std::size_t i, blas_object& obj) { return add_build(inputs[i], i, frame, obj); };
         // On failure nothing was recorded: the new structures were never used by the GPU and go at once.
         auto undo = [&](const detail::blas_job& j) { destroy_unused(*out[j.output]); };
         if (!s_.batch.fill(out, inputs.size(), add, undo, frame, ring)) return out;
@@ -130,7 +132,7 @@ public:
                                                           std::uint64_t frame, Ring& ring) {
         RTAS_ASSERT(s_.d != nullptr, "blas_builder used before create()");
         std::vector<result<blas_refit_outcome>> out;
-        auto add = [&](std::size_t i) { return add_refit(inputs[i], i); };
+        auto add = [&](std::size_t i, blas_refit_outcome& o) { return add_refit(inputs[i], i, o); };
         auto undo = [](const detail::blas_job&) {}; // no object is changed before the scratch is placed
         if (!s_.batch.fill(out, inputs.size(), add, undo, frame, ring)) return out;
         for (detail::blas_job& j : s_.batch.jobs())
@@ -190,10 +192,11 @@ public:
     }
 
 private:
-    // One build input into the batch: validated, sized, its structure created, a query slot taken when it asks for
-    // compaction. A failure leaves the batch and the allocator as they were.
-    result<blas_object> add_build(const blas_build_input& in, std::size_t index, std::uint64_t frame) {
-        if (auto v = validate(in, index); !v) return std::move(v).error();
+    // One build input into the batch, into `obj` (a value-initialised object where the result lies): validated,
+    // sized, its structure created, a query slot taken when it asks for compaction. A failure leaves the batch and
+    // the allocator as they were (obj is then overwritten by the error).
+    result<void> add_build(const blas_build_input& in, std::size_t index, std::uint64_t frame, blas_object& obj) {
+        if (auto v = validate(in, index); !v) return v;
         VkBuildAccelerationStructureFlagsKHR flags = in.prefer_fast_build
                                                          ? VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_BUILD_BIT_KHR
                                                          : VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_TRACE_BIT_KHR;
@@ -201,7 +204,11 @@ private:
         if (in.allow_update) flags |= VK_BUILD_ACCELERATION_STRUCTURE_ALLOW_UPDATE_BIT_KHR;
         detail::blas_job& j = s_.batch.open(index, in.surfaces, flags, VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR);
         const auto sizes = s_.batch.sizes(j);
-        blas_object obj;
+        if (s_.d->SetDebugUtilsObjectNameEXT != nullptr) obj.name = in.name;
+        if (auto c = create_structure(obj, sizes.accelerationStructureSize, build_prefix, index); !c) {
+            s_.batch.discard(j);
+            return c;
+        }
         obj.flags = flags;
         obj.geometry_count = j.geometry_count;
         obj.primitive_count = j.primitive_count;
@@ -209,37 +216,37 @@ private:
         obj.build_size = sizes.accelerationStructureSize;
         obj.build_scratch_size = sizes.buildScratchSize;
         obj.update_scratch_size = sizes.updateScratchSize;
-        if (s_.d->SetDebugUtilsObjectNameEXT != nullptr) obj.name = in.name;
-        if (auto c = create_structure(obj, sizes.accelerationStructureSize, input_name(index).view()); !c) {
-            s_.batch.discard(j);
-            return std::move(c).error();
-        }
         if (in.allow_compaction) obj.compaction_query = s_.compactor.acquire_slot();
         obj.built_frame = frame;
         j.info.dstAccelerationStructure = obj.handle;
         j.scratch_size = sizes.buildScratchSize;
         s_.batch.add(j);
-        return obj;
+        return {};
     }
 
     // The refit-only rules (the surfaces themselves go through the validator).
-    result<void> check_refit(const blas_refit_input& in, const std::string& what) {
-        if (in.object == nullptr || !*in.object) return make_error(errc::invalid_argument, what + ": object is null or empty");
+    result<void> check_refit(const blas_refit_input& in, std::size_t index) {
+        auto fail = [&](errc code, std::string_view problem) {
+            std::string m(input_name(refit_prefix, index).view());
+            m += problem;
+            return make_error(code, std::move(m));
+        };
+        if (in.object == nullptr || !*in.object) return fail(errc::invalid_argument, ": object is null or empty");
         // One build call may not write one structure twice (VUID-vkCmdBuildAccelerationStructuresKHR-
         // dstAccelerationStructure-03698): a repeated object is rejected, the first one is refit.
         for (const detail::blas_job& earlier : s_.batch.jobs())
-            if (earlier.object == in.object)
-                return make_error(errc::invalid_argument, what + ": the same BLAS appears twice in one batch");
+            if (earlier.object == in.object) return fail(errc::invalid_argument, ": the same BLAS appears twice in one batch");
         if ((in.object->flags & VK_BUILD_ACCELERATION_STRUCTURE_ALLOW_UPDATE_BIT_KHR) == 0)
-            return make_error(errc::update_not_allowed, what + ": the BLAS was built without allow_update");
-        return s_.validator.check(in.surfaces, what);
+            return fail(errc::update_not_allowed, ": the BLAS was built without allow_update");
+        if (const surface_fault f = s_.validator.find(in.surfaces))
+            return s_.validator.explain(f, in.surfaces, input_name(refit_prefix, index).view());
+        return {};
     }
 
     // One refit input into the batch: an update, or a full build once rebuild_after_updates refits are reached. A
     // failure leaves the batch as it was; the object is not touched until the batch is recorded.
-    result<blas_refit_outcome> add_refit(const blas_refit_input& in, std::size_t index) {
-        const std::string what = "blas refit " + std::to_string(index);
-        if (auto c = check_refit(in, what); !c) return std::move(c).error();
+    result<void> add_refit(const blas_refit_input& in, std::size_t index, blas_refit_outcome& outcome) {
+        if (auto c = check_refit(in, index); !c) return c;
         blas_object& obj = *in.object;
         const bool rebuild = s_.info.rebuild_after_updates > 0 && obj.update_count >= s_.info.rebuild_after_updates;
         detail::blas_job& j = s_.batch.open(index, in.surfaces, obj.flags,
@@ -247,8 +254,10 @@ private:
                                                    : VK_BUILD_ACCELERATION_STRUCTURE_MODE_UPDATE_KHR);
         if (j.topology != obj.topology_hash) {
             s_.batch.discard(j);
-            return make_error(errc::update_not_allowed, what + ": the surfaces differ from the build (triangle counts, "
-                                                               "formats, index types, max_vertex or opacity); rebuild instead");
+            std::string m(input_name(refit_prefix, index).view());
+            m += ": the surfaces differ from the build (triangle counts, formats, index types, max_vertex or opacity); "
+                 "rebuild instead";
+            return make_error(errc::update_not_allowed, std::move(m));
         }
         j.object = &obj;
         j.info.dstAccelerationStructure = obj.handle;
@@ -262,7 +271,8 @@ private:
             j.scratch_size = obj.update_scratch_size;
         }
         s_.batch.add(j);
-        return rebuild ? blas_refit_outcome::rebuilt : blas_refit_outcome::updated;
+        outcome = rebuild ? blas_refit_outcome::rebuilt : blas_refit_outcome::updated;
+        return {};
     }
 
     // A rebuild of a compacted object: a new full-size structure replaces its own, which is retired into `ring`.
@@ -270,8 +280,7 @@ private:
     result<void> give_full_size(detail::blas_job& j, std::uint64_t frame, Ring& ring) {
         blas_object& obj = *j.object;
         blas_object fresh = obj;
-        if (auto c = create_structure(fresh, obj.build_size, "blas refit " + std::to_string(j.output)); !c)
-            return std::move(c).error();
+        if (auto c = create_structure(fresh, obj.build_size, refit_prefix, j.output); !c) return c;
         detail::retire_to(ring, garbage{obj.handle, obj.storage, VK_NULL_HANDLE}, frame);
         obj.handle = fresh.handle;
         obj.address = fresh.address;
@@ -294,12 +303,14 @@ private:
         }
     }
 
-    // "blas input <index>" in a fixed buffer: errors name the input, and a valid input builds no std::string.
+    // "blas input <index>" / "blas refit <index>" in a fixed buffer, made only when an error names the input: a
+    // valid input formats nothing.
+    static constexpr std::string_view build_prefix = "blas input ";
+    static constexpr std::string_view refit_prefix = "blas refit ";
     struct input_name {
         char text[40];
         std::size_t size = 0;
-        explicit input_name(std::size_t index) noexcept {
-            constexpr std::string_view prefix = "blas input ";
+        input_name(std::string_view prefix, std::size_t index) noexcept {
             prefix.copy(text, prefix.size());
             size = static_cast<std::size_t>(std::to_chars(text + prefix.size(), text + sizeof text, index).ptr - text);
         }
@@ -307,20 +318,20 @@ private:
     };
 
     // Allocates storage and creates a BLAS of `size` bytes into obj (handle, address, storage, size), named
-    // obj.name. The error message starts with `what` (prefixed only on failure).
-    result<void> create_structure(blas_object& obj, VkDeviceSize size, std::string_view what) {
-        static const std::string unnamed;
-        auto c = detail::create_structure(*s_.d, *s_.alloc, size, VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR, unnamed,
-                                          obj.name);
-        if (!c) {
-            rtas::error e = std::move(c).error();
-            e.message.insert(0, what);
+    // obj.name. The error message starts with `prefix` and `index` (formatted only on failure).
+    result<void> create_structure(blas_object& obj, VkDeviceSize size, std::string_view prefix, std::size_t index) {
+        detail::created_structure c;
+        if (auto r = detail::create_structure(*s_.d, *s_.alloc, size, VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR, {},
+                                              obj.name, c);
+            !r) {
+            rtas::error e = std::move(r).error();
+            e.message.insert(0, input_name(prefix, index).view());
             return e;
         }
-        obj.handle = c->handle;
-        obj.address = c->address;
-        obj.storage = c->storage;
-        obj.size = c->size;
+        obj.handle = c.handle;
+        obj.address = c.address;
+        obj.storage = c.storage;
+        obj.size = c.size;
         return {};
     }
 
