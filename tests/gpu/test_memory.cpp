@@ -141,6 +141,44 @@ TEST_CASE("freed ranges are reused, neighbours coalesce, empty blocks follow the
     CHECK(a.stats().device_memory_allocations == 0);
 }
 
+TEST_CASE("first fit over several blocks: a full block refuses at once, and takes requests again once freed") {
+    auto& c = counts();
+    auto a = make({.acceleration_structure_block_size = 1 * MiB, .dedicated_threshold = 1 * MiB, .empty_blocks_kept = 4});
+    auto get = [&](VkDeviceSize sz) {
+        auto r = a.allocate({sz, 256, rv::memory_kind::acceleration_structure});
+        REQUIRE(r);
+        return *r;
+    };
+    // Block 0: three 320 KiB ranges leave a 64 KiB tail; a 320 KiB request searches it once and opens block 1.
+    std::vector<rv::allocation> first;
+    for (int i = 0; i < 3; ++i) first.push_back(get(320 * KiB));
+    const int before = c.allocate_memory;
+    auto second = get(320 * KiB);
+    CHECK(second.buffer != first[0].buffer);
+    CHECK(c.allocate_memory - before == 1);
+    // Block 0 is known full for 320 KiB now; the next one goes to block 1 too, but the small tail still serves.
+    auto third = get(320 * KiB);
+    CHECK(third.buffer == second.buffer);
+    CHECK(third.offset == second.offset + 320 * KiB);
+    auto tail = get(64 * KiB);
+    CHECK(tail.buffer == first[0].buffer);
+    CHECK(tail.offset == 3 * 320 * KiB);
+    // Freeing a range of block 0 reopens it: first fit puts the next request back into the lowest block.
+    a.free(first[1]);
+    auto again = get(320 * KiB);
+    CHECK(again.buffer == first[0].buffer);
+    CHECK(again.offset == first[1].offset);
+    // Two neighbours freed coalesce into a hole larger than either: it is found.
+    a.free(first[0]);
+    a.free(again);
+    auto wide = get(640 * KiB - 256);
+    CHECK(wide.buffer == first[0].buffer);
+    CHECK(wide.offset == 0);
+    CHECK(c.allocate_memory - before == 1);
+    for (const auto& r : {first[2], second, third, tail, wide}) a.free(r);
+    CHECK(a.stats().live_ranges == 0);
+}
+
 TEST_CASE("an injected vkAllocateMemory failure returns out_of_device_memory and leaves the allocator intact") {
     auto& c = counts();
     auto a = make({.scratch_block_size = 1 * MiB});

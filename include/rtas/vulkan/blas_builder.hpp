@@ -204,7 +204,7 @@ private:
         if (in.allow_update) flags |= VK_BUILD_ACCELERATION_STRUCTURE_ALLOW_UPDATE_BIT_KHR;
         detail::blas_job& j = s_.batch.open(index, in.surfaces, flags, VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR);
         const auto sizes = s_.batch.sizes(j);
-        if (s_.d->SetDebugUtilsObjectNameEXT != nullptr) obj.name = in.name;
+        if (s_.d->SetDebugUtilsObjectNameEXT != nullptr && !in.name.empty()) obj.name = in.name;
         if (auto c = create_structure(obj, sizes.accelerationStructureSize, build_prefix, index); !c) {
             s_.batch.discard(j);
             return c;

@@ -8,7 +8,8 @@
 //   memory_block::create() the buffer, the memory type (the first type in memoryTypeBits with the required and
 //                          preferred properties, else with the required ones; on VK_ERROR_OUT_OF_DEVICE_MEMORY the
 //                          next suitable type), allocation, bind, map, address, debug name "rtas block <kind> <i>"
-//   take() / give_back()   first fit over the free list (sorted by offset, coalesced with both neighbours)
+//   take() / give_back()   first fit over the free list (sorted by offset, coalesced with both neighbours); a
+//                          request larger than the block's largest free range is refused without a search
 //   destroy()              frees it (the GPU no longer uses any of its ranges)
 // Plain data. Not thread-safe.
 
@@ -72,6 +73,9 @@ struct memory_block {
     bool coherent = false;        // memory type has HOST_COHERENT
     std::uint32_t live = 0;       // ranges handed out
     std::vector<free_range> free_ranges; // sorted by offset, never adjacent (coalesced)
+    // At least the largest free range's size (exact after a take() that searched the whole list and failed): a full
+    // block refuses larger requests at once, so first fit over many blocks does not walk the full ones' lists.
+    VkDeviceSize largest_free = 0;
 
     // A block of `size` bytes of `kind`, all of it free, named for slot `index`. Errors: vkCreateBuffer's,
     // vkAllocateMemory's (the last type tried), vkBindBufferMemory's, vkMapMemory's, errc::unsupported when no memory
@@ -163,6 +167,7 @@ struct memory_block {
         blk.kind = kind;
         blk.dedicated = dedicated;
         blk.free_ranges.push_back({0, size});
+        blk.largest_free = size;
         blk.name(d, index);
         return blk;
     }
@@ -170,11 +175,16 @@ struct memory_block {
     // First fit: a range of `size` bytes whose offset (align_offset: acceleration structures) or device address
     // (other kinds) is a multiple of `alignment`, written to `out`. False when no free range holds it.
     bool take(VkDeviceSize bytes, VkDeviceSize alignment, bool align_offset, VkDeviceSize& out) {
+        if (bytes > largest_free) return false;
+        VkDeviceSize largest = 0;
         for (std::size_t i = 0; i < free_ranges.size(); ++i) {
             free_range& f = free_ranges[i];
             const VkDeviceSize start = align_offset ? rtas::detail::align_up(f.offset, alignment)
                                                     : rtas::detail::align_up(address + f.offset, alignment) - address;
-            if (start < f.offset || start - f.offset > f.size || f.size - (start - f.offset) < bytes) continue;
+            if (start < f.offset || start - f.offset > f.size || f.size - (start - f.offset) < bytes) {
+                largest = std::max(largest, f.size);
+                continue;
+            }
             const VkDeviceSize head = start - f.offset;
             const VkDeviceSize tail = f.size - head - bytes;
             const VkDeviceSize tail_offset = start + bytes;
@@ -191,6 +201,7 @@ struct memory_block {
             out = start;
             return true;
         }
+        largest_free = largest; // every range was seen
         return false;
     }
 
@@ -204,17 +215,19 @@ struct memory_block {
                     "block_allocator::free: range overlaps a free range");
         const bool merge_prev = it != fr.begin() && std::prev(it)->offset + std::prev(it)->size == offset;
         const bool merge_next = it != fr.end() && offset + bytes == it->offset;
+        VkDeviceSize merged = bytes;
         if (merge_prev && merge_next) {
-            std::prev(it)->size += bytes + it->size;
+            merged = std::prev(it)->size += bytes + it->size;
             fr.erase(it);
         } else if (merge_prev) {
-            std::prev(it)->size += bytes;
+            merged = std::prev(it)->size += bytes;
         } else if (merge_next) {
             it->offset = offset;
-            it->size += bytes;
+            merged = it->size += bytes;
         } else {
             fr.insert(it, free_range{offset, bytes});
         }
+        largest_free = std::max(largest_free, merged);
     }
 
     // Frees the buffer and memory; the slot is free afterwards. Nothing for a free slot.
