@@ -64,6 +64,10 @@ struct blas_object {
     // the structures that replace this one (compaction copy, full-size rebuild of a compacted object) get it too.
     std::string name;
 
+    // User-provided so that a value-initialised object (the builder makes each result in place) runs the member
+    // initialisers above and nothing else: an implicit one would first zero all of it, then initialise the members.
+    blas_object() noexcept {}
+
     explicit operator bool() const noexcept { return handle != VK_NULL_HANDLE; }
 };
 
