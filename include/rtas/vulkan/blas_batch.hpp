@@ -43,11 +43,11 @@
 
 namespace rtas::vk::detail {
 
-// One build or refit of a batch.
+// One build or refit of a batch (its build info is the batch's, blas_batch::info: the infos are the array the build
+// call reads, written in place).
 struct blas_job {
     std::size_t output = 0;         // index of its input (and result)
     blas_object* object = nullptr;  // the object it writes (for refits; builds find theirs through `output`)
-    VkAccelerationStructureBuildGeometryInfoKHR info{};
     std::uint32_t first_geometry = 0;
     std::uint32_t geometry_count = 0;
     std::uint32_t primitive_count = 0;
@@ -91,7 +91,13 @@ public:
     blas_job& open(std::size_t output, std::span<const surface_desc> surfaces, VkBuildAccelerationStructureFlagsKHR flags,
                    VkBuildAccelerationStructureModeKHR mode) {
         state& s = st();
-        if (s.job_count == s.jobs.size()) s.jobs.resize(std::max<std::size_t>(16, s.jobs.size() * 2));
+        if (s.job_count == s.jobs.size()) {
+            const std::size_t n = std::max<std::size_t>(16, s.jobs.size() * 2);
+            s.jobs.resize(n);
+            s.infos.resize(n);
+            s.range_ptrs.resize(n);
+        }
+        VkAccelerationStructureBuildGeometryInfoKHR& i = s.infos[s.job_count];
         blas_job& j = s.jobs[s.job_count++];
         j.output = output;
         j.object = nullptr;
@@ -102,7 +108,6 @@ public:
         j.scratch_size = 0;
         j.needs_fresh = false;
         j.skip = false;
-        VkAccelerationStructureBuildGeometryInfoKHR& i = j.info;
         i.sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_GEOMETRY_INFO_KHR;
         i.pNext = nullptr;
         i.type = VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR;
@@ -128,17 +133,24 @@ public:
         (void)j;
     }
     std::span<blas_job> jobs() noexcept { return {s_->jobs.data(), s_->job_count}; }
+    // The build info of a job of this batch (its structures are the caller's to set).
+    VkAccelerationStructureBuildGeometryInfoKHR& info(const blas_job& j) noexcept {
+        const auto k = static_cast<std::size_t>(&j - s_->jobs.data());
+        RTAS_ASSERT(k < s_->job_count, "blas_batch::info: not a job of this batch");
+        return s_->infos[k];
+    }
 
     // Build sizes of an open job (its geometries as appended by open()).
-    VkAccelerationStructureBuildSizesInfoKHR sizes(blas_job& j) const {
+    VkAccelerationStructureBuildSizesInfoKHR sizes(const blas_job& j) {
         const dispatch& d = *s_->d;
-        j.info.geometryCount = j.geometry_count;
-        j.info.pGeometries = s_->geometries.data() + j.first_geometry;
+        VkAccelerationStructureBuildGeometryInfoKHR& i = info(j);
+        i.geometryCount = j.geometry_count;
+        i.pGeometries = s_->geometries.data() + j.first_geometry;
         auto sizes = make_info<VkAccelerationStructureBuildSizesInfoKHR>(
             VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_BUILD_SIZES_INFO_KHR);
-        d.GetAccelerationStructureBuildSizesKHR(d.device, VK_ACCELERATION_STRUCTURE_BUILD_TYPE_DEVICE_KHR, &j.info,
+        d.GetAccelerationStructureBuildSizesKHR(d.device, VK_ACCELERATION_STRUCTURE_BUILD_TYPE_DEVICE_KHR, &i,
                                                 s_->counts.data() + j.first_geometry, &sizes);
-        j.info.pGeometries = nullptr; // the geometry storage may still move; set again in record()
+        i.pGeometries = nullptr; // the geometry storage may still move; set again in record()
         return sizes;
     }
 
@@ -202,20 +214,30 @@ public:
     void record(VkCommandBuffer cmd, VkPipelineStageFlags src_stages, VkAccessFlags src_access) {
         state& s = st();
         const dispatch& d = *s.d;
-        if (s.infos.size() < s.job_count) {
-            s.infos.resize(s.job_count);
-            s.range_ptrs.resize(s.job_count);
-        }
-        std::uint32_t n = 0;
+        bool skipped = false;
         for (std::size_t k = 0; k < s.job_count; ++k) {
-            blas_job& j = s.jobs[k];
-            if (j.skip) continue;
-            j.info.geometryCount = j.geometry_count;
-            j.info.pGeometries = s.geometries.data() + j.first_geometry;
-            j.info.scratchData.deviceAddress = s.scratch_ranges[k].address;
-            s.infos[n] = j.info;
-            s.range_ptrs[n] = s.ranges.data() + j.first_geometry;
-            ++n;
+            const blas_job& j = s.jobs[k];
+            VkAccelerationStructureBuildGeometryInfoKHR& i = s.infos[k];
+            i.geometryCount = j.geometry_count;
+            i.pGeometries = s.geometries.data() + j.first_geometry;
+            i.scratchData.deviceAddress = s.scratch_ranges[k].address;
+            s.range_ptrs[k] = s.ranges.data() + j.first_geometry;
+            skipped |= j.skip;
+        }
+        const VkAccelerationStructureBuildGeometryInfoKHR* infos = s.infos.data();
+        const VkAccelerationStructureBuildRangeInfoKHR* const* range_ptrs = s.range_ptrs.data();
+        auto n = static_cast<std::uint32_t>(s.job_count);
+        if (skipped) { // a refit whose fresh structure failed: the others go in a copy (infos stay the jobs')
+            s.kept_infos.clear();
+            s.kept_range_ptrs.clear();
+            for (std::size_t k = 0; k < s.job_count; ++k)
+                if (!s.jobs[k].skip) {
+                    s.kept_infos.push_back(s.infos[k]);
+                    s.kept_range_ptrs.push_back(s.range_ptrs[k]);
+                }
+            infos = s.kept_infos.data();
+            range_ptrs = s.kept_range_ptrs.data();
+            n = static_cast<std::uint32_t>(s.kept_infos.size());
         }
         if (n == 0) return;
         // Scratch reuse across batches and frames (build writes -> build writes), and whatever the caller names:
@@ -227,7 +249,7 @@ public:
                             VK_ACCESS_SHADER_READ_BIT;
         d.CmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR | src_stages,
                              VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR, 0, 1, &pre, 0, nullptr, 0, nullptr);
-        d.CmdBuildAccelerationStructuresKHR(cmd, n, s.infos.data(), s.range_ptrs.data());
+        d.CmdBuildAccelerationStructuresKHR(cmd, n, infos, range_ptrs);
         record_blas_write_barrier(d, cmd);
         ++s.batches;
     }
@@ -322,8 +344,10 @@ private:
         std::vector<VkAccelerationStructureGeometryKHR> geometries;
         std::vector<VkAccelerationStructureBuildRangeInfoKHR> ranges;
         std::vector<std::uint32_t> counts;
-        std::vector<VkAccelerationStructureBuildGeometryInfoKHR> infos;
+        std::vector<VkAccelerationStructureBuildGeometryInfoKHR> infos; // one per job, as the build call reads them
         std::vector<const VkAccelerationStructureBuildRangeInfoKHR*> range_ptrs;
+        std::vector<VkAccelerationStructureBuildGeometryInfoKHR> kept_infos; // a batch with skipped jobs: the others
+        std::vector<const VkAccelerationStructureBuildRangeInfoKHR*> kept_range_ptrs;
         std::vector<blas_scratch_range> scratch_ranges;
     };
     struct release_state {

@@ -218,7 +218,7 @@ private:
         obj.update_scratch_size = sizes.updateScratchSize;
         if (in.allow_compaction) obj.compaction_query = s_.compactor.acquire_slot();
         obj.built_frame = frame;
-        j.info.dstAccelerationStructure = obj.handle;
+        s_.batch.info(j).dstAccelerationStructure = obj.handle;
         j.scratch_size = sizes.buildScratchSize;
         s_.batch.add(j);
         return {};
@@ -260,14 +260,14 @@ private:
             return make_error(errc::update_not_allowed, std::move(m));
         }
         j.object = &obj;
-        j.info.dstAccelerationStructure = obj.handle;
+        s_.batch.info(j).dstAccelerationStructure = obj.handle;
         if (rebuild) {
             j.scratch_size = obj.build_scratch_size;
             // A compacted structure is too small for a full build: a full-size one is made once the scratch is
             // placed (so that a scratch failure leaves the object untouched).
             j.needs_fresh = obj.size < obj.build_size;
         } else {
-            j.info.srcAccelerationStructure = obj.handle;
+            s_.batch.info(j).srcAccelerationStructure = obj.handle;
             j.scratch_size = obj.update_scratch_size;
         }
         s_.batch.add(j);
@@ -287,14 +287,14 @@ private:
         obj.storage = fresh.storage;
         obj.size = fresh.size;
         obj.compacted = false;
-        j.info.dstAccelerationStructure = obj.handle;
+        s_.batch.info(j).dstAccelerationStructure = obj.handle;
         return {};
     }
 
     void count_refit(const detail::blas_job& j, std::uint64_t frame) {
         blas_object& obj = *j.object;
         obj.built_frame = frame;
-        if (j.info.mode == VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR) {
+        if (s_.batch.info(j).mode == VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR) {
             obj.update_count = 0;
             ++s_.rebuilds;
         } else {
