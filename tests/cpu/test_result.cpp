@@ -191,6 +191,24 @@ TEST_CASE("result<T> with a move-only T") {
     CHECK(bad.error().message == "full");
 }
 
+TEST_CASE("result<T> made in place: the value is constructed from the arguments, never moved in") {
+    struct pinned { // neither copyable nor movable: only an in-place construction compiles
+        int a;
+        std::string b;
+        pinned(int x, std::string y) : a(x), b(std::move(y)) {}
+        pinned(const pinned&) = delete;
+        pinned& operator=(const pinned&) = delete;
+    };
+    const rtas::result<pinned> r(std::in_place, 4, "four");
+    REQUIRE(r);
+    CHECK(r->a == 4);
+    CHECK(r->b == "four");
+    const rtas::result<std::string> empty(std::in_place); // value-initialised
+    REQUIRE(empty);
+    CHECK(empty->empty());
+    static_assert(!std::is_convertible_v<std::in_place_t, rtas::result<int>>, "the in-place constructor is explicit");
+}
+
 TEST_CASE("result<void>: default ok, or an error") {
     const rtas::result<void> ok;
     CHECK(ok.has_value());

@@ -89,6 +89,53 @@ TEST_CASE("validator: each rule, its errc, and a message that names what it was 
     CHECK(contains(v.check(std::span(&empty, 1), "mesh 800").error().message, "no triangles"));
 }
 
+TEST_CASE("validator: find() names the rule and the surface without formatting; explain() gives check()'s error") {
+    const rtas::surface_validator v({.max_geometry_count = 2, .max_primitive_count = 100});
+    const rtas::surface_desc ok = test::make_surface(0, 0, 4);
+    using rule = rtas::surface_rule;
+    auto at_1 = [&](auto mutate, rule expected) {
+        rtas::surface_desc d = ok;
+        mutate(d);
+        const rtas::surface_desc two[] = {ok, d};
+        const rtas::surface_fault f = v.find(two);
+        CHECK(static_cast<bool>(f));
+        CHECK(f.rule == expected);
+        CHECK(f.surface == 1);
+        const auto checked = v.check(two, "mesh 800");
+        REQUIRE_FALSE(checked);
+        const rtas::error e = v.explain(f, two, "mesh 800");
+        CHECK(e.code == checked.code());
+        CHECK(e.message == checked.error().message);
+    };
+    at_1([](auto& d) { d.index = static_cast<rtas::index_type>(9); }, rule::index_type);
+    at_1([](auto& d) { d.vertex_format = VK_FORMAT_UNDEFINED; }, rule::vertex_format);
+    at_1([](auto& d) { d.vertex_format = VK_FORMAT_R8G8B8A8_UNORM; }, rule::vertex_format_unsupported);
+    at_1([](auto& d) { d.vertex_address = 0; }, rule::vertex_address_null);
+    at_1([](auto& d) { d.vertex_address += 2; }, rule::vertex_address_alignment);
+    at_1([](auto& d) { d.vertex_stride = 0; }, rule::vertex_stride_zero);
+    at_1([](auto& d) { d.vertex_stride = 6; }, rule::vertex_stride_alignment);
+    at_1([](auto& d) { d.vertex_stride = 1ull << 33; }, rule::vertex_stride_range);
+    at_1([](auto& d) { d.index = rtas::index_type::none; d.max_vertex = 5; }, rule::max_vertex);
+    at_1([](auto& d) { d.index_address = 0; }, rule::index_address_null);
+    at_1([](auto& d) { d.index_address += 2; }, rule::index_address_alignment);
+    // Per-BLAS rules, once every surface passed.
+    const rtas::surface_desc three[] = {ok, ok, ok};
+    CHECK(v.find(three).rule == rule::geometry_count);
+    CHECK(v.explain(v.find(three), three, "x").message == v.check(three, "x").error().message);
+    rtas::surface_desc big = ok;
+    big.triangle_count = 101;
+    big.max_vertex = 1000;
+    CHECK(v.find(std::span(&big, 1)).rule == rule::primitive_count);
+    CHECK(v.find(std::span<const rtas::surface_desc>{}).rule == rule::no_surfaces);
+    rtas::surface_desc empty = ok;
+    empty.triangle_count = 0;
+    CHECK(v.find(std::span(&empty, 1)).rule == rule::no_triangles);
+    // A valid BLAS: no fault, and the surface-only rules pass a surface without triangles.
+    CHECK_FALSE(v.find(std::span(&ok, 1)));
+    CHECK(v.find(empty) == rule::none);
+    static_assert(rtas::surface_validator{}.find(rtas::surface_desc{}) == rule::none, "find() is usable in constant expressions");
+}
+
 TEST_CASE("cache: a corrupt index_type is an error, not a division by zero") {
     cache c;
     flat::mesh m{.id = 5, .surfaces = {test::make_surface(0, 0, 4)}, .buffers = {}};
