@@ -471,6 +471,16 @@ def bars(svg, xs_box, ys, groups, series, value_fmt):
             svg.text(x0 + g * gw + gw / 2, ys.a + 16 + 13 * i, line, size=10, anchor="middle")
 
 
+def value_axis(svg, xs, ys, label, label_offset):
+    """The value axis of a bar chart: grid lines at ys's ticks, the two axis lines, the label left of the axis."""
+    for t in ys.ticks():
+        svg.line(xs.a, ys(t), xs.b, ys(t), stroke="#e3e3e3")
+        svg.text(xs.a - 7, ys(t) + 4, fmt_tick(t), size=11, anchor="end")
+    svg.line(xs.a, ys.a, xs.b, ys.a)
+    svg.line(xs.a, ys.a, xs.a, ys.b)
+    svg.text(xs.a - label_offset, (ys.a + ys.b) / 2, label, size=12, anchor="middle", rotate=True)
+
+
 def plot_trace(data, names):
     """P8: trace time of Morton-ordered against shuffled instances, per tracer and instance count."""
     sec = data["sections"]
@@ -484,12 +494,7 @@ def plot_trace(data, names):
     head(svg, data, "P8: trace time by instance order (%s rays, closest hit)" % fmt_tick(sec[names[0]]["rays"]))
     xs = Scale(0, 1, 80, svg.width - 170)
     ys = Scale(*log_range([x for _, vs in groups for x in vs], 1e-3), 350, 70, log=True)
-    for t in ys.ticks():
-        svg.line(xs.a, ys(t), xs.b, ys(t), stroke="#e3e3e3")
-        svg.text(xs.a - 7, ys(t) + 4, fmt_tick(t), size=11, anchor="end")
-    svg.line(xs.a, ys.a, xs.b, ys.a)
-    svg.line(xs.a, ys.a, xs.a, ys.b)
-    svg.text(xs.a - 46, (ys.a + ys.b) / 2, "trace time (ms, log)", size=12, anchor="middle", rotate=True)
+    value_axis(svg, xs, ys, "trace time (ms, log)", 46)
     series = [("Morton-ordered", PALETTE[0]), ("shuffled", PALETTE[1])]
     bars(svg, (xs.a, xs.b), ys, groups, series, fmt_ms)
     legend(svg, xs.b + 20, 90, [(c, None, n, []) for n, c in series])
@@ -528,12 +533,7 @@ def plot_frame(data, names):
         top = 80 + 330 * i
         xs = Scale(0, 1, 80, width - 170)
         ys = Scale(*log_range([x for _, vs in groups for x in vs if x], 1e-4), top + 250, top + 20, log=True)
-        for t in ys.ticks():
-            svg.line(xs.a, ys(t), xs.b, ys(t), stroke="#e3e3e3")
-            svg.text(xs.a - 7, ys(t) + 4, fmt_tick(t), size=11, anchor="end")
-        svg.line(xs.a, ys.a, xs.b, ys.a)
-        svg.line(xs.a, ys.a, xs.a, ys.b)
-        svg.text(xs.a - 56, (ys.a + ys.b) / 2, "ms per frame (log)", size=12, anchor="middle", rotate=True)
+        value_axis(svg, xs, ys, "ms per frame (log)", 56)
         svg.text(xs.a, top + 10, "%s instances" % fmt_n(n), size=13, weight="bold")
         bars(svg, (xs.a, xs.b), ys, groups, series, fmt_ms)
         gw = (xs.b - xs.a) / max(len(groups), 1)

@@ -33,6 +33,17 @@ struct stream_mesh {
     const rtas::surface_desc* surface = nullptr;
     std::uint64_t bytes = 0; // the byte estimate the build queue sees; 0: rtas's default (triangles x 128)
 };
+
+// One stream mesh per surface of `m` (keys 1..n), and the triangles of all of them in `total`.
+std::vector<stream_mesh> stream_meshes(const mesh_set& m, std::uint64_t& total) {
+    std::vector<stream_mesh> meshes(m.surfaces.size());
+    total = 0;
+    for (std::size_t i = 0; i < meshes.size(); ++i) {
+        meshes[i] = {i + 1, &m.surfaces[i]};
+        total += m.surfaces[i].triangle_count;
+    }
+    return meshes;
+}
 } // namespace
 } // namespace bench_gpu
 
@@ -364,12 +375,8 @@ void bench_budget(context& c, const options& opt, std::uint32_t count, double bu
     // The mixed set's sizes, scaled down in quick mode (see the header comment).
     const std::vector<std::uint32_t> tris = opt.quick ? squeezed_triangles(count, 2000) : mixed_triangles(count);
     mesh_set m = make_meshes(c, tris);
-    std::vector<stream_mesh> meshes(count);
     std::uint64_t total = 0;
-    for (std::uint32_t i = 0; i < count; ++i) {
-        meshes[i] = {i + 1, &m.surfaces[i]};
-        total += m.surfaces[i].triangle_count;
-    }
+    std::vector<stream_mesh> meshes = stream_meshes(m, total);
     const double cap = 1.25 * budget_ms;
     std::printf("  %" PRIu64 " triangles in all, %u..%u per mesh; cap = 1.25 x budget = %.2f ms (p95 of frames with BLAS work)\n",
                 total, *std::min_element(tris.begin(), tris.end()), *std::max_element(tris.begin(), tris.end()), cap);
@@ -446,12 +453,8 @@ void bench_stream(context& c, const options& opt, std::uint32_t count, double bu
     std::uint32_t heroes = 0;
     for (std::uint32_t i = 50; i < count; i += 100, ++heroes) tris[i] = hero;
     mesh_set set = make_meshes(c, tris);
-    std::vector<stream_mesh> meshes(count);
     std::uint64_t total = 0;
-    for (std::uint32_t i = 0; i < count; ++i) {
-        meshes[i] = {i + 1, &set.surfaces[i]};
-        total += set.surfaces[i].triangle_count;
-    }
+    std::vector<stream_mesh> meshes = stream_meshes(set, total);
     const std::vector<std::uint64_t> arrival = stream_arrivals(count);
     const double cap = 1.25 * budget_ms;
 
