@@ -236,14 +236,7 @@ public:
     result<void> on_blas_ready(const MeshKey& mesh, std::uint64_t address, std::optional<aabb> local_bounds = std::nullopt) {
         if (address == 0) return make_error(errc::invalid_argument, "instance_set::on_blas_ready: BLAS address 0");
         const std::uint32_t m = mesh_entry(mesh);
-        auto& me = meshes_[m];
-        const aabb bounds = local_bounds ? *local_bounds : me.bounds;
-        if (me.ready && me.address == address && std::memcmp(&me.bounds, &bounds, sizeof(aabb)) == 0) return {};
-        me.ready = true;
-        me.address = address;
-        me.set_bounds(bounds);
-        rewrite_instances(m);
-        ++stats_.mesh_events;
+        set_mesh_state(m, address, local_bounds ? *local_bounds : meshes_[m].bounds, /*rebox=*/true);
         return {};
     }
     // The mesh's object-space box, known apart from its BLAS (the manager passes mesh_traits::bounds when an
@@ -257,12 +250,8 @@ public:
     void on_blas_gone(const MeshKey& mesh) noexcept {
         const std::uint32_t m = meshes_.find(detail::mesh_key_bits(mesh));
         if (m == npos) return;
-        auto& me = meshes_[m];
-        if (!me.ready) return;
-        me.ready = false;
-        me.address = 0;
-        rewrite_instances(m);
-        ++stats_.mesh_events;
+        if (!meshes_[m].ready) return;
+        set_mesh_state(m, 0, meshes_[m].bounds, /*rebox=*/false);
         meshes_.release_if_unused(m);
     }
     // The BLAS of `mesh` changed in place (a refit that kept its address): the records are unchanged, but the TLAS
@@ -467,16 +456,20 @@ private:
     }
     // The mesh's state as add(p, mesh) was told it: on_blas_ready / on_blas_gone without their lookups.
     void apply_mesh_state(std::uint32_t m, const instance_mesh_state& ms) noexcept {
+        set_mesh_state(m, ms.address, ms.bounds.empty() ? meshes_[m].bounds : ms.bounds, /*rebox=*/false);
+    }
+    // Mesh m's BLAS is at `address` (0: none ready) and its object-space box is `bounds`. When its readiness or its
+    // address changed, its instances are rewritten (one mesh event); when only the box changed, they are rewritten
+    // too if `rebox` (their refit growth measured with the new box now), else at their next move or rebuild.
+    void set_mesh_state(std::uint32_t m, std::uint64_t address, const aabb& bounds, bool rebox) noexcept {
         auto& me = meshes_[m];
-        const aabb bounds = ms.bounds.empty() ? me.bounds : ms.bounds;
-        const bool ready = ms.address != 0;
-        if (me.ready == ready && me.address == ms.address && std::memcmp(&me.bounds, &bounds, sizeof(aabb)) == 0)
-            return;
-        const bool rewrite = me.ready != ready || me.address != ms.address;
+        const bool ready = address != 0;
+        const bool blas_changed = me.ready != ready || me.address != address;
+        if (!blas_changed && std::memcmp(&me.bounds, &bounds, sizeof(aabb)) == 0) return;
         me.ready = ready;
-        me.address = ms.address;
+        me.address = address;
         me.set_bounds(bounds);
-        if (rewrite) {
+        if (blas_changed || rebox) {
             rewrite_instances(m);
             ++stats_.mesh_events;
         }
