@@ -226,11 +226,7 @@ private:
 
     // The refit-only rules (the surfaces themselves go through the validator).
     result<void> check_refit(const blas_refit_input& in, std::size_t index) {
-        auto fail = [&](errc code, std::string_view problem) {
-            std::string m(input_name(refit_prefix, index).view());
-            m += problem;
-            return make_error(code, std::move(m));
-        };
+        auto fail = [&](errc code, std::string_view problem) { return input_error(code, refit_prefix, index, problem); };
         if (in.object == nullptr || !*in.object) return fail(errc::invalid_argument, ": object is null or empty");
         // One build call may not write one structure twice (VUID-vkCmdBuildAccelerationStructuresKHR-
         // dstAccelerationStructure-03698): a repeated object is rejected, the first one is refit.
@@ -254,10 +250,9 @@ private:
                                                    : VK_BUILD_ACCELERATION_STRUCTURE_MODE_UPDATE_KHR);
         if (j.topology != obj.topology_hash) {
             s_.batch.discard(j);
-            std::string m(input_name(refit_prefix, index).view());
-            m += ": the surfaces differ from the build (triangle counts, formats, index types, max_vertex or opacity); "
-                 "rebuild instead";
-            return make_error(errc::update_not_allowed, std::move(m));
+            return input_error(errc::update_not_allowed, refit_prefix, index,
+                               ": the surfaces differ from the build (triangle counts, formats, index types, "
+                               "max_vertex or opacity); rebuild instead");
         }
         j.object = &obj;
         s_.batch.info(j).dstAccelerationStructure = obj.handle;
@@ -316,6 +311,13 @@ private:
         }
         std::string_view view() const noexcept { return {text, size}; }
     };
+
+    // An error naming the input: "<prefix><index><problem>".
+    static rtas::error input_error(errc code, std::string_view prefix, std::size_t index, std::string_view problem) {
+        std::string m(input_name(prefix, index).view());
+        m += problem;
+        return make_error(code, std::move(m));
+    }
 
     // Allocates storage and creates a BLAS of `size` bytes into obj (handle, address, storage, size), named
     // obj.name. The error message starts with `prefix` and `index` (formatted only on failure).
