@@ -8,6 +8,12 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
+
+#if defined(__SSE2__) || defined(_M_X64)
+#  include <emmintrin.h>
+#  define RTAS_AABB_SSE2 1
+#endif
 
 #include "rtas/transform.hpp"
 
@@ -86,8 +92,35 @@ inline float box_growth(const centred_box& built, const centred_box& now) noexce
     }
     return g;
 }
+// box_growth(built, transform_box(t, local)): how much an instance of a mesh with object-space box `local`, placed
+// by t, grew its box at the build. With SSE2 the three axes go in one register (the transform's rows transposed to
+// columns), in the same order of operations as the scalar form, so the two give the same value. Branch-free.
+inline float growth_at(const transform3x4& t, const centred_box& local, const centred_box& built) noexcept {
+#if defined(RTAS_AABB_SSE2)
+    __m128 c0 = _mm_loadu_ps(t.m[0]), c1 = _mm_loadu_ps(t.m[1]), c2 = _mm_loadu_ps(t.m[2]), c3 = _mm_setzero_ps();
+    _MM_TRANSPOSE4_PS(c0, c1, c2, c3); // c0..c2: the linear part's columns, c3: the translation; lane 3 zero
+    const __m128 sign = _mm_set1_ps(-0.0f);
+    const __m128 c = _mm_add_ps(_mm_add_ps(_mm_add_ps(c3, _mm_mul_ps(c0, _mm_set1_ps(local.c[0]))),
+                                           _mm_mul_ps(c1, _mm_set1_ps(local.c[1]))),
+                                _mm_mul_ps(c2, _mm_set1_ps(local.c[2])));
+    const __m128 e = _mm_add_ps(_mm_add_ps(_mm_mul_ps(_mm_andnot_ps(sign, c0), _mm_set1_ps(local.e[0])),
+                                           _mm_mul_ps(_mm_andnot_ps(sign, c1), _mm_set1_ps(local.e[1]))),
+                                _mm_mul_ps(_mm_andnot_ps(sign, c2), _mm_set1_ps(local.e[2])));
+    const __m128 d = _mm_sub_ps(c, _mm_set_ps(0, built.c[2], built.c[1], built.c[0]));
+    const __m128 k = _mm_sub_ps(e, _mm_set_ps(0, built.e[2], built.e[1], built.e[0]));
+    const __m128 g = _mm_add_ps(k, _mm_mul_ps(_mm_set1_ps(0.5f), _mm_add_ps(_mm_andnot_ps(sign, _mm_add_ps(d, k)),
+                                                                           _mm_andnot_ps(sign, _mm_sub_ps(k, d)))));
+    // (g0 + g1) + g2 in lane 0, the scalar form's order.
+    const __m128 g01 = _mm_add_ss(g, _mm_shuffle_ps(g, g, _MM_SHUFFLE(1, 1, 1, 1)));
+    return _mm_cvtss_f32(_mm_add_ss(g01, _mm_shuffle_ps(g, g, _MM_SHUFFLE(2, 2, 2, 2))));
+#else
+    return box_growth(built, transform_box(t, local));
+#endif
+}
 } // namespace detail
 
 } // namespace rtas
+
+#undef RTAS_AABB_SSE2
 
 #endif // RTAS_AABB_HPP

@@ -176,28 +176,28 @@ public:
 
     // Moves every live instance at once: ts[i] is the transform of the instance whose handle has index i (handles()
     // answers the live handle at each index; an entry at an index with no live instance is ignored). For frames
-    // where most instances move: one pass in index order, no handle to check per instance. The slots are in
-    // spatial order, not index order, so each moved record is a random access: at sizes past the caches that, not
-    // the work, sets the cost (docs/PERFORMANCE.md). ts.size() must be handles().size(). Errors, nothing changed:
-    // errc::invalid_argument (another size), errc::non_finite_transform (a live instance's transform holds NaN or
-    // infinity; the message names its index). Setting the transforms they already have changes nothing.
-    // O(handles().size()); allocation-free.
+    // where most instances move: one pass over the slots in slot order (each slot keeps its owner's transform
+    // beside its record), reading ts through the slots' owners, with no handle to check per instance; the set's
+    // own memory is read and written sequentially, ts is read in slot order (its entries read ahead).
+    // ts.size() must be handles().size(). Errors, nothing changed: errc::invalid_argument (another size),
+    // errc::non_finite_transform (a live instance's transform holds NaN or infinity; the message names its index).
+    // Setting the transforms they already have changes nothing. O(handles().size() + slots()); allocation-free.
     result<void> set_all_transforms(std::span<const transform3x4> ts) {
         const std::size_t k = nodes_.size();
         if (ts.size() != k)
             return make_error(errc::invalid_argument, "instance_set::set_all_transforms: " + std::to_string(ts.size()) +
                                                           " transforms for " + std::to_string(k) +
                                                           " handle indices (handles().size())");
-        for (std::size_t i = 0; i < k; ++i)
-            if (handles_[i].valid() && !detail::finite(ts[i]))
-                return make_error(errc::non_finite_transform, "instance_set::set_all_transforms: transform " +
-                                                                  std::to_string(i) + " holds NaN or infinity");
-        double growth = 0;
-        for (std::size_t i = 0; i < k; ++i) {
-            node& nd = nodes_[i];
-            if (nd.live) move(nd, ts[i], growth);
-        }
-        slots_.add_growth(growth);
+        // Validation without a branch per entry; the index is looked for only when one is bad.
+        bool bad = false;
+        for (std::size_t i = 0; i < k; ++i) bad |= handles_[i].valid() & !detail::finite(ts[i]);
+        if (bad)
+            for (std::size_t i = 0; i < k; ++i)
+                if (handles_[i].valid() && !detail::finite(ts[i]))
+                    return make_error(errc::non_finite_transform, "instance_set::set_all_transforms: transform " +
+                                                                      std::to_string(i) + " holds NaN or infinity");
+        slots_.add_growth(slots_.move_in_slot_order(ts, [this](std::uint32_t s) noexcept { return slots_.owner(s); },
+                                                    source()));
         return {};
     }
     // Per handle index, the live instance's handle, or an invalid one (valid() false) where none lives: the indices
@@ -209,7 +209,7 @@ public:
     // errc::out_of_range. O(1); allocation-free.
     result<void> set_fields(instance_handle h, const instance_fields& f) {
         if (!live(h)) return stale("set_fields");
-        if (auto e = check(nodes_[h.index].transform, f, "set_fields")) return std::move(*e);
+        if (auto e = check(slots_.transform(nodes_[h.index].slot), f, "set_fields")) return std::move(*e);
         node& nd = nodes_[h.index];
         if (nd.fields == f) return {};
         nd.fields = f;
@@ -221,7 +221,7 @@ public:
     result<placement> get(instance_handle h) const {
         if (!live(h)) return stale("get");
         const node& nd = nodes_[h.index];
-        return placement{meshes_[nd.mesh].key, nd.transform, nd.fields};
+        return placement{meshes_[nd.mesh].key, slots_.transform(nd.slot), nd.fields};
     }
     bool contains(instance_handle h) const noexcept { return live(h); }
     // The slot (record index) an instance occupies now; it changes only at a rebuild. npos-like 0xFFFFFFFF if stale.
@@ -329,8 +329,8 @@ private:
     // Pairs ahead that set_transforms prefetches.
     static constexpr std::size_t prefetch_distance = 16;
 
+    // An instance by handle index; its transform lives with its slot (detail::instance_slots).
     struct node {
-        transform3x4 transform = identity_transform;
         instance_fields fields{};
         std::uint32_t mesh = npos;
         std::uint32_t slot = npos;
@@ -346,17 +346,16 @@ private:
 
         // No instance, or its mesh has no ready BLAS.
         bool hole(std::uint32_t n) const noexcept { return n == npos || !set.meshes_[set.nodes_[n].mesh].ready; }
-        instance_record record(std::uint32_t n, const instance_record& now) const noexcept {
+        instance_record record(std::uint32_t n, const transform3x4& t) const noexcept {
             instance_record r{};
             if (!hole(n)) {
                 const node& nd = set.nodes_[n];
-                r.transform = nd.transform;
+                r.transform = t;
                 put_fields(r, detail::fields_word(nd.fields.custom_index, nd.fields.mask, nd.fields.sbt_offset,
                                                   nd.fields.flags));
                 r.blas_address = set.meshes_[nd.mesh].address;
             } else {
                 // A hole: a point at the translation (a removed one keeps its last), invisible to every ray.
-                const transform3x4& t = n != npos ? set.nodes_[n].transform : now.transform;
                 r.transform = detail::hole_transform(t);
                 put_fields(r, 0);
                 r.blas_address = set.info_.hole_address;
@@ -367,7 +366,8 @@ private:
         detail::centred_box bounds(std::uint32_t n) const noexcept {
             return hole(n) ? detail::centred_box{} : set.meshes_[set.nodes_[n].mesh].box;
         }
-        const transform3x4& transform(std::uint32_t n) const noexcept { return set.nodes_[n].transform; }
+        bool mesh_ready(std::uint32_t m) const noexcept { return set.meshes_[m].ready; }
+        const detail::centred_box& mesh_box(std::uint32_t m) const noexcept { return set.meshes_[m].box; }
         void moved(std::uint32_t n, std::uint32_t slot) const noexcept { set.nodes_[n].slot = slot; }
 
         // The four bit-fields as one 8-byte store, as the packer writes them (instance_record.hpp pins the layout).
@@ -408,9 +408,7 @@ private:
     }
     // Node nd (live) moves to t: its record's transform and its slot's refit-quality state follow; the change of
     // the summed growth is added to `growth` (the caller hands it to the slots once per call).
-    void move(node& nd, const transform3x4& t, double& growth) noexcept {
-        if (std::memcmp(&nd.transform, &t, sizeof t) == 0) return;
-        nd.transform = t;
+    void move(const node& nd, const transform3x4& t, double& growth) noexcept {
         const auto& me = meshes_[nd.mesh];
         slots_.move(nd.slot, t, !me.ready, me.box, growth);
     }
@@ -443,10 +441,9 @@ private:
             free_nodes_.pop_back();
         }
         node& nd = nodes_[n];
-        nd.transform = p.transform;
         nd.fields = p.fields;
         nd.mesh = m;
-        nd.slot = slots_.take(n);
+        nd.slot = slots_.take(n, m, p.transform);
         nd.live = true;
         handles_[n] = instance_handle{n, nd.generation};
         meshes_.link(nodes_, n, m);

@@ -1,18 +1,19 @@
 #ifndef RTAS_DETAIL_INSTANCE_SLOTS_HPP
 #define RTAS_DETAIL_INSTANCE_SLOTS_HPP
 
-// Internal: the retained instance set's slot layout. The dense record array (the TLAS's instance buffer), the owner
-// of each slot (an instance node index, or npos for a dead hole), the free dead slots, the changed slots
-// (dirty_bitmap) and the state rtas::decide reads: what was built (count, each slot's activity and box) and how far
-// it has drifted (dead holes, activity flips, summed box growth). collect() decides, rebuilds when told to
-// (compacting dead holes away and ordering the live instances along a Morton curve of their translations,
+// Internal: the retained instance set's slot layout. The dense record array (the TLAS's instance buffer), and per
+// slot its owner (an instance node index, or npos for a dead hole), the owner's mesh entry and transform (kept here,
+// beside the record, so that a pass over the slots in slot order touches memory sequentially), the free dead slots,
+// the changed slots (dirty_bitmap) and the state rtas::decide reads: what was built (count, each slot's activity and
+// box) and how far it has drifted (dead holes, activity flips, summed box growth). collect() decides, rebuilds when
+// told to (compacting dead holes away and ordering the live instances along a Morton curve of their translations,
 // detail::spatial_order) and answers the changed runs; stage() copies them out.
 //
-// The set stays the source of what a slot must hold: each call that writes records takes a Source with
+// The set stays the source of the rest of what a slot must hold: each call that writes records takes a Source with
 //   bool hole(owner)                                   no instance (npos), or its mesh has no ready BLAS
-//   instance_record record(owner, const instance_record& now)  what the slot must hold (a hole keeps now's point)
+//   instance_record record(owner, const transform3x4& t)  what the slot must hold with transform t (a hole: t's point)
 //   centred_box bounds(owner)                          the owner's mesh's object-space box (zero: unknown)
-//   const transform3x4& transform(owner)               the owner's transform (live owners only)
+//   bool mesh_ready(mesh), const centred_box& mesh_box(mesh)   a mesh entry's readiness and object-space box
 //   void moved(owner, slot)                            a rebuild moved the owner to slot
 // Allocation: reserve() allocates first and commits by swaps; collect allocates only for a rebuild past the peak.
 
@@ -20,6 +21,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <cstring>
+#include <new>
 #include <span>
 #include <string>
 #include <vector>
@@ -34,6 +36,13 @@
 #include "rtas/instance_types.hpp"
 #include "rtas/result.hpp"
 
+// The per-slot move, inlined into the loops that call it (a call per slot would keep the summed growth in memory).
+#if defined(__GNUC__) || defined(__clang__)
+#  define RTAS_SLOTS_INLINE [[gnu::always_inline]] inline
+#else
+#  define RTAS_SLOTS_INLINE inline
+#endif
+
 namespace rtas::detail {
 
 // A hole's transform: the point at t's translation (the linear part collapsed to 0), so it stays where its
@@ -41,6 +50,24 @@ namespace rtas::detail {
 inline transform3x4 hole_transform(const transform3x4& t) noexcept {
     return transform3x4{{{0, 0, 0, t.m[0][3]}, {0, 0, 0, t.m[1][3]}, {0, 0, 0, t.m[2][3]}}};
 }
+
+// std::allocator with a fixed alignment: the record array starts on a cache line, so that each 64-byte record is one
+// line (a random record write then moves one line, not two).
+template <class T, std::size_t Align>
+struct aligned_allocator {
+    using value_type = T;
+    template <class U>
+    struct rebind {
+        using other = aligned_allocator<U, Align>;
+    };
+    aligned_allocator() noexcept = default;
+    template <class U>
+    aligned_allocator(const aligned_allocator<U, Align>&) noexcept {}
+    T* allocate(std::size_t n) { return static_cast<T*>(::operator new(n * sizeof(T), std::align_val_t{Align})); }
+    void deallocate(T* p, std::size_t) noexcept { ::operator delete(p, std::align_val_t{Align}); }
+    template <class U>
+    friend bool operator==(const aligned_allocator&, const aligned_allocator<U, Align>&) noexcept { return true; }
+};
 
 class instance_slots {
 public:
@@ -51,7 +78,7 @@ public:
         if (n <= records_.size()) return;
         std::size_t cap = std::max<std::size_t>(records_.size() * 2, 64);
         while (cap < n) cap *= 2;
-        std::vector<instance_record> rec(records_);
+        record_array rec(records_);
         rec.resize(cap);
         std::vector<slot_state> st(slot_);
         st.resize(cap);
@@ -63,8 +90,9 @@ public:
     }
     // Whether take() needs a new slot (then reserve(slots() + 1) first).
     bool needs_new_slot() const noexcept { return free_.empty(); }
-    // A slot for `owner`: a dead one if any, else the next past slots(). Call write() next.
-    std::uint32_t take(std::uint32_t owner) noexcept {
+    // A slot for `owner` (of mesh entry `mesh`, at t): a dead one if any, else the next past slots(). Call write()
+    // next.
+    std::uint32_t take(std::uint32_t owner, std::uint32_t mesh, const transform3x4& t) noexcept {
         std::uint32_t s;
         if (free_.empty()) {
             s = st_.slots++;
@@ -74,10 +102,12 @@ public:
             if (s < st_.built_slots) --st_.dead_holes;
         }
         slot_[s].owner = owner;
+        slot_[s].mesh = mesh;
+        slot_[s].transform = t;
         return s;
     }
     // Slot s loses its owner: the newest slot, never built, is dropped (an add and remove within one frame cost
-    // nothing); any other becomes a dead hole this frame.
+    // nothing); any other becomes a dead hole this frame (a point at its last translation).
     template <class Source>
     void release(std::uint32_t s, const Source& src) noexcept {
         slot_[s].owner = npos;
@@ -96,42 +126,71 @@ public:
     void write(std::uint32_t s, const Source& src) noexcept {
         const std::uint32_t owner = slot_[s].owner;
         instance_record& cur = records_[s];
-        const instance_record r = src.record(owner, cur);
+        const instance_record r = src.record(owner, slot_[s].transform);
         if (std::memcmp(&cur, &r, sizeof r) == 0) return;
         if (s < st_.built_slots) {
             slot_state& q = slot_[s];
             const bool was = (cur.blas_address != 0) != q.built_active;
             const bool now = (r.blas_address != 0) != q.built_active;
             st_.activity_flips = st_.activity_flips - std::uint32_t(was) + std::uint32_t(now);
-            const float g = src.hole(owner) ? 0.0f : box_growth(q.built, transform_box(r.transform, src.bounds(owner)));
+            const float g = src.hole(owner) ? 0.0f : growth_at(r.transform, src.bounds(owner), q.built);
             st_.growth += double(g) - double(q.growth);
             q.growth = g;
         }
         cur = r;
         dirty_.mark(s);
     }
-    // Slot s's owner moved to t, nothing else changed (its mesh, fields and readiness are as the record has them):
+    // Slot s's owner moves to t, nothing else changed (its mesh, fields and readiness are as the record has them):
     // what write() does, for the transform alone; the change of the summed growth is added to `growth` (hand the
     // sum to add_growth()). hole: the owner's mesh has no ready BLAS (the record keeps the point at t's
-    // translation); local: its mesh's object-space box. An active record's transform is its owner's, so a moved
-    // owner always changes it.
-    void move(std::uint32_t s, const transform3x4& t, bool hole, const centred_box& local, double& growth) noexcept {
+    // translation); local: its mesh's object-space box. The transform it already has changes nothing.
+    RTAS_SLOTS_INLINE void move(std::uint32_t s, const transform3x4& t, bool hole, const centred_box& local,
+                                double& growth) noexcept {
+        slot_state& q = slot_[s];
+        if (std::memcmp(&q.transform, &t, sizeof t) == 0) return;
+        q.transform = t;
         instance_record& cur = records_[s];
         if (hole) {
             const transform3x4 h = hole_transform(t);
             if (std::memcmp(&cur.transform, &h, sizeof h) == 0) return;
             cur.transform = h;
         } else {
-            cur.transform = t;
+            cur.transform = t; // an active record's transform is its owner's: it changed
         }
         if (s < st_.built_slots) { // activity is unchanged: the address is
-            slot_state& q = slot_[s];
-            const float g = hole ? 0.0f : box_growth(q.built, transform_box(t, local));
+            const float g = hole ? 0.0f : growth_at(t, local, q.built);
             growth += double(g) - double(q.growth);
             q.growth = g;
         }
         dirty_.mark(s);
     }
+    // Moves owners in slot order: slot s's owner moves to ts[index(s)] (as move() does), or stays where
+    // index(s) is npos; index(s) must be npos for a dead slot. One sequential pass over the slots and records, the
+    // transforms read ahead; ts itself is read in whatever order the indices give. Returns the change of the summed
+    // growth (hand it to add_growth()).
+    template <class Index, class Source>
+    double move_in_slot_order(std::span<const transform3x4> ts, Index index, const Source& src) noexcept {
+        double growth = 0;
+        const std::uint32_t n = st_.slots;
+        for (std::uint32_t s = 0; s < n; ++s) {
+            if (s + slot_order_prefetch < n) {
+                const std::uint32_t ahead = index(s + slot_order_prefetch);
+                if (ahead != npos) {
+                    detail::prefetch(&ts[ahead]);
+                    detail::prefetch(reinterpret_cast<const unsigned char*>(&ts[ahead]) + sizeof(transform3x4) - 1);
+                }
+            }
+            const std::uint32_t i = index(s);
+            if (i == npos) continue;
+            const std::uint32_t m = slot_[s].mesh;
+            move(s, ts[i], !src.mesh_ready(m), src.mesh_box(m), growth);
+        }
+        return growth;
+    }
+    // Slot s's owner's transform (a dead hole's: its last).
+    const transform3x4& transform(std::uint32_t s) const noexcept { return slot_[s].transform; }
+    // Slot s's owner (npos: a dead hole).
+    std::uint32_t owner(std::uint32_t s) const noexcept { return slot_[s].owner; }
     // Adds move()'s summed growth changes.
     void add_growth(double delta) noexcept { st_.growth += delta; }
     template <class Source>
@@ -140,8 +199,7 @@ public:
     }
     // Asks for slot s's record and state, which a write() will soon read and change.
     void prefetch(std::uint32_t s) const noexcept {
-        detail::prefetch(&records_[s]);
-        detail::prefetch(reinterpret_cast<const unsigned char*>(&records_[s]) + sizeof(instance_record) - 1);
+        detail::prefetch(&records_[s]); // one line: the array is line-aligned
         detail::prefetch(&slot_[s]);
         detail::prefetch(reinterpret_cast<const unsigned char*>(&slot_[s]) + sizeof(slot_state) - 1);
     }
@@ -212,14 +270,22 @@ public:
     const upload_plan& last_plan() const noexcept { return plan_; }
 
 private:
-    // Per slot, in one place (a change touches one cache line of it): its owner, and for built slots the state
-    // the decision compares with (activity and box at the build, the box's growth now).
-    struct slot_state {
-        std::uint32_t owner = npos; // node index; npos for a dead hole
-        float growth = 0;           // box_growth of the slot's record against `built`
+    // Slots ahead whose transform move_in_slot_order prefetches.
+    static constexpr std::uint32_t slot_order_prefetch = 32;
+
+    // Per slot, in one place (a move touches these two cache lines and the record's): its owner, the owner's mesh
+    // entry and transform, and for built slots the state the decision compares with (activity and box at the
+    // build, the box's growth now).
+    struct alignas(32) slot_state {
+        transform3x4 transform = identity_transform; // the owner's; a dead hole keeps its last
         centred_box built{};
+        float growth = 0;           // box_growth of the slot's record against `built`
+        std::uint32_t owner = npos; // node index; npos for a dead hole
+        std::uint32_t mesh = npos;  // the owner's mesh entry
         bool built_active = false;  // its record was active (address != 0) at the build
     };
+    static_assert(sizeof(slot_state) == 96, "instance_slots::slot_state: keep it three 32-byte halves of lines");
+    using record_array = std::vector<instance_record, aligned_allocator<instance_record, 64>>;
 
     // Compacts dead slots away, orders the live instances along a Morton curve of their translations, rewrites
     // every record and marks all dirty; the build-time state (boxes, activity, counts) starts again.
@@ -228,26 +294,45 @@ private:
         live_.clear();
         spatial_.grow(st_.slots);
         for (std::uint32_t s = 0; s < st_.slots; ++s) {
-            const std::uint32_t n = slot_[s].owner;
-            if (n == npos) continue;
-            spatial_.put(live_.size(), src.transform(n));
-            live_.push_back(n);
+            if (slot_[s].owner == npos) continue;
+            spatial_.put(live_.size(), slot_[s].transform);
+            live_.push_back(s);
         }
         const auto live_slots = static_cast<std::uint32_t>(live_.size());
         spatial_.sort(live_slots);
-        // New layout: slot i is the i-th live instance along the curve.
-        for (std::uint32_t s = 0; s < st_.slots; ++s) slot_[s].owner = npos;
+        // New layout: slot i is the i-th live slot along the curve. perm_[i] is the old slot new slot i takes (the
+        // dead ones fill the end, so that it is a permutation), applied in place one cycle at a time (perm_[i] = i
+        // once slot i holds its state).
         const std::vector<std::uint32_t>& order = spatial_.order();
-        for (std::uint32_t i = 0; i < live_slots; ++i) {
-            slot_[i].owner = live_[order[i]];
-            src.moved(slot_[i].owner, i);
+        perm_.resize(st_.slots);
+        for (std::uint32_t i = 0; i < live_slots; ++i) perm_[i] = live_[order[i]];
+        for (std::uint32_t s = 0, i = live_slots; s < st_.slots; ++s)
+            if (slot_[s].owner == npos) perm_[i++] = s;
+        for (std::uint32_t i = 0; i < st_.slots; ++i) {
+            if (perm_[i] == i) continue;
+            const slot_state first = slot_[i];
+            std::uint32_t j = i;
+            for (;;) {
+                const std::uint32_t k = perm_[j];
+                perm_[j] = j;
+                if (k == i) {
+                    slot_[j] = first;
+                    break;
+                }
+                slot_[j] = slot_[k];
+                j = k;
+            }
         }
+        for (std::uint32_t i = 0; i < live_slots; ++i) src.moved(slot_[i].owner, i);
         // Dirty bits of dropped slots are cleared by the drain (they lie at or past the new slot count).
-        for (std::uint32_t s = live_slots; s < st_.slots; ++s) dirty_.clear(s);
+        for (std::uint32_t s = live_slots; s < st_.slots; ++s) {
+            slot_[s].owner = npos;
+            dirty_.clear(s);
+        }
         st_.slots = live_slots;
         free_.clear();
         for (std::uint32_t s = 0; s < st_.slots; ++s) {
-            records_[s] = src.record(slot_[s].owner, records_[s]);
+            records_[s] = src.record(slot_[s].owner, slot_[s].transform);
             dirty_.mark(s);
         }
         // Build-time state.
@@ -271,13 +356,14 @@ private:
         st_.built_extent = sum + half_perimeter(scene);
     }
 
-    std::vector<instance_record> records_;  // [0, slots) in use; its size is the slot capacity
+    record_array records_;                  // [0, slots) in use; its size is the slot capacity
     std::vector<slot_state> slot_;          // per slot; its size is the slot capacity
     std::vector<std::uint32_t> free_;       // dead slots a new instance may take
     dirty_bitmap dirty_;
     std::vector<record_range> ranges_;      // the last collect's runs
     spatial_order spatial_;                 // rebuild scratch: the live instances' Morton order
-    std::vector<std::uint32_t> live_;       // rebuild scratch: the live owners in slot order
+    std::vector<std::uint32_t> live_;       // rebuild scratch: the live slots in slot order
+    std::vector<std::uint32_t> perm_;       // rebuild scratch: the old slot each new slot takes
     upload_plan plan_{};
     instance_set_status st_{};              // what decide reads (dirty and inactive_holes filled by status())
     std::uint64_t last_frame_ = 0;
@@ -285,5 +371,7 @@ private:
 };
 
 } // namespace rtas::detail
+
+#undef RTAS_SLOTS_INLINE
 
 #endif // RTAS_DETAIL_INSTANCE_SLOTS_HPP
