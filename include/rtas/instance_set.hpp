@@ -188,10 +188,8 @@ public:
             return make_error(errc::invalid_argument, "instance_set::set_all_transforms: " + std::to_string(ts.size()) +
                                                           " transforms for " + std::to_string(k) +
                                                           " handle indices (handles().size())");
-        // Validation without a branch per entry; the index is looked for only when one is bad.
-        bool bad = false;
-        for (std::size_t i = 0; i < k; ++i) bad |= handles_[i].valid() & !detail::finite(ts[i]);
-        if (bad)
+        // One branch-free pass over every entry; live indices are looked at only when some entry is not finite.
+        if (!detail::all_finite(ts))
             for (std::size_t i = 0; i < k; ++i)
                 if (handles_[i].valid() && !detail::finite(ts[i]))
                     return make_error(errc::non_finite_transform, "instance_set::set_all_transforms: transform " +
@@ -209,7 +207,7 @@ public:
     // errc::out_of_range. O(1); allocation-free.
     result<void> set_fields(instance_handle h, const instance_fields& f) {
         if (!live(h)) return stale("set_fields");
-        if (auto e = check(slots_.transform(nodes_[h.index].slot), f, "set_fields")) return std::move(*e);
+        if (auto e = check(transform_of(nodes_[h.index]), f, "set_fields")) return std::move(*e);
         node& nd = nodes_[h.index];
         if (nd.fields == f) return {};
         nd.fields = f;
@@ -221,7 +219,7 @@ public:
     result<placement> get(instance_handle h) const {
         if (!live(h)) return stale("get");
         const node& nd = nodes_[h.index];
-        return placement{meshes_[nd.mesh].key, slots_.transform(nd.slot), nd.fields};
+        return placement{meshes_[nd.mesh].key, transform_of(nd), nd.fields};
     }
     bool contains(instance_handle h) const noexcept { return live(h); }
     // The slot (record index) an instance occupies now; it changes only at a rebuild. npos-like 0xFFFFFFFF if stale.
@@ -329,7 +327,9 @@ private:
     // Pairs ahead that set_transforms prefetches.
     static constexpr std::size_t prefetch_distance = 16;
 
-    // An instance by handle index; its transform lives with its slot (detail::instance_slots).
+    // An instance by handle index. Its transform is its record's while its mesh is ready (a pass in slot order then
+    // never reads the node); while it waits (its record a hole, a point) the node keeps it, last so that the rest
+    // shares a cache line more often.
     struct node {
         instance_fields fields{};
         std::uint32_t mesh = npos;
@@ -338,6 +338,7 @@ private:
         std::uint32_t next = npos;
         std::uint32_t generation = 0;
         bool live = false;
+        transform3x4 transform = identity_transform; // while its mesh is not ready
     };
 
     // What a slot must hold, as detail::instance_slots asks for it (its Source).
@@ -366,6 +367,15 @@ private:
         detail::centred_box bounds(std::uint32_t n) const noexcept {
             return hole(n) ? detail::centred_box{} : set.meshes_[set.nodes_[n].mesh].box;
         }
+        const transform3x4& transform(std::uint32_t n, const instance_record& now) const noexcept {
+            return n == npos || set.meshes_[set.nodes_[n].mesh].ready ? now.transform : set.nodes_[n].transform;
+        }
+        bool hold(std::uint32_t n, const transform3x4& t) const noexcept {
+            transform3x4& held = set.nodes_[n].transform;
+            if (std::memcmp(&held, &t, sizeof t) == 0) return false;
+            held = t;
+            return true;
+        }
         bool mesh_ready(std::uint32_t m) const noexcept { return set.meshes_[m].ready; }
         const detail::centred_box& mesh_box(std::uint32_t m) const noexcept { return set.meshes_[m].box; }
         void moved(std::uint32_t n, std::uint32_t slot) const noexcept { set.nodes_[n].slot = slot; }
@@ -378,6 +388,10 @@ private:
         }
     };
     record_source source() noexcept { return {*this}; }
+    // A live instance's transform: its record's while its mesh is ready, else the node's.
+    const transform3x4& transform_of(const node& nd) const noexcept {
+        return meshes_[nd.mesh].ready ? slots_.records()[nd.slot].transform : nd.transform;
+    }
 
     bool live(instance_handle h) const noexcept { return detail::names_live_slot(nodes_, h); }
     static error stale(const char* what) {
@@ -408,8 +422,12 @@ private:
     }
     // Node nd (live) moves to t: its record's transform and its slot's refit-quality state follow; the change of
     // the summed growth is added to `growth` (the caller hands it to the slots once per call).
-    void move(const node& nd, const transform3x4& t, double& growth) noexcept {
+    void move(node& nd, const transform3x4& t, double& growth) noexcept {
         const auto& me = meshes_[nd.mesh];
+        if (!me.ready) {
+            if (std::memcmp(&nd.transform, &t, sizeof t) == 0) return;
+            nd.transform = t;
+        }
         slots_.move(nd.slot, t, !me.ready, me.box, growth);
     }
 
@@ -443,11 +461,12 @@ private:
         node& nd = nodes_[n];
         nd.fields = p.fields;
         nd.mesh = m;
-        nd.slot = slots_.take(n, m, p.transform);
+        nd.transform = p.transform;
+        nd.slot = slots_.take(n, m);
         nd.live = true;
         handles_[n] = instance_handle{n, nd.generation};
         meshes_.link(nodes_, n, m);
-        slots_.write(nd.slot, source());
+        slots_.write(nd.slot, p.transform, source());
         ++live_;
         return handles_[n];
     }
@@ -463,16 +482,21 @@ private:
         const bool ready = address != 0;
         const bool blas_changed = me.ready != ready || me.address != address;
         if (!blas_changed && std::memcmp(&me.bounds, &bounds, sizeof(aabb)) == 0) return;
+        const bool rewrite = blas_changed || rebox;
+        // While the records change, each instance's transform is in its node (the records may turn into points).
+        if (rewrite && me.ready)
+            meshes_.for_each_instance(nodes_, m, [&](std::uint32_t n) {
+                nodes_[n].transform = slots_.records()[nodes_[n].slot].transform;
+            });
         me.ready = ready;
         me.address = address;
         me.set_bounds(bounds);
-        if (blas_changed || rebox) {
-            rewrite_instances(m);
+        if (rewrite) {
+            meshes_.for_each_instance(nodes_, m, [&](std::uint32_t n) {
+                slots_.write(nodes_[n].slot, nodes_[n].transform, source());
+            });
             ++stats_.mesh_events;
         }
-    }
-    void rewrite_instances(std::uint32_t m) noexcept {
-        meshes_.for_each_instance(nodes_, m, [&](std::uint32_t n) { slots_.write(nodes_[n].slot, source()); });
     }
 
     instance_set_create_info info_;

@@ -32,6 +32,14 @@ public:
         level1_[s >> 12] |= std::uint64_t(1) << ((s >> 6) & 63);
         ++count_;
     }
+    // Marks the slots 64 * i + j for each set bit j of `bits` (one word of a pass in slot order).
+    void mark_word(std::size_t i, std::uint64_t bits) noexcept {
+        if (bits == 0) return;
+        std::uint64_t& w = level0_[i];
+        count_ += std::size_t(std::popcount(bits & ~w));
+        w |= bits;
+        level1_[i >> 6] |= std::uint64_t(1) << (i & 63);
+    }
     void clear(std::uint32_t s) noexcept {
         const std::uint64_t bit = std::uint64_t(1) << (s & 63);
         std::uint64_t& w = level0_[s >> 6];

@@ -2,8 +2,8 @@
 #define RTAS_DETAIL_INSTANCE_SLOTS_HPP
 
 // Internal: the retained instance set's slot layout. The dense record array (the TLAS's instance buffer), and per
-// slot its owner (an instance node index, or npos for a dead hole), the owner's mesh entry and transform (kept here,
-// beside the record, so that a pass over the slots in slot order touches memory sequentially), the free dead slots,
+// slot its owner (an instance node index, or npos for a dead hole) and the owner's mesh entry (so that a pass over the
+// slots in slot order touches memory sequentially: an active record's transform is its owner's), the free dead slots,
 // the changed slots (dirty_bitmap) and the state rtas::decide reads: what was built (count, each slot's activity and
 // box) and how far it has drifted (dead holes, activity flips, summed box growth). collect() decides, rebuilds when
 // told to (compacting dead holes away and ordering the live instances along a Morton curve of their translations,
@@ -12,6 +12,10 @@
 // The set stays the source of the rest of what a slot must hold: each call that writes records takes a Source with
 //   bool hole(owner)                                   no instance (npos), or its mesh has no ready BLAS
 //   instance_record record(owner, const transform3x4& t)  what the slot must hold with transform t (a hole: t's point)
+//   const transform3x4& transform(owner, const instance_record& now)  the owner's transform, the slot holding now:
+//                                                      now's own for an active record or a dead hole (its point)
+//   bool hold(owner, const transform3x4& t)            a waiting owner (its mesh not ready) is now at t, which the
+//                                                      record cannot keep (a point); false if it was there already
 //   centred_box bounds(owner)                          the owner's mesh's object-space box (zero: unknown)
 //   bool mesh_ready(mesh), const centred_box& mesh_box(mesh)   a mesh entry's readiness and object-space box
 //   void moved(owner, slot)                            a rebuild moved the owner to slot
@@ -90,9 +94,8 @@ public:
     }
     // Whether take() needs a new slot (then reserve(slots() + 1) first).
     bool needs_new_slot() const noexcept { return free_.empty(); }
-    // A slot for `owner` (of mesh entry `mesh`, at t): a dead one if any, else the next past slots(). Call write()
-    // next.
-    std::uint32_t take(std::uint32_t owner, std::uint32_t mesh, const transform3x4& t) noexcept {
+    // A slot for `owner` (of mesh entry `mesh`): a dead one if any, else the next past slots(). Call write() next.
+    std::uint32_t take(std::uint32_t owner, std::uint32_t mesh) noexcept {
         std::uint32_t s;
         if (free_.empty()) {
             s = st_.slots++;
@@ -103,7 +106,6 @@ public:
         }
         slot_[s].owner = owner;
         slot_[s].mesh = mesh;
-        slot_[s].transform = t;
         return s;
     }
     // Slot s loses its owner: the newest slot, never built, is dropped (an add and remove within one frame cost
@@ -121,12 +123,18 @@ public:
         }
     }
 
-    // Rewrites slot s from its owner; marks it dirty if its bytes changed; keeps the decision's counters.
+    // Rewrites slot s from its owner, whose transform the slot holds (Source::transform); marks it dirty if its
+    // bytes changed; keeps the decision's counters.
     template <class Source>
     void write(std::uint32_t s, const Source& src) noexcept {
+        write(s, src.transform(slot_[s].owner, records_[s]), src);
+    }
+    // The same with the owner's transform t given (its mesh's readiness is changing: the record may not hold it).
+    template <class Source>
+    void write(std::uint32_t s, const transform3x4& t, const Source& src) noexcept {
         const std::uint32_t owner = slot_[s].owner;
         instance_record& cur = records_[s];
-        const instance_record r = src.record(owner, slot_[s].transform);
+        const instance_record r = src.record(owner, t);
         if (std::memcmp(&cur, &r, sizeof r) == 0) return;
         if (s < st_.built_slots) {
             slot_state& q = slot_[s];
@@ -143,26 +151,11 @@ public:
     // Slot s's owner moves to t, nothing else changed (its mesh, fields and readiness are as the record has them):
     // what write() does, for the transform alone; the change of the summed growth is added to `growth` (hand the
     // sum to add_growth()). hole: the owner's mesh has no ready BLAS (the record keeps the point at t's
-    // translation); local: its mesh's object-space box. The transform it already has changes nothing.
+    // translation, and the caller keeps t: Source::hold); local: its mesh's object-space box. An active record's
+    // transform is its owner's, so the transform it already has changes nothing.
     RTAS_SLOTS_INLINE void move(std::uint32_t s, const transform3x4& t, bool hole, const centred_box& local,
                                 double& growth) noexcept {
-        slot_state& q = slot_[s];
-        if (std::memcmp(&q.transform, &t, sizeof t) == 0) return;
-        q.transform = t;
-        instance_record& cur = records_[s];
-        if (hole) {
-            const transform3x4 h = hole_transform(t);
-            if (std::memcmp(&cur.transform, &h, sizeof h) == 0) return;
-            cur.transform = h;
-        } else {
-            cur.transform = t; // an active record's transform is its owner's: it changed
-        }
-        if (s < st_.built_slots) { // activity is unchanged: the address is
-            const float g = hole ? 0.0f : growth_at(t, local, q.built);
-            growth += double(g) - double(q.growth);
-            q.growth = g;
-        }
-        dirty_.mark(s);
+        if (move_record(s, t, hole, local, growth)) dirty_.mark(s);
     }
     // Moves owners in slot order: slot s's owner moves to ts[index(s)] (as move() does), or stays where
     // index(s) is npos; index(s) must be npos for a dead slot. One sequential pass over the slots and records, the
@@ -172,6 +165,7 @@ public:
     double move_in_slot_order(std::span<const transform3x4> ts, Index index, const Source& src) noexcept {
         double growth = 0;
         const std::uint32_t n = st_.slots;
+        std::uint64_t changed = 0; // the current 64-slot word's changed slots, marked once per word
         for (std::uint32_t s = 0; s < n; ++s) {
             if (s + slot_order_prefetch < n) {
                 const std::uint32_t ahead = index(s + slot_order_prefetch);
@@ -180,15 +174,20 @@ public:
                     detail::prefetch(reinterpret_cast<const unsigned char*>(&ts[ahead]) + sizeof(transform3x4) - 1);
                 }
             }
+            if ((s & 63) == 0 && s != 0) {
+                dirty_.mark_word((s >> 6) - 1, changed);
+                changed = 0;
+            }
             const std::uint32_t i = index(s);
             if (i == npos) continue;
             const std::uint32_t m = slot_[s].mesh;
-            move(s, ts[i], !src.mesh_ready(m), src.mesh_box(m), growth);
+            const bool ready = src.mesh_ready(m);
+            if (!ready && !src.hold(slot_[s].owner, ts[i])) continue;
+            changed |= std::uint64_t(move_record(s, ts[i], !ready, src.mesh_box(m), growth)) << (s & 63);
         }
+        if (n != 0) dirty_.mark_word((n - 1) >> 6, changed);
         return growth;
     }
-    // Slot s's owner's transform (a dead hole's: its last).
-    const transform3x4& transform(std::uint32_t s) const noexcept { return slot_[s].transform; }
     // Slot s's owner (npos: a dead hole).
     std::uint32_t owner(std::uint32_t s) const noexcept { return slot_[s].owner; }
     // Adds move()'s summed growth changes.
@@ -273,19 +272,37 @@ private:
     // Slots ahead whose transform move_in_slot_order prefetches.
     static constexpr std::uint32_t slot_order_prefetch = 32;
 
-    // Per slot, in one place (a move touches these two cache lines and the record's): its owner, the owner's mesh
-    // entry and transform, and for built slots the state the decision compares with (activity and box at the
-    // build, the box's growth now).
-    struct alignas(32) slot_state {
-        transform3x4 transform = identity_transform; // the owner's; a dead hole keeps its last
+    // Per slot, in one place (a move touches it and the record): its owner and the owner's mesh entry, and for
+    // built slots the state the decision compares with (activity and box at the build, the box's growth now).
+    struct slot_state {
         centred_box built{};
         float growth = 0;           // box_growth of the slot's record against `built`
         std::uint32_t owner = npos; // node index; npos for a dead hole
         std::uint32_t mesh = npos;  // the owner's mesh entry
         bool built_active = false;  // its record was active (address != 0) at the build
     };
-    static_assert(sizeof(slot_state) == 96, "instance_slots::slot_state: keep it three 32-byte halves of lines");
     using record_array = std::vector<instance_record, aligned_allocator<instance_record, 64>>;
+
+    // move() without the mark: whether slot s's record changed.
+    RTAS_SLOTS_INLINE bool move_record(std::uint32_t s, const transform3x4& t, bool hole, const centred_box& local,
+                                       double& growth) noexcept {
+        instance_record& cur = records_[s];
+        if (hole) { // its growth is 0 and stays 0; activity is unchanged: the address is
+            const transform3x4 h = hole_transform(t);
+            if (std::memcmp(&cur.transform, &h, sizeof h) == 0) return false;
+            cur.transform = h;
+            return true;
+        }
+        if (std::memcmp(&cur.transform, &t, sizeof t) == 0) return false;
+        cur.transform = t;
+        if (s < st_.built_slots) {
+            slot_state& q = slot_[s];
+            const float g = growth_at(t, local, q.built);
+            growth += double(g) - double(q.growth);
+            q.growth = g;
+        }
+        return true;
+    }
 
     // Compacts dead slots away, orders the live instances along a Morton curve of their translations, rewrites
     // every record and marks all dirty; the build-time state (boxes, activity, counts) starts again.
@@ -295,14 +312,14 @@ private:
         spatial_.grow(st_.slots);
         for (std::uint32_t s = 0; s < st_.slots; ++s) {
             if (slot_[s].owner == npos) continue;
-            spatial_.put(live_.size(), slot_[s].transform);
+            spatial_.put(live_.size(), records_[s].transform); // a hole keeps its owner's translation too
             live_.push_back(s);
         }
         const auto live_slots = static_cast<std::uint32_t>(live_.size());
         spatial_.sort(live_slots);
         // New layout: slot i is the i-th live slot along the curve. perm_[i] is the old slot new slot i takes (the
-        // dead ones fill the end, so that it is a permutation), applied in place one cycle at a time (perm_[i] = i
-        // once slot i holds its state).
+        // dead ones fill the end, so that it is a permutation), applied to the states and records in place, one
+        // cycle at a time (perm_[i] = i once slot i holds its own).
         const std::vector<std::uint32_t>& order = spatial_.order();
         perm_.resize(st_.slots);
         for (std::uint32_t i = 0; i < live_slots; ++i) perm_[i] = live_[order[i]];
@@ -311,15 +328,18 @@ private:
         for (std::uint32_t i = 0; i < st_.slots; ++i) {
             if (perm_[i] == i) continue;
             const slot_state first = slot_[i];
+            const instance_record first_record = records_[i];
             std::uint32_t j = i;
             for (;;) {
                 const std::uint32_t k = perm_[j];
                 perm_[j] = j;
                 if (k == i) {
                     slot_[j] = first;
+                    records_[j] = first_record;
                     break;
                 }
                 slot_[j] = slot_[k];
+                records_[j] = records_[k];
                 j = k;
             }
         }
@@ -332,7 +352,8 @@ private:
         st_.slots = live_slots;
         free_.clear();
         for (std::uint32_t s = 0; s < st_.slots; ++s) {
-            records_[s] = src.record(slot_[s].owner, slot_[s].transform);
+            const std::uint32_t owner = slot_[s].owner;
+            records_[s] = src.record(owner, src.transform(owner, records_[s]));
             dirty_.mark(s);
         }
         // Build-time state.
