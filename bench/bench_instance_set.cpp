@@ -167,6 +167,7 @@ void moving(benchmark::internal::Benchmark* b) {
         b->Args({n, 0, 1, 0});
         for (std::int64_t pct : {1, 100})
             for (std::int64_t batch : {0, 1}) b->Args({n, pct, 1, batch});
+        b->Args({n, 10, 1, 1}); // at slots() / 10 pairs set_transforms takes its slot-order route
         b->Args({n, 1, 1, 2});
         b->Args({n, 100, 0, 0});
         b->Args({n, 100, 0, 1});

@@ -145,23 +145,37 @@ public:
         return {};
     }
 
-    // Moves many instances: as set_transform for each (handle, transform) pair in order, with the memory of later
-    // pairs prefetched (a frame's movers are usually spread over the whole set, so each one would otherwise wait
-    // for its node, record and slot state in turn). Validates every pair first: errc::invalid_argument (spans of
-    // different sizes), errc::stale_handle, errc::non_finite_transform leave the set unchanged. O(pairs);
-    // allocation-free.
+    // Moves many instances: as set_transform for each (handle, transform) pair in order (a handle given twice ends
+    // at its last transform). Validates every pair first: errc::invalid_argument (spans of different sizes),
+    // errc::stale_handle, errc::non_finite_transform leave the set unchanged. A small batch is applied pair by pair
+    // with the memory of later pairs prefetched (a frame's movers are usually spread over the whole set, so each
+    // one would otherwise wait for its node, record and slot state in turn); a batch of at least slots() / 8
+    // pairs is staged by slot and applied in one pass in slot order, as set_all_transforms does, so that the set's
+    // memory is written sequentially. O(pairs), and O(slots()) for a large batch; allocation-free.
     result<void> set_transforms(std::span<const instance_handle> hs, std::span<const transform3x4> ts) {
         if (hs.size() != ts.size())
             return make_error(errc::invalid_argument, "instance_set::set_transforms: " + std::to_string(hs.size()) +
                                                           " handles, " + std::to_string(ts.size()) + " transforms");
         const std::size_t k = hs.size();
+        const bool in_slot_order = k != 0 && k * slot_order_batch >= slots_.slots();
         for (std::size_t i = 0; i < k; ++i) {
             if (i + prefetch_distance < k && hs[i + prefetch_distance].index < nodes_.size())
                 detail::prefetch(&nodes_[hs[i + prefetch_distance].index]);
-            if (!live(hs[i])) return stale("set_transforms");
-            if (!detail::finite(ts[i]))
-                return make_error(errc::non_finite_transform, "instance_set::set_transforms: transform " +
-                                                                  std::to_string(i) + " holds NaN or infinity");
+            std::optional<error> e;
+            if (!live(hs[i])) e = stale("set_transforms");
+            else if (!detail::finite(ts[i]))
+                e = make_error(errc::non_finite_transform, "instance_set::set_transforms: transform " +
+                                                               std::to_string(i) + " holds NaN or infinity");
+            if (e) {
+                if (in_slot_order)
+                    for (std::size_t j = 0; j < i; ++j) slots_.unstage(nodes_[hs[j].index].slot);
+                return std::move(*e);
+            }
+            if (in_slot_order) slots_.stage(nodes_[hs[i].index].slot, static_cast<std::uint32_t>(i));
+        }
+        if (in_slot_order) {
+            slots_.add_growth(slots_.move_staged(ts, source()));
+            return {};
         }
         double growth = 0;
         for (std::size_t i = 0; i < k; ++i) {
@@ -326,6 +340,8 @@ private:
     static_assert(npos == detail::instance_slots::npos && npos == detail::instance_meshes<MeshKey>::npos);
     // Pairs ahead that set_transforms prefetches.
     static constexpr std::size_t prefetch_distance = 16;
+    // set_transforms applies a batch of at least slots() / slot_order_batch pairs in slot order.
+    static constexpr std::size_t slot_order_batch = 8;
 
     // An instance by handle index. Its transform is its record's while its mesh is ready (a pass in slot order then
     // never reads the node); while it waits (its record a hole, a point) the node keeps it, last so that the rest

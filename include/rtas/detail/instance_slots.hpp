@@ -86,10 +86,13 @@ public:
         rec.resize(cap);
         std::vector<slot_state> st(slot_);
         st.resize(cap);
+        std::vector<std::uint32_t> by(by_slot_);
+        by.resize(cap, npos);
         dirty_bitmap d = dirty_.grown(cap);
         free_.reserve(cap);
         records_.swap(rec);
         slot_.swap(st);
+        by_slot_.swap(by);
         dirty_ = std::move(d);
     }
     // Whether take() needs a new slot (then reserve(slots() + 1) first).
@@ -187,6 +190,17 @@ public:
         }
         if (n != 0) dirty_.mark_word((n - 1) >> 6, changed);
         return growth;
+    }
+    // A batch of moves in slot order (set_transforms' route for large batches): stage(s, i) says that slot s's owner
+    // moves to ts[i] (a later stage of s replaces it), unstage(s) takes it back, move_staged(ts, src) applies every
+    // staged move in one move_in_slot_order pass and unstages all. Allocation-free (reserve sized it).
+    void stage(std::uint32_t s, std::uint32_t i) noexcept { by_slot_[s] = i; }
+    void unstage(std::uint32_t s) noexcept { by_slot_[s] = npos; }
+    template <class Source>
+    double move_staged(std::span<const transform3x4> ts, const Source& src) noexcept {
+        const double g = move_in_slot_order(ts, [this](std::uint32_t s) noexcept { return by_slot_[s]; }, src);
+        std::fill(by_slot_.begin(), by_slot_.begin() + st_.slots, npos);
+        return g;
     }
     // Slot s's owner (npos: a dead hole).
     std::uint32_t owner(std::uint32_t s) const noexcept { return slot_[s].owner; }
@@ -380,6 +394,8 @@ private:
     record_array records_;                  // [0, slots) in use; its size is the slot capacity
     std::vector<slot_state> slot_;          // per slot; its size is the slot capacity
     std::vector<std::uint32_t> free_;       // dead slots a new instance may take
+    std::vector<std::uint32_t> by_slot_;    // per slot: the staged move's transform index, or npos; its size is the
+                                            // slot capacity
     dirty_bitmap dirty_;
     std::vector<record_range> ranges_;      // the last collect's runs
     spatial_order spatial_;                 // rebuild scratch: the live instances' Morton order
