@@ -4,6 +4,8 @@
 // test against a naive reference.
 #include <doctest/doctest.h>
 
+#include <algorithm>
+#include <cmath>
 #include <cstring>
 #include <deque>
 #include <map>
@@ -28,7 +30,14 @@ rtas::transform3x4 at(float x, float y, float z) {
     return t;
 }
 
+// A rotation by `angle` about z, then a translation: a transform whose 3x3 part a hole record cannot keep.
+rtas::transform3x4 turned(float x, float y, float z, float angle) {
+    const float c = std::cos(angle), s = std::sin(angle);
+    return rtas::transform3x4{{{c, -s, 0, x}, {s, c, 0, y}, {0, 0, 1, z}}};
+}
+
 bool same(const rtas::instance_record& a, const rtas::instance_record& b) { return std::memcmp(&a, &b, sizeof a) == 0; }
+bool same(const rtas::transform3x4& a, const rtas::transform3x4& b) { return std::memcmp(&a, &b, sizeof a) == 0; }
 
 // The record an active instance must have.
 rtas::instance_record active_record(const rtas::transform3x4& t, const rtas::instance_fields& f, std::uint64_t address) {
@@ -395,9 +404,14 @@ TEST_CASE("rebuild: dead holes compacted away, Morton order restored, handles fo
     rtas::instance_set set({.hole_address = hole, .policy = {.max_hole_fraction = 0.25}});
     REQUIRE(set.on_blas_ready(1, 0x1000));
     std::vector<rtas::instance_handle> hs;
+    std::map<std::uint32_t, rtas::transform3x4> placed; // by handle index
     std::mt19937 rng(7);
     std::uniform_real_distribution<float> pos(-100, 100);
-    for (int i = 0; i < 400; ++i) hs.push_back(*set.add({.mesh = 1, .transform = at(pos(rng), pos(rng), pos(rng))}));
+    for (int i = 0; i < 400; ++i) {
+        const rtas::transform3x4 t = turned(pos(rng), pos(rng), pos(rng), float(i));
+        hs.push_back(*set.add({.mesh = 1, .transform = t}));
+        placed[hs.back().index] = t;
+    }
     REQUIRE(set.collect(1)->decision.action == rtas::build_action::rebuild);
     // Remove 25% exactly: holes stay, still an update.
     std::vector<rtas::instance_handle> kept;
@@ -429,7 +443,8 @@ TEST_CASE("rebuild: dead holes compacted away, Morton order restored, handles fo
         REQUIRE(s < 299);
         CHECK_FALSE(seen[s]);
         seen[s] = true;
-        CHECK(same(set.records()[s], active_record(set.get(h)->transform, {}, 0x1000)));
+        CHECK(same(set.records()[s], active_record(placed.at(h.index), {}, 0x1000)));
+        CHECK(same(set.get(h)->transform, placed.at(h.index)));
     }
     // Morton order: codes over the records' translations do not decrease along the slots.
     float lo[3] = {1e30f, 1e30f, 1e30f}, hi[3] = {-1e30f, -1e30f, -1e30f};
@@ -720,11 +735,30 @@ TEST_CASE("model: 10^5 random operations against a naive reference, checked afte
                     REQUIRE(set.remove(h));
                     ref.erase(key(h));
                     dead.push_back(h);
-                } else if (kind < 69) { // move
+                } else if (kind < 68) { // move (turned too: a waiting instance must keep its whole transform)
                     auto h = live_list[pick(live_list.size())];
                     auto& ri = ref[key(h)];
-                    ri.transform = pick(4) == 0 ? ri.transform : at(pos(rng), pos(rng), pos(rng));
+                    const std::size_t how = pick(4);
+                    ri.transform = how == 0   ? ri.transform
+                                   : how == 1 ? turned(pos(rng), pos(rng), pos(rng), pos(rng) / 10.0f)
+                                              : at(pos(rng), pos(rng), pos(rng));
                     REQUIRE(set.set_transform(h, ri.transform));
+                } else if (kind < 69) { // move many at once: set_transforms, often all (the slot-order route)
+                    std::vector<rtas::instance_handle> hs;
+                    std::vector<rtas::transform3x4> ts;
+                    const bool everything = pick(2) == 0;
+                    for (auto h : live_list)
+                        if (everything || pick(20) == 0) hs.push_back(h);
+                    std::shuffle(hs.begin(), hs.end(), rng);
+                    if (!hs.empty()) hs.push_back(hs[pick(hs.size())]); // a handle twice: its last transform wins
+                    for (auto h : hs) {
+                        auto& ri = ref.at(key(h));
+                        if (pick(3) == 0) ri.transform = turned(ri.transform.m[0][3] + pos(rng) / 100.0f,
+                                                                ri.transform.m[1][3], ri.transform.m[2][3],
+                                                                pos(rng) / 100.0f);
+                        ts.push_back(ri.transform);
+                    }
+                    REQUIRE(set.set_transforms(hs, ts));
                 } else if (kind < 70) { // move many at once: set_all_transforms by handle index
                     const auto handles = set.handles();
                     std::vector<rtas::transform3x4> ts(handles.size());
@@ -935,4 +969,178 @@ TEST_CASE("add with the mesh's state: all or nothing") {
     REQUIRE(c);
     for (auto h : {*a, *b, *c}) CHECK(is_hole_record(set.records()[set.slot_of(h)], hole));
     CHECK_FALSE(set.mesh_ready(6));
+}
+
+TEST_CASE("a waiting instance keeps its whole transform through moves, rebuilds and mesh events") {
+    // Mesh 1 is ready, mesh 2 waits (its records are points); every transform is turned, so a lost 3x3 part shows.
+    const rtas::aabb unit{{-1, -1, -1}, {1, 1, 1}};
+    rtas::instance_set set({.hole_address = hole});
+    REQUIRE(set.on_blas_ready(1, 0x1000, unit));
+    set.set_mesh_bounds(2, unit);
+    std::vector<rtas::instance_handle> hs;
+    std::map<std::uint32_t, rtas::transform3x4> want; // by handle index
+    for (int i = 0; i < 300; ++i) {
+        const rtas::transform3x4 t = turned(float(i % 20), float(i / 20), 0, 0.1f * float(i));
+        hs.push_back(*set.add({.mesh = std::uint64_t(1 + i % 2), .transform = t, .fields = {.custom_index = std::uint32_t(i)}}));
+        want[hs.back().index] = t;
+    }
+    auto check_all = [&](bool ready1, bool ready2, std::uint64_t address1, std::uint64_t address2) {
+        for (std::size_t i = 0; i < hs.size(); ++i) {
+            if (!set.contains(hs[i])) continue;
+            const rtas::transform3x4& t = want.at(hs[i].index);
+            CHECK(same(set.get(hs[i])->transform, t));
+            const rtas::instance_record& r = set.records()[set.slot_of(hs[i])];
+            const bool ready = i % 2 == 0 ? ready1 : ready2;
+            if (ready) {
+                CHECK(same(r, active_record(t, {.custom_index = std::uint32_t(i)}, i % 2 == 0 ? address1 : address2)));
+            } else {
+                CHECK(is_hole_record(r, hole));
+                CHECK(r.transform.m[0][3] == t.m[0][3]);
+            }
+        }
+    };
+    REQUIRE(set.collect(1));
+    check_all(true, false, 0x1000, 0);
+    // Every instance moves, by handle index and by a large batch; a few by a small one.
+    std::vector<rtas::transform3x4> ts(set.handles().size());
+    for (std::size_t i = 0; i < ts.size(); ++i) ts[i] = want[std::uint32_t(i)] = turned(float(i), 1, 2, -0.2f * float(i));
+    REQUIRE(set.set_all_transforms(ts));
+    check_all(true, false, 0x1000, 0);
+    std::vector<rtas::transform3x4> batch;
+    for (auto h : hs) batch.push_back(want[h.index] = turned(float(h.index), 3, 4, 0.3f * float(h.index)));
+    REQUIRE(set.set_transforms(hs, batch));
+    check_all(true, false, 0x1000, 0);
+    REQUIRE(set.set_transforms(std::span(hs).first(3), std::span(batch).first(3)));
+    // A rebuild moves the slots: the transforms follow their instances.
+    for (std::size_t i = 0; i < hs.size(); i += 5) REQUIRE(set.remove(hs[i]));
+    set.request_rebuild();
+    REQUIRE(set.collect(2)->decision.action == rtas::build_action::rebuild);
+    check_all(true, false, 0x1000, 0);
+    // Mesh 2 arrives: its records take the whole transforms its nodes kept.
+    REQUIRE(set.on_blas_ready(2, 0x2000));
+    check_all(true, true, 0x1000, 0x2000);
+    // Mesh 1 goes: its transforms move into the nodes; moved while waiting, then back at a new address.
+    set.on_blas_gone(1);
+    check_all(false, true, 0, 0x2000);
+    for (std::size_t i = 0; i < ts.size(); ++i) ts[i] = want[std::uint32_t(i)] = turned(float(i), 5, 6, 0.7f * float(i));
+    REQUIRE(set.set_all_transforms(ts));
+    check_all(false, true, 0, 0x2000);
+    REQUIRE(set.on_blas_ready(1, 0x1100));
+    check_all(true, true, 0x1100, 0x2000);
+    // An address change of a ready mesh (compaction) keeps them too, and so does a new hole BLAS.
+    REQUIRE(set.on_blas_ready(2, 0x2200));
+    set.set_hole_address(hole);
+    check_all(true, true, 0x1100, 0x2200);
+    REQUIRE(set.collect(3));
+}
+
+TEST_CASE("set_transforms: a large batch (slot order) matches pair by pair, with holes, waiting meshes and duplicates") {
+    const rtas::aabb unit{{-1, -1, -1}, {1, 1, 1}};
+    rtas::instance_set one({.hole_address = hole}), many({.hole_address = hole});
+    std::vector<rtas::instance_handle> h1, h2;
+    for (auto* s : {&one, &many}) {
+        REQUIRE(s->on_blas_ready(1, 0x1000, unit));
+        s->set_mesh_bounds(2, unit); // mesh 2 waits
+    }
+    for (int i = 0; i < 400; ++i) {
+        const rtas::placement p{.mesh = std::uint64_t(1 + i % 3 % 2), .transform = at(float(i % 20), float(i / 20), 0)};
+        h1.push_back(*one.add(p));
+        h2.push_back(*many.add(p));
+    }
+    for (int i = 0; i < 400; i += 7) {
+        REQUIRE(one.remove(h1[std::size_t(i)]));
+        REQUIRE(many.remove(h2[std::size_t(i)]));
+    }
+    REQUIRE(one.collect(1));
+    REQUIRE(many.collect(1)); // a rebuild: slots in Morton order, not handle order
+    std::mt19937 rng(11);
+    // Pairs: every live instance, shuffled, and some twice (the later transform wins; both differ from the old).
+    std::vector<std::size_t> picks;
+    for (std::size_t i = 0; i < 400; ++i)
+        if (i % 7 != 0) picks.push_back(i);
+    for (std::size_t i = 1; i < 400; i += 50)
+        if (i % 7 != 0) picks.push_back(i);
+    std::shuffle(picks.begin(), picks.end(), rng);
+    std::vector<rtas::instance_handle> hs;
+    std::vector<rtas::transform3x4> ts;
+    for (std::size_t k = 0; k < picks.size(); ++k) {
+        const std::size_t i = picks[k];
+        const rtas::transform3x4 t = turned(float(i % 20) + 0.01f * float(k), float(i / 20), 1, 0.01f * float(k));
+        REQUIRE(one.set_transform(h1[i], t));
+        hs.push_back(h2[i]);
+        ts.push_back(t);
+    }
+    REQUIRE(hs.size() * 8 >= many.slots()); // the slot-order route
+    REQUIRE(many.set_transforms(hs, ts));
+    auto agree = [&] {
+        REQUIRE(one.slots() == many.slots());
+        CHECK(one.dirty_records() == many.dirty_records());
+        CHECK(one.status().growth == doctest::Approx(many.status().growth));
+        for (std::uint32_t s = 0; s < one.slots(); ++s) CHECK(same(one.records()[s], many.records()[s]));
+        for (std::size_t i = 0; i < 400; ++i)
+            if (i % 7 != 0) CHECK(same(one.get(h1[i])->transform, many.get(h2[i])->transform));
+    };
+    agree();
+    CHECK(many.status().growth > 0);
+    REQUIRE(one.collect(2));
+    REQUIRE(many.collect(2));
+    // A large batch with a stale handle or a NaN in its last pair: an error, nothing applied, nothing left staged.
+    std::vector<rtas::transform3x4> far(hs.size(), at(500, 500, 500));
+    std::vector<rtas::instance_handle> bad_hs(hs);
+    bad_hs.back() = h2[7];
+    CHECK(many.set_transforms(bad_hs, far).code() == rtas::errc::stale_handle);
+    far.back().m[1][1] = std::numeric_limits<float>::quiet_NaN();
+    CHECK(many.set_transforms(hs, far).code() == rtas::errc::non_finite_transform);
+    CHECK(many.dirty_records() == 0);
+    agree();
+    // The next large batch moves only its own pairs (a pair staged by the failed ones would move too).
+    hs.clear();
+    ts.clear();
+    for (std::size_t i = 1; i < 400; i += 3) {
+        if (i % 7 == 0) continue;
+        const rtas::transform3x4 t = at(float(i), 9, 9);
+        REQUIRE(one.set_transform(h1[i], t));
+        hs.push_back(h2[i]);
+        ts.push_back(t);
+    }
+    REQUIRE(hs.size() * 8 >= many.slots());
+    REQUIRE(many.set_transforms(hs, ts));
+    agree();
+    // Mesh 2 arrives: the waiting instances' records take the transforms the batches gave them.
+    REQUIRE(one.on_blas_ready(2, 0x2000, unit));
+    REQUIRE(many.on_blas_ready(2, 0x2000, unit));
+    agree();
+}
+
+TEST_CASE("growth_at and all_finite: the vector forms agree with the scalar ones") {
+    std::mt19937 rng(3);
+    std::uniform_real_distribution<float> v(-4, 4), pos(0.1f, 3);
+    for (int n = 0; n < 2000; ++n) {
+        rtas::transform3x4 t;
+        for (auto& row : t.m)
+            for (float& x : row) x = v(rng);
+        const rtas::detail::centred_box local{{v(rng), v(rng), v(rng)}, {pos(rng), pos(rng), pos(rng)}};
+        const rtas::detail::centred_box built{{v(rng), v(rng), v(rng)}, {pos(rng), pos(rng), pos(rng)}};
+        const float scalar = rtas::detail::box_growth(built, rtas::detail::transform_box(t, local));
+        CHECK(rtas::detail::growth_at(t, local, built) == doctest::Approx(scalar).epsilon(1e-5));
+    }
+    // A box that contains its instance has not grown; one moved by d along x has grown by d.
+    const rtas::detail::centred_box unit{{0, 0, 0}, {1, 1, 1}};
+    CHECK(rtas::detail::growth_at(at(0, 0, 0), unit, unit) == 0.0f);
+    CHECK(rtas::detail::growth_at(at(0.5f, 0, 0), unit, unit) == doctest::Approx(0.5));
+    // all_finite: a NaN or an infinity at any of the 12 values of any transform is found; none is no error.
+    std::vector<rtas::transform3x4> ts(5, at(1, 2, 3));
+    CHECK(rtas::detail::all_finite(ts));
+    CHECK(rtas::detail::all_finite(std::span<const rtas::transform3x4>{}));
+    for (std::size_t i = 0; i < ts.size(); ++i)
+        for (int j = 0; j < 12; ++j)
+            for (const float bad : {std::numeric_limits<float>::infinity(), -std::numeric_limits<float>::infinity(),
+                                    std::numeric_limits<float>::quiet_NaN()}) {
+                std::vector<rtas::transform3x4> b(ts);
+                b[i].m[j / 4][j % 4] = bad;
+                CHECK_FALSE(rtas::detail::all_finite(b));
+                CHECK_FALSE(rtas::detail::finite(b[i]));
+            }
+    ts[2].m[0][0] = std::numeric_limits<float>::max(); // large, finite
+    CHECK(rtas::detail::all_finite(ts));
 }
