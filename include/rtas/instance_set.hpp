@@ -43,8 +43,14 @@
 // Build decision. collect() also answers what the TLAS needs this frame (rtas::decide, rtas/instance_decision.hpp):
 // none, update or rebuild, with its reason. The Vulkan layer must follow it: after a rebuild the slots have moved.
 //
-// Costs. add / remove / set_transform / set_fields: O(1); set_transforms moves many at once with their memory
-// prefetched; set_all_transforms moves every instance in one pass by handle index, for frames where most move.
+// Where a transform lives. An active record's transform is its instance's, so a move writes only the record and its
+// slot's refit state, and a pass over the slots in slot order (set_all_transforms, a large set_transforms) reads and
+// writes the set's memory sequentially, reading the caller's transforms through the slots' owners. A waiting
+// instance's record is a point, so its node keeps its whole transform until its mesh is ready.
+//
+// Costs. add / remove / set_transform / set_fields: O(1); set_transforms moves many at once (pair by pair with
+// their memory prefetched, or staged by slot and applied in slot order for a batch of at least slots() / 8);
+// set_all_transforms moves every instance in one pass in slot order, for frames where most move.
 // collect: O(changed records + slots / 4096) (a two-level dirty bitmap, scanned in index order, so no sort);
 // O(slots) only when it rebuilds. No host allocation once the capacities have reached their peak (reserve()
 // sets them up front); add, on_blas_ready for a new mesh and a rebuild may allocate. Errors leave the set as it

@@ -328,7 +328,7 @@ public:
             return live()->set_transforms(hs, ts);
         }
         // As rtas::instance_set::set_all_transforms: every instance at once, ts[i] for the handle of index i
-        // (handles()); ts.size() must be handles().size() (errc::invalid_argument). O(handles().size()).
+        // (handles()); ts.size() must be handles().size() (errc::invalid_argument). O(handles().size() + slots).
         result<void> set_all_transforms(std::span<const transform3x4> ts) {
             if (live() == nullptr)
                 return ts.empty() ? result<void>{}
