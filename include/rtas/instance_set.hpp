@@ -163,7 +163,8 @@ public:
             return make_error(errc::invalid_argument, "instance_set::set_transforms: " + std::to_string(hs.size()) +
                                                           " handles, " + std::to_string(ts.size()) + " transforms");
         const std::size_t k = hs.size();
-        const bool in_slot_order = k != 0 && k * slot_order_batch >= slots_.slots();
+        // (Staged indices are 32-bit: a batch of 2^32 - 1 pairs or more goes pair by pair.)
+        const bool in_slot_order = k != 0 && k < npos && k * slot_order_batch >= slots_.slots();
         for (std::size_t i = 0; i < k; ++i) {
             if (i + prefetch_distance < k && hs[i + prefetch_distance].index < nodes_.size())
                 detail::prefetch(&nodes_[hs[i + prefetch_distance].index]);
