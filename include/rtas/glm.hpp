@@ -7,6 +7,7 @@
 
 #include <glm/mat4x4.hpp>
 
+#include "rtas/detail/transform_rows.hpp"
 #include "rtas/traits.hpp"
 
 namespace rtas {
@@ -24,6 +25,25 @@ template <glm::qualifier Q>
 struct transform_adapter<glm::mat<4, 4, float, Q>> {
     static transform3x4 convert(const glm::mat<4, 4, float, Q>& m) noexcept { return to_transform3x4(m); }
 };
+
+#if defined(RTAS_DETAIL_ROWS_SSE2)
+// The packer's row load: the four columns loaded and transposed in registers (rows 0..2 of the transpose are
+// exactly to_transform3x4's rows).
+template <glm::qualifier Q>
+struct detail::rows_loader<glm::mat<4, 4, float, Q>> {
+    static_assert(sizeof(glm::mat<4, 4, float, Q>) == 16 * sizeof(float), "glm::mat4 must be 16 contiguous floats");
+    static transform_rows load(const glm::mat<4, 4, float, Q>& m) noexcept {
+        const float* p = &m[0][0];
+        const __m128 c0 = _mm_loadu_ps(p), c1 = _mm_loadu_ps(p + 4), c2 = _mm_loadu_ps(p + 8),
+                     c3 = _mm_loadu_ps(p + 12);
+        const __m128 t0 = _mm_unpacklo_ps(c0, c1); // m00 m01 m10 m11
+        const __m128 t1 = _mm_unpacklo_ps(c2, c3); // m02 m03 m12 m13
+        const __m128 t2 = _mm_unpackhi_ps(c0, c1); // m20 m21 m30 m31
+        const __m128 t3 = _mm_unpackhi_ps(c2, c3); // m22 m23 m32 m33
+        return {{_mm_movelh_ps(t0, t1), _mm_movehl_ps(t1, t0), _mm_movelh_ps(t2, t3)}};
+    }
+};
+#endif
 
 } // namespace rtas
 

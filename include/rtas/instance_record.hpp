@@ -69,11 +69,12 @@ inline bool finite(const transform3x4& t) noexcept {
     for (std::uint32_t b : bits) bad |= static_cast<std::uint32_t>((b & exponent) == exponent);
     return bad == 0;
 }
-// Whether the four packed fields fit their bit widths.
+// Whether the four packed fields fit their bit widths. Branch-free: one test of the bits above each width.
 constexpr bool fields_in_range(std::uint64_t custom, std::uint64_t mask, std::uint64_t sbt,
                                std::uint64_t flags) noexcept {
-    return custom <= max_instance_custom_index && sbt <= max_instance_sbt_offset && mask <= max_instance_mask &&
-           flags <= max_instance_flags;
+    static_assert(instance_custom_index_bits == instance_sbt_offset_bits && instance_mask_bits == instance_flags_bits,
+                  "fields_in_range: pairs of fields share a width; test each field on its own if that changes");
+    return ((custom | sbt) >> instance_custom_index_bits | (mask | flags) >> instance_mask_bits) == 0;
 }
 // The four bit-fields as the one 8-byte word that precedes blas_address (first declared in the low bits, as the
 // static_assert above pins). Values must be in range.

@@ -33,6 +33,7 @@
 #include <cstring>
 #include <limits>
 #include <memory>
+#include <ranges>
 #include <span>
 #include <string>
 #include <type_traits>
@@ -41,16 +42,12 @@
 
 #include <vulkan/vulkan_core.h>
 
-#if defined(__SSE2__) || defined(_M_X64)
-#  include <emmintrin.h> // the record's last 16 bytes as one store (make_record)
-#  define RTAS_PACKER_SSE2 1
-#endif
-
 #include "rtas/config.hpp"
 #include "rtas/detail/coalesce_table.hpp"
 #include "rtas/detail/hash.hpp"
 #include "rtas/detail/prefetch.hpp"
 #include "rtas/detail/spatial_order.hpp"
+#include "rtas/detail/transform_rows.hpp"
 #include "rtas/fwd.hpp"
 #include "rtas/instance_record.hpp"
 #include "rtas/result.hpp"
@@ -151,15 +148,7 @@ private:
         instance_record r;
 
         if (!coalesce && !order) {
-            for (const auto& obj : D::objects(dc)) {
-                if (!make_record<D>(obj, lookup, r)) continue;
-                if (stats_.written < out.size()) {
-                    stats_.order_key += slot_key(r.blas_address, stats_.written, stats_.written);
-                    out[stats_.written++] = r;
-                } else {
-                    ++stats_.overflow;
-                }
-            }
+            pack_plain<D>(dc, out, lookup);
         } else if (!order) {
             // Coalescing, first-occurrence order, written to the span as it goes.
             staged_ = 0;
@@ -213,19 +202,79 @@ private:
         return stats_;
     }
 
+    // Both modes off: each record goes from registers straight to its slot of the span, the counters and the
+    // order key stay in locals (a store to the span could alias the packer's members), the order key's position
+    // products advance by addition. Same checks, lookups, records, stats and rejections as make_record.
+    template <class D, class DrawContext, class Lookup>
+    void pack_plain(const DrawContext& dc, std::span<instance_record> out, Lookup& lookup) {
+        instance_record* const first = out.data();
+        instance_record* const end = first + out.size();
+        instance_record* next = first; // the next record's slot
+        std::size_t overflow = 0, not_ready = 0;
+        std::uint64_t key = 0, source_term = 0, position_term = 0; // written * slot_key's two constants
+        // Held in registers across the loop instead of re-created as 64-bit immediates in every iteration.
+        const std::uint64_t source_factor = detail::opaque(slot_source_factor),
+                            position_factor = detail::opaque(slot_position_factor),
+                            mix_first = detail::opaque(detail::mix64_first),
+                            mix_second = detail::opaque(detail::mix64_second);
+        decltype(auto) objects = D::objects(dc);
+        // A random-access range gives an object's index from its iterator, computed on a rejection only.
+        constexpr bool indexed = std::ranges::random_access_range<decltype(objects)>;
+        const auto begin = std::ranges::begin(objects);
+        const auto last = std::ranges::end(objects);
+        std::size_t counted = 0;
+        for (auto it = begin; it != last; ++it) {
+            const auto& obj = *it;
+            // The object's index, for a rejection message only.
+            const auto index = [&, n = counted] {
+                if constexpr (indexed) return static_cast<std::size_t>(it - begin);
+                else return n;
+            };
+            if constexpr (!indexed) ++counted;
+            const detail::transform_rows t = detail::rows_of(D::traits::transform(obj));
+            const std::uint64_t mask = D::mask(obj), flags = D::flags(obj), custom = D::custom_index(obj),
+                                sbt = D::sbt_offset(obj);
+            const bool finite = detail::rows_finite(t);
+            if (!(finite & detail::fields_in_range(custom, mask, sbt, flags))) [[unlikely]] {
+                reject_invalid(index(), finite, custom, sbt, mask, flags);
+                continue;
+            }
+            const blas_ref ref = static_cast<blas_ref>(lookup(D::mesh_of(obj)));
+            if (!ref.ready) {
+                ++not_ready;
+                continue;
+            }
+            if (ref.address == 0) [[unlikely]] {
+                reject_null_address(index());
+                continue;
+            }
+            if (next == end) [[unlikely]] {
+                ++overflow;
+                continue;
+            }
+            store_record(*next++, t, detail::fields_word(custom, mask, sbt, flags), ref.address);
+            key += slot_key_of_terms(ref.address, source_term, position_term, mix_first, mix_second);
+            source_term += source_factor;
+            position_term += position_factor;
+        }
+        if constexpr (indexed) stats_.visited = static_cast<std::size_t>(last - begin);
+        else stats_.visited = counted;
+        stats_.written = static_cast<std::size_t>(next - first);
+        stats_.overflow = overflow;
+        stats_.skipped_not_ready = not_ready;
+        stats_.order_key = key;
+    }
+
     // Validates obj, looks its mesh up and fills r; false (counted in the stats) when obj yields no record.
     template <class D, class Object, class Lookup>
     RTAS_PACKER_INLINE bool make_record(const Object& obj, Lookup& lookup, instance_record& r) {
-        ++stats_.visited;
-        r.transform = D::transform(obj);
+        const std::size_t index = stats_.visited++;
+        const detail::transform_rows t = detail::rows_of(D::traits::transform(obj));
         const std::uint64_t mask = D::mask(obj), flags = D::flags(obj), custom = D::custom_index(obj),
                             sbt = D::sbt_offset(obj);
-        if (!detail::finite(r.transform)) {
-            reject_non_finite();
-            return false;
-        }
-        if (!detail::fields_in_range(custom, mask, sbt, flags)) {
-            reject_out_of_range(custom, sbt, mask, flags);
+        const bool finite = detail::rows_finite(t);
+        if (!(finite & detail::fields_in_range(custom, mask, sbt, flags))) [[unlikely]] {
+            reject_invalid(index, finite, custom, sbt, mask, flags);
             return false;
         }
         const blas_ref ref = static_cast<blas_ref>(lookup(D::mesh_of(obj)));
@@ -233,42 +282,52 @@ private:
             ++stats_.skipped_not_ready;
             return false;
         }
-        if (ref.address == 0) {
-            reject_null_address();
+        if (ref.address == 0) [[unlikely]] {
+            reject_null_address(index);
             return false;
         }
-        // The four bitfields and the address as one 16-byte store: the copy of r that follows reads these 16 bytes
-        // with one load, which forwards from one store but stalls on two (or on partial-word bitfield writes).
-        // Bitfield order on the ABIs Vulkan supports: first declared in the low bits.
-        const std::uint64_t fields = detail::fields_word(custom, mask, sbt, flags);
-        static_assert(offsetof(instance_record, blas_address) + sizeof(std::uint64_t) == sizeof(instance_record),
-                      "instance_record: the address must be its last 8 bytes (VkAccelerationStructureInstanceKHR layout)");
-        unsigned char* tail = reinterpret_cast<unsigned char*>(&r) + offsetof(instance_record, blas_address) - sizeof fields;
-#if defined(RTAS_PACKER_SSE2)
-        _mm_storeu_si128(reinterpret_cast<__m128i*>(tail),
-                         _mm_set_epi64x(static_cast<long long>(ref.address), static_cast<long long>(fields)));
-#else
-        const std::uint64_t both[2] = {fields, ref.address};
-        std::memcpy(tail, both, sizeof both);
-#endif
+        store_record(r, t, detail::fields_word(custom, mask, sbt, flags), ref.address);
         return true;
     }
 
+    // Writes one whole record: the rows, then the four bit-fields and the address as one 16-byte store (a later
+    // 16-byte copy of it forwards from one store but stalls on two, or on partial-word bit-field writes).
+    // Bit-field order on the ABIs Vulkan supports: first declared in the low bits (instance_record.hpp pins it).
+    RTAS_PACKER_INLINE static void store_record(instance_record& dst, const detail::transform_rows& t,
+                                                std::uint64_t fields, std::uint64_t address) noexcept {
+        static_assert(offsetof(instance_record, blas_address) + sizeof(std::uint64_t) == sizeof(instance_record),
+                      "instance_record: the address must be its last 8 bytes (VkAccelerationStructureInstanceKHR layout)");
+        static_assert(offsetof(instance_record, transform) == 0 && sizeof(transform3x4) + 2 * sizeof(std::uint64_t) ==
+                                                                       sizeof(instance_record),
+                      "instance_record: the transform must be its first 48 bytes (VkAccelerationStructureInstanceKHR layout)");
+        unsigned char* base = reinterpret_cast<unsigned char*>(&dst);
+        detail::store_rows(t, reinterpret_cast<float*>(base));
+        unsigned char* tail = base + sizeof(transform3x4);
+#if defined(RTAS_DETAIL_ROWS_SSE2) // <emmintrin.h>, from transform_rows.hpp
+        _mm_storeu_si128(reinterpret_cast<__m128i*>(tail),
+                         _mm_set_epi64x(static_cast<long long>(address), static_cast<long long>(fields)));
+#else
+        const std::uint64_t both[2] = {fields, address};
+        std::memcpy(tail, both, sizeof both);
+#endif
+    }
+
     // The rejection paths build messages; kept out of line so the per-object path stays small and inlined.
-    RTAS_PACKER_COLD void reject_non_finite() {
-        reject(errc::non_finite_transform,
-               "render object " + std::to_string(stats_.visited - 1) + ": transform holds NaN or infinity");
+    // Object `index` failed the combined check: a non-finite transform is reported before an out-of-range field.
+    RTAS_PACKER_COLD void reject_invalid(std::size_t index, bool finite, std::uint64_t custom, std::uint64_t sbt,
+                                         std::uint64_t mask, std::uint64_t flags) {
+        if (!finite)
+            reject(errc::non_finite_transform,
+                   "render object " + std::to_string(index) + ": transform holds NaN or infinity");
+        else
+            reject(errc::out_of_range, "render object " + std::to_string(index) + ": custom index " +
+                                           std::to_string(custom) + ", SBT offset " + std::to_string(sbt) + ", mask " +
+                                           std::to_string(mask) + ", flags " + std::to_string(flags) +
+                                           " (custom index and SBT offset have 24 bits, mask and flags 8)");
     }
-    RTAS_PACKER_COLD void reject_out_of_range(std::uint64_t custom, std::uint64_t sbt, std::uint64_t mask,
-                                              std::uint64_t flags) {
-        reject(errc::out_of_range, "render object " + std::to_string(stats_.visited - 1) + ": custom index " +
-                                       std::to_string(custom) + ", SBT offset " + std::to_string(sbt) + ", mask " +
-                                       std::to_string(mask) + ", flags " + std::to_string(flags) +
-                                       " (custom index and SBT offset have 24 bits, mask and flags 8)");
-    }
-    RTAS_PACKER_COLD void reject_null_address() {
+    RTAS_PACKER_COLD void reject_null_address(std::size_t index) {
         reject(errc::invalid_argument,
-               "render object " + std::to_string(stats_.visited - 1) + ": lookup answered ready with BLAS address 0");
+               "render object " + std::to_string(index) + ": lookup answered ready with BLAS address 0");
     }
 
     void reject(errc code, std::string message) {
@@ -381,8 +440,17 @@ private:
 
     // One term of pack_stats::order_key: BLAS `address` from staged object `source` at position `position`.
     static std::uint64_t slot_key(std::uint64_t address, std::size_t source, std::size_t position) noexcept {
-        return detail::mix64(address ^ (std::uint64_t(source) * 0x9e3779b97f4a7c15ull) ^
-                             (std::uint64_t(position) * 0xc2b2ae3d27d4eb4full));
+        return slot_key_of_terms(address, std::uint64_t(source) * slot_source_factor,
+                                 std::uint64_t(position) * slot_position_factor);
+    }
+    // The same with source * slot_source_factor and position * slot_position_factor given (mod 2^64), which a
+    // sequential pass advances by addition, and mix64's multipliers passed in (a loop keeps them in registers).
+    static constexpr std::uint64_t slot_source_factor = 0x9e3779b97f4a7c15ull;
+    static constexpr std::uint64_t slot_position_factor = 0xc2b2ae3d27d4eb4full;
+    static std::uint64_t slot_key_of_terms(std::uint64_t address, std::uint64_t source_term, std::uint64_t position_term,
+                                           std::uint64_t mix_first = detail::mix64_first,
+                                           std::uint64_t mix_second = detail::mix64_second) noexcept {
+        return detail::mix64(address ^ source_term ^ position_term, mix_first, mix_second);
     }
 
     using record_alloc = typename std::allocator_traits<Allocator>::template rebind_alloc<instance_record>;

@@ -12,13 +12,25 @@
 namespace rtas::detail {
 
 // splitmix64 finaliser: a full-avalanche 64-bit mix. Pure function, thread-safe.
-constexpr std::uint64_t mix64(std::uint64_t x) noexcept {
+inline constexpr std::uint64_t mix64_first = 0xbf58476d1ce4e5b9ull;
+inline constexpr std::uint64_t mix64_second = 0x94d049bb133111ebull;
+constexpr std::uint64_t mix64(std::uint64_t x, std::uint64_t first = mix64_first,
+                              std::uint64_t second = mix64_second) noexcept {
     x ^= x >> 30;
-    x *= 0xbf58476d1ce4e5b9ull;
+    x *= first;
     x ^= x >> 27;
-    x *= 0x94d049bb133111ebull;
+    x *= second;
     x ^= x >> 31;
     return x;
+}
+
+// v, opaque to constant folding: a loop that multiplies by it keeps it in a register (or one stack slot) instead
+// of re-creating a 64-bit immediate every iteration. The value is unchanged.
+inline std::uint64_t opaque(std::uint64_t v) noexcept {
+#if defined(__GNUC__) || defined(__clang__)
+    __asm__("" : "+r"(v));
+#endif
+    return v;
 }
 
 // Hash of 64 bytes (8 words), e.g. one TLAS instance record: four independent 64x64->128-bit multiply-folds
