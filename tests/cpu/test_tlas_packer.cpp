@@ -1,5 +1,6 @@
 // tlas_packer.hpp: record layout, typed packing over the three families through a real cache, coalescing,
-// not-ready skipping, rejection, overflow, Morton order, allocation-free steady state, 1M instances.
+// not-ready skipping, rejection, overflow, Morton order, allocation-free steady state, 1M instances; and
+// packer_checks.hpp's per-object cases on the SSE2 path (test_tlas_packer_portable.cpp: the same on the portable one).
 #include <doctest/doctest.h>
 
 #include <algorithm>
@@ -10,9 +11,14 @@
 #include <vector>
 
 #include "cpu/alloc_counter.hpp"
+#include "cpu/packer_checks.hpp" // the per-object checks, here on the SSE2 path (x86-64)
 #include "cpu/test_types.hpp"
 #include "rtas/blas_cache.hpp"
 #include "rtas/tlas_packer.hpp"
+
+#if (defined(__x86_64__) || defined(_M_X64)) && !defined(RTAS_DETAIL_ROWS_SSE2)
+#  error "x86-64 without the packer's SSE2 path: packer_checks.hpp would test the portable path twice"
+#endif
 
 namespace {
 struct payload { int id = 0; };
