@@ -203,20 +203,19 @@ private:
     }
 
     // Both modes off: each record goes from registers straight to its slot of the span, the counters and the
-    // order key stay in locals (a store to the span could alias the packer's members), the order key's position
-    // products advance by addition. Same checks, lookups, records, stats and rejections as make_record.
+    // order key stay in locals (a store to the span could alias the packer's members), the order key's terms
+    // advance by addition. Same checks, lookups, records, stats and rejections as make_record.
     template <class D, class DrawContext, class Lookup>
     void pack_plain(const DrawContext& dc, std::span<instance_record> out, Lookup& lookup) {
         instance_record* const first = out.data();
         instance_record* const end = first + out.size();
         instance_record* next = first; // the next record's slot
         std::size_t overflow = 0, not_ready = 0;
-        std::uint64_t key = 0, source_term = 0, position_term = 0; // written * slot_key's two constants
-        // Held in registers across the loop instead of re-created as 64-bit immediates in every iteration.
+        // slot_key's two terms at position `written`, advanced by addition; the factors are held in registers
+        // across the loop instead of re-created as 64-bit immediates in every iteration.
+        std::uint64_t key = 0, source_term = slot_source_seed, position_term = slot_position_seed;
         const std::uint64_t source_factor = detail::opaque(slot_source_factor),
-                            position_factor = detail::opaque(slot_position_factor),
-                            mix_first = detail::opaque(detail::mix64_first),
-                            mix_second = detail::opaque(detail::mix64_second);
+                            position_factor = detail::opaque(slot_position_factor);
         decltype(auto) objects = D::objects(dc);
         // A random-access range gives an object's index from its iterator, computed on a rejection only.
         constexpr bool indexed = std::ranges::random_access_range<decltype(objects)>;
@@ -253,7 +252,7 @@ private:
                 continue;
             }
             store_record(*next++, t, detail::fields_word(custom, mask, sbt, flags), ref.address);
-            key += slot_key_of_terms(ref.address, source_term, position_term, mix_first, mix_second);
+            key += slot_key_of_terms(ref.address, source_term, position_term);
             source_term += source_factor;
             position_term += position_factor;
         }
@@ -438,19 +437,21 @@ private:
         stats_.order_key = key;
     }
 
-    // One term of pack_stats::order_key: BLAS `address` from staged object `source` at position `position`.
+    // One term of pack_stats::order_key: BLAS `address` from staged object `source` at position `position`. A
+    // multiply-fold of the address (keyed by the source) with the position: a different BLAS at one position,
+    // or two BLAS swapped, changes the sum but for a 64-bit collision.
     static std::uint64_t slot_key(std::uint64_t address, std::size_t source, std::size_t position) noexcept {
-        return slot_key_of_terms(address, std::uint64_t(source) * slot_source_factor,
-                                 std::uint64_t(position) * slot_position_factor);
+        return slot_key_of_terms(address, slot_source_seed + std::uint64_t(source) * slot_source_factor,
+                                 slot_position_seed + std::uint64_t(position) * slot_position_factor);
     }
-    // The same with source * slot_source_factor and position * slot_position_factor given (mod 2^64), which a
-    // sequential pass advances by addition, and mix64's multipliers passed in (a loop keeps them in registers).
+    // The same with the two affine terms given (mod 2^64), which a sequential pass advances by addition.
+    static constexpr std::uint64_t slot_source_seed = 0xa0761d6478bd642full;
     static constexpr std::uint64_t slot_source_factor = 0x9e3779b97f4a7c15ull;
+    static constexpr std::uint64_t slot_position_seed = 0xe7037ed1a0b428dbull;
     static constexpr std::uint64_t slot_position_factor = 0xc2b2ae3d27d4eb4full;
-    static std::uint64_t slot_key_of_terms(std::uint64_t address, std::uint64_t source_term, std::uint64_t position_term,
-                                           std::uint64_t mix_first = detail::mix64_first,
-                                           std::uint64_t mix_second = detail::mix64_second) noexcept {
-        return detail::mix64(address ^ source_term ^ position_term, mix_first, mix_second);
+    static std::uint64_t slot_key_of_terms(std::uint64_t address, std::uint64_t source_term,
+                                           std::uint64_t position_term) noexcept {
+        return detail::fold64(address ^ source_term, position_term);
     }
 
     using record_alloc = typename std::allocator_traits<Allocator>::template rebind_alloc<instance_record>;

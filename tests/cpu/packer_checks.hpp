@@ -400,4 +400,37 @@ TEST_CASE("order_key: the plain pass's running position products give the key th
     }
 }
 
+TEST_CASE("order_key: swapping two BLAS between slots, or one BLAS for a neighbour one bit away, changes it") {
+    constexpr std::size_t n = 48;
+    std::vector<flat::mesh> ms(n);
+    for (std::uint64_t i = 0; i < n; ++i) ms[i] = flat::mesh{.id = i, .surfaces = {}, .buffers = {}};
+    // Sub-allocated neighbours: addresses 256 bytes apart, many differing in a single bit.
+    auto look = [](const flat::mesh* m) { return rtas::blas_ref{true, 0x4000'0000ull + (m->id << 8)}; };
+    packer_checks::scene<rtas::transform3x4> sc;
+    for (std::size_t i = 0; i < n; ++i) sc.objects.push_back({.mesh = &ms[i], .transform = test::translation(float(i), 0, 0)});
+    for (const bool coalesce : {false, true}) {
+        CAPTURE(coalesce);
+        rtas::tlas_packer p({.coalesce = coalesce});
+        std::vector<rtas::instance_record> out(n);
+        const std::uint64_t base = p.pack(sc, out, look)->order_key;
+        std::size_t unchanged = 0;
+        for (std::size_t i = 0; i < n; ++i)
+            for (std::size_t j = i + 1; j < n; ++j) {
+                std::swap(sc.objects[i].mesh, sc.objects[j].mesh);
+                unchanged += p.pack(sc, out, look)->order_key == base;
+                std::swap(sc.objects[i].mesh, sc.objects[j].mesh);
+            }
+        for (std::size_t i = 0; i < n; ++i)
+            for (std::size_t j = 0; j < n; ++j) {
+                if (i == j) continue;
+                const flat::mesh* was = sc.objects[i].mesh;
+                sc.objects[i].mesh = &ms[j]; // two slots now share a BLAS
+                unchanged += p.pack(sc, out, look)->order_key == base;
+                sc.objects[i].mesh = was;
+            }
+        CHECK(unchanged == 0);
+        CHECK(p.pack(sc, out, look)->order_key == base);
+    }
+}
+
 #endif // RTAS_TESTS_CPU_PACKER_CHECKS_HPP

@@ -14,3 +14,16 @@ TEST_CASE("portable path: rows are a plain transform3x4") {
     CHECK(std::memcmp(&r, &t, sizeof t) == 0);
     CHECK(rtas::detail::rows_finite(r));
 }
+
+TEST_CASE("portable path: the order key's multiply-fold from 32-bit pieces equals the 128-bit product's") {
+    static_assert(rtas::detail::fold64_pieces(~0ull, ~0ull) == rtas::detail::fold64(~0ull, ~0ull));
+    std::uint64_t st = 1;
+    auto next = [&] { st = st * 6364136223846793005ull + 1442695040888963407ull; return st; };
+    std::size_t mismatches = 0;
+    for (int i = 0; i < 100000; ++i) {
+        const std::uint64_t a = i % 3 == 0 ? ~0ull : next(), b = i % 5 == 0 ? ~0ull - std::uint64_t(i & 7) : next();
+        mismatches += rtas::detail::fold64_pieces(a, b) != rtas::detail::fold64(a, b);
+    }
+    CHECK(mismatches == 0);
+    CHECK(rtas::detail::fold64(1ull << 63, 2) == 1); // the carry into the high half
+}

@@ -12,20 +12,38 @@
 namespace rtas::detail {
 
 // splitmix64 finaliser: a full-avalanche 64-bit mix. Pure function, thread-safe.
-inline constexpr std::uint64_t mix64_first = 0xbf58476d1ce4e5b9ull;
-inline constexpr std::uint64_t mix64_second = 0x94d049bb133111ebull;
-constexpr std::uint64_t mix64(std::uint64_t x, std::uint64_t first = mix64_first,
-                              std::uint64_t second = mix64_second) noexcept {
+constexpr std::uint64_t mix64(std::uint64_t x) noexcept {
     x ^= x >> 30;
-    x *= first;
+    x *= 0xbf58476d1ce4e5b9ull;
     x ^= x >> 27;
-    x *= second;
+    x *= 0x94d049bb133111ebull;
     x ^= x >> 31;
     return x;
 }
 
-// v, opaque to constant folding: a loop that multiplies by it keeps it in a register (or one stack slot) instead
-// of re-creating a 64-bit immediate every iteration. The value is unchanged.
+// Multiply-fold: the full 128-bit product of a and b, its high and low halves xored. fold64_pieces builds it
+// from 32-bit pieces; fold64 is one multiply where the compiler has a 64x64->128 one, the pieces elsewhere (the
+// same value everywhere). Pure functions, thread-safe.
+constexpr std::uint64_t fold64_pieces(std::uint64_t a, std::uint64_t b) noexcept {
+    const std::uint64_t a_lo = a & 0xffffffffu, a_hi = a >> 32, b_lo = b & 0xffffffffu, b_hi = b >> 32;
+    const std::uint64_t ll = a_lo * b_lo, lh = a_lo * b_hi, hl = a_hi * b_lo, hh = a_hi * b_hi;
+    const std::uint64_t mid = (ll >> 32) + (lh & 0xffffffffu) + (hl & 0xffffffffu);
+    const std::uint64_t lo = (mid << 32) | (ll & 0xffffffffu);
+    const std::uint64_t hi = hh + (lh >> 32) + (hl >> 32) + (mid >> 32);
+    return lo ^ hi;
+}
+constexpr std::uint64_t fold64(std::uint64_t a, std::uint64_t b) noexcept {
+#if defined(__SIZEOF_INT128__)
+    __extension__ typedef unsigned __int128 u128;
+    const u128 p = static_cast<u128>(a) * b;
+    return static_cast<std::uint64_t>(p) ^ static_cast<std::uint64_t>(p >> 64);
+#else
+    return fold64_pieces(a, b);
+#endif
+}
+
+// v, opaque to constant folding: a loop that adds it keeps it in a register (or one stack slot) instead of
+// re-creating a 64-bit immediate every iteration. The value is unchanged.
 inline std::uint64_t opaque(std::uint64_t v) noexcept {
 #if defined(__GNUC__) || defined(__clang__)
     __asm__("" : "+r"(v));
@@ -33,25 +51,14 @@ inline std::uint64_t opaque(std::uint64_t v) noexcept {
     return v;
 }
 
-// Hash of 64 bytes (8 words), e.g. one TLAS instance record: four independent 64x64->128-bit multiply-folds
-// (a multiply per word pair, no dependent chain), summed, then mix64. Pure function, thread-safe.
+// Hash of 64 bytes (8 words), e.g. one TLAS instance record: four independent multiply-folds (a multiply per
+// word pair, no dependent chain), summed, then mix64. Pure function, thread-safe.
 inline std::uint64_t hash_words8(const std::uint64_t (&w)[8]) noexcept {
-#if defined(__SIZEOF_INT128__)
-    __extension__ typedef unsigned __int128 u128;
-    const auto fold = [](std::uint64_t a, std::uint64_t b) noexcept {
-        const u128 p = static_cast<u128>(a) * b;
-        return static_cast<std::uint64_t>(p) ^ static_cast<std::uint64_t>(p >> 64);
-    };
-    const std::uint64_t h = fold(w[0] ^ 0xa0761d6478bd642full, w[1] ^ 0xe7037ed1a0b428dbull) +
-                            fold(w[2] ^ 0x8ebc6af09c88c6e3ull, w[3] ^ 0x589965cc75374cc3ull) +
-                            fold(w[4] ^ 0x1d8e4e27c47d124full, w[5] ^ 0x9e3779b97f4a7c15ull) +
-                            fold(w[6] ^ 0xbf58476d1ce4e5b9ull, w[7] ^ 0x94d049bb133111ebull);
+    const std::uint64_t h = fold64(w[0] ^ 0xa0761d6478bd642full, w[1] ^ 0xe7037ed1a0b428dbull) +
+                            fold64(w[2] ^ 0x8ebc6af09c88c6e3ull, w[3] ^ 0x589965cc75374cc3ull) +
+                            fold64(w[4] ^ 0x1d8e4e27c47d124full, w[5] ^ 0x9e3779b97f4a7c15ull) +
+                            fold64(w[6] ^ 0xbf58476d1ce4e5b9ull, w[7] ^ 0x94d049bb133111ebull);
     return mix64(h);
-#else
-    std::uint64_t h = 0x9e3779b97f4a7c15ull;
-    for (std::uint64_t v : w) h = mix64(h ^ v) + 0x9e3779b97f4a7c15ull;
-    return h;
-#endif
 }
 
 // Open-addressing map from uint64 keys to uint32 values with linear probing and backward-shift deletion (no
