@@ -31,6 +31,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <cstring>
+#include <iterator>
 #include <limits>
 #include <memory>
 #include <ranges>
@@ -211,16 +212,20 @@ private:
         instance_record* const end = first + out.size();
         instance_record* next = first; // the next record's slot
         std::size_t overflow = 0, not_ready = 0;
-        // slot_key's two terms at position `written`, advanced by addition; the factors are held in registers
-        // across the loop instead of re-created as 64-bit immediates in every iteration.
+        // slot_key's two terms for the next slot's position, advanced by addition; the factors are held in
+        // registers across the loop instead of re-created as 64-bit immediates in every iteration.
         std::uint64_t key = 0, source_term = slot_source_seed, position_term = slot_position_seed;
         const std::uint64_t source_factor = detail::opaque(slot_source_factor),
                             position_factor = detail::opaque(slot_position_factor);
         decltype(auto) objects = D::objects(dc);
-        // A random-access range gives an object's index from its iterator, computed on a rejection only.
-        constexpr bool indexed = std::ranges::random_access_range<decltype(objects)>;
         const auto begin = std::ranges::begin(objects);
         const auto last = std::ranges::end(objects);
+        // A random-access range with a sized end gives an object's index from its iterator (computed on a
+        // rejection only) and the count from its end; other ranges count in the loop.
+        using iterator = std::remove_const_t<decltype(begin)>;
+        using sentinel = std::remove_const_t<decltype(last)>;
+        constexpr bool indexed =
+            std::ranges::random_access_range<decltype(objects)> && std::sized_sentinel_for<sentinel, iterator>;
         std::size_t counted = 0;
         for (auto it = begin; it != last; ++it) {
             const auto& obj = *it;
@@ -296,8 +301,8 @@ private:
                                                 std::uint64_t fields, std::uint64_t address) noexcept {
         static_assert(offsetof(instance_record, blas_address) + sizeof(std::uint64_t) == sizeof(instance_record),
                       "instance_record: the address must be its last 8 bytes (VkAccelerationStructureInstanceKHR layout)");
-        static_assert(offsetof(instance_record, transform) == 0 && sizeof(transform3x4) + 2 * sizeof(std::uint64_t) ==
-                                                                       sizeof(instance_record),
+        static_assert(offsetof(instance_record, transform) == 0 &&
+                          sizeof(transform3x4) + 2 * sizeof(std::uint64_t) == sizeof(instance_record),
                       "instance_record: the transform must be its first 48 bytes (VkAccelerationStructureInstanceKHR layout)");
         unsigned char* base = reinterpret_cast<unsigned char*>(&dst);
         detail::store_rows(t, reinterpret_cast<float*>(base));
