@@ -15,6 +15,7 @@
 #include <cstring>
 #include <limits>
 #include <list>
+#include <ranges>
 #include <span>
 #include <type_traits>
 #include <string>
@@ -338,6 +339,44 @@ TEST_CASE("per-object checks: counts and message indices over a random-access ra
           "one (list)") {
     check_counts_and_indices<std::vector>();
     check_counts_and_indices<std::list>();
+}
+
+namespace packer_checks {
+// Random-access objects whose end is a sentinel without a distance (only ==): counted in the loop.
+struct unsized_end {
+    const object<rtas::transform3x4>* end = nullptr;
+    friend bool operator==(const object<rtas::transform3x4>* p, unsized_end s) { return p == s.end; }
+};
+struct unsized_scene {
+    std::vector<object<rtas::transform3x4>> objects;
+};
+} // namespace packer_checks
+
+template <>
+struct rtas::draw_traits<packer_checks::unsized_scene> {
+    static auto objects(const packer_checks::unsized_scene& s) {
+        return std::ranges::subrange(s.objects.data(), packer_checks::unsized_end{s.objects.data() + s.objects.size()});
+    }
+    static const flat::mesh* mesh(const packer_checks::object<rtas::transform3x4>& o) { return o.mesh; }
+    static const rtas::transform3x4& transform(const packer_checks::object<rtas::transform3x4>& o) { return o.transform; }
+};
+
+TEST_CASE("per-object checks: a random-access range whose end has no distance is counted object by object") {
+    using range = decltype(rtas::draw_traits<packer_checks::unsized_scene>::objects(packer_checks::unsized_scene{}));
+    static_assert(std::ranges::random_access_range<range> && !std::ranges::sized_range<range>);
+    flat::mesh m{.id = 1, .surfaces = {}, .buffers = {}};
+    packer_checks::unsized_scene sc;
+    for (int i = 0; i < 5; ++i) sc.objects.push_back({.mesh = &m, .transform = test::translation(float(i), 0, 0)});
+    sc.objects[3].transform.m[0][0] = std::numeric_limits<float>::infinity();
+    for (const auto md : packer_checks::all_modes) {
+        rtas::tlas_packer p({.coalesce = md.coalesce, .spatial_order = md.order});
+        std::vector<rtas::instance_record> out(5);
+        auto s = p.pack(sc, out, [](const flat::mesh*) { return rtas::blas_ref{true, 0x100}; });
+        REQUIRE(s);
+        CHECK(s->visited == 5);
+        CHECK(s->written == 4);
+        CHECK(p.first_rejection().message == "render object 3: transform holds NaN or infinity");
+    }
 }
 
 TEST_CASE("per-object checks: the lookup runs once per valid object, in order, and each answer is used for its "
