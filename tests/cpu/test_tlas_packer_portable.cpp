@@ -1,0 +1,29 @@
+// The TLAS packer's per-object cases (packer_checks.hpp) on its portable path: RTAS_DETAIL_NO_SSE2 turns the
+// SSE2 row loads, finiteness mask and stores off, as on a target without SSE2.
+#define RTAS_DETAIL_NO_SSE2 1
+#include "cpu/packer_checks.hpp"
+
+#if defined(RTAS_DETAIL_ROWS_SSE2)
+#  error "RTAS_DETAIL_NO_SSE2 must select the portable path"
+#endif
+
+TEST_CASE("portable path: rows are a plain transform3x4") {
+    static_assert(sizeof(rtas::detail::transform_rows) == sizeof(rtas::transform3x4));
+    const rtas::transform3x4 t = test::translation(1, 2, 3);
+    const rtas::detail::transform_rows r = rtas::detail::load_rows(t);
+    CHECK(std::memcmp(&r, &t, sizeof t) == 0);
+    CHECK(rtas::detail::rows_finite(r));
+}
+
+TEST_CASE("portable path: the order key's multiply-fold from 32-bit pieces equals the 128-bit product's") {
+    static_assert(rtas::detail::fold64_pieces(~0ull, ~0ull) == rtas::detail::fold64(~0ull, ~0ull));
+    std::uint64_t st = 1;
+    auto next = [&] { st = st * 6364136223846793005ull + 1442695040888963407ull; return st; };
+    std::size_t mismatches = 0;
+    for (int i = 0; i < 100000; ++i) {
+        const std::uint64_t a = i % 3 == 0 ? ~0ull : next(), b = i % 5 == 0 ? ~0ull - std::uint64_t(i & 7) : next();
+        mismatches += rtas::detail::fold64_pieces(a, b) != rtas::detail::fold64(a, b);
+    }
+    CHECK(mismatches == 0);
+    CHECK(rtas::detail::fold64(1ull << 63, 2) == 1); // the carry into the high half
+}
