@@ -11,16 +11,12 @@
 #include <cstddef>
 #include <cstdint>
 #include <cstring>
-#include <span>
 #include <type_traits>
-
-#if defined(__SSE2__) || defined(_M_X64)
-#  include <emmintrin.h>
-#endif
 
 #include <vulkan/vulkan_core.h>
 
 #include "rtas/config.hpp"
+#include "rtas/detail/transform_rows.hpp" // finite, all_finite
 #include "rtas/transform.hpp"
 
 namespace rtas {
@@ -64,33 +60,6 @@ static_assert([] {
 #endif
 
 namespace detail {
-// Whether every value of t is finite. A float is not finite when its exponent bits are all set; branch-free over
-// the 12 values.
-inline bool finite(const transform3x4& t) noexcept {
-    std::uint32_t bits[12];
-    std::memcpy(bits, &t, sizeof bits);
-    constexpr std::uint32_t exponent = 0x7f800000u;
-    std::uint32_t bad = 0;
-    for (std::uint32_t b : bits) bad |= static_cast<std::uint32_t>((b & exponent) == exponent);
-    return bad == 0;
-}
-// Whether every value of every transform in ts is finite: finite() over a span, four values at a time with SSE2.
-inline bool all_finite(std::span<const transform3x4> ts) noexcept {
-#if defined(__SSE2__) || defined(_M_X64)
-    const __m128i exponent = _mm_set1_epi32(0x7f800000);
-    __m128i bad = _mm_setzero_si128();
-    for (const transform3x4& t : ts)
-        for (const float* row : t.m) {
-            const __m128i v = _mm_and_si128(_mm_castps_si128(_mm_loadu_ps(row)), exponent);
-            bad = _mm_or_si128(bad, _mm_cmpeq_epi32(v, exponent));
-        }
-    return _mm_movemask_epi8(bad) == 0;
-#else
-    bool ok = true;
-    for (const transform3x4& t : ts) ok &= finite(t);
-    return ok;
-#endif
-}
 // Whether the four packed fields fit their bit widths. Branch-free: one test of the bits above each width.
 constexpr bool fields_in_range(std::uint64_t custom, std::uint64_t mask, std::uint64_t sbt,
                                std::uint64_t flags) noexcept {

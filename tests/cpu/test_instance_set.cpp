@@ -5,6 +5,7 @@
 #include <doctest/doctest.h>
 
 #include <algorithm>
+#include <bit>
 #include <cmath>
 #include <cstring>
 #include <deque>
@@ -1143,4 +1144,46 @@ TEST_CASE("growth_at and all_finite: the vector forms agree with the scalar ones
             }
     ts[2].m[0][0] = std::numeric_limits<float>::max(); // large, finite
     CHECK(rtas::detail::all_finite(ts));
+}
+
+TEST_CASE("growth_at equals box_growth of transform_box bit for bit (the same operations in the same order)") {
+    std::mt19937 rng(5);
+    std::uniform_real_distribution<float> v(-100, 100), pos(0.01f, 30);
+    std::size_t mismatches = 0;
+    for (int n = 0; n < 20000; ++n) {
+        rtas::transform3x4 t;
+        for (auto& row : t.m)
+            for (float& x : row) x = v(rng);
+        const rtas::detail::centred_box local{{v(rng), v(rng), v(rng)}, {pos(rng), pos(rng), pos(rng)}};
+        const rtas::detail::centred_box built{{v(rng), v(rng), v(rng)}, {pos(rng), pos(rng), pos(rng)}};
+        const float scalar = rtas::detail::box_growth(built, rtas::detail::transform_box(t, local));
+        const float vector = rtas::detail::growth_at(t, local, built);
+        mismatches += std::memcmp(&scalar, &vector, sizeof scalar) != 0;
+    }
+    CHECK(mismatches == 0);
+}
+
+TEST_CASE("all_finite over many transforms: one non-finite value is found whatever the finite values beside it") {
+    // Bit patterns around the exponent boundary, both signs: the largest finite magnitudes (low halves that read
+    // negative as 16-bit integers), the infinities, NaNs with payloads in either half.
+    const std::uint32_t finite_bits[] = {0x00000000u, 0x80000000u, 0x7f7fffffu, 0xff7fffffu, 0x7f7f0000u,
+                                         0x0000ffffu, 0x3f800000u, 0x00800000u, 0x807fffffu};
+    const std::uint32_t bad_bits[] = {0x7f800000u, 0xff800000u, 0x7fc00000u, 0x7f800001u, 0xffffffffu, 0x7fff0000u};
+    const auto from_bits = [](std::uint32_t b) { return std::bit_cast<float>(b); };
+    for (const std::uint32_t fb : finite_bits) {
+        std::vector<rtas::transform3x4> ts(7);
+        for (auto& t : ts)
+            for (auto& row : t.m)
+                for (float& x : row) x = from_bits(fb);
+        CHECK(rtas::detail::all_finite(ts));
+        for (const std::uint32_t bb : bad_bits)
+            for (std::size_t i = 0; i < ts.size(); i += 3)
+                for (int j = 0; j < 12; ++j) {
+                    std::vector<rtas::transform3x4> b(ts);
+                    b[i].m[j / 4][j % 4] = from_bits(bb);
+                    CHECK_FALSE(rtas::detail::all_finite(b));
+                    CHECK_FALSE(rtas::detail::finite(b[i]));
+                    CHECK(rtas::detail::all_finite(std::span<const rtas::transform3x4>(b).first(i)));
+                }
+    }
 }

@@ -27,3 +27,19 @@ TEST_CASE("portable path: the order key's multiply-fold from 32-bit pieces equal
     CHECK(mismatches == 0);
     CHECK(rtas::detail::fold64(1ull << 63, 2) == 1); // the carry into the high half
 }
+
+TEST_CASE("portable path: all_finite is finite() over the span") {
+    std::vector<rtas::transform3x4> ts(9, test::translation(1, 2, 3));
+    ts[4].m[1][1] = std::numeric_limits<float>::max();
+    CHECK(rtas::detail::all_finite(ts));
+    CHECK(rtas::detail::all_finite(std::span<const rtas::transform3x4>{}));
+    for (const float bad : {std::numeric_limits<float>::infinity(), -std::numeric_limits<float>::infinity(),
+                            std::numeric_limits<float>::quiet_NaN()})
+        for (std::size_t i = 0; i < ts.size(); ++i)
+            for (int j = 0; j < 12; ++j) {
+                std::vector<rtas::transform3x4> b(ts);
+                b[i].m[j / 4][j % 4] = bad;
+                CHECK_FALSE(rtas::detail::all_finite(b));
+                CHECK_FALSE(rtas::detail::rows_finite(rtas::detail::load_rows(b[i])));
+            }
+}
