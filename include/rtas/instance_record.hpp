@@ -3,7 +3,8 @@
 
 // One TLAS instance as the GPU reads it: 64 bytes, bit-for-bit VkAccelerationStructureInstanceKHR (and
 // D3D12_RAYTRACING_INSTANCE_DESC), checked by static_asserts below, and the bit widths that bound its packed
-// fields, and the checks every record's values pass (finite transform, fields in range). The TLAS packer and the
+// fields, and the checks every record's values pass (fields in range here; the finite transform, detail::finite and
+// detail::all_finite, in detail/transform_rows.hpp, included). The TLAS packer and the
 // retained instance set write these records; the TLAS builders upload them unchanged.
 
 #include <array>
