@@ -45,6 +45,25 @@ struct detail::rows_loader<glm::mat<4, 4, float, Q>> {
 };
 #endif
 
+#if defined(RTAS_DETAIL_ROWS_AVX2)
+// The same transpose in AVX2: columns 0|1 and 2|3 as two 256-bit loads; one in-lane shuffle pairs each column's
+// first two (or last two) entries with the next column pair's, one cross-lane permute orders them into rows 0|1
+// (or rows 2|3, whose row 3 the record's tail replaces).
+template <glm::qualifier Q>
+struct detail::rows_loader_avx2<glm::mat<4, 4, float, Q>> {
+    static_assert(sizeof(glm::mat<4, 4, float, Q>) == 16 * sizeof(float), "glm::mat4 must be 16 contiguous floats");
+    RTAS_DETAIL_TARGET_AVX2 static transform_rows_avx2 load(const glm::mat<4, 4, float, Q>& m) noexcept {
+        const float* p = &m[0][0];
+        const __m256 c01 = _mm256_loadu_ps(p), c23 = _mm256_loadu_ps(p + 8);
+        // lanes: m00 m01 m20 m21 | m10 m11 m30 m31 (m[col][row]), and the same for rows 2 and 3.
+        const __m256 lo = _mm256_shuffle_ps(c01, c23, _MM_SHUFFLE(1, 0, 1, 0));
+        const __m256 hi = _mm256_shuffle_ps(c01, c23, _MM_SHUFFLE(3, 2, 3, 2));
+        const __m256i order = _mm256_setr_epi32(0, 4, 2, 6, 1, 5, 3, 7);
+        return {_mm256_permutevar8x32_ps(lo, order), _mm256_permutevar8x32_ps(hi, order)};
+    }
+};
+#endif
+
 } // namespace rtas
 
 #endif // RTAS_GLM_HPP

@@ -149,7 +149,12 @@ private:
         instance_record r;
 
         if (!coalesce && !order) {
-            pack_plain<D>(dc, out, lookup);
+#if defined(RTAS_DETAIL_ROWS_AVX2)
+            if (detail::avx2_rows_supported()) pack_plain_avx2<D>(dc, out, lookup);
+            else pack_plain<detail::default_rows, D>(dc, out, lookup);
+#else
+            pack_plain<detail::default_rows, D>(dc, out, lookup);
+#endif
         } else if (!order) {
             // Coalescing, first-occurrence order, written to the span as it goes.
             staged_ = 0;
@@ -205,9 +210,10 @@ private:
 
     // Both modes off: each record goes from registers straight to its slot of the span, the counters and the
     // order key stay in locals (a store to the span could alias the packer's members), the order key's terms
-    // advance by addition. Same checks, lookups, records, stats and rejections as make_record.
-    template <class D, class DrawContext, class Lookup>
-    void pack_plain(const DrawContext& dc, std::span<instance_record> out, Lookup& lookup) {
+    // advance by addition. Same checks, lookups, records, stats and rejections as make_record. Rows is the row
+    // policy (detail::default_rows, or detail::avx2_rows from pack_plain_avx2).
+    template <class Rows, class D, class DrawContext, class Lookup>
+    RTAS_PACKER_INLINE void pack_plain(const DrawContext& dc, std::span<instance_record> out, Lookup& lookup) {
         instance_record* const first = out.data();
         instance_record* const end = first + out.size();
         instance_record* next = first; // the next record's slot
@@ -235,10 +241,10 @@ private:
                 else return n;
             };
             if constexpr (!indexed) ++counted;
-            const detail::transform_rows t = detail::rows_of(D::traits::transform(obj));
+            const typename Rows::type t = Rows::load(D::traits::transform(obj));
             const std::uint64_t mask = D::mask(obj), flags = D::flags(obj), custom = D::custom_index(obj),
                                 sbt = D::sbt_offset(obj);
-            const bool finite = detail::rows_finite(t);
+            const bool finite = Rows::finite(t);
             if (!(finite & detail::fields_in_range(custom, mask, sbt, flags))) [[unlikely]] {
                 reject_invalid(index(), finite, custom, sbt, mask, flags);
                 continue;
@@ -256,7 +262,7 @@ private:
                 ++overflow;
                 continue;
             }
-            store_record(*next++, t, detail::fields_word(custom, mask, sbt, flags), ref.address);
+            Rows::store(next++, t, detail::fields_word(custom, mask, sbt, flags), ref.address);
             key += slot_key_of_terms(ref.address, source_term, position_term);
             source_term += source_factor;
             position_term += position_factor;
@@ -268,6 +274,16 @@ private:
         stats_.skipped_not_ready = not_ready;
         stats_.order_key = key;
     }
+
+#if defined(RTAS_DETAIL_ROWS_AVX2)
+    // The plain pass compiled for AVX2 (the loop, the lookup and the traits inlined into it); only where
+    // detail::avx2_rows_supported().
+    template <class D, class DrawContext, class Lookup>
+    RTAS_DETAIL_TARGET_AVX2 void pack_plain_avx2(const DrawContext& dc, std::span<instance_record> out,
+                                                 Lookup& lookup) {
+        pack_plain<detail::avx2_rows, D>(dc, out, lookup);
+    }
+#endif
 
     // Validates obj, looks its mesh up and fills r; false (counted in the stats) when obj yields no record.
     template <class D, class Object, class Lookup>
@@ -299,21 +315,16 @@ private:
     // Bit-field order on the ABIs Vulkan supports: first declared in the low bits (instance_record.hpp pins it).
     RTAS_PACKER_INLINE static void store_record(instance_record& dst, const detail::transform_rows& t,
                                                 std::uint64_t fields, std::uint64_t address) noexcept {
+        check_record_layout();
+        detail::default_rows::store(&dst, t, fields, address);
+    }
+    // The row policies' store writes the transform at byte 0 and (fields, address) at byte 48.
+    static constexpr void check_record_layout() noexcept {
         static_assert(offsetof(instance_record, blas_address) + sizeof(std::uint64_t) == sizeof(instance_record),
                       "instance_record: the address must be its last 8 bytes (VkAccelerationStructureInstanceKHR layout)");
-        static_assert(offsetof(instance_record, transform) == 0 &&
+        static_assert(offsetof(instance_record, transform) == 0 && sizeof(transform3x4) == 48 &&
                           sizeof(transform3x4) + 2 * sizeof(std::uint64_t) == sizeof(instance_record),
                       "instance_record: the transform must be its first 48 bytes (VkAccelerationStructureInstanceKHR layout)");
-        unsigned char* base = reinterpret_cast<unsigned char*>(&dst);
-        detail::store_rows(t, reinterpret_cast<float*>(base));
-        unsigned char* tail = base + sizeof(transform3x4);
-#if defined(RTAS_DETAIL_ROWS_SSE2) // <emmintrin.h>, from transform_rows.hpp
-        _mm_storeu_si128(reinterpret_cast<__m128i*>(tail),
-                         _mm_set_epi64x(static_cast<long long>(address), static_cast<long long>(fields)));
-#else
-        const std::uint64_t both[2] = {fields, address};
-        std::memcpy(tail, both, sizeof both);
-#endif
     }
 
     // The rejection paths build messages; kept out of line so the per-object path stays small and inlined.

@@ -1,6 +1,8 @@
 // tlas_packer.hpp: record layout, typed packing over the three families through a real cache, coalescing,
 // not-ready skipping, rejection, overflow, Morton order, allocation-free steady state, 1M instances; and
-// packer_checks.hpp's per-object cases on the SSE2 path (test_tlas_packer_portable.cpp: the same on the portable one).
+// packer_checks.hpp's per-object cases on the default path: the AVX2 plain pass where the compiler has the AVX2
+// rows and the CPU runs them, else SSE2 (test_tlas_packer_sse2.cpp: the same on SSE2, test_tlas_packer_portable.cpp
+// on the portable path).
 #include <doctest/doctest.h>
 
 #include <algorithm>
@@ -11,13 +13,73 @@
 #include <vector>
 
 #include "cpu/alloc_counter.hpp"
-#include "cpu/packer_checks.hpp" // the per-object checks, here on the SSE2 path (x86-64)
+#include "cpu/packer_checks.hpp" // the per-object checks, here on the default path
 #include "cpu/test_types.hpp"
 #include "rtas/blas_cache.hpp"
 #include "rtas/tlas_packer.hpp"
 
 #if (defined(__x86_64__) || defined(_M_X64)) && !defined(RTAS_DETAIL_ROWS_SSE2)
 #  error "x86-64 without the packer's SSE2 path: packer_checks.hpp would test the portable path twice"
+#endif
+#if (defined(__x86_64__) || defined(__i386__)) && (defined(__GNUC__) || defined(__clang__)) &&                      \
+    !defined(RTAS_DETAIL_ROWS_AVX2)
+#  error "GCC or Clang on x86 without the packer's AVX2 rows: packer_checks.hpp would test the SSE2 path twice"
+#endif
+
+#if defined(RTAS_DETAIL_ROWS_AVX2)
+namespace {
+// avx2_rows and default_rows on one transform: both records (fields 0x1234, address 0x5678) and both finiteness
+// answers. Compiled for AVX2; call only where avx2_rows_supported().
+template <class T>
+RTAS_DETAIL_TARGET_AVX2 void both_paths(const T& t, unsigned char (&avx2)[64], unsigned char (&sse2)[64], bool& avx2_finite,
+                                        bool& sse2_finite) {
+    const auto a = rtas::detail::avx2_rows::load(t);
+    const auto s = rtas::detail::default_rows::load(t);
+    avx2_finite = rtas::detail::avx2_rows::finite(a);
+    sse2_finite = rtas::detail::default_rows::finite(s);
+    rtas::detail::avx2_rows::store(avx2, a, 0x1234, 0x5678);
+    rtas::detail::default_rows::store(sse2, s, 0x1234, 0x5678);
+}
+template <class T>
+void check_avx2_against_sse2() {
+    std::uint64_t st = 7;
+    auto next = [&] { st = st * 6364136223846793005ull + 1442695040888963407ull; return std::uint32_t(st >> 32); };
+    std::size_t record_mismatches = 0, finite_mismatches = 0, accepted = 0;
+    for (int i = 0; i < 20000; ++i) {
+        std::uint32_t bits[16];
+        for (auto& b : bits) {
+            b = next();
+            // Mostly finite, now and then an all-ones exponent in one position (NaN or infinity).
+            if ((b & 0x7f800000u) == 0x7f800000u && (next() & 3)) b &= ~0x40000000u;
+        }
+        T t{};
+        static_assert(sizeof(T) <= sizeof bits);
+        std::memcpy(&t, bits, sizeof(T));
+        unsigned char a[64], s[64];
+        bool af = false, sf = false;
+        both_paths(t, a, s, af, sf);
+        finite_mismatches += af != sf;
+        if (sf) {
+            ++accepted;
+            record_mismatches += std::memcmp(a, s, sizeof a) != 0;
+        }
+    }
+    CHECK(finite_mismatches == 0);
+    CHECK(record_mismatches == 0);
+    CHECK(accepted > 1000);
+    CHECK(accepted < 20000);
+}
+} // namespace
+
+TEST_CASE_TEMPLATE("AVX2 rows equal the SSE2 rows bit for bit: records and finiteness over random bit patterns", T,
+                   rtas::transform3x4, VkTransformMatrixKHR, float[3][4], float[12], std::array<float, 12>, glm::mat4) {
+    CHECK(rtas::detail::avx2_rows_supported() == (__builtin_cpu_supports("avx2") != 0));
+    if (!rtas::detail::avx2_rows_supported()) {
+        MESSAGE("this CPU has no AVX2: the packer runs its SSE2 pass here");
+        return;
+    }
+    check_avx2_against_sse2<T>();
+}
 #endif
 
 namespace {

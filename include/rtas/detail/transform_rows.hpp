@@ -3,8 +3,10 @@
 
 // Internal: a transform's three rows as one value the packer checks and stores without a round trip through
 // memory. On x86-64 (SSE2) the rows are three __m128 registers, finiteness is one mask test over the 12 floats
-// and a store is three 16-byte writes; elsewhere the rows are a transform3x4 and the checks are scalar. Either
-// way the bits are exactly those of transform_adapter<T>::convert. Not part of the public API.
+// and a store is three 16-byte writes; elsewhere the rows are a transform3x4 and the checks are scalar. With GCC
+// or Clang on x86 there is also an AVX2 form (two __m256 registers, the record written as two 32-byte stores),
+// compiled through target attributes and chosen at run time by the packer's plain pass (avx2_rows_supported()).
+// Either way the bits are exactly those of transform_adapter<T>::convert. Not part of the public API.
 
 #include <array>
 #include <concepts>
@@ -18,6 +20,15 @@
 #if (defined(__SSE2__) || defined(_M_X64)) && !defined(RTAS_DETAIL_NO_SSE2)
 #  include <emmintrin.h>
 #  define RTAS_DETAIL_ROWS_SSE2 1
+#endif
+
+// The AVX2 rows: GCC or Clang on x86 (function target attributes and __builtin_cpu_supports); MSVC keeps SSE2.
+// RTAS_DETAIL_NO_AVX2 (tests only) leaves them out, so the packer's plain pass runs on SSE2 everywhere.
+#if defined(RTAS_DETAIL_ROWS_SSE2) && (defined(__GNUC__) || defined(__clang__)) &&                                  \
+    (defined(__x86_64__) || defined(__i386__)) && !defined(RTAS_DETAIL_NO_AVX2)
+#  include <immintrin.h>
+#  define RTAS_DETAIL_ROWS_AVX2 1
+#  define RTAS_DETAIL_TARGET_AVX2 [[gnu::target("avx2")]]
 #endif
 
 namespace rtas::detail {
@@ -70,41 +81,144 @@ inline bool rows_finite(const transform_rows& t) noexcept {
 
 inline transform_rows load_rows(const transform3x4& t) noexcept { return load_rows(&t.m[0][0]); }
 
-// rows_loader<T>::load(const T&) -> transform_rows, for a T whose layout lets the rows be loaded (or transposed)
-// straight into registers; its result must equal load_rows(transform_adapter<T>::convert(t)) bit for bit. Given
-// here for the row-major types of transform.hpp; rtas/glm.hpp adds glm::mat4. Other types go through convert().
+// row_major_floats<T>::data(const T&) -> const float*: the 12 floats of a T laid out as row-major 3x4 (the rows
+// load straight into registers). Given for the row-major types of transform.hpp.
 template <class T>
-struct rows_loader {};
+struct row_major_floats {};
 template <>
-struct rows_loader<transform3x4> {
-    static transform_rows load(const transform3x4& t) noexcept { return load_rows(&t.m[0][0]); }
+struct row_major_floats<transform3x4> {
+    static const float* data(const transform3x4& t) noexcept { return &t.m[0][0]; }
 };
 template <>
-struct rows_loader<VkTransformMatrixKHR> {
-    static transform_rows load(const VkTransformMatrixKHR& t) noexcept { return load_rows(&t.matrix[0][0]); }
+struct row_major_floats<VkTransformMatrixKHR> {
+    static const float* data(const VkTransformMatrixKHR& t) noexcept { return &t.matrix[0][0]; }
 };
 template <>
-struct rows_loader<float[3][4]> {
-    static transform_rows load(const float (&t)[3][4]) noexcept { return load_rows(&t[0][0]); }
+struct row_major_floats<float[3][4]> {
+    static const float* data(const float (&t)[3][4]) noexcept { return &t[0][0]; }
 };
 template <>
-struct rows_loader<float[12]> {
-    static transform_rows load(const float (&t)[12]) noexcept { return load_rows(t); }
+struct row_major_floats<float[12]> {
+    static const float* data(const float (&t)[12]) noexcept { return t; }
 };
 template <>
-struct rows_loader<std::array<float, 12>> {
-    static transform_rows load(const std::array<float, 12>& t) noexcept { return load_rows(t.data()); }
+struct row_major_floats<std::array<float, 12>> {
+    static const float* data(const std::array<float, 12>& t) noexcept { return t.data(); }
+};
+template <class T>
+concept row_major_transform = requires(const T& t) {
+    { row_major_floats<T>::data(t) } -> std::same_as<const float*>;
 };
 
-// The rows of any transform_source: its rows_loader where it has one, else its adapter's convert().
+// rows_loader<T>::load(const T&) -> transform_rows, for a T whose layout lets the rows be transposed straight into
+// registers; its result must equal load_rows(transform_adapter<T>::convert(t)) bit for bit. rtas/glm.hpp gives it
+// for glm::mat4. Row-major types load directly; other types go through convert().
+template <class T>
+struct rows_loader {};
+
+// The rows of any transform_source: loaded directly, through its rows_loader, or from its adapter's convert().
 template <transform_source T>
 transform_rows rows_of(const T& t) noexcept(noexcept(to_transform(t))) {
     using U = std::remove_cvref_t<T>;
-    if constexpr (requires(const U& u) { { rows_loader<U>::load(u) } -> std::same_as<transform_rows>; })
+    if constexpr (row_major_transform<U>)
+        return load_rows(row_major_floats<U>::data(t));
+    else if constexpr (requires(const U& u) { { rows_loader<U>::load(u) } -> std::same_as<transform_rows>; })
         return rows_loader<U>::load(t);
     else
         return load_rows(to_transform(t));
 }
+
+// The packer's row operations as one policy (its plain pass is written once over a policy): rows of a
+// transform_source, their finiteness, and the whole 64-byte record written at dst (the rows, then `fields` and
+// `address` as one 16-byte store). default_rows is the SSE2 or the portable form.
+struct default_rows {
+    using type = transform_rows;
+    template <transform_source T>
+    static type load(const T& t) noexcept(noexcept(to_transform(t))) {
+        return rows_of(t);
+    }
+    static bool finite(const type& t) noexcept { return rows_finite(t); }
+    static void store(void* dst, const type& t, std::uint64_t fields, std::uint64_t address) noexcept {
+        unsigned char* base = static_cast<unsigned char*>(dst);
+        store_rows(t, reinterpret_cast<float*>(base));
+#if defined(RTAS_DETAIL_ROWS_SSE2)
+        _mm_storeu_si128(reinterpret_cast<__m128i*>(base + 48),
+                         _mm_set_epi64x(static_cast<long long>(address), static_cast<long long>(fields)));
+#else
+        const std::uint64_t both[2] = {fields, address};
+        std::memcpy(base + 48, both, sizeof both);
+#endif
+    }
+};
+
+#if defined(RTAS_DETAIL_ROWS_AVX2)
+// Rows 0 and 1 in r01 (lanes 0-3 row 0, 4-7 row 1), row 2 in the low half of r23; r23's high half is unspecified
+// (never tested, never stored: the record's last 16 bytes replace it).
+struct transform_rows_avx2 {
+    __m256 r01;
+    __m256 r23;
+};
+
+// rows_loader_avx2<T>::load(const T&) -> transform_rows_avx2, the AVX2 form of rows_loader (rtas/glm.hpp gives it
+// for glm::mat4); same bits as convert().
+template <class T>
+struct rows_loader_avx2 {};
+
+// Whether this CPU (and the OS, which must save the YMM state) runs AVX2; asked once per process.
+inline bool avx2_rows_supported() noexcept {
+#  if defined(__AVX2__)
+    return true;
+#  else
+    static const bool supported = [] {
+        __builtin_cpu_init();
+        return __builtin_cpu_supports("avx2") != 0;
+    }();
+    return supported;
+#  endif
+}
+
+// The policy of default_rows in AVX2; every function is compiled for AVX2, so callers must be too (and may run
+// only where avx2_rows_supported()).
+struct avx2_rows {
+    using type = transform_rows_avx2;
+    template <transform_source T>
+    RTAS_DETAIL_TARGET_AVX2 static type load(const T& t) noexcept(noexcept(to_transform(t))) {
+        using U = std::remove_cvref_t<T>;
+        if constexpr (row_major_transform<U>) {
+            return from_floats(row_major_floats<U>::data(t));
+        } else if constexpr (requires(const U& u) {
+                                 { rows_loader_avx2<U>::load(u) } -> std::same_as<transform_rows_avx2>;
+                             }) {
+            return rows_loader_avx2<U>::load(t);
+        } else {
+            const transform3x4 c = to_transform(t);
+            return from_floats(&c.m[0][0]);
+        }
+    }
+    // As rows_finite: a magnitude of at least 0x7f800000 is not finite. The 12 magnitudes (r23's high half masked
+    // to zero) folded by a 32-bit max and compared once.
+    RTAS_DETAIL_TARGET_AVX2 static bool finite(const type& t) noexcept {
+        const __m256i magnitude = _mm256_set1_epi32(0x7fffffff);
+        const __m256i low_magnitude = _mm256_setr_epi32(0x7fffffff, 0x7fffffff, 0x7fffffff, 0x7fffffff, 0, 0, 0, 0);
+        const __m256i m = _mm256_max_epi32(_mm256_and_si256(_mm256_castps_si256(t.r01), magnitude),
+                                           _mm256_and_si256(_mm256_castps_si256(t.r23), low_magnitude));
+        const __m256i bad = _mm256_cmpgt_epi32(m, _mm256_set1_epi32(0x7f7fffff));
+        return _mm256_testz_si256(bad, bad) != 0;
+    }
+    RTAS_DETAIL_TARGET_AVX2 static void store(void* dst, const type& t, std::uint64_t fields,
+                                              std::uint64_t address) noexcept {
+        const __m128i tail = _mm_set_epi64x(static_cast<long long>(address), static_cast<long long>(fields));
+        float* p = static_cast<float*>(dst);
+        _mm256_storeu_ps(p, t.r01);
+        _mm256_storeu_ps(p + 8, _mm256_insertf128_ps(t.r23, _mm_castsi128_ps(tail), 1));
+    }
+
+private:
+    RTAS_DETAIL_TARGET_AVX2 static type from_floats(const float* p) noexcept {
+        return {_mm256_loadu_ps(p), _mm256_castps128_ps256(_mm_loadu_ps(p + 8))};
+    }
+};
+#endif
 
 } // namespace rtas::detail
 
