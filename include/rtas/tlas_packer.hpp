@@ -217,7 +217,7 @@ private:
         instance_record* const first = out.data();
         instance_record* const end = first + out.size();
         instance_record* next = first; // the next record's slot
-        std::size_t overflow = 0, not_ready = 0;
+        std::size_t overflow = 0;
         // slot_key's two terms for the next slot's position, advanced by addition; the factors are held in
         // registers across the loop instead of re-created as 64-bit immediates in every iteration.
         std::uint64_t key = 0, source_term = slot_source_seed, position_term = slot_position_seed;
@@ -250,10 +250,7 @@ private:
                 continue;
             }
             const blas_ref ref = static_cast<blas_ref>(lookup(D::mesh_of(obj)));
-            if (!ref.ready) {
-                ++not_ready;
-                continue;
-            }
+            if (!ref.ready) continue; // counted at the end: not rejected, written or overflowing
             if (ref.address == 0) [[unlikely]] {
                 reject_null_address(index());
                 continue;
@@ -271,7 +268,7 @@ private:
         else stats_.visited = counted;
         stats_.written = static_cast<std::size_t>(next - first);
         stats_.overflow = overflow;
-        stats_.skipped_not_ready = not_ready;
+        stats_.skipped_not_ready = stats_.visited - stats_.written - overflow - stats_.rejected;
         stats_.order_key = key;
     }
 
