@@ -12,7 +12,9 @@
 // record keeps its own custom index, so shaders still find their object.
 //
 // Memory and passes (see docs/PERFORMANCE.md for measurements):
-//  - both off: records are written straight into the span, one sequential pass.
+//  - both off: records are written straight into the span, one sequential pass. With GCC or Clang on x86 this
+//    pass is compiled twice, for SSE2 and for AVX2 (function target attributes; the consumer's flags are not
+//    touched), and the AVX2 one runs where the CPU has AVX2 (asked once per process). Same records and stats.
 //  - coalescing: still one pass. A record equal to the previous candidate is dropped at once (per-surface
 //    objects are adjacent); the others are batched (coalesce_batch at a time), hashed, their table
 //    slots prefetched, then probed in an open-addressing table of (hash tag, index) pairs. New records are kept in
