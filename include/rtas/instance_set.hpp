@@ -43,8 +43,14 @@
 // Build decision. collect() also answers what the TLAS needs this frame (rtas::decide, rtas/instance_decision.hpp):
 // none, update or rebuild, with its reason. The Vulkan layer must follow it: after a rebuild the slots have moved.
 //
-// Costs. add / remove / set_transform / set_fields: O(1); set_transforms moves many at once with their memory
-// prefetched; set_all_transforms moves every instance in one pass by handle index, for frames where most move.
+// Where a transform lives. An active record's transform is its instance's, so a move writes only the record and its
+// slot's refit state, and a pass over the slots in slot order (set_all_transforms, a large set_transforms) reads and
+// writes the set's memory sequentially, reading the caller's transforms through the slots' owners. A waiting
+// instance's record is a point, so its node keeps its whole transform until its mesh is ready.
+//
+// Costs. add / remove / set_transform / set_fields: O(1); set_transforms moves many at once (pair by pair with
+// their memory prefetched, or staged by slot and applied in slot order for a batch of at least slots() / 8);
+// set_all_transforms moves every instance in one pass in slot order, for frames where most move.
 // collect: O(changed records + slots / 4096) (a two-level dirty bitmap, scanned in index order, so no sort);
 // O(slots) only when it rebuilds. No host allocation once the capacities have reached their peak (reserve()
 // sets them up front); add, on_blas_ready for a new mesh and a rebuild may allocate. Errors leave the set as it
@@ -145,23 +151,38 @@ public:
         return {};
     }
 
-    // Moves many instances: as set_transform for each (handle, transform) pair in order, with the memory of later
-    // pairs prefetched (a frame's movers are usually spread over the whole set, so each one would otherwise wait
-    // for its node, record and slot state in turn). Validates every pair first: errc::invalid_argument (spans of
-    // different sizes), errc::stale_handle, errc::non_finite_transform leave the set unchanged. O(pairs);
-    // allocation-free.
+    // Moves many instances: as set_transform for each (handle, transform) pair in order (a handle given twice ends
+    // at its last transform). Validates every pair first: errc::invalid_argument (spans of different sizes),
+    // errc::stale_handle, errc::non_finite_transform leave the set unchanged. A small batch is applied pair by pair
+    // with the memory of later pairs prefetched (a frame's movers are usually spread over the whole set, so each
+    // one would otherwise wait for its node, record and slot state in turn); a batch of at least slots() / 8
+    // pairs is staged by slot and applied in one pass in slot order, as set_all_transforms does, so that the set's
+    // memory is written sequentially. O(pairs), and O(slots()) for a large batch; allocation-free.
     result<void> set_transforms(std::span<const instance_handle> hs, std::span<const transform3x4> ts) {
         if (hs.size() != ts.size())
             return make_error(errc::invalid_argument, "instance_set::set_transforms: " + std::to_string(hs.size()) +
                                                           " handles, " + std::to_string(ts.size()) + " transforms");
         const std::size_t k = hs.size();
+        // (Staged indices are 32-bit: a batch of 2^32 - 1 pairs or more goes pair by pair.)
+        const bool in_slot_order = k != 0 && k < npos && k * slot_order_batch >= slots_.slots();
         for (std::size_t i = 0; i < k; ++i) {
             if (i + prefetch_distance < k && hs[i + prefetch_distance].index < nodes_.size())
                 detail::prefetch(&nodes_[hs[i + prefetch_distance].index]);
-            if (!live(hs[i])) return stale("set_transforms");
-            if (!detail::finite(ts[i]))
-                return make_error(errc::non_finite_transform, "instance_set::set_transforms: transform " +
-                                                                  std::to_string(i) + " holds NaN or infinity");
+            std::optional<error> e;
+            if (!live(hs[i])) e = stale("set_transforms");
+            else if (!detail::finite(ts[i]))
+                e = make_error(errc::non_finite_transform, "instance_set::set_transforms: transform " +
+                                                               std::to_string(i) + " holds NaN or infinity");
+            if (e) {
+                if (in_slot_order)
+                    for (std::size_t j = 0; j < i; ++j) slots_.unstage(nodes_[hs[j].index].slot);
+                return std::move(*e);
+            }
+            if (in_slot_order) slots_.stage(nodes_[hs[i].index].slot, static_cast<std::uint32_t>(i));
+        }
+        if (in_slot_order) {
+            slots_.add_growth(slots_.move_staged(ts, source()));
+            return {};
         }
         double growth = 0;
         for (std::size_t i = 0; i < k; ++i) {
@@ -176,28 +197,26 @@ public:
 
     // Moves every live instance at once: ts[i] is the transform of the instance whose handle has index i (handles()
     // answers the live handle at each index; an entry at an index with no live instance is ignored). For frames
-    // where most instances move: one pass in index order, no handle to check per instance. The slots are in
-    // spatial order, not index order, so each moved record is a random access: at sizes past the caches that, not
-    // the work, sets the cost (docs/PERFORMANCE.md). ts.size() must be handles().size(). Errors, nothing changed:
-    // errc::invalid_argument (another size), errc::non_finite_transform (a live instance's transform holds NaN or
-    // infinity; the message names its index). Setting the transforms they already have changes nothing.
-    // O(handles().size()); allocation-free.
+    // where most instances move: one pass over the slots in slot order (each slot keeps its owner's transform
+    // beside its record), reading ts through the slots' owners, with no handle to check per instance; the set's
+    // own memory is read and written sequentially, ts is read in slot order (its entries read ahead).
+    // ts.size() must be handles().size(). Errors, nothing changed: errc::invalid_argument (another size),
+    // errc::non_finite_transform (a live instance's transform holds NaN or infinity; the message names its index).
+    // Setting the transforms they already have changes nothing. O(handles().size() + slots()); allocation-free.
     result<void> set_all_transforms(std::span<const transform3x4> ts) {
         const std::size_t k = nodes_.size();
         if (ts.size() != k)
             return make_error(errc::invalid_argument, "instance_set::set_all_transforms: " + std::to_string(ts.size()) +
                                                           " transforms for " + std::to_string(k) +
                                                           " handle indices (handles().size())");
-        for (std::size_t i = 0; i < k; ++i)
-            if (handles_[i].valid() && !detail::finite(ts[i]))
-                return make_error(errc::non_finite_transform, "instance_set::set_all_transforms: transform " +
-                                                                  std::to_string(i) + " holds NaN or infinity");
-        double growth = 0;
-        for (std::size_t i = 0; i < k; ++i) {
-            node& nd = nodes_[i];
-            if (nd.live) move(nd, ts[i], growth);
-        }
-        slots_.add_growth(growth);
+        // One branch-free pass over every entry; live indices are looked at only when some entry is not finite.
+        if (!detail::all_finite(ts))
+            for (std::size_t i = 0; i < k; ++i)
+                if (handles_[i].valid() && !detail::finite(ts[i]))
+                    return make_error(errc::non_finite_transform, "instance_set::set_all_transforms: transform " +
+                                                                      std::to_string(i) + " holds NaN or infinity");
+        slots_.add_growth(slots_.move_in_slot_order(ts, [this](std::uint32_t s) noexcept { return slots_.owner(s); },
+                                                    source()));
         return {};
     }
     // Per handle index, the live instance's handle, or an invalid one (valid() false) where none lives: the indices
@@ -209,7 +228,7 @@ public:
     // errc::out_of_range. O(1); allocation-free.
     result<void> set_fields(instance_handle h, const instance_fields& f) {
         if (!live(h)) return stale("set_fields");
-        if (auto e = check(nodes_[h.index].transform, f, "set_fields")) return std::move(*e);
+        if (auto e = check(transform_of(nodes_[h.index]), f, "set_fields")) return std::move(*e);
         node& nd = nodes_[h.index];
         if (nd.fields == f) return {};
         nd.fields = f;
@@ -221,7 +240,7 @@ public:
     result<placement> get(instance_handle h) const {
         if (!live(h)) return stale("get");
         const node& nd = nodes_[h.index];
-        return placement{meshes_[nd.mesh].key, nd.transform, nd.fields};
+        return placement{meshes_[nd.mesh].key, transform_of(nd), nd.fields};
     }
     bool contains(instance_handle h) const noexcept { return live(h); }
     // The slot (record index) an instance occupies now; it changes only at a rebuild. npos-like 0xFFFFFFFF if stale.
@@ -328,9 +347,13 @@ private:
     static_assert(npos == detail::instance_slots::npos && npos == detail::instance_meshes<MeshKey>::npos);
     // Pairs ahead that set_transforms prefetches.
     static constexpr std::size_t prefetch_distance = 16;
+    // set_transforms applies a batch of at least slots() / slot_order_batch pairs in slot order.
+    static constexpr std::size_t slot_order_batch = 8;
 
+    // An instance by handle index. Its transform is its record's while its mesh is ready (a pass in slot order then
+    // never reads the node); while it waits (its record a hole, a point) the node keeps it, last so that the rest
+    // shares a cache line more often.
     struct node {
-        transform3x4 transform = identity_transform;
         instance_fields fields{};
         std::uint32_t mesh = npos;
         std::uint32_t slot = npos;
@@ -338,6 +361,7 @@ private:
         std::uint32_t next = npos;
         std::uint32_t generation = 0;
         bool live = false;
+        transform3x4 transform = identity_transform; // while its mesh is not ready
     };
 
     // What a slot must hold, as detail::instance_slots asks for it (its Source).
@@ -346,17 +370,16 @@ private:
 
         // No instance, or its mesh has no ready BLAS.
         bool hole(std::uint32_t n) const noexcept { return n == npos || !set.meshes_[set.nodes_[n].mesh].ready; }
-        instance_record record(std::uint32_t n, const instance_record& now) const noexcept {
+        instance_record record(std::uint32_t n, const transform3x4& t) const noexcept {
             instance_record r{};
             if (!hole(n)) {
                 const node& nd = set.nodes_[n];
-                r.transform = nd.transform;
+                r.transform = t;
                 put_fields(r, detail::fields_word(nd.fields.custom_index, nd.fields.mask, nd.fields.sbt_offset,
                                                   nd.fields.flags));
                 r.blas_address = set.meshes_[nd.mesh].address;
             } else {
                 // A hole: a point at the translation (a removed one keeps its last), invisible to every ray.
-                const transform3x4& t = n != npos ? set.nodes_[n].transform : now.transform;
                 r.transform = detail::hole_transform(t);
                 put_fields(r, 0);
                 r.blas_address = set.info_.hole_address;
@@ -367,7 +390,17 @@ private:
         detail::centred_box bounds(std::uint32_t n) const noexcept {
             return hole(n) ? detail::centred_box{} : set.meshes_[set.nodes_[n].mesh].box;
         }
-        const transform3x4& transform(std::uint32_t n) const noexcept { return set.nodes_[n].transform; }
+        const transform3x4& transform(std::uint32_t n, const instance_record& now) const noexcept {
+            return n == npos || set.meshes_[set.nodes_[n].mesh].ready ? now.transform : set.nodes_[n].transform;
+        }
+        bool hold(std::uint32_t n, const transform3x4& t) const noexcept {
+            transform3x4& held = set.nodes_[n].transform;
+            if (std::memcmp(&held, &t, sizeof t) == 0) return false;
+            held = t;
+            return true;
+        }
+        bool mesh_ready(std::uint32_t m) const noexcept { return set.meshes_[m].ready; }
+        const detail::centred_box& mesh_box(std::uint32_t m) const noexcept { return set.meshes_[m].box; }
         void moved(std::uint32_t n, std::uint32_t slot) const noexcept { set.nodes_[n].slot = slot; }
 
         // The four bit-fields as one 8-byte store, as the packer writes them (instance_record.hpp pins the layout).
@@ -378,6 +411,10 @@ private:
         }
     };
     record_source source() noexcept { return {*this}; }
+    // A live instance's transform: its record's while its mesh is ready, else the node's.
+    const transform3x4& transform_of(const node& nd) const noexcept {
+        return meshes_[nd.mesh].ready ? slots_.records()[nd.slot].transform : nd.transform;
+    }
 
     bool live(instance_handle h) const noexcept { return detail::names_live_slot(nodes_, h); }
     static error stale(const char* what) {
@@ -409,9 +446,11 @@ private:
     // Node nd (live) moves to t: its record's transform and its slot's refit-quality state follow; the change of
     // the summed growth is added to `growth` (the caller hands it to the slots once per call).
     void move(node& nd, const transform3x4& t, double& growth) noexcept {
-        if (std::memcmp(&nd.transform, &t, sizeof t) == 0) return;
-        nd.transform = t;
         const auto& me = meshes_[nd.mesh];
+        if (!me.ready) {
+            if (std::memcmp(&nd.transform, &t, sizeof t) == 0) return;
+            nd.transform = t;
+        }
         slots_.move(nd.slot, t, !me.ready, me.box, growth);
     }
 
@@ -443,14 +482,14 @@ private:
             free_nodes_.pop_back();
         }
         node& nd = nodes_[n];
-        nd.transform = p.transform;
         nd.fields = p.fields;
         nd.mesh = m;
-        nd.slot = slots_.take(n);
+        nd.transform = p.transform;
+        nd.slot = slots_.take(n, m);
         nd.live = true;
         handles_[n] = instance_handle{n, nd.generation};
         meshes_.link(nodes_, n, m);
-        slots_.write(nd.slot, source());
+        slots_.write(nd.slot, p.transform, source());
         ++live_;
         return handles_[n];
     }
@@ -466,16 +505,21 @@ private:
         const bool ready = address != 0;
         const bool blas_changed = me.ready != ready || me.address != address;
         if (!blas_changed && std::memcmp(&me.bounds, &bounds, sizeof(aabb)) == 0) return;
+        const bool rewrite = blas_changed || rebox;
+        // While the records change, each instance's transform is in its node (the records may turn into points).
+        if (rewrite && me.ready)
+            meshes_.for_each_instance(nodes_, m, [&](std::uint32_t n) {
+                nodes_[n].transform = slots_.records()[nodes_[n].slot].transform;
+            });
         me.ready = ready;
         me.address = address;
         me.set_bounds(bounds);
-        if (blas_changed || rebox) {
-            rewrite_instances(m);
+        if (rewrite) {
+            meshes_.for_each_instance(nodes_, m, [&](std::uint32_t n) {
+                slots_.write(nodes_[n].slot, nodes_[n].transform, source());
+            });
             ++stats_.mesh_events;
         }
-    }
-    void rewrite_instances(std::uint32_t m) noexcept {
-        meshes_.for_each_instance(nodes_, m, [&](std::uint32_t n) { slots_.write(nodes_[n].slot, source()); });
     }
 
     instance_set_create_info info_;
