@@ -10,7 +10,8 @@
 #include <cmath>
 #include <cstring>
 
-#if defined(__SSE2__) || defined(_M_X64)
+// RTAS_DETAIL_NO_SSE2 (tests only) selects the portable form on x86-64 too, as in detail/transform_rows.hpp.
+#if (defined(__SSE2__) || defined(_M_X64)) && !defined(RTAS_DETAIL_NO_SSE2)
 #  include <emmintrin.h>
 #  define RTAS_AABB_SSE2 1
 #endif

@@ -2,6 +2,7 @@
 // SSE2 row loads, finiteness mask and stores off, as on a target without SSE2.
 #define RTAS_DETAIL_NO_SSE2 1
 #include "cpu/packer_checks.hpp"
+#include "rtas/aabb.hpp"
 
 #if defined(RTAS_DETAIL_ROWS_SSE2)
 #  error "RTAS_DETAIL_NO_SSE2 must select the portable path"
@@ -42,4 +43,15 @@ TEST_CASE("portable path: all_finite is finite() over the span") {
                 CHECK_FALSE(rtas::detail::all_finite(b));
                 CHECK_FALSE(rtas::detail::rows_finite(rtas::detail::load_rows(b[i])));
             }
+}
+
+TEST_CASE("portable path: growth_at is the scalar box growth") {
+    const rtas::detail::centred_box unit{{0, 0, 0}, {1, 1, 1}};
+    CHECK(rtas::detail::growth_at(test::translation(0, 0, 0), unit, unit) == 0.0f);
+    // Moved by 0.5 along x and 0.25 along z: the built box must grow by 0.5 + 0.25.
+    CHECK(rtas::detail::growth_at(test::translation(0.5f, 0, 0.25f), unit, unit) == 0.75f);
+    const rtas::detail::centred_box local{{1, -2, 0.5f}, {0.5f, 2, 1}}, built{{0, 0, 0}, {3, 3, 3}};
+    const rtas::transform3x4 t = test::translation(4, 1, -2);
+    CHECK(rtas::detail::growth_at(t, local, built) ==
+          rtas::detail::box_growth(built, rtas::detail::transform_box(t, local)));
 }
