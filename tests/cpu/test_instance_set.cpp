@@ -59,6 +59,30 @@ bool is_hole_record(const rtas::instance_record& r, std::uint64_t hole_address) 
     return true;
 }
 
+// Two sets fed the same events: mesh 1 ready with box `ready`, mesh 2 waiting with box `waiting`, n adds placed by
+// placement_at(i), every 7th instance removed, then collect(1) (a rebuild: slots in Morton order, not handle order).
+// One set is then driven call by call and the other in bulk, and the two must agree.
+template <class PlacementAt>
+void fill_twins(rtas::instance_set& a, rtas::instance_set& b, std::vector<rtas::instance_handle>& ha,
+                std::vector<rtas::instance_handle>& hb, int n, const rtas::aabb& ready, const rtas::aabb& waiting,
+                PlacementAt placement_at) {
+    for (auto* s : {&a, &b}) {
+        REQUIRE(s->on_blas_ready(1, 0x1000, ready));
+        s->set_mesh_bounds(2, waiting); // mesh 2 has no BLAS: its instances are holes
+    }
+    for (int i = 0; i < n; ++i) {
+        const rtas::placement p = placement_at(i);
+        ha.push_back(*a.add(p));
+        hb.push_back(*b.add(p));
+    }
+    for (int i = 0; i < n; i += 7) {
+        REQUIRE(a.remove(ha[std::size_t(i)]));
+        REQUIRE(b.remove(hb[std::size_t(i)]));
+    }
+    REQUIRE(a.collect(1));
+    REQUIRE(b.collect(1));
+}
+
 // The GPU side, simulated: one persistent instance buffer, one staging segment per frame in flight, and a queue
 // that executes a frame's copies only F - 1 frames after its collect (the frame contract's completion lag). Checks
 // that a staging segment is never overwritten before its frame executed, and that after every executed frame the
@@ -870,22 +894,10 @@ TEST_CASE("set_transforms: the same as one set_transform per pair; a bad pair ch
 TEST_CASE("set_all_transforms: by handle index, the same as one set_transform each; bad input changes nothing") {
     rtas::instance_set one({.hole_address = hole}), all({.hole_address = hole});
     std::vector<rtas::instance_handle> h1, h2;
-    for (auto* s : {&one, &all}) {
-        REQUIRE(s->on_blas_ready(1, 0x1000, rtas::aabb{{-1, -1, -1}, {1, 1, 1}}));
-        s->set_mesh_bounds(2, rtas::aabb{{0, 0, 0}, {1, 2, 3}}); // mesh 2 has no BLAS: its instances are holes
-    }
-    for (int i = 0; i < 200; ++i) {
-        const rtas::placement p{.mesh = std::uint64_t(1 + i % 2), .transform = at(float(i), 0, 0)};
-        h1.push_back(*one.add(p));
-        h2.push_back(*all.add(p));
-    }
     // Removed instances leave invalid handles at their indices; the span keeps its size (the peak).
-    for (int i = 0; i < 200; i += 7) {
-        REQUIRE(one.remove(h1[std::size_t(i)]));
-        REQUIRE(all.remove(h2[std::size_t(i)]));
-    }
-    REQUIRE(one.collect(1));
-    REQUIRE(all.collect(1));
+    fill_twins(one, all, h1, h2, 200, rtas::aabb{{-1, -1, -1}, {1, 1, 1}}, rtas::aabb{{0, 0, 0}, {1, 2, 3}}, [](int i) {
+        return rtas::placement{.mesh = std::uint64_t(1 + i % 2), .transform = at(float(i), 0, 0)};
+    });
     const auto handles = all.handles();
     REQUIRE(handles.size() == 200);
     for (std::size_t i = 0; i < handles.size(); ++i) {
@@ -1039,21 +1051,9 @@ TEST_CASE("set_transforms: a large batch (slot order) matches pair by pair, with
     const rtas::aabb unit{{-1, -1, -1}, {1, 1, 1}};
     rtas::instance_set one({.hole_address = hole}), many({.hole_address = hole});
     std::vector<rtas::instance_handle> h1, h2;
-    for (auto* s : {&one, &many}) {
-        REQUIRE(s->on_blas_ready(1, 0x1000, unit));
-        s->set_mesh_bounds(2, unit); // mesh 2 waits
-    }
-    for (int i = 0; i < 400; ++i) {
-        const rtas::placement p{.mesh = std::uint64_t(1 + i % 3 % 2), .transform = at(float(i % 20), float(i / 20), 0)};
-        h1.push_back(*one.add(p));
-        h2.push_back(*many.add(p));
-    }
-    for (int i = 0; i < 400; i += 7) {
-        REQUIRE(one.remove(h1[std::size_t(i)]));
-        REQUIRE(many.remove(h2[std::size_t(i)]));
-    }
-    REQUIRE(one.collect(1));
-    REQUIRE(many.collect(1)); // a rebuild: slots in Morton order, not handle order
+    fill_twins(one, many, h1, h2, 400, unit, unit, [](int i) {
+        return rtas::placement{.mesh = std::uint64_t(1 + i % 3 % 2), .transform = at(float(i % 20), float(i / 20), 0)};
+    });
     std::mt19937 rng(11);
     // Pairs: every live instance, shuffled, and some twice (the later transform wins; both differ from the old).
     std::vector<std::size_t> picks;
