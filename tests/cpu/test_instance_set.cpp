@@ -1113,18 +1113,7 @@ TEST_CASE("set_transforms: a large batch (slot order) matches pair by pair, with
     agree();
 }
 
-TEST_CASE("growth_at and all_finite: the vector forms agree with the scalar ones") {
-    std::mt19937 rng(3);
-    std::uniform_real_distribution<float> v(-4, 4), pos(0.1f, 3);
-    for (int n = 0; n < 2000; ++n) {
-        rtas::transform3x4 t;
-        for (auto& row : t.m)
-            for (float& x : row) x = v(rng);
-        const rtas::detail::centred_box local{{v(rng), v(rng), v(rng)}, {pos(rng), pos(rng), pos(rng)}};
-        const rtas::detail::centred_box built{{v(rng), v(rng), v(rng)}, {pos(rng), pos(rng), pos(rng)}};
-        const float scalar = rtas::detail::box_growth(built, rtas::detail::transform_box(t, local));
-        CHECK(rtas::detail::growth_at(t, local, built) == doctest::Approx(scalar).epsilon(1e-5));
-    }
+TEST_CASE("growth_at and all_finite: known values (random inputs against the scalar form: the next case)") {
     // A box that contains its instance has not grown; one moved by d along x has grown by d.
     const rtas::detail::centred_box unit{{0, 0, 0}, {1, 1, 1}};
     CHECK(rtas::detail::growth_at(at(0, 0, 0), unit, unit) == 0.0f);
