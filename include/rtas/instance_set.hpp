@@ -393,12 +393,7 @@ private:
         const transform3x4& transform(std::uint32_t n, const instance_record& now) const noexcept {
             return n == npos || set.meshes_[set.nodes_[n].mesh].ready ? now.transform : set.nodes_[n].transform;
         }
-        bool hold(std::uint32_t n, const transform3x4& t) const noexcept {
-            transform3x4& held = set.nodes_[n].transform;
-            if (std::memcmp(&held, &t, sizeof t) == 0) return false;
-            held = t;
-            return true;
-        }
+        bool hold(std::uint32_t n, const transform3x4& t) const noexcept { return hold_transform(set.nodes_[n], t); }
         bool mesh_ready(std::uint32_t m) const noexcept { return set.meshes_[m].ready; }
         const detail::centred_box& mesh_box(std::uint32_t m) const noexcept { return set.meshes_[m].box; }
         void moved(std::uint32_t n, std::uint32_t slot) const noexcept { set.nodes_[n].slot = slot; }
@@ -447,11 +442,14 @@ private:
     // the summed growth is added to `growth` (the caller hands it to the slots once per call).
     void move(node& nd, const transform3x4& t, double& growth) noexcept {
         const auto& me = meshes_[nd.mesh];
-        if (!me.ready) {
-            if (std::memcmp(&nd.transform, &t, sizeof t) == 0) return;
-            nd.transform = t;
-        }
+        if (!me.ready && !hold_transform(nd, t)) return;
         slots_.move(nd.slot, t, !me.ready, me.box, growth);
+    }
+    // A waiting node (its mesh not ready) keeps its transform: false when it already is at t, else it now is.
+    static bool hold_transform(node& nd, const transform3x4& t) noexcept {
+        if (std::memcmp(&nd.transform, &t, sizeof t) == 0) return false;
+        nd.transform = t;
+        return true;
     }
 
     // add(p) and add(p, mesh): allocate first (every container that may grow), commit when nothing can fail.
