@@ -8,14 +8,12 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstddef>
 #include <cstring>
 
-// RTAS_DETAIL_NO_SSE2 (tests only) selects the portable form on x86-64 too, as in detail/transform_rows.hpp.
-#if (defined(__SSE2__) || defined(_M_X64)) && !defined(RTAS_DETAIL_NO_SSE2)
-#  include <emmintrin.h>
-#  define RTAS_AABB_SSE2 1
-#endif
-
+// The SSE2 form where detail/transform_rows.hpp has its SSE2 rows (RTAS_DETAIL_NO_SSE2, tests only, selects the
+// portable form on x86-64 too).
+#include "rtas/detail/transform_rows.hpp"
 #include "rtas/transform.hpp"
 
 namespace rtas {
@@ -93,12 +91,15 @@ inline float box_growth(const centred_box& built, const centred_box& now) noexce
     }
     return g;
 }
-// box_growth(built, transform_box(t, local)): how much an instance of a mesh with object-space box `local`, placed
-// by t, grew its box at the build. With SSE2 the three axes go in one register (the transform's rows transposed to
-// columns), in the same order of operations as the scalar form, so the two give the same value. Branch-free.
-inline float growth_at(const transform3x4& t, const centred_box& local, const centred_box& built) noexcept {
-#if defined(RTAS_AABB_SSE2)
-    __m128 c0 = _mm_loadu_ps(t.m[0]), c1 = _mm_loadu_ps(t.m[1]), c2 = _mm_loadu_ps(t.m[2]), c3 = _mm_setzero_ps();
+#if defined(RTAS_DETAIL_ROWS_SSE2)
+// growth_at with t's rows in registers (t.r[i] lane j = m[i][j]), for a caller that has loaded them already. The
+// three axes go in one register (the rows transposed to columns), in the same order of operations as the scalar
+// form, so the two give the same value; lane 3 is computed and never read. `built` is read as two 16-byte loads
+// from its own six floats (c0 c1 c2 e0 and c2 e0 e1 e2), not assembled from scalars. Branch-free.
+inline float growth_rows(const transform_rows& t, const centred_box& local, const centred_box& built) noexcept {
+    static_assert(sizeof(centred_box) == 6 * sizeof(float) && offsetof(centred_box, e) == 3 * sizeof(float),
+                  "growth_rows reads centred_box as six packed floats: c[3] then e[3]");
+    __m128 c0 = t.r[0], c1 = t.r[1], c2 = t.r[2], c3 = _mm_setzero_ps();
     _MM_TRANSPOSE4_PS(c0, c1, c2, c3); // c0..c2: the linear part's columns, c3: the translation; lane 3 zero
     const __m128 sign = _mm_set1_ps(-0.0f);
     const __m128 c = _mm_add_ps(_mm_add_ps(_mm_add_ps(c3, _mm_mul_ps(c0, _mm_set1_ps(local.c[0]))),
@@ -107,13 +108,24 @@ inline float growth_at(const transform3x4& t, const centred_box& local, const ce
     const __m128 e = _mm_add_ps(_mm_add_ps(_mm_mul_ps(_mm_andnot_ps(sign, c0), _mm_set1_ps(local.e[0])),
                                            _mm_mul_ps(_mm_andnot_ps(sign, c1), _mm_set1_ps(local.e[1]))),
                                 _mm_mul_ps(_mm_andnot_ps(sign, c2), _mm_set1_ps(local.e[2])));
-    const __m128 d = _mm_sub_ps(c, _mm_set_ps(0, built.c[2], built.c[1], built.c[0]));
-    const __m128 k = _mm_sub_ps(e, _mm_set_ps(0, built.e[2], built.e[1], built.e[0]));
+    const float* b = &built.c[0];
+    const __m128 bc = _mm_loadu_ps(b);                                       // c0 c1 c2 (e0)
+    const __m128 b2 = _mm_loadu_ps(b + 2);                                   // (c2) e0 e1 e2
+    const __m128 be = _mm_shuffle_ps(b2, b2, _MM_SHUFFLE(3, 3, 2, 1));       // e0 e1 e2 (e2)
+    const __m128 d = _mm_sub_ps(c, bc);
+    const __m128 k = _mm_sub_ps(e, be);
     const __m128 g = _mm_add_ps(k, _mm_mul_ps(_mm_set1_ps(0.5f), _mm_add_ps(_mm_andnot_ps(sign, _mm_add_ps(d, k)),
                                                                            _mm_andnot_ps(sign, _mm_sub_ps(k, d)))));
     // (g0 + g1) + g2 in lane 0, the scalar form's order.
     const __m128 g01 = _mm_add_ss(g, _mm_shuffle_ps(g, g, _MM_SHUFFLE(1, 1, 1, 1)));
     return _mm_cvtss_f32(_mm_add_ss(g01, _mm_shuffle_ps(g, g, _MM_SHUFFLE(2, 2, 2, 2))));
+}
+#endif
+// box_growth(built, transform_box(t, local)): how much an instance of a mesh with object-space box `local`, placed
+// by t, grew its box at the build. With SSE2, growth_rows over t's rows: the same value. Branch-free.
+inline float growth_at(const transform3x4& t, const centred_box& local, const centred_box& built) noexcept {
+#if defined(RTAS_DETAIL_ROWS_SSE2)
+    return growth_rows(load_rows(t), local, built);
 #else
     return box_growth(built, transform_box(t, local));
 #endif
@@ -121,7 +133,5 @@ inline float growth_at(const transform3x4& t, const centred_box& local, const ce
 } // namespace detail
 
 } // namespace rtas
-
-#undef RTAS_AABB_SSE2
 
 #endif // RTAS_AABB_HPP

@@ -215,8 +215,7 @@ public:
                 if (handles_[i].valid() && !detail::finite(ts[i]))
                     return make_error(errc::non_finite_transform, "instance_set::set_all_transforms: transform " +
                                                                       std::to_string(i) + " holds NaN or infinity");
-        slots_.add_growth(slots_.move_in_slot_order(ts, [this](std::uint32_t s) noexcept { return slots_.owner(s); },
-                                                    source()));
+        slots_.add_growth(slots_.move_all(ts, source()));
         return {};
     }
     // Per handle index, the live instance's handle, or an invalid one (valid() false) where none lives: the indices

@@ -35,6 +35,7 @@
 #include "rtas/detail/dirty_bitmap.hpp"
 #include "rtas/detail/prefetch.hpp"
 #include "rtas/detail/spatial_order.hpp"
+#include "rtas/detail/transform_rows.hpp"
 #include "rtas/instance_decision.hpp"
 #include "rtas/instance_record.hpp"
 #include "rtas/instance_types.hpp"
@@ -86,12 +87,15 @@ public:
         rec.resize(cap);
         std::vector<slot_state> st(slot_);
         st.resize(cap);
+        std::vector<float> gr(growth_);
+        gr.resize(cap, 0.0f);
         std::vector<std::uint32_t> by(by_slot_);
         by.resize(cap, npos);
         dirty_bitmap d = dirty_.grown(cap);
         free_.reserve(cap);
         records_.swap(rec);
         slot_.swap(st);
+        growth_.swap(gr);
         by_slot_.swap(by);
         dirty_ = std::move(d);
     }
@@ -145,8 +149,8 @@ public:
             const bool now = (r.blas_address != 0) != q.built_active;
             st_.activity_flips = st_.activity_flips - std::uint32_t(was) + std::uint32_t(now);
             const float g = src.hole(owner) ? 0.0f : growth_at(r.transform, src.bounds(owner), q.built);
-            st_.growth += double(g) - double(q.growth);
-            q.growth = g;
+            st_.growth += double(g) - double(growth_[s]);
+            growth_[s] = g;
         }
         cur = r;
         dirty_.mark(s);
@@ -160,36 +164,12 @@ public:
                                 double& growth) noexcept {
         if (move_record(s, t, hole, local, growth)) dirty_.mark(s);
     }
-    // Moves owners in slot order: slot s's owner moves to ts[index(s)] (as move() does), or stays where
-    // index(s) is npos; index(s) must be npos for a dead slot. One sequential pass over the slots and records, the
-    // transforms read ahead; ts itself is read in whatever order the indices give. Returns the change of the summed
-    // growth (hand it to add_growth()).
-    template <class Index, class Source>
-    double move_in_slot_order(std::span<const transform3x4> ts, Index index, const Source& src) noexcept {
-        double growth = 0;
-        const std::uint32_t n = st_.slots;
-        std::uint64_t changed = 0; // the current 64-slot word's changed slots, marked once per word
-        for (std::uint32_t s = 0; s < n; ++s) {
-            if (s + slot_order_prefetch < n) {
-                const std::uint32_t ahead = index(s + slot_order_prefetch);
-                if (ahead != npos) {
-                    detail::prefetch(&ts[ahead]);
-                    detail::prefetch(reinterpret_cast<const unsigned char*>(&ts[ahead]) + sizeof(transform3x4) - 1);
-                }
-            }
-            if ((s & 63) == 0 && s != 0) {
-                dirty_.mark_word((s >> 6) - 1, changed);
-                changed = 0;
-            }
-            const std::uint32_t i = index(s);
-            if (i == npos) continue;
-            const std::uint32_t m = slot_[s].mesh;
-            const bool ready = src.mesh_ready(m);
-            if (!ready && !src.hold(slot_[s].owner, ts[i])) continue;
-            changed |= std::uint64_t(move_record(s, ts[i], !ready, src.mesh_box(m), growth)) << (s & 63);
-        }
-        if (n != 0) dirty_.mark_word((n - 1) >> 6, changed);
-        return growth;
+    // Moves every live slot's owner to ts[owner] (as move() does; dead slots are skipped): one sequential pass over
+    // the slots and records in slot order, ts read ahead through the owners (in whatever order they give). Returns
+    // the change of the summed growth (hand it to add_growth()).
+    template <class Source>
+    double move_all(std::span<const transform3x4> ts, const Source& src) noexcept {
+        return move_in_slot_order<false>(ts, src);
     }
     // A batch of moves in slot order (set_transforms' route for large batches): stage(s, i) says that slot s's owner
     // moves to ts[i] (a later stage of s replaces it), unstage(s) takes it back, move_staged(ts, src) applies every
@@ -198,7 +178,7 @@ public:
     void unstage(std::uint32_t s) noexcept { by_slot_[s] = npos; }
     template <class Source>
     double move_staged(std::span<const transform3x4> ts, const Source& src) noexcept {
-        const double g = move_in_slot_order(ts, [this](std::uint32_t s) noexcept { return by_slot_[s]; }, src);
+        const double g = move_in_slot_order<true>(ts, src);
         std::fill(by_slot_.begin(), by_slot_.begin() + st_.slots, npos);
         return g;
     }
@@ -215,6 +195,7 @@ public:
         detail::prefetch(&records_[s]); // one line: the array is line-aligned
         detail::prefetch(&slot_[s]);
         detail::prefetch(reinterpret_cast<const unsigned char*>(&slot_[s]) + sizeof(slot_state) - 1);
+        detail::prefetch(&growth_[s]);
     }
     // Slot s must be uploaded again although its bytes did not change.
     void mark_dirty(std::uint32_t s) noexcept { dirty_.mark(s); }
@@ -286,11 +267,12 @@ private:
     // Slots ahead whose transform move_in_slot_order prefetches.
     static constexpr std::uint32_t slot_order_prefetch = 32;
 
-    // Per slot, in one place (a move touches it and the record): its owner and the owner's mesh entry, and for
-    // built slots the state the decision compares with (activity and box at the build, the box's growth now).
+    // Per slot, in one place (a move reads it beside the record): its owner and the owner's mesh entry, and for
+    // built slots the state the decision compares with (activity and box at the build). The box's growth now,
+    // the one per-slot value a move writes, is apart (growth_), so that a whole-frame move writes back 4 bytes
+    // of slot state per slot, not the whole state's lines.
     struct slot_state {
         centred_box built{};
-        float growth = 0;           // box_growth of the slot's record against `built`
         std::uint32_t owner = npos; // node index; npos for a dead hole
         std::uint32_t mesh = npos;  // the owner's mesh entry
         bool built_active = false;  // its record was active (address != 0) at the build
@@ -300,23 +282,100 @@ private:
     // move() without the mark: whether slot s's record changed.
     RTAS_SLOTS_INLINE bool move_record(std::uint32_t s, const transform3x4& t, bool hole, const centred_box& local,
                                        double& growth) noexcept {
-        instance_record& cur = records_[s];
-        if (hole) { // its growth is 0 and stays 0; activity is unchanged: the address is
-            const transform3x4 h = hole_transform(t);
-            if (std::memcmp(&cur.transform, &h, sizeof h) == 0) return false;
-            cur.transform = h;
-            return true;
-        }
-        if (std::memcmp(&cur.transform, &t, sizeof t) == 0) return false;
-        cur.transform = t;
-        if (s < st_.built_slots) {
-            slot_state& q = slot_[s];
-            const float g = growth_at(t, local, q.built);
-            growth += double(g) - double(q.growth);
-            q.growth = g;
+        if (hole) return move_hole(records_[s], t);
+        return move_active(records_[s], t, local, s < st_.built_slots ? &slot_[s] : nullptr, growth_[s], growth);
+    }
+    // A hole's move: its growth is 0 and stays 0; activity is unchanged (the address is).
+    static bool move_hole(instance_record& cur, const transform3x4& t) noexcept {
+        const transform3x4 h = hole_transform(t);
+        if (std::memcmp(&cur.transform, &h, sizeof h) == 0) return false;
+        cur.transform = h;
+        return true;
+    }
+    // An active record's move to t: the transform compared and stored as three 16-byte rows (with SSE2; the rows
+    // stay in registers for the growth); for a built slot (q, its state) whose transform changed, its growth
+    // (`grown`) measured again and the change added to `growth`. Whether the record changed.
+    RTAS_SLOTS_INLINE static bool move_active(instance_record& cur, const transform3x4& t, const centred_box& local,
+                                              const slot_state* q, float& grown, double& growth) noexcept {
+        float* rec = &cur.transform.m[0][0]; // 64-byte aligned: the record array's allocator
+#if defined(RTAS_DETAIL_ROWS_SSE2)
+        const transform_rows r = load_rows(t);
+        const auto same = [&](int i) {
+            return _mm_cmpeq_epi32(_mm_castps_si128(r.r[i]), _mm_load_si128(reinterpret_cast<const __m128i*>(rec) + i));
+        };
+        if (_mm_movemask_epi8(_mm_and_si128(_mm_and_si128(same(0), same(1)), same(2))) == 0xFFFF) return false;
+        store_rows(r, rec);
+        if (q != nullptr) {
+            const float g = growth_rows(r, local, q->built);
+#else
+        if (std::memcmp(rec, &t, sizeof t) == 0) return false;
+        std::memcpy(rec, &t, sizeof t);
+        if (q != nullptr) {
+            const float g = growth_at(t, local, q->built);
+#endif
+            growth += double(g) - double(grown);
+            grown = g;
         }
         return true;
     }
+    template <bool Staged, class Source>
+    double move_in_slot_order(std::span<const transform3x4> ts, const Source& src) noexcept {
+#if defined(RTAS_DETAIL_ROWS_AVX2)
+        if (avx2_rows_supported()) return move_pass_avx2<Staged>(ts, src);
+#endif
+        return move_pass<Staged>(ts, src);
+    }
+    // The pass of move_all (Staged false: slot s's owner moves to ts[owner]) and move_staged (true: to
+    // ts[by_slot_[s]]), written once: compiled for the baseline target here and for AVX2 below (the same
+    // operations, so the same bits; the AVX2 target gives the compiler three-operand forms and broadcast loads).
+    // The arrays are read through locals: the stores through float pointers would otherwise reload them per slot.
+    template <bool Staged, class Source>
+    RTAS_SLOTS_INLINE double move_pass(std::span<const transform3x4> ts, const Source& src) noexcept {
+        double growth = 0;
+        const std::uint32_t n = st_.slots, built = st_.built_slots;
+        const slot_state* const slot = slot_.data();
+        const std::uint32_t* const by = by_slot_.data();
+        instance_record* const rec = records_.data();
+        float* const grown = growth_.data();
+        const transform3x4* const t = ts.data();
+        const auto index = [&](std::uint32_t s) noexcept {
+            if constexpr (Staged) return by[s];
+            else return slot[s].owner;
+        };
+        std::uint64_t changed = 0; // the current 64-slot word's changed slots, marked once per word
+        for (std::uint32_t s = 0; s < n; ++s) {
+            if (s + slot_order_prefetch < n) {
+                const std::uint32_t ahead = index(s + slot_order_prefetch);
+                if (ahead != npos) {
+                    detail::prefetch(&t[ahead]);
+                    detail::prefetch(reinterpret_cast<const unsigned char*>(&t[ahead]) + sizeof(transform3x4) - 1);
+                }
+            }
+            if ((s & 63) == 0 && s != 0) {
+                dirty_.mark_word((s >> 6) - 1, changed);
+                changed = 0;
+            }
+            const std::uint32_t i = index(s);
+            if (i == npos) continue;
+            const std::uint32_t m = slot[s].mesh;
+            bool moved;
+            if (src.mesh_ready(m)) [[likely]] {
+                moved = move_active(rec[s], t[i], src.mesh_box(m), s < built ? &slot[s] : nullptr, grown[s], growth);
+            } else {
+                if (!src.hold(slot[s].owner, t[i])) continue;
+                moved = move_hole(rec[s], t[i]);
+            }
+            changed |= std::uint64_t(moved) << (s & 63);
+        }
+        if (n != 0) dirty_.mark_word((n - 1) >> 6, changed);
+        return growth;
+    }
+#if defined(RTAS_DETAIL_ROWS_AVX2)
+    template <bool Staged, class Source>
+    RTAS_DETAIL_TARGET_AVX2 double move_pass_avx2(std::span<const transform3x4> ts, const Source& src) noexcept {
+        return move_pass<Staged>(ts, src);
+    }
+#endif
 
     // Compacts dead slots away, orders the live instances along a Morton curve of their translations, rewrites
     // every record and marks all dirty; the build-time state (boxes, activity, counts) starts again.
@@ -384,7 +443,7 @@ private:
             slot_state& q = slot_[s];
             q.built_active = r.blas_address != 0;
             q.built = transform_box(r.transform, src.bounds(q.owner));
-            q.growth = 0;
+            growth_[s] = 0;
             sum += 2.0 * (double(q.built.e[0]) + double(q.built.e[1]) + double(q.built.e[2])); // its half-perimeter
             scene = join(scene, to_aabb(q.built));
         }
@@ -393,6 +452,8 @@ private:
 
     record_array records_;                  // [0, slots) in use; its size is the slot capacity
     std::vector<slot_state> slot_;          // per slot; its size is the slot capacity
+    std::vector<float> growth_;             // per built slot: box_growth of its record against slot_[s].built (0
+                                            // for a hole); its size is the slot capacity
     std::vector<std::uint32_t> free_;       // dead slots a new instance may take
     std::vector<std::uint32_t> by_slot_;    // per slot: the staged move's transform index, or npos; its size is the
                                             // slot capacity
