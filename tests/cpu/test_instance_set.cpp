@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "cpu/alloc_counter.hpp"
+#include "cpu/instance_move_checks.hpp"
 #include "rtas/blas_cache.hpp"
 #include "rtas/detail/morton.hpp"
 #include "rtas/instance_set.hpp"
