@@ -172,6 +172,7 @@ void moving(benchmark::internal::Benchmark* b) {
         b->Args({n, 100, 0, 0});
         b->Args({n, 100, 0, 1});
         b->Args({n, 100, 0, 2});
+        b->Args({n, 0, 0, 2}); // set_all_transforms with nothing moving: the compare pass alone
     }
     b->ArgNames({"instances", "moving_pct", "shuffled", "call"})->Unit(benchmark::kMicrosecond)->UseRealTime();
 }

@@ -87,6 +87,8 @@ public:
         rec.resize(cap);
         std::vector<slot_state> st(slot_);
         st.resize(cap);
+        std::vector<built_state> bu(built_);
+        bu.resize(cap);
         std::vector<float> gr(growth_);
         gr.resize(cap, 0.0f);
         std::vector<std::uint32_t> by(by_slot_);
@@ -95,6 +97,7 @@ public:
         free_.reserve(cap);
         records_.swap(rec);
         slot_.swap(st);
+        built_.swap(bu);
         growth_.swap(gr);
         by_slot_.swap(by);
         dirty_ = std::move(d);
@@ -144,11 +147,11 @@ public:
         const instance_record r = src.record(owner, t);
         if (std::memcmp(&cur, &r, sizeof r) == 0) return;
         if (s < st_.built_slots) {
-            slot_state& q = slot_[s];
-            const bool was = (cur.blas_address != 0) != q.built_active;
-            const bool now = (r.blas_address != 0) != q.built_active;
+            const built_state& q = built_[s];
+            const bool was = (cur.blas_address != 0) != q.active;
+            const bool now = (r.blas_address != 0) != q.active;
             st_.activity_flips = st_.activity_flips - std::uint32_t(was) + std::uint32_t(now);
-            const float g = src.hole(owner) ? 0.0f : growth_at(r.transform, src.bounds(owner), q.built);
+            const float g = src.hole(owner) ? 0.0f : growth_at(r.transform, src.bounds(owner), q.box);
             st_.growth += double(g) - double(growth_[s]);
             growth_[s] = g;
         }
@@ -193,8 +196,8 @@ public:
     // Asks for slot s's record and state, which a write() will soon read and change.
     void prefetch(std::uint32_t s) const noexcept {
         detail::prefetch(&records_[s]); // one line: the array is line-aligned
-        detail::prefetch(&slot_[s]);
-        detail::prefetch(reinterpret_cast<const unsigned char*>(&slot_[s]) + sizeof(slot_state) - 1);
+        detail::prefetch(&built_[s]);
+        detail::prefetch(reinterpret_cast<const unsigned char*>(&built_[s]) + sizeof(built_state) - 1);
         detail::prefetch(&growth_[s]);
     }
     // Slot s must be uploaded again although its bytes did not change.
@@ -267,15 +270,18 @@ private:
     // Slots ahead whose transform move_in_slot_order prefetches.
     static constexpr std::uint32_t slot_order_prefetch = 32;
 
-    // Per slot, in one place (a move reads it beside the record): its owner and the owner's mesh entry, and for
-    // built slots the state the decision compares with (activity and box at the build). The box's growth now,
-    // the one per-slot value a move writes, is apart (growth_), so that a whole-frame move writes back 4 bytes
-    // of slot state per slot, not the whole state's lines.
+    // Per slot, in three arrays by what a whole-frame move does with them: slot_state (its owner and the owner's
+    // mesh entry) is read for every slot, built_state (the box and activity at the build, which the decision
+    // compares with) only for a slot whose transform changed, and the box's growth now (growth_) is the one
+    // per-slot value a move writes. A pass in which nothing moved then reads 8 bytes of slot state per slot, and
+    // one in which everything moved writes back 4.
     struct slot_state {
-        centred_box built{};
         std::uint32_t owner = npos; // node index; npos for a dead hole
         std::uint32_t mesh = npos;  // the owner's mesh entry
-        bool built_active = false;  // its record was active (address != 0) at the build
+    };
+    struct built_state {
+        centred_box box{};   // the slot's record's box at the build
+        bool active = false; // its record was active (address != 0) at the build
     };
     using record_array = std::vector<instance_record, aligned_allocator<instance_record, 64>>;
 
@@ -283,7 +289,7 @@ private:
     RTAS_SLOTS_INLINE bool move_record(std::uint32_t s, const transform3x4& t, bool hole, const centred_box& local,
                                        double& growth) noexcept {
         if (hole) return move_hole(records_[s], t);
-        return move_active(records_[s], t, local, s < st_.built_slots ? &slot_[s] : nullptr, growth_[s], growth);
+        return move_active(records_[s], t, local, s < st_.built_slots ? &built_[s].box : nullptr, growth_[s], growth);
     }
     // A hole's move: its growth is 0 and stays 0; activity is unchanged (the address is).
     static bool move_hole(instance_record& cur, const transform3x4& t) noexcept {
@@ -293,10 +299,10 @@ private:
         return true;
     }
     // An active record's move to t: the transform compared and stored as three 16-byte rows (with SSE2; the rows
-    // stay in registers for the growth); for a built slot (q, its state) whose transform changed, its growth
-    // (`grown`) measured again and the change added to `growth`. Whether the record changed.
+    // stay in registers for the growth); for a built slot (built: its box at the build) whose transform changed,
+    // its growth (`grown`) measured again and the change added to `growth`. Whether the record changed.
     RTAS_SLOTS_INLINE static bool move_active(instance_record& cur, const transform3x4& t, const centred_box& local,
-                                              const slot_state* q, float& grown, double& growth) noexcept {
+                                              const centred_box* built, float& grown, double& growth) noexcept {
         float* rec = &cur.transform.m[0][0]; // 64-byte aligned: the record array's allocator
 #if defined(RTAS_DETAIL_ROWS_SSE2)
         const transform_rows r = load_rows(t);
@@ -305,13 +311,13 @@ private:
         };
         if (_mm_movemask_epi8(_mm_and_si128(_mm_and_si128(same(0), same(1)), same(2))) == 0xFFFF) return false;
         store_rows(r, rec);
-        if (q != nullptr) {
-            const float g = growth_rows(r, local, q->built);
+        if (built != nullptr) {
+            const float g = growth_rows(r, local, *built);
 #else
         if (std::memcmp(rec, &t, sizeof t) == 0) return false;
         std::memcpy(rec, &t, sizeof t);
-        if (q != nullptr) {
-            const float g = growth_at(t, local, q->built);
+        if (built != nullptr) {
+            const float g = growth_at(t, local, *built);
 #endif
             growth += double(g) - double(grown);
             grown = g;
@@ -334,6 +340,7 @@ private:
         double growth = 0;
         const std::uint32_t n = st_.slots, built = st_.built_slots;
         const slot_state* const slot = slot_.data();
+        const built_state* const box = built_.data();
         const std::uint32_t* const by = by_slot_.data();
         instance_record* const rec = records_.data();
         float* const grown = growth_.data();
@@ -360,7 +367,7 @@ private:
             const std::uint32_t m = slot[s].mesh;
             bool moved;
             if (src.mesh_ready(m)) [[likely]] {
-                moved = move_active(rec[s], t[i], src.mesh_box(m), s < built ? &slot[s] : nullptr, grown[s], growth);
+                moved = move_active(rec[s], t[i], src.mesh_box(m), s < built ? &box[s].box : nullptr, grown[s], growth);
             } else {
                 if (!src.hold(slot[s].owner, t[i])) continue;
                 moved = move_hole(rec[s], t[i]);
@@ -440,19 +447,20 @@ private:
         double sum = 0;
         for (std::uint32_t s = 0; s < st_.slots; ++s) {
             const instance_record& r = records_[s];
-            slot_state& q = slot_[s];
-            q.built_active = r.blas_address != 0;
-            q.built = transform_box(r.transform, src.bounds(q.owner));
+            built_state& q = built_[s];
+            q.active = r.blas_address != 0;
+            q.box = transform_box(r.transform, src.bounds(slot_[s].owner));
             growth_[s] = 0;
-            sum += 2.0 * (double(q.built.e[0]) + double(q.built.e[1]) + double(q.built.e[2])); // its half-perimeter
-            scene = join(scene, to_aabb(q.built));
+            sum += 2.0 * (double(q.box.e[0]) + double(q.box.e[1]) + double(q.box.e[2])); // its half-perimeter
+            scene = join(scene, to_aabb(q.box));
         }
         st_.built_extent = sum + half_perimeter(scene);
     }
 
     record_array records_;                  // [0, slots) in use; its size is the slot capacity
     std::vector<slot_state> slot_;          // per slot; its size is the slot capacity
-    std::vector<float> growth_;             // per built slot: box_growth of its record against slot_[s].built (0
+    std::vector<built_state> built_;        // per built slot (rebuild sets it); its size is the slot capacity
+    std::vector<float> growth_;             // per built slot: box_growth of its record against built_[s].box (0
                                             // for a hole); its size is the slot capacity
     std::vector<std::uint32_t> free_;       // dead slots a new instance may take
     std::vector<std::uint32_t> by_slot_;    // per slot: the staged move's transform index, or npos; its size is the
