@@ -112,6 +112,13 @@ inline const error& no_error() {
 // result<T>: a T or an error, in the spirit of vk-bootstrap's Result<T>. Check with `if (r)` or has_value();
 // value() on an error and error() on a value are programmer errors (asserted). error() on a value never reads
 // through null: with the assert compiled out it answers no_error() (code ok, message "no error").
+// GCC 12's -Wfree-nonheap-object at -O3 follows the variant's error branch of a moved-from result<T> with T's bytes
+// and reports an std::string freeing T's fields (a false positive, GCC bug 99098's family); result's own code is
+// kept out of it so that engines building with -Werror are not stopped by it.
+#if defined(__GNUC__) && !defined(__clang__)
+#  pragma GCC diagnostic push
+#  pragma GCC diagnostic ignored "-Wfree-nonheap-object"
+#endif
 template <class T>
 class [[nodiscard]] result {
 public:
@@ -161,6 +168,9 @@ private:
 
     std::variant<T, rtas::error> storage_;
 };
+#if defined(__GNUC__) && !defined(__clang__)
+#  pragma GCC diagnostic pop
+#endif
 
 template <>
 class [[nodiscard]] result<void> {
