@@ -6,9 +6,8 @@
 namespace rtas::detail {
 
 // Asks the CPU to bring the cache line holding p closer (__builtin_prefetch on GCC and Clang; nothing elsewhere).
-// Never faults, whatever p is; only a hint. Always inlined with GCC: a call to it, left for the inliner's later
-// passes, is seen as a call without effects and deleted (GCC 12 dropped every prefetch of a pass compiled twice,
-// for the baseline and the AVX2 target).
+// Never faults, whatever p is; only a hint. Always inlined: GCC 12 emitted none of the instance set's slot-pass
+// prefetches once that pass was compiled for two targets (baseline and AVX2) and this was a plain inline function.
 #if defined(__GNUC__) || defined(__clang__)
 [[gnu::always_inline]] inline void prefetch(const void* p) noexcept {
     __builtin_prefetch(p);
