@@ -15,6 +15,8 @@
 //  - both off: records are written straight into the span, one sequential pass. With GCC or Clang on x86 this
 //    pass is compiled twice, for SSE2 and for AVX2 (function target attributes; the consumer's flags are not
 //    touched), and the AVX2 one runs where the CPU has AVX2 (asked once per process). Same records and stats.
+//    Into a 64-byte aligned span (a mapped buffer's start is: minMemoryMapAlignment >= 64) on x86, each record,
+//    one whole cache line there, is written with non-temporal stores unless non_temporal_stores is off.
 //  - coalescing: still one pass. A record equal to the previous candidate is dropped at once (per-surface
 //    objects are adjacent); the others are batched (coalesce_batch at a time), hashed, their table
 //    slots prefetched, then probed in an open-addressing table of (hash tag, index) pairs. New records are kept in
@@ -90,6 +92,12 @@ struct tlas_packer_create_info {
     bool spatial_order = false;
     // Objects the scratch is sized for up front.
     std::size_t initial_capacity = 0;
+    // Both modes off, a span whose start is 64-byte aligned, x86: write the records with non-temporal stores.
+    // Each record is then one whole cache line, sent to memory without first being read into the cache (a plain
+    // store to cacheable memory reads the line in before it overwrites it), and the pass ends with an sfence.
+    // Right for a buffer the GPU reads; turn it off when the CPU reads the span soon after packing (it would
+    // find it in memory, not in the cache). Records, stats and rejections are the same either way.
+    bool non_temporal_stores = true;
 };
 
 // basic_tlas_packer<Allocator>: reusable scratch for packing; Allocator allocates the staged instance_records.
@@ -104,6 +112,7 @@ public:
     const tlas_packer_create_info& create_info() const noexcept { return info_; }
     void set_coalesce(bool on) noexcept { info_.coalesce = on; }
     void set_spatial_order(bool on) noexcept { info_.spatial_order = on; }
+    void set_non_temporal_stores(bool on) noexcept { info_.non_temporal_stores = on; }
     void reserve(std::size_t objects) {
         if (stage_.size() < objects) stage_.resize(objects);
         if (info_.spatial_order) spatial_.reserve(objects);
@@ -138,6 +147,9 @@ private:
     static constexpr std::size_t coalesce_batch = 32;
     // Records ahead that the Morton gather prefetches.
     static constexpr std::size_t gather_prefetch_distance = 16;
+    // The cache line (bytes) the plain pass's non-temporal stores fill whole, one record each.
+    static constexpr std::uintptr_t record_line = 64;
+    static_assert(sizeof(instance_record) == record_line, "instance_record: one record must fill one cache line");
     // Runs of equal Morton codes up to this length are deduplicated by pairwise compares, longer ones by hashing.
     static constexpr std::size_t small_run = 16;
 
@@ -151,12 +163,9 @@ private:
         instance_record r;
 
         if (!coalesce && !order) {
-#if defined(RTAS_DETAIL_ROWS_AVX2)
-            if (detail::avx2_rows_supported()) pack_plain_avx2<D>(dc, out, lookup);
-            else pack_plain<detail::default_rows, D>(dc, out, lookup);
-#else
-            pack_plain<detail::default_rows, D>(dc, out, lookup);
-#endif
+            const bool whole_lines = (reinterpret_cast<std::uintptr_t>(out.data()) & (record_line - 1)) == 0;
+            if (info_.non_temporal_stores && whole_lines) pack_plain_on<true, D>(dc, out, lookup);
+            else pack_plain_on<false, D>(dc, out, lookup);
         } else if (!order) {
             // Coalescing, first-occurrence order, written to the span as it goes.
             staged_ = 0;
@@ -210,11 +219,23 @@ private:
         return stats_;
     }
 
+    // The plain pass on the AVX2 rows where the CPU has them, else on the default rows.
+    template <bool Stream, class D, class DrawContext, class Lookup>
+    RTAS_PACKER_INLINE void pack_plain_on(const DrawContext& dc, std::span<instance_record> out, Lookup& lookup) {
+#if defined(RTAS_DETAIL_ROWS_AVX2)
+        if (detail::avx2_rows_supported()) pack_plain_avx2<Stream, D>(dc, out, lookup);
+        else pack_plain<detail::default_rows, Stream, D>(dc, out, lookup);
+#else
+        pack_plain<detail::default_rows, Stream, D>(dc, out, lookup);
+#endif
+    }
+
     // Both modes off: each record goes from registers straight to its slot of the span, the counters and the
     // order key stay in locals (a store to the span could alias the packer's members), the order key's terms
     // advance by addition. Same checks, lookups, records, stats and rejections as make_record. Rows is the row
-    // policy (detail::default_rows, or detail::avx2_rows from pack_plain_avx2).
-    template <class Rows, class D, class DrawContext, class Lookup>
+    // policy (detail::default_rows, or detail::avx2_rows from pack_plain_avx2); Stream: Rows::stream (the span
+    // 64-byte aligned) instead of Rows::store.
+    template <class Rows, bool Stream, class D, class DrawContext, class Lookup>
     RTAS_PACKER_INLINE void pack_plain(const DrawContext& dc, std::span<instance_record> out, Lookup& lookup) {
         instance_record* const first = out.data();
         instance_record* const end = first + out.size();
@@ -261,11 +282,13 @@ private:
                 ++overflow;
                 continue;
             }
-            Rows::store(next++, t, detail::fields_word(custom, mask, sbt, flags), ref.address);
+            if constexpr (Stream) Rows::stream(next++, t, detail::fields_word(custom, mask, sbt, flags), ref.address);
+            else Rows::store(next++, t, detail::fields_word(custom, mask, sbt, flags), ref.address);
             key += slot_key_of_terms(ref.address, source_term, position_term);
             source_term += source_factor;
             position_term += position_factor;
         }
+        if constexpr (Stream) Rows::stream_fence();
         if constexpr (indexed) stats_.visited = static_cast<std::size_t>(last - begin);
         else stats_.visited = counted;
         stats_.written = static_cast<std::size_t>(next - first);
@@ -277,10 +300,10 @@ private:
 #if defined(RTAS_DETAIL_ROWS_AVX2)
     // The plain pass compiled for AVX2 (the loop, the lookup and the traits inlined into it); only where
     // detail::avx2_rows_supported().
-    template <class D, class DrawContext, class Lookup>
+    template <bool Stream, class D, class DrawContext, class Lookup>
     RTAS_DETAIL_TARGET_AVX2 void pack_plain_avx2(const DrawContext& dc, std::span<instance_record> out,
                                                  Lookup& lookup) {
-        pack_plain<detail::avx2_rows, D>(dc, out, lookup);
+        pack_plain<detail::avx2_rows, Stream, D>(dc, out, lookup);
     }
 #endif
 

@@ -15,10 +15,12 @@
 #include <cstring>
 #include <limits>
 #include <list>
+#include <memory>
 #include <ranges>
 #include <span>
 #include <type_traits>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <glm/glm.hpp>
@@ -173,7 +175,132 @@ void check_random_bits() {
     }
 }
 
+// The plain pass's two ways of writing: non-temporal stores (the span's start 64-byte aligned, the option on) and
+// plain stores (the option off, or a start 16 bytes past a line). Over objects of T cycling through five meshes
+// (one never ready, one answered with address 0), with a non-finite transform now and then: the same records,
+// stats, order key, rejection and lookup calls (once per valid object, in order) every way; with a span too
+// small, the same first records and nothing written past the span.
+template <class T>
+void check_store_kinds() {
+    std::vector<flat::mesh> ms(5);
+    for (std::uint64_t i = 0; i < ms.size(); ++i) ms[i] = flat::mesh{.id = i + 1, .surfaces = {}, .buffers = {}};
+    scene<T> sc;
+    sc.objects.resize(1000);
+    std::size_t valid = 0;
+    for (std::size_t i = 0; i < sc.objects.size(); ++i) {
+        auto& o = sc.objects[i];
+        o.mesh = &ms[(i * 3) % ms.size()];
+        set_identity_at(o.transform, float(i));
+        at(o.transform, 1, 3) = float(i % 17) * 0.25f;
+        o.custom_index = i;
+        if (i % 101 == 7) at(o.transform, 2, 2) = std::numeric_limits<float>::quiet_NaN();
+        else ++valid;
+    }
+    // Mesh 4 is not ready, mesh 5 answers ready with address 0 (rejected).
+    auto answer = [](const flat::mesh* m) {
+        return m->id == 4 ? rtas::blas_ref{false, 0} : rtas::blas_ref{true, m->id == 5 ? 0 : m->id << 16};
+    };
+    // Room for 1000 records plus one line before and after, 64-byte aligned; records are placed at a line
+    // (offset 64) or 16 bytes past one (offset 80), the rest of the storage filled with a marker byte.
+    struct alignas(64) storage {
+        unsigned char bytes[64 * 1002];
+    };
+    const auto st = std::make_unique<storage>();
+    static constexpr unsigned char marker = 0xA5;
+    struct run {
+        rtas::pack_stats stats;
+        std::vector<rtas::instance_record> records;
+        std::vector<std::uint64_t> calls;
+        std::string rejection;
+        bool marker_kept = false;
+    };
+    auto pack = [&](bool non_temporal, std::size_t offset, std::size_t room) {
+        std::memset(st->bytes, marker, sizeof st->bytes);
+        auto* first = reinterpret_cast<rtas::instance_record*>(st->bytes + offset);
+        run r;
+        rtas::tlas_packer p({.coalesce = false, .non_temporal_stores = non_temporal});
+        auto look = [&](const flat::mesh* m) { r.calls.push_back(m->id); return answer(m); };
+        (void)p.pack(sc, std::span<rtas::instance_record>(first, room), look);
+        r.stats = p.stats();
+        r.rejection = p.first_rejection().message;
+        r.records.assign(first, first + r.stats.written);
+        const unsigned char* const bytes = st->bytes;
+        const unsigned char* const written_end = bytes + offset + r.stats.written * sizeof(rtas::instance_record);
+        const auto is_marker = [](unsigned char b) { return b == marker; };
+        r.marker_kept = std::all_of(bytes, bytes + offset, is_marker) &&
+                        std::all_of(written_end, bytes + sizeof st->bytes, is_marker);
+        return r;
+    };
+    for (const std::size_t room : {std::size_t(1000), std::size_t(100)}) {
+        CAPTURE(room);
+        const run streamed = pack(true, 64, room);
+        REQUIRE(streamed.stats.written > 0);
+        CHECK(streamed.stats.rejected > 0);
+        CHECK(streamed.stats.skipped_not_ready > 0);
+        CHECK(streamed.marker_kept);
+        // Once per valid object, in input order, whatever was written.
+        CHECK(streamed.calls.size() == valid);
+        std::vector<std::uint64_t> expected_calls;
+        for (const auto& o : sc.objects)
+            if (rtas::detail::finite(rtas::to_transform(o.transform))) expected_calls.push_back(o.mesh->id);
+        CHECK(streamed.calls == expected_calls);
+        // Bit for bit the reference records of the objects that yield one.
+        std::size_t w = 0, mismatches = 0;
+        for (const auto& o : sc.objects) {
+            if (w == streamed.stats.written) break;
+            const rtas::blas_ref ref = answer(o.mesh);
+            if (!rtas::detail::finite(rtas::to_transform(o.transform)) || !ref.ready || ref.address == 0) continue;
+            mismatches += !same_bytes(streamed.records[w++], reference(o, ref.address));
+        }
+        CHECK(w == streamed.stats.written);
+        CHECK(mismatches == 0);
+        for (const auto& [non_temporal, offset] : {std::pair{false, std::size_t(64)}, std::pair{true, std::size_t(80)}}) {
+            CAPTURE(non_temporal);
+            CAPTURE(offset);
+            const run plain = pack(non_temporal, offset, room);
+            CHECK(plain.marker_kept);
+            CHECK(plain.calls == streamed.calls);
+            CHECK(plain.rejection == streamed.rejection);
+            CHECK(plain.stats.visited == streamed.stats.visited);
+            CHECK(plain.stats.written == streamed.stats.written);
+            CHECK(plain.stats.required == streamed.stats.required);
+            CHECK(plain.stats.overflow == streamed.stats.overflow);
+            CHECK(plain.stats.skipped_not_ready == streamed.stats.skipped_not_ready);
+            CHECK(plain.stats.rejected == streamed.stats.rejected);
+            CHECK(plain.stats.order_key == streamed.stats.order_key);
+            REQUIRE(plain.records.size() == streamed.records.size());
+            CHECK(std::memcmp(plain.records.data(), streamed.records.data(),
+                              plain.records.size() * sizeof(rtas::instance_record)) == 0);
+        }
+    }
+}
+
 } // namespace packer_checks
+
+TEST_CASE_TEMPLATE("per-object checks: non-temporal stores (aligned span) and plain stores (option off, or a span 16 "
+                   "bytes past a line) write the same records, stats and lookups, nothing past the span",
+                   T, rtas::transform3x4, VkTransformMatrixKHR, float[3][4], float[12], std::array<float, 12>, glm::mat4) {
+    packer_checks::check_store_kinds<T>();
+}
+
+TEST_CASE("per-object checks: the default row policy's stream() writes store()'s 64 bytes") {
+    alignas(64) unsigned char streamed[64], stored[64];
+    std::uint64_t st = 3;
+    auto rnd = [&] { st = st * 6364136223846793005ull + 1442695040888963407ull; return std::uint32_t(st >> 32); };
+    std::size_t mismatches = 0;
+    for (int i = 0; i < 1000; ++i) {
+        rtas::transform3x4 t;
+        for (int k = 0; k < 12; ++k) t.m[k / 4][k % 4] = packer_checks::from_bits(rnd());
+        const auto rows = rtas::detail::default_rows::load(t);
+        const std::uint64_t fields = (std::uint64_t(rnd()) << 32) | rnd(), address = (std::uint64_t(rnd()) << 32) | rnd();
+        rtas::detail::default_rows::stream(streamed, rows, fields, address);
+        rtas::detail::default_rows::stream_fence();
+        rtas::detail::default_rows::store(stored, rows, fields, address);
+        mismatches += std::memcmp(streamed, stored, sizeof stored) != 0;
+    }
+    CHECK(mismatches == 0);
+    CHECK(rtas::tlas_packer_create_info{}.non_temporal_stores);
+}
 
 TEST_CASE_TEMPLATE("per-object checks: a non-finite value in any of the 12 positions rejects that object alone, same "
                    "message, every mode",

@@ -28,23 +28,29 @@
 
 #if defined(RTAS_DETAIL_ROWS_AVX2)
 namespace {
-// avx2_rows and default_rows on one transform: both records (fields 0x1234, address 0x5678) and both finiteness
-// answers. Compiled for AVX2; call only where avx2_rows_supported().
+// avx2_rows and default_rows on one transform: both records (fields 0x1234, address 0x5678), both finiteness
+// answers, and whether avx2_rows::stream wrote avx2_rows::store's record. Compiled for AVX2; call only where
+// avx2_rows_supported().
 template <class T>
 RTAS_DETAIL_TARGET_AVX2 void both_paths(const T& t, unsigned char (&avx2)[64], unsigned char (&sse2)[64], bool& avx2_finite,
-                                        bool& sse2_finite) {
+                                        bool& sse2_finite, bool& stream_same) {
     const auto a = rtas::detail::avx2_rows::load(t);
     const auto s = rtas::detail::default_rows::load(t);
     avx2_finite = rtas::detail::avx2_rows::finite(a);
     sse2_finite = rtas::detail::default_rows::finite(s);
     rtas::detail::avx2_rows::store(avx2, a, 0x1234, 0x5678);
     rtas::detail::default_rows::store(sse2, s, 0x1234, 0x5678);
+    // The non-temporal store writes the same 64 bytes.
+    alignas(64) unsigned char streamed[64];
+    rtas::detail::avx2_rows::stream(streamed, a, 0x1234, 0x5678);
+    rtas::detail::avx2_rows::stream_fence();
+    stream_same = std::memcmp(streamed, avx2, sizeof streamed) == 0;
 }
 template <class T>
 void check_avx2_against_sse2() {
     std::uint64_t st = 7;
     auto next = [&] { st = st * 6364136223846793005ull + 1442695040888963407ull; return std::uint32_t(st >> 32); };
-    std::size_t record_mismatches = 0, finite_mismatches = 0, accepted = 0;
+    std::size_t record_mismatches = 0, finite_mismatches = 0, stream_mismatches = 0, accepted = 0;
     for (int i = 0; i < 20000; ++i) {
         std::uint32_t bits[16];
         for (auto& b : bits) {
@@ -56,9 +62,10 @@ void check_avx2_against_sse2() {
         static_assert(sizeof(T) <= sizeof bits);
         std::memcpy(&t, bits, sizeof(T));
         unsigned char a[64], s[64];
-        bool af = false, sf = false;
-        both_paths(t, a, s, af, sf);
+        bool af = false, sf = false, same_stream = false;
+        both_paths(t, a, s, af, sf, same_stream);
         finite_mismatches += af != sf;
+        stream_mismatches += !same_stream;
         if (sf) {
             ++accepted;
             record_mismatches += std::memcmp(a, s, sizeof a) != 0;
@@ -66,12 +73,14 @@ void check_avx2_against_sse2() {
     }
     CHECK(finite_mismatches == 0);
     CHECK(record_mismatches == 0);
+    CHECK(stream_mismatches == 0);
     CHECK(accepted > 1000);
     CHECK(accepted < 20000);
 }
 } // namespace
 
-TEST_CASE_TEMPLATE("AVX2 rows equal the SSE2 rows bit for bit: records and finiteness over random bit patterns", T,
+TEST_CASE_TEMPLATE("AVX2 rows equal the SSE2 rows bit for bit: records (stored and streamed) and finiteness over "
+                   "random bit patterns", T,
                    rtas::transform3x4, VkTransformMatrixKHR, float[3][4], float[12], std::array<float, 12>, glm::mat4) {
     CHECK(rtas::detail::avx2_rows_supported() == (__builtin_cpu_supports("avx2") != 0));
     if (!rtas::detail::avx2_rows_supported()) {

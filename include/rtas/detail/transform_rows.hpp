@@ -155,7 +155,10 @@ transform_rows rows_of(const T& t) noexcept(noexcept(to_transform(t))) {
 
 // The packer's row operations as one policy (its plain pass is written once over a policy): rows of a
 // transform_source, their finiteness, and the whole 64-byte record written at dst (the rows, then `fields` and
-// `address` as one 16-byte store). default_rows is the SSE2 or the portable form.
+// `address` as one 16-byte store). stream() writes the same bytes with non-temporal stores where the form has
+// them (dst 64-byte aligned: the record is one whole cache line, sent to memory without being read into the cache
+// first), and stream_fence() orders those stores before any later store (an sfence; call it after the last
+// stream()). default_rows is the SSE2 or the portable form (whose stream() is store()).
 struct default_rows {
     using type = transform_rows;
     template <transform_source T>
@@ -172,6 +175,23 @@ struct default_rows {
 #else
         const std::uint64_t both[2] = {fields, address};
         std::memcpy(base + 48, both, sizeof both);
+#endif
+    }
+    static void stream(void* dst, const type& t, std::uint64_t fields, std::uint64_t address) noexcept {
+#if defined(RTAS_DETAIL_ROWS_SSE2)
+        float* p = static_cast<float*>(dst);
+        _mm_stream_ps(p, t.r[0]);
+        _mm_stream_ps(p + 4, t.r[1]);
+        _mm_stream_ps(p + 8, t.r[2]);
+        _mm_stream_si128(reinterpret_cast<__m128i*>(p + 12),
+                         _mm_set_epi64x(static_cast<long long>(address), static_cast<long long>(fields)));
+#else
+        store(dst, t, fields, address);
+#endif
+    }
+    static void stream_fence() noexcept {
+#if defined(RTAS_DETAIL_ROWS_SSE2)
+        _mm_sfence();
 #endif
     }
 };
@@ -237,6 +257,14 @@ struct avx2_rows {
         _mm256_storeu_ps(p, t.r01);
         _mm256_storeu_ps(p + 8, _mm256_insertf128_ps(t.r23, _mm_castsi128_ps(tail), 1));
     }
+    RTAS_DETAIL_TARGET_AVX2 static void stream(void* dst, const type& t, std::uint64_t fields,
+                                               std::uint64_t address) noexcept {
+        const __m128i tail = _mm_set_epi64x(static_cast<long long>(address), static_cast<long long>(fields));
+        float* p = static_cast<float*>(dst);
+        _mm256_stream_ps(p, t.r01);
+        _mm256_stream_ps(p + 8, _mm256_insertf128_ps(t.r23, _mm_castsi128_ps(tail), 1));
+    }
+    static void stream_fence() noexcept { _mm_sfence(); }
 
 private:
     RTAS_DETAIL_TARGET_AVX2 static type from_floats(const float* p) noexcept {
