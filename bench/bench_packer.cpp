@@ -1,11 +1,13 @@
 // TLAS instance packing: the seed's loop (one VkAccelerationStructureInstanceKHR per render object, into a
 // std::vector sized to exactly the count every frame, then copied to the mapped buffer; REFERENCE.md section 1,
 // defects 3 and 8) against rtas::tlas_packer in its four modes, over the same draw context in the same run, and the
-// limit: a memcpy of the same instance bytes (BM_memcpy).
+// limit: a memcpy of the same instance bytes (BM_memcpy). plain_cached is the plain mode with
+// non_temporal_stores off (plain stores into the same 64-byte aligned destination).
 // Items are render objects; instances/s = items_per_second.
 #include <benchmark/benchmark.h>
 
 #include <cstring>
+#include <new>
 #include <span>
 #include <string>
 #include <utility>
@@ -30,9 +32,25 @@ const bench::scene& get_scene(scene_kind k, std::size_t n) {
     return scenes.back().second;
 }
 
+// Instance records at a 64-byte boundary, as in a mapped buffer (vkMapMemory's pointer is aligned to
+// minMemoryMapAlignment, at least 64): each record is one cache line. (The default allocator's 16-byte alignment
+// would split every record over two lines.)
+template <class T>
+struct line_allocator {
+    using value_type = T;
+    static constexpr std::align_val_t line{64};
+    line_allocator() = default;
+    template <class U>
+    line_allocator(const line_allocator<U>&) noexcept {}
+    T* allocate(std::size_t n) { return static_cast<T*>(::operator new(n * sizeof(T), line)); }
+    void deallocate(T* p, std::size_t) noexcept { ::operator delete(p, line); }
+    friend bool operator==(const line_allocator&, const line_allocator&) = default;
+};
+using instance_buffer = std::vector<VkAccelerationStructureInstanceKHR, line_allocator<VkAccelerationStructureInstanceKHR>>;
+
 // The destination: stands in for the frame's persistently mapped instance buffer (written, never read).
-std::vector<VkAccelerationStructureInstanceKHR>& mapped(std::size_t n) {
-    static std::vector<VkAccelerationStructureInstanceKHR> buf;
+instance_buffer& mapped(std::size_t n) {
+    static instance_buffer buf;
     if (buf.size() < n) buf.resize(n);
     return buf;
 }
@@ -70,12 +88,13 @@ void BM_seed_baseline(benchmark::State& state, scene_kind k) {
     state.counters["instances_written"] = double(n);
 }
 
-void BM_rtas(benchmark::State& state, scene_kind k, bool coalesce, bool order) {
+void BM_rtas(benchmark::State& state, scene_kind k, bool coalesce, bool order, bool non_temporal) {
     const std::size_t n = std::size_t(state.range(0));
     const bench::scene& sc = get_scene(k, n);
     auto& dst = mapped(n);
     const std::span<rtas::instance_record> out(reinterpret_cast<rtas::instance_record*>(dst.data()), n);
-    rtas::tlas_packer packer({.coalesce = coalesce, .spatial_order = order, .initial_capacity = n});
+    rtas::tlas_packer packer(
+        {.coalesce = coalesce, .spatial_order = order, .initial_capacity = n, .non_temporal_stores = non_temporal});
     auto lookup = [](const std::shared_ptr<bench::MeshAsset>& m) { return rtas::blas_ref{m->blas_address != 0, m->blas_address}; };
     std::size_t written = 0;
     if (!packer.pack(sc.dc, out, lookup)) state.SkipWithError("pack failed"); // warm-up: scratch reaches its peak
@@ -95,7 +114,7 @@ void BM_memcpy(benchmark::State& state, scene_kind k) {
     const std::size_t n = std::size_t(state.range(0));
     const bench::scene& sc = get_scene(k, n);
     auto& dst = mapped(n);
-    std::vector<VkAccelerationStructureInstanceKHR> src(n);
+    instance_buffer src(n);
     const std::span<rtas::instance_record> out(reinterpret_cast<rtas::instance_record*>(src.data()), n);
     rtas::tlas_packer packer({.initial_capacity = n});
     auto lookup = [](const std::shared_ptr<bench::MeshAsset>& m) { return rtas::blas_ref{m->blas_address != 0, m->blas_address}; };
@@ -117,18 +136,20 @@ void sizes(benchmark::internal::Benchmark* b) {
 
 } // namespace
 
-// Per scene: the memcpy limit, the seed's loop and rtas's four modes, named BM_<what>/<scene>[/<mode>].
+// Per scene: the memcpy limit, the seed's loop and rtas's modes, named BM_<what>/<scene>[/<mode>].
 int main(int argc, char** argv) {
     const std::pair<scene_kind, std::string> scenes[] = {{scene_kind::seed, "seed"}, {scene_kind::unique, "unique"}};
     const struct {
         const char* name;
-        bool coalesce, order;
-    } modes[] = {{"plain", false, false}, {"coalesce", true, false}, {"morton", false, true}, {"both", true, true}};
+        bool coalesce, order, non_temporal;
+    } modes[] = {{"plain", false, false, true},   {"plain_cached", false, false, false}, {"coalesce", true, false, true},
+                 {"morton", false, true, true}, {"both", true, true, true}};
     for (const auto& [kind, scene] : scenes) {
         benchmark::RegisterBenchmark(("BM_memcpy/" + scene).c_str(), BM_memcpy, kind)->Apply(sizes);
         benchmark::RegisterBenchmark(("BM_seed_baseline/" + scene).c_str(), BM_seed_baseline, kind)->Apply(sizes);
         for (const auto& m : modes)
-            benchmark::RegisterBenchmark(("BM_rtas/" + scene + "/" + m.name).c_str(), BM_rtas, kind, m.coalesce, m.order)
+            benchmark::RegisterBenchmark(("BM_rtas/" + scene + "/" + m.name).c_str(), BM_rtas, kind, m.coalesce, m.order,
+                                         m.non_temporal)
                 ->Apply(sizes);
     }
     benchmark::Initialize(&argc, argv);
