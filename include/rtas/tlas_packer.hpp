@@ -264,27 +264,18 @@ private:
                 else return n;
             };
             if constexpr (!indexed) ++counted;
-            const typename Rows::type t = Rows::load(D::traits::transform(obj));
-            const std::uint64_t mask = D::mask(obj), flags = D::flags(obj), custom = D::custom_index(obj),
-                                sbt = D::sbt_offset(obj);
-            const bool finite = Rows::finite(t);
-            if (!(finite & detail::fields_in_range(custom, mask, sbt, flags))) [[unlikely]] {
-                reject_invalid(index(), finite, custom, sbt, mask, flags);
-                continue;
-            }
-            const blas_ref ref = static_cast<blas_ref>(lookup(D::mesh_of(obj)));
-            if (!ref.ready) continue; // counted at the end: not rejected, written or overflowing
-            if (ref.address == 0) [[unlikely]] {
-                reject_null_address(index());
-                continue;
-            }
+            typename Rows::type t;
+            std::uint64_t fields;
+            // A not-ready object is counted at the end: not rejected, written or overflowing.
+            const std::uint64_t address = object_step<Rows, D>(obj, lookup, index, [] {}, t, fields);
+            if (address == 0) continue;
             if (next == end) [[unlikely]] {
                 ++overflow;
                 continue;
             }
-            if constexpr (Stream) Rows::stream(next++, t, detail::fields_word(custom, mask, sbt, flags), ref.address);
-            else Rows::store(next++, t, detail::fields_word(custom, mask, sbt, flags), ref.address);
-            key += slot_key_of_terms(ref.address, source_term, position_term);
+            if constexpr (Stream) Rows::stream(next++, t, fields, address);
+            else Rows::store(next++, t, fields, address);
+            key += slot_key_of_terms(address, source_term, position_term);
             source_term += source_factor;
             position_term += position_factor;
         }
@@ -307,28 +298,42 @@ private:
     }
 #endif
 
-    // Validates obj, looks its mesh up and fills r; false (counted in the stats) when obj yields no record.
-    template <class D, class Object, class Lookup>
-    RTAS_PACKER_INLINE bool make_record(const Object& obj, Lookup& lookup, instance_record& r) {
-        const std::size_t index = stats_.visited++;
-        const detail::transform_rows t = detail::rows_of(D::traits::transform(obj));
+    // One object's steps, the same in every mode: its rows (into t, through the row policy Rows) and fields word
+    // (into fields), the combined finiteness and range check, the lookup (only for an object that passed), and
+    // the check of a ready answer's address. Returns the BLAS address, or 0 when the object yields no record:
+    // rejected (counted, the message names index(), the object's position) or not ready (not_ready() called).
+    template <class Rows, class D, class Object, class Lookup, class Index, class NotReady>
+    RTAS_PACKER_INLINE std::uint64_t object_step(const Object& obj, Lookup& lookup, const Index& index,
+                                                 NotReady&& not_ready, typename Rows::type& t, std::uint64_t& fields) {
+        t = Rows::load(D::traits::transform(obj));
         const std::uint64_t mask = D::mask(obj), flags = D::flags(obj), custom = D::custom_index(obj),
                             sbt = D::sbt_offset(obj);
-        const bool finite = detail::rows_finite(t);
+        fields = detail::fields_word(custom, mask, sbt, flags);
+        const bool finite = Rows::finite(t);
         if (!(finite & detail::fields_in_range(custom, mask, sbt, flags))) [[unlikely]] {
-            reject_invalid(index, finite, custom, sbt, mask, flags);
-            return false;
+            reject_invalid(index(), finite, custom, sbt, mask, flags);
+            return 0;
         }
         const blas_ref ref = static_cast<blas_ref>(lookup(D::mesh_of(obj)));
         if (!ref.ready) {
-            ++stats_.skipped_not_ready;
-            return false;
+            not_ready();
+            return 0;
         }
-        if (ref.address == 0) [[unlikely]] {
-            reject_null_address(index);
-            return false;
-        }
-        store_record(r, t, detail::fields_word(custom, mask, sbt, flags), ref.address);
+        if (ref.address == 0) [[unlikely]] reject_null_address(index());
+        return ref.address;
+    }
+
+    // Validates obj, looks its mesh up and fills r (object_step on the default rows); false (counted in the
+    // stats) when obj yields no record.
+    template <class D, class Object, class Lookup>
+    RTAS_PACKER_INLINE bool make_record(const Object& obj, Lookup& lookup, instance_record& r) {
+        const std::size_t index = stats_.visited++;
+        detail::transform_rows t;
+        std::uint64_t fields;
+        const std::uint64_t address = object_step<detail::default_rows, D>(
+            obj, lookup, [index] { return index; }, [this] { ++stats_.skipped_not_ready; }, t, fields);
+        if (address == 0) return false;
+        store_record(r, t, fields, address);
         return true;
     }
 
