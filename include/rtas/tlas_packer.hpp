@@ -15,6 +15,8 @@
 //  - both off: records are written straight into the span, one sequential pass. With GCC or Clang on x86 this
 //    pass is compiled twice, for SSE2 and for AVX2 (function target attributes; the consumer's flags are not
 //    touched), and the AVX2 one runs where the CPU has AVX2 (asked once per process). Same records and stats.
+//    Into a 64-byte aligned span (a mapped buffer's start is: minMemoryMapAlignment >= 64) on x86, each record,
+//    one whole cache line there, is written with non-temporal stores unless non_temporal_stores is off.
 //  - coalescing: still one pass. A record equal to the previous candidate is dropped at once (per-surface
 //    objects are adjacent); the others are batched (coalesce_batch at a time), hashed, their table
 //    slots prefetched, then probed in an open-addressing table of (hash tag, index) pairs. New records are kept in
@@ -90,6 +92,12 @@ struct tlas_packer_create_info {
     bool spatial_order = false;
     // Objects the scratch is sized for up front.
     std::size_t initial_capacity = 0;
+    // Both modes off, a span whose start is 64-byte aligned, x86: write the records with non-temporal stores.
+    // Each record is then one whole cache line, sent to memory without first being read into the cache (a plain
+    // store to cacheable memory reads the line in before it overwrites it), and the pass ends with an sfence.
+    // Right for a buffer the GPU reads; turn it off when the CPU reads the span soon after packing (it would
+    // find it in memory, not in the cache). Records, stats and rejections are the same either way.
+    bool non_temporal_stores = true;
 };
 
 // basic_tlas_packer<Allocator>: reusable scratch for packing; Allocator allocates the staged instance_records.
@@ -104,6 +112,7 @@ public:
     const tlas_packer_create_info& create_info() const noexcept { return info_; }
     void set_coalesce(bool on) noexcept { info_.coalesce = on; }
     void set_spatial_order(bool on) noexcept { info_.spatial_order = on; }
+    void set_non_temporal_stores(bool on) noexcept { info_.non_temporal_stores = on; }
     void reserve(std::size_t objects) {
         if (stage_.size() < objects) stage_.resize(objects);
         if (info_.spatial_order) spatial_.reserve(objects);
@@ -138,6 +147,9 @@ private:
     static constexpr std::size_t coalesce_batch = 32;
     // Records ahead that the Morton gather prefetches.
     static constexpr std::size_t gather_prefetch_distance = 16;
+    // The cache line (bytes) the plain pass's non-temporal stores fill whole, one record each.
+    static constexpr std::uintptr_t record_line = 64;
+    static_assert(sizeof(instance_record) == record_line, "instance_record: one record must fill one cache line");
     // Runs of equal Morton codes up to this length are deduplicated by pairwise compares, longer ones by hashing.
     static constexpr std::size_t small_run = 16;
 
@@ -151,12 +163,9 @@ private:
         instance_record r;
 
         if (!coalesce && !order) {
-#if defined(RTAS_DETAIL_ROWS_AVX2)
-            if (detail::avx2_rows_supported()) pack_plain_avx2<D>(dc, out, lookup);
-            else pack_plain<detail::default_rows, D>(dc, out, lookup);
-#else
-            pack_plain<detail::default_rows, D>(dc, out, lookup);
-#endif
+            const bool whole_lines = (reinterpret_cast<std::uintptr_t>(out.data()) & (record_line - 1)) == 0;
+            if (info_.non_temporal_stores && whole_lines) pack_plain_on<true, D>(dc, out, lookup);
+            else pack_plain_on<false, D>(dc, out, lookup);
         } else if (!order) {
             // Coalescing, first-occurrence order, written to the span as it goes.
             staged_ = 0;
@@ -210,11 +219,23 @@ private:
         return stats_;
     }
 
+    // The plain pass on the AVX2 rows where the CPU has them, else on the default rows.
+    template <bool Stream, class D, class DrawContext, class Lookup>
+    RTAS_PACKER_INLINE void pack_plain_on(const DrawContext& dc, std::span<instance_record> out, Lookup& lookup) {
+#if defined(RTAS_DETAIL_ROWS_AVX2)
+        if (detail::avx2_rows_supported()) pack_plain_avx2<Stream, D>(dc, out, lookup);
+        else pack_plain<detail::default_rows, Stream, D>(dc, out, lookup);
+#else
+        pack_plain<detail::default_rows, Stream, D>(dc, out, lookup);
+#endif
+    }
+
     // Both modes off: each record goes from registers straight to its slot of the span, the counters and the
     // order key stay in locals (a store to the span could alias the packer's members), the order key's terms
     // advance by addition. Same checks, lookups, records, stats and rejections as make_record. Rows is the row
-    // policy (detail::default_rows, or detail::avx2_rows from pack_plain_avx2).
-    template <class Rows, class D, class DrawContext, class Lookup>
+    // policy (detail::default_rows, or detail::avx2_rows from pack_plain_avx2); Stream: Rows::stream (the span
+    // 64-byte aligned) instead of Rows::store.
+    template <class Rows, bool Stream, class D, class DrawContext, class Lookup>
     RTAS_PACKER_INLINE void pack_plain(const DrawContext& dc, std::span<instance_record> out, Lookup& lookup) {
         instance_record* const first = out.data();
         instance_record* const end = first + out.size();
@@ -243,29 +264,22 @@ private:
                 else return n;
             };
             if constexpr (!indexed) ++counted;
-            const typename Rows::type t = Rows::load(D::traits::transform(obj));
-            const std::uint64_t mask = D::mask(obj), flags = D::flags(obj), custom = D::custom_index(obj),
-                                sbt = D::sbt_offset(obj);
-            const bool finite = Rows::finite(t);
-            if (!(finite & detail::fields_in_range(custom, mask, sbt, flags))) [[unlikely]] {
-                reject_invalid(index(), finite, custom, sbt, mask, flags);
-                continue;
-            }
-            const blas_ref ref = static_cast<blas_ref>(lookup(D::mesh_of(obj)));
-            if (!ref.ready) continue; // counted at the end: not rejected, written or overflowing
-            if (ref.address == 0) [[unlikely]] {
-                reject_null_address(index());
-                continue;
-            }
+            typename Rows::type t;
+            std::uint64_t fields;
+            // A not-ready object is counted at the end: not rejected, written or overflowing.
+            const std::uint64_t address = object_step<Rows, D>(obj, lookup, index, [] {}, t, fields);
+            if (address == 0) continue;
             if (next == end) [[unlikely]] {
                 ++overflow;
                 continue;
             }
-            Rows::store(next++, t, detail::fields_word(custom, mask, sbt, flags), ref.address);
-            key += slot_key_of_terms(ref.address, source_term, position_term);
+            if constexpr (Stream) Rows::stream(next++, t, fields, address);
+            else Rows::store(next++, t, fields, address);
+            key += slot_key_of_terms(address, source_term, position_term);
             source_term += source_factor;
             position_term += position_factor;
         }
+        if constexpr (Stream) Rows::stream_fence();
         if constexpr (indexed) stats_.visited = static_cast<std::size_t>(last - begin);
         else stats_.visited = counted;
         stats_.written = static_cast<std::size_t>(next - first);
@@ -277,35 +291,49 @@ private:
 #if defined(RTAS_DETAIL_ROWS_AVX2)
     // The plain pass compiled for AVX2 (the loop, the lookup and the traits inlined into it); only where
     // detail::avx2_rows_supported().
-    template <class D, class DrawContext, class Lookup>
+    template <bool Stream, class D, class DrawContext, class Lookup>
     RTAS_DETAIL_TARGET_AVX2 void pack_plain_avx2(const DrawContext& dc, std::span<instance_record> out,
                                                  Lookup& lookup) {
-        pack_plain<detail::avx2_rows, D>(dc, out, lookup);
+        pack_plain<detail::avx2_rows, Stream, D>(dc, out, lookup);
     }
 #endif
 
-    // Validates obj, looks its mesh up and fills r; false (counted in the stats) when obj yields no record.
-    template <class D, class Object, class Lookup>
-    RTAS_PACKER_INLINE bool make_record(const Object& obj, Lookup& lookup, instance_record& r) {
-        const std::size_t index = stats_.visited++;
-        const detail::transform_rows t = detail::rows_of(D::traits::transform(obj));
+    // One object's steps, the same in every mode: its rows (into t, through the row policy Rows) and fields word
+    // (into fields), the combined finiteness and range check, the lookup (only for an object that passed), and
+    // the check of a ready answer's address. Returns the BLAS address, or 0 when the object yields no record:
+    // rejected (counted, the message names index(), the object's position) or not ready (not_ready() called).
+    template <class Rows, class D, class Object, class Lookup, class Index, class NotReady>
+    RTAS_PACKER_INLINE std::uint64_t object_step(const Object& obj, Lookup& lookup, const Index& index,
+                                                 NotReady&& not_ready, typename Rows::type& t, std::uint64_t& fields) {
+        t = Rows::load(D::traits::transform(obj));
         const std::uint64_t mask = D::mask(obj), flags = D::flags(obj), custom = D::custom_index(obj),
                             sbt = D::sbt_offset(obj);
-        const bool finite = detail::rows_finite(t);
+        fields = detail::fields_word(custom, mask, sbt, flags);
+        const bool finite = Rows::finite(t);
         if (!(finite & detail::fields_in_range(custom, mask, sbt, flags))) [[unlikely]] {
-            reject_invalid(index, finite, custom, sbt, mask, flags);
-            return false;
+            reject_invalid(index(), finite, custom, sbt, mask, flags);
+            return 0;
         }
         const blas_ref ref = static_cast<blas_ref>(lookup(D::mesh_of(obj)));
         if (!ref.ready) {
-            ++stats_.skipped_not_ready;
-            return false;
+            not_ready();
+            return 0;
         }
-        if (ref.address == 0) [[unlikely]] {
-            reject_null_address(index);
-            return false;
-        }
-        store_record(r, t, detail::fields_word(custom, mask, sbt, flags), ref.address);
+        if (ref.address == 0) [[unlikely]] reject_null_address(index());
+        return ref.address;
+    }
+
+    // Validates obj, looks its mesh up and fills r (object_step on the default rows); false (counted in the
+    // stats) when obj yields no record.
+    template <class D, class Object, class Lookup>
+    RTAS_PACKER_INLINE bool make_record(const Object& obj, Lookup& lookup, instance_record& r) {
+        const std::size_t index = stats_.visited++;
+        detail::transform_rows t;
+        std::uint64_t fields;
+        const std::uint64_t address = object_step<detail::default_rows, D>(
+            obj, lookup, [index] { return index; }, [this] { ++stats_.skipped_not_ready; }, t, fields);
+        if (address == 0) return false;
+        store_record(r, t, fields, address);
         return true;
     }
 
