@@ -252,21 +252,22 @@ struct avx2_rows {
     }
     RTAS_DETAIL_TARGET_AVX2 static void store(void* dst, const type& t, std::uint64_t fields,
                                               std::uint64_t address) noexcept {
-        const __m128i tail = _mm_set_epi64x(static_cast<long long>(address), static_cast<long long>(fields));
-        float* p = static_cast<float*>(dst);
-        _mm256_storeu_ps(p, t.r01);
-        _mm256_storeu_ps(p + 8, _mm256_insertf128_ps(t.r23, _mm_castsi128_ps(tail), 1));
+        _mm256_storeu_ps(static_cast<float*>(dst), t.r01);
+        _mm256_storeu_ps(static_cast<float*>(dst) + 8, second_half(t, fields, address));
     }
     RTAS_DETAIL_TARGET_AVX2 static void stream(void* dst, const type& t, std::uint64_t fields,
                                                std::uint64_t address) noexcept {
-        const __m128i tail = _mm_set_epi64x(static_cast<long long>(address), static_cast<long long>(fields));
-        float* p = static_cast<float*>(dst);
-        _mm256_stream_ps(p, t.r01);
-        _mm256_stream_ps(p + 8, _mm256_insertf128_ps(t.r23, _mm_castsi128_ps(tail), 1));
+        _mm256_stream_ps(static_cast<float*>(dst), t.r01);
+        _mm256_stream_ps(static_cast<float*>(dst) + 8, second_half(t, fields, address));
     }
     static void stream_fence() noexcept { _mm_sfence(); }
 
 private:
+    // The record's second 32 bytes: row 2, then the fields word and the BLAS address.
+    RTAS_DETAIL_TARGET_AVX2 static __m256 second_half(const type& t, std::uint64_t fields, std::uint64_t address) noexcept {
+        const __m128i tail = _mm_set_epi64x(static_cast<long long>(address), static_cast<long long>(fields));
+        return _mm256_insertf128_ps(t.r23, _mm_castsi128_ps(tail), 1);
+    }
     RTAS_DETAIL_TARGET_AVX2 static type from_floats(const float* p) noexcept {
         return {_mm256_loadu_ps(p), _mm256_castps128_ps256(_mm_loadu_ps(p + 8))};
     }
