@@ -185,8 +185,6 @@ public:
         std::fill(by_slot_.begin(), by_slot_.begin() + st_.slots, npos);
         return g;
     }
-    // Slot s's owner (npos: a dead hole).
-    std::uint32_t owner(std::uint32_t s) const noexcept { return slot_[s].owner; }
     // Adds move()'s summed growth changes.
     void add_growth(double delta) noexcept { st_.growth += delta; }
     template <class Source>
