@@ -14,6 +14,11 @@
 // so the per-frame path (find / get / touch / pin) and removal are allocation-free. A removed entry's handle is
 // stale forever. Errors (stale handle, wrong state, address 0) leave the entry unchanged and never consume a payload.
 // The destructor asserts that no payload is left (call clear()). Not thread-safe: one owner thread.
+//
+// Device table. enable_blas_table() makes the table keep device_table(), a rtas::blas_table (rtas/blas_table.hpp),
+// in step: every transition below (commit of a request, failed, built, replaced or compacted, moved, unbuilt,
+// removed with its generation bumped) sets its slot's entry, O(1) and allocation-free; the mirror grows when a slot
+// is added (allocate first). Off by default: nothing is kept.
 
 #include <cstddef>
 #include <cstdint>
@@ -25,6 +30,7 @@
 #include <vector>
 
 #include "rtas/blas_entry.hpp"
+#include "rtas/blas_table.hpp"
 #include "rtas/config.hpp"
 #include "rtas/detail/hash.hpp"
 #include "rtas/handle.hpp"
@@ -101,6 +107,42 @@ public:
     }
     bool pinned(blas_handle h) const noexcept { return live(h) && slots_[h.index].pinned; }
 
+    // ---- device table -------------------------------------------------------------------------------------------
+    // Keeps device_table() in step with every entry from now on (see the header comment): fills it with every slot's
+    // current entry once (O(slots)), then O(1) per transition. Idempotent. Throws only std::bad_alloc (table
+    // unchanged).
+    void enable_blas_table() {
+        if (mirror_) return;
+        blas_table t(static_cast<std::uint32_t>(slots_.capacity()));
+        t.reserve(static_cast<std::uint32_t>(slots_.size()));
+        for (std::uint32_t i = 0; i < slots_.size(); ++i) t.set(i, table_entry(i));
+        mirror_.emplace(std::move(t));
+    }
+    // The device table's mirror, or nullptr before enable_blas_table().
+    blas_table* device_table() noexcept { return mirror_ ? &*mirror_ : nullptr; }
+    const blas_table* device_table() const noexcept { return mirror_ ? &*mirror_ : nullptr; }
+    // Slot i's entry as the device table holds it: ready {address, generation, ready}, queued or building {0,
+    // generation, pending}, failed {0, generation, failed}, free {0, generation, 0}. i < slots.
+    blas_table_entry table_entry(std::uint32_t i) const noexcept {
+        const slot& sl = slots_[i];
+        blas_table_entry t{0, sl.generation, 0};
+        if (!sl.live) return t;
+        switch (sl.e.state) {
+        case blas_state::built:
+        case blas_state::compacted:
+            t.address = sl.e.device_address;
+            t.state = blas_table_ready;
+            break;
+        case blas_state::queued:
+        case blas_state::building: t.state = blas_table_pending; break;
+        case blas_state::failed: t.state = blas_table_failed; break;
+        case blas_state::absent: break;
+        }
+        return t;
+    }
+    // Slots the table has (handle indices are below it).
+    std::uint32_t slot_count() const noexcept { return static_cast<std::uint32_t>(slots_.size()); }
+
     // ---- backend transitions ------------------------------------------------------------------------------------
     // queued -> building (the backend recorded its build).
     result<void> mark_building(blas_handle h) { return transition(h, blas_state::queued, blas_state::building, "mark_building"); }
@@ -129,6 +171,7 @@ public:
         e.state = blas_state::built;
         resident_ += bytes;
         touch_slot(h.index, frame_);
+        note(h.index);
         return {};
     }
 
@@ -149,6 +192,7 @@ public:
         e.device_address = device_address;
         e.state = blas_state::compacted;
         touch_slot(h.index, frame_);
+        note(h.index);
         call_retire(retire, std::move(old), e.key);
         return {};
     }
@@ -175,6 +219,7 @@ public:
         e.bytes = 0;
         e.device_address = 0;
         e.state = blas_state::queued;
+        note(h.index);
         if (e.payload) {
             Payload p = std::move(*e.payload);
             e.payload.reset();
@@ -207,6 +252,7 @@ public:
         e.bytes = bytes;
         e.device_address = device_address;
         touch_slot(h.index, frame_);
+        note(h.index);
         return {};
     }
 
@@ -266,7 +312,13 @@ protected:
             return make_error(errc::invalid_argument,
                               std::string(what) + ": entry is " + to_string(e.state) + ", expected " + to_string(from));
         e.state = to;
+        note(h.index);
         return {};
+    }
+
+    // Slot i's entry changed: the device table's mirror follows. O(1), allocation-free.
+    void note(std::uint32_t i) noexcept {
+        if (mirror_) mirror_->set(i, table_entry(i));
     }
 
     blas_lookup answer(std::uint32_t i, bool queued_now) const noexcept {
@@ -304,6 +356,7 @@ protected:
         sl.live = true;
         map_.insert_or_assign(e.key, i);
         lru_push_front(i);
+        note(i);
         return answer(i, true);
     }
 
@@ -313,6 +366,7 @@ protected:
         if (free_.empty()) {
             RTAS_ASSERT(slots_.size() < npos, "rtas::blas_cache: too many entries");
             free_.reserve(slots_.size() + 1);
+            if (mirror_) mirror_->reserve(static_cast<std::uint32_t>(slots_.size() + 1));
             slots_.emplace_back();
             free_.push_back(static_cast<std::uint32_t>(slots_.size() - 1));
         }
@@ -337,6 +391,7 @@ protected:
         e.buffers.clear();
         e.device_address = 0;
         e.bytes = 0;
+        note(i); // free, with the bumped generation
         if (e.payload) {
             Payload p = std::move(*e.payload);
             e.payload.reset();
@@ -388,6 +443,7 @@ protected:
     std::size_t owned_ = 0; // live entries identified by shared_ptr owner
     std::uint64_t frame_ = 0;
     std::uint64_t completed_ = 0;
+    std::optional<blas_table> mirror_; // enable_blas_table()
 };
 
 } // namespace rtas

@@ -17,6 +17,7 @@
 #include "rtas/mesh_capture.hpp"
 #include "rtas/request_queue.hpp"
 #include "rtas/blas_entry.hpp"
+#include "rtas/blas_table.hpp"
 #include "rtas/blas_cache_policy.hpp"
 #include "rtas/blas_cache.hpp"
 #include "rtas/build_queue.hpp"
