@@ -25,7 +25,7 @@
 // ---- the engine's allocator (stands in for VMA; an engine would have its own wrapper around vmaCreateBuffer) ----
 namespace engine_memory {
 
-enum class memory_usage { gpu_only, cpu_to_gpu }; // VMA_MEMORY_USAGE_GPU_ONLY / _CPU_TO_GPU
+enum class memory_usage { gpu_only, cpu_to_gpu, gpu_to_cpu }; // VMA_MEMORY_USAGE_GPU_ONLY / _CPU_TO_GPU / _GPU_TO_CPU
 
 struct allocation_create_info {
     memory_usage usage = memory_usage::gpu_only;
@@ -64,8 +64,11 @@ public:
         if (VkResult r = d_->CreateBuffer(d_->device, &bci, nullptr, buffer); r != VK_SUCCESS) return r;
         VkMemoryRequirements req{};
         d_->GetBufferMemoryRequirements(d_->device, *buffer, &req);
-        const bool host = aci.usage == memory_usage::cpu_to_gpu;
-        const VkMemoryPropertyFlags want = host ? VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT : VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT;
+        const bool host = aci.usage != memory_usage::gpu_only;
+        const VkMemoryPropertyFlags want =
+            aci.usage == memory_usage::gpu_to_cpu ? VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT
+            : host                                ? VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT
+                                                  : VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT;
         std::uint32_t type = UINT32_MAX;
         for (std::uint32_t i = 0; i < memory_.memoryTypeCount && type == UINT32_MAX; ++i)
             if ((req.memoryTypeBits & (1u << i)) && (memory_.memoryTypes[i].propertyFlags & want) == want) type = i;
@@ -164,7 +167,12 @@ public:
             break;
         case rtas::vk::memory_kind::device_instances:
             bci.usage |= VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR |
-                         VK_BUFFER_USAGE_TRANSFER_DST_BIT | VK_BUFFER_USAGE_STORAGE_BUFFER_BIT;
+                         VK_BUFFER_USAGE_TRANSFER_DST_BIT | VK_BUFFER_USAGE_TRANSFER_SRC_BIT |
+                         VK_BUFFER_USAGE_STORAGE_BUFFER_BIT;
+            break;
+        case rtas::vk::memory_kind::readback:
+            bci.usage |= VK_BUFFER_USAGE_TRANSFER_DST_BIT;
+            aci = {.usage = engine_memory::memory_usage::gpu_to_cpu, .mapped = true};
             break;
         }
         VkBuffer buffer = VK_NULL_HANDLE;

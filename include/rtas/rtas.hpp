@@ -13,6 +13,7 @@
 #include "rtas/vulkan/blas_builder.hpp"
 #include "rtas/vulkan/tlas_builder.hpp"
 #include "rtas/vulkan/retained_tlas.hpp"
+#include "rtas/vulkan/device_instances.hpp"
 #include "rtas/vulkan/descriptors.hpp"
 #include "rtas/vulkan/manager.hpp"
 #include "rtas/vulkan/stats_string.hpp"

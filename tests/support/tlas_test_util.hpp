@@ -58,7 +58,12 @@ public:
             host = true;
             break;
         case memory_kind::device_instances:
-            usage |= VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR | VK_BUFFER_USAGE_TRANSFER_DST_BIT;
+            usage |= VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR | VK_BUFFER_USAGE_TRANSFER_DST_BIT |
+                     VK_BUFFER_USAGE_TRANSFER_SRC_BIT | VK_BUFFER_USAGE_STORAGE_BUFFER_BIT;
+            break;
+        case memory_kind::readback:
+            usage |= VK_BUFFER_USAGE_TRANSFER_DST_BIT;
+            host = true;
             break;
         }
         // Through d_, so a counting table sees these calls too.

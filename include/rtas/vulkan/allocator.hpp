@@ -30,14 +30,19 @@ namespace rtas::vk {
 //   scratch                 STORAGE_BUFFER | SHADER_DEVICE_ADDRESS; device-local preferred
 //   upload                  ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY | SHADER_DEVICE_ADDRESS | TRANSFER_SRC;
 //                           HOST_VISIBLE, persistently mapped (coherent or not: rtas calls flush); TLAS instances
-//   device_instances        ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY | SHADER_DEVICE_ADDRESS | TRANSFER_DST;
-//                           device-local preferred; instances staged from upload memory by vkCmdCopyBuffer
+//   device_instances        ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY | SHADER_DEVICE_ADDRESS | TRANSFER_DST |
+//                           TRANSFER_SRC | STORAGE_BUFFER; device-local preferred; instances staged from upload memory
+//                           by vkCmdCopyBuffer, the device BLAS table, instances and feedback a compute pass writes
+//   readback                TRANSFER_DST | SHADER_DEVICE_ADDRESS; HOST_VISIBLE and HOST_COHERENT, persistently
+//                           mapped (HOST_CACHED preferred): what the device wrote, read by the host frames later
+//                           (the device path's feedback) without an invalidate
 // Memory of every kind is allocated with VK_MEMORY_ALLOCATE_DEVICE_ADDRESS_BIT.
 enum class memory_kind : std::uint8_t {
     acceleration_structure,
     scratch,
     upload,
     device_instances,
+    readback,
 };
 
 // "acceleration_structure", "scratch", "upload", "device_instances".
@@ -47,6 +52,7 @@ constexpr const char* to_string(memory_kind k) noexcept {
     case memory_kind::scratch: return "scratch";
     case memory_kind::upload: return "upload";
     case memory_kind::device_instances: return "device_instances";
+    case memory_kind::readback: return "readback";
     }
     return "unknown";
 }
@@ -89,6 +95,8 @@ struct allocation {
 //     (VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03715).
 //   - upload: `mapped` is the host pointer of `offset`, valid until the range is freed (rtas writes instance
 //     records through it every frame and never maps or unmaps anything itself).
+//   - readback: `mapped` likewise, in HOST_COHERENT memory (rtas reads it after the frame that wrote it has
+//     completed and calls no invalidate).
 // With VMA: create each buffer with the kind's usage flags and pass the alignment to vmaCreateBufferWithAlignment
 // (or sub-allocate with a VmaVirtualBlock at that alignment); for upload, VMA_ALLOCATION_CREATE_MAPPED_BIT with
 // HOST_ACCESS_SEQUENTIAL_WRITE. Errors: errc::out_of_device_memory (or out_of_host_memory) with the VkResult, which

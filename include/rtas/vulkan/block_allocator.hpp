@@ -12,8 +12,10 @@
 //   upload                  AS_BUILD_INPUT_READ_ONLY | SHADER_DEVICE_ADDRESS | TRANSFER_SRC | STORAGE_BUFFER,
 //                           HOST_VISIBLE required, HOST_COHERENT preferred, mapped once for the block's lifetime;
 //                           flush() calls vkFlushMappedMemoryRanges only for a block whose type is not coherent
-//   device_instances        AS_BUILD_INPUT_READ_ONLY | TRANSFER_DST | SHADER_DEVICE_ADDRESS | STORAGE_BUFFER
-//                           (STORAGE so that a compute pass may write instances), device-local preferred
+//   device_instances        AS_BUILD_INPUT_READ_ONLY | TRANSFER_DST | TRANSFER_SRC | SHADER_DEVICE_ADDRESS |
+//                           STORAGE_BUFFER (STORAGE so that a compute pass may write instances), device-local preferred
+//   readback                TRANSFER_DST | SHADER_DEVICE_ADDRESS, HOST_VISIBLE and HOST_COHERENT required,
+//                           HOST_CACHED preferred, mapped once for the block's lifetime
 // Ranges are carved out of a block by first fit over its free list (sorted by offset; freeing coalesces with both
 // neighbours). Offsets of acceleration_structure ranges are multiples of 256 (acceleration_structure_alignment);
 // for the other kinds the device address honours the request's alignment. Range sizes are rounded up to a
@@ -57,6 +59,7 @@ struct block_allocator_create_info {
     VkDeviceSize scratch_block_size = VkDeviceSize{32} << 20;                // 32 MiB
     VkDeviceSize upload_block_size = VkDeviceSize{8} << 20;                  // 8 MiB
     VkDeviceSize device_instances_block_size = VkDeviceSize{8} << 20;        // 8 MiB
+    VkDeviceSize readback_block_size = VkDeviceSize{1} << 20;                // 1 MiB
     // A request of more bytes than this gets a dedicated block (its own VkBuffer and VkDeviceMemory). Requests
     // larger than their kind's block size are always dedicated.
     VkDeviceSize dedicated_threshold = VkDeviceSize{16} << 20; // 16 MiB
@@ -81,14 +84,15 @@ struct block_allocator_stats {
 
 class block_allocator {
 public:
-    static constexpr std::uint32_t kind_count = 4;
+    static constexpr std::uint32_t kind_count = 5;
 
     // Checks the parameters (every block size and the threshold non-zero) and reads the memory properties and
     // nonCoherentAtomSize (256, the largest the spec allows, when the table has no GetPhysicalDeviceProperties2).
     // Makes no allocation: blocks are allocated on the first request of each kind.
     static result<block_allocator> create(const dispatch& d, const block_allocator_create_info& info = {}) {
         if (info.acceleration_structure_block_size == 0 || info.scratch_block_size == 0 ||
-            info.upload_block_size == 0 || info.device_instances_block_size == 0)
+            info.upload_block_size == 0 || info.device_instances_block_size == 0 ||
+            info.readback_block_size == 0)
             return make_error(errc::invalid_argument, "block_allocator::create: every block size must be non-zero");
         if (info.dedicated_threshold == 0)
             return make_error(errc::invalid_argument, "block_allocator::create: dedicated_threshold must be non-zero");
@@ -248,6 +252,7 @@ private:
         case memory_kind::scratch: return s_.info.scratch_block_size;
         case memory_kind::upload: return s_.info.upload_block_size;
         case memory_kind::device_instances: return s_.info.device_instances_block_size;
+        case memory_kind::readback: return s_.info.readback_block_size;
         }
         return s_.info.acceleration_structure_block_size;
     }

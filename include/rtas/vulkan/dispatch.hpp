@@ -57,6 +57,7 @@ constexpr T make_info(VkStructureType type) noexcept {
     X(CmdPipelineBarrier)                                                                                         \
     X(CmdWriteTimestamp)                                                                                          \
     X(CmdCopyBuffer)                                                                                              \
+    X(CmdFillBuffer)                                                                                              \
     X(UpdateDescriptorSets)                                                                                       \
     X(CreateAccelerationStructureKHR)                                                                             \
     X(DestroyAccelerationStructureKHR)                                                                            \

@@ -45,7 +45,9 @@ constexpr VkBufferUsageFlags block_usage(memory_kind k) noexcept {
                VK_BUFFER_USAGE_STORAGE_BUFFER_BIT;
     case memory_kind::device_instances:
         return VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR | VK_BUFFER_USAGE_TRANSFER_DST_BIT |
-               VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT | VK_BUFFER_USAGE_STORAGE_BUFFER_BIT;
+               VK_BUFFER_USAGE_TRANSFER_SRC_BIT | VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT |
+               VK_BUFFER_USAGE_STORAGE_BUFFER_BIT;
+    case memory_kind::readback: return VK_BUFFER_USAGE_TRANSFER_DST_BIT | VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT;
     }
     return 0;
 }
@@ -101,10 +103,17 @@ struct memory_block {
         VkMemoryRequirements req{};
         d.GetBufferMemoryRequirements(d.device, buffer, &req);
 
-        const bool host = kind == memory_kind::upload;
-        const VkMemoryPropertyFlags required = host ? VkMemoryPropertyFlags(VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT) : 0u;
-        const VkMemoryPropertyFlags preferred = VkMemoryPropertyFlags(host ? VK_MEMORY_PROPERTY_HOST_COHERENT_BIT
-                                                                           : VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT);
+        const bool readback = kind == memory_kind::readback;
+        const bool host = kind == memory_kind::upload || readback;
+        // Readback memory is read without an invalidate: coherent is required, cached preferred.
+        const VkMemoryPropertyFlags required =
+            readback ? VkMemoryPropertyFlags(VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT | VK_MEMORY_PROPERTY_HOST_COHERENT_BIT)
+            : host   ? VkMemoryPropertyFlags(VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT)
+                     : 0u;
+        const VkMemoryPropertyFlags preferred =
+            readback ? VkMemoryPropertyFlags(VK_MEMORY_PROPERTY_HOST_CACHED_BIT)
+            : host   ? VkMemoryPropertyFlags(VK_MEMORY_PROPERTY_HOST_COHERENT_BIT)
+                     : VkMemoryPropertyFlags(VK_MEMORY_PROPERTY_DEVICE_LOCAL_BIT);
         std::uint32_t candidates[VK_MAX_MEMORY_TYPES];
         std::uint32_t count = 0;
         for (int pass = 0; pass < 2; ++pass)
