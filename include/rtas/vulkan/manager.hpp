@@ -4,8 +4,9 @@
 // The facade: a BLAS cache per mesh, a build queue sliced across frames, non-blocking compaction and refit, a TLAS
 // packed every frame from the engine's own draw context, and a deferred-delete ring that honours every frame in
 // flight. Assembled from the generic core (blas_cache, build_queue, tlas_packer, deferred_delete) and the Vulkan
-// pieces (block_allocator, blas_builder, tlas_builder, retained_tlas). Its internals: manager_state.hpp (the parts),
-// blas_pump.hpp (BLAS work per frame), retained_path.hpp (the retained TLAS and its cache glue).
+// pieces (block_allocator, blas_builder, tlas_builder, retained_tlas, device_instances). Its internals:
+// manager_state.hpp (the parts), blas_pump.hpp (BLAS work per frame), retained_path.hpp (the retained TLAS and its
+// cache glue), device_path.hpp (the device path and its cache and queue glue).
 //
 // Creation: `auto rt = std::move(*rtas::vk::manager::create(dispatch, info));` -- a value, movable at any time
 // (mid-run included); the moved-from manager is shut down. Its types: rtas/vulkan/manager_types.hpp.
@@ -40,6 +41,17 @@
 // eviction, removal or abandoned build turns them into holes that frame. A mesh with retained instances is pinned
 // (never evicted by the policy) until its last instance is removed. One TLAS path per frame.
 //
+// The device path (manager_create_info::device_instances.enabled): the engine's compute pass writes the instances
+// through shaders/rtas/instances.glsl, from handles rt.request(mesh)->handle; rtas keeps a device BLAS table in step
+// with the cache, so a stale, pending or failed handle yields an instance no ray hits (rtas/vulkan/device_instances.hpp):
+//   ... per frame: begin_frame, pump, then instead of build_tlas:
+//   auto view = *rt.record_blas_table(cmd);            // table copies, feedback clear; push `view` to the shader
+//   auto out = *rt.device_instance_buffer(bound);      // optional: rtas's buffer for `bound` records
+//   ... the engine's pass writes `bound` records (the tail past its real count: rtas_unhittable_instance) ...
+//   rt.build_tlas_device(cmd, {.count = bound});       // barrier, build, reader barrier, feedback copy
+//   rt.device_feedback();                              // a completed frame's counters and requests, read without
+//                                                      // waiting; requested meshes are raised to visible priority
+//
 // Never submits, never waits, never idles a queue: commands go into the engine's command buffer, submitted to one
 // queue in frame order. shutdown() after the engine's idle wait (the destructor assumes the device idle). settled():
 // no BLAS work left for what was asked; the whole state as text or JSON: rtas/vulkan/stats_string.hpp.
@@ -70,6 +82,7 @@
 #include "rtas/traits.hpp"
 #include "rtas/vulkan/blas_builder.hpp"
 #include "rtas/vulkan/descriptors.hpp"
+#include "rtas/vulkan/device_instances.hpp"
 #include "rtas/vulkan/device_budgets.hpp"
 #include "rtas/vulkan/dispatch.hpp"
 #include "rtas/vulkan/manager_state.hpp"
@@ -140,6 +153,8 @@ public:
         s_->stats.blas_removed += s_->cache.collect_expired(s_->retire_payload()); // meshes whose shared_ptr owner died
         s_->budgets->begin_frame(completed, s_->cache); // timestamps read; the byte budget before the policy runs
         s_->stats.blas_evicted += s_->cache.begin_frame(frame, completed, s_->retire_payload());
+        s_->stats.device_requests_raised +=
+            s_->device.begin_frame(frame, completed, s_->cache, s_->queue, s_->info.visible_priority);
         return {};
     }
 
@@ -157,6 +172,7 @@ public:
         s_->pump.abandon(s_->pump_parts(), s_->retire_payload());
         s_->tlas->abandon(s_->contract.frame());
         s_->retained.abandon(s_->contract.frame());
+        s_->device.abandon(s_->contract.frame(), s_->cache);
         s_->budgets->abandon(s_->contract.frame());
         s_->contract.abandon();
         s_->current_tlas = VK_NULL_HANDLE;
@@ -390,6 +406,80 @@ public:
         s_->current_tlas = built->tlas;
         return built;
     }
+    // ---- device path --------------------------------------------------------------------------------------------
+    // The device path's table for this frame (device_instances.enabled): records, into cmd, the copies of the BLAS
+    // table entries that changed since the last frame (one region per run), the clear of this frame's feedback and
+    // the barriers around them (device_instances.writer_stages, rtas/vulkan/device_instances.hpp), and answers the
+    // view the engine's shader gets (push constant or uniform, shaders/rtas/instances.glsl). Call after pump (the
+    // table then includes the BLAS it built) and before the engine's pass, in every frame whose pass resolves
+    // handles; a READY entry in it is safe for this frame's TLAS only. Errors, nothing recorded:
+    // errc::invalid_argument (device_instances.enabled not set at create(), null cmd), errc::out_of_order (outside a
+    // frame, twice in a frame, after this frame's TLAS), errc::slot_in_use, the allocator's (table growth).
+    result<device_frame_view> record_blas_table(VkCommandBuffer cmd) {
+        if (auto e = device_call_error("record_blas_table")) return std::move(*e);
+        if (s_->device.recorded(s_->contract.frame()))
+            return make_error(errc::out_of_order, "record_blas_table: called twice in frame " +
+                                                      std::to_string(s_->contract.frame()));
+        if (s_->current_tlas != VK_NULL_HANDLE)
+            return make_error(errc::out_of_order, "record_blas_table: frame " + std::to_string(s_->contract.frame()) +
+                                                      " has a TLAS already (record the table before the pass and the build)");
+        auto slot = s_->contract.acquire();
+        if (!slot) return std::move(slot).error();
+        return s_->device.record(cmd, *slot, s_->cache, *s_->ring);
+    }
+
+    // This frame's rtas-owned instance buffer for `count` records (>= count, 16-byte aligned, STORAGE_BUFFER |
+    // AS build input | device address usage), for the engine's pass to write; build_tlas_device with address 0
+    // builds from it. Grows as needed (the old buffer retired with the frame). Errors: as record_blas_table's,
+    // errc::out_of_order before this frame's record_blas_table, errc::invalid_argument for count 0,
+    // errc::capacity_exceeded past maxInstanceCount.
+    result<VkDeviceAddress> device_instance_buffer(std::uint32_t count) {
+        if (auto e = device_call_error("device_instance_buffer")) return std::move(*e);
+        auto slot = s_->contract.acquire();
+        if (!slot) return std::move(slot).error();
+        return s_->device.get()->instance_buffer(*slot, count, *s_->ring);
+    }
+
+    // The device path's TLAS for this frame, from the `in.count` records the engine's pass wrote at `in.address`
+    // (0: rtas's buffer, device_instance_buffer): the barrier from the pass's writes to the build's reads, the build
+    // (an update only with in.may_update, device_instances.allow_update, the same count as the last build and fewer
+    // than rebuild_every updates chained), the reader barrier (tlas.reader_stages), and the copy of this frame's
+    // feedback for a later device_feedback(). tlas() and write_descriptor answer it. Call after record_blas_table
+    // and the pass. Errors, nothing recorded: errc::out_of_order (outside a frame, no record_blas_table this frame,
+    // this frame has a TLAS already: one TLAS path per frame), errc::invalid_argument (not enabled, null cmd, count
+    // 0, an address not 16-byte aligned: VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03715, more records than
+    // rtas's buffer holds), errc::capacity_exceeded (past maxInstanceCount), the allocator's.
+    result<tlas_report> build_tlas_device(VkCommandBuffer cmd, const device_instances_input& in) {
+        if (auto e = device_call_error("build_tlas_device")) return std::move(*e);
+        if (s_->current_tlas != VK_NULL_HANDLE)
+            return make_error(errc::out_of_order, "build_tlas_device: frame " + std::to_string(s_->contract.frame()) +
+                                                      " has a TLAS already; one TLAS path per frame");
+        if (!s_->device.recorded(s_->contract.frame()))
+            return make_error(errc::out_of_order, "build_tlas_device: frame " + std::to_string(s_->contract.frame()) +
+                                                      " recorded no BLAS table (call record_blas_table first)");
+        auto slot = s_->contract.acquire();
+        if (!slot) return std::move(slot).error();
+        auto built = s_->device.get()->build(cmd, *slot, in, *s_->ring);
+        if (!built) return std::move(built).error();
+        tlas_report rep;
+        rep.tlas = built->tlas;
+        rep.address = built->address;
+        rep.updated = built->updated;
+        (built->updated ? s_->stats.tlas_updates : s_->stats.tlas_builds)++;
+        s_->current_tlas = built->tlas;
+        return rep;
+    }
+
+    // The newest completed frame's feedback (frame 0: none read yet), read at begin_frame without waiting: the
+    // not-ready, stale and failed counts and the pending handles the shader asked for (each once per frame).
+    // begin_frame also raised each asked-for mesh still queued to visible priority. Empty when not enabled.
+    const rtas::vk::device_feedback& device_feedback() const noexcept {
+        static const rtas::vk::device_feedback none{};
+        return s_ ? s_->device.feedback() : none;
+    }
+    // The device path, or nullptr when not enabled (or after shutdown).
+    const basic_device_instances<Allocator>* device_instances() const noexcept { return s_ ? s_->device.get() : nullptr; }
+
     // The retained path's builder, or nullptr before its first use.
     const basic_retained_tlas<Allocator>* retained_tlas() const noexcept {
         return s_ ? s_->retained.tlas() : nullptr;
@@ -420,6 +510,7 @@ public:
         s_->problems = frame_problems{};
         s_->current_tlas = VK_NULL_HANDLE;
         s_->retained.reset();
+        s_->device.reset();
         s_->tlas.reset();
         s_->refit_blas.reset();
         s_->blas.reset();
@@ -551,6 +642,13 @@ private:
         if (!s_->contract.in_frame())
             return make_error(errc::out_of_order, std::string(what) + ": no frame is being recorded (call "
                                                   "begin_frame first; a failed begin_frame or abandon_frame ends one)");
+        return std::nullopt;
+    }
+    // frame_call_error, or errc::invalid_argument when the device path was not enabled at create().
+    std::optional<error> device_call_error(const char* what) const {
+        if (auto e = frame_call_error(what)) return e;
+        if (s_->device.get() == nullptr)
+            return make_error(errc::invalid_argument, std::string(what) + ": device_instances.enabled was not set at create()");
         return std::nullopt;
     }
     static error used_after_shutdown(const char* what) {

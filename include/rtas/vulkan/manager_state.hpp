@@ -11,6 +11,7 @@
 //   forget()           after a removal: the queued build, pending refit and compaction go
 //   pump_parts()       what the BLAS pump (rtas/vulkan/blas_pump.hpp) works on this frame
 //   pack_draw_list()   build_tlas's packing into the frame's instance segment, growing it once if needed
+// The device path's glue is device_path.hpp.
 // Not thread-safe (the manager's render thread).
 
 #include <algorithm>
@@ -33,6 +34,7 @@
 #include "rtas/vulkan/blas_builder.hpp"
 #include "rtas/vulkan/blas_pump.hpp"
 #include "rtas/vulkan/device_budgets.hpp"
+#include "rtas/vulkan/device_path.hpp"
 #include "rtas/vulkan/dispatch.hpp"
 #include "rtas/vulkan/manager_types.hpp"
 #include "rtas/vulkan/memory.hpp"
@@ -48,6 +50,7 @@ struct manager_state {
     using ring_type = basic_deferred_delete<garbage, garbage_deleter<Allocator>>;
     using pump_type = blas_pump<cache_type, Allocator>;
     using retained_type = retained_path<cache_type, Allocator>;
+    using device_type = device_path<cache_type, Allocator>;
 
     manager_state(const dispatch& dt, const manager_create_info& ci, Policy policy)
         : d(&dt), info(ci), cache(ci.cache, std::move(policy)), queue(ci.queue), packer(ci.packer),
@@ -66,6 +69,7 @@ struct manager_state {
     std::optional<basic_tlas_builder<Allocator>> tlas;
     std::optional<device_budgets> budgets; // GPU time, memory budget, compaction advice, async builds
     retained_type retained;          // the retained TLAS, created on first use, and its set
+    device_type device;              // the device path (device_instances.enabled)
     frame_contract contract;         // the frame numbers (frame(), completed_frame()) and the per-frame slots
     VkAccelerationStructureKHR current_tlas = VK_NULL_HANDLE; // this frame's TLAS: null until its build succeeded
     manager_stats stats{};
@@ -104,6 +108,8 @@ struct manager_state {
         auto t = basic_tlas_builder<Allocator>::create(*d, *alloc, {info.frames_in_flight, info.tlas});
         if (!t) return std::move(t).error();
         tlas.emplace(std::move(*t));
+        if (info.device_instances.enabled)
+            if (auto r = device.create(*d, *alloc, info, cache); !r) return r;
         return {};
     }
 

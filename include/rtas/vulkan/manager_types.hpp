@@ -26,6 +26,28 @@
 
 namespace rtas::vk {
 
+// The device path (manager::record_blas_table, device_instance_buffer, build_tlas_device; rtas/vulkan/
+// device_instances.hpp): the engine's compute pass writes the TLAS instances through shaders/rtas/instances.glsl.
+struct device_instances_options {
+    // Create it with the manager (the cache then keeps its device BLAS table). false: the device calls answer
+    // errc::invalid_argument.
+    bool enabled = false;
+    // Pending handles the shader's request list holds per frame (>= 1); more are counted (overflowed).
+    std::uint32_t request_capacity = 1024;
+    // Table entries (cache slots) the device table holds before its first growth.
+    std::uint32_t initial_table_capacity = 256;
+    // Records per frame of rtas's own instance buffer (device_instance_buffer) before its first growth.
+    std::uint32_t initial_instance_capacity = 256;
+    // Build with ALLOW_UPDATE and update when build_tlas_device's input says may_update and the count is the last
+    // build's. false by default: a culled list changes meaning every frame, so an update would refit over
+    // unrelated instances.
+    bool allow_update = false;
+    // A full rebuild after this many consecutive updates. 0: no limit.
+    std::uint32_t rebuild_every = 8;
+    // Stages of the engine's pass that resolves handles and writes the instances.
+    VkPipelineStageFlags writer_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
+};
+
 // Everything the manager is made of, each with its own documented defaults.
 struct manager_create_info {
     // Frames the engine has in flight; the TLAS builder keeps one TLAS and instance buffer per frame in flight.
@@ -54,6 +76,8 @@ struct manager_create_info {
     // Budgets that follow the device: a GPU-time budget, the byte budget from VK_EXT_memory_budget, compaction
     // only where it saves memory (on by default), builds on a second queue (rtas/vulkan/device_budgets.hpp).
     device_budget_options device{};
+    // The device path: GPU-written instances (off by default).
+    device_instances_options device_instances{};
 };
 
 // What one pump() recorded.
@@ -182,6 +206,7 @@ struct manager_stats {
     std::uint64_t tlas_builds = 0;
     std::uint64_t tlas_updates = 0;
     std::uint64_t tlas_skipped = 0;      // build_tlas_retained calls that recorded nothing (nothing changed)
+    std::uint64_t device_requests_raised = 0; // device-path requests that raised a queued mesh to visible priority
 };
 
 } // namespace rtas::vk

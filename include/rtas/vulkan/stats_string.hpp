@@ -14,7 +14,9 @@
 // once the retained path exists, retained (retained_tlas_stats's members, then the set: instances, slots,
 // built_slots, holes (slots without a ready instance: removed or waiting for their BLAS), dead_holes (removed, below
 // the built count), dirty_records, instance_capacity, and the last collect's last_decision (none / update /
-// rebuild), last_reason (rtas::to_string(build_reason)), last_records, last_bytes, last_regions).
+// rebuild), last_reason (rtas::to_string(build_reason)), last_records, last_bytes, last_regions), and, with the
+// device path enabled, device_instances (device_instances_stats's members, then the newest feedback read:
+// feedback_frame, not_ready, stale, failed, requested, overflowed).
 // stats_format::text: one "section:" line per part, then indented "key: value" lines.
 // stats_format::json: one object, {"frame": ..., "completed_frame": ..., "shut_down": ..., "<section>": {...}};
 // every value is an unsigned integer, a boolean or a fixed ASCII name (a string), every key a fixed ASCII name (no
@@ -98,7 +100,7 @@ private:
 // The fields each section writes, by the stats structs' own member names (a field added to a struct is added here).
 #define RTAS_VK_MANAGER_STATS_FIELDS(X)                                                                           \
     X(frames) X(blas_built) X(blas_failed) X(blas_refit) X(blas_compacted) X(blas_removed) X(blas_evicted)        \
-    X(objects_destroyed) X(tlas_builds) X(tlas_updates) X(tlas_skipped)
+    X(objects_destroyed) X(tlas_builds) X(tlas_updates) X(tlas_skipped) X(device_requests_raised)
 #define RTAS_VK_MEMORY_STATS_FIELDS(X)                                                                            \
     X(device_memory_allocations) X(dedicated_allocations) X(allocate_memory_calls) X(failed_allocate_memory_calls) \
     X(bytes_reserved) X(bytes_in_use) X(live_ranges)
@@ -108,6 +110,10 @@ private:
 #define RTAS_VK_RETAINED_TLAS_STATS_FIELDS(X)                                                                     \
     X(frames) X(skipped) X(builds) X(updates) X(records_uploaded) X(bytes_uploaded) X(copy_regions) X(reader_waits) \
     X(instance_reallocations) X(storage_reallocations) X(scratch_reallocations)
+#define RTAS_VK_DEVICE_INSTANCES_STATS_FIELDS(X)                                                                  \
+    X(tables) X(entries_uploaded) X(copy_regions) X(builds) X(updates) X(feedback_reads) X(table_reallocations)   \
+    X(instance_reallocations) X(storage_reallocations) X(scratch_reallocations) X(table_capacity)                \
+    X(instance_capacity)
 #define RTAS_VK_TLAS_BUILDER_STATS_FIELDS(X)                                                                      \
     X(builds) X(updates) X(instance_reallocations) X(storage_reallocations) X(scratch_reallocations)              \
     X(instance_capacity) X(scratch_size)
@@ -182,6 +188,19 @@ std::string stats_string(const basic_manager<Policy, Allocator>& m, stats_format
             w.value("last_records", last.records);
             w.value("last_bytes", last.bytes);
             w.value("last_regions", last.ranges.size());
+            w.end();
+        }
+        if (const auto* di = m.device_instances(); di != nullptr) {
+            const device_instances_stats st = di->stats();
+            const device_feedback& fb = m.device_feedback();
+            w.begin("device_instances");
+            RTAS_VK_DEVICE_INSTANCES_STATS_FIELDS(RTAS_VK_STATS_FIELD)
+            w.value("feedback_frame", fb.frame);
+            w.value("not_ready", fb.not_ready);
+            w.value("stale", fb.stale);
+            w.value("failed", fb.failed);
+            w.value("requested", fb.requested.size());
+            w.flag("overflowed", fb.overflowed);
             w.end();
         }
         {
