@@ -4,6 +4,8 @@
 #   rtas_streaming_shadows  the main demo: hundreds of meshes stream in under a budget, the three shadow modes
 #   rtas_engine_adapter     a seed-shaped engine plugged in by specialising mesh_traits / draw_traits from outside
 #   rtas_custom_allocator   rtas on the engine's own (VMA-shaped) allocator through an rtas::vk::allocator adapter
+#   rtas_gpu_culling        GPU-written instances: a culling compute pass writes the TLAS input through
+#                           rtas/instances.glsl; its traced image must match the CPU draw-list path's
 find_package(Vulkan REQUIRED) # the plain loader (Vulkan::Vulkan)
 find_package(glm QUIET CONFIG)
 find_path(RTAS_STB_INCLUDE_DIR stb_image_write.h PATH_SUFFIXES stb REQUIRED)
@@ -33,6 +35,8 @@ rtas_example(rtas_streaming_shadows streaming_shadows.cpp ${CMAKE_CURRENT_SOURCE
 target_include_directories(rtas_streaming_shadows SYSTEM PRIVATE "${RTAS_STB_INCLUDE_DIR}")
 rtas_example(rtas_engine_adapter engine_adapter/engine_adapter.cpp)
 rtas_example(rtas_custom_allocator custom_allocator.cpp ${CMAKE_CURRENT_SOURCE_DIR}/shaders/hello.comp)
+rtas_example(rtas_gpu_culling gpu_culling.cpp ${CMAKE_CURRENT_SOURCE_DIR}/shaders/gpu_culling_cull.comp
+  ${CMAKE_CURRENT_SOURCE_DIR}/shaders/gpu_culling_trace.comp)
 
 # Each example under ctest on lavapipe, small enough to finish in seconds; any validation message fails it.
 if(RTAS_BUILD_TESTS)
@@ -42,7 +46,9 @@ if(RTAS_BUILD_TESTS)
             --width 160 --height 90 --frames 30)
   add_test(NAME example.engine_adapter COMMAND rtas_engine_adapter)
   add_test(NAME example.custom_allocator COMMAND rtas_custom_allocator)
-  set_tests_properties(example.hello example.streaming_shadows example.engine_adapter example.custom_allocator PROPERTIES
+  add_test(NAME example.gpu_culling COMMAND rtas_gpu_culling --width 96 --height 64 --frames 24)
+  set_tests_properties(example.hello example.streaming_shadows example.engine_adapter example.custom_allocator
+    example.gpu_culling PROPERTIES
     LABELS "gpu;example" TIMEOUT 60
     ENVIRONMENT "VK_DRIVER_FILES=${RTAS_LVP_ICD};VK_ICD_FILENAMES=${RTAS_LVP_ICD}")
 endif()
