@@ -45,8 +45,20 @@ foreach(stage comp rgen rmiss rchit)
   list(APPEND bench_gpu_spv_headers "${gen_dir}/${var}.h")
 endforeach()
 
+# The device section's compute pass (device_instances.comp), which includes rtas/instances.glsl from shaders/.
+set(rtas_bench_shaders_dir "${CMAKE_CURRENT_SOURCE_DIR}/../../shaders")
+add_custom_command(OUTPUT "${gen_dir}/bench_device_instances_spv.h"
+  COMMAND "${CMAKE_COMMAND}" -E make_directory "${gen_dir}"
+  COMMAND "${RTAS_BENCH_GLSLANG}" -V --target-env vulkan1.2 --quiet --vn bench_device_instances_spv
+          -I${rtas_bench_shaders_dir} -o "${gen_dir}/bench_device_instances_spv.h"
+          "${CMAKE_CURRENT_SOURCE_DIR}/device_instances.comp"
+  DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/device_instances.comp" "${rtas_bench_shaders_dir}/rtas/instances.glsl"
+  COMMENT "glslang bench/gpu/device_instances.comp" VERBATIM)
+list(APPEND bench_gpu_spv_headers "${gen_dir}/bench_device_instances_spv.h")
+
 # One file per section (bench_gpu.hpp: what they share; bench_gpu.cpp: options, device, main).
-set(bench_gpu_sources bench_gpu.cpp blas.cpp tlas.cpp compaction.cpp trace.cpp retained.cpp frame.cpp budget.cpp)
+set(bench_gpu_sources bench_gpu.cpp blas.cpp tlas.cpp compaction.cpp trace.cpp retained.cpp frame.cpp device.cpp
+  budget.cpp)
 add_executable(bench_gpu ${bench_gpu_sources} bench_gpu.hpp ${bench_gpu_spv_headers})
 target_include_directories(bench_gpu PRIVATE "${gen_dir}" "${RTAS_VOLK_INCLUDE_DIR}")
 target_link_libraries(bench_gpu PRIVATE rtas::rtas rtas_vk_support ${CMAKE_DL_LIBS})

@@ -8,6 +8,8 @@
 //      time after N TLAS updates under motion versus a fresh build.
 //   5. Retained instances: library CPU per frame (set_transforms + record) vs GPU time, static / 1% / 100% moving.
 //   6. The whole frame through the manager (begin_frame + pump + TLAS): draw-list and retained paths, vs GPU time.
+//   device. GPU-written instances: host CPU per frame of the device path (record_blas_table, a compute pass writing
+//      the records, build_tlas_device) at 10k / 100k / 1M instances, against the draw-list and retained frames.
 //   7. GPU-time budget: the manager's time budget (2 ms) against fixed triangle budgets while 1,000 meshes stream
 //      in: p95 per-frame BLAS GPU time and frames until all are ready.
 //   8. P3 streaming: 1,000 meshes arriving while the frame loop runs, built one per frame (the seed), all at once,
@@ -24,7 +26,7 @@
 // validation layer needed (--validate enables VK_LAYER_KHRONOS_validation when installed).
 //
 //   bench_gpu [--quick] [--reps N] [--device-index I] [--json PATH] [--validate] [--rays N] [--no-trace]
-//             [--sections blas,limit,tlas,compaction,trace,retained,frame,budget,stream] [--record-rounds N]
+//             [--sections blas,limit,tlas,compaction,trace,retained,frame,device,budget,stream] [--record-rounds N]
 //
 // Exit status: 0 ok; 1 error or (with --validate) any validation message; 77 no ray-tracing capable device.
 
@@ -61,7 +63,7 @@ namespace bench_gpu {
                  "  --no-trace      skip the trace throughput measurement (section 4)\n"
                  "  --sections LIST comma-separated parts to run, of blas (1: seed vs rtas), limit (1b: rtas vs raw\n"
                  "                  Vulkan), tlas (2), compaction (3), trace (4), retained (5), frame (6),\n"
-                 "                  budget (7), stream (8: P3); default all\n"
+                 "                  device (GPU-written instances), budget (7), stream (8: P3); default all\n"
                  "  --record-rounds N  record-only rounds (no submit) of rtas vs the limit per batch (default 50)\n",
                  argv0);
     std::exit(code);
@@ -297,6 +299,16 @@ int main(int argc, char** argv) {
         const std::vector<std::uint32_t> frame_counts = opt.quick ? std::vector<std::uint32_t>{1000, 10000}
                                                                   : std::vector<std::uint32_t>{10000, 100000, 1000000};
         for (std::uint32_t n : frame_counts) bench_frame(c, opt, n, opt.quick ? 100 : 1000, frame);
+    }
+
+    // device. GPU-written instances: the device path's host CPU per frame against the instance count
+    if (opt.runs("device")) {
+        std::printf("\n[device] GPU-written instances (record_blas_table + build_tlas_device; host CPU of the rtas calls, "
+                    "median of %d)\n", opt.reps);
+        std::uint64_t frame = 1;
+        const std::vector<std::uint32_t> device_counts = opt.quick ? std::vector<std::uint32_t>{1000, 10000}
+                                                                   : std::vector<std::uint32_t>{10000, 100000, 1000000};
+        bench_device(c, opt, device_counts, opt.quick ? 100 : 1000, frame);
     }
 
     // 7. GPU-time budget while meshes stream in

@@ -1,5 +1,5 @@
 // bench_gpu: what the sections of the GPU benchmark share (bench_gpu.cpp: options, device, main; blas.cpp: 1 and
-// 1b; tlas.cpp: 2; compaction.cpp: 3; trace.cpp: 4). Vulkan comes through volk (its implementation is in
+// 1b; tlas.cpp: 2; compaction.cpp: 3; trace.cpp: 4; device.cpp: device). Vulkan comes through volk (its implementation is in
 // bench_gpu.cpp), the device bootstrap from rtas_support.
 #ifndef RTAS_BENCH_GPU_HPP
 #define RTAS_BENCH_GPU_HPP
@@ -26,6 +26,7 @@
 #include <string>
 #include <vector>
 
+#include <rtas/aabb.hpp>
 #include <rtas/deferred_delete.hpp>
 #include <rtas/detail/morton.hpp>
 #include <rtas/vulkan/blas_builder.hpp>
@@ -51,7 +52,7 @@ struct options {
     std::uint32_t rays = 0; // 0: default for the mode
     std::string json;
     int record_rounds = 50; // --record-rounds: record-only rounds of the limit comparison
-    std::string sections = "blas,limit,tlas,compaction,trace,retained,frame,budget,stream"; // --sections: which parts run
+    std::string sections = "blas,limit,tlas,compaction,trace,retained,frame,device,budget,stream"; // --sections: which parts run
     bool runs(const char* name) const { return ("," + sections + ",").find("," + std::string(name) + ",") != std::string::npos; }
 };
 
@@ -396,6 +397,24 @@ inline void destroy_blas_pool(context& c, garbage_ring& ring, blas_pool& p) {
     destroy(c, p.meshes.indices);
 }
 
+// ------------------------------------------------------------------------------------------------- the manager's scene
+
+// The engine's own types for the sections that drive the manager (6, device), shaped for rtas's default traits
+// (members id / surfaces / bounds, mesh / transform / custom_index, objects).
+struct frame_mesh {
+    std::uint64_t id = 0;
+    std::vector<rtas::surface_desc> surfaces;
+    rtas::aabb bounds{{0, 0, -0.1f}, {1, 1, 0.1f}}; // make_meshes' height fields (the retained path's refit rule)
+};
+struct frame_object {
+    const frame_mesh* mesh = nullptr;
+    rtas::transform3x4 transform = rtas::identity_transform;
+    std::uint32_t custom_index = 0;
+};
+struct frame_draw_list {
+    std::vector<frame_object> objects;
+};
+
 // ------------------------------------------------------------------------------------------------- sections
 
 // 1. BLAS builds: the seed (per-mesh submit + wait) against one record_builds batch (blas.cpp).
@@ -427,6 +446,11 @@ void bench_budget(context& c, const options& opt, std::uint32_t count, double bu
 // 8. P3: one per frame, all at once, triangle, byte and GPU-time budgets while meshes arrive in a running frame
 // loop, per-frame series in the JSON (budget.cpp).
 void bench_stream(context& c, const options& opt, std::uint32_t count, double budget_ms);
+// device. GPU-written instances (issue 9): host CPU per frame of the device path (begin_frame + pump +
+// record_blas_table + build_tlas_device, a compute pass writing the n records between them) against the draw-list
+// path's (plain packer) and the retained path's same-scene frames (device.cpp).
+void bench_device(context& c, const options& opt, std::span<const std::uint32_t> counts, std::uint32_t mesh_count,
+                  std::uint64_t& frame);
 
 } // namespace bench_gpu
 

@@ -16,10 +16,13 @@ for stage in comp rgen rmiss rchit; do
   var=bench_trace_${stage}_spv; [[ $stage == comp ]] && var=bench_trace_spv
   "$glslang" -V --target-env vulkan1.2 --quiet --vn "$var" -o "$out/$var.h" "$root/bench/gpu/trace.$stage"
 done
+# The device section's compute pass, which includes rtas/instances.glsl.
+"$glslang" -V --target-env vulkan1.2 --quiet --vn bench_device_instances_spv -I"$root/shaders" \
+  -o "$out/bench_device_instances_spv.h" "$root/bench/gpu/device_instances.comp"
 # The sections of bench_gpu (the same list as CMakeLists.txt) and the shared Vulkan bootstrap (support/,
 # rtas_vk_support in CMake) in one link.
 sources=()
-for f in bench_gpu blas tlas compaction trace retained frame budget; do sources+=("$root/bench/gpu/$f.cpp"); done
+for f in bench_gpu blas tlas compaction trace retained frame device budget; do sources+=("$root/bench/gpu/$f.cpp"); done
 "${CXX:-g++}" -O2 -std=c++20 -DNDEBUG -Wall -Wextra -I"$root/include" -I"$root/support" -I"$out" \
   "${sources[@]}" "$root/support/vk_support.cpp" -o "$out/bench_gpu" \
   -DRTAS_BENCH_PORTABLE -static-libstdc++ $([[ "${LIBGCC:-static}" == shared ]] || echo -static-libgcc) -ldl "$@"

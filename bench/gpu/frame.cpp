@@ -12,21 +12,6 @@ namespace bench_gpu {
 
 namespace {
 
-// The engine's own types, shaped for rtas's default traits (members id / surfaces, mesh / transform).
-struct frame_mesh {
-    std::uint64_t id = 0;
-    std::vector<rtas::surface_desc> surfaces;
-    rtas::aabb bounds{{0, 0, -0.1f}, {1, 1, 0.1f}}; // make_meshes' height fields (the retained path's refit rule)
-};
-struct frame_object {
-    const frame_mesh* mesh = nullptr;
-    rtas::transform3x4 transform = rtas::identity_transform;
-    std::uint32_t custom_index = 0;
-};
-struct frame_draw_list {
-    std::vector<frame_object> objects;
-};
-
 // retained: movers through set_transforms (handle, transform) pairs; retained_all: every transform through
 // set_all_transforms (the engine keeps one transform per handle index and hands all of them over).
 enum class frame_path { draw_list_defaults, draw_list_plain, retained, retained_all };
