@@ -6,6 +6,8 @@
 // and its own writes are not.
 #include "bench_gpu.hpp"
 
+#include <thread>
+
 #include <rtas/vulkan/manager.hpp>
 
 #include "bench_device_instances_spv.h"
@@ -16,13 +18,17 @@ namespace bench_gpu {
 
 namespace {
 
-enum class device_path { device, draw_list_plain, retained_static, retained_all };
+// device_idle: the device path again, each frame started 5 ms after the previous frame's fence instead of at once.
+// lavapipe runs the GPU's work on the host's cores: right after a large frame's fence the host is still slowed by
+// it (its threads winding down, caches), so back-to-back frames charge the GPU's instance count to the host's calls.
+enum class device_path { device, device_idle, draw_list_plain, retained_static, retained_all };
 
 struct device_path_names {
     const char* name; // for people
     const char* key;  // JSON
 };
 constexpr device_path_names device_names[] = {{"device (build_tlas_device)", "device"},
+                                              {"device, 5 ms idle before each", "device_idle"},
                                               {"draw list, plain packer", "draw_list_plain"},
                                               {"retained, static", "retained_static"},
                                               {"retained, set_all_transforms", "retained_all"}};
@@ -95,12 +101,13 @@ void bench_device(context& c, const options& opt, std::span<const std::uint32_t>
     for (std::uint32_t k = 0; k < mesh_count; ++k) meshes[k] = {k + 1, {ms.surfaces[k]}};
     instance_writer writer(c);
     const std::uint32_t max_groups = c.properties.limits.maxComputeWorkGroupCount[0];
-    std::vector<double> device_cpu; // per count, for the summary
+    std::vector<double> device_cpu, idle_cpu; // per count, for the summary
 
     for (const std::uint32_t n : counts) {
         if ((n + 63) / 64 > max_groups) {
             std::printf("  %u instances: skipped (more than maxComputeWorkGroupCount[0] x 64)\n", n);
             device_cpu.push_back(nan_v);
+            idle_cpu.push_back(nan_v);
             continue;
         }
         // The scene: make_instances' grid (Morton order of cells), meshes round-robin: the same as section 6's.
@@ -125,9 +132,10 @@ void bench_device(context& c, const options& opt, std::span<const std::uint32_t>
         s.w.num("instances", n);
         s.w.num("meshes", mesh_count);
         double device_ms = nan_v;
-        for (device_path path : {device_path::device, device_path::draw_list_plain, device_path::retained_static,
-                                 device_path::retained_all}) {
+        for (device_path path : {device_path::device, device_path::device_idle, device_path::draw_list_plain,
+                                 device_path::retained_static, device_path::retained_all}) {
             const bool retained = path == device_path::retained_static || path == device_path::retained_all;
+            const bool device = path == device_path::device || path == device_path::device_idle;
             rtas::vk::manager_create_info info;
             info.frames_in_flight = 2;
             info.compaction = false; // steady state: no BLAS address changes while measuring
@@ -136,7 +144,7 @@ void bench_device(context& c, const options& opt, std::span<const std::uint32_t>
             info.tlas.reader_stages = c.ray_tracing_pipeline && !c.ray_query ? VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR
                                                                              : VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
             info.packer = {.coalesce = false, .spatial_order = false};
-            info.device_instances.enabled = path == device_path::device;
+            info.device_instances.enabled = device;
             info.device_instances.initial_instance_capacity = n;
             auto rt = must(rtas::vk::manager::create(c.d, info), "manager::create");
             frame_draw_list draw;
@@ -149,6 +157,7 @@ void bench_device(context& c, const options& opt, std::span<const std::uint32_t>
             // One frame; `settle`: also request every mesh (the device path's handles) and say whether all are built.
             auto one_frame = [&](bool settle, bool& all_built) {
                 device_sample out;
+                if (path == device_path::device_idle && !settle) std::this_thread::sleep_for(std::chrono::milliseconds(5));
                 ++frame;
                 begin(c);
                 ts_begin(c, 0);
@@ -162,7 +171,7 @@ void bench_device(context& c, const options& opt, std::span<const std::uint32_t>
                     added = true;
                 }
                 if (path == device_path::retained_all) must(rt.instances().set_all_transforms(all), "set_all_transforms");
-                if (settle && path == device_path::device) {
+                if (settle && device) {
                     all_built = true;
                     auto* h = static_cast<std::uint32_t*>(handle_buf.mapped);
                     for (std::uint32_t k = 0; k < mesh_count; ++k) {
@@ -176,7 +185,7 @@ void bench_device(context& c, const options& opt, std::span<const std::uint32_t>
                     std::fprintf(stderr, "bench_gpu: pump: %s\n", pumped.first_error->message.c_str());
                     std::exit(1);
                 }
-                if (path == device_path::device) {
+                if (device) {
                     device_push push{};
                     push.view = must(rt.record_blas_table(c.cmd), "record_blas_table");
                     push.instances = must(rt.device_instance_buffer(n), "device_instance_buffer");
@@ -190,7 +199,7 @@ void bench_device(context& c, const options& opt, std::span<const std::uint32_t>
                     t0 = clock_type::now();
                 }
                 const auto tb = clock_type::now();
-                if (path == device_path::device) must(rt.build_tlas_device(c.cmd, {.count = n}), "build_tlas_device");
+                if (device) must(rt.build_tlas_device(c.cmd, {.count = n}), "build_tlas_device");
                 else if (retained) must(rt.build_tlas_retained(c.cmd), "build_tlas_retained");
                 else must(rt.build_tlas(c.cmd, draw), "build_tlas");
                 out.build = ms_since(tb);
@@ -200,7 +209,7 @@ void bench_device(context& c, const options& opt, std::span<const std::uint32_t>
                 submit_wait(c);
                 const auto t = ts_read(c, 1);
                 out.gpu = c.has_timestamps ? ticks_ms(c, t[0], t[1]) : nan_v;
-                if (settle && path != device_path::device) all_built = rt.stats().blas_built >= mesh_count;
+                if (settle && !device) all_built = rt.stats().blas_built >= mesh_count;
                 return out;
             };
             // Until every BLAS is built and the TLAS resources have grown, then the measured frames.
@@ -222,6 +231,7 @@ void bench_device(context& c, const options& opt, std::span<const std::uint32_t>
             rt.shutdown();
             const double mc = median(cpu), mt = median(thread), mg = median(gpu), mb = median(build);
             if (path == device_path::device) device_ms = mc;
+            if (path == device_path::device_idle) idle_cpu.push_back(mc);
             const auto& names = device_names[static_cast<int>(path)];
             std::printf("    %-30s %12s %12s %12s %10s %12s\n", names.name, fmt_ms(mc).c_str(), fmt_ms(mb).c_str(),
                         fmt_ms(mt).c_str(), fmt_ms(mg).c_str(), fmt_x(device_ms / mc).c_str());
@@ -229,7 +239,7 @@ void bench_device(context& c, const options& opt, std::span<const std::uint32_t>
             s.w.num(std::string(names.key) + "_tlas_call_ms", mb);
             s.w.num(std::string(names.key) + "_thread_ms", mt);
             s.w.num(std::string(names.key) + "_gpu_ms", mg);
-            if (path != device_path::device) s.w.num(std::string("device_over_") + names.key, device_ms / mc);
+            if (!device) s.w.num(std::string("device_over_") + names.key, device_ms / mc);
         }
         device_cpu.push_back(device_ms);
         destroy(c, placement_buf);
@@ -238,14 +248,18 @@ void bench_device(context& c, const options& opt, std::span<const std::uint32_t>
     // The goal: the device path's host CPU per frame does not grow with the instance count.
     if (device_cpu.size() >= 2) {
         section s("device_instances_scaling");
-        std::printf("    device path, rtas CPU per frame against %u instances:", counts[0]);
-        for (std::size_t k = 0; k < device_cpu.size(); ++k) {
-            std::printf(" %u: %s", counts[k], fmt_x(device_cpu[k] / device_cpu[0]).c_str());
-            s.w.num("device_cpu_ms_" + std::to_string(counts[k]), device_cpu[k]);
-            s.w.num("device_ratio_" + std::to_string(counts[k]) + "_over_" + std::to_string(counts[0]),
-                    device_cpu[k] / device_cpu[0]);
+        for (const auto* series : {&device_cpu, &idle_cpu}) {
+            const bool idle = series == &idle_cpu;
+            std::printf("    device path%s, rtas CPU per frame against %u instances:", idle ? " (5 ms idle)" : "", counts[0]);
+            const std::string key = idle ? "device_idle" : "device";
+            for (std::size_t k = 0; k < series->size(); ++k) {
+                const double ratio = (*series)[k] / (*series)[0];
+                std::printf(" %u: %s", counts[k], fmt_x(ratio).c_str());
+                s.w.num(key + "_cpu_ms_" + std::to_string(counts[k]), (*series)[k]);
+                s.w.num(key + "_ratio_" + std::to_string(counts[k]) + "_over_" + std::to_string(counts[0]), ratio);
+            }
+            std::printf("\n");
         }
-        std::printf("\n");
     }
     writer.destroy(c);
     destroy(c, ms.vertices);
