@@ -217,6 +217,8 @@ void bench_device(context& c, const options& opt, std::span<const std::uint32_t>
             for (int guard = 0; !all_built && guard < 1000; ++guard) one_frame(true, all_built);
             for (int k = 0; k < 2; ++k) one_frame(false, all_built);
             std::vector<double> cpu, thread, gpu, build;
+            // The host's work on the device path: table entries copied and copy regions in the measured frames.
+            const auto before = device ? rt.device_instances()->stats() : rtas::vk::device_instances_stats{};
             for (int rep = 0; rep < opt.reps; ++rep) {
                 if (path == device_path::retained_all) {
                     const float dz = rep % 2 ? 0.25f : -0.25f; // the engine's own writes, outside the timed calls
@@ -228,6 +230,7 @@ void bench_device(context& c, const options& opt, std::span<const std::uint32_t>
                 gpu.push_back(f.gpu);
                 build.push_back(f.build);
             }
+            const auto after = device ? rt.device_instances()->stats() : rtas::vk::device_instances_stats{};
             rt.shutdown();
             const double mc = median(cpu), mt = median(thread), mg = median(gpu), mb = median(build);
             if (path == device_path::device) device_ms = mc;
@@ -240,6 +243,14 @@ void bench_device(context& c, const options& opt, std::span<const std::uint32_t>
             s.w.num(std::string(names.key) + "_thread_ms", mt);
             s.w.num(std::string(names.key) + "_gpu_ms", mg);
             if (!device) s.w.num(std::string("device_over_") + names.key, device_ms / mc);
+            if (path == device_path::device) {
+                const double entries = double(after.entries_uploaded - before.entries_uploaded);
+                const double regions = double(after.copy_regions - before.copy_regions);
+                std::printf("    %-30s %llu table entries in %llu copy regions over the %d measured frames\n", "",
+                            static_cast<unsigned long long>(entries), static_cast<unsigned long long>(regions), opt.reps);
+                s.w.num("device_entries_uploaded", entries);
+                s.w.num("device_copy_regions", regions);
+            }
         }
         device_cpu.push_back(device_ms);
         destroy(c, placement_buf);
