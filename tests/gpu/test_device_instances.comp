@@ -1,6 +1,7 @@
 #version 460
 // Drives shaders/rtas/instances.glsl as an engine's culling pass would: placement i of `count` becomes record i
-// through rtas_make_instance; records count .. bound - 1 are rtas_unhittable_instance (the inactive tail).
+// through rtas_make_instance; records count .. bound - 1 are rtas_unhittable_instance (the inactive tail). Every
+// record also goes to `mirror` (host-visible), so the test reads back exactly what the TLAS was built from.
 #extension GL_GOOGLE_include_directive : require
 #include "rtas/instances.glsl"
 layout(local_size_x = 64) in;
@@ -18,7 +19,8 @@ layout(buffer_reference, std430, buffer_reference_align = 16) readonly buffer pl
 layout(push_constant, std430) uniform push_block {
     rtas_frame_view view;
     uvec2 placements; // placement[count]
-    uvec2 instances;  // rtas_instance[bound]
+    uvec2 instances;  // rtas_instance[bound]: what the TLAS is built from
+    uvec2 mirror;     // rtas_instance[bound]: the test's copy
     uint count;
     uint bound;
 } pc;
@@ -26,11 +28,13 @@ layout(push_constant, std430) uniform push_block {
 void main() {
     uint i = gl_GlobalInvocationID.x;
     if (i >= pc.bound) return;
+    rtas_instance inst;
     if (i < pc.count) {
         placement p = placements_ref(pc.placements).p[i];
-        rtas_store_instance(pc.instances, i,
-                            rtas_make_instance(pc.view, p.handle, p.row0, p.row1, p.row2, p.custom_index, p.mask, 0u, 0u));
+        inst = rtas_make_instance(pc.view, p.handle, p.row0, p.row1, p.row2, p.custom_index, p.mask, 0u, 0u);
     } else {
-        rtas_store_instance(pc.instances, i, rtas_unhittable_instance(pc.view));
+        inst = rtas_unhittable_instance(pc.view);
     }
+    rtas_store_instance(pc.instances, i, inst);
+    rtas_store_instance(pc.mirror, i, inst);
 }

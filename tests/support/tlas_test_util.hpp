@@ -89,7 +89,7 @@ public:
         --live;
     }
 
-    int allocations[4] = {0, 0, 0, 0}; // by memory_kind
+    int allocations[5] = {0, 0, 0, 0, 0}; // by memory_kind
     int live = 0;
     int flushes = 0; // flush() calls
     bool fail_next = false;
