@@ -184,7 +184,7 @@ bool is_unhittable(const VkAccelerationStructureInstanceKHR& r, VkDeviceAddress 
 int check_records(std::span<const VkAccelerationStructureInstanceKHR> recs, const frame_expect& e, std::uint64_t frame) {
     int bad = 0;
     auto fail = [&](std::size_t i, const char* why) {
-        if (++bad <= 3) FAIL_CHECK("frame " << frame << " record " << i << ": " << why);
+        if (++bad <= 3) FAIL_CHECK("frame " << frame << " record " << i << ": " << std::string(why));
     };
     for (std::size_t i = 0; i < recs.size(); ++i) {
         const auto& r = recs[i];
@@ -251,6 +251,9 @@ void run(std::uint32_t in_flight) {
         bool b_removed = false, c_evicted = false, stale_seen = false, not_ready_seen = false;
         std::set<std::uint64_t> a_addresses;
         std::uint64_t quiet_frames = 0;
+        VkAccelerationStructureKHR b_old = VK_NULL_HANDLE; // B's BLAS, removed in frame 8
+        std::uint64_t b_removed_frame = 0;
+        bool b_lifetime_checked = false;
         const int frames = 40;
         for (int f = 1; f <= frames; ++f) {
             VkCommandBuffer cmd = loop.begin();
@@ -264,7 +267,15 @@ void run(std::uint32_t in_flight) {
                 ++records_checked;
                 slot_pending[loop.slot()] = false;
             }
+            // B's BLAS was retired with frame 8: alive until frame 8 has completed, destroyed by the first
+            // begin_frame that knows it has (and not before: frame 7's TLAS, still in flight in frame 8, named it).
+            const bool b_due = b_old != VK_NULL_HANDLE && loop.completed() >= b_removed_frame && !b_lifetime_checked;
+            if (b_old != VK_NULL_HANDLE && !b_lifetime_checked) CHECK(live_structure(b_old));
             REQUIRE(m.begin_frame(frame, loop.completed()).has_value());
+            if (b_due) {
+                CHECK_FALSE(live_structure(b_old));
+                b_lifetime_checked = true;
+            }
             // The newest completed frame's feedback, read by begin_frame without waiting.
             const auto& fb = m.device_feedback();
             if (fb.frame != 0 && feedback_expect.count(fb.frame)) {
@@ -291,6 +302,10 @@ void run(std::uint32_t in_flight) {
                 scene.push_back({scn::object{&a, 2, 1, 7}, rtas::blas_handle{pa.h.index, pa.h.generation + 7}, nullptr});
             }
             if (f == 8) { // removed under its placement: the engine's handle is stale from this frame on
+                const auto* be = m.cache().get(m.cache().find(b.id));
+                REQUIRE((be != nullptr && rtas::is_ready(be->state)));
+                b_old = be->payload->handle;
+                b_removed_frame = frame;
                 CHECK(m.remove(b));
                 b_removed = true;
             }
@@ -374,6 +389,7 @@ void run(std::uint32_t in_flight) {
         CHECK(records_checked >= frames - 2);
         CHECK(feedback_checked >= frames - 2 * int(in_flight) - 2);
         CHECK(b_removed);
+        CHECK(b_lifetime_checked);
         CHECK(c_evicted);
         CHECK(stale_seen);
         CHECK(not_ready_seen);
