@@ -90,13 +90,6 @@ layout(buffer_reference, std430, buffer_reference_align = 16) writeonly buffer r
     rtas_instance records[];
 };
 
-// uvec2 address + bytes (with carry).
-uvec2 rtas_address_add(uvec2 a, uint bytes) {
-    uint carry;
-    uint lo = uaddCarry(a.x, bytes, carry);
-    return uvec2(lo, a.y + carry);
-}
-
 // Looks up `handle` (x = index, y = generation). Answers true and the BLAS address when READY; otherwise counts it
 // (not_ready / stale / failed) in the frame's feedback and, when PENDING, appends it to the request list once per
 // frame (deduplicated through the bitmap). Never reads or writes out of bounds.
@@ -122,7 +115,10 @@ bool rtas_resolve(rtas_frame_view view, uvec2 handle, out uvec2 address) {
     }
     atomicAdd(fb.not_ready, 1u);
     // First request of this index in the frame: append it (the count grows past the capacity on overflow).
-    rtas_feedback_bits_ref bits = rtas_feedback_bits_ref(rtas_address_add(view.feedback, 16u + 8u * view.request_capacity));
+    // The bitmap follows the request list: feedback + 16 + 8 * request_capacity (a 64-bit add, with carry).
+    uint carry;
+    uint bits_lo = uaddCarry(view.feedback.x, 16u + 8u * view.request_capacity, carry);
+    rtas_feedback_bits_ref bits = rtas_feedback_bits_ref(uvec2(bits_lo, view.feedback.y + carry));
     uint bit = 1u << (handle.x & 31u);
     if ((atomicOr(bits.bits[handle.x >> 5], bit) & bit) == 0u) {
         uint slot = atomicAdd(fb.request_count, 1u);

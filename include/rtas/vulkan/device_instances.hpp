@@ -133,7 +133,7 @@ struct device_instances_create_info {
     // initial_instance_capacity (rtas's instance buffers), growth_factor, allow_update, rebuild_every, preference,
     // reader_stages and scratch_alignment as for the TLAS builder; instance_memory is not read.
     tlas_options options{.allow_update = false};
-    // Entries of the request list per frame (>= 1).
+    // Entries of the request list per frame (1 to 2^24).
     std::uint32_t request_capacity = 1024;
     // Table entries the device buffer holds before the first growth (the table's own capacity decides after).
     std::uint32_t initial_table_capacity = 256;
@@ -186,8 +186,10 @@ public:
             return std::move(*bad);
         if (d.CmdFillBuffer == nullptr)
             return make_error(errc::invalid_argument, "device_instances: the dispatch table has no vkCmdFillBuffer");
-        if (info.request_capacity == 0)
-            return make_error(errc::invalid_argument, "device_instances: request_capacity must be >= 1");
+        // The shader addresses the bitmap past the list in 32-bit arithmetic: keep the list below 2^24 entries.
+        if (info.request_capacity == 0 || info.request_capacity > (1u << 24))
+            return make_error(errc::invalid_argument, "device_instances: request_capacity must be in [1, 2^24], got " +
+                                                          std::to_string(info.request_capacity));
         if (info.writer_stages == 0)
             return make_error(errc::invalid_argument, "device_instances: writer_stages must name at least one stage");
 

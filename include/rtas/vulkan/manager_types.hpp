@@ -32,7 +32,7 @@ struct device_instances_options {
     // Create it with the manager (the cache then keeps its device BLAS table). false: the device calls answer
     // errc::invalid_argument.
     bool enabled = false;
-    // Pending handles the shader's request list holds per frame (>= 1); more are counted (overflowed).
+    // Pending handles the shader's request list holds per frame (1 to 2^24); more are counted (overflowed).
     std::uint32_t request_capacity = 1024;
     // Table entries (cache slots) the device table holds before its first growth.
     std::uint32_t initial_table_capacity = 256;
