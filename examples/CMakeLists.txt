@@ -47,8 +47,10 @@ if(RTAS_BUILD_TESTS)
   add_test(NAME example.engine_adapter COMMAND rtas_engine_adapter)
   add_test(NAME example.custom_allocator COMMAND rtas_custom_allocator)
   add_test(NAME example.gpu_culling COMMAND rtas_gpu_culling --width 96 --height 64 --frames 24)
+  add_test(NAME example.gpu_culling.3_in_flight
+    COMMAND rtas_gpu_culling --width 96 --height 64 --frames 24 --frames-in-flight 3)
   set_tests_properties(example.hello example.streaming_shadows example.engine_adapter example.custom_allocator
-    example.gpu_culling PROPERTIES
+    example.gpu_culling example.gpu_culling.3_in_flight PROPERTIES
     LABELS "gpu;example" TIMEOUT 60
     ENVIRONMENT "VK_DRIVER_FILES=${RTAS_LVP_ICD};VK_ICD_FILENAMES=${RTAS_LVP_ICD}")
 endif()

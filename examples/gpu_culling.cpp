@@ -4,7 +4,7 @@
 // image of (distance, custom index). The same scene then goes through the CPU draw-list path (the same frustum test
 // on the CPU, build_tlas over the surviving objects) and the two images must match.
 //
-// Frames come in pairs, two frames in flight: frame 2p - 1 takes the device path (pump builds at most ONE BLAS, so
+// Frames come in pairs, two frames in flight (--frames-in-flight N for more): frame 2p - 1 takes the device path (pump builds at most ONE BLAS, so
 // the meshes stream in over the first pairs), frame 2p the CPU path with the same camera and no pump, so both see
 // the same BLAS set (a mesh not built yet is absent from both images: unhittable on the device path, skipped on the
 // CPU path). The camera moves between pairs.
@@ -14,11 +14,12 @@
 //     differ by at most 1e-5 (|t_device - t_cpu| <= 1e-5; the same BLAS and transforms give the same t);
 //   - the GPU's visible count equals the CPU cull's;
 // and, for every device frame whose feedback came back (mgr.device_feedback(), read frames later without waiting):
-//   - not_ready = the visible placements whose mesh was not built at that frame, stale = failed = 0, no overflow,
-//     and the request list = exactly those meshes;
-// and the run saw both a frame with meshes not ready and pairs with every mesh built. Any validation message fails.
+//   - not_ready = the visible placements whose mesh was not built at that frame, stale = those whose handle was
+//     stale (the removed mesh's, below), failed = 0, no overflow, and the request list = exactly the not-ready meshes;
+// and the run saw a frame with meshes not ready, one with a stale handle and pairs with every mesh built. Any
+// validation message fails.
 //
-//   rtas_gpu_culling [--width W] [--height H] [--frames N] [--out DIR] [--no-validation]
+//   rtas_gpu_culling [--width W] [--height H] [--frames N] [--frames-in-flight F] [--out DIR] [--no-validation]
 // --out DIR writes the last pair's two images as PPM (grey by distance, tinted by mesh).
 #include <algorithm>
 #include <cmath>
@@ -48,6 +49,11 @@ using example::Object;
 constexpr std::uint32_t grid_side = 64;    // 64 x 64 objects on a ground square: 4,097 placements
 constexpr float grid_spacing = 3.0f;       // objects are at most 0.95 * sqrt(2) wide from their centre: no overlap
 constexpr float ground_half = 100.0f;
+// In pair 9's device frame the engine removes mesh 3 (the octahedra) and, as an engine whose GPU-side handle table
+// lags its host, still hands the shader the old handle that frame: the handle is stale, so every octahedron resolves
+// to the unhittable instance (counted as stale) and the CPU frame after it, which requests the mesh again, skips
+// them as not ready. The next device frame takes the new handle.
+constexpr std::uint32_t remove_pair = 9, removed_mesh = 3;
 
 // A placement as the culling shader reads it (gpu_culling_cull.comp, std430): 80 bytes.
 struct placement {
@@ -257,6 +263,7 @@ static_assert(sizeof(cull_push) == 56, "cull_push must match gpu_culling_cull.co
 struct expected_feedback {
     std::uint64_t frame = 0;
     std::uint32_t not_ready = 0;
+    std::uint32_t stale = 0;
     std::vector<rtas::blas_handle> requested; // ascending by index
 };
 
@@ -292,10 +299,12 @@ int main(int argc, char** argv) {
     const auto width = static_cast<std::uint32_t>(std::atoi(example::flag_value(argc, argv, "--width", "96")));
     const auto height = static_cast<std::uint32_t>(std::atoi(example::flag_value(argc, argv, "--height", "64")));
     const auto frames = static_cast<std::uint64_t>(std::atoi(example::flag_value(argc, argv, "--frames", "24")));
+    const auto in_flight = static_cast<std::uint32_t>(std::atoi(example::flag_value(argc, argv, "--frames-in-flight", "2")));
     const char* out_dir = example::flag_value(argc, argv, "--out", nullptr);
-    if (width == 0 || height == 0 || frames < 2) example::fail("--width, --height must be positive, --frames at least 2");
+    if (width == 0 || height == 0 || frames < 2 || in_flight == 0)
+        example::fail("--width, --height and --frames-in-flight must be positive, --frames at least 2");
 
-    example::context ctx(argc, argv); // two frames in flight
+    example::context ctx(argc, argv, in_flight);
     scene sc(ctx);
     const auto placement_count = static_cast<std::uint32_t>(sc.placements.size());
     const auto mesh_count = static_cast<std::uint32_t>(sc.meshes.size());
@@ -340,6 +349,7 @@ int main(int argc, char** argv) {
     std::vector<pixel> last_cpu_image;
     int failures = 0;
     std::uint32_t pairs_compared = 0, pairs_all_ready = 0, feedback_checked = 0, feedback_with_not_ready = 0;
+    std::uint32_t feedback_with_stale = 0;
     auto failure = [&](const std::string& what) {
         std::fprintf(stderr, "gpu_culling: %s\n", what.c_str());
         ++failures;
@@ -398,12 +408,13 @@ int main(int argc, char** argv) {
                                    std::equal(got.begin(), got.end(), it->requested.begin(), [](auto a, auto b) {
                                        return a.index == b.index && a.generation == b.generation;
                                    });
-        if (fb.not_ready != it->not_ready || fb.stale != 0 || fb.failed != 0 || fb.overflowed || !same_requests)
+        if (fb.not_ready != it->not_ready || fb.stale != it->stale || fb.failed != 0 || fb.overflowed || !same_requests)
             failure("frame " + std::to_string(fb.frame) + "'s feedback: expected not_ready " +
-                    std::to_string(it->not_ready) + " and " + std::to_string(it->requested.size()) +
-                    " requests, stale 0, failed 0");
+                    std::to_string(it->not_ready) + ", stale " + std::to_string(it->stale) + ", " +
+                    std::to_string(it->requested.size()) + " requests, failed 0");
         ++feedback_checked;
         feedback_with_not_ready += it->not_ready > 0;
+        feedback_with_stale += it->stale > 0;
         expectations.erase(expectations.begin(), it + 1); // older ones were superseded before they were read
     };
 
@@ -428,22 +439,30 @@ int main(int argc, char** argv) {
         if (rec.device) {
             // Every mesh is requested ahead (priority 0): a miss queues its build; the handle stays valid for the
             // mesh's cache entry. The shader's requests raise the meshes it found not ready to visible priority.
-            for (std::uint32_t k = 0; k < mesh_count; ++k) handles[k] = example::must(rt.request(sc.meshes[k])).handle;
+            const bool removing = rec.pair == remove_pair;
+            if (removing) rt.remove(sc.meshes[removed_mesh]); // its BLAS is destroyed once this frame has completed
+            for (std::uint32_t k = 0; k < mesh_count; ++k)
+                if (!(removing && k == removed_mesh)) handles[k] = example::must(rt.request(sc.meshes[k])).handle;
             const auto pumped = rt.pump(cmd);
             if (pumped.first_error) example::fail(pumped.first_error->message);
             // What the table says this frame: built meshes are ready, the rest pending.
             std::vector<bool> ready(mesh_count);
             rec.all_ready = true;
+            std::vector<bool> stale(mesh_count);
             for (std::uint32_t k = 0; k < mesh_count; ++k) {
-                const auto* e = rt.cache().get(handles[k]);
+                const auto* e = rt.cache().get(handles[k]); // null: the handle is stale
+                stale[k] = e == nullptr;
                 ready[k] = e != nullptr && rtas::is_ready(e->state);
                 rec.all_ready = rec.all_ready && ready[k];
             }
             expected_feedback ex;
             ex.frame = f;
             std::vector<bool> wanted(mesh_count);
-            for (std::uint32_t i : visible)
-                if (!ready[sc.placements[i].mesh]) ++ex.not_ready, wanted[sc.placements[i].mesh] = true;
+            for (std::uint32_t i : visible) {
+                const std::uint32_t k = sc.placements[i].mesh;
+                if (stale[k]) ++ex.stale;
+                else if (!ready[k]) ++ex.not_ready, wanted[k] = true;
+            }
             for (std::uint32_t k = 0; k < mesh_count; ++k)
                 if (wanted[k]) ex.requested.push_back(handles[k]);
             std::sort(ex.requested.begin(), ex.requested.end(), [](auto a, auto b) { return a.index < b.index; });
@@ -502,6 +521,8 @@ int main(int argc, char** argv) {
     }
     if (feedback_with_not_ready == 0) failure("no checked feedback had a mesh not ready (too few frames?)");
     if (pairs_all_ready == 0) failure("no pair had every mesh built (too few frames?)");
+    if (frames >= 2 * remove_pair + 2 * ctx.frames_in_flight && feedback_with_stale == 0)
+        failure("the frame that removed a mesh reported no stale handle");
 
     rt.shutdown();
     cull.destroy();
@@ -511,8 +532,8 @@ int main(int argc, char** argv) {
     ctx.destroy(placements_buf);
     sc.destroy(ctx);
     std::printf("gpu_culling: %u pairs compared (%u with every mesh built), %u device frames' feedback checked (%u "
-                "with meshes not ready)\n",
-                pairs_compared, pairs_all_ready, feedback_checked, feedback_with_not_ready);
+                "with meshes not ready, %u with a stale handle)\n",
+                pairs_compared, pairs_all_ready, feedback_checked, feedback_with_not_ready, feedback_with_stale);
     if (failures == 0) std::printf("gpu_culling: the device path's images match the CPU path's\n");
     const int rc = ctx.finish();
     return failures ? 1 : rc;
