@@ -478,7 +478,7 @@ int main(int argc, char** argv) {
             }
             *static_cast<std::uint32_t*>(counter_buf[slot].mapped) = 0;
             cull_push push{.view = example::must(rt.record_blas_table(cmd)),
-                           .instances = example::must(rt.device_instance_buffer(placement_count)),
+                           .instances = example::must(rt.device_instance_buffer(placement_count)).address,
                            .count = placement_count,
                            .phase = 0};
             const std::uint32_t groups = (placement_count + 63) / 64;

@@ -188,7 +188,7 @@ void bench_device(context& c, const options& opt, std::span<const std::uint32_t>
                 if (device) {
                     device_push push{};
                     push.view = must(rt.record_blas_table(c.cmd), "record_blas_table");
-                    push.instances = must(rt.device_instance_buffer(n), "device_instance_buffer");
+                    push.instances = must(rt.device_instance_buffer(n), "device_instance_buffer").address;
                     out.cpu = ms_since(t0);
                     out.thread = thread_ms() - th0;
                     push.placements = placement_buf.address;

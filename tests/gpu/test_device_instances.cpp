@@ -73,7 +73,8 @@ public:
         REQUIRE(vkCreateComputePipelines(c.device, VK_NULL_HANDLE, 1, &cpci, nullptr, &pipeline_) == VK_SUCCESS);
         vkDestroyShaderModule(c.device, module, nullptr);
         const VkBufferUsageFlags usage = VK_BUFFER_USAGE_STORAGE_BUFFER_BIT | VK_BUFFER_USAGE_SHADER_DEVICE_ADDRESS_BIT |
-                                         VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR;
+                                         VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR |
+                                         VK_BUFFER_USAGE_TRANSFER_SRC_BIT; // the mirror may be copied from
         for (std::uint32_t s = 0; s < slots; ++s) {
             placements_.push_back(make_buffer(sizeof(gpu_placement) * max_records, usage));
             mirrors_.push_back(make_buffer(64 * max_records, usage));
@@ -113,6 +114,7 @@ public:
         return out;
     }
     VkDeviceAddress mirror_address(std::uint32_t slot) const { return mirrors_[slot].address; }
+    VkBuffer mirror_buffer(std::uint32_t slot) const { return mirrors_[slot].handle; }
 
 private:
     std::uint32_t max_;
@@ -346,14 +348,17 @@ void run(std::uint32_t in_flight) {
             const std::uint32_t bound = static_cast<std::uint32_t>(gp.size()) + 3; // an inactive tail
             auto out = m.device_instance_buffer(bound);
             REQUIRE_MESSAGE(out.has_value(), out.error().message);
-            CHECK(*out % 16 == 0);
+            CHECK(out->address % 16 == 0);
+            CHECK(out->buffer != VK_NULL_HANDLE);
+            CHECK(out->capacity >= bound);
+            CHECK(out->size == VkDeviceSize{out->capacity} * 64);
             frame_expect e = expect_of(m, objects, hs, bound);
             stale_seen = stale_seen || e.stale > 2;
             not_ready_seen = not_ready_seen || e.not_ready > 0;
             if (const auto* en = m.cache().get(m.cache().find(a.id)); en && rtas::is_ready(en->state))
                 a_addresses.insert(en->device_address);
             if (f == 8) CHECK(e.stale == 3); // the two bogus handles and B's
-            w.record(cmd, loop.slot(), *view, *out, gp, bound);
+            w.record(cmd, loop.slot(), *view, out->address, gp, bound);
             auto t = m.build_tlas_device(cmd, {.count = bound});
             REQUIRE_MESSAGE(t.has_value(), t.error().message);
             CHECK(m.tlas() == t->tlas);
@@ -493,6 +498,75 @@ TEST_CASE("device path: the device-written TLAS traces hit for hit as the draw-l
     }
 }
 
+// An engine that fills rtas's instance buffer with a transfer into {buffer, offset} (writer_stages with TRANSFER):
+// the range must be the one the build reads (a wrong offset traces wrong below), and the barriers stay valid with a
+// transfer writer (the validation layer checks each access bit against its stages). That the pre-build barrier
+// carries TRANSFER_WRITE is argued from the spec (detail::writer_access): synchronization validation does not track
+// the build's read of instances through a device address, and lavapipe runs in order, so no test here can see it.
+TEST_CASE("device path: rtas's instance buffer filled by the engine's copy (writer_stages with TRANSFER)") {
+    rtas::vk::manager_create_info info;
+    info.frames_in_flight = 2;
+    info.device_instances.enabled = true;
+    info.device_instances.writer_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT | VK_PIPELINE_STAGE_TRANSFER_BIT;
+    auto made = rtas::vk::manager::create(gpu().d, info);
+    REQUIRE(made.has_value());
+    auto& m = *made;
+    {
+        scn::mesh a(21, 2, 2, 0.3f), b(22, 1, 3, 0.6f);
+        scn::draw_list dl;
+        std::uint32_t id = 1;
+        for (int y = 0; y < 3; ++y)
+            for (int x = 0; x < 3; ++x) dl.objects.push_back(scn::object{(x + y) % 2 == 0 ? &a : &b, x, y, id++});
+        scn::frame_loop loop(2);
+        writer w(2, 64);
+        const auto rays = scn::cell_rays(3, 3);
+        tracer device_trace(static_cast<std::uint32_t>(rays.size()));
+        for (int f = 0; f < 40 && (f < 3 || !m.settled()); ++f) {
+            VkCommandBuffer cmd = loop.begin();
+            REQUIRE(m.begin_frame(loop.frame(), loop.completed()).has_value());
+            (void)m.pump(cmd);
+            REQUIRE(m.build_tlas(cmd, dl).has_value());
+            loop.submit();
+        }
+        loop.wait_all();
+        REQUIRE(m.settled());
+        for (int f = 0; f < 3; ++f) { // three device frames: the buffer of each slot, and one slot reused
+            VkCommandBuffer cmd = loop.begin();
+            REQUIRE(m.begin_frame(loop.frame(), loop.completed()).has_value());
+            (void)m.pump(cmd);
+            auto view = m.record_blas_table(cmd);
+            REQUIRE(view.has_value());
+            std::vector<gpu_placement> gp;
+            for (const auto& o : dl.objects) gp.push_back(to_gpu(o, m.request(*o.m)->handle));
+            const auto n = static_cast<std::uint32_t>(gp.size());
+            auto out = m.device_instance_buffer(n);
+            REQUIRE_MESSAGE(out.has_value(), out.error().message);
+            REQUIRE(out->buffer != VK_NULL_HANDLE);
+            REQUIRE(out->capacity >= n);
+            // The engine's pass writes its own buffer; its own barrier; its copy into rtas's range.
+            w.record(cmd, loop.slot(), *view, w.mirror_address(loop.slot()), gp, n);
+            VkMemoryBarrier mb{VK_STRUCTURE_TYPE_MEMORY_BARRIER};
+            mb.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
+            mb.dstAccessMask = VK_ACCESS_TRANSFER_READ_BIT;
+            vkCmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT, VK_PIPELINE_STAGE_TRANSFER_BIT, 0, 1, &mb, 0,
+                                 nullptr, 0, nullptr);
+            const VkBufferCopy region{0, out->offset, VkDeviceSize{64} * n};
+            vkCmdCopyBuffer(cmd, w.mirror_buffer(loop.slot()), out->buffer, 1, &region);
+            auto t = m.build_tlas_device(cmd, {.count = n}); // address 0: rtas's buffer
+            REQUIRE_MESSAGE(t.has_value(), t.error().message);
+            if (f == 2) device_trace.record(cmd, m.tlas(), rays);
+            loop.submit();
+        }
+        loop.wait_all();
+        const auto dh = device_trace.results();
+        CHECK(scn::mismatches(dh, rays, scn::world(dl.objects), "transfer-filled device path") == 0);
+        int hits = 0;
+        for (const auto& h : dh) hits += h.committed != 0;
+        CHECK(hits > int(rays.size()) / 2);
+        m.shutdown();
+    }
+}
+
 TEST_CASE("device path: failed builds, deduplicated requests raised to visible priority, an overflowing list") {
     simple_allocator alloc(&gpu().d); // outlives the manager
     rtas::vk::manager_create_info info;
@@ -584,7 +658,7 @@ TEST_CASE("device path: failed builds, deduplicated requests raised to visible p
                 CHECK(e.not_ready == 2);
                 CHECK(e.stale == 1);
             }
-            w.record(cmd, loop.slot(), *view, *out, gp, bound);
+            w.record(cmd, loop.slot(), *view, out->address, gp, bound);
             REQUIRE(m.build_tlas_device(cmd, {.count = bound}).has_value());
             expect[frame] = std::move(e);
             loop.submit();
@@ -663,7 +737,7 @@ TEST_CASE("device path: bad input and calls out of order get clear errors") {
     auto zero = m.build_tlas_device(cmd, {.count = 0});
     CHECK(zero.code() == rtas::errc::invalid_argument);
     CHECK(zero.error().message.find("count 0") != std::string::npos);
-    auto misaligned = m.build_tlas_device(cmd, {.address = *buf + 8, .count = 1});
+    auto misaligned = m.build_tlas_device(cmd, {.address = buf->address + 8, .count = 1});
     CHECK(misaligned.code() == rtas::errc::invalid_argument);
     CHECK(misaligned.error().message.find("16-byte") != std::string::npos);
     REQUIRE(m.device_instances()->stats().instance_capacity == 4);

@@ -21,7 +21,7 @@
 //     [growth]   a table larger than the device buffer: a new buffer (and staging, feedback) is allocated first,
 //                committed after, and gets every entry (a full upload);
 //     [once]     the hole BLAS build (first frame, again after an abandoned first frame);
-//     barrier    src = writer_stages | AS build | transfer, access shader write | transfer write -> dst = transfer,
+//     barrier    src = writer_stages | AS build | transfer, access the writers' writes | transfer write -> dst = transfer,
 //                access transfer write: earlier frames' shaders read the table and wrote the feedback segment
 //                (WAR, WAW), earlier builds read this slot's instance buffer (WAR, carried on by the next barrier's
 //                chain), earlier copies wrote the table (WAW);
@@ -87,6 +87,26 @@
 
 namespace rtas::vk {
 
+namespace detail {
+// The access types the engine's writer stages perform on the table, the feedback and the instances: shader reads
+// and writes for its shader stages, transfer reads and writes for VK_PIPELINE_STAGE_TRANSFER_BIT (an engine that
+// fills the instance buffer with copies). Only bits some stage of the mask supports
+// (VUID-vkCmdPipelineBarrier-srcAccessMask-02815, -dstAccessMask-02816).
+constexpr VkAccessFlags writer_access(VkPipelineStageFlags stages, bool reads) noexcept {
+    constexpr VkPipelineStageFlags shader_stages =
+        VK_PIPELINE_STAGE_VERTEX_SHADER_BIT | VK_PIPELINE_STAGE_TESSELLATION_CONTROL_SHADER_BIT |
+        VK_PIPELINE_STAGE_TESSELLATION_EVALUATION_SHADER_BIT | VK_PIPELINE_STAGE_GEOMETRY_SHADER_BIT |
+        VK_PIPELINE_STAGE_FRAGMENT_SHADER_BIT | VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT |
+        VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR | VK_PIPELINE_STAGE_ALL_GRAPHICS_BIT |
+        VK_PIPELINE_STAGE_ALL_COMMANDS_BIT;
+    constexpr VkPipelineStageFlags transfer_stages = VK_PIPELINE_STAGE_TRANSFER_BIT | VK_PIPELINE_STAGE_ALL_COMMANDS_BIT;
+    VkAccessFlags a = 0;
+    if ((stages & shader_stages) != 0) a |= VkAccessFlags{VK_ACCESS_SHADER_WRITE_BIT} | (reads ? VkAccessFlags{VK_ACCESS_SHADER_READ_BIT} : VkAccessFlags{0});
+    if ((stages & transfer_stages) != 0) a |= VkAccessFlags{VK_ACCESS_TRANSFER_WRITE_BIT} | (reads ? VkAccessFlags{VK_ACCESS_TRANSFER_READ_BIT} : VkAccessFlags{0});
+    return a;
+}
+} // namespace detail
+
 // What the engine's shader gets for one frame: shaders/rtas/instances.glsl's rtas_frame_view (push constant or
 // uniform). 40 bytes, 8-aligned.
 struct device_frame_view {
@@ -116,6 +136,19 @@ struct device_instances_input {
     bool may_update = false;
 };
 
+// This frame's rtas-owned instance buffer (instance_buffer): a range of a device-local VkBuffer with
+// STORAGE_BUFFER | TRANSFER_DST | ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY | SHADER_DEVICE_ADDRESS usage. The
+// engine's pass writes it through `address` (rtas_store_instance), binds {buffer, offset, size} as a storage
+// buffer, or fills it with transfers (then writer_stages must include VK_PIPELINE_STAGE_TRANSFER_BIT). Valid for
+// this frame only: a later frame's call may grow it (the old buffer is retired with that frame).
+struct device_instance_range {
+    VkBuffer buffer = VK_NULL_HANDLE;
+    VkDeviceSize offset = 0;          // of the first record in `buffer`
+    VkDeviceSize size = 0;            // bytes: 64 x capacity
+    VkDeviceAddress address = 0;      // of the first record, 16-byte aligned (VUID-...-pInfos-03715)
+    std::uint32_t capacity = 0;       // records (>= the count asked for)
+};
+
 // A frame's feedback, as the host reads it once that frame has completed.
 struct device_feedback {
     std::uint64_t frame = 0;            // the frame whose pass wrote it; 0: none read yet
@@ -138,7 +171,9 @@ struct device_instances_create_info {
     // Table entries the device buffer holds before the first growth (the table's own capacity decides after).
     std::uint32_t initial_table_capacity = 256;
     // Stages of the engine's pass that resolves handles and writes instances (a compute pass by default): both
-    // sides of the table and feedback barriers, and the pre-build barrier's source.
+    // sides of the table and feedback barriers, and the pre-build barrier's source. Add
+    // VK_PIPELINE_STAGE_TRANSFER_BIT when the engine fills the instance buffer with copies; the barriers then
+    // carry transfer access too (detail::writer_access).
     VkPipelineStageFlags writer_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
 };
 
@@ -295,7 +330,7 @@ public:
         // Earlier frames' passes read the table and wrote this slot's feedback, earlier builds read this slot's
         // instances, earlier copies wrote the table: WAR and WAW against the transfers below.
         auto pre = make_info<VkMemoryBarrier>(VK_STRUCTURE_TYPE_MEMORY_BARRIER);
-        pre.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT | VK_ACCESS_TRANSFER_WRITE_BIT;
+        pre.srcAccessMask = detail::writer_access(s.info.writer_stages, false) | VK_ACCESS_TRANSFER_WRITE_BIT;
         pre.dstAccessMask = VK_ACCESS_TRANSFER_WRITE_BIT;
         d.CmdPipelineBarrier(cmd, s.info.writer_stages | VK_PIPELINE_STAGE_ACCELERATION_STRUCTURE_BUILD_BIT_KHR |
                                       VK_PIPELINE_STAGE_TRANSFER_BIT,
@@ -309,7 +344,7 @@ public:
         // The pass reads the table and runs atomics on the feedback.
         auto post = make_info<VkMemoryBarrier>(VK_STRUCTURE_TYPE_MEMORY_BARRIER);
         post.srcAccessMask = VK_ACCESS_TRANSFER_WRITE_BIT;
-        post.dstAccessMask = VK_ACCESS_SHADER_READ_BIT | VK_ACCESS_SHADER_WRITE_BIT;
+        post.dstAccessMask = detail::writer_access(s.info.writer_stages, true);
         d.CmdPipelineBarrier(cmd, VK_PIPELINE_STAGE_TRANSFER_BIT, s.info.writer_stages, 0, 1, &post, 0, nullptr, 0, nullptr);
 
         // Bookkeeping.
@@ -325,12 +360,12 @@ public:
         return view(slot.index, frame, table.capacity());
     }
 
-    // This frame's rtas-owned instance buffer (slot's segment) holding at least `count` records: its device address,
-    // 16-byte aligned. Grows (x growth_factor; the old buffer to `retire` with the frame). Call after record_table in
+    // This frame's rtas-owned instance buffer (slot's segment) holding at least `count` records (device_instance_range:
+    // buffer, offset, size, device address, capacity). Grows (x growth_factor; the old buffer to `retire` with the frame). Call after record_table in
     // the same frame. Errors: errc::out_of_order (no record_table this frame), errc::invalid_argument (count 0),
     // errc::capacity_exceeded (past maxInstanceCount), allocator errors (nothing changed).
     template <garbage_ring Sink>
-    result<VkDeviceAddress> instance_buffer(const frame_slot& slot, std::uint32_t count, Sink& retire) {
+    result<device_instance_range> instance_buffer(const frame_slot& slot, std::uint32_t count, Sink& retire) {
         state& s = *s_.operator->();
         if (auto e = check_table_frame("device_instances::instance_buffer", slot)) return std::move(*e);
         if (count == 0) return make_error(errc::invalid_argument, "device_instances::instance_buffer: count 0");
@@ -349,7 +384,9 @@ public:
             ++s.stats.instance_reallocations;
             name(s);
         }
-        return instance_address(slot.index);
+        const VkDeviceSize bytes = VkDeviceSize{s.instance_capacity} * instance_record_size;
+        return device_instance_range{s.instances.buffer, s.instances.offset + VkDeviceSize{slot.index} * bytes, bytes,
+                                     instance_address(slot.index), s.instance_capacity};
     }
 
     // Records this frame's TLAS build from the pass's instances and the feedback copy (header comment). Call after
@@ -401,12 +438,12 @@ public:
         call.update = update;
         // The pass wrote the instances (read by the build as SHADER_READ at the AS build stage).
         call.wait_stages = s.info.writer_stages;
-        call.wait_access = VK_ACCESS_SHADER_WRITE_BIT;
+        call.wait_access = detail::writer_access(s.info.writer_stages, false);
         detail::record_tlas_build(d, cmd, s.info.options, call);
 
         // The feedback: the pass's atomics -> the copy -> the host's read frames later.
         auto to_copy = make_info<VkMemoryBarrier>(VK_STRUCTURE_TYPE_MEMORY_BARRIER);
-        to_copy.srcAccessMask = VK_ACCESS_SHADER_WRITE_BIT;
+        to_copy.srcAccessMask = detail::writer_access(s.info.writer_stages, false);
         to_copy.dstAccessMask = VK_ACCESS_TRANSFER_READ_BIT;
         d.CmdPipelineBarrier(cmd, s.info.writer_stages, VK_PIPELINE_STAGE_TRANSFER_BIT, 0, 1, &to_copy, 0, nullptr, 0, nullptr);
         VkBufferCopy region{s.table.feedback.offset + feedback_offset(s, slot.index),

@@ -46,7 +46,7 @@
 // with the cache, so a stale, pending or failed handle yields an instance no ray hits (rtas/vulkan/device_instances.hpp):
 //   ... per frame: begin_frame, pump, then instead of build_tlas:
 //   auto view = *rt.record_blas_table(cmd);            // table copies, feedback clear; push `view` to the shader
-//   auto out = *rt.device_instance_buffer(bound);      // optional: rtas's buffer for `bound` records
+//   auto out = *rt.device_instance_buffer(bound);      // optional: rtas's buffer for `bound` records (out.address)
 //   ... the engine's pass writes `bound` records (the tail past its real count: rtas_unhittable_instance) ...
 //   rt.build_tlas_device(cmd, {.count = bound});       // barrier, build, reader barrier, feedback copy
 //   rt.device_feedback();                              // a completed frame's counters and requests, read without
@@ -428,12 +428,13 @@ public:
         return s_->device.record(cmd, *slot, s_->cache, *s_->ring);
     }
 
-    // This frame's rtas-owned instance buffer for `count` records (>= count, 16-byte aligned, STORAGE_BUFFER |
-    // AS build input | device address usage), for the engine's pass to write; build_tlas_device with address 0
-    // builds from it. Grows as needed (the old buffer retired with the frame). Errors: as record_blas_table's,
+    // This frame's rtas-owned instance buffer for `count` records (device_instance_range: buffer, offset, size, a
+    // 16-byte aligned device address, capacity >= count; STORAGE_BUFFER | TRANSFER_DST | AS build input | device
+    // address usage), for the engine's pass to write (through the address, a storage-buffer binding, or transfers
+    // with device_instances.writer_stages including TRANSFER); build_tlas_device with address 0 builds from it. Grows as needed (the old buffer retired with the frame). Errors: as record_blas_table's,
     // errc::out_of_order before this frame's record_blas_table, errc::invalid_argument for count 0,
     // errc::capacity_exceeded past maxInstanceCount.
-    result<VkDeviceAddress> device_instance_buffer(std::uint32_t count) {
+    result<device_instance_range> device_instance_buffer(std::uint32_t count) {
         if (auto e = device_call_error("device_instance_buffer")) return std::move(*e);
         auto slot = s_->contract.acquire();
         if (!slot) return std::move(slot).error();
