@@ -16,7 +16,9 @@
 //     and stays alive until that frame has completed on the GPU, so it is safe for THIS frame's TLAS build.
 //   - A handle of a slot freed in this frame or earlier (removed, evicted, owner died) resolves as stale, never as
 //     the slot's next occupant (the generation is compared); an index past table_capacity is stale too.
-//   - Every function here stays in bounds of the table, the request list and the bitmap, whatever the handle.
+//   - rtas_resolve and rtas_make_instance stay in bounds of the table, the request list and the bitmap, whatever the
+//     handle (an entry never written is a free one: stale). rtas_store_instance writes record i unchecked: i below
+//     the capacity of the buffer it was given is the caller's to keep.
 //   - rtas_unhittable_instance is never hit by any ray (mask 0, zero 3x4) and references the hole BLAS, so an
 //     update may turn it into a live instance and back (it is degenerate, not inactive: VUID-
 //     vkCmdBuildAccelerationStructuresKHR-pInfos-03663 / -03664).

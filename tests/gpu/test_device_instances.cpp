@@ -706,6 +706,14 @@ TEST_CASE("device path: bad input and calls out of order get clear errors") {
         CHECK(r.code() == rtas::errc::invalid_argument);
         CHECK(r.error().message.find("request_capacity") != std::string::npos);
     }
+    {   // A writer stage the barriers could give no access to (the host): refused, not silently unsynchronised.
+        rtas::vk::manager_create_info bad;
+        bad.device_instances.enabled = true;
+        bad.device_instances.writer_stages = VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT | VK_PIPELINE_STAGE_HOST_BIT;
+        auto r = rtas::vk::manager::create(gpu().d, bad);
+        CHECK(r.code() == rtas::errc::invalid_argument);
+        CHECK(r.error().message.find("writer_stages") != std::string::npos);
+    }
     rtas::vk::manager_create_info info;
     info.frames_in_flight = 2;
     info.device_instances.enabled = true;
@@ -734,6 +742,17 @@ TEST_CASE("device path: bad input and calls out of order get clear errors") {
         CHECK(m.device_instance_buffer(std::uint32_t(max_instances + 1)).code() == rtas::errc::capacity_exceeded);
     auto buf = m.device_instance_buffer(4);
     REQUIRE(buf.has_value());
+    CHECK(buf->offset % 256 == 0); // bindable as a storage buffer on any device (minStorageBufferOffsetAlignment <= 256)
+    {   // Asked again in the frame: the same range; a count it would have to grow for is refused (the pass holds it).
+        auto again = m.device_instance_buffer(3);
+        REQUIRE(again.has_value());
+        CHECK(again->address == buf->address);
+        CHECK(again->buffer == buf->buffer);
+        auto grow = m.device_instance_buffer(5);
+        CHECK(grow.code() == rtas::errc::invalid_argument);
+        CHECK(grow.error().message.find("once a frame") != std::string::npos);
+        CHECK(m.device_instances()->stats().instance_reallocations == 0);
+    }
     auto zero = m.build_tlas_device(cmd, {.count = 0});
     CHECK(zero.code() == rtas::errc::invalid_argument);
     CHECK(zero.error().message.find("count 0") != std::string::npos);
@@ -772,6 +791,11 @@ TEST_CASE("device path: bad input and calls out of order get clear errors") {
     VkCommandBuffer cmd2 = begin_commands();
     REQUIRE(m.begin_frame(2, 1).has_value());
     REQUIRE(m.record_blas_table(cmd2).has_value());
+    {   // rtas's buffer without this frame's device_instance_buffer: it holds an older frame's records.
+        auto stale_buffer = m.build_tlas_device(cmd2, {.count = 4});
+        CHECK(stale_buffer.code() == rtas::errc::out_of_order);
+        CHECK(stale_buffer.error().message.find("instance_buffer") != std::string::npos);
+    }
     REQUIRE(m.build_tlas(cmd2, scn::draw_list{}).has_value());
     CHECK(m.build_tlas_device(cmd2, {.address = own.address, .count = 4}).code() == rtas::errc::out_of_order);
     submit_and_wait(cmd2);

@@ -21,6 +21,8 @@
 //     [growth]   a table larger than the device buffer: a new buffer (and staging, feedback) is allocated first,
 //                committed after, and gets every entry (a full upload);
 //     [once]     the hole BLAS build (first frame, again after an abandoned first frame);
+//     [new table] the entries past the mirror's zeroed (vkCmdFillBuffer, disjoint from the copies): free entries,
+//                never recycled memory, whatever index a shader reads below table_capacity;
 //     barrier    src = writer_stages | AS build | transfer, access the writers' writes | transfer write -> dst = transfer,
 //                access transfer write: earlier frames' shaders read the table and wrote the feedback segment
 //                (WAR, WAW), earlier builds read this slot's instance buffer (WAR, carried on by the next barrier's
@@ -39,7 +41,8 @@
 //                AS write | shader read: the build reads the instances the pass wrote as SHADER_READ at the AS build
 //                stage (the spec's access for instance data), the update source, the shared scratch, the hole BLAS;
 //     build      MODE_BUILD by default; MODE_UPDATE only with in.may_update, options.allow_update, the same count
-//                as the last build and fewer than rebuild_every updates chained (the instances' meaning may change
+//                as the last build, no table entry uploaded since it (the source TLAS may name a BLAS freed since:
+//                an update reads its source) and fewer than rebuild_every updates chained (the instances' meaning may change
 //                every frame in a culled list: an update over a reordered list traces slowly, never wrongly);
 //     post-build src = AS build, access AS write -> dst = reader_stages, access AS read | shader read;
 //     feedback   src = writer_stages, access shader write -> dst = transfer, access transfer read; copy of the
@@ -97,14 +100,26 @@ constexpr VkAccessFlags writer_access(VkPipelineStageFlags stages, bool reads) n
         VK_PIPELINE_STAGE_VERTEX_SHADER_BIT | VK_PIPELINE_STAGE_TESSELLATION_CONTROL_SHADER_BIT |
         VK_PIPELINE_STAGE_TESSELLATION_EVALUATION_SHADER_BIT | VK_PIPELINE_STAGE_GEOMETRY_SHADER_BIT |
         VK_PIPELINE_STAGE_FRAGMENT_SHADER_BIT | VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT |
-        VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR | VK_PIPELINE_STAGE_ALL_GRAPHICS_BIT |
-        VK_PIPELINE_STAGE_ALL_COMMANDS_BIT;
+        VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR | VK_PIPELINE_STAGE_TASK_SHADER_BIT_EXT |
+        VK_PIPELINE_STAGE_MESH_SHADER_BIT_EXT | VK_PIPELINE_STAGE_ALL_GRAPHICS_BIT | VK_PIPELINE_STAGE_ALL_COMMANDS_BIT;
     constexpr VkPipelineStageFlags transfer_stages = VK_PIPELINE_STAGE_TRANSFER_BIT | VK_PIPELINE_STAGE_ALL_COMMANDS_BIT;
     VkAccessFlags a = 0;
     if ((stages & shader_stages) != 0) a |= VkAccessFlags{VK_ACCESS_SHADER_WRITE_BIT} | (reads ? VkAccessFlags{VK_ACCESS_SHADER_READ_BIT} : VkAccessFlags{0});
     if ((stages & transfer_stages) != 0) a |= VkAccessFlags{VK_ACCESS_TRANSFER_WRITE_BIT} | (reads ? VkAccessFlags{VK_ACCESS_TRANSFER_READ_BIT} : VkAccessFlags{0});
     return a;
 }
+// The writer stages writer_access knows: a stage outside them would get no memory dependency at all.
+inline constexpr VkPipelineStageFlags known_writer_stages =
+    VK_PIPELINE_STAGE_VERTEX_SHADER_BIT | VK_PIPELINE_STAGE_TESSELLATION_CONTROL_SHADER_BIT |
+    VK_PIPELINE_STAGE_TESSELLATION_EVALUATION_SHADER_BIT | VK_PIPELINE_STAGE_GEOMETRY_SHADER_BIT |
+    VK_PIPELINE_STAGE_FRAGMENT_SHADER_BIT | VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT |
+    VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR | VK_PIPELINE_STAGE_TASK_SHADER_BIT_EXT |
+    VK_PIPELINE_STAGE_MESH_SHADER_BIT_EXT | VK_PIPELINE_STAGE_ALL_GRAPHICS_BIT | VK_PIPELINE_STAGE_ALL_COMMANDS_BIT |
+    VK_PIPELINE_STAGE_TRANSFER_BIT;
+// rtas's instance buffers: 256-byte aligned ranges (the largest minStorageBufferOffsetAlignment the spec allows), so
+// a frame's range can be bound as a storage buffer on any device; a slot's capacity is a multiple of 4 records.
+inline constexpr VkDeviceSize device_instance_range_alignment = 256;
+constexpr std::uint32_t round_up_records(std::uint32_t n) noexcept { return n > 0xFFFFFFFCu ? 0xFFFFFFFCu : (n + 3u) & ~3u; }
 } // namespace detail
 
 // What the engine's shader gets for one frame: shaders/rtas/instances.glsl's rtas_frame_view (push constant or
@@ -139,14 +154,17 @@ struct device_instances_input {
 // This frame's rtas-owned instance buffer (instance_buffer): a range of a device-local VkBuffer with
 // STORAGE_BUFFER | TRANSFER_DST | ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY | SHADER_DEVICE_ADDRESS usage. The
 // engine's pass writes it through `address` (rtas_store_instance), binds {buffer, offset, size} as a storage
-// buffer, or fills it with transfers (then writer_stages must include VK_PIPELINE_STAGE_TRANSFER_BIT). Valid for
-// this frame only: a later frame's call may grow it (the old buffer is retired with that frame).
+// buffer (the offset is 256-byte aligned, the spec's largest minStorageBufferOffsetAlignment; a range past the
+// device's maxStorageBufferRange, at least 2^27 bytes = 2M records, must be bound in parts or written through the
+// address), or fills it with transfers (then writer_stages must include VK_PIPELINE_STAGE_TRANSFER_BIT). One range
+// per frame: asked again in the same frame it answers the same range, and refuses a count it would have to grow
+// for. Valid for this frame only: a later frame's call may grow it (the old buffer is retired with that frame).
 struct device_instance_range {
     VkBuffer buffer = VK_NULL_HANDLE;
     VkDeviceSize offset = 0;          // of the first record in `buffer`
     VkDeviceSize size = 0;            // bytes: 64 x capacity
-    VkDeviceAddress address = 0;      // of the first record, 16-byte aligned (VUID-...-pInfos-03715)
-    std::uint32_t capacity = 0;       // records (>= the count asked for)
+    VkDeviceAddress address = 0;      // of the first record, 256-byte aligned (16 needed: VUID-...-pInfos-03715)
+    std::uint32_t capacity = 0;       // records (>= the count asked for; a multiple of 4)
 };
 
 // A frame's feedback, as the host reads it once that frame has completed.
@@ -227,6 +245,10 @@ public:
                                                           std::to_string(info.request_capacity));
         if (info.writer_stages == 0)
             return make_error(errc::invalid_argument, "device_instances: writer_stages must name at least one stage");
+        if ((info.writer_stages & ~detail::known_writer_stages) != 0)
+            return make_error(errc::invalid_argument, "device_instances: writer_stages may name shader stages and "
+                                                      "VK_PIPELINE_STAGE_TRANSFER_BIT only (got " +
+                                                          std::to_string(info.writer_stages) + ")");
 
         basic_device_instances t;
         state& s = *t.s_.operator->();
@@ -258,12 +280,14 @@ public:
         s.readback = *rb;
         if (s.readback.mapped == nullptr)
             return make_error(errc::invalid_argument, "device_instances: the allocator's readback memory is not mapped");
-        auto ib = allocate_instances(s, o.initial_instance_capacity);
+        const std::uint32_t initial_records = detail::round_up_records(o.initial_instance_capacity);
+        auto ib = allocate_instances(s, initial_records);
         if (!ib) return std::move(ib).error();
         s.instances = *ib;
-        s.instance_capacity = o.initial_instance_capacity;
+        s.instance_capacity = initial_records;
         s.slot_frames.assign(info.frames_in_flight, slot_frame{});
         s.full_upload = true; // a new table holds nothing yet
+        s.table_clear_pending = true;
         name(s);
         return t;
     }
@@ -296,6 +320,7 @@ public:
                 detail::retire_to(retire, garbage{VK_NULL_HANDLE, a, VK_NULL_HANDLE}, frame);
             s.table = *tb;
             s.full_upload = true;
+            s.table_clear_pending = true;
             ++s.stats.table_reallocations;
             name(s);
         }
@@ -312,6 +337,7 @@ public:
                 table.abandon(); // the device table never gets these runs
                 return std::move(f).error();
             }
+        if (plan.entries != 0) s.table_changed = true;
         s.regions.clear();
         VkDeviceSize src = s.table.staging.offset + staging_offset(s, slot.index);
         for (const blas_table_range& r : plan.ranges) {
@@ -338,6 +364,16 @@ public:
         if (!s.regions.empty())
             d.CmdCopyBuffer(cmd, s.table.staging.buffer, s.table.device.buffer, static_cast<std::uint32_t>(s.regions.size()),
                             s.regions.data());
+        // A new device table: the entries past the mirror's (which the full upload above wrote) become free entries
+        // (zero: stale for any handle), so a shader never reads recycled memory as an entry, and the mirror may grow
+        // into them later without an upload. Disjoint from the copy regions.
+        if (s.table_clear_pending) {
+            const VkDeviceSize from = VkDeviceSize{std::min(table.capacity(), s.table.capacity)} * sizeof(blas_table_entry);
+            const VkDeviceSize to = VkDeviceSize{s.table.capacity} * sizeof(blas_table_entry);
+            if (to > from) d.CmdFillBuffer(cmd, s.table.device.buffer, s.table.device.offset + from, to - from, 0);
+            s.table_clear_pending = false;
+            s.table_cleared_frame = frame;
+        }
         // vkCmdFillBuffer: offset and size multiples of 4 (VUID-vkCmdFillBuffer-dstOffset-00025, -size-00028).
         d.CmdFillBuffer(cmd, s.table.feedback.buffer, s.table.feedback.offset + feedback_offset(s, slot.index),
                         feedback_bytes(s.info.request_capacity, s.table.capacity), 0);
@@ -371,19 +407,30 @@ public:
         if (count == 0) return make_error(errc::invalid_argument, "device_instances::instance_buffer: count 0");
         if (auto bad = detail::check_instance_count("device_instances::instance_buffer", count, s.res.limits.max_instances))
             return std::move(*bad);
+        const bool handed = s.instances_handed && s.instances_frame == slot.frame;
+        if (handed && count > s.instance_capacity)
+            return make_error(errc::invalid_argument, "device_instances::instance_buffer: frame " +
+                                                          std::to_string(slot.frame) + "'s buffer was handed out already (" +
+                                                          std::to_string(s.instance_capacity) + " records); " +
+                                                          std::to_string(count) +
+                                                          " would grow it under the pass that writes it: ask once a frame, "
+                                                          "for the bound");
         if (count > s.instance_capacity) {
             const VkDeviceSize want = std::min<VkDeviceSize>(detail::grown(s.instance_capacity, count, s.info.options.growth_factor),
                                                              std::max<VkDeviceSize>(s.res.limits.max_instances, count));
-            if (want > std::numeric_limits<std::uint32_t>::max())
+            if (want > std::numeric_limits<std::uint32_t>::max() - 3)
                 return make_error(errc::capacity_exceeded, "device_instances::instance_buffer: capacity overflow");
-            auto ib = allocate_instances(s, static_cast<std::uint32_t>(want));
+            const std::uint32_t records = detail::round_up_records(static_cast<std::uint32_t>(want));
+            auto ib = allocate_instances(s, records);
             if (!ib) return std::move(ib).error();
             detail::retire_to(retire, garbage{VK_NULL_HANDLE, s.instances, VK_NULL_HANDLE}, slot.frame);
             s.instances = *ib;
-            s.instance_capacity = static_cast<std::uint32_t>(want);
+            s.instance_capacity = records;
             ++s.stats.instance_reallocations;
             name(s);
         }
+        s.instances_handed = true;
+        s.instances_frame = slot.frame;
         const VkDeviceSize bytes = VkDeviceSize{s.instance_capacity} * instance_record_size;
         return device_instance_range{s.instances.buffer, s.instances.offset + VkDeviceSize{slot.index} * bytes, bytes,
                                      instance_address(slot.index), s.instance_capacity};
@@ -411,13 +458,19 @@ public:
         if (in.address % instance_buffer_alignment != 0)
             return make_error(errc::invalid_argument, "device_instances::build: instance address " +
                                                           std::to_string(in.address) + " is not 16-byte aligned");
+        if (in.address == 0 && !(s.instances_handed && s.instances_frame == slot.frame))
+            return make_error(errc::out_of_order, "device_instances::build: address 0 (rtas's buffer) but instance_buffer("
+                                                  "count) was not called in frame " + std::to_string(slot.frame) +
+                                                  ": the pass has not been given this frame's buffer");
         if (in.address == 0 && in.count > s.instance_capacity)
             return make_error(errc::invalid_argument, "device_instances::build: " + std::to_string(in.count) +
                                                           " records in rtas's instance buffer, which holds " +
                                                           std::to_string(s.instance_capacity) +
                                                           " (call instance_buffer(count) first)");
         const std::uint32_t dst = slot.index;
-        const bool update = in.may_update && s.info.options.allow_update && s.has_built && !s.force_build &&
+        // No update after a table change: the source TLAS may name a BLAS freed since (destroyed once an older frame
+        // completed), and the update reads its source.
+        const bool update = in.may_update && s.info.options.allow_update && s.has_built && !s.force_build && !s.table_changed &&
                             in.count == s.last_count &&
                             (s.info.options.rebuild_every == 0 || s.chain < s.info.options.rebuild_every);
         const VkAccelerationStructureBuildSizesInfoKHR& sizes = s.res.sizes.get(*s.d, s.info.options, in.count);
@@ -457,6 +510,8 @@ public:
         // Bookkeeping.
         s.slot_frames[slot.index].copied = true;
         s.chain = update ? s.chain + 1 : 0;
+        s.table_changed = false;
+        s.previous_build = {s.has_built, s.built_frame, s.last_built};
         s.has_built = true;
         s.force_build = false;
         s.built_frame = slot.frame;
@@ -502,7 +557,16 @@ public:
             if (f.frame == frame) f = slot_frame{};
         if (s.hole_built && s.hole_frame == frame) s.hole_built = false;
         if (s.has_table_frame && s.table_frame == frame) s.table_frame_abandoned = true;
-        if (s.has_built && s.built_frame == frame) s.force_build = true;
+        if (s.table_cleared_frame == frame && !s.table_clear_pending) s.table_clear_pending = true;
+        if (s.has_built && s.built_frame == frame) {
+            // Its TLAS was never built: tlas() answers the build before it (none when that wrote the same TLAS).
+            s.force_build = true;
+            s.table_changed = true;
+            const previous p = s.previous_build;
+            s.has_built = p.has_built && p.last_built != s.last_built;
+            s.built_frame = p.built_frame;
+            s.last_built = p.last_built;
+        }
     }
 
     // The TLAS of the last build (VK_NULL_HANDLE before the first).
@@ -525,6 +589,11 @@ private:
         allocation feedback{}; // frames x feedback_stride, device-local
         std::uint32_t capacity = 0;
         VkDeviceSize feedback_stride = 0;
+    };
+    struct previous {
+        bool has_built = false;
+        std::uint64_t built_frame = 0;
+        std::uint32_t last_built = 0;
     };
     struct slot_frame {
         std::uint64_t frame = 0; // the frame that last recorded the table into this slot
@@ -555,6 +624,12 @@ private:
         std::uint32_t last_built = 0;
         std::uint32_t last_count = 0;
         std::uint32_t chain = 0;                // updates since the last full build
+        bool table_changed = false;             // entries uploaded since the last build (no update then)
+        bool table_clear_pending = false;       // a new device table whose tail is not zeroed yet
+        std::uint64_t table_cleared_frame = 0;  // the frame that recorded the zeroing
+        bool instances_handed = false;          // instance_buffer() answered in instances_frame
+        std::uint64_t instances_frame = 0;
+        previous previous_build{};              // restored when the build after it is abandoned
         device_instances_stats stats{};
     };
 
@@ -617,7 +692,7 @@ private:
     }
     static result<allocation> allocate_instances(state& s, std::uint32_t capacity) {
         return s.alloc->allocate({VkDeviceSize{capacity} * instance_record_size * s.info.frames_in_flight,
-                                  instance_buffer_alignment, memory_kind::device_instances});
+                                  detail::device_instance_range_alignment, memory_kind::device_instances});
     }
     static void name(const state& s) noexcept {
         detail::set_object_name(*s.d, VK_OBJECT_TYPE_BUFFER, detail::object_handle(s.table.device.buffer), "rtas device blas table");
