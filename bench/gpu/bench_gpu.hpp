@@ -32,6 +32,7 @@
 #include <rtas/vulkan/blas_builder.hpp>
 #include <rtas/vulkan/dispatch.hpp>
 #include <rtas/vulkan/features.hpp>
+#include <rtas/vulkan/manager_types.hpp>
 #include <rtas/vulkan/memory.hpp>
 #include <rtas/vulkan/tlas_builder.hpp>
 #include <rtas_support/vk_support.hpp>
@@ -414,6 +415,20 @@ struct frame_object {
 struct frame_draw_list {
     std::vector<frame_object> objects;
 };
+
+// The manager of a measured steady frame over n instances: two frames in flight, no compaction (no BLAS address
+// changes while measuring), a budget that builds the whole scene at once, the TLAS read by the ray-tracing stage
+// on a device without ray query (compute otherwise).
+inline rtas::vk::manager_create_info steady_manager_info(const context& c, std::uint32_t n) {
+    rtas::vk::manager_create_info info;
+    info.frames_in_flight = 2;
+    info.compaction = false;
+    info.budget = {.max_builds = 1024, .max_triangles = 1u << 24, .max_bytes = 1ull << 32};
+    info.tlas.initial_instance_capacity = n;
+    info.tlas.reader_stages = c.ray_tracing_pipeline && !c.ray_query ? VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR
+                                                                     : VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
+    return info;
+}
 
 // ------------------------------------------------------------------------------------------------- sections
 

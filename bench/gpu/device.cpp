@@ -136,13 +136,7 @@ void bench_device(context& c, const options& opt, std::span<const std::uint32_t>
                                  device_path::retained_static, device_path::retained_all}) {
             const bool retained = path == device_path::retained_static || path == device_path::retained_all;
             const bool device = path == device_path::device || path == device_path::device_idle;
-            rtas::vk::manager_create_info info;
-            info.frames_in_flight = 2;
-            info.compaction = false; // steady state: no BLAS address changes while measuring
-            info.budget = {.max_builds = 1024, .max_triangles = 1u << 24, .max_bytes = 1ull << 32};
-            info.tlas.initial_instance_capacity = n;
-            info.tlas.reader_stages = c.ray_tracing_pipeline && !c.ray_query ? VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR
-                                                                             : VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
+            rtas::vk::manager_create_info info = steady_manager_info(c, n);
             info.packer = {.coalesce = false, .spatial_order = false};
             info.device_instances.enabled = device;
             info.device_instances.initial_instance_capacity = n;

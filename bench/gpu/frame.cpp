@@ -55,13 +55,7 @@ void bench_frame(context& c, const options& opt, std::uint32_t n, std::uint32_t 
     for (frame_path path :
          {frame_path::draw_list_defaults, frame_path::draw_list_plain, frame_path::retained, frame_path::retained_all}) {
         const bool retained = path == frame_path::retained || path == frame_path::retained_all;
-        rtas::vk::manager_create_info info;
-        info.frames_in_flight = 2;
-        info.compaction = false; // steady state: no BLAS address changes while measuring
-        info.budget = {.max_builds = 1024, .max_triangles = 1u << 24, .max_bytes = 1ull << 32};
-        info.tlas.initial_instance_capacity = n;
-        info.tlas.reader_stages = c.ray_tracing_pipeline && !c.ray_query ? VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR
-                                                                         : VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT;
+        rtas::vk::manager_create_info info = steady_manager_info(c, n);
         if (path == frame_path::draw_list_plain) info.packer = {.coalesce = false, .spatial_order = false};
         auto rt = must(rtas::vk::manager::create(c.d, info), "manager::create");
         frame_draw_list draw;

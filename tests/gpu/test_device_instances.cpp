@@ -424,6 +424,19 @@ void run(std::uint32_t in_flight) {
 
 } // namespace
 
+// Frames of the draw-list path until every mesh of `dl` is built (and compacted) and the manager has settled.
+void settle(rtas::vk::manager& m, scn::frame_loop& loop, const scn::draw_list& dl) {
+    for (int f = 0; f < 40 && (f < 3 || !m.settled()); ++f) {
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(m.begin_frame(loop.frame(), loop.completed()).has_value());
+        (void)m.pump(cmd);
+        REQUIRE(m.build_tlas(cmd, dl).has_value());
+        loop.submit();
+    }
+    loop.wait_all();
+    REQUIRE(m.settled());
+}
+
 TEST_CASE("device path: two frames in flight") { run(2); }
 TEST_CASE("device path: three frames in flight") { run(3); }
 
@@ -444,16 +457,7 @@ TEST_CASE("device path: the device-written TLAS traces hit for hit as the draw-l
         writer w(2, 64);
         const auto rays = scn::cell_rays(4, 4);
         tracer device_trace(static_cast<std::uint32_t>(rays.size())), list_trace(static_cast<std::uint32_t>(rays.size()));
-        // Settle: every mesh built (and compacted) through the draw-list path.
-        for (int f = 0; f < 40 && (f < 3 || !m.settled()); ++f) {
-            VkCommandBuffer cmd = loop.begin();
-            REQUIRE(m.begin_frame(loop.frame(), loop.completed()).has_value());
-            (void)m.pump(cmd);
-            REQUIRE(m.build_tlas(cmd, dl).has_value());
-            loop.submit();
-        }
-        loop.wait_all();
-        REQUIRE(m.settled());
+        settle(m, loop, dl); // every mesh built (and compacted) through the draw-list path
         // One frame of each path, same scene; the device path from the engine's own instance buffer (the mirror).
         {
             VkCommandBuffer cmd = loop.begin();
@@ -521,15 +525,7 @@ TEST_CASE("device path: rtas's instance buffer filled by the engine's copy (writ
         writer w(2, 64);
         const auto rays = scn::cell_rays(3, 3);
         tracer device_trace(static_cast<std::uint32_t>(rays.size()));
-        for (int f = 0; f < 40 && (f < 3 || !m.settled()); ++f) {
-            VkCommandBuffer cmd = loop.begin();
-            REQUIRE(m.begin_frame(loop.frame(), loop.completed()).has_value());
-            (void)m.pump(cmd);
-            REQUIRE(m.build_tlas(cmd, dl).has_value());
-            loop.submit();
-        }
-        loop.wait_all();
-        REQUIRE(m.settled());
+        settle(m, loop, dl);
         for (int f = 0; f < 3; ++f) { // three device frames: the buffer of each slot, and one slot reused
             VkCommandBuffer cmd = loop.begin();
             REQUIRE(m.begin_frame(loop.frame(), loop.completed()).has_value());
