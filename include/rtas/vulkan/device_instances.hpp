@@ -91,31 +91,29 @@
 namespace rtas::vk {
 
 namespace detail {
-// The access types the engine's writer stages perform on the table, the feedback and the instances: shader reads
-// and writes for its shader stages, transfer reads and writes for VK_PIPELINE_STAGE_TRANSFER_BIT (an engine that
-// fills the instance buffer with copies). Only bits some stage of the mask supports
-// (VUID-vkCmdPipelineBarrier-srcAccessMask-02815, -dstAccessMask-02816).
-constexpr VkAccessFlags writer_access(VkPipelineStageFlags stages, bool reads) noexcept {
-    constexpr VkPipelineStageFlags shader_stages =
-        VK_PIPELINE_STAGE_VERTEX_SHADER_BIT | VK_PIPELINE_STAGE_TESSELLATION_CONTROL_SHADER_BIT |
-        VK_PIPELINE_STAGE_TESSELLATION_EVALUATION_SHADER_BIT | VK_PIPELINE_STAGE_GEOMETRY_SHADER_BIT |
-        VK_PIPELINE_STAGE_FRAGMENT_SHADER_BIT | VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT |
-        VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR | VK_PIPELINE_STAGE_TASK_SHADER_BIT_EXT |
-        VK_PIPELINE_STAGE_MESH_SHADER_BIT_EXT | VK_PIPELINE_STAGE_ALL_GRAPHICS_BIT | VK_PIPELINE_STAGE_ALL_COMMANDS_BIT;
-    constexpr VkPipelineStageFlags transfer_stages = VK_PIPELINE_STAGE_TRANSFER_BIT | VK_PIPELINE_STAGE_ALL_COMMANDS_BIT;
-    VkAccessFlags a = 0;
-    if ((stages & shader_stages) != 0) a |= VkAccessFlags{VK_ACCESS_SHADER_WRITE_BIT} | (reads ? VkAccessFlags{VK_ACCESS_SHADER_READ_BIT} : VkAccessFlags{0});
-    if ((stages & transfer_stages) != 0) a |= VkAccessFlags{VK_ACCESS_TRANSFER_WRITE_BIT} | (reads ? VkAccessFlags{VK_ACCESS_TRANSFER_READ_BIT} : VkAccessFlags{0});
-    return a;
-}
-// The writer stages writer_access knows: a stage outside them would get no memory dependency at all.
-inline constexpr VkPipelineStageFlags known_writer_stages =
+// The writer stages rtas can give a memory dependency: shader stages (shader reads and writes) and transfers (an
+// engine that fills the instance buffer with copies). Any other stage is refused at create: it would get none.
+inline constexpr VkPipelineStageFlags writer_shader_stages =
     VK_PIPELINE_STAGE_VERTEX_SHADER_BIT | VK_PIPELINE_STAGE_TESSELLATION_CONTROL_SHADER_BIT |
     VK_PIPELINE_STAGE_TESSELLATION_EVALUATION_SHADER_BIT | VK_PIPELINE_STAGE_GEOMETRY_SHADER_BIT |
     VK_PIPELINE_STAGE_FRAGMENT_SHADER_BIT | VK_PIPELINE_STAGE_COMPUTE_SHADER_BIT |
     VK_PIPELINE_STAGE_RAY_TRACING_SHADER_BIT_KHR | VK_PIPELINE_STAGE_TASK_SHADER_BIT_EXT |
-    VK_PIPELINE_STAGE_MESH_SHADER_BIT_EXT | VK_PIPELINE_STAGE_ALL_GRAPHICS_BIT | VK_PIPELINE_STAGE_ALL_COMMANDS_BIT |
-    VK_PIPELINE_STAGE_TRANSFER_BIT;
+    VK_PIPELINE_STAGE_MESH_SHADER_BIT_EXT | VK_PIPELINE_STAGE_ALL_GRAPHICS_BIT | VK_PIPELINE_STAGE_ALL_COMMANDS_BIT;
+inline constexpr VkPipelineStageFlags writer_transfer_stages =
+    VK_PIPELINE_STAGE_TRANSFER_BIT | VK_PIPELINE_STAGE_ALL_COMMANDS_BIT;
+inline constexpr VkPipelineStageFlags known_writer_stages = writer_shader_stages | writer_transfer_stages;
+
+// The access types the engine's writer stages perform on the table, the feedback and the instances: shader reads
+// and writes for its shader stages, transfer reads and writes for its transfer stages. Only bits some stage of the
+// mask supports (VUID-vkCmdPipelineBarrier-srcAccessMask-02815, -dstAccessMask-02816).
+constexpr VkAccessFlags writer_access(VkPipelineStageFlags stages, bool reads) noexcept {
+    VkAccessFlags a = 0;
+    if ((stages & writer_shader_stages) != 0)
+        a |= VkAccessFlags{VK_ACCESS_SHADER_WRITE_BIT} | (reads ? VkAccessFlags{VK_ACCESS_SHADER_READ_BIT} : VkAccessFlags{0});
+    if ((stages & writer_transfer_stages) != 0)
+        a |= VkAccessFlags{VK_ACCESS_TRANSFER_WRITE_BIT} | (reads ? VkAccessFlags{VK_ACCESS_TRANSFER_READ_BIT} : VkAccessFlags{0});
+    return a;
+}
 // rtas's instance buffers: 256-byte aligned ranges (the largest minStorageBufferOffsetAlignment the spec allows), so
 // a frame's range can be bound as a storage buffer on any device; a slot's capacity is a multiple of 4 records.
 inline constexpr VkDeviceSize device_instance_range_alignment = 256;
@@ -224,9 +222,13 @@ struct device_instances_stats {
 template <allocator Allocator>
 class basic_device_instances {
 public:
-    // Bytes of one slot's feedback: 16 bytes of counters, 8 per request, 4 per 32 table entries.
+    // Bytes of one slot's counters and request list: 16 bytes of counters, 8 per request (what the readback gets).
+    static constexpr VkDeviceSize counters_and_requests_bytes(std::uint32_t request_capacity) noexcept {
+        return 16 + VkDeviceSize{8} * request_capacity;
+    }
+    // Bytes of one slot's feedback: the counters and requests, then 4 per 32 table entries (the dedup bitmap).
     static constexpr VkDeviceSize feedback_bytes(std::uint32_t request_capacity, std::uint32_t table_capacity) noexcept {
-        return 16 + VkDeviceSize{8} * request_capacity + VkDeviceSize{4} * ((VkDeviceSize{table_capacity} + 31) / 32);
+        return counters_and_requests_bytes(request_capacity) + VkDeviceSize{4} * ((VkDeviceSize{table_capacity} + 31) / 32);
     }
 
     // Validates the create-info; allocates the table (initial_table_capacity entries), staging, feedback,
@@ -636,7 +638,7 @@ private:
     basic_device_instances() = default;
 
     static VkDeviceSize readback_bytes(const device_instances_create_info& info) noexcept {
-        return 16 + VkDeviceSize{8} * info.request_capacity;
+        return counters_and_requests_bytes(info.request_capacity);
     }
     static VkDeviceSize staging_offset(const state& s, std::uint32_t slot) noexcept {
         return VkDeviceSize{slot} * s.table.capacity * sizeof(blas_table_entry);

@@ -428,11 +428,13 @@ public:
         return s_->device.record(cmd, *slot, s_->cache, *s_->ring);
     }
 
-    // This frame's rtas-owned instance buffer for `count` records (device_instance_range: buffer, offset, size, a
-    // 16-byte aligned device address, capacity >= count; STORAGE_BUFFER | TRANSFER_DST | AS build input | device
-    // address usage), for the engine's pass to write (through the address, a storage-buffer binding, or transfers
-    // with device_instances.writer_stages including TRANSFER); build_tlas_device with address 0 builds from it. Grows as needed (the old buffer retired with the frame). Errors: as record_blas_table's,
-    // errc::out_of_order before this frame's record_blas_table, errc::invalid_argument for count 0,
+    // This frame's rtas-owned instance buffer for `count` records (device_instance_range: buffer, a 256-byte
+    // aligned offset and device address, size, capacity >= count; STORAGE_BUFFER | TRANSFER_DST | AS build input |
+    // device address usage), for the engine's pass to write (through the address, a storage-buffer binding, or
+    // transfers with device_instances.writer_stages including TRANSFER); build_tlas_device with address 0 builds from
+    // it. One range per frame: asked again it answers the same range. Grows as needed (the old buffer retired with
+    // the frame). Errors: as record_blas_table's, errc::out_of_order before this frame's record_blas_table,
+    // errc::invalid_argument for count 0 or for a count this frame's range would have to grow for,
     // errc::capacity_exceeded past maxInstanceCount.
     result<device_instance_range> device_instance_buffer(std::uint32_t count) {
         if (auto e = device_call_error("device_instance_buffer")) return std::move(*e);
@@ -443,11 +445,11 @@ public:
 
     // The device path's TLAS for this frame, from the `in.count` records the engine's pass wrote at `in.address`
     // (0: rtas's buffer, device_instance_buffer): the barrier from the pass's writes to the build's reads, the build
-    // (an update only with in.may_update, device_instances.allow_update, the same count as the last build and fewer
-    // than rebuild_every updates chained), the reader barrier (tlas.reader_stages), and the copy of this frame's
+    // (an update only with in.may_update, device_instances.allow_update, the same count as the last build, no table
+    // entry uploaded since it and fewer than rebuild_every updates chained), the reader barrier (tlas.reader_stages), and the copy of this frame's
     // feedback for a later device_feedback(). tlas() and write_descriptor answer it. Call after record_blas_table
     // and the pass. Errors, nothing recorded: errc::out_of_order (outside a frame, no record_blas_table this frame,
-    // this frame has a TLAS already: one TLAS path per frame), errc::invalid_argument (not enabled, null cmd, count
+    // address 0 without this frame's device_instance_buffer, this frame has a TLAS already: one TLAS path per frame), errc::invalid_argument (not enabled, null cmd, count
     // 0, an address not 16-byte aligned: VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03715, more records than
     // rtas's buffer holds), errc::capacity_exceeded (past maxInstanceCount), the allocator's.
     result<tlas_report> build_tlas_device(VkCommandBuffer cmd, const device_instances_input& in) {
