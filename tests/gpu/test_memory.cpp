@@ -236,6 +236,78 @@ TEST_CASE("an injected vkAllocateMemory failure returns out_of_device_memory and
     destroy(mesh);
 }
 
+TEST_CASE("record_builds into a kept vector: appended after what it holds, no reallocation, rollback in place") {
+    auto& c = counts();
+    using ring_t = rtas::basic_deferred_delete<rv::garbage, rv::garbage_deleter<rv::block_allocator>>;
+    // Scratch blocks of one byte: every scratch request is a dedicated block, so a batch that grows the scratch
+    // makes exactly one vkAllocateMemory, which the test can fail (the structures' storage block is kept).
+    auto b = make({.scratch_block_size = 1});
+    auto builder_r = rv::blas_builder::create(counting_dispatch(), b);
+    REQUIRE(builder_r);
+    auto builder = std::move(builder_r).value();
+    ring_t ring({}, {&counting_dispatch(), &b});
+    std::vector<surface_data> s{quad_grid(0, 0, 1, 1, 0, 2, rtas::index_type::u32)};
+    auto mesh = upload_mesh(s);
+    // The input in the middle has no surfaces: it fails alone, at its own place after the held results.
+    const std::vector<rv::blas_build_input> inputs{{mesh.surfaces}, {{}}, {mesh.surfaces}};
+
+    std::vector<rtas::result<rv::blas_object>> out;
+    out.emplace_back(rtas::make_error(errc::invalid_argument, "held"));
+    VkCommandBuffer cmd = begin_commands();
+    builder.record_builds(cmd, inputs, 1, ring, out);
+    REQUIRE(out.size() == 4);
+    CHECK(out[0].error().message == "held");
+    REQUIRE(out[1].has_value());
+    REQUIRE(out[3].has_value());
+    CHECK(out[1]->handle != out[3]->handle);
+    CHECK(out[2].code() == errc::invalid_argument);
+    CHECK(out[2].error().message.find("blas input 1") != std::string::npos);
+    // The same batch by the returning overload: the same sizes.
+    auto returned = builder.record_builds(cmd, inputs, 1, ring);
+    REQUIRE(returned.size() == 3);
+    REQUIRE(returned[0].has_value());
+    CHECK(returned[0]->size == out[1]->size);
+    CHECK(returned[0]->build_scratch_size == out[1]->build_scratch_size);
+    CHECK(returned[1].code() == errc::invalid_argument);
+    submit_and_wait(cmd);
+    for (auto& r : returned)
+        if (r) builder.retire(*r, 1, ring);
+    std::vector<rv::blas_object> kept;
+    for (auto& r : out)
+        if (r) kept.push_back(*r);
+
+    // Cleared and refilled by a batch no larger: the vector's storage is reused.
+    out.clear();
+    const auto* storage = out.data();
+    cmd = begin_commands();
+    builder.record_builds(cmd, inputs, 2, ring, out);
+    CHECK(out.data() == storage);
+    REQUIRE(out.size() == 3);
+    CHECK((out[0].has_value() && out[2].has_value() && !out[1].has_value()));
+
+    // A batch that must grow the scratch, which fails: only the appended results get the error, the structures
+    // made for them are gone at once, the held results are untouched and nothing is recorded.
+    const std::vector<rv::blas_build_input> wider(4, rv::blas_build_input{mesh.surfaces});
+    const VkAccelerationStructureKHR held0 = out[0]->handle, held2 = out[2]->handle;
+    const std::uint64_t live = b.stats().live_ranges;
+    const int builds = c.cmd_build;
+    c.fail_allocate_memory = 1;
+    builder.record_builds(cmd, wider, 2, ring, out);
+    CHECK(c.fail_allocate_memory == 0);
+    CHECK(c.cmd_build == builds);
+    REQUIRE(out.size() == 7);
+    for (std::size_t i = 3; i < 7; ++i) CHECK(out[i].code() == errc::out_of_device_memory);
+    CHECK(out[0]->handle == held0);
+    CHECK(out[2]->handle == held2);
+    CHECK(b.stats().live_ranges == live);
+    submit_and_wait(cmd);
+    for (auto& r : out)
+        if (r) builder.retire(*r, 2, ring);
+    for (auto& o : kept) builder.retire(o, 2, ring);
+    ring.flush();
+    destroy(mesh);
+}
+
 TEST_CASE("1,000 BLAS through block_allocator: a few device allocations, ranges reused after retirement") {
     auto& c = counts();
     using ring_t = rtas::basic_deferred_delete<rv::garbage, rv::garbage_deleter<rv::block_allocator>>;

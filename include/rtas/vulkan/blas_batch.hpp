@@ -184,14 +184,17 @@ public:
         return {};
     }
 
-    // Fills a batch of `count` inputs: forgets the last one; for each input a value-initialised T is placed in out[i]
-    // and add(i, that T) fills it, returning result<void> (a bad input fails alone: its out[i] becomes the error;
-    // add opens and adds its job); then place_scratch. Returns whether there is anything to record: false when no
-    // input was valid, or when the scratch could not be had; then every added job's output gets that error after
-    // undo(job) ran (the batch's rollback), and the batch is empty.
+    // Fills a batch of `count` inputs: forgets the last one; for each input a value-initialised T is appended to
+    // `out` at out[base + i] (base: out's size on entry; what it held is not touched) and add(i, that T) fills it,
+    // returning result<void> (a bad input fails alone: its result becomes the error; add opens and adds its job);
+    // then place_scratch. `out` grows at least geometrically, so a vector kept and cleared between batches stops
+    // allocating. Returns whether there is anything to record: false when no input was valid, or when the scratch
+    // could not be had; then every added job's result gets that error after undo(job) ran (the batch's rollback),
+    // and the batch is empty.
     template <class T, class Add, class Undo, class Ring>
     bool fill(std::vector<result<T>>& out, std::size_t count, Add&& add, Undo&& undo, std::uint64_t frame, Ring& ring) {
-        out.reserve(count);
+        const std::size_t base = out.size();
+        if (out.capacity() - base < count) out.reserve(std::max(base + count, 2 * out.capacity()));
         begin();
         for (std::size_t i = 0; i < count; ++i) {
             result<T>& r = out.emplace_back(std::in_place);
@@ -202,7 +205,7 @@ public:
         if (placed) return true;
         for (blas_job& j : jobs()) {
             undo(j);
-            out[j.output] = rtas::error(placed.error());
+            out[base + j.output] = rtas::error(placed.error());
         }
         s_->job_count = 0;
         s_->geometry_count = 0;

@@ -4,7 +4,8 @@
 // Batched bottom-level acceleration-structure builds recorded into the caller's command buffer.
 //
 //   record_builds       one vkCmdBuildAccelerationStructuresKHR for a whole batch of new BLAS, one persistent
-//                       scratch buffer with each build at its own aligned offset, one barrier before and one after
+//                       scratch buffer with each build at its own aligned offset, one barrier before and one after;
+//                       the results returned, or appended to the caller's vector (kept across batches: no allocation)
 //   record_refits       MODE_UPDATE (src = dst) of deformable BLAS, with a full rebuild every N updates
 //   record_compactions  non-blocking compaction (basic_blas_compactor, rtas/vulkan/blas_compactor.hpp): polls the
 //                       compacted-size queries of earlier batches, copies ready ones with MODE_COMPACT
@@ -107,17 +108,28 @@ public:
     template <garbage_ring Ring>
     std::vector<result<blas_object>> record_builds(VkCommandBuffer cmd, std::span<const blas_build_input> inputs,
                                                    std::uint64_t frame, Ring& ring) {
-        RTAS_ASSERT(s_.d != nullptr, "blas_builder used before create()");
         std::vector<result<blas_object>> out;
+        record_builds(cmd, inputs, frame, ring, out);
+        return out;
+    }
+    // The same, with the results appended to `out` (one per input, in order, after what `out` already holds, which
+    // is not touched) instead of returned in a new vector. A caller that keeps `out` from batch to batch and clears
+    // it once it has taken the objects makes no host allocation for the results in steady state. (A fresh vector
+    // of a batch's results is a heap allocation of over a kilobyte, which glibc's malloc serves only after merging
+    // every small block freed since the last such request, the driver's destroyed objects included.)
+    template <garbage_ring Ring>
+    void record_builds(VkCommandBuffer cmd, std::span<const blas_build_input> inputs, std::uint64_t frame, Ring& ring,
+                       std::vector<result<blas_object>>& out) {
+        RTAS_ASSERT(s_.d != nullptr, "blas_builder used before create()");
+        const std::size_t base = out.size();
         auto add = [&](std::size_t i, blas_object& obj) { return add_build(inputs[i], i, frame, obj); };
         // On failure nothing was recorded: the new structures were never used by the GPU and go at once.
-        auto undo = [&](const detail::blas_job& j) { destroy_unused(*out[j.output]); };
-        if (!s_.batch.fill(out, inputs.size(), add, undo, frame, ring)) return out;
-        for (const detail::blas_job& j : s_.batch.jobs()) s_.compactor.record_reset(cmd, *out[j.output]);
+        auto undo = [&](const detail::blas_job& j) { destroy_unused(*out[base + j.output]); };
+        if (!s_.batch.fill(out, inputs.size(), add, undo, frame, ring)) return;
+        for (const detail::blas_job& j : s_.batch.jobs()) s_.compactor.record_reset(cmd, *out[base + j.output]);
         s_.batch.record(cmd, s_.info.input_src_stages, s_.info.input_src_access);
-        for (const detail::blas_job& j : s_.batch.jobs()) s_.compactor.record_size_query(cmd, *out[j.output]);
+        for (const detail::blas_job& j : s_.batch.jobs()) s_.compactor.record_size_query(cmd, *out[base + j.output]);
         s_.builds += s_.batch.jobs().size();
-        return out;
     }
 
     // Records one batch of refits: barrier (refit_src_stages -> AS build), one vkCmdBuildAccelerationStructuresKHR

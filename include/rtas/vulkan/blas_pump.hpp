@@ -283,7 +283,9 @@ private:
                 in.name = build_names_.emplace_back("rtas blas " + (e->debug_name.empty() ? e->name() : e->debug_name));
             build_inputs_.push_back(in);
         }
-        auto results = p.blas.record_builds(cmd, build_inputs_, p.frame, p.ring);
+        std::vector<result<blas_object>>& results = build_results_;
+        results.clear(); // the objects of the last slice went to the cache (or were retired)
+        p.blas.record_builds(cmd, build_inputs_, p.frame, p.ring, results);
         for (std::size_t i = 0; i < results.size(); ++i) {
             const build_job& j = slice_[i];
             if (results[i]) {
@@ -332,6 +334,7 @@ private:
     std::vector<surface_desc> deformed_;
     std::vector<build_job> slice_;
     std::vector<blas_build_input> build_inputs_;
+    std::vector<result<blas_object>> build_results_; // kept for its capacity: no allocation per slice
     std::vector<std::string> build_names_;      // debug names the build inputs view
     std::vector<written_blas> written_;         // BLAS this frame wrote (abandon)
     std::vector<surface_desc> written_surfaces_;
