@@ -386,6 +386,10 @@ void bench_blas_limit(context& c, const options& opt, const std::string& name, s
     std::vector<double> r_rec, r_gpu, l_rec, l_gpu;
     std::vector<record_profile> r_prof, l_prof;
     std::vector<double> ro_rtas, ro_limit;
+    // rtas's results go into one vector kept across calls (the overload that appends), as the limit keeps its
+    // working vectors: a fresh vector per call would be the first large heap allocation after the driver's
+    // destroys, and glibc's malloc merges every small block freed since then before it serves it.
+    std::vector<rtas::result<rtas::vk::blas_object>> objs;
     std::uint64_t frame = 1;
     {
         auto ring = make_ring(c, alloc);
@@ -402,9 +406,10 @@ void bench_blas_limit(context& c, const options& opt, const std::string& name, s
                     ts_begin(c, 0);
                     g_drv = {};
                     suballoc_ms = 0;
+                    objs.clear();
                     const auto r0 = clock_type::now();
-                    auto objs = pass == 0 ? builder.record_builds(c.cmd, inputs, frame, ring)
-                                          : tbuilder.record_builds(c.cmd, inputs, frame, tring);
+                    if (pass == 0) builder.record_builds(c.cmd, inputs, frame, ring, objs);
+                    else tbuilder.record_builds(c.cmd, inputs, frame, tring, objs);
                     const double rec = ms_since(r0);
                     ts_end(c, 0);
                     submit_wait(c);
@@ -449,8 +454,9 @@ void bench_blas_limit(context& c, const options& opt, const std::string& name, s
         // is ever executed, so the structures go at once.
         for (int round = 0; round < opt.record_rounds + 1; ++round) {
             begin(c);
+            objs.clear();
             const auto r0 = clock_type::now();
-            auto objs = builder.record_builds(c.cmd, inputs, frame, ring);
+            builder.record_builds(c.cmd, inputs, frame, ring, objs);
             const double rec = ms_since(r0);
             check(vkEndCommandBuffer(c.cmd), "vkEndCommandBuffer");
             for (auto& o : objs)
