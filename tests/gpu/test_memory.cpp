@@ -25,6 +25,13 @@ rv::block_allocator make(const rv::block_allocator_create_info& ci = {}, const r
     return std::move(a).value();
 }
 constexpr VkDeviceSize KiB = 1024, MiB = 1024 * 1024;
+using ring_t = rtas::basic_deferred_delete<rv::garbage, rv::garbage_deleter<rv::block_allocator>>;
+// A BLAS builder on the counting dispatch that takes its memory from `a`.
+rv::blas_builder make_builder(rv::block_allocator& a) {
+    auto r = rv::blas_builder::create(counting_dispatch(), a);
+    REQUIRE(r);
+    return std::move(r).value();
+}
 } // namespace
 
 static_assert(rv::allocator<rv::block_allocator>);
@@ -211,11 +218,8 @@ TEST_CASE("an injected vkAllocateMemory failure returns out_of_device_memory and
     CHECK(a.stats().live_ranges == 0);
 
     // Through the BLAS builder: every input fails with the same code, nothing is recorded, the next batch works.
-    using ring_t = rtas::basic_deferred_delete<rv::garbage, rv::garbage_deleter<rv::block_allocator>>;
     auto b = make();
-    auto builder_r = rv::blas_builder::create(counting_dispatch(), b);
-    REQUIRE(builder_r);
-    auto builder = std::move(builder_r).value();
+    auto builder = make_builder(b);
     ring_t ring({}, {&counting_dispatch(), &b});
     std::vector<surface_data> s{quad_grid(0, 0, 1, 1, 0, 2, rtas::index_type::u32)};
     auto mesh = upload_mesh(s);
@@ -238,13 +242,10 @@ TEST_CASE("an injected vkAllocateMemory failure returns out_of_device_memory and
 
 TEST_CASE("record_builds into a kept vector: appended after what it holds, no reallocation, rollback in place") {
     auto& c = counts();
-    using ring_t = rtas::basic_deferred_delete<rv::garbage, rv::garbage_deleter<rv::block_allocator>>;
     // Scratch blocks of one byte: every scratch request is a dedicated block, so a batch that grows the scratch
     // makes exactly one vkAllocateMemory, which the test can fail (the structures' storage block is kept).
     auto b = make({.scratch_block_size = 1});
-    auto builder_r = rv::blas_builder::create(counting_dispatch(), b);
-    REQUIRE(builder_r);
-    auto builder = std::move(builder_r).value();
+    auto builder = make_builder(b);
     ring_t ring({}, {&counting_dispatch(), &b});
     std::vector<surface_data> s{quad_grid(0, 0, 1, 1, 0, 2, rtas::index_type::u32)};
     auto mesh = upload_mesh(s);
@@ -310,12 +311,9 @@ TEST_CASE("record_builds into a kept vector: appended after what it holds, no re
 
 TEST_CASE("1,000 BLAS through block_allocator: a few device allocations, ranges reused after retirement") {
     auto& c = counts();
-    using ring_t = rtas::basic_deferred_delete<rv::garbage, rv::garbage_deleter<rv::block_allocator>>;
     // Keep emptied blocks (the default keeps one per kind) so the second thousand can reuse the first's ranges.
     auto a = make({.empty_blocks_kept = 8});
-    auto builder_r = rv::blas_builder::create(counting_dispatch(), a);
-    REQUIRE(builder_r);
-    auto builder = std::move(builder_r).value();
+    auto builder = make_builder(a);
     ring_t ring({}, {&counting_dispatch(), &a});
 
     // One mesh of 968 triangles (22 x 22 quads, u16) shared by all 1,000 BLAS, about 100 MB of BLAS storage in all,
