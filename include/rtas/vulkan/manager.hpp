@@ -446,12 +446,13 @@ public:
     // The device path's TLAS for this frame, from the `in.count` records the engine's pass wrote at `in.address`
     // (0: rtas's buffer, device_instance_buffer): the barrier from the pass's writes to the build's reads, the build
     // (an update only with in.may_update, device_instances.allow_update, the same count as the last build, no table
-    // entry uploaded since it and fewer than rebuild_every updates chained), the reader barrier (tlas.reader_stages), and the copy of this frame's
-    // feedback for a later device_feedback(). tlas() and write_descriptor answer it. Call after record_blas_table
-    // and the pass. Errors, nothing recorded: errc::out_of_order (outside a frame, no record_blas_table this frame,
-    // address 0 without this frame's device_instance_buffer, this frame has a TLAS already: one TLAS path per frame), errc::invalid_argument (not enabled, null cmd, count
-    // 0, an address not 16-byte aligned: VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03715, more records than
-    // rtas's buffer holds), errc::capacity_exceeded (past maxInstanceCount), the allocator's.
+    // entry uploaded since it and fewer than rebuild_every updates chained), the reader barrier
+    // (tlas.reader_stages), and the copy of this frame's feedback for a later device_feedback(). tlas() and
+    // write_descriptor answer it. Call after record_blas_table and the pass. Errors, nothing recorded:
+    // errc::out_of_order (outside a frame, no record_blas_table this frame, address 0 without this frame's
+    // device_instance_buffer, this frame has a TLAS already: one TLAS path per frame), errc::invalid_argument (not
+    // enabled, null cmd, count 0, an address not 16-byte aligned: VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03715,
+    // more records than rtas's buffer holds), errc::capacity_exceeded (past maxInstanceCount), the allocator's.
     result<tlas_report> build_tlas_device(VkCommandBuffer cmd, const device_instances_input& in) {
         if (auto e = device_call_error("build_tlas_device")) return std::move(*e);
         if (s_->current_tlas != VK_NULL_HANDLE)
