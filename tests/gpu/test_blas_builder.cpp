@@ -456,6 +456,10 @@ TEST_CASE("refit: MODE_UPDATE after the vertices moved, a full rebuild every N u
     const auto handle = obj.handle;
     const auto rays = ray_grid(-1.1173f, -1.1291f, 1.1237f, 2.0917f, 41, 53);
     tracer tr;
+    // Odd frames use the returning overload, even ones the appending one into a vector kept across frames, as the
+    // pump does: its storage is reused once cleared.
+    std::vector<rtas::result<rv::blas_refit_outcome>> kept;
+    const void* kept_storage = nullptr;
 
     for (int k = 1; k <= 4; ++k) {
         CAPTURE(k);
@@ -464,7 +468,16 @@ TEST_CASE("refit: MODE_UPDATE after the vertices moved, a full rebuild every N u
         cmd = begin_commands();
         const call_counts before = c;
         const rv::blas_refit_input r{&obj, mesh.surfaces};
-        auto out = e.builder.record_refits(cmd, std::span(&r, 1), e.frame, e.ring);
+        std::vector<rtas::result<rv::blas_refit_outcome>> returned;
+        if (k % 2 == 1) {
+            returned = e.builder.record_refits(cmd, std::span(&r, 1), e.frame, e.ring);
+        } else {
+            kept.clear();
+            e.builder.record_refits(cmd, std::span(&r, 1), e.frame, e.ring, kept);
+            if (kept_storage != nullptr) CHECK(static_cast<const void*>(kept.data()) == kept_storage);
+            kept_storage = kept.data();
+        }
+        const auto& out = k % 2 == 1 ? returned : kept;
         REQUIRE(out.size() == 1);
         REQUIRE(out[0]);
         CHECK(*out[0] == (k == 4 ? rv::blas_refit_outcome::rebuilt : rv::blas_refit_outcome::updated));
@@ -500,9 +513,14 @@ TEST_CASE("refit: MODE_UPDATE after the vertices moved, a full rebuild every N u
     cmd = begin_commands();
     const rv::blas_refit_input refits[] = {{&obj, other.surfaces}, {&fixed, other.surfaces}, {&obj, mesh.surfaces},
                                            {nullptr, {}}, {&obj, mesh.surfaces}};
-    auto out = e.builder.record_refits(cmd, refits, e.frame, e.ring);
+    // Appended after a result the vector already holds, which is left as it was; the indices below are shifted by one.
+    std::vector<rtas::result<rv::blas_refit_outcome>> appended;
+    appended.emplace_back(rtas::make_error(errc::invalid_argument, "held"));
+    e.builder.record_refits(cmd, refits, e.frame, e.ring, appended);
     e.finish(cmd);
-    REQUIRE(out.size() == 5);
+    REQUIRE(appended.size() == 6);
+    CHECK(appended[0].error().message == "held");
+    const std::span out(appended.data() + 1, 5);
     // The same BLAS twice in one build call is invalid usage (VUID-...-dstAccelerationStructure-03698): refused.
     CHECK(out[4].code() == errc::invalid_argument);
     CHECK(out[4].error().message.find("twice") != std::string::npos);

@@ -142,21 +142,29 @@ public:
     template <garbage_ring Ring>
     std::vector<result<blas_refit_outcome>> record_refits(VkCommandBuffer cmd, std::span<const blas_refit_input> inputs,
                                                           std::uint64_t frame, Ring& ring) {
-        RTAS_ASSERT(s_.d != nullptr, "blas_builder used before create()");
         std::vector<result<blas_refit_outcome>> out;
+        record_refits(cmd, inputs, frame, ring, out);
+        return out;
+    }
+    // The same, with the results appended to `out` after what it already holds (untouched), as record_builds'
+    // appending overload does: a caller that refits every frame and keeps `out` makes no allocation for them.
+    template <garbage_ring Ring>
+    void record_refits(VkCommandBuffer cmd, std::span<const blas_refit_input> inputs, std::uint64_t frame, Ring& ring,
+                       std::vector<result<blas_refit_outcome>>& out) {
+        RTAS_ASSERT(s_.d != nullptr, "blas_builder used before create()");
+        const std::size_t base = out.size();
         auto add = [&](std::size_t i, blas_refit_outcome& o) { return add_refit(inputs[i], i, o); };
         auto undo = [](const detail::blas_job&) {}; // no object is changed before the scratch is placed
-        if (!s_.batch.fill(out, inputs.size(), add, undo, frame, ring)) return out;
+        if (!s_.batch.fill(out, inputs.size(), add, undo, frame, ring)) return;
         for (detail::blas_job& j : s_.batch.jobs())
             if (j.needs_fresh)
                 if (auto fresh = give_full_size(j, frame, ring); !fresh) {
-                    out[j.output] = std::move(fresh).error();
+                    out[base + j.output] = std::move(fresh).error();
                     j.skip = true;
                 }
         s_.batch.record(cmd, s_.info.refit_src_stages, s_.info.refit_src_access);
         for (const detail::blas_job& j : s_.batch.jobs())
             if (!j.skip) count_refit(j, frame);
-        return out;
     }
 
     // Non-blocking compaction, once per frame: basic_blas_compactor::record_compactions (read its contract). Call it

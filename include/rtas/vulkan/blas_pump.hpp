@@ -244,7 +244,9 @@ private:
         refit_count_ = 0;
         if (refit_inputs_.empty()) return;
         auto& builder = p.refit_blas != nullptr ? *p.refit_blas : p.blas; // async builds: refits' own scratch
-        auto results = builder.record_refits(cmd, refit_inputs_, p.frame, p.ring);
+        std::vector<result<blas_refit_outcome>>& results = refit_results_;
+        results.clear();
+        builder.record_refits(cmd, refit_inputs_, p.frame, p.ring, results);
         for (std::size_t i = 0; i < results.size(); ++i) {
             if (!results[i]) {
                 note_error(rep, about_mesh(p.cache, refit_handles_[i], results[i].error()));
@@ -331,6 +333,7 @@ private:
     std::size_t refit_count_ = 0;
     std::vector<blas_refit_input> refit_inputs_;
     std::vector<blas_handle> refit_handles_;
+    std::vector<result<blas_refit_outcome>> refit_results_; // kept for its capacity: no allocation per frame
     std::vector<surface_desc> deformed_;
     std::vector<build_job> slice_;
     std::vector<blas_build_input> build_inputs_;
