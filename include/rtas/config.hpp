@@ -41,7 +41,7 @@ inline constexpr std::uint64_t acceleration_structure_alignment = 256;
 // One instance record of a TLAS (VkAccelerationStructureInstanceKHR, D3D12_RAYTRACING_INSTANCE_DESC).
 inline constexpr std::uint64_t instance_record_size = 64;
 
-// The instance buffer's device address must be 16-byte aligned (VUID-03717).
+// The instance buffer's device address must be 16-byte aligned (VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03715).
 inline constexpr std::uint64_t instance_buffer_alignment = 16;
 
 } // namespace rtas

@@ -9,7 +9,8 @@
 //   - no rebuild was requested;
 //   - both builds carry the allow-update flag (VK_BUILD_ACCELERATION_STRUCTURE_ALLOW_UPDATE_BIT_KHR: the source
 //     must have been built with it, VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03667) and the same flags;
-//   - the same instance count (VUID-03708: updating with another count is invalid and loses the device);
+//   - the same instance count (VUID-vkCmdBuildAccelerationStructuresKHR-primitiveCount-03769: updating with another
+//     count is invalid and loses the device);
 //   - the same order_key: the same BLAS in the same instance slots (the packer's pack_stats::order_key); moved
 //     transforms alone keep the key;
 //   - fewer than rebuild_every consecutive updates since the last full build (0: no limit), since refit quality

@@ -538,6 +538,91 @@ TEST_CASE("refit: MODE_UPDATE after the vertices moved, a full rebuild every N u
     destroy(other);
 }
 
+TEST_CASE("refit of a compacted BLAS: rebuilt full-size, never updated; a refit drops a pending compaction") {
+    env e(gpu().d, {.max_compactions_per_frame = 4});
+    auto surfaces = std::vector<surface_data>{quad_grid(-1, -1, 1, 1, 0, 6, index_type::u32)};
+    auto mesh = upload_mesh(surfaces);
+    const rv::blas_build_input in{.surfaces = mesh.surfaces, .allow_compaction = true, .allow_update = true};
+    VkCommandBuffer cmd = begin_commands();
+    auto res = e.builder.record_builds(cmd, std::span(&in, 1), e.frame, e.ring);
+    rv::blas_object obj = built(res[0]);
+    e.finish(cmd);
+    // Compacted for real where the driver saves bytes; lavapipe's compaction saves nothing, so there the object is
+    // made to say what a compacted one says: its structure is 4 KiB smaller than a full build needs. (Its structure
+    // still holds a whole build, so an update would do no harm on lavapipe: the outcome is what is checked.)
+    rv::blas_object* ptr = &obj;
+    cmd = begin_commands();
+    const auto rep = e.builder.record_compactions(cmd, std::span(&ptr, 1), e.frame, e.frame - 1, e.ring);
+    e.finish(cmd);
+    REQUIRE(rep.recorded + rep.skipped == 1); // the query is read and released either way
+    REQUIRE(obj.compaction_query == -1);
+    if (rep.skipped) { // lavapipe: nothing saved
+        obj.build_size = obj.size + 4096;
+        obj.compacted = true;
+    }
+    REQUIRE(obj.size < obj.build_size);
+    const VkAccelerationStructureKHR compacted = obj.handle;
+
+    const auto rays = ray_grid(-1.1173f, -1.1291f, 1.1237f, 1.0917f, 37, 31);
+    tracer tr;
+    auto refit_and_trace = [&](float z) {
+        for (auto& p : surfaces[0].positions) p.z = z + 0.1f * p.x;
+        rewrite_positions(mesh, surfaces);
+        cmd = begin_commands();
+        const rv::blas_refit_input r{&obj, mesh.surfaces};
+        auto out = e.builder.record_refits(cmd, std::span(&r, 1), e.frame, e.ring);
+        REQUIRE(out.size() == 1);
+        REQUIRE(out[0]);
+        std::vector<tlas_instance> inst{at(obj.address, 0, 0, 0, 7)};
+        traced_tlas tlas = record_tlas(cmd, inst);
+        e.finish(cmd);
+        int hits = 0;
+        CHECK(compare_hits(tr.trace(tlas.handle, rays), rays, world_of({reference_triangles(surfaces)}, inst), true,
+                           &hits) == 0);
+        CHECK(hits > 500);
+        destroy(tlas);
+        return *out[0];
+    };
+    // An update would write accelerationStructureSize bytes into the smaller compacted structure (03675): the first
+    // refit rebuilds into a new full-size structure, and the compacted one is retired.
+    CHECK(refit_and_trace(0.5f) == rv::blas_refit_outcome::rebuilt);
+    CHECK(obj.handle != compacted);
+    CHECK_FALSE(obj.compacted);
+    CHECK(obj.size == obj.build_size);
+    CHECK(obj.update_count == 0);
+    // Full size again: the next refit updates in place.
+    const VkAccelerationStructureKHR full = obj.handle;
+    CHECK(refit_and_trace(0.75f) == rv::blas_refit_outcome::updated);
+    CHECK(obj.handle == full);
+    CHECK(obj.update_count == 1);
+
+    // A refit before the compacted size was read: the query measured the old build, so the compaction is dropped
+    // and its slot is free again; record_compactions then has nothing to do for the object.
+    cmd = begin_commands();
+    auto res2 = e.builder.record_builds(cmd, std::span(&in, 1), e.frame, e.ring);
+    rv::blas_object fresh = built(res2[0]);
+    e.finish(cmd);
+    REQUIRE(fresh.compaction_query >= 0);
+    const std::uint32_t in_use = e.builder.stats().compaction_queries_in_use;
+    cmd = begin_commands();
+    const rv::blas_refit_input r2{&fresh, mesh.surfaces};
+    auto out2 = e.builder.record_refits(cmd, std::span(&r2, 1), e.frame, e.ring);
+    REQUIRE(out2[0]);
+    CHECK(*out2[0] == rv::blas_refit_outcome::updated);
+    CHECK(fresh.compaction_query == -1);
+    CHECK(e.builder.stats().compaction_queries_in_use == in_use - 1);
+    rv::blas_object* p2 = &fresh;
+    auto rep2 = e.builder.record_compactions(cmd, std::span(&p2, 1), e.frame, e.frame - 1, e.ring);
+    CHECK(rep2.recorded + rep2.skipped + rep2.not_ready + rep2.deferred + rep2.failed == 0);
+    e.finish(cmd);
+    CHECK_FALSE(fresh.compacted);
+
+    e.builder.retire(obj, e.frame, e.ring);
+    e.builder.retire(fresh, e.frame, e.ring);
+    e.ring.flush();
+    destroy(mesh);
+}
+
 namespace {
 // Fault injection for the device's limits: maxPrimitiveCount lowered, and the AS vertex-buffer bit taken away from
 // every format but the mandatory ones (as a device with only the mandatory list would answer).

@@ -12,6 +12,7 @@
 
 #include "rtas_gpu_fixture_shaders.hpp"
 #include <rtas/vulkan/descriptors.hpp>
+#include <rtas/vulkan/device_limits.hpp>
 
 namespace rtas_test {
 namespace {
@@ -476,9 +477,14 @@ hand_as hand_build(VkCommandBuffer cmd, VkAccelerationStructureTypeKHR type, con
     ci.size = sizes.accelerationStructureSize;
     ci.type = type;
     check(d.CreateAccelerationStructureKHR(d.device, &ci, nullptr, &out.handle), "vkCreateAccelerationStructureKHR");
-    out.scratch = make_buffer(std::max<VkDeviceSize>(sizes.buildScratchSize, 16), VK_BUFFER_USAGE_STORAGE_BUFFER_BIT, false);
+    // The scratch address must be a multiple of minAccelerationStructureScratchOffsetAlignment (VUID-...-03710);
+    // a buffer's own address need not be, so the buffer is padded and the address rounded up.
+    static const VkDeviceSize scratch_align = std::max<VkDeviceSize>(
+        1, rtas::vk::query_acceleration_structure_properties(d).minAccelerationStructureScratchOffsetAlignment);
+    out.scratch = make_buffer(std::max<VkDeviceSize>(sizes.buildScratchSize, 16) + scratch_align - 1,
+                              VK_BUFFER_USAGE_STORAGE_BUFFER_BIT, false);
     info.dstAccelerationStructure = out.handle;
-    info.scratchData.deviceAddress = out.scratch.address;
+    info.scratchData.deviceAddress = (out.scratch.address + scratch_align - 1) / scratch_align * scratch_align;
     VkAccelerationStructureBuildRangeInfoKHR range{primitives, 0, 0, 0};
     const VkAccelerationStructureBuildRangeInfoKHR* ranges = &range;
     d.CmdBuildAccelerationStructuresKHR(cmd, 1, &info, &ranges);

@@ -135,10 +135,11 @@ public:
     // Records one batch of refits: barrier (refit_src_stages -> AS build), one vkCmdBuildAccelerationStructuresKHR
     // holding a MODE_UPDATE (src = dst, updateScratchSize) per object, or a full MODE_BUILD when the object reached
     // rebuild_after_updates refits, then the AS write -> AS read barrier. Objects are updated in place (update_count,
-    // built_frame; a compacted object that needs a rebuild gets a new full-size structure, its old one retired
-    // into `ring` at `frame`, so its address changes: the TLAS must be built with the new one). Any TLAS that
-    // references a refit BLAS must be rebuilt or updated after this. Errors per input: invalid_argument (null or
-    // empty object, the same object twice, bad surfaces), update_not_allowed (no ALLOW_UPDATE, changed topology).
+    // built_frame; a compacted object is always rebuilt, never updated: it gets a new full-size structure, its old
+    // one retired into `ring` at `frame`, so its address changes: the TLAS must be built with the new one). A refit
+    // object gives up a compaction still pending (its query measured the old build). Any TLAS that references a
+    // refit BLAS must be rebuilt or updated after this. Errors per input: invalid_argument (null or empty object, the
+    // same object twice, bad surfaces), update_not_allowed (no ALLOW_UPDATE, changed topology).
     template <garbage_ring Ring>
     std::vector<result<blas_refit_outcome>> record_refits(VkCommandBuffer cmd, std::span<const blas_refit_input> inputs,
                                                           std::uint64_t frame, Ring& ring) {
@@ -259,12 +260,18 @@ private:
         return {};
     }
 
-    // One refit input into the batch: an update, or a full build once rebuild_after_updates refits are reached. A
-    // failure leaves the batch as it was; the object is not touched until the batch is recorded.
+    // One refit input into the batch: an update, or a full build once rebuild_after_updates refits are reached or
+    // when the object was compacted. A failure leaves the batch as it was; the object is not touched until the batch
+    // is recorded.
     result<void> add_refit(const blas_refit_input& in, std::size_t index, blas_refit_outcome& outcome) {
         if (auto c = check_refit(in, index); !c) return c;
         blas_object& obj = *in.object;
-        const bool rebuild = s_.info.rebuild_after_updates > 0 && obj.update_count >= s_.info.rebuild_after_updates;
+        // An update writes its destination as a build does: a compacted structure is smaller than the
+        // accelerationStructureSize both need (VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03675), so it is
+        // rebuilt into a full-size one instead.
+        const bool compacted = obj.size < obj.build_size;
+        const bool rebuild =
+            compacted || (s_.info.rebuild_after_updates > 0 && obj.update_count >= s_.info.rebuild_after_updates);
         detail::blas_job& j = s_.batch.open(index, in.surfaces, obj.flags,
                                            rebuild ? VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR
                                                    : VK_BUILD_ACCELERATION_STRUCTURE_MODE_UPDATE_KHR);
@@ -278,9 +285,9 @@ private:
         s_.batch.info(j).dstAccelerationStructure = obj.handle;
         if (rebuild) {
             j.scratch_size = obj.build_scratch_size;
-            // A compacted structure is too small for a full build: a full-size one is made once the scratch is
-            // placed (so that a scratch failure leaves the object untouched).
-            j.needs_fresh = obj.size < obj.build_size;
+            // A full-size structure is made for a compacted one once the scratch is placed (so that a scratch
+            // failure leaves the object untouched).
+            j.needs_fresh = compacted;
         } else {
             s_.batch.info(j).srcAccelerationStructure = obj.handle;
             j.scratch_size = obj.update_scratch_size;
@@ -309,6 +316,10 @@ private:
     void count_refit(const detail::blas_job& j, std::uint64_t frame) {
         blas_object& obj = *j.object;
         obj.built_frame = frame;
+        // A pending compacted-size query measured the build before this refit: a copy sized by it could be too
+        // small for what the structure holds now, so the object gives up its compaction. (The slot's next user
+        // resets it in a later submission on the queue that builds, after the old write.)
+        s_.compactor.release_slot(obj);
         if (s_.batch.info(j).mode == VK_BUILD_ACCELERATION_STRUCTURE_MODE_BUILD_KHR) {
             obj.update_count = 0;
             ++s_.rebuilds;

@@ -106,8 +106,8 @@ public:
                                                           " failed to build (remove it and request it again)");
         const std::size_t n = A::surface_count(mesh);
         // The new surfaces pass the same rules as at request time, here and now, not three builds later; a refit
-        // keeps the BLAS's topology (VUID-VkAccelerationStructureBuildGeometryInfoKHR-mode-04628 and the -03758..
-        // -03769 family: same geometry count, types, flags, counts, formats, index types).
+        // keeps the BLAS's topology (the VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03758 .. -primitiveCount-03769
+        // family: same geometry count, types, flags, counts, formats, index types).
         deformed_.clear();
         for (std::size_t i = 0; i < n; ++i) deformed_.push_back(A::surface(mesh, i));
         if (auto v = p.cache.validator().check(deformed_, "mark_deformed"); !v)

@@ -60,7 +60,8 @@ public:
     basic_instance_ring() = default;
 
     // Allocates `capacity` (>= 1) records per segment. Errors: allocator errors; errc::invalid_argument when the
-    // allocator's upload memory is not mapped or not 16-byte aligned (VUID-03717).
+    // allocator's upload memory is not mapped or not 16-byte aligned
+    // (VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03715).
     static result<basic_instance_ring> create(const dispatch& d, Allocator& alloc, std::uint32_t segments,
                                               std::uint32_t capacity, instance_memory_mode mode) {
         basic_instance_ring r;

@@ -53,7 +53,7 @@ struct tlas_builder_create_info {
 // records, do not read back; record() flushes them. Valid until the next instances() or record() call for a later
 // frame, or a growth.
 struct instance_view {
-    void* data = nullptr;         // first record; its device address is 16-byte aligned (VUID-03717)
+    void* data = nullptr;         // first record; its device address is 16-byte aligned (VUID-...-pInfos-03715)
     std::uint32_t capacity = 0;   // records that fit (>= count); contents are undefined on entry
     std::uint32_t count = 0;      // records asked for
     VkDeviceAddress address = 0;  // device address of data (in staged mode: of the upload segment)
