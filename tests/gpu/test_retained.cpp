@@ -347,6 +347,59 @@ TEST_CASE("retained: steady frames allocate nothing on the host, static, some or
     }
 }
 
+TEST_CASE("retained: a BLAS retired after the last build forces a rebuild; one retired before this frame's build does not") {
+    // An update reads its source TLAS, and the BLAS that source names must still exist while it runs. A mesh
+    // removed after frame 2's TLAS was recorded is retired with frame 2 and may be destroyed once frame 2 completes,
+    // before or while frame 3's update runs: frame 3 must rebuild. A mesh removed in frame 4 before its build lives
+    // until frame 4 completes: frame 4 may update. Recording is a no-op (as above): only the decisions matter.
+    rtas::vk::dispatch d = gpu().d;
+    d.CmdPipelineBarrier = [](VkCommandBuffer, VkPipelineStageFlags, VkPipelineStageFlags, VkDependencyFlags, std::uint32_t,
+                              const VkMemoryBarrier*, std::uint32_t, const VkBufferMemoryBarrier*, std::uint32_t,
+                              const VkImageMemoryBarrier*) {};
+    d.CmdCopyBuffer = [](VkCommandBuffer, VkBuffer, VkBuffer, std::uint32_t, const VkBufferCopy*) {};
+    d.CmdBuildAccelerationStructuresKHR = [](VkCommandBuffer, std::uint32_t, const VkAccelerationStructureBuildGeometryInfoKHR*,
+                                             const VkAccelerationStructureBuildRangeInfoKHR* const*) {};
+    d.FlushMappedMemoryRanges = [](VkDevice, std::uint32_t, const VkMappedMemoryRange*) { return VK_SUCCESS; };
+    rtas::vk::manager_create_info info;
+    info.frames_in_flight = 2;
+    info.compaction = false;
+    info.retained.policy.max_growth = 1e9;
+    auto made = rtas::vk::manager::create(d, info);
+    REQUIRE(made.has_value());
+    auto& m = *made;
+    const auto cmd = reinterpret_cast<VkCommandBuffer>(std::uintptr_t{1});
+    {
+        scn::mesh a(1, 1, 1, 0.5f), b(2, 1, 1, 0.5f), c(3, 1, 1, 0.5f);
+        std::vector<rtas::instance_handle> movers;
+        auto frame = [&](std::uint64_t f, auto&& before_build) {
+            REQUIRE(m.begin_frame(f, f - 1).has_value());
+            const rtas::transform3x4 t{{{1, 0, 0, float(f)}, {0, 1, 0, 0}, {0, 0, 1, 0}}};
+            REQUIRE(m.instances().set_transform(movers[0], t).has_value());
+            before_build();
+            (void)m.pump(cmd);
+            auto r = m.build_tlas_retained(cmd);
+            REQUIRE(r.has_value());
+            return r->decision.action;
+        };
+        REQUIRE(m.begin_frame(1, 0).has_value());
+        for (int i = 0; i < 20; ++i) {
+            const rtas::transform3x4 t{{{1, 0, 0, float(i)}, {0, 1, 0, 1}, {0, 0, 1, 0}}};
+            movers.push_back(*m.instances().add(a, t));
+        }
+        (void)*m.instances().add(b, rtas::identity_transform);
+        (void)*m.instances().add(c, rtas::identity_transform);
+        (void)m.pump(cmd);
+        REQUIRE(m.build_tlas_retained(cmd).has_value());
+        auto nothing = [] {};
+        CHECK(frame(2, nothing) == rtas::build_action::update);
+        CHECK(m.remove(b)); // after frame 2's build: b's BLAS is retired with frame 2, and TLAS 2 names it
+        CHECK(frame(3, nothing) == rtas::build_action::rebuild);
+        CHECK(frame(4, [&] { CHECK(m.remove(c)); }) == rtas::build_action::update); // retired with frame 4
+        CHECK(frame(5, nothing) == rtas::build_action::update); // TLAS 4 names the hole BLAS where c was
+        m.shutdown();
+    }
+}
+
 TEST_CASE("retained: one frame in flight (updates in place)") { run(1); }
 TEST_CASE("retained: two frames in flight") { run(2); }
 TEST_CASE("retained: three frames in flight") { run(3); }

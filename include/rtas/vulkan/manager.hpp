@@ -288,7 +288,9 @@ private:
             return rep;
         }
         s_->pump.record(build_cmd, cmd, budget, s_->pump_parts(), rep,
-                        [this](blas_handle h, bool refit) { s_->retained.on_ready(s_->cache, h, refit); });
+                        [this](blas_handle h, bool refit) {
+                            s_->retained.on_ready(s_->cache, h, refit, s_->contract.frame());
+                        });
         s_->problems.add(rep);
         return rep;
     }
@@ -396,6 +398,7 @@ public:
         if (auto r = s_->retained.ensure(*s_->d, *s_->alloc, s_->info); !r) return std::move(r).error();
         auto slot = s_->contract.acquire();
         if (!slot) return std::move(slot).error();
+        s_->retained.before_record(s_->contract.frame());
         auto built = s_->retained.tlas()->record(cmd, *slot, s_->contract.completed(), *s_->ring);
         if (!built) return std::move(built).error();
         switch (built->decision.action) {

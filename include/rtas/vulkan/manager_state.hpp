@@ -126,7 +126,7 @@ struct manager_state {
     auto retire_payload() {
         return [this](blas_object&& o, std::uint64_t key) {
             blas->retire(o, contract.frame(), *ring);
-            retained.on_gone(key);
+            retained.on_gone(key, contract.frame());
         };
     }
 

@@ -9,8 +9,11 @@
 //   on_ready()  a BLAS became ready or moved (built, compacted, rebuilt by a refit; refit in place): its mesh's
 //               instances follow. O(instances of the mesh)
 //   on_gone()   a BLAS was evicted, removed or abandoned: its mesh's instances become holes that frame
+//   before_record()  the frame's TLAS is about to be recorded: a rebuild is forced when a BLAS the last built TLAS
+//               references was retired in an earlier frame (see below)
 // The set is keyed by the cache key. Not thread-safe (the manager's render thread).
 
+#include <algorithm>
 #include <cstdint>
 #include <optional>
 #include <string>
@@ -77,18 +80,35 @@ public:
         return {};
     }
 
-    void on_ready(Cache& cache, blas_handle h, bool refit_in_place) {
+    // In `frame`: the BLAS of h is ready at its address (refit_in_place: the address is the one the set has).
+    void on_ready(Cache& cache, blas_handle h, bool refit_in_place, std::uint64_t frame) {
         if (!t_) return;
         const auto* e = cache.get(h);
         if (e == nullptr || !is_ready(e->state)) return;
         set_type& s = t_->instances();
         if (s.mesh_instances(e->key) == 0) return;
+        if (!refit_in_place && s.mesh_ready(e->key)) note_retired(frame); // a new address: the old one was retired
         (void)s.on_blas_ready(e->key, e->device_address);
         if (refit_in_place) s.on_blas_refit(e->key);
         (void)cache.pin(h);
     }
-    void on_gone(std::uint64_t key) {
-        if (t_) t_->instances().on_blas_gone(key);
+    // In `frame`: the BLAS of `key` was retired (with `frame`).
+    void on_gone(std::uint64_t key, std::uint64_t frame) {
+        if (!t_) return;
+        set_type& s = t_->instances();
+        if (s.mesh_ready(key) && s.mesh_instances(key) != 0) note_retired(frame);
+        s.on_blas_gone(key);
+    }
+
+    // Before the TLAS of `frame` is recorded. An update reads its source, the last built TLAS, and with it the BLAS
+    // its instances name, which must stay valid while the update runs (the rule the device path keeps too). A BLAS
+    // retired in this frame lives until this frame completes; one retired in an earlier frame (a mesh removed
+    // after the last build was recorded, or a compaction in a frame that was abandoned or built no retained TLAS)
+    // may be destroyed before or while this frame's update runs, so the set rebuilds instead.
+    void before_record(std::uint64_t frame) noexcept {
+        if (!t_) return;
+        if (retired_frame_ < frame) t_->instances().request_rebuild();
+        retired_frame_ = no_frame;
     }
 
     void abandon(std::uint64_t frame) noexcept {
@@ -103,7 +123,12 @@ public:
     }
 
 private:
+    static constexpr std::uint64_t no_frame = ~std::uint64_t{0};
+    void note_retired(std::uint64_t frame) noexcept { retired_frame_ = std::min(retired_frame_, frame); }
+
     std::optional<tlas_type> t_;
+    std::uint64_t retired_frame_ = no_frame; // earliest frame a BLAS of a mesh with instances was retired in, since
+                                             // the last before_record
 };
 
 } // namespace rtas::vk::detail
