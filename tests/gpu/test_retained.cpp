@@ -43,6 +43,29 @@ struct run_stats {
     int skipped = 0, updates = 0, rebuilds = 0;
 };
 
+// The real device for objects, but the command-recording functions do nothing and flushes succeed: the library's
+// host side alone. Nothing is submitted, so every frame may claim the one before it complete.
+rtas::vk::dispatch no_recording() {
+    rtas::vk::dispatch d = gpu().d;
+    d.CmdPipelineBarrier = [](VkCommandBuffer, VkPipelineStageFlags, VkPipelineStageFlags, VkDependencyFlags, std::uint32_t,
+                              const VkMemoryBarrier*, std::uint32_t, const VkBufferMemoryBarrier*, std::uint32_t,
+                              const VkImageMemoryBarrier*) {};
+    d.CmdCopyBuffer = [](VkCommandBuffer, VkBuffer, VkBuffer, std::uint32_t, const VkBufferCopy*) {};
+    d.CmdBuildAccelerationStructuresKHR = [](VkCommandBuffer, std::uint32_t, const VkAccelerationStructureBuildGeometryInfoKHR*,
+                                             const VkAccelerationStructureBuildRangeInfoKHR* const*) {};
+    d.FlushMappedMemoryRanges = [](VkDevice, std::uint32_t, const VkMappedMemoryRange*) { return VK_SUCCESS; };
+    return d;
+}
+
+// maxInstanceCount lowered to 100 (what the TLAS paths read from the device).
+PFN_vkGetPhysicalDeviceProperties2 real_properties2 = nullptr;
+VKAPI_ATTR void VKAPI_CALL properties_max_100_instances(VkPhysicalDevice pd, VkPhysicalDeviceProperties2* p) {
+    real_properties2(pd, p);
+    for (auto* s = static_cast<VkBaseOutStructure*>(p->pNext); s; s = s->pNext)
+        if (s->sType == VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR)
+            reinterpret_cast<VkPhysicalDeviceAccelerationStructurePropertiesKHR*>(s)->maxInstanceCount = 100;
+}
+
 void run(std::uint32_t in_flight) {
     auto& c = counts();
     const int live_before = c.live_objects();
@@ -263,17 +286,9 @@ void run(std::uint32_t in_flight) {
 } // namespace
 
 TEST_CASE("retained: steady frames allocate nothing on the host, static, some or all moving, and upload 64 bytes a mover") {
-    // The library's host side alone: the real device for objects, but the command-recording functions do nothing
-    // (the validation layer below them allocates on its own), and nothing is submitted, so every frame may claim
-    // the one before it complete.
-    rtas::vk::dispatch d = gpu().d;
-    d.CmdPipelineBarrier = [](VkCommandBuffer, VkPipelineStageFlags, VkPipelineStageFlags, VkDependencyFlags, std::uint32_t,
-                              const VkMemoryBarrier*, std::uint32_t, const VkBufferMemoryBarrier*, std::uint32_t,
-                              const VkImageMemoryBarrier*) {};
-    d.CmdCopyBuffer = [](VkCommandBuffer, VkBuffer, VkBuffer, std::uint32_t, const VkBufferCopy*) {};
-    d.CmdBuildAccelerationStructuresKHR = [](VkCommandBuffer, std::uint32_t, const VkAccelerationStructureBuildGeometryInfoKHR*,
-                                             const VkAccelerationStructureBuildRangeInfoKHR* const*) {};
-    d.FlushMappedMemoryRanges = [](VkDevice, std::uint32_t, const VkMappedMemoryRange*) { return VK_SUCCESS; };
+    // The library's host side alone (no_recording: the validation layer below the recording functions allocates
+    // on its own).
+    const rtas::vk::dispatch d = no_recording();
     rtas::vk::manager_create_info info;
     info.frames_in_flight = 2;
     info.compaction = false; // no queries: nothing runs to write them
@@ -352,14 +367,7 @@ TEST_CASE("retained: a BLAS retired after the last build forces a rebuild; one r
     // removed after frame 2's TLAS was recorded is retired with frame 2 and may be destroyed once frame 2 completes,
     // before or while frame 3's update runs: frame 3 must rebuild. A mesh removed in frame 4 before its build lives
     // until frame 4 completes: frame 4 may update. Recording is a no-op (as above): only the decisions matter.
-    rtas::vk::dispatch d = gpu().d;
-    d.CmdPipelineBarrier = [](VkCommandBuffer, VkPipelineStageFlags, VkPipelineStageFlags, VkDependencyFlags, std::uint32_t,
-                              const VkMemoryBarrier*, std::uint32_t, const VkBufferMemoryBarrier*, std::uint32_t,
-                              const VkImageMemoryBarrier*) {};
-    d.CmdCopyBuffer = [](VkCommandBuffer, VkBuffer, VkBuffer, std::uint32_t, const VkBufferCopy*) {};
-    d.CmdBuildAccelerationStructuresKHR = [](VkCommandBuffer, std::uint32_t, const VkAccelerationStructureBuildGeometryInfoKHR*,
-                                             const VkAccelerationStructureBuildRangeInfoKHR* const*) {};
-    d.FlushMappedMemoryRanges = [](VkDevice, std::uint32_t, const VkMappedMemoryRange*) { return VK_SUCCESS; };
+    const rtas::vk::dispatch d = no_recording();
     rtas::vk::manager_create_info info;
     info.frames_in_flight = 2;
     info.compaction = false;
@@ -396,6 +404,68 @@ TEST_CASE("retained: a BLAS retired after the last build forces a rebuild; one r
         CHECK(frame(3, nothing) == rtas::build_action::rebuild);
         CHECK(frame(4, [&] { CHECK(m.remove(c)); }) == rtas::build_action::update); // retired with frame 4
         CHECK(frame(5, nothing) == rtas::build_action::update); // TLAS 4 names the hole BLAS where c was
+        m.shutdown();
+    }
+}
+
+TEST_CASE("retained: past maxInstanceCount until enough are removed, then a rebuild fits; an abandoned build is not answered") {
+    rtas::vk::dispatch d = no_recording();
+    real_properties2 = d.GetPhysicalDeviceProperties2;
+    d.GetPhysicalDeviceProperties2 = properties_max_100_instances;
+    rtas::vk::manager_create_info info;
+    info.frames_in_flight = 2;
+    info.compaction = false;
+    info.tlas.initial_instance_capacity = 16; // within the lowered limit
+    auto made = rtas::vk::manager::create(d, info);
+    REQUIRE_MESSAGE(made.has_value(), (made ? std::string() : made.error().message));
+    auto& m = *made;
+    const auto cmd = reinterpret_cast<VkCommandBuffer>(std::uintptr_t{1});
+    {
+        scn::mesh a(1, 1, 1, 0.5f);
+        std::vector<rtas::instance_handle> hs;
+        auto add = [&](int i) {
+            const rtas::transform3x4 t{{{1, 0, 0, float(i % 10)}, {0, 1, 0, float(i / 10)}, {0, 0, 1, 0}}};
+            hs.push_back(*m.instances().add(a, t));
+        };
+        REQUIRE(m.begin_frame(1, 0).has_value());
+        for (int i = 0; i < 100; ++i) add(i);
+        (void)m.pump(cmd);
+        auto first = m.build_tlas_retained(cmd);
+        REQUIRE(first.has_value());
+        CHECK(first->count == 100);
+        // One more than the device takes: refused, in this frame and the next.
+        for (std::uint64_t f = 2; f <= 3; ++f) {
+            REQUIRE(m.begin_frame(f, f - 1).has_value());
+            if (f == 2) add(100);
+            (void)m.pump(cmd);
+            CHECK(m.build_tlas_retained(cmd).code() == rtas::errc::capacity_exceeded);
+        }
+        // Twenty removed: 81 live, while 101 slots exist until a rebuild compacts the holes. The rebuild fits.
+        REQUIRE(m.begin_frame(4, 3).has_value());
+        for (int i = 0; i < 20; ++i) REQUIRE(m.instances().remove(hs[std::size_t(i)]).has_value());
+        (void)m.pump(cmd);
+        auto fits = m.build_tlas_retained(cmd);
+        REQUIRE(fits.has_value());
+        CHECK(fits->decision.action == rtas::build_action::rebuild);
+        CHECK(fits->count == 81);
+        REQUIRE(m.retained_tlas() != nullptr);
+        CHECK(m.retained_tlas()->tlas() == fits->tlas);
+
+        // A frame whose build is abandoned: its TLAS never ran, so none is answered until the next build.
+        REQUIRE(m.begin_frame(5, 4).has_value());
+        REQUIRE(m.instances().set_transform(hs[50], rtas::identity_transform).has_value());
+        (void)m.pump(cmd);
+        auto lost = m.build_tlas_retained(cmd);
+        REQUIRE(lost.has_value());
+        CHECK(lost->decision.action == rtas::build_action::update);
+        REQUIRE(m.abandon_frame().has_value());
+        CHECK(m.retained_tlas()->tlas() == VK_NULL_HANDLE);
+        REQUIRE(m.begin_frame(6, 4).has_value());
+        (void)m.pump(cmd);
+        auto again = m.build_tlas_retained(cmd);
+        REQUIRE(again.has_value());
+        CHECK(again->decision.action == rtas::build_action::rebuild);
+        CHECK(m.retained_tlas()->tlas() == again->tlas);
         m.shutdown();
     }
 }

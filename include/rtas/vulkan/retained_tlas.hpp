@@ -164,7 +164,8 @@ public:
     // last user has completed); `completed`: every frame <= it has completed (the contract's). Grown-out objects go
     // to `retire` with the frame. Errors, nothing recorded and the set unchanged: errc::invalid_argument (null cmd, a
     // frame not after the last one, a slot out of range), errc::capacity_exceeded (past maxInstanceCount), allocator
-    // errors on growth. A flush error after the set was collected makes the next record() a full rebuild.
+    // errors on growth. A flush error after the set was collected ends the frame (a second record() in it is
+    // refused with errc::invalid_argument) and makes the next frame's record() a full rebuild.
     template <garbage_ring Sink>
     result<retained_frame> record(VkCommandBuffer cmd, const frame_slot& slot, std::uint64_t completed, Sink& retire) {
         RTAS_ASSERT(s_->res.d != nullptr, "retained_tlas: used after move");
@@ -188,9 +189,13 @@ public:
             return retained_frame{t.handle, t.address, expected, false, set.slots(), 0, 0, 0};
         }
 
-        // Allocate first, for the slot count before the collect (a rebuild only compacts it), commit when all
-        // succeeded. Errors leave the set uncollected.
-        const std::uint32_t upper = set.slots();
+        // Allocate first, for the count the collect will build: the live instances for a rebuild (it compacts the
+        // dead holes away, so a set that went past maxInstanceCount fits again once enough were removed), the
+        // built slots for an update. Commit when all succeeded. Errors leave the set uncollected.
+        constexpr std::size_t most = std::numeric_limits<std::uint32_t>::max();
+        const std::uint32_t upper = expected.action == build_action::rebuild
+                                        ? static_cast<std::uint32_t>(std::min(set.size(), most))
+                                        : set.slots();
         if (auto bad = detail::check_instance_count("retained_tlas::record", upper, s_->res.limits.max_instances))
             return std::move(*bad);
         const std::uint32_t dst = pick_tlas(slot, completed);
@@ -222,6 +227,8 @@ public:
         if (auto f = s_->res.ring.flush(slot.index, static_cast<std::uint32_t>(plan.records)); !f) {
             growth->drop(s_->res);
             set.request_rebuild(); // the device buffer never gets this plan's runs
+            s_->has_recorded = true; // the set closed this frame: a second record() in it is refused, not re-collected
+            s_->last_frame = frame;
             return std::move(f).error();
         }
         s_->regions.clear();
@@ -255,6 +262,7 @@ public:
         // Bookkeeping.
         s_->has_recorded = true;
         s_->has_built = true;
+        s_->abandoned = false;
         s_->last_frame = frame;
         s_->recorded_frame = frame;
         s_->last_built = dst;
@@ -276,13 +284,15 @@ public:
     void abandon(std::uint64_t frame) noexcept {
         if (s_->set && s_->has_built && s_->recorded_frame == frame) {
             s_->set->abandon();
+            s_->abandoned = true;
             if (s_->hole_frame == frame) s_->hole_built = false;
         }
     }
 
-    // The last built TLAS (VK_NULL_HANDLE before the first build).
+    // The last built TLAS: VK_NULL_HANDLE before the first build, and after abandon() of the frame that recorded
+    // it until the next record() (that build never ran).
     VkAccelerationStructureKHR tlas() const noexcept {
-        return s_->has_built ? s_->res.slots[s_->last_built].tlas.handle : VK_NULL_HANDLE;
+        return s_->has_built && !s_->abandoned ? s_->res.slots[s_->last_built].tlas.handle : VK_NULL_HANDLE;
     }
     VkDeviceAddress hole_address() const noexcept { return s_->hole.blas.address; }
     // The newest frame that built or bound TLAS i.
@@ -303,6 +313,7 @@ private:
         std::uint64_t hole_frame = 0;                 // the frame whose commands built it
         bool has_recorded = false;
         bool has_built = false;
+        bool abandoned = false;                       // the last recorded build's frame was abandoned
         std::uint64_t last_frame = 0;
         std::uint64_t recorded_frame = 0;             // the last frame that recorded commands
         std::uint32_t last_built = 0;                 // the TLAS of the last build
