@@ -242,6 +242,12 @@ public:
         return placement{meshes_[nd.mesh].key, transform_of(nd), nd.fields};
     }
     bool contains(instance_handle h) const noexcept { return live(h); }
+    // What add() checks of a placement before it takes it (errc::non_finite_transform, errc::out_of_range), for a
+    // caller that must know before it commits to something else (the manager requests the mesh's BLAS).
+    static result<void> check_placement(const transform3x4& t, const instance_fields& f) {
+        if (auto e = check(t, f, "add")) return std::move(*e);
+        return {};
+    }
     // The slot (record index) an instance occupies now; it changes only at a rebuild. npos-like 0xFFFFFFFF if stale.
     std::uint32_t slot_of(instance_handle h) const noexcept { return live(h) ? nodes_[h.index].slot : npos; }
 

@@ -20,6 +20,7 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <limits>
 #include <memory>
 #include <vector>
 
@@ -390,6 +391,11 @@ TEST_CASE("retained: a BLAS retired after the last build forces a rebuild; one r
             return r->decision.action;
         };
         REQUIRE(m.begin_frame(1, 0).has_value());
+        // A placement the set refuses requests nothing: no BLAS is queued for it.
+        const float nan = std::numeric_limits<float>::quiet_NaN();
+        CHECK(m.instances().add(c, {{{nan, 0, 0, 0}, {0, 1, 0, 0}, {0, 0, 1, 0}}}).code() == rtas::errc::non_finite_transform);
+        CHECK(m.instances().add(c, rtas::identity_transform, {.mask = 0x1FF}).code() == rtas::errc::out_of_range);
+        CHECK(m.cache().size() == 0);
         for (int i = 0; i < 20; ++i) {
             const rtas::transform3x4 t{{{1, 0, 0, float(i)}, {0, 1, 0, 1}, {0, 0, 1, 0}}};
             movers.push_back(*m.instances().add(a, t));

@@ -606,6 +606,8 @@ private:
     result<instance_handle> add_instance(const MeshRef& mesh, const transform3x4& transform, const instance_fields& fields) {
         if (auto e = frame_call_error("instances().add")) return std::move(*e);
         if (auto r = s_->retained.ensure(*s_->d, *s_->alloc, s_->info); !r) return std::move(r).error();
+        // A placement the set refuses must not leave a requested (queued, unpinned) BLAS behind.
+        if (auto c = retained_path::set_type::check_placement(transform, fields); !c) return std::move(c).error();
         auto look = s_->request(mesh, s_->info.visible_priority);
         if (!look) return std::move(look).error();
         return s_->retained.add(s_->cache, *look, mesh_bounds(mesh), transform, fields);
