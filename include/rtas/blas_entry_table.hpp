@@ -383,7 +383,8 @@ protected:
         if (is_ready(e.state)) resident_ -= e.bytes;
         sl.live = false;
         sl.pinned = false;
-        ++sl.generation; // every handle to it is stale from now on
+        // Every handle to it is stale from now on; a slot whose generations are used up is retired (not freed).
+        const bool reusable = detail::advance_generation(sl.generation);
         if (e.by_pointer) --owned_;
         sl.owner.reset();
         e.state = blas_state::absent;
@@ -395,9 +396,9 @@ protected:
         if (e.payload) {
             Payload p = std::move(*e.payload);
             e.payload.reset();
-            free_.push_back(i);
+            if (reusable) free_.push_back(i);
             call_retire(retire, std::move(p), e.key);
-        } else {
+        } else if (reusable) {
             free_.push_back(i);
         }
     }

@@ -124,15 +124,15 @@ public:
     // when its state changed (they are rewritten, as on_blas_ready does).
     result<instance_handle> add(const placement& p, const instance_mesh_state& mesh) { return add_impl(p, &mesh); }
 
-    // Removes an instance: its slot becomes a dead hole this frame; the handle is stale from now on. O(1).
+    // Removes an instance: its slot becomes a dead hole this frame; the handle is stale from now on (forever: a handle
+    // index whose generations are used up is never reused, detail::advance_generation). O(1).
     result<void> remove(instance_handle h) {
         if (!live(h)) return stale("remove");
         node& nd = nodes_[h.index];
         meshes_.unlink(nodes_, h.index);
         nd.live = false;
-        ++nd.generation;
         handles_[h.index] = instance_handle{};
-        free_nodes_.push_back(h.index); // capacity reserved by add
+        if (detail::advance_generation(nd.generation)) free_nodes_.push_back(h.index); // capacity reserved by add
         --live_;
         slots_.release(nd.slot, source());
         meshes_.release_if_unused(nd.mesh);
