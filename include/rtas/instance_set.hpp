@@ -118,10 +118,11 @@ public:
     // errc::capacity_exceeded (2^32 - 1 instances). O(1) amortised.
     result<instance_handle> add(const placement& p) { return add_impl(p, nullptr); }
     // Adds a placement and tells the set its mesh's state at once: the mesh's BLAS is ready at mesh.address
-    // (0: not ready) and mesh.bounds is its object-space box (empty: keep what the set knows). The same as
-    // set_mesh_bounds, then on_blas_ready or on_blas_gone, then add(p), but all or nothing: on an error (add's)
-    // neither the instance nor the mesh's entry is made or changed. O(1) amortised, plus O(instances of the mesh)
-    // when its state changed (they are rewritten, as on_blas_ready does).
+    // (0: not ready) and mesh.bounds is its object-space box (empty: keep what the set knows; a NaN or infinite
+    // bound: unknown, as set_mesh_bounds takes it). The same as set_mesh_bounds, then on_blas_ready or on_blas_gone,
+    // then add(p), but all or nothing: on an error (add's) neither the instance nor the mesh's entry is made or
+    // changed. O(1) amortised, plus O(instances of the mesh) when its state changed (they are rewritten, as
+    // on_blas_ready does).
     result<instance_handle> add(const placement& p, const instance_mesh_state& mesh) { return add_impl(p, &mesh); }
 
     // Removes an instance: its slot becomes a dead hole this frame; the handle is stale from now on (forever: a handle
@@ -248,9 +249,11 @@ public:
     // ---- mesh events ------------------------------------------------------------------------------------------
     // The BLAS of `mesh` is ready at `address`: built, or its address changed (compaction, a refit's rebuild).
     // Every instance of the mesh is rewritten with it (and becomes active). local_bounds: the mesh's object-space
-    // box, for the refit-quality rule; none keeps what the set knows (set_mesh_bounds or an earlier call; unknown:
-    // instances count as points at their translation). Errors: errc::invalid_argument for address 0. O(instances
-    // of the mesh); allocates only for a mesh with no instance yet (its entry remembers the address for later adds).
+    // box, for the refit-quality rule; none keeps what the set knows (set_mesh_bounds or an earlier call). An empty
+    // box, or one with a NaN or infinite bound (an unbounded mesh's {-inf, +inf}), is unknown: its instances count
+    // as points at their translation. A new box at the same address re-measures its instances' growth at once (their
+    // records are unchanged: nothing is uploaded). Errors: errc::invalid_argument for address 0. O(instances of the
+    // mesh); allocates only for a mesh with no instance yet (its entry remembers the address for later adds).
     result<void> on_blas_ready(const MeshKey& mesh, std::uint64_t address, std::optional<aabb> local_bounds = std::nullopt) {
         if (address == 0) return make_error(errc::invalid_argument, "instance_set::on_blas_ready: BLAS address 0");
         const std::uint32_t m = mesh_entry(mesh);
@@ -259,8 +262,8 @@ public:
     }
     // The mesh's object-space box, known apart from its BLAS (the manager passes mesh_traits::bounds when an
     // instance is added): the refit-quality rule measures its instances' boxes with it from then on (at their next
-    // move or rebuild; their records hold no box, so nothing is uploaded). O(1); allocates only for a mesh the set
-    // does not know yet.
+    // move or rebuild; their records hold no box, so nothing is uploaded). A box with a NaN or infinite bound is
+    // unknown, as an empty one is. O(1); allocates only for a mesh the set does not know yet.
     void set_mesh_bounds(const MeshKey& mesh, const aabb& local_bounds) { meshes_[mesh_entry(mesh)].set_bounds(local_bounds); }
     // The BLAS of `mesh` is gone (evicted, removed, failed): its instances become holes this frame and never
     // reference the freed BLAS. An unknown mesh is not an error (nothing references it). O(instances of the mesh);
@@ -494,27 +497,32 @@ private:
     void apply_mesh_state(std::uint32_t m, const instance_mesh_state& ms) noexcept {
         set_mesh_state(m, ms.address, ms.bounds.empty() ? meshes_[m].bounds : ms.bounds, /*rebox=*/false);
     }
-    // Mesh m's BLAS is at `address` (0: none ready) and its object-space box is `bounds`. When its readiness or its
-    // address changed, its instances are rewritten (one mesh event); when only the box changed, they are rewritten
-    // too if `rebox` (their refit growth measured with the new box now), else at their next move or rebuild.
-    void set_mesh_state(std::uint32_t m, std::uint64_t address, const aabb& bounds, bool rebox) noexcept {
+    // Mesh m's BLAS is at `address` (0: none ready) and its object-space box is `given` (not detail::known: unknown,
+    // stored as empty). When its readiness or its address changed, its instances are rewritten (one mesh event),
+    // their refit growth measured with the new box; when only the box changed, their records stay as they are, and
+    // their growth is measured with the new box now if `rebox` (one mesh event), else at their next move or rebuild.
+    void set_mesh_state(std::uint32_t m, std::uint64_t address, const aabb& given, bool rebox) noexcept {
         auto& me = meshes_[m];
+        const aabb bounds = detail::known_or_empty(given);
         const bool ready = address != 0;
         const bool blas_changed = me.ready != ready || me.address != address;
-        if (!blas_changed && std::memcmp(&me.bounds, &bounds, sizeof(aabb)) == 0) return;
-        const bool rewrite = blas_changed || rebox;
+        const bool box_changed = std::memcmp(&me.bounds, &bounds, sizeof(aabb)) != 0;
+        if (!blas_changed && !box_changed) return;
         // While the records change, each instance's transform is in its node (the records may turn into points).
-        if (rewrite && me.ready)
+        if (blas_changed && me.ready)
             meshes_.for_each_instance(nodes_, m, [&](std::uint32_t n) {
                 nodes_[n].transform = slots_.records()[nodes_[n].slot].transform;
             });
         me.ready = ready;
         me.address = address;
         me.set_bounds(bounds);
-        if (rewrite) {
+        if (blas_changed) {
             meshes_.for_each_instance(nodes_, m, [&](std::uint32_t n) {
                 slots_.write(nodes_[n].slot, nodes_[n].transform, source());
             });
+            ++stats_.mesh_events;
+        } else if (rebox) {
+            meshes_.for_each_instance(nodes_, m, [&](std::uint32_t n) { slots_.remeasure(nodes_[n].slot, source()); });
             ++stats_.mesh_events;
         }
     }

@@ -39,7 +39,8 @@ struct basic_placement {
 // A mesh's state as the BLAS cache knows it, told to the set together with an add (instance_set::add(p, mesh)).
 struct instance_mesh_state {
     std::uint64_t address = 0; // its BLAS's device address; 0: no ready BLAS
-    aabb bounds{};             // its object-space box; empty: unknown (the set keeps what it knows)
+    aabb bounds{};             // its object-space box; empty: unknown (the set keeps what it knows); a NaN or
+                               // infinite bound: unknown (the set forgets the box it knew)
 };
 
 // A run of changed records: indices [first, first + count) of records().

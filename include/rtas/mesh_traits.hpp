@@ -95,7 +95,8 @@ concept detected_mesh_buffers = requires(const M& m) {
 //                                                // the BLAS is named by its key. Copied at capture
 //   static rtas::aabb    bounds(const Mesh&);        // object-space box of all surfaces, for the retained path's
 //                                                // refit-quality rule; default empty (instances count as points,
-//                                                // so any motion counts as growth: give it)
+//                                                // so any motion counts as growth: give it); a NaN or infinite
+//                                                // bound (an unbounded mesh) counts as empty
 // Must be stateless and thread-safe for const meshes. The primary template detects members (detail::detected_mesh);
 // a user specialisation replaces detection entirely.
 template <class Mesh>

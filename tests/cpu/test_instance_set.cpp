@@ -9,6 +9,7 @@
 #include <cmath>
 #include <cstring>
 #include <deque>
+#include <limits>
 #include <map>
 #include <random>
 #include <tuple>
@@ -617,6 +618,124 @@ TEST_CASE("set_mesh_bounds: boxes known before the BLAS; on_blas_ready without b
     // Built as [-1,1]^3 (half-perimeter 6); now [0,2]^2 x [0.5,2.5], joined [-1,2]^2 x [-1,2.5]: 9.5. With the old
     // unit box the same move would join to [-1,1]^2 x [-1,1.5]: 6.5.
     CHECK(set.status().growth == doctest::Approx(9.5 - 6.0));
+}
+
+TEST_CASE("non-finite mesh bounds are unknown: an unbounded mesh's instances count as points, the degraded rule holds") {
+    // A hundred unit boxes on a line and one instance of mesh 2, told as unbounded ({-inf, +inf}, a skybox's box),
+    // NaN, or not told at all (the reference). Every route leaves mesh 2 unknown: the same finite extent, and moving
+    // the hundred far away is a rebuild for degraded quality.
+    constexpr float inf = std::numeric_limits<float>::infinity(), nan = std::numeric_limits<float>::quiet_NaN();
+    const rtas::aabb unit{{-1, -1, -1}, {1, 1, 1}};
+    const rtas::aabb unbounded{{-inf, -inf, -inf}, {inf, inf, inf}};
+    const rtas::aabb half_nan{{nan, 0, 0}, {1, 1, 1}};
+    enum class route { untold, ready_unbounded, ready_nan, bounds_unbounded, add_with_state_nan, known_then_unbounded };
+    auto run = [&](route how) {
+        rtas::instance_set set({.hole_address = hole, .policy = {.max_hole_fraction = 1.0, .max_growth = 1.0}});
+        REQUIRE(set.on_blas_ready(1, 0x1000, unit));
+        std::vector<rtas::instance_handle> hs;
+        for (int i = 0; i < 100; ++i) hs.push_back(*set.add({.mesh = 1, .transform = at(float(i), 0, 0)}));
+        const rtas::placement sky{.mesh = 2, .transform = at(3, 4, 5)};
+        switch (how) {
+        case route::untold: REQUIRE(set.on_blas_ready(2, 0x2000)); REQUIRE(set.add(sky)); break;
+        case route::ready_unbounded: REQUIRE(set.on_blas_ready(2, 0x2000, unbounded)); REQUIRE(set.add(sky)); break;
+        case route::ready_nan: REQUIRE(set.on_blas_ready(2, 0x2000, half_nan)); REQUIRE(set.add(sky)); break;
+        case route::bounds_unbounded:
+            set.set_mesh_bounds(2, unbounded);
+            REQUIRE(set.on_blas_ready(2, 0x2000));
+            REQUIRE(set.add(sky));
+            break;
+        case route::add_with_state_nan: REQUIRE(set.add(sky, {.address = 0x2000, .bounds = half_nan})); break;
+        case route::known_then_unbounded: // a known box is forgotten when the mesh is then told unbounded
+            REQUIRE(set.on_blas_ready(2, 0x2000, unit));
+            REQUIRE(set.add(sky));
+            REQUIRE(set.on_blas_ready(2, 0x2000, unbounded));
+            break;
+        }
+        REQUIRE(set.collect(1)->decision.reason == rtas::build_reason::first_build);
+        const double extent = set.status().built_extent;
+        for (int i = 0; i < 100; ++i) REQUIRE(set.set_transform(hs[std::size_t(i)], at(float(i) + 1000, 500, 500)));
+        return std::tuple{extent, set.status().growth, set.next_decision()};
+    };
+    const auto [extent, growth, decision] = run(route::untold);
+    // 100 boxes of half-perimeter 6 and a point, in a scene box of 101 x 5 x 6 (the point at (3, 4, 5)).
+    CHECK(extent == doctest::Approx(100 * 6.0 + (101 + 5 + 6)));
+    CHECK(decision == rtas::build_decision{rtas::build_action::rebuild, rtas::build_reason::degraded});
+    for (const route how : {route::ready_unbounded, route::ready_nan, route::bounds_unbounded, route::add_with_state_nan,
+                            route::known_then_unbounded}) {
+        CAPTURE(int(how));
+        const auto [e, g, d] = run(how);
+        CHECK(std::isfinite(e));
+        CHECK(e == extent);
+        CHECK(g == growth);
+        CHECK(d == decision);
+    }
+    // The rule's own test of a box: known exactly when not empty and every bound finite.
+    CHECK(rtas::detail::known(unit));
+    CHECK_FALSE(rtas::detail::known(rtas::aabb{}));
+    CHECK_FALSE(rtas::detail::known(unbounded));
+    CHECK_FALSE(rtas::detail::known(half_nan));
+    CHECK_FALSE(rtas::detail::known(rtas::aabb{{0, 0, 0}, {1, 1, inf}}));
+    const rtas::detail::centred_box none = rtas::detail::centred(unbounded);
+    for (int i = 0; i < 3; ++i) CHECK((none.c[i] == 0.0f && none.e[i] == 0.0f));
+}
+
+TEST_CASE("a huge finite transform: growth and extent stay finite (capped at measure_limit), never inf or NaN") {
+    rtas::instance_set set({.hole_address = hole, .policy = {.max_growth = 1.0}});
+    REQUIRE(set.on_blas_ready(1, 0x1000, rtas::aabb{{-1, -1, -1}, {1, 1, 1}}));
+    std::vector<rtas::instance_handle> hs;
+    for (int i = 0; i < 10; ++i) hs.push_back(*set.add({.mesh = 1, .transform = at(float(i), 0, 0)}));
+    REQUIRE(set.collect(1));
+    rtas::transform3x4 big = at(0, 0, 0);
+    big.m[0][0] = big.m[1][1] = big.m[2][2] = 3e38f; // finite, so accepted; its box's measures overflow float
+    REQUIRE(set.set_transform(hs[0], big));
+    CHECK(set.status().growth == double(rtas::detail::measure_limit));
+    CHECK(set.next_decision() == rtas::build_decision{rtas::build_action::rebuild, rtas::build_reason::degraded});
+    REQUIRE(set.collect(2)->decision.action == rtas::build_action::rebuild);
+    CHECK(std::isfinite(set.status().built_extent));
+    CHECK(set.status().built_extent >= double(rtas::detail::measure_limit));
+    // Moving it back and the others about: every sum stays finite (an infinite growth would turn NaN here).
+    REQUIRE(set.set_transform(hs[0], at(0, 0, 0)));
+    for (std::uint64_t f = 3; f < 6; ++f) {
+        for (int i = 1; i < 10; ++i) REQUIRE(set.set_transform(hs[std::size_t(i)], at(float(i) * 1000 + float(f), 1e4f, 0)));
+        CHECK(std::isfinite(set.status().growth));
+        CHECK(std::isfinite(set.status().built_extent));
+        REQUIRE(set.collect(f));
+    }
+    // The measures themselves: an overflowing growth or half-perimeter counts as measure_limit, NaN too.
+    const rtas::detail::centred_box unit{{0, 0, 0}, {1, 1, 1}};
+    CHECK(rtas::detail::growth_at(big, unit, unit) == rtas::detail::measure_limit);
+    constexpr float inf = std::numeric_limits<float>::infinity();
+    const rtas::detail::centred_box infinite{{0, 0, 0}, {inf, inf, inf}};
+    CHECK(rtas::detail::box_growth(infinite, infinite) == rtas::detail::measure_limit); // inf - inf: NaN
+    CHECK(rtas::detail::half_perimeter(rtas::aabb{{-inf, 0, 0}, {inf, 1, 1}}) == double(rtas::detail::measure_limit));
+}
+
+TEST_CASE("on_blas_ready with a new box at the same address re-measures its instances' growth at once, uploads nothing") {
+    const rtas::aabb unit{{-1, -1, -1}, {1, 1, 1}}, tenfold{{-10, -10, -10}, {10, 10, 10}};
+    rtas::instance_set set({.hole_address = hole});
+    REQUIRE(set.on_blas_ready(1, 0x1000, unit));
+    auto h = *set.add({.mesh = 1, .transform = at(0, 0, 0)});
+    auto other = *set.add({.mesh = 2, .transform = at(50, 0, 0)}); // another mesh: untouched by mesh 1's event
+    REQUIRE(set.on_blas_ready(2, 0x2000, unit));
+    REQUIRE(set.collect(1));
+    REQUIRE(set.set_transform(h, at(0.5f, 0, 0)));
+    REQUIRE(set.set_transform(other, at(50.25f, 0, 0)));
+    CHECK(set.status().growth == doctest::Approx(0.5 + 0.25));
+    const std::vector<rtas::instance_record> before(set.records().begin(), set.records().end());
+    const std::size_t dirty = set.dirty_records();
+    const std::uint64_t events = set.stats().mesh_events;
+    REQUIRE(set.on_blas_ready(1, 0x1000, tenfold));
+    // Built as [-1,1]^3; now [-9.5,10.5] x [-10,10]^2, joined 20 + 20 + 20 = 60 against 6 at the build.
+    CHECK(set.status().growth == doctest::Approx((60.0 - 6.0) + 0.25));
+    CHECK(set.stats().mesh_events == events + 1);
+    CHECK(set.dirty_records() == dirty);
+    REQUIRE(set.records().size() == before.size());
+    for (std::size_t s = 0; s < before.size(); ++s) CHECK(same(set.records()[s], before[s]));
+    // The same box again is no event; the next move is measured with the new box, as the re-measure was.
+    REQUIRE(set.on_blas_ready(1, 0x1000, tenfold));
+    CHECK(set.stats().mesh_events == events + 1);
+    REQUIRE(set.set_transform(h, at(0.5f, 0, 0.5f)));
+    CHECK(set.status().growth == doctest::Approx((60.0 - 6.0) + 0.25)); // z: [-9.5,10.5], still 20
 }
 
 TEST_CASE("hole_address 0: holes are inactive, so any activity change rebuilds; with a hole BLAS it updates") {

@@ -45,7 +45,7 @@ public:
         MeshKey key{};
         std::uint64_t bits = 0;
         std::uint64_t address = 0;
-        aabb bounds{};
+        aabb bounds{};              // known (detail::known) or empty: set_bounds stores any other box as empty
         centred_box box{};          // bounds, as the refit-quality rule computes with it (set_bounds keeps both)
         std::uint32_t first = npos; // first instance (node index)
         std::uint32_t instances = 0;
@@ -53,8 +53,8 @@ public:
         bool used = false;          // the entry is in the map
 
         void set_bounds(const aabb& b) noexcept {
-            bounds = b;
-            box = centred(b);
+            bounds = known_or_empty(b);
+            box = centred(bounds);
         }
     };
 

@@ -151,12 +151,16 @@ public:
             const bool was = (cur.blas_address != 0) != q.active;
             const bool now = (r.blas_address != 0) != q.active;
             st_.activity_flips = st_.activity_flips - std::uint32_t(was) + std::uint32_t(now);
-            const float g = src.hole(owner) ? 0.0f : growth_at(r.transform, src.bounds(owner), q.box);
-            st_.growth += double(g) - double(growth_[s]);
-            growth_[s] = g;
+            measure(s, r.transform, src);
         }
         cur = r;
         dirty_.mark(s);
+    }
+    // Slot s's owner's mesh has a new object-space box, its record is unchanged (records hold no box): the slot's
+    // growth since the build is measured again with the new box. Nothing to upload; a slot past the build has none.
+    template <class Source>
+    void remeasure(std::uint32_t s, const Source& src) noexcept {
+        if (s < st_.built_slots) measure(s, records_[s].transform, src);
     }
     // Slot s's owner moves to t, nothing else changed (its mesh, fields and readiness are as the record has them):
     // what write() does, for the transform alone; the change of the summed growth is added to `growth` (hand the
@@ -283,6 +287,15 @@ private:
     };
     using record_array = std::vector<instance_record, aligned_allocator<instance_record, 64>>;
 
+    // Built slot s's growth since the build with its record's transform t (0 for a hole), kept in growth_[s] and in
+    // the sum.
+    template <class Source>
+    void measure(std::uint32_t s, const transform3x4& t, const Source& src) noexcept {
+        const std::uint32_t owner = slot_[s].owner;
+        const float g = src.hole(owner) ? 0.0f : growth_at(t, src.bounds(owner), built_[s].box);
+        st_.growth += double(g) - double(growth_[s]);
+        growth_[s] = g;
+    }
     // move() without the mark: whether slot s's record changed.
     RTAS_SLOTS_INLINE bool move_record(std::uint32_t s, const transform3x4& t, bool hole, const centred_box& local,
                                        double& growth) noexcept {
@@ -449,7 +462,8 @@ private:
             q.active = r.blas_address != 0;
             q.box = transform_box(r.transform, src.bounds(slot_[s].owner));
             growth_[s] = 0;
-            sum += 2.0 * (double(q.box.e[0]) + double(q.box.e[1]) + double(q.box.e[2])); // its half-perimeter
+            // Its half-perimeter, capped as every measure is (a huge transform's box has an infinite extent).
+            sum += capped(2.0 * (double(q.box.e[0]) + double(q.box.e[1]) + double(q.box.e[2])));
             scene = join(scene, to_aabb(q.box));
         }
         st_.built_extent = sum + half_perimeter(scene);
