@@ -626,16 +626,9 @@ TEST_CASE("refit of a compacted BLAS: rebuilt full-size, never updated; a refit 
 namespace {
 // Fault injection for the device's limits: maxPrimitiveCount lowered, and the AS vertex-buffer bit taken away from
 // every format but the mandatory ones (as a device with only the mandatory list would answer).
-PFN_vkGetPhysicalDeviceProperties2 real_properties2 = nullptr;
 PFN_vkGetPhysicalDeviceFormatProperties real_format_properties = nullptr;
 std::uint32_t lowered_max_primitives = 0;
 int format_queries = 0;
-VKAPI_ATTR void VKAPI_CALL properties_lowered(VkPhysicalDevice pd, VkPhysicalDeviceProperties2* p) {
-    real_properties2(pd, p);
-    for (auto* s = static_cast<VkBaseOutStructure*>(p->pNext); s; s = s->pNext)
-        if (s->sType == VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR)
-            reinterpret_cast<VkPhysicalDeviceAccelerationStructurePropertiesKHR*>(s)->maxPrimitiveCount = lowered_max_primitives;
-}
 VKAPI_ATTR void VKAPI_CALL formats_mandatory_only(VkPhysicalDevice pd, VkFormat f, VkFormatProperties* p) {
     ++format_queries;
     real_format_properties(pd, f, p);
@@ -660,10 +653,10 @@ TEST_CASE("surface limits come from the device: maxPrimitiveCount and queried ve
     CHECK_FALSE(lim.supports(VK_FORMAT_R8_UNORM));
 
     // A device with only the mandatory formats and a small maxPrimitiveCount: the builder rejects what it lacks.
-    rtas::vk::dispatch d = real;
-    real_properties2 = d.GetPhysicalDeviceProperties2;
+    rtas::vk::dispatch d = with_as_properties(real, [](VkPhysicalDeviceAccelerationStructurePropertiesKHR& p) {
+        p.maxPrimitiveCount = lowered_max_primitives;
+    });
     real_format_properties = d.GetPhysicalDeviceFormatProperties;
-    d.GetPhysicalDeviceProperties2 = properties_lowered;
     d.GetPhysicalDeviceFormatProperties = formats_mandatory_only;
     lowered_max_primitives = 10;
     format_queries = 0;

@@ -57,13 +57,6 @@ struct frames {
     }
 };
 
-PFN_vkGetPhysicalDeviceProperties2 real_properties2 = nullptr;
-VKAPI_ATTR void VKAPI_CALL properties_small(VkPhysicalDevice pd, VkPhysicalDeviceProperties2* p) {
-    real_properties2(pd, p);
-    for (auto* s = static_cast<VkBaseOutStructure*>(p->pNext); s; s = s->pNext)
-        if (s->sType == VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR)
-            reinterpret_cast<VkPhysicalDeviceAccelerationStructurePropertiesKHR*>(s)->maxPrimitiveCount = 4;
-}
 // Acceleration-structure creation fails with an error no retry cures.
 bool fail_create_as = false;
 PFN_vkCreateAccelerationStructureKHR real_create_as = nullptr;
@@ -128,9 +121,9 @@ TEST_CASE("a shared_ptr mesh that dies while queued is never built; a built one 
 }
 
 TEST_CASE("request() rejects with the device's limits what the builder would, naming the mesh") {
-    rtas::vk::dispatch d = counting_dispatch();
-    real_properties2 = d.GetPhysicalDeviceProperties2;
-    d.GetPhysicalDeviceProperties2 = properties_small; // maxPrimitiveCount 4
+    const rtas::vk::dispatch d = with_as_properties(counting_dispatch(), [](VkPhysicalDeviceAccelerationStructurePropertiesKHR& p) {
+        p.maxPrimitiveCount = 4;
+    });
     auto mgr = rtas::vk::manager::create(d);
     REQUIRE(mgr);
     std::vector<surface_data> grid{quad_grid(-1, -1, 1, 1, 0, 2, rtas::index_type::u32)}; // 8 triangles

@@ -58,15 +58,6 @@ rtas::vk::dispatch no_recording() {
     return d;
 }
 
-// maxInstanceCount lowered to 100 (what the TLAS paths read from the device).
-PFN_vkGetPhysicalDeviceProperties2 real_properties2 = nullptr;
-VKAPI_ATTR void VKAPI_CALL properties_max_100_instances(VkPhysicalDevice pd, VkPhysicalDeviceProperties2* p) {
-    real_properties2(pd, p);
-    for (auto* s = static_cast<VkBaseOutStructure*>(p->pNext); s; s = s->pNext)
-        if (s->sType == VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR)
-            reinterpret_cast<VkPhysicalDeviceAccelerationStructurePropertiesKHR*>(s)->maxInstanceCount = 100;
-}
-
 void run(std::uint32_t in_flight) {
     auto& c = counts();
     const int live_before = c.live_objects();
@@ -415,9 +406,10 @@ TEST_CASE("retained: a BLAS retired after the last build forces a rebuild; one r
 }
 
 TEST_CASE("retained: past maxInstanceCount until enough are removed, then a rebuild fits; an abandoned build is not answered") {
-    rtas::vk::dispatch d = no_recording();
-    real_properties2 = d.GetPhysicalDeviceProperties2;
-    d.GetPhysicalDeviceProperties2 = properties_max_100_instances;
+    // maxInstanceCount lowered to 100 (what the TLAS paths read from the device).
+    const rtas::vk::dispatch d = with_as_properties(no_recording(), [](VkPhysicalDeviceAccelerationStructurePropertiesKHR& p) {
+        p.maxInstanceCount = 100;
+    });
     rtas::vk::manager_create_info info;
     info.frames_in_flight = 2;
     info.compaction = false;

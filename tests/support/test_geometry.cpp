@@ -357,4 +357,25 @@ const rtas::vk::dispatch& counting_dispatch() {
     return table;
 }
 
+namespace {
+PFN_vkGetPhysicalDeviceProperties2 g_real_properties2 = nullptr;
+as_properties_edit g_as_edit = nullptr;
+VKAPI_ATTR void VKAPI_CALL properties_edited(VkPhysicalDevice pd, VkPhysicalDeviceProperties2* p) {
+    g_real_properties2(pd, p);
+    for (auto* s = static_cast<VkBaseOutStructure*>(p->pNext); s != nullptr; s = s->pNext)
+        if (s->sType == VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR)
+            g_as_edit(*reinterpret_cast<VkPhysicalDeviceAccelerationStructurePropertiesKHR*>(s));
+}
+} // namespace
+
+rtas::vk::dispatch with_as_properties(rtas::vk::dispatch d, as_properties_edit edit) {
+    // Wrapping an edited table again would make properties_edited call itself.
+    const bool edited_already = d.GetPhysicalDeviceProperties2 == &properties_edited;
+    REQUIRE_FALSE(edited_already);
+    g_real_properties2 = d.GetPhysicalDeviceProperties2;
+    g_as_edit = edit;
+    d.GetPhysicalDeviceProperties2 = &properties_edited;
+    return d;
+}
+
 } // namespace rtas_test

@@ -129,4 +129,10 @@ bool live_structure(VkAccelerationStructureKHR handle);
 rtas::vk::dispatch counting_dispatch(const rtas::vk::dispatch& real);
 const rtas::vk::dispatch& counting_dispatch();
 
+// A device with other acceleration-structure limits: a copy of `d` whose vkGetPhysicalDeviceProperties2 calls the
+// driver, then passes VkPhysicalDeviceAccelerationStructurePropertiesKHR (when chained) to `edit`, e.g. to lower
+// maxPrimitiveCount or maxInstanceCount. One edited table at a time (the real function and `edit` are process-wide).
+using as_properties_edit = void (*)(VkPhysicalDeviceAccelerationStructurePropertiesKHR&);
+rtas::vk::dispatch with_as_properties(rtas::vk::dispatch d, as_properties_edit edit);
+
 } // namespace rtas_test
