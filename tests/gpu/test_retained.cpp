@@ -354,7 +354,7 @@ TEST_CASE("retained: steady frames allocate nothing on the host, static, some or
     }
 }
 
-TEST_CASE("retained: a BLAS retired after the last build forces a rebuild; one retired before this frame's build does not") {
+TEST_CASE("retained: a BLAS retired after the last build forces a rebuild; one retired before this frame's build does not; a failed build keeps the rule") {
     // An update reads its source TLAS, and the BLAS that source names must still exist while it runs. A mesh
     // removed after frame 2's TLAS was recorded is retired with frame 2 and may be destroyed once frame 2 completes,
     // before or while frame 3's update runs: frame 3 must rebuild. A mesh removed in frame 4 before its build lives
@@ -369,7 +369,7 @@ TEST_CASE("retained: a BLAS retired after the last build forces a rebuild; one r
     auto& m = *made;
     const auto cmd = reinterpret_cast<VkCommandBuffer>(std::uintptr_t{1});
     {
-        scn::mesh a(1, 1, 1, 0.5f), b(2, 1, 1, 0.5f), c(3, 1, 1, 0.5f);
+        scn::mesh a(1, 1, 1, 0.5f), b(2, 1, 1, 0.5f), c(3, 1, 1, 0.5f), e(4, 1, 1, 0.5f);
         std::vector<rtas::instance_handle> movers;
         auto frame = [&](std::uint64_t f, auto&& before_build) {
             REQUIRE(m.begin_frame(f, f - 1).has_value());
@@ -393,6 +393,7 @@ TEST_CASE("retained: a BLAS retired after the last build forces a rebuild; one r
         }
         (void)*m.instances().add(b, rtas::identity_transform);
         (void)*m.instances().add(c, rtas::identity_transform);
+        (void)*m.instances().add(e, rtas::identity_transform);
         (void)m.pump(cmd);
         REQUIRE(m.build_tlas_retained(cmd).has_value());
         auto nothing = [] {};
@@ -401,6 +402,14 @@ TEST_CASE("retained: a BLAS retired after the last build forces a rebuild; one r
         CHECK(frame(3, nothing) == rtas::build_action::rebuild);
         CHECK(frame(4, [&] { CHECK(m.remove(c)); }) == rtas::build_action::update); // retired with frame 4
         CHECK(frame(5, nothing) == rtas::build_action::update); // TLAS 4 names the hole BLAS where c was
+        // A frame whose record fails after a removal: e's BLAS is retired with frame 6, whose TLAS is never
+        // recorded, so frame 7's update would read TLAS 5, which names it, after frame 6 completed: a rebuild.
+        REQUIRE(m.begin_frame(6, 5).has_value());
+        CHECK(m.remove(e));
+        (void)m.pump(cmd);
+        CHECK(m.build_tlas_retained(VK_NULL_HANDLE).code() == rtas::errc::invalid_argument);
+        CHECK(frame(7, nothing) == rtas::build_action::rebuild);
+        CHECK(frame(8, nothing) == rtas::build_action::update); // the note went with frame 7's build
         m.shutdown();
     }
 }

@@ -401,6 +401,7 @@ public:
         s_->retained.before_record(s_->contract.frame());
         auto built = s_->retained.tlas()->record(cmd, *slot, s_->contract.completed(), *s_->ring);
         if (!built) return std::move(built).error();
+        s_->retained.recorded();
         switch (built->decision.action) {
         case build_action::none: ++s_->stats.tlas_skipped; break;
         case build_action::update: ++(built->updated ? s_->stats.tlas_updates : s_->stats.tlas_builds); break;

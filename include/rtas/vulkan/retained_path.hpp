@@ -105,11 +105,13 @@ public:
     // retired in this frame lives until this frame completes; one retired in an earlier frame (a mesh removed
     // after the last build was recorded, or a compaction in a frame that was abandoned or built no retained TLAS)
     // may be destroyed before or while this frame's update runs, so the set rebuilds instead.
+    // The note stays until recorded(): a record that fails (growth out of memory, a null command buffer) leaves
+    // the next frame's TLAS reading the same old source, so that frame must rebuild too.
     void before_record(std::uint64_t frame) noexcept {
-        if (!t_) return;
-        if (retired_frame_ < frame) t_->instances().request_rebuild();
-        retired_frame_ = no_frame;
+        if (t_ && retired_frame_ < frame) t_->instances().request_rebuild();
     }
+    // After the TLAS of a frame was recorded (built, updated, or nothing to do): its source no longer matters.
+    void recorded() noexcept { retired_frame_ = no_frame; }
 
     void abandon(std::uint64_t frame) noexcept {
         if (t_) t_->abandon(frame);
@@ -128,7 +130,7 @@ private:
 
     std::optional<tlas_type> t_;
     std::uint64_t retired_frame_ = no_frame; // earliest frame a BLAS of a mesh with instances was retired in, since
-                                             // the last before_record
+                                             // the last recorded()
 };
 
 } // namespace rtas::vk::detail
