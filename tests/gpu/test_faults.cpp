@@ -359,3 +359,72 @@ TEST_CASE("after a failed build_tlas, what tlas() answers stays alive while a fr
         CHECK(sw.stale_blas == 0);
     }
 }
+
+TEST_CASE("a refit that fails out of memory stays pending and is recorded by a later pump; the trace follows the deformed mesh") {
+    // Three deformable meshes marked once (not every frame, which would re-arm a dropped refit): the pump whose
+    // refit batch hits an out-of-memory scratch growth keeps those refits and a later pump records them.
+    auto& c = counts();
+    c.clear_faults();
+    std::vector<std::unique_ptr<scn::mesh>> ms;
+    for (std::uint64_t k = 1; k <= 3; ++k) ms.push_back(std::make_unique<scn::mesh>(k, 2, 8, 0.2f * float(k), true));
+    rtas::vk::manager_create_info info;
+    info.frames_in_flight = 2;
+    info.budget = {.max_builds = 1};
+    info.blas.rebuild_after_updates = 1;  // the second refit of each is a full rebuild: build-sized scratch x3
+    info.memory.scratch_block_size = 256; // so that scratch growth needs a new block (the call that fails)
+    {
+        auto made = rtas::vk::manager::create(counting_dispatch(), info);
+        REQUIRE(made);
+        auto& m = *made;
+        scn::frame_loop loop(2);
+        tracer tr(1024);
+        scn::draw_list dl;
+        for (std::uint32_t i = 0; i < 3; ++i) dl.objects.push_back({ms[i].get(), int(i), 0, i + 1});
+        const auto rays = scn::cell_rays(3, 1);
+        auto frame = [&](auto&& before_pump, bool trace) {
+            VkCommandBuffer cmd = loop.begin();
+            REQUIRE(m.begin_frame(loop.frame(), loop.completed()));
+            before_pump();
+            auto p = m.pump(cmd);
+            REQUIRE(m.build_tlas(cmd, dl));
+            if (trace) tr.record(cmd, m.tlas(), rays);
+            loop.submit();
+            return p;
+        };
+        for (int f = 0; f < 8; ++f) (void)frame([] {}, false);
+        for (auto& mp : ms) REQUIRE(scn::is_ready_key(m, mp->id));
+        loop.wait_all();
+        for (std::size_t i = 0; i < ms.size(); ++i) ms[i]->set_height(0.9f - 0.1f * float(i));
+        (void)frame([&] { REQUIRE(m.mark_deformed(*ms[0])); }, false); // its first refit: an update
+        loop.wait_all();
+        for (std::size_t i = 0; i < ms.size(); ++i) ms[i]->set_height(0.95f - 0.1f * float(i));
+        const auto refits_before = m.stats().blas_refit;
+        const auto p = frame(
+            [&] {
+                for (auto& mp : ms) REQUIRE(m.mark_deformed(*mp));
+                CHECK(m.pending().refits == 3);
+                c.fail_nth = c.fallible_calls + 1; // the pump's next fallible call: the scratch growth
+                c.fail_count = 1;
+                c.fail_result = VK_ERROR_OUT_OF_DEVICE_MEMORY;
+            },
+            false);
+        CHECK(c.injected == 1);
+        c.clear_faults();
+        REQUIRE(p.first_error.has_value());
+        CHECK(p.first_error->code == rtas::errc::out_of_device_memory);
+        CHECK(p.refit_failed >= 1);
+        CHECK(p.refit_retried == p.refit_failed);
+        CHECK(p.refit + p.refit_failed == 3);
+        CHECK(m.pending().refits == p.refit_failed); // kept, not dropped
+        CHECK_FALSE(m.settled());
+        CHECK(rtas::vk::frame_problems(p).message().find("failed refit") != std::string::npos);
+        for (int f = 0; f < 3; ++f) (void)frame([] {}, false);
+        CHECK(m.stats().blas_refit - refits_before == 3); // every marked refit happened
+        CHECK(m.pending().refits == 0);
+        (void)frame([] {}, true);
+        loop.wait_all();
+        CHECK(scn::mismatches(tr.results(), rays, scn::world(dl.objects), "after the failed refit") == 0);
+        m.shutdown();
+    }
+    CHECK(c.live_objects() == 0);
+}

@@ -235,11 +235,13 @@ private:
         if (refit_count_ == 0) return;
         refit_inputs_.clear();
         refit_handles_.clear();
+        refit_slots_.clear();
         for (std::size_t i = 0; i < refit_count_; ++i) {
             blas_object* o = p.cache.payload(refits_[i].handle); // null once removed or evicted: skipped
             if (o == nullptr) continue;
             refit_inputs_.push_back({o, refits_[i].surfaces});
             refit_handles_.push_back(refits_[i].handle);
+            refit_slots_.push_back(i);
         }
         refit_count_ = 0;
         if (refit_inputs_.empty()) return;
@@ -249,7 +251,15 @@ private:
         builder.record_refits(cmd, refit_inputs_, p.frame, p.ring, results);
         for (std::size_t i = 0; i < results.size(); ++i) {
             if (!results[i]) {
+                ++rep.refit_failed;
                 note_error(rep, about_mesh(p.cache, refit_handles_[i], results[i].error()));
+                // Out of memory passes: the refit stays pending for the next pump, as marked (ascending slots, so
+                // the swap never overwrites a refit still to be kept). Other failures drop it: the BLAS keeps its
+                // last geometry until the next mark_deformed.
+                if (failure_kind_of(results[i].error().code) == failure_kind::transient) {
+                    ++rep.refit_retried;
+                    std::swap(refits_[refit_count_++], refits_[refit_slots_[i]]);
+                }
                 continue;
             }
             const blas_object* o = refit_inputs_[i].object;
@@ -333,6 +343,7 @@ private:
     std::size_t refit_count_ = 0;
     std::vector<blas_refit_input> refit_inputs_;
     std::vector<blas_handle> refit_handles_;
+    std::vector<std::size_t> refit_slots_;      // per refit input, its index in refits_
     std::vector<result<blas_refit_outcome>> refit_results_; // kept for its capacity: no allocation per frame
     std::vector<surface_desc> deformed_;
     std::vector<build_job> slice_;

@@ -88,6 +88,8 @@ struct pump_report {
     std::uint32_t gave_up = 0;          // of which the queue gave up on (entry marked failed)
     std::uint32_t refit = 0;            // deformable BLAS refit (MODE_UPDATE) or rebuilt
     std::uint64_t refit_triangles = 0;  // triangles of those refits
+    std::uint32_t refit_failed = 0;     // refits that failed this frame (the BLAS keeps its last geometry)
+    std::uint32_t refit_retried = 0;    // of which out of memory: still pending, recorded by the next pump
     std::uint64_t triangles = 0;        // triangles of the builds recorded
     blas_compaction_report compaction{}; // compaction copies recorded this frame
     std::optional<error> first_error;   // the first failure's error, if any
@@ -116,6 +118,7 @@ struct tlas_report {
 struct frame_problems {
     std::uint32_t failed_builds = 0;      // pump_report::failed: re-queued, backed off or given up
     std::uint32_t gave_up = 0;            // pump_report::gave_up: of which given up on (now failed meshes)
+    std::uint32_t failed_refits = 0;      // pump_report::refit_failed
     std::uint32_t bad_meshes = 0;         // tlas_report::bad_meshes
     std::size_t rejected = 0;             // tlas_report::pack.rejected
     std::uint32_t failed_meshes = 0;      // tlas_report::failed_meshes
@@ -133,6 +136,7 @@ struct frame_problems {
     void add(const pump_report& p) {
         failed_builds += p.failed;
         gave_up += p.gave_up;
+        failed_refits += p.refit_failed;
         if (!pump_error && p.first_error) pump_error = p.first_error;
     }
     void add(const tlas_report& t) {
@@ -156,12 +160,16 @@ struct frame_problems {
             m += what;
             if (e) m += ": " + e->message;
         };
-        if (failed_builds != 0)
-            part("pump: " + std::to_string(failed_builds) + " failed build" + (failed_builds == 1 ? "" : "s") + " (" +
-                     std::to_string(gave_up) + " given up on)",
-                 pump_error);
-        else if (pump_error)
-            part("pump", pump_error);
+        if (failed_builds != 0 || failed_refits != 0 || pump_error) {
+            std::string what = "pump";
+            if (failed_builds != 0)
+                what += ": " + std::to_string(failed_builds) + " failed build" + (failed_builds == 1 ? "" : "s") + " (" +
+                        std::to_string(gave_up) + " given up on)";
+            if (failed_refits != 0)
+                what += (failed_builds != 0 ? ", " : ": ") + std::to_string(failed_refits) + " failed refit" +
+                        (failed_refits == 1 ? "" : "s");
+            part(what, pump_error);
+        }
         if (bad_meshes != 0 || mesh_error)
             part(std::to_string(bad_meshes) + " object" + (bad_meshes == 1 ? "" : "s") + " with a bad mesh", mesh_error);
         if (rejected != 0 || rejection)
