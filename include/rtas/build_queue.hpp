@@ -99,26 +99,7 @@ enum class failure_result : std::uint8_t {
     gave_up,   // dropped: bad input, max_attempts reached, or max_transient_failures reached alone
 };
 
-// What a failed build tells the queue. transient: out of host or device memory (may succeed later, once memory is
-// freed or the slice is smaller); input: the job's own data is wrong and will fail again (never retried); other:
-// any other failure (a driver error), retried up to max_attempts.
-enum class failure_kind : std::uint8_t { transient, input, other };
-
-// The kind of failure an rtas error code is: out_of_*_memory are transient; argument, range, capacity and update
-// errors are the input's; everything else (vulkan_error, device lost, ...) is other.
-constexpr failure_kind failure_kind_of(errc code) noexcept {
-    switch (code) {
-    case errc::out_of_host_memory:
-    case errc::out_of_device_memory: return failure_kind::transient;
-    case errc::invalid_argument:
-    case errc::non_finite_transform:
-    case errc::out_of_range:
-    case errc::capacity_exceeded:
-    case errc::update_not_allowed:
-    case errc::unsupported: return failure_kind::input;
-    default: return failure_kind::other;
-    }
-}
+// failure_kind and failure_kind_of (rtas/result.hpp) sort a failed build.
 
 template <class Handle>
 class basic_build_queue {
@@ -238,14 +219,14 @@ public:
 
     // A job of the last slice failed at `frame` (report each failed job once, before the next next_slice), keeping
     // its original age. By kind (see failure_kind_of):
-    //   input      gave_up at once.
+    //   input, fatal  gave_up at once.
     //   other      attempts + 1; requeued, or gave_up once attempts reaches max_attempts.
     //   transient  no attempt used; transient_failures + 1 (and transient_failures_alone + 1 if the last slice held
     //              only this job); backed_off until frame + backoff (see backoff_frames), or gave_up once
     //              transient_failures_alone reaches max_transient_failures (when that is not 0). Shrinks later
     //              slices (shrink_on_transient).
     failure_result report_failure(build_job job, std::uint64_t frame, failure_kind kind = failure_kind::other) {
-        if (kind == failure_kind::input) {
+        if (kind == failure_kind::input || kind == failure_kind::fatal) {
             ++stats_.gave_up;
             return failure_result::gave_up;
         }

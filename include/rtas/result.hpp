@@ -6,6 +6,7 @@
 // std::bad_alloc propagates out of calls that allocate (or aborts, under -fno-exceptions); state stays consistent
 // (the call did nothing), and the functions declared noexcept never allocate.
 
+#include <cstdint>
 #include <string>
 #include <system_error>
 #include <type_traits>
@@ -36,6 +37,7 @@ enum class errc : int {
     vulkan_error,         // any other VkResult failure; see error::vk_result
     out_of_order,         // a call out of the frame order (before begin_frame, twice a frame, after shutdown, ...)
     slot_in_use,          // a per-frame slot's last user has not completed: more frames in flight than configured
+    device_lost,          // VK_ERROR_DEVICE_LOST: nothing on this device recovers; shut down and recreate
 };
 
 class error_category_impl final : public std::error_category {
@@ -60,6 +62,7 @@ public:
         case errc::vulkan_error: return "Vulkan error";
         case errc::out_of_order: return "call out of frame order";
         case errc::slot_in_use: return "per-frame slot still in use";
+        case errc::device_lost: return "device lost";
         }
         return "unknown rtas error";
     }
@@ -84,7 +87,31 @@ constexpr errc errc_from_vk(VkResult r) noexcept {
     case VK_ERROR_TOO_MANY_OBJECTS: return errc::out_of_device_memory;
     case VK_ERROR_EXTENSION_NOT_PRESENT: return errc::missing_extension;
     case VK_ERROR_FEATURE_NOT_PRESENT: return errc::missing_feature;
+    case VK_ERROR_DEVICE_LOST: return errc::device_lost;
     default: return errc::vulkan_error;
+    }
+}
+
+// What a failure means for a retry (the build queue's, the refit's and the compactor's). transient: out of host or device memory (may succeed later, once memory is
+// freed or the slice is smaller); input: the job's own data is wrong and will fail again (never retried); other:
+// any other failure (a driver error), retried up to max_attempts; fatal: the device was lost, nothing succeeds
+// again on it (never retried).
+enum class failure_kind : std::uint8_t { transient, input, other, fatal };
+
+// The kind of failure an rtas error code is: out_of_*_memory are transient; argument, range, capacity and update
+// errors are the input's; device_lost is fatal; everything else (vulkan_error, ...) is other.
+constexpr failure_kind failure_kind_of(errc code) noexcept {
+    switch (code) {
+    case errc::out_of_host_memory:
+    case errc::out_of_device_memory: return failure_kind::transient;
+    case errc::invalid_argument:
+    case errc::non_finite_transform:
+    case errc::out_of_range:
+    case errc::capacity_exceeded:
+    case errc::update_not_allowed:
+    case errc::unsupported: return failure_kind::input;
+    case errc::device_lost: return failure_kind::fatal;
+    default: return failure_kind::other;
     }
 }
 
@@ -141,6 +168,7 @@ public:
     const T* operator->() const { return checked(); }
     T& operator*() & { return value(); }
     const T& operator*() const& { return value(); }
+    T&& operator*() && { return std::move(*checked()); } // std::move(*manager::create(...)) moves, not copies
 
     const rtas::error& error() const& {
         const rtas::error* e = std::get_if<1>(&storage_);

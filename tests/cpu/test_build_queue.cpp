@@ -160,7 +160,7 @@ TEST_CASE("steady state is allocation-free") {
     CHECK(test::allocations == before);
 }
 
-TEST_CASE("failure kinds: out of memory is transient, bad input gives up, driver errors retry") {
+TEST_CASE("failure kinds: out of memory is transient, bad input and a lost device give up, driver errors retry") {
     CHECK(rtas::failure_kind_of(rtas::errc::out_of_device_memory) == rtas::failure_kind::transient);
     CHECK(rtas::failure_kind_of(rtas::errc::out_of_host_memory) == rtas::failure_kind::transient);
     CHECK(rtas::failure_kind_of(rtas::errc::invalid_argument) == rtas::failure_kind::input);
@@ -168,6 +168,7 @@ TEST_CASE("failure kinds: out of memory is transient, bad input gives up, driver
     CHECK(rtas::failure_kind_of(rtas::errc::out_of_range) == rtas::failure_kind::input);
     CHECK(rtas::failure_kind_of(rtas::errc::update_not_allowed) == rtas::failure_kind::input);
     CHECK(rtas::failure_kind_of(rtas::errc::vulkan_error) == rtas::failure_kind::other);
+    CHECK(rtas::failure_kind_of(rtas::errc::device_lost) == rtas::failure_kind::fatal);
 
     rtas::build_queue q({.max_attempts = 3});
     q.push(job(1), 0);
@@ -175,6 +176,11 @@ TEST_CASE("failure kinds: out of memory is transient, bad input gives up, driver
     CHECK(q.report_failure(j, 0, rtas::failure_kind::input) == rtas::failure_result::gave_up);
     CHECK(q.empty());
     CHECK(q.stats().gave_up == 1);
+    q.push(job(2), 1);
+    const rtas::build_job k = q.next_slice({}, 1)[0];
+    CHECK(q.report_failure(k, 1, rtas::failure_kind::fatal) == rtas::failure_result::gave_up); // no attempt left to use
+    CHECK(q.empty());
+    CHECK(q.stats().gave_up == 2);
 }
 
 TEST_CASE("transient failures back off exponentially with a cap and use no attempt") {

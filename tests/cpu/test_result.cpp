@@ -31,6 +31,7 @@ constexpr rtas::errc all_errc[] = {
     rtas::errc::vulkan_error,
     rtas::errc::out_of_order,
     rtas::errc::slot_in_use,
+    rtas::errc::device_lost,
 };
 constexpr const char* unknown_message = "unknown rtas error";
 
@@ -89,8 +90,10 @@ TEST_CASE("errc_from_vk maps each known VkResult and sends the rest to vulkan_er
     CHECK(rtas::errc_from_vk(VK_ERROR_TOO_MANY_OBJECTS) == rtas::errc::out_of_device_memory);
     CHECK(rtas::errc_from_vk(VK_ERROR_EXTENSION_NOT_PRESENT) == rtas::errc::missing_extension);
     CHECK(rtas::errc_from_vk(VK_ERROR_FEATURE_NOT_PRESENT) == rtas::errc::missing_feature);
+    // A lost device has its own code: nothing retries it.
+    CHECK(rtas::errc_from_vk(VK_ERROR_DEVICE_LOST) == rtas::errc::device_lost);
+    CHECK(rtas::failure_kind_of(rtas::errc_from_vk(VK_ERROR_DEVICE_LOST)) == rtas::failure_kind::fatal);
     // The default.
-    CHECK(rtas::errc_from_vk(VK_ERROR_DEVICE_LOST) == rtas::errc::vulkan_error);
     CHECK(rtas::errc_from_vk(VK_ERROR_INITIALIZATION_FAILED) == rtas::errc::vulkan_error);
     CHECK(rtas::errc_from_vk(VK_ERROR_UNKNOWN) == rtas::errc::vulkan_error);
     CHECK(rtas::errc_from_vk(VK_TIMEOUT) == rtas::errc::vulkan_error);
@@ -115,8 +118,11 @@ TEST_CASE("make_error and make_vk_error fill every field") {
     CHECK(c.error_code() == rtas::errc::out_of_device_memory);
 
     const rtas::error d = rtas::make_vk_error(VK_ERROR_DEVICE_LOST, "vkQueueSubmit");
-    CHECK(d.code == rtas::errc::vulkan_error);
+    CHECK(d.code == rtas::errc::device_lost);
     CHECK(d.vk_result == VK_ERROR_DEVICE_LOST);
+    const rtas::error u = rtas::make_vk_error(VK_ERROR_UNKNOWN, "vkCreateQueryPool");
+    CHECK(u.code == rtas::errc::vulkan_error);
+    CHECK(u.vk_result == VK_ERROR_UNKNOWN);
 
     const rtas::error none{};
     CHECK(none.code == rtas::errc::ok);
@@ -184,6 +190,16 @@ TEST_CASE("result<T> with a move-only T") {
     REQUIRE(out);
     CHECK(*out == 9);
     CHECK(moved.value() == nullptr); // moved-from, still a value
+    // Dereferencing an rvalue result moves too: std::move(*create(...)) and *std::move(r) compile for move-only T.
+    auto make = [] { return rtas::result<std::unique_ptr<int>>(std::make_unique<int>(4)); };
+    std::unique_ptr<int> from_prvalue = std::move(*make());
+    REQUIRE(from_prvalue);
+    CHECK(*from_prvalue == 4);
+    rtas::result<std::unique_ptr<int>> named = std::make_unique<int>(5);
+    std::unique_ptr<int> from_xvalue = *std::move(named);
+    REQUIRE(from_xvalue);
+    CHECK(*from_xvalue == 5);
+    static_assert(std::is_same_v<decltype(*std::declval<rtas::result<std::unique_ptr<int>>>()), std::unique_ptr<int>&&>);
 
     rtas::result<std::unique_ptr<int>> bad = rtas::make_error(rtas::errc::capacity_exceeded, "full");
     CHECK_FALSE(bad);

@@ -428,3 +428,65 @@ TEST_CASE("a refit that fails out of memory stays pending and is recorded by a l
     }
     CHECK(c.live_objects() == 0);
 }
+
+TEST_CASE("a lost device while reading a compacted size gives that compaction up instead of reading every frame") {
+    // VK_ERROR_DEVICE_LOST from vkGetQueryPoolResults, once and sticky (as a lost device is). Before, the object
+    // kept its query slot and was read again every frame with the same error, so pending().compactions never
+    // reached 0 and an engine waiting for settled() waited for ever. Now the BLAS stays as built (uncompacted and
+    // valid) and the error says device_lost; a later build on the lost device gives up at once (fatal).
+    auto& c = counts();
+    for (bool sticky : {false, true}) {
+        CAPTURE(sticky);
+        c.clear_faults();
+        scn::mesh m1(1, 1, 4, 0.2f), m2(2, 1, 4, 0.4f);
+        rtas::vk::manager_create_info info;
+        info.frames_in_flight = 2;
+        info.blas.min_compaction_saving = 0; // lavapipe saves nothing: compact anyway
+        {
+            auto made = rtas::vk::manager::create(counting_dispatch(), info);
+            REQUIRE(made);
+            auto& m = *made;
+            scn::frame_loop loop(2);
+            int query_reads = 0, lost = 0, other_errors = 0;
+            for (int f = 1; f <= 12; ++f) {
+                VkCommandBuffer cmd = loop.begin();
+                REQUIRE(m.begin_frame(loop.frame(), loop.completed()));
+                REQUIRE(m.request(m1));
+                if (f >= 3) (void)m.request(m2);
+                if (f == 3) { // mesh 1 was built in frame 1, which has completed: this pump reads its query first
+                    c.fail_nth = c.fallible_calls + 1;
+                    c.fail_count = 1;
+                    c.fail_result = VK_ERROR_DEVICE_LOST;
+                    c.fail_sticky = sticky;
+                }
+                const int q0 = c[vk_fn::GetQueryPoolResults];
+                const auto p = m.pump(cmd);
+                query_reads += c[vk_fn::GetQueryPoolResults] - q0;
+                if (p.first_error) (p.first_error->code == rtas::errc::device_lost ? lost : other_errors)++;
+                loop.submit();
+            }
+            loop.wait_all();
+            CHECK(lost >= 1);
+            CHECK(other_errors == 0);
+            CHECK(m.blas_builder().stats().compactions_given_up == 1); // mesh 1's, once
+            CHECK(m.pending().compactions == 0);
+            const auto* e1 = m.cache().get(m.cache().find(1));
+            REQUIRE(e1 != nullptr);
+            CHECK(rtas::is_ready(e1->state)); // uncompacted, as built
+            const auto* e2 = m.cache().get(m.cache().find(2));
+            REQUIRE(e2 != nullptr);
+            if (sticky) {
+                CHECK(query_reads == 1);                         // never read again
+                CHECK(e2->state == rtas::blas_state::failed);    // its build failed on the lost device: given up at once
+                CHECK(m.stats().blas_failed == 1);
+                CHECK(m.pending().builds == 0);
+            } else {
+                CHECK(rtas::is_ready(e2->state)); // the device came back (the injection was one call): mesh 2 built
+                CHECK(m.stats().blas_compacted >= 1); // and compacted
+            }
+            c.clear_faults();
+            m.shutdown();
+        }
+        CHECK(c.live_objects() == 0);
+    }
+}

@@ -209,6 +209,7 @@ public:
         st.scratch_capacity = s_.batch.scratch_capacity();
         st.compaction_queries_in_use = c.queries_in_use;
         st.compaction_queries_exhausted = c.queries_exhausted;
+        st.compactions_given_up = c.given_up;
         return st;
     }
 

@@ -129,6 +129,7 @@ public:
             }
             if (qr != VK_SUCCESS) {
                 fail(rep, i, make_vk_error(qr, "blas_builder::record_compactions: vkGetQueryPoolResults failed"));
+                give_up_unless_transient(obj, rep.last_error);
                 continue;
             }
             if (size != 0 && size <= obj.size) {
@@ -144,6 +145,7 @@ public:
             const VkDeviceSize before = obj.size;
             if (auto c = record_copy(cmd, obj, size, frame, ring); !c) {
                 fail(rep, i, std::move(c).error());
+                give_up_unless_transient(obj, rep.last_error);
                 continue;
             }
             rep.bytes_before += before;
@@ -195,6 +197,15 @@ private:
         obj.compacted = true;
         obj.built_frame = frame;
         return {};
+    }
+
+    // Out of memory passes: the object keeps its query slot and is tried again next frame. Any other failure (a
+    // lost device, a driver error) would fail again every frame: the object stays uncompacted (valid as built).
+    void give_up_unless_transient(blas_object& obj, const rtas::error& e) noexcept {
+        if (failure_kind_of(e.code) != failure_kind::transient) {
+            release_slot(obj);
+            ++s_->stats.given_up;
+        }
     }
 
     static void fail(blas_compaction_report& rep, std::size_t index, rtas::error e) {

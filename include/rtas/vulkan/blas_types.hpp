@@ -145,6 +145,7 @@ struct blas_compactor_stats {
     VkDeviceSize bytes_saved = 0;         // original sizes minus compacted sizes of those copies
     std::uint32_t queries_in_use = 0;     // query slots held by objects whose compaction is pending
     std::uint64_t queries_exhausted = 0;  // allow_compaction builds that got no slot (all in use, or no pool)
+    std::uint64_t given_up = 0;           // compactions abandoned after a failure that is not out of memory
 };
 
 // Counters of a basic_blas_builder, its compactor's included. Plain snapshot.
@@ -159,6 +160,7 @@ struct blas_builder_stats {
     VkDeviceSize scratch_capacity = 0;
     std::uint32_t compaction_queries_in_use = 0;
     std::uint64_t compaction_queries_exhausted = 0;
+    std::uint64_t compactions_given_up = 0; // after a failure that is not out of memory (the BLAS stays as built)
 };
 
 namespace detail {

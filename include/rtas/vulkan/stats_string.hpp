@@ -106,7 +106,7 @@ private:
     X(bytes_reserved) X(bytes_in_use) X(live_ranges)
 #define RTAS_VK_BLAS_BUILDER_STATS_FIELDS(X)                                                                      \
     X(batches) X(builds) X(updates) X(rebuilds) X(compactions) X(compaction_bytes_saved) X(scratch_growths)       \
-    X(scratch_capacity) X(compaction_queries_in_use) X(compaction_queries_exhausted)
+    X(scratch_capacity) X(compaction_queries_in_use) X(compaction_queries_exhausted) X(compactions_given_up)
 #define RTAS_VK_RETAINED_TLAS_STATS_FIELDS(X)                                                                     \
     X(frames) X(skipped) X(builds) X(updates) X(records_uploaded) X(bytes_uploaded) X(copy_regions) X(reader_waits) \
     X(instance_reallocations) X(storage_reallocations) X(scratch_reallocations)
