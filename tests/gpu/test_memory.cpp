@@ -240,6 +240,34 @@ TEST_CASE("an injected vkAllocateMemory failure returns out_of_device_memory and
     destroy(mesh);
 }
 
+TEST_CASE("an allocation that fails out of memory frees the empty blocks kept and tries once more") {
+    // Empty blocks are kept for reuse (empty_blocks_kept = 1 per kind); under memory pressure they must not make an
+    // allocation of another kind fail, nor the build queue's retries of it.
+    auto& c = counts();
+    auto a = make({.acceleration_structure_block_size = 1 * MiB, .scratch_block_size = 1 * MiB});
+    auto s = a.allocate({64 * KiB, 256, rv::memory_kind::scratch});
+    REQUIRE(s);
+    a.free(*s); // its block stays, empty
+    REQUIRE(a.stats().device_memory_allocations == 1);
+    const auto failed_before = a.stats().failed_allocate_memory_calls;
+    c.fail_allocate_memory = 1; // the acceleration-structure block's first vkAllocateMemory
+    auto as = a.allocate({64 * KiB, 256, rv::memory_kind::acceleration_structure});
+    CHECK(c.fail_allocate_memory == 0);
+    REQUIRE(as); // the empty scratch block was freed and the block made on the second try
+    CHECK(a.stats().failed_allocate_memory_calls == failed_before + 1);
+    CHECK(a.stats().device_memory_allocations == 1); // the new block only
+    CHECK(a.stats().live_ranges == 1);
+    a.free(*as);
+    // With no empty block to free, the failure is the caller's (as in the case above).
+    auto live = a.allocate({64 * KiB, 256, rv::memory_kind::acceleration_structure});
+    REQUIRE(live);
+    c.fail_allocate_memory = 1;
+    auto fail = a.allocate({64 * KiB, 256, rv::memory_kind::scratch});
+    c.fail_allocate_memory = 0;
+    CHECK(fail.code() == errc::out_of_device_memory);
+    a.free(*live);
+}
+
 TEST_CASE("record_builds into a kept vector: appended after what it holds, no reallocation, rollback in place") {
     auto& c = counts();
     // Scratch blocks of one byte: every scratch request is a dedicated block, so a batch that grows the scratch

@@ -142,7 +142,7 @@ public:
         if (size > s_.info.dedicated_threshold || size > block_size) {
             // Room for aligning the address too, in case the buffer's base address is less aligned.
             const VkDeviceSize slack = alignment > granule ? alignment : 0;
-            auto b = create_block(request.kind, size + slack, true);
+            auto b = create_block_or_trim(request.kind, size + slack, true);
             if (!b) return std::move(b).error();
             return place_in_new(*b, size, alignment, as);
         }
@@ -153,7 +153,7 @@ public:
             VkDeviceSize offset = 0;
             if (blk.take(size, alignment, as, offset)) return finish(i, offset, size);
         }
-        auto b = create_block(request.kind, block_size, false);
+        auto b = create_block_or_trim(request.kind, block_size, false);
         if (!b) return std::move(b).error();
         return place_in_new(*b, size, alignment, as);
     }
@@ -284,6 +284,15 @@ private:
 
     // Creates a block in a free slot (or a new one); returns its index. Errors: memory_block::create's, the
     // allocator unchanged.
+    // create_block; when that fails out of memory while empty blocks are kept (empty_blocks_kept, any kind), they
+    // are freed (trim) and it is tried once more: memory the allocator holds idle must not fail an allocation, nor
+    // the build queue's out-of-memory retries. An empty block holds no live range, so the GPU uses none of it.
+    result<std::uint32_t> create_block_or_trim(memory_kind kind, VkDeviceSize size, bool dedicated) {
+        auto b = create_block(kind, size, dedicated);
+        if (b || failure_kind_of(b.code()) != failure_kind::transient || trim() == 0) return b;
+        return create_block(kind, size, dedicated);
+    }
+
     result<std::uint32_t> create_block(memory_kind kind, VkDeviceSize size, bool dedicated) {
         std::uint32_t index = 0;
         while (index < s_.blocks.size() && s_.blocks[index].buffer != VK_NULL_HANDLE) ++index;
