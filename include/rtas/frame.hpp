@@ -49,10 +49,24 @@ public:
     // Starts `frame`, given that every frame <= completed has finished on the GPU (0: none yet). Errors:
     // errc::out_of_order for frame 0, a frame not after the previous one, completed >= frame, or completed below
     // the previous completed value; frame() and completed() keep their values and no frame is current (acquire
-    // fails until a begin succeeds), so nothing is recorded under a frame number the engine did not mean.
+    // fails until a begin succeeds), so nothing is recorded under a frame number the engine did not mean. The frame
+    // that was current stays abandonable(): abandon() can still roll back its slot.
     result<void> begin(std::uint64_t frame, std::uint64_t completed) {
-        in_frame_ = false;
+        auto r = check_begin(frame, completed);
+        if (!r) {
+            in_frame_ = false;
+            return r;
+        }
+        frame_ = frame;
+        completed_ = completed;
+        in_frame_ = true;
+        open_ = true;
         acquired_ = npos;
+        return {};
+    }
+
+private:
+    result<void> check_begin(std::uint64_t frame, std::uint64_t completed) const {
         if (frame == 0) return make_error(errc::out_of_order, "begin_frame: frames are numbered from 1 (completed 0 means none)");
         if (frame_ != 0 && frame <= frame_)
             return make_error(errc::out_of_order, "begin_frame: frame " + std::to_string(frame) +
@@ -64,12 +78,10 @@ public:
         if (completed < completed_)
             return make_error(errc::out_of_order, "begin_frame: completed " + std::to_string(completed) +
                                                       " went backwards (was " + std::to_string(completed_) + ")");
-        frame_ = frame;
-        completed_ = completed;
-        in_frame_ = true;
-        acquired_ = npos;
         return {};
     }
+
+public:
 
     // The slot this frame writes: the same slot on every call within one frame; otherwise the slot free longest
     // among those whose last user has completed. Errors, nothing acquired: errc::out_of_order outside a frame
@@ -103,12 +115,15 @@ public:
         if (acquired_ != npos) last_user_[acquired_] = previous_;
         acquired_ = npos;
         in_frame_ = false;
+        open_ = false;
     }
 
     std::uint64_t frame() const noexcept { return frame_; }         // the current (or last) frame; 0 before any
     std::uint64_t completed() const noexcept { return completed_; } // every frame <= this has completed
     std::uint32_t frames_in_flight() const noexcept { return static_cast<std::uint32_t>(last_user_.size()); }
     bool in_frame() const noexcept { return in_frame_; }            // between begin and the next begin / abandon
+    // The last frame begun and not abandoned, current or ended by a failed begin: abandon() may still undo it.
+    bool abandonable() const noexcept { return open_; }
     bool acquired() const noexcept { return acquired_ != npos; }    // this frame holds a slot
     bool is_complete(std::uint64_t frame) const noexcept { return frame <= completed_; }
     // The frame that last acquired slot i (0: none).
@@ -122,6 +137,7 @@ private:
     std::uint64_t previous_ = 0; // last_user_[acquired_] before this frame took it
     std::uint32_t acquired_ = npos;
     bool in_frame_ = false;
+    bool open_ = false; // abandonable()
 };
 
 } // namespace rtas

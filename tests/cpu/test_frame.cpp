@@ -104,6 +104,24 @@ TEST_CASE("abandon gives the slot back to its previous user and ends the frame")
     REQUIRE(c.acquire());
 }
 
+TEST_CASE("a failed begin ends the frame but leaves it abandonable: abandon still gives its slot back") {
+    rtas::frame_contract c(2);
+    CHECK_FALSE(c.abandonable()); // before any begin
+    REQUIRE(c.begin(1, 0));
+    auto a = c.acquire();
+    REQUIRE(a);
+    CHECK(c.abandonable());
+    CHECK(c.begin(1, 0).error().code == rtas::errc::out_of_order); // the engine repeats the frame number
+    CHECK_FALSE(c.in_frame());
+    CHECK(c.abandonable()); // frame 1's recording can still be undone
+    CHECK(c.last_user(a->index) == 1);
+    c.abandon();
+    CHECK(c.last_user(a->index) == 0); // back to its previous user
+    CHECK_FALSE(c.abandonable());
+    REQUIRE(c.begin(2, 0));
+    CHECK(c.abandonable());
+}
+
 TEST_CASE("unchecked_slot: the legacy frame % F mapping, its previous user not known complete") {
     constexpr auto s = rtas::unchecked_slot(7, 3);
     static_assert(s.index == 1 && s.previous == 4 && !s.previous_complete);

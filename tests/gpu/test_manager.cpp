@@ -341,6 +341,14 @@ TEST_CASE("a manager moved mid-run keeps building and tracing: its parts' pointe
     CHECK(first.is_shut_down());
     CHECK(first.tlas() == VK_NULL_HANDLE);
     CHECK(first.begin_frame(loop.frame() + 1, loop.completed()).code() == rtas::errc::out_of_order);
+    // Every call on the moved-from manager answers, none dereferences its (gone) state (the asan preset checks).
+    CHECK(first.pump(VK_NULL_HANDLE).first_error->code == rtas::errc::out_of_order);
+    CHECK(first.pump_async(VK_NULL_HANDLE, VK_NULL_HANDLE).first_error->code == rtas::errc::out_of_order);
+    CHECK(first.failed_meshes().empty());
+    CHECK(first.pending().settled());
+    CHECK_FALSE(first.problems().any());
+    CHECK(first.abandon_frame().code() == rtas::errc::out_of_order);
+    CHECK(first.frame() == 0);
     CHECK_FALSE(second.is_shut_down());
     CHECK(second.frame() == loop.frame());
     CHECK(second.stats().blas_built == built_before);
@@ -940,6 +948,24 @@ TEST_CASE("abandon_frame: a dropped command buffer's BLAS builds are undone, reb
         CHECK(state(built_now) == rtas::blas_state::queued); // not "built": its build never ran
         CHECK(mgr.tlas() == VK_NULL_HANDLE);
         CHECK(mgr.build_tlas(cmd, sc.dc).code() == rtas::errc::out_of_order); // the frame is over
+        CHECK(mgr.abandon_frame().code() == rtas::errc::out_of_order);
+    }
+    {
+        // Frame 3 builds two, then the engine calls begin_frame with the same number by mistake: that fails and
+        // ends the frame, and the engine drops the command buffer. abandon_frame still undoes frame 3's builds.
+        VkCommandBuffer cmd = loop.begin();
+        REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
+        std::vector<rtas::blas_state> before;
+        for (std::uint32_t m = 0; m < sc.meshes.size(); ++m) before.push_back(state(m));
+        CHECK(mgr.pump(cmd).built == 2);
+        int built = 0;
+        for (std::uint32_t m = 0; m < sc.meshes.size(); ++m) built += before[m] == rtas::blas_state::queued && rtas::is_ready(state(m));
+        CHECK(built == 2);
+        CHECK(mgr.begin_frame(loop.frame(), loop.completed()).code() == rtas::errc::out_of_order);
+        CHECK(mgr.pump(cmd).first_error->code == rtas::errc::out_of_order); // no frame is current
+        loop.drop();
+        REQUIRE(mgr.abandon_frame());
+        for (std::uint32_t m = 0; m < sc.meshes.size(); ++m) CHECK(state(m) == before[m]); // queued again
         CHECK(mgr.abandon_frame().code() == rtas::errc::out_of_order);
     }
     // Later frames build all four again and trace them.

@@ -57,20 +57,10 @@ struct frames {
     }
 };
 
-// Acceleration-structure creation fails with an error no retry cures.
-bool fail_create_as = false;
-PFN_vkCreateAccelerationStructureKHR real_create_as = nullptr;
-VKAPI_ATTR VkResult VKAPI_CALL create_as_failing(VkDevice dev, const VkAccelerationStructureCreateInfoKHR* ci,
-                                                 const VkAllocationCallbacks* cb, VkAccelerationStructureKHR* as) {
-    if (fail_create_as) return VK_ERROR_INVALID_OPAQUE_CAPTURE_ADDRESS_KHR;
-    return real_create_as(dev, ci, cb, as);
-}
-// The counting table with create_as_failing in place of vkCreateAccelerationStructureKHR.
+// The counting table whose acceleration-structure creation fails, while create_as_fails(), with an error no retry
+// cures.
 rtas::vk::dispatch failing_create_dispatch() {
-    rtas::vk::dispatch d = counting_dispatch();
-    real_create_as = d.CreateAccelerationStructureKHR;
-    d.CreateAccelerationStructureKHR = create_as_failing;
-    return d;
+    return with_failing_create_as(counting_dispatch(), VK_ERROR_INVALID_OPAQUE_CAPTURE_ADDRESS_KHR);
 }
 } // namespace
 
@@ -161,9 +151,9 @@ TEST_CASE("failed meshes are listed with an error that names the mesh") {
     VkCommandBuffer cmd = f.begin();
     REQUIRE(mgr->request(t));
     CHECK(mgr->failed_meshes().empty());
-    fail_create_as = true;
+    create_as_fails() = true;
     auto rep = mgr->pump(cmd);
-    fail_create_as = false;
+    create_as_fails() = false;
     submit_and_wait(cmd);
     REQUIRE(rep.first_error);
     CHECK(contains(rep.first_error->message, "mesh 802: "));
@@ -221,9 +211,9 @@ TEST_CASE("a compaction failure names the mesh") {
     CHECK(mgr->pump(cmd).built == 1);
     submit_and_wait(cmd);
     cmd = f.begin(); // the build's frame has completed: its compacted size can be read
-    fail_create_as = true;
+    create_as_fails() = true;
     auto rep = mgr->pump(cmd);
-    fail_create_as = false;
+    create_as_fails() = false;
     submit_and_wait(cmd);
     CHECK(rep.compaction.failed == 1);
     REQUIRE(rep.first_error);

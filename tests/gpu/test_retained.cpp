@@ -414,6 +414,46 @@ TEST_CASE("retained: a BLAS retired after the last build forces a rebuild; one r
     }
 }
 
+TEST_CASE("retained: an update that fails growing its TLAS after a removal keeps the forced rebuild for the next frame") {
+    // Frame 2 removes b (its BLAS retired with frame 2), then its update fails creating the TLAS it writes (the
+    // first update writes a second TLAS). Frame 3's update would read TLAS 1, which names b's BLAS, destroyed once
+    // frame 2 completes: frame 3 must rebuild. Recording is a no-op (as above): only the decisions matter.
+    const rtas::vk::dispatch d = with_failing_create_as(no_recording(), VK_ERROR_OUT_OF_DEVICE_MEMORY);
+    rtas::vk::manager_create_info info;
+    info.frames_in_flight = 2;
+    info.compaction = false;
+    info.tlas.initial_instance_capacity = 2; // each TLAS is created small and grows when first written
+    info.retained.policy.max_growth = 1e9;
+    auto made = rtas::vk::manager::create(d, info);
+    REQUIRE(made.has_value());
+    auto& m = *made;
+    const auto cmd = reinterpret_cast<VkCommandBuffer>(std::uintptr_t{1});
+    {
+        scn::mesh a(1, 1, 1, 0.5f), b(2, 1, 1, 0.5f);
+        REQUIRE(m.begin_frame(1, 0).has_value());
+        for (int i = 0; i < 8; ++i) (void)*m.instances().add(a, {{{1, 0, 0, float(i)}, {0, 1, 0, 0}, {0, 0, 1, 0}}});
+        (void)*m.instances().add(b, rtas::identity_transform);
+        (void)m.pump(cmd);
+        auto first = m.build_tlas_retained(cmd);
+        REQUIRE(first.has_value());
+        CHECK(first->decision.action == rtas::build_action::rebuild);
+        REQUIRE(m.begin_frame(2, 0).has_value()); // frame 1 in flight: the update writes another TLAS, created now
+        CHECK(m.remove(b));
+        (void)m.pump(cmd);
+        create_as_fails() = true;
+        auto failed = m.build_tlas_retained(cmd);
+        create_as_fails() = false;
+        REQUIRE_FALSE(failed.has_value());
+        CHECK(failed.code() == rtas::errc::out_of_device_memory);
+        REQUIRE(m.begin_frame(3, 2).has_value()); // frame 2 (its command buffer held b's last use) completed
+        (void)m.pump(cmd);
+        auto third = m.build_tlas_retained(cmd);
+        REQUIRE(third.has_value());
+        CHECK(third->decision.action == rtas::build_action::rebuild);
+        m.shutdown();
+    }
+}
+
 TEST_CASE("retained: past maxInstanceCount until enough are removed, then a rebuild fits; an abandoned build is not answered") {
     // maxInstanceCount lowered to 100 (what the TLAS paths read from the device).
     const rtas::vk::dispatch d = with_as_properties(no_recording(), [](VkPhysicalDeviceAccelerationStructurePropertiesKHR& p) {

@@ -368,6 +368,29 @@ VKAPI_ATTR void VKAPI_CALL properties_edited(VkPhysicalDevice pd, VkPhysicalDevi
 }
 } // namespace
 
+namespace {
+PFN_vkCreateAccelerationStructureKHR g_real_create_as = nullptr;
+VkResult g_create_as_result = VK_ERROR_OUT_OF_DEVICE_MEMORY;
+bool g_create_as_fails = false;
+VKAPI_ATTR VkResult VKAPI_CALL create_as_failing(VkDevice dev, const VkAccelerationStructureCreateInfoKHR* ci,
+                                                 const VkAllocationCallbacks* cb, VkAccelerationStructureKHR* as) {
+    if (g_create_as_fails) return g_create_as_result;
+    return g_real_create_as(dev, ci, cb, as);
+}
+} // namespace
+
+bool& create_as_fails() { return g_create_as_fails; }
+
+rtas::vk::dispatch with_failing_create_as(rtas::vk::dispatch d, VkResult result) {
+    const bool wrapped_already = d.CreateAccelerationStructureKHR == &create_as_failing;
+    REQUIRE_FALSE(wrapped_already);
+    g_real_create_as = d.CreateAccelerationStructureKHR;
+    g_create_as_result = result;
+    g_create_as_fails = false;
+    d.CreateAccelerationStructureKHR = &create_as_failing;
+    return d;
+}
+
 rtas::vk::dispatch with_as_properties(rtas::vk::dispatch d, as_properties_edit edit) {
     // Wrapping an edited table again would make properties_edited call itself.
     const bool edited_already = d.GetPhysicalDeviceProperties2 == &properties_edited;

@@ -135,4 +135,9 @@ const rtas::vk::dispatch& counting_dispatch();
 using as_properties_edit = void (*)(VkPhysicalDeviceAccelerationStructurePropertiesKHR&);
 rtas::vk::dispatch with_as_properties(rtas::vk::dispatch d, as_properties_edit edit);
 
+// A copy of `d` whose vkCreateAccelerationStructureKHR returns `result` without reaching the driver while
+// create_as_fails() is true (off until set; one such table at a time: the real function is process-wide).
+rtas::vk::dispatch with_failing_create_as(rtas::vk::dispatch d, VkResult result);
+bool& create_as_fails();
+
 } // namespace rtas_test

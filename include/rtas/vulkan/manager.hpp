@@ -141,7 +141,7 @@ public:
     // cache policy (evictions go through the ring). tlas() answers none until this frame's build_tlas. Call before
     // any other call of the frame. Errors: errc::out_of_order (frame 0 or not after the previous frame, completed
     // >= frame or decreasing, after shutdown); nothing is destroyed and no frame is current: every per-frame call
-    // fails until a begin_frame succeeds.
+    // fails until a begin_frame succeeds, but abandon_frame still undoes the frame that was current.
     result<void> begin_frame(std::uint64_t frame, std::uint64_t completed) {
         if (is_shut_down()) return used_after_shutdown("begin_frame");
         s_->current_tlas = VK_NULL_HANDLE;
@@ -163,11 +163,12 @@ public:
     // structure retired unused) and is built again by a later pump(); the TLAS slot goes back to the frame that
     // used it before, the next TLAS is a full build, and tlas() answers none. Requests, removals and mark_deformed
     // calls of the frame stand (they changed no GPU state). The next begin_frame takes a later frame number; its
-    // `completed` may count the abandoned frame as complete once the frames before it are. Errors:
-    // errc::out_of_order outside a frame (before begin_frame, twice, after shutdown).
+    // `completed` may count the abandoned frame as complete once the frames before it are. After a begin_frame that
+    // failed, it abandons the frame that was current before. Errors: errc::out_of_order outside a frame (before
+    // begin_frame, twice, after shutdown).
     result<void> abandon_frame() {
         if (is_shut_down()) return used_after_shutdown("abandon_frame");
-        if (!s_->contract.in_frame())
+        if (!s_->contract.abandonable())
             return make_error(errc::out_of_order, "abandon_frame: no frame is being recorded (call begin_frame first)");
         s_->pump.abandon(s_->pump_parts(), s_->retire_payload());
         s_->tlas->abandon(s_->contract.frame());
@@ -244,7 +245,7 @@ public:
     // first_error says errc::out_of_order (BLAS written after the TLAS build would have no barrier to the readers).
     // With manager_create_info::device.gpu_time.frame_ns set, `budget` is where the GPU-time budget starts from
     // and what it keeps (rtas::time_slice): the slice is what the measured cost model fits into that time.
-    pump_report pump(VkCommandBuffer cmd) { return pump(cmd, s_->info.budget); }
+    pump_report pump(VkCommandBuffer cmd) { return pump(cmd, s_ != nullptr ? s_->info.budget : build_budget{}); }
     pump_report pump(VkCommandBuffer cmd, const build_budget& budget) { return pump_into(cmd, cmd, budget); }
 
     // pump with the new BLAS builds on a second queue (device.async.enabled; rtas/vulkan/async_builds.hpp): the
@@ -254,7 +255,7 @@ public:
     // graphics_cmd (the release into build_cmd). On one queue: submit build_cmd before graphics_cmd. Errors as
     // pump's; errc::invalid_argument when async builds were not enabled at create().
     pump_report pump_async(VkCommandBuffer build_cmd, VkCommandBuffer graphics_cmd) {
-        return pump_async(build_cmd, graphics_cmd, s_->info.budget);
+        return pump_async(build_cmd, graphics_cmd, s_ != nullptr ? s_->info.budget : build_budget{});
     }
     pump_report pump_async(VkCommandBuffer build_cmd, VkCommandBuffer graphics_cmd, const build_budget& budget) {
         if (s_ != nullptr && !s_->info.device.async.enabled) {
@@ -306,7 +307,8 @@ public:
     // errc::out_of_order: a second call in one frame, outside a frame, after shutdown; errc::slot_in_use: the
     // frame found no TLAS slot whose last user completed (more frames in flight than frames_in_flight: the frame
     // stays current, what pump recorded stands); errc::capacity_exceeded: more
-    // instances than the device's maxInstanceCount.
+    // instances than the device's maxInstanceCount; errc::invalid_argument: a null command buffer (checked first:
+    // nothing packed or queued); the allocator's (instance ring, TLAS or scratch growth).
     template <class DrawContext>
     result<tlas_report> build_tlas(VkCommandBuffer cmd, const DrawContext& dc) {
         if constexpr (!draw_context_type<DrawContext>) {
@@ -389,12 +391,14 @@ public:
     // rebuilds it (first build, slots added, holes or refit growth past the set's update_policy), or records
     // nothing when nothing changed (the answer is then the last built TLAS, which stays exact). tlas() and
     // write_descriptor answer it for this frame. Errors as build_tlas's (errc::out_of_order: twice in a frame, or
-    // after build_tlas; errc::slot_in_use; errc::capacity_exceeded), and the allocator's.
+    // after build_tlas; errc::slot_in_use; errc::capacity_exceeded; errc::invalid_argument for a null command
+    // buffer), and the allocator's.
     result<retained_frame> build_tlas_retained(VkCommandBuffer cmd) {
         if (auto e = frame_call_error("build_tlas_retained")) return std::move(*e);
         if (s_->current_tlas != VK_NULL_HANDLE)
             return make_error(errc::out_of_order, "build_tlas_retained: frame " + std::to_string(s_->contract.frame()) +
                                                       " has a TLAS already; one TLAS path per frame");
+        if (cmd == VK_NULL_HANDLE) return make_error(errc::invalid_argument, "build_tlas_retained: null command buffer");
         if (auto r = s_->retained.ensure(*s_->d, *s_->alloc, s_->info); !r) return std::move(r).error();
         auto slot = s_->contract.acquire();
         if (!slot) return std::move(slot).error();
@@ -572,13 +576,13 @@ public:
 
     // Every mesh whose build was given up on (state failed), with the error that ended it. Remove one and request
     // it again to retry. O(cached meshes); allocates the answer.
-    std::vector<failed_mesh> failed_meshes() const { return s_->cache.failed(); }
+    std::vector<failed_mesh> failed_meshes() const { return s_ != nullptr ? s_->cache.failed() : std::vector<failed_mesh>{}; }
     const basic_blas_builder<Allocator>& blas_builder() const noexcept {
-        RTAS_ASSERT(s_->blas.has_value(), "manager::blas_builder: after shutdown()");
+        RTAS_ASSERT(s_ != nullptr && s_->blas.has_value(), "manager::blas_builder: after shutdown() or a move");
         return *s_->blas;
     }
     const basic_tlas_builder<Allocator>& tlas_builder() const noexcept {
-        RTAS_ASSERT(s_->tlas.has_value(), "manager::tlas_builder: after shutdown()");
+        RTAS_ASSERT(s_ != nullptr && s_->tlas.has_value(), "manager::tlas_builder: after shutdown() or a move");
         return *s_->tlas;
     }
     Allocator& memory() noexcept {
@@ -628,6 +632,8 @@ private:
             return make_error(errc::out_of_order, "build_tlas: called twice in frame " + std::to_string(s_->contract.frame()) +
                                                       "; one TLAS per frame: put every render object in one draw "
                                                       "context");
+        if (cmd == VK_NULL_HANDLE) // before the slot and the packing: nothing taken, no mesh queued
+            return make_error(errc::invalid_argument, "build_tlas: null command buffer");
         auto slot = s_->contract.acquire();
         if (!slot) return std::move(slot).error();
         tlas_report rep;
