@@ -490,3 +490,127 @@ TEST_CASE("a lost device while reading a compacted size gives that compaction up
         CHECK(c.live_objects() == 0);
     }
 }
+
+namespace {
+struct rres {
+    bool created = false;
+    int errors = 0, live_after = 0, bad = 0, mism = -1, armed = 0, ready_wo = 0, failed_for_good = 0;
+    bool traced = false;
+    std::string first;
+};
+rres run_retained(tracer& tr, int burst_frames_end = 12) {
+    auto& c = counts();
+    const int live0 = c.live_objects(), bad0 = c.bad_destroys;
+    rres r;
+    std::vector<std::unique_ptr<scn::mesh>> ms;
+    for (std::uint64_t k = 1; k <= 4; ++k) ms.push_back(std::make_unique<scn::mesh>(k, 1, 2, 0.1f * float(k)));
+    auto note = [&](const rtas::error& e) { if (r.first.empty()) r.first = e.message; ++r.errors; };
+    {
+        rtas::vk::manager_create_info info;
+        info.frames_in_flight = 2;
+        info.tlas.initial_instance_capacity = 4;
+        info.blas.min_compaction_saving = 0;
+        info.queue.backoff_frames = 1;
+        info.queue.max_backoff_frames = 2;
+        info.memory.acceleration_structure_block_size = 1u << 20;
+        info.memory.scratch_block_size = 1u << 16;
+        info.memory.upload_block_size = 1u << 16;
+        auto made = rtas::vk::manager::create(counting_dispatch(), info);
+        if (!made) { note(made.error()); r.armed = c.fallible_calls; return r; }
+        r.created = true;
+        auto& m = *made;
+        scn::frame_loop loop(2);
+        struct placed { scn::object o; rtas::instance_handle h; };
+        std::vector<placed> objs;
+        std::vector<scn::object> to_add;
+        const auto rays = scn::cell_rays(8, 2);
+        std::uint32_t id = 1;
+        for (int f = 1; f <= burst_frames_end + 24 && !r.traced; ++f) {
+            if (f == burst_frames_end + 1) { r.armed = c.fallible_calls; c.clear_faults(); }
+            VkCommandBuffer cmd = loop.begin();
+            REQUIRE(m.begin_frame(loop.frame(), loop.completed()));
+            if (f == 1) for (int i = 0; i < 3; ++i, ++id) to_add.push_back({ms[std::size_t(i)].get(), int(id - 1) % 8, int(id - 1) / 8, id});
+            if (f == 4) for (int i = 0; i < 6; ++i, ++id) to_add.push_back({ms[std::size_t(i % 4)].get(), int(id - 1) % 8, int(id - 1) / 8, id});
+            for (std::size_t i = 0; i < to_add.size();) {
+                const auto& o = to_add[i];
+                auto h = m.instances().add(*o.m, o.transform(), rtas::instance_fields{.custom_index = o.id});
+                if (!h) { note(h.error()); ++i; continue; }
+                objs.push_back({o, *h});
+                to_add.erase(to_add.begin() + std::ptrdiff_t(i));
+            }
+            if (f == 6) {
+                (void)m.remove_key(2);
+                std::erase_if(objs, [](const placed& p) { return p.o.m->id == 2; });
+                std::erase_if(to_add, [](const scn::object& o) { return o.m->id == 2; });
+            }
+            if (f == 8 && !objs.empty()) {
+                objs[0].o.cx = 7; objs[0].o.cy = 1;
+                if (auto s = m.instances().set_transform(objs[0].h, objs[0].o.transform()); !s) note(s.error());
+            }
+            const auto p = m.pump(cmd);
+            if (p.first_error) note(*p.first_error);
+            auto t = m.build_tlas_retained(cmd);
+            if (!t) note(t.error());
+            r.ready_wo += scn::ready_without_blas(m);
+            bool settled = f > burst_frames_end && to_add.empty() && t.has_value();
+            for (const auto& pl : objs) settled = settled && scn::is_ready_key(m, pl.o.m->id);
+            if (settled) { tr.record(cmd, m.tlas(), rays); r.traced = true; }
+            loop.submit();
+        }
+        loop.wait_all();
+        if (r.traced) {
+            std::vector<scn::object> os;
+            for (const auto& pl : objs) os.push_back(pl.o);
+            r.mism = scn::mismatches(tr.results(), rays, scn::world(os), "retained final");
+        }
+        m.cache().for_each([&](rtas::blas_handle, const auto& e) { r.failed_for_good += e.state == rtas::blas_state::failed; });
+        m.shutdown();
+    }
+    r.live_after = c.live_objects() - live0;
+    r.bad = c.bad_destroys - bad0;
+    return r;
+}
+} // namespace
+
+// The retained path under the same sweep as the draw-list scenario above: instances added over two frames,
+// a mesh removed by key, one moved; every fallible call of the first 12 frames fails in turn (bursts of 1 and 4,
+// device and host out of memory). Nothing leaks or is destroyed twice, no mesh is ready without a BLAS or failed
+// for good, and the final retained TLAS traces like the CPU.
+TEST_CASE("every fallible call fails in turn on the retained path; it recovers and traces right") {
+    tracer tr(1024);
+    auto& c = counts();
+    c.clear_faults();
+    const rres base = run_retained(tr);
+    REQUIRE(base.created);
+    CHECK(base.errors == 0);
+    CHECK(base.mism == 0);
+    CHECK(base.armed > 20); // the sweep reaches the retained TLAS's growth, uploads and flushes
+    MESSAGE("retained sweep: " << base.armed << " fallible calls in the armed frames");
+    for (VkResult code : {VK_ERROR_OUT_OF_DEVICE_MEMORY, VK_ERROR_OUT_OF_HOST_MEMORY}) {
+        for (int burst : {1, 4}) {
+            int runs = 0, n = 1;
+            for (;; ++n) {
+                c.clear_faults();
+                c.fail_nth = n;
+                c.fail_count = burst;
+                c.fail_result = code;
+                const rres r = run_retained(tr);
+                c.clear_faults();
+                if (r.armed < n) break;
+                ++runs;
+                CAPTURE(n);
+                CAPTURE(burst);
+                CAPTURE(r.first);
+                CHECK(r.live_after == 0);
+                CHECK(r.bad == 0);
+                CHECK(r.ready_wo == 0);
+                CHECK(r.failed_for_good == 0);
+                if (r.created) {
+                    CHECK(r.traced);
+                    CHECK(r.mism == 0);
+                }
+            }
+            CHECK(runs == base.armed);
+        }
+    }
+}
