@@ -166,6 +166,46 @@ TEST_CASE("GPU-time budget: timestamps read without waiting fit the cost model, 
     WARN(rel_errors[rel_errors.size() / 2] < 1.0);
 }
 
+TEST_CASE("GPU-time budget: a failed timestamp read is the frame's problem, in band, and the next frame reads on") {
+    // begin_frame's timestamp read used to drop its error: a lost device showed nowhere in the frame.
+    auto& c = counts();
+    c.clear_faults();
+    stream_scene sc(24, 8);
+    rtas::vk::manager_create_info info = base_info();
+    info.compaction = false; // the only vkGetQueryPoolResults are the timer's
+    info.budget = {.max_builds = 4};
+    info.device.gpu_time.frame_ns = 400e3;
+    info.device.gpu_time.queue_family_index = gpu().queue_family;
+    auto made = rtas::vk::manager::create(counting_dispatch(), info);
+    REQUIRE_MESSAGE(made, (made ? "" : made.error().message));
+    auto mgr = std::move(*made);
+    scn::frame_loop loop(2);
+    for (int f = 0; f < 4; ++f) (void)frame(mgr, loop, sc.draws);
+    loop.wait_all();
+    const auto timed_before = mgr.device_stats().timer.timed;
+    VkCommandBuffer cmd = loop.begin();
+    c.fail_nth = c.fallible_calls + 1; // begin_frame's first fallible call: a frame's timestamp read
+    c.fail_count = 1;
+    c.fail_result = VK_ERROR_DEVICE_LOST;
+    REQUIRE(mgr.begin_frame(loop.frame(), loop.completed()));
+    CHECK(c.injected == 1);
+    c.clear_faults();
+    REQUIRE(mgr.problems().timing_error.has_value());
+    CHECK(mgr.problems().timing_error->code == rtas::errc::device_lost);
+    CHECK(mgr.problems().any());
+    CHECK(mgr.problems().message().find("GPU timestamps") != std::string::npos);
+    (void)mgr.pump(cmd);
+    REQUIRE(mgr.build_tlas(cmd, sc.draws).has_value());
+    loop.submit();
+    (void)frame(mgr, loop, sc.draws);
+    CHECK_FALSE(mgr.problems().timing_error.has_value()); // reset by the next begin_frame
+    loop.wait_all();
+    (void)frame(mgr, loop, sc.draws);
+    CHECK(mgr.device_stats().timer.timed > timed_before); // later frames are timed again
+    loop.wait_all();
+    mgr.shutdown();
+}
+
 TEST_CASE("memory budget: the LRU byte budget follows the reported heap budget, and a drop evicts idle BLAS") {
     rtas::vk::dispatch d = gpu().d;
     g_real_memory_properties2 = d.GetPhysicalDeviceMemoryProperties2;

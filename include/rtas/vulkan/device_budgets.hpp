@@ -103,20 +103,24 @@ public:
     }
 
     // begin_frame, before the cache policy runs: reads the completed frames' timestamps into the model, and sets
-    // the policy's byte_budget from the device's memory budget (only for a policy with that member).
+    // the policy's byte_budget from the device's memory budget (only for a policy with that member). Answers the
+    // timestamp read's failure (a lost device), if any: the frames whose reads failed are dropped, not retried.
     template <class Cache>
-    void begin_frame(std::uint64_t completed, Cache& cache) {
-        if (timing()) (void)timer_->collect(completed, model_);
+    std::optional<error> begin_frame(std::uint64_t completed, Cache& cache) {
+        std::optional<error> timer_error;
+        if (timing())
+            if (auto r = timer_->collect(completed, model_); !r) timer_error = std::move(r).error();
         if constexpr (requires { cache.policy().byte_budget = std::uint64_t{}; }) {
-            if (!memory_.active()) return;
+            if (!memory_.active()) return timer_error;
             const auto reading = memory_.read();
-            if (!reading) return;
+            if (!reading) return timer_error;
             last_reading_ = *reading;
             byte_budget_ = reading->byte_budget(cache.resident_bytes(), memory_.options().fraction);
             cache.policy().byte_budget = byte_budget_;
         } else {
             (void)cache;
         }
+        return timer_error;
     }
     void abandon(std::uint64_t frame) noexcept {
         if (timer_) timer_->abandon(frame);

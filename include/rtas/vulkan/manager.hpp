@@ -151,7 +151,8 @@ public:
         s_->stats.frames++;
         s_->stats.objects_destroyed += s_->ring->collect(completed);
         s_->stats.blas_removed += s_->cache.collect_expired(s_->retire_payload()); // meshes whose shared_ptr owner died
-        s_->budgets->begin_frame(completed, s_->cache); // timestamps read; the byte budget before the policy runs
+        // Timestamps read (a failure is this frame's problem, in band); the byte budget before the policy runs.
+        if (auto e = s_->budgets->begin_frame(completed, s_->cache)) s_->problems.timing_error = std::move(*e);
         s_->stats.blas_evicted += s_->cache.begin_frame(frame, completed, s_->retire_payload());
         s_->stats.device_requests_raised +=
             s_->device.begin_frame(frame, completed, s_->cache, s_->queue, s_->info.visible_priority);

@@ -114,6 +114,7 @@ struct tlas_report {
 //   tlas_report  bad_meshes / first_error: objects whose mesh has invalid geometry (never requested again until
 //                the mesh changes); pack.rejected / first_rejection: objects with a bad transform or field (skipped);
 //                failed_meshes: objects whose mesh's build was given up on (manager::failed_meshes() lists them)
+//   begin_frame  timing_error: reading the GPU-time budget's timestamps failed (device.gpu_time; a lost device)
 // Not in it: errors build_tlas() or build_tlas_retained() return (no report), and meshes merely not ready yet.
 struct frame_problems {
     std::uint32_t failed_builds = 0;      // pump_report::failed: re-queued, backed off or given up
@@ -125,6 +126,7 @@ struct frame_problems {
     std::optional<error> pump_error;      // pump_report::first_error
     std::optional<error> mesh_error;      // tlas_report::first_error
     std::optional<error> rejection;       // tlas_report::first_rejection
+    std::optional<error> timing_error;    // begin_frame's read of the GPU-time budget's timestamps failed
 
     frame_problems() = default;
     explicit frame_problems(const pump_report& p) { add(p); }
@@ -148,8 +150,8 @@ struct frame_problems {
     }
     // Whether anything of the above went wrong.
     bool any() const noexcept {
-        return pump_error.has_value() || mesh_error.has_value() || rejection.has_value() || bad_meshes != 0 ||
-               rejected != 0 || failed_meshes != 0;
+        return pump_error.has_value() || mesh_error.has_value() || rejection.has_value() || timing_error.has_value() ||
+               bad_meshes != 0 || rejected != 0 || failed_meshes != 0;
     }
     // One line naming each source with its count and first error, "" when nothing went wrong; e.g.
     // "pump: 1 failed build (1 given up on): mesh 7: ...; 2 objects with a bad mesh: mesh 9: ...". Allocates.
@@ -178,6 +180,7 @@ struct frame_problems {
             part(std::to_string(failed_meshes) + " object" + (failed_meshes == 1 ? "" : "s") +
                      " of meshes given up on (failed_meshes())",
                  std::nullopt);
+        if (timing_error) part("begin_frame: GPU timestamps", timing_error);
         return m;
     }
 };
