@@ -257,7 +257,7 @@ public:
         s.d = &d;
         s.alloc = &alloc;
         s.info = info;
-        auto hole = detail::hole_blas::create(d, alloc);
+        auto hole = detail::hole_blas::create(d, alloc, "device_instances hole BLAS", "rtas device instances hole blas");
         if (!hole) return std::move(hole).error();
         s.hole = *hole;
         // The TLAS paths' shared resources, without an instance ring (the engine's pass writes the instances).
@@ -278,7 +278,7 @@ public:
         if (!tb) return std::move(tb).error();
         s.table = *tb;
         auto rb = alloc.allocate({VkDeviceSize{info.frames_in_flight} * readback_bytes(info), 8, memory_kind::readback});
-        if (!rb) return std::move(rb).error();
+        if (!rb) return about(std::move(rb).error(), "feedback readback", info.frames_in_flight, "frames");
         s.readback = *rb;
         if (s.readback.mapped == nullptr)
             return make_error(errc::invalid_argument, "device_instances: the allocator's readback memory is not mapped");
@@ -664,7 +664,14 @@ private:
         return std::nullopt;
     }
 
-    // The table's device buffer, staging and feedback for `capacity` entries. Errors: the allocator's, nothing left.
+    // The allocator's error with what was being allocated in front: "device_instances: <what> of <n> <unit>: ...".
+    static error about(error e, const char* what, std::uint64_t n, const char* unit) {
+        e.message = std::string("device_instances: ") + what + " of " + std::to_string(n) + " " + unit + ": " + e.message;
+        return e;
+    }
+
+    // The table's device buffer, staging and feedback for `capacity` entries. Errors: the allocator's (naming the
+    // buffer and the capacity), nothing left.
     static result<table_buffers> allocate_table(state& s, std::uint32_t capacity) {
         const std::uint32_t frames = s.info.frames_in_flight;
         table_buffers t;
@@ -673,28 +680,30 @@ private:
         t.feedback_stride = rtas::detail::align_up(feedback_bytes(s.info.request_capacity, capacity), VkDeviceSize{8});
         const VkDeviceSize entries = VkDeviceSize{capacity} * sizeof(blas_table_entry);
         auto dev = s.alloc->allocate({entries, 16, memory_kind::device_instances});
-        if (!dev) return std::move(dev).error();
+        if (!dev) return about(std::move(dev).error(), "BLAS table", capacity, "entries");
         t.device = *dev;
         auto up = s.alloc->allocate({entries * frames, 16, memory_kind::upload});
         if (!up || up->mapped == nullptr) {
             s.alloc->free(t.device);
             if (up) s.alloc->free(*up);
             return up ? make_error(errc::invalid_argument, "device_instances: the allocator's upload memory is not mapped")
-                      : std::move(up).error();
+                      : about(std::move(up).error(), "BLAS table staging", capacity, "entries");
         }
         t.staging = *up;
         auto fb = s.alloc->allocate({t.feedback_stride * frames, 16, memory_kind::device_instances});
         if (!fb) {
             s.alloc->free(t.device);
             s.alloc->free(t.staging);
-            return std::move(fb).error();
+            return about(std::move(fb).error(), "feedback", capacity, "entries");
         }
         t.feedback = *fb;
         return t;
     }
     static result<allocation> allocate_instances(state& s, std::uint32_t capacity) {
-        return s.alloc->allocate({VkDeviceSize{capacity} * instance_record_size * s.info.frames_in_flight,
-                                  detail::device_instance_range_alignment, memory_kind::device_instances});
+        auto a = s.alloc->allocate({VkDeviceSize{capacity} * instance_record_size * s.info.frames_in_flight,
+                                    detail::device_instance_range_alignment, memory_kind::device_instances});
+        if (!a) return about(std::move(a).error(), "instance buffer", capacity, "records");
+        return a;
     }
     static void name(const state& s) noexcept {
         detail::set_object_name(*s.d, VK_OBJECT_TYPE_BUFFER, detail::object_handle(s.table.device.buffer), "rtas device blas table");

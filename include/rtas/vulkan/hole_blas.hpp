@@ -28,8 +28,9 @@ struct hole_blas {
     created_structure blas{};
     VkDeviceSize scratch_size = 0; // its build's scratch bytes
 
+    // `what` prefixes an error ("retained_tlas hole BLAS"); `debug_name` names the structure (debug utils).
     template <allocator Allocator>
-    static result<hole_blas> create(const dispatch& d, Allocator& alloc) {
+    static result<hole_blas> create(const dispatch& d, Allocator& alloc, const char* what, const char* debug_name) {
         auto geom = geometry(0);
         auto bi = build_info(&geom);
         auto sizes = make_info<VkAccelerationStructureBuildSizesInfoKHR>(
@@ -38,8 +39,7 @@ struct hole_blas {
         d.GetAccelerationStructureBuildSizesKHR(d.device, VK_ACCELERATION_STRUCTURE_BUILD_TYPE_DEVICE_KHR, &bi, &zero,
                                                 &sizes);
         auto c = create_structure(d, alloc, std::max<VkDeviceSize>(sizes.accelerationStructureSize, 256),
-                                  VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR, "retained_tlas hole BLAS",
-                                  "rtas retained tlas hole blas");
+                                  VK_ACCELERATION_STRUCTURE_TYPE_BOTTOM_LEVEL_KHR, what, debug_name);
         if (!c) return std::move(c).error();
         return hole_blas{*c, sizes.buildScratchSize};
     }

@@ -129,7 +129,7 @@ public:
         if (auto bad = detail::check_tlas_create_info("retained_tlas", d, /*copies=*/true, info.frames_in_flight, o))
             return std::move(*bad);
 
-        auto hole = detail::hole_blas::create(d, alloc);
+        auto hole = detail::hole_blas::create(d, alloc, "retained_tlas hole BLAS", "rtas retained tlas hole blas");
         if (!hole) return std::move(hole).error();
         auto res = detail::tlas_resources<Allocator>::create(d, alloc, detail::query_tlas_device_limits(d, o),
                                                              info.frames_in_flight, o, instance_memory_mode::staged,
