@@ -65,24 +65,6 @@ public:
         return {};
     }
 
-private:
-    result<void> check_begin(std::uint64_t frame, std::uint64_t completed) const {
-        if (frame == 0) return make_error(errc::out_of_order, "begin_frame: frames are numbered from 1 (completed 0 means none)");
-        if (frame_ != 0 && frame <= frame_)
-            return make_error(errc::out_of_order, "begin_frame: frame " + std::to_string(frame) +
-                                                      " is not after the previous frame " + std::to_string(frame_));
-        if (completed >= frame)
-            return make_error(errc::out_of_order, "begin_frame: completed " + std::to_string(completed) +
-                                                      " must be below frame " + std::to_string(frame) +
-                                                      " (the frame being recorded cannot have completed)");
-        if (completed < completed_)
-            return make_error(errc::out_of_order, "begin_frame: completed " + std::to_string(completed) +
-                                                      " went backwards (was " + std::to_string(completed_) + ")");
-        return {};
-    }
-
-public:
-
     // The slot this frame writes: the same slot on every call within one frame; otherwise the slot free longest
     // among those whose last user has completed. Errors, nothing acquired: errc::out_of_order outside a frame
     // (before begin, after abandon); errc::slot_in_use when every slot's last user is still in flight (more frames
@@ -130,6 +112,21 @@ public:
     std::uint64_t last_user(std::uint32_t i) const noexcept { return i < last_user_.size() ? last_user_[i] : 0; }
 
 private:
+    result<void> check_begin(std::uint64_t frame, std::uint64_t completed) const {
+        if (frame == 0) return make_error(errc::out_of_order, "begin_frame: frames are numbered from 1 (completed 0 means none)");
+        if (frame_ != 0 && frame <= frame_)
+            return make_error(errc::out_of_order, "begin_frame: frame " + std::to_string(frame) +
+                                                      " is not after the previous frame " + std::to_string(frame_));
+        if (completed >= frame)
+            return make_error(errc::out_of_order, "begin_frame: completed " + std::to_string(completed) +
+                                                      " must be below frame " + std::to_string(frame) +
+                                                      " (the frame being recorded cannot have completed)");
+        if (completed < completed_)
+            return make_error(errc::out_of_order, "begin_frame: completed " + std::to_string(completed) +
+                                                      " went backwards (was " + std::to_string(completed_) + ")");
+        return {};
+    }
+
     static constexpr std::uint32_t npos = 0xFFFFFFFFu;
     std::vector<std::uint64_t> last_user_;
     std::uint64_t frame_ = 0;

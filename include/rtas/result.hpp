@@ -92,10 +92,10 @@ constexpr errc errc_from_vk(VkResult r) noexcept {
     }
 }
 
-// What a failure means for a retry (the build queue's, the refit's and the compactor's). transient: out of host or device memory (may succeed later, once memory is
-// freed or the slice is smaller); input: the job's own data is wrong and will fail again (never retried); other:
-// any other failure (a driver error), retried up to max_attempts; fatal: the device was lost, nothing succeeds
-// again on it (never retried).
+// What a failure means for a retry (the build queue's, the refit's, the compactor's, the allocator's). transient:
+// out of host or device memory (may succeed later, once memory is freed or the slice is smaller); input: the job's
+// own data is wrong and will fail again (never retried); other: any other failure (a driver error), retried up to
+// max_attempts; fatal: the device was lost, nothing succeeds again on it (never retried).
 enum class failure_kind : std::uint8_t { transient, input, other, fatal };
 
 // The kind of failure an rtas error code is: out_of_*_memory are transient; argument, range, capacity and update

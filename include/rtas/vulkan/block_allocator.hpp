@@ -282,8 +282,6 @@ private:
         return a;
     }
 
-    // Creates a block in a free slot (or a new one); returns its index. Errors: memory_block::create's, the
-    // allocator unchanged.
     // create_block; when that fails out of memory while empty blocks are kept (empty_blocks_kept, any kind), they
     // are freed (trim) and it is tried once more: memory the allocator holds idle must not fail an allocation, nor
     // the build queue's out-of-memory retries. An empty block holds no live range, so the GPU uses none of it.
@@ -293,6 +291,8 @@ private:
         return create_block(kind, size, dedicated);
     }
 
+    // Creates a block in a free slot (or a new one); returns its index. Errors: memory_block::create's, the
+    // allocator unchanged.
     result<std::uint32_t> create_block(memory_kind kind, VkDeviceSize size, bool dedicated) {
         std::uint32_t index = 0;
         while (index < s_.blocks.size() && s_.blocks[index].buffer != VK_NULL_HANDLE) ++index;

@@ -105,7 +105,7 @@ public:
     // retired in this frame lives until this frame completes; one retired in an earlier frame (a mesh removed
     // after the last build was recorded, or a compaction in a frame that was abandoned or built no retained TLAS)
     // may be destroyed before or while this frame's update runs, so the set rebuilds instead.
-    // The note stays until recorded(): a record that fails (growth out of memory, a null command buffer) leaves
+    // The note stays until recorded(): a record that fails (growth out of memory, capacity, a flush) leaves
     // the next frame's TLAS reading the same old source, so that frame must rebuild too.
     void before_record(std::uint64_t frame) noexcept {
         if (t_ && retired_frame_ < frame) t_->instances().request_rebuild();
