@@ -10,8 +10,11 @@
 //   - The not-ready / stale / failed counters and the deduplicated request list, read frames later without waiting,
 //     say exactly what the frame's placements were; requested meshes are raised to visible priority and built.
 //   - Bad input gets clear errors.
+//   - Every fallible call failing in turn (Vulkan and allocator level) leaks nothing and never yields a record that
+//     names a freed or unready BLAS; the scene recovers and traces right once the faults stop.
 #include <doctest/doctest.h>
 
+#include "support/faulty_allocator.hpp"
 #include "support/gpu_fixture.hpp"
 #include "support/scenario.hpp"
 #include "support/test_geometry.hpp"
@@ -27,8 +30,11 @@
 #include <cstdint>
 #include <cstring>
 #include <map>
+#include <memory>
 #include <set>
 #include <span>
+#include <string>
+#include <tuple>
 #include <vector>
 
 using namespace rtas_test;
@@ -180,13 +186,21 @@ bool is_unhittable(const VkAccelerationStructureInstanceKHR& r, VkDeviceAddress 
     return zero && r.mask == 0 && r.accelerationStructureReference == hole;
 }
 
-// The records of a completed frame against what its table said. Returns the number of bad records (FAIL_CHECKs the
-// first ones). Every live reference must name a BLAS that was ready in that frame and is still alive now (the frame
-// completed, the next begin_frame has not run yet): a BLAS freed in frame N is destroyed only after frame N completes.
-int check_records(std::span<const VkAccelerationStructureInstanceKHR> recs, const frame_expect& e, std::uint64_t frame) {
+// The records of a completed frame against what its table said. Returns the number of bad records: FAIL_CHECKs
+// the first ones, or, with `first`, keeps the first one's description there when it is empty (the fault sweep,
+// whose runs must not fail for an injected error). Every live reference must name a BLAS that was ready in that
+// frame and is still alive now (the frame completed, the next begin_frame has not run yet): a BLAS freed in frame N
+// is destroyed only after frame N completes.
+int check_records(std::span<const VkAccelerationStructureInstanceKHR> recs, const frame_expect& e, std::uint64_t frame,
+                  std::string* first = nullptr) {
     int bad = 0;
     auto fail = [&](std::size_t i, const char* why) {
-        if (++bad <= 3) FAIL_CHECK("frame " << frame << " record " << i << ": " << std::string(why));
+        const std::string what = "frame " + std::to_string(frame) + " record " + std::to_string(i) + ": " + why;
+        if (first != nullptr) {
+            if (bad++ == 0 && first->empty()) *first = what;
+        } else if (++bad <= 3) {
+            FAIL_CHECK(what);
+        }
     };
     for (std::size_t i = 0; i < recs.size(); ++i) {
         const auto& r = recs[i];
@@ -798,4 +812,235 @@ TEST_CASE("device path: bad input and calls out of order get clear errors") {
     m.shutdown();
     destroy(own);
     CHECK(m.record_blas_table(cmd2).code() == rtas::errc::out_of_order); // after shutdown
+}
+
+// ---- the device path under every fallible call failing in turn ---------------------------------------------------
+// The scenario of run() (removal, LRU eviction, compaction moving addresses, table and instance-buffer growth, an
+// abandoned frame), its faults injected at the Vulkan level (counting_dispatch: device and host out of memory) and
+// at the allocator level (faulty_allocator: sub-allocations and flushes that make no fallible Vulkan call), each in
+// bursts of 1 and 4 calls from every fallible call in turn while the first frames run. Each run: nothing leaks or
+// is destroyed twice, no mesh is ready without a BLAS or failed for good, no record the engine's shader wrote
+// names anything but the hole or a BLAS ready in its frame and still alive, no validation message, and once the
+// faults are lifted every placement traces like the CPU.
+namespace {
+
+using faulty_manager = rtas::vk::basic_manager<rtas::lru_policy, faulty_allocator>;
+
+struct sweep_variant {
+    int armed_frames = 12;     // faults may hit frames 1..armed_frames
+    std::uint32_t in_flight = 2;
+    bool abandon = true;       // frame 6 abandoned (and 1, 9, 10 with late adds)
+    bool update = false;       // the device TLAS updated between rebuilds (may_update, rebuild_every 4)
+    bool late = false;         // frame 9 places 8 more meshes (table and instance growth inside the armed frames)
+};
+
+struct sweep_run {
+    bool created = false, final_traced = false;
+    int errors = 0, armed = 0, live_after = 0, bad = 0, ready_wo = 0, failed_for_good = 0, validation = 0;
+    int bad_records = 0, mismatched = 0;
+    std::string first, first_bad_record;
+};
+
+sweep_run run_sweep(const sweep_variant& v) {
+    auto& c = counts();
+    const int live0 = c.live_objects(), bad0 = c.bad_destroys, val0 = validation_message_count();
+    sweep_run r;
+    auto note = [&](const rtas::error& e) {
+        if (r.first.empty()) r.first = e.message;
+        ++r.errors;
+    };
+    auto armed_calls = [&] { return allocator_fault_state().armed ? allocator_fault_state().calls : c.fallible_calls; };
+    rtas::vk::manager_create_info info;
+    info.frames_in_flight = v.in_flight;
+    info.budget = rtas::build_budget{.max_builds = 2};
+    info.blas.min_compaction_saving = 0; // lavapipe saves nothing: copy anyway (new address)
+    info.queue.backoff_frames = 1;       // failed builds come back soon enough for the run to settle
+    info.queue.max_backoff_frames = 2;
+    info.device_instances.enabled = true;
+    info.device_instances.initial_table_capacity = 1;
+    info.device_instances.initial_instance_capacity = 2;
+    info.device_instances.allow_update = v.update;
+    info.device_instances.rebuild_every = v.update ? 4 : 0;
+    info.memory.acceleration_structure_block_size = 1u << 20;
+    info.memory.scratch_block_size = 1u << 16;
+    info.memory.upload_block_size = 1u << 16;
+    auto made = faulty_manager::create(counting_dispatch(), info, nullptr, {.byte_budget = 1, .min_idle_frames = 2});
+    if (!made) {
+        note(made.error());
+        r.armed = armed_calls();
+        r.live_after = c.live_objects() - live0;
+        r.bad = c.bad_destroys - bad0;
+        return r;
+    }
+    r.created = true;
+    auto& m = *made;
+    {
+        scn::mesh a(1, 2, 2, 0.2f), b(2, 1, 1, 0.4f), cm(3, 1, 2, 0.6f), d(4, 1, 2, 0.3f);
+        std::vector<std::unique_ptr<scn::mesh>> extra; // 8 placed late, the rest only requested
+        for (std::uint64_t k = 5; k <= 30; ++k) extra.push_back(std::make_unique<scn::mesh>(k, 1, 1, 0.05f * float(k)));
+        std::vector<placed> scene;
+        scn::frame_loop loop(v.in_flight);
+        scn::frame_traces traces(v.in_flight, scn::cell_rays(6, 6), "device sweep frame");
+        writer w(v.in_flight, 64);
+        std::vector<frame_expect> slot_expect(v.in_flight);
+        std::vector<bool> slot_pending(v.in_flight, false);
+        for (int f = 1; f <= v.armed_frames + 30 && !r.final_traced; ++f) {
+            if (f == v.armed_frames + 1) { // the faults are lifted: the rest must recover
+                r.armed = armed_calls();
+                c.clear_faults();
+                allocator_fault_state() = {};
+            }
+            VkCommandBuffer cmd = loop.begin();
+            const std::uint64_t frame = loop.frame();
+            traces.check(loop.slot(), frame - v.in_flight);
+            if (slot_pending[loop.slot()]) {
+                const frame_expect& e = slot_expect[loop.slot()];
+                r.bad_records += check_records(w.mirror(loop.slot(), e.bound), e, frame - v.in_flight, &r.first_bad_record);
+                slot_pending[loop.slot()] = false;
+            }
+            if (auto bf = m.begin_frame(frame, loop.completed()); !bf) {
+                note(bf.error());
+                loop.drop();
+                continue;
+            }
+            if (f == 1)
+                for (auto [mesh, cx, cy, id] : {std::tuple{&a, 0, 0, 1u}, {&a, 1, 0, 2u}, {&b, 2, 0, 3u}, {&cm, 3, 0, 4u}, {&d, 0, 1, 5u}})
+                    scene.push_back({scn::object{mesh, cx, cy, id}, {}, mesh});
+            if (f == 5) (void)m.remove(b);
+            if (v.late && f == 9)
+                for (std::size_t k = 0; k < extra.size(); ++k) {
+                    if (k < 8) scene.push_back({scn::object{extra[k].get(), int(k % 6), 2 + int(k / 6), 10u + std::uint32_t(k)}, {}, extra[k].get()});
+                    else if (auto q = m.request(*extra[k]); !q) note(q.error());
+                }
+            for (placed& p : scene) {
+                if (p.mesh == &b && f >= 5 && f < 8) continue;  // removed; asked for again from frame 8 (a new handle)
+                if (p.mesh == &cm && f >= 4 && f < 10) continue; // idle: evicted, asked for again from frame 10
+                auto q = m.request(*p.mesh, 1000);
+                if (!q) {
+                    note(q.error());
+                    continue;
+                }
+                p.h = q->handle;
+            }
+            const auto p = m.pump(cmd);
+            if (p.first_error) note(*p.first_error);
+            r.ready_wo += scn::ready_without_blas(m);
+            auto view = m.record_blas_table(cmd);
+            if (!view) {
+                note(view.error());
+                loop.submit();
+                continue;
+            }
+            std::vector<scn::object> objects;
+            std::vector<rtas::blas_handle> hs;
+            std::vector<gpu_placement> gp;
+            for (const placed& pl : scene) {
+                objects.push_back(pl.o);
+                hs.push_back(pl.h);
+                gp.push_back(to_gpu(pl.o, pl.h));
+            }
+            // An inactive tail that appears in frame 4: the instance buffer grows inside the armed frames.
+            const std::uint32_t bound = static_cast<std::uint32_t>(gp.size()) + (v.update || f > 3 ? 3 : 0);
+            auto out = m.device_instance_buffer(bound);
+            if (!out) {
+                note(out.error());
+                loop.submit();
+                continue;
+            }
+            frame_expect e = expect_of(m, objects, hs, bound);
+            w.record(cmd, loop.slot(), *view, out->address, gp, bound);
+            auto t = m.build_tlas_device(cmd, {.count = bound, .may_update = v.update});
+            if (!t) {
+                note(t.error());
+                loop.submit();
+                continue;
+            }
+            if (v.abandon && (f == 6 || (v.late && (f == 1 || f == 9 || f == 10)))) {
+                if (auto ab = m.abandon_frame(); !ab) note(ab.error());
+                loop.drop();
+                continue;
+            }
+            bool all_ready = f > v.armed_frames && e.ready.size() == scene.size();
+            for (const placed& pl : scene) all_ready = all_ready && scn::is_ready_key(m, pl.o.m->id);
+            traces.record(cmd, loop.slot(), m.tlas(), scn::world(e.ready));
+            r.final_traced = all_ready;
+            slot_expect[loop.slot()] = std::move(e);
+            slot_pending[loop.slot()] = true;
+            loop.submit();
+        }
+        loop.wait_all();
+        traces.check_all(loop.frame());
+        for (std::uint32_t s = 0; s < v.in_flight; ++s)
+            if (slot_pending[s])
+                r.bad_records += check_records(w.mirror(s, slot_expect[s].bound), slot_expect[s], loop.frame(), &r.first_bad_record);
+        r.mismatched = traces.mismatched();
+        m.cache().for_each([&](rtas::blas_handle, const auto& en) { r.failed_for_good += en.state == rtas::blas_state::failed; });
+        m.shutdown();
+    }
+    r.live_after = c.live_objects() - live0;
+    r.bad = c.bad_destroys - bad0;
+    r.validation = validation_message_count() - val0;
+    return r;
+}
+
+void sweep(const sweep_variant& v) {
+    auto& c = counts();
+    c.clear_faults();
+    allocator_fault_state() = {};
+    const sweep_run base = run_sweep(v);
+    REQUIRE(base.created);
+    CHECK_MESSAGE(base.errors == 0, base.first);
+    CHECK(base.final_traced);
+    CHECK(base.bad_records == 0);
+    constexpr VkResult allocator_level = VK_RESULT_MAX_ENUM;
+    for (VkResult code : {VK_ERROR_OUT_OF_DEVICE_MEMORY, VK_ERROR_OUT_OF_HOST_MEMORY, allocator_level}) {
+        for (int burst : {1, 4}) {
+            int runs = 0;
+            for (int n = 1;; ++n) {
+                c.clear_faults();
+                allocator_fault_state() = {};
+                if (code == allocator_level) allocator_fault_state() = {.armed = true, .nth = n, .count = burst};
+                else {
+                    c.fail_nth = n;
+                    c.fail_count = burst;
+                    c.fail_result = code;
+                }
+                const sweep_run r = run_sweep(v);
+                c.clear_faults();
+                allocator_fault_state() = {};
+                if (r.armed < n) break;
+                ++runs;
+                CAPTURE(code);
+                CAPTURE(burst);
+                CAPTURE(n);
+                CAPTURE(r.first);
+                CAPTURE(r.first_bad_record);
+                CHECK(r.live_after == 0);
+                CHECK(r.bad == 0);
+                CHECK(r.ready_wo == 0);
+                CHECK(r.failed_for_good == 0);
+                CHECK(r.bad_records == 0);
+                CHECK(r.validation == 0);
+                if (r.created) {
+                    CHECK(r.final_traced);
+                    CHECK(r.mismatched == 0);
+                }
+            }
+            CHECK(runs > 10);
+        }
+    }
+}
+
+} // namespace
+
+TEST_CASE("device path: every fallible call failing in turn (Vulkan and allocator level), 2 frames in flight") {
+    sweep({.armed_frames = 12, .in_flight = 2});
+}
+
+TEST_CASE("device path: every fallible call failing in turn, 3 frames in flight, updates, growth and abandons in the armed frames") {
+    sweep({.armed_frames = 14, .in_flight = 3, .abandon = true, .update = true, .late = true});
+}
+
+TEST_CASE("device path: every fallible call failing in turn, 1 frame in flight, updates and growth, no abandon") {
+    sweep({.armed_frames = 14, .in_flight = 1, .abandon = false, .update = true, .late = true});
 }
