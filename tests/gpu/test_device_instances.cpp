@@ -14,7 +14,7 @@
 //     names a freed or unready BLAS; the scene recovers and traces right once the faults stop.
 #include <doctest/doctest.h>
 
-#include "support/faulty_allocator.hpp"
+#include "support/fault_sweep.hpp"
 #include "support/gpu_fixture.hpp"
 #include "support/scenario.hpp"
 #include "support/test_geometry.hpp"
@@ -237,6 +237,20 @@ struct placed {
     scn::mesh* mesh = nullptr; // null: a bogus handle the engine never got from the cache
 };
 
+// A frame's scene as the CPU reference reads it (objects, handles) and as the engine's shader reads it.
+struct frame_placements {
+    std::vector<scn::object> objects;
+    std::vector<rtas::blas_handle> hs;
+    std::vector<gpu_placement> gp;
+    explicit frame_placements(std::span<const placed> scene) {
+        for (const placed& pl : scene) {
+            objects.push_back(pl.o);
+            hs.push_back(pl.h);
+            gp.push_back(to_gpu(pl.o, pl.h));
+        }
+    }
+};
+
 void run(std::uint32_t in_flight) {
     auto& counts_ = counts();
     const int live_before = counts_.live_objects();
@@ -351,28 +365,21 @@ void run(std::uint32_t in_flight) {
             CHECK(view->hole == m.device_instances()->hole_address());
             CHECK(view->frame_lo == std::uint32_t(frame));
 
-            std::vector<scn::object> objects;
-            std::vector<rtas::blas_handle> hs;
-            std::vector<gpu_placement> gp;
-            for (const placed& pl : scene) {
-                objects.push_back(pl.o);
-                hs.push_back(pl.h);
-                gp.push_back(to_gpu(pl.o, pl.h));
-            }
-            const std::uint32_t bound = static_cast<std::uint32_t>(gp.size()) + 3; // an inactive tail
+            const frame_placements fp(scene);
+            const std::uint32_t bound = static_cast<std::uint32_t>(fp.gp.size()) + 3; // an inactive tail
             auto out = m.device_instance_buffer(bound);
             REQUIRE_MESSAGE(out.has_value(), out.error().message);
             CHECK(out->address % 16 == 0);
             CHECK(out->buffer != VK_NULL_HANDLE);
             CHECK(out->capacity >= bound);
             CHECK(out->size == VkDeviceSize{out->capacity} * 64);
-            frame_expect e = expect_of(m, objects, hs, bound);
+            frame_expect e = expect_of(m, fp.objects, fp.hs, bound);
             stale_seen = stale_seen || e.stale > 2;
             not_ready_seen = not_ready_seen || e.not_ready > 0;
             if (const auto* en = m.cache().get(m.cache().find(a.id)); en && rtas::is_ready(en->state))
                 a_addresses.insert(en->device_address);
             if (f == 8) CHECK(e.stale == 3); // the two bogus handles and B's
-            w.record(cmd, loop.slot(), *view, out->address, gp, bound);
+            w.record(cmd, loop.slot(), *view, out->address, fp.gp, bound);
             auto t = m.build_tlas_device(cmd, {.count = bound});
             REQUIRE_MESSAGE(t.has_value(), t.error().message);
             CHECK(m.tlas() == t->tlas);
@@ -849,7 +856,6 @@ sweep_run run_sweep(const sweep_variant& v) {
         if (r.first.empty()) r.first = e.message;
         ++r.errors;
     };
-    auto armed_calls = [&] { return allocator_fault_state().armed ? allocator_fault_state().calls : c.fallible_calls; };
     rtas::vk::manager_create_info info;
     info.frames_in_flight = v.in_flight;
     info.budget = rtas::build_budget{.max_builds = 2};
@@ -867,7 +873,7 @@ sweep_run run_sweep(const sweep_variant& v) {
     auto made = faulty_manager::create(counting_dispatch(), info, nullptr, {.byte_budget = 1, .min_idle_frames = 2});
     if (!made) {
         note(made.error());
-        r.armed = armed_calls();
+        r.armed = armed_calls_now();
         r.live_after = c.live_objects() - live0;
         r.bad = c.bad_destroys - bad0;
         return r;
@@ -886,9 +892,8 @@ sweep_run run_sweep(const sweep_variant& v) {
         std::vector<bool> slot_pending(v.in_flight, false);
         for (int f = 1; f <= v.armed_frames + 30 && !r.final_traced; ++f) {
             if (f == v.armed_frames + 1) { // the faults are lifted: the rest must recover
-                r.armed = armed_calls();
-                c.clear_faults();
-                allocator_fault_state() = {};
+                r.armed = armed_calls_now();
+                clear_all_faults();
             }
             VkCommandBuffer cmd = loop.begin();
             const std::uint64_t frame = loop.frame();
@@ -931,24 +936,17 @@ sweep_run run_sweep(const sweep_variant& v) {
                 loop.submit();
                 continue;
             }
-            std::vector<scn::object> objects;
-            std::vector<rtas::blas_handle> hs;
-            std::vector<gpu_placement> gp;
-            for (const placed& pl : scene) {
-                objects.push_back(pl.o);
-                hs.push_back(pl.h);
-                gp.push_back(to_gpu(pl.o, pl.h));
-            }
+            const frame_placements fp(scene);
             // An inactive tail that appears in frame 4: the instance buffer grows inside the armed frames.
-            const std::uint32_t bound = static_cast<std::uint32_t>(gp.size()) + (v.update || f > 3 ? 3 : 0);
+            const std::uint32_t bound = static_cast<std::uint32_t>(fp.gp.size()) + (v.update || f > 3 ? 3 : 0);
             auto out = m.device_instance_buffer(bound);
             if (!out) {
                 note(out.error());
                 loop.submit();
                 continue;
             }
-            frame_expect e = expect_of(m, objects, hs, bound);
-            w.record(cmd, loop.slot(), *view, out->address, gp, bound);
+            frame_expect e = expect_of(m, fp.objects, fp.hs, bound);
+            w.record(cmd, loop.slot(), *view, out->address, fp.gp, bound);
             auto t = m.build_tlas_device(cmd, {.count = bound, .may_update = v.update});
             if (!t) {
                 note(t.error());
@@ -984,48 +982,33 @@ sweep_run run_sweep(const sweep_variant& v) {
 }
 
 void sweep(const sweep_variant& v) {
-    auto& c = counts();
-    c.clear_faults();
-    allocator_fault_state() = {};
+    clear_all_faults();
     const sweep_run base = run_sweep(v);
     REQUIRE(base.created);
     CHECK_MESSAGE(base.errors == 0, base.first);
     CHECK(base.final_traced);
     CHECK(base.bad_records == 0);
-    constexpr VkResult allocator_level = VK_RESULT_MAX_ENUM;
     for (VkResult code : {VK_ERROR_OUT_OF_DEVICE_MEMORY, VK_ERROR_OUT_OF_HOST_MEMORY, allocator_level}) {
         for (int burst : {1, 4}) {
-            int runs = 0;
-            for (int n = 1;; ++n) {
-                c.clear_faults();
-                allocator_fault_state() = {};
-                if (code == allocator_level) allocator_fault_state() = {.armed = true, .nth = n, .count = burst};
-                else {
-                    c.fail_nth = n;
-                    c.fail_count = burst;
-                    c.fail_result = code;
-                }
-                const sweep_run r = run_sweep(v);
-                c.clear_faults();
-                allocator_fault_state() = {};
-                if (r.armed < n) break;
-                ++runs;
-                CAPTURE(code);
-                CAPTURE(burst);
-                CAPTURE(n);
-                CAPTURE(r.first);
-                CAPTURE(r.first_bad_record);
-                CHECK(r.live_after == 0);
-                CHECK(r.bad == 0);
-                CHECK(r.ready_wo == 0);
-                CHECK(r.failed_for_good == 0);
-                CHECK(r.bad_records == 0);
-                CHECK(r.validation == 0);
-                if (r.created) {
-                    CHECK(r.final_traced);
-                    CHECK(r.mismatched == 0);
-                }
-            }
+            const int runs = sweep_each_call(
+                {.code = code, .burst = burst}, [&] { return run_sweep(v); }, [](const sweep_run& r) { return r.armed; },
+                [&](const sweep_run& r, int n) {
+                    CAPTURE(code);
+                    CAPTURE(burst);
+                    CAPTURE(n);
+                    CAPTURE(r.first);
+                    CAPTURE(r.first_bad_record);
+                    CHECK(r.live_after == 0);
+                    CHECK(r.bad == 0);
+                    CHECK(r.ready_wo == 0);
+                    CHECK(r.failed_for_good == 0);
+                    CHECK(r.bad_records == 0);
+                    CHECK(r.validation == 0);
+                    if (r.created) {
+                        CHECK(r.final_traced);
+                        CHECK(r.mismatched == 0);
+                    }
+                });
             CHECK(runs > 10);
         }
     }

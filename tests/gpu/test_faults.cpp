@@ -9,6 +9,7 @@
 // (the fixture's vkDestroyDevice) reports any leak the wrapped counts miss.
 #include <doctest/doctest.h>
 
+#include "support/fault_sweep.hpp"
 #include "support/gpu_fixture.hpp"
 #include "support/scenario.hpp"
 #include "support/test_geometry.hpp"
@@ -240,44 +241,37 @@ struct sweep {
 // Fails the N-th fallible call (and the burst after it), N = 1, 2, ..., until a run never reaches N; checks each
 // run. Returns the number of runs that injected a failure.
 int every_call(VkResult code, tracer& tr, bool device_lost, const scenario_params& sp, sweep& out) {
-    auto& c = counts();
-    int n = 1;
-    for (;; ++n) {
-        c.clear_faults();
-        c.fail_nth = n;
-        c.fail_count = sp.burst;
-        c.fail_result = code;
-        c.fail_sticky = device_lost;
-        const run_result r = run_scenario(tr, device_lost, sp);
-        c.clear_faults();
-        if (r.armed_calls < n) break; // this run never reached call N: every call has been failed once
-        ++out.runs;
-        out.surfaced += r.first.has_value();
-        out.creation += !r.created;
-        out.backed_off += r.backed_off;
-        CAPTURE(n);
-        CAPTURE(sp.in_flight);
-        CAPTURE(sp.burst);
-        CHECK(r.ready_without_blas == 0);
-        CHECK(r.bad_destroys == 0);
-        CHECK(r.live_after_shutdown == 0);
-        CHECK(r.stale_tlas == 0);
-        out.stale_blas += r.stale_blas; // checked by its own test case below (a known defect of the frame contract)
-        if (device_lost) {
-            // A lost device surfaces: the first error is the injected one.
-            REQUIRE(r.first.has_value());
-            CHECK_MESSAGE(is_injected(*r.first, code), r.first->message);
-            continue;
-        }
-        CHECK(r.failed_for_good == 0); // out of memory is retried, never made permanent
-        if (r.first) CHECK_MESSAGE(is_injected(*r.first, code), r.first->message);
-        if (r.created) { // a later frame recovered and traces like the CPU
-            CHECK(r.traced);
-            CHECK(r.trace_mismatches == 0);
-        }
-        else CHECK(r.first.has_value());               // creation failed: the caller was told
-    }
-    return n - 1;
+    return sweep_each_call(
+        {.code = code, .burst = sp.burst, .sticky = device_lost}, [&] { return run_scenario(tr, device_lost, sp); },
+        [](const run_result& r) { return r.armed_calls; },
+        [&](const run_result& r, int n) {
+            ++out.runs;
+            out.surfaced += r.first.has_value();
+            out.creation += !r.created;
+            out.backed_off += r.backed_off;
+            CAPTURE(n);
+            CAPTURE(sp.in_flight);
+            CAPTURE(sp.burst);
+            CHECK(r.ready_without_blas == 0);
+            CHECK(r.bad_destroys == 0);
+            CHECK(r.live_after_shutdown == 0);
+            CHECK(r.stale_tlas == 0);
+            out.stale_blas += r.stale_blas; // checked by its own test case below (a known defect of the frame contract)
+            if (device_lost) {
+                // A lost device surfaces: the first error is the injected one.
+                REQUIRE(r.first.has_value());
+                CHECK_MESSAGE(is_injected(*r.first, code), r.first->message);
+                return;
+            }
+            CHECK(r.failed_for_good == 0); // out of memory is retried, never made permanent
+            if (r.first) CHECK_MESSAGE(is_injected(*r.first, code), r.first->message);
+            if (r.created) { // a later frame recovered and traces like the CPU
+                CHECK(r.traced);
+                CHECK(r.trace_mismatches == 0);
+            } else {
+                CHECK(r.first.has_value()); // creation failed: the caller was told
+            }
+        });
 }
 
 TEST_CASE("baseline: the scenario exercises compaction, refit, eviction and TLAS growth, and traces right") {
@@ -588,28 +582,21 @@ TEST_CASE("every fallible call fails in turn on the retained path; it recovers a
     MESSAGE("retained sweep: " << base.armed << " fallible calls in the armed frames");
     for (VkResult code : {VK_ERROR_OUT_OF_DEVICE_MEMORY, VK_ERROR_OUT_OF_HOST_MEMORY}) {
         for (int burst : {1, 4}) {
-            int runs = 0, n = 1;
-            for (;; ++n) {
-                c.clear_faults();
-                c.fail_nth = n;
-                c.fail_count = burst;
-                c.fail_result = code;
-                const rres r = run_retained(tr);
-                c.clear_faults();
-                if (r.armed < n) break;
-                ++runs;
-                CAPTURE(n);
-                CAPTURE(burst);
-                CAPTURE(r.first);
-                CHECK(r.live_after == 0);
-                CHECK(r.bad == 0);
-                CHECK(r.ready_wo == 0);
-                CHECK(r.failed_for_good == 0);
-                if (r.created) {
-                    CHECK(r.traced);
-                    CHECK(r.mism == 0);
-                }
-            }
+            const int runs = sweep_each_call(
+                {.code = code, .burst = burst}, [&] { return run_retained(tr); }, [](const rres& r) { return r.armed; },
+                [&](const rres& r, int n) {
+                    CAPTURE(n);
+                    CAPTURE(burst);
+                    CAPTURE(r.first);
+                    CHECK(r.live_after == 0);
+                    CHECK(r.bad == 0);
+                    CHECK(r.ready_wo == 0);
+                    CHECK(r.failed_for_good == 0);
+                    if (r.created) {
+                        CHECK(r.traced);
+                        CHECK(r.mism == 0);
+                    }
+                });
             CHECK(runs == base.armed);
         }
     }

@@ -9,7 +9,7 @@
 // message, and once the faults are lifted the TLAS traces like the CPU with no refit left pending.
 #include <doctest/doctest.h>
 
-#include "support/faulty_allocator.hpp"
+#include "support/fault_sweep.hpp"
 #include "support/gpu_fixture.hpp"
 #include "support/scenario.hpp"
 #include "support/test_geometry.hpp"
@@ -124,7 +124,7 @@ ares run_async(int armed_end = 12, int abandon_at = 6) {
     info.device.async = {.enabled = true, .build_queue_family = gpu().queue_family, .graphics_queue_family = gpu().queue_family};
     {
         auto made = rtas::vk::basic_manager<rtas::keep_all_policy, faulty_allocator>::create(counting_dispatch(), info);
-        if (!made) { note(made.error()); r.armed = allocator_fault_state().armed ? allocator_fault_state().calls : c.fallible_calls; r.live_after = c.live_objects() - live0; r.bad = c.bad_destroys - bad0; return r; }
+        if (!made) { note(made.error()); r.armed = armed_calls_now(); r.live_after = c.live_objects() - live0; r.bad = c.bad_destroys - bad0; return r; }
         r.created = true;
         auto& m = *made;
         std::vector<std::unique_ptr<scn::mesh>> ms;
@@ -137,7 +137,7 @@ ares run_async(int armed_end = 12, int abandon_at = 6) {
         {
             async_loop loop(2);
             for (int f = 1; f <= armed_end + 30 && !r.traced; ++f) {
-                if (f == armed_end + 1) { r.armed = allocator_fault_state().armed ? allocator_fault_state().calls : c.fallible_calls; c.clear_faults(); allocator_fault_state() = {}; }
+                if (f == armed_end + 1) { r.armed = armed_calls_now(); clear_all_faults(); }
                 if (f == 8) { // deform once (GPU idle for the host write), marked below in frames 8 only
                     loop.wait_all();
                     ms[5]->set_height(0.75f);
@@ -191,9 +191,7 @@ ares run_async(int armed_end = 12, int abandon_at = 6) {
 } // namespace
 
 TEST_CASE("pump_async with every fallible call failing in turn, at the Vulkan and the allocator level") {
-    auto& c = counts();
-    c.clear_faults();
-    allocator_fault_state() = {};
+    clear_all_faults();
     const ares base = run_async();
     REQUIRE(base.created);
     CHECK(base.errors == 0);
@@ -202,40 +200,27 @@ TEST_CASE("pump_async with every fallible call failing in turn, at the Vulkan an
     CHECK(base.refits >= 4);
     CHECK(base.compacted >= 1);
     std::uint64_t retried = 0;
-    constexpr VkResult allocator_level = VK_RESULT_MAX_ENUM;
     for (VkResult code : {VK_ERROR_OUT_OF_DEVICE_MEMORY, VK_ERROR_OUT_OF_HOST_MEMORY, allocator_level}) {
         for (int burst : {1, 4}) {
-            int runs = 0;
-            for (int n = 1;; ++n) {
-                c.clear_faults();
-                allocator_fault_state() = {};
-                if (code == allocator_level) allocator_fault_state() = {.armed = true, .nth = n, .count = burst};
-                else {
-                    c.fail_nth = n;
-                    c.fail_count = burst;
-                    c.fail_result = code;
-                }
-                const ares r = run_async();
-                c.clear_faults();
-                allocator_fault_state() = {};
-                if (r.armed < n) break;
-                ++runs;
-                retried += r.refit_retried;
-                CAPTURE(code);
-                CAPTURE(burst);
-                CAPTURE(n);
-                CAPTURE(r.first);
-                CHECK(r.live_after == 0);
-                CHECK(r.bad == 0);
-                CHECK(r.ready_wo == 0);
-                CHECK(r.failed_for_good == 0);
-                CHECK(r.validation == 0);
-                CHECK(r.lost_refits == 0);
-                if (r.created) {
-                    CHECK(r.traced);
-                    CHECK(r.mism == 0);
-                }
-            }
+            const int runs = sweep_each_call(
+                {.code = code, .burst = burst}, [] { return run_async(); }, [](const ares& r) { return r.armed; },
+                [&](const ares& r, int n) {
+                    retried += r.refit_retried;
+                    CAPTURE(code);
+                    CAPTURE(burst);
+                    CAPTURE(n);
+                    CAPTURE(r.first);
+                    CHECK(r.live_after == 0);
+                    CHECK(r.bad == 0);
+                    CHECK(r.ready_wo == 0);
+                    CHECK(r.failed_for_good == 0);
+                    CHECK(r.validation == 0);
+                    CHECK(r.lost_refits == 0);
+                    if (r.created) {
+                        CHECK(r.traced);
+                        CHECK(r.mism == 0);
+                    }
+                });
             CHECK(runs > 10);
         }
     }
