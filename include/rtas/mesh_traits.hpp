@@ -36,7 +36,8 @@ constexpr std::uint32_t index_size(index_type t) noexcept {
 // One triangle geometry of a BLAS, as the backend records it. Addresses are VkDeviceAddress values that already
 // include every offset (index_address = index buffer address + first index * index size). Plain value: the cache
 // captures copies at request time and the backend builds from those, never from the mesh object.
-// Surfaces with triangle_count 0 are skipped by the builder.
+// A surface with triangle_count 0 is still a geometry of the BLAS, without primitives (its other fields are not
+// read), so a hit's geometry index (gl_GeometryIndexEXT) is always its surface's index.
 struct surface_desc {
     std::uint64_t vertex_address = 0;                   // first vertex position; must not be 0
     VkFormat vertex_format = VK_FORMAT_R32G32B32_SFLOAT; // position format

@@ -81,7 +81,7 @@ static_assert(index_size(index_type::u16) == 2 && index_size(index_type::u32) ==
 // What a device allows in one BLAS. Plain value; the default (no device known) checks formats against the mandatory
 // list and leaves the counts unchecked. Each count of 0 means unchecked.
 struct surface_limits {
-    std::uint64_t max_geometry_count = 0;  // geometries (surfaces with triangles) per BLAS: maxGeometryCount
+    std::uint64_t max_geometry_count = 0;  // geometries (surfaces, empty ones too) per BLAS: maxGeometryCount
     std::uint64_t max_primitive_count = 0; // triangles over all geometries of one BLAS: maxPrimitiveCount
     std::uint32_t vertex_format_mask = mandatory_vertex_formats(); // bit i: rtas::vertex_formats[i] is supported
 
@@ -95,7 +95,7 @@ struct surface_limits {
 // Running totals of one BLAS's surfaces, for the per-BLAS limits.
 struct surface_totals {
     std::uint64_t triangles = 0;
-    std::uint64_t geometries = 0; // surfaces with triangles
+    std::uint64_t geometries = 0; // surfaces, empty ones too: each is a geometry
 };
 
 // The rule a surface or a BLAS breaks, as surface_validator::find answers it (nothing formatted yet); `none`: it
@@ -138,7 +138,7 @@ public:
     constexpr const surface_limits& limits() const noexcept { return limits_; }
 
     // The rule surface `d` breaks, in this order: the index type is one of the enum's values (a corrupt asset fails
-    // here, before anything reads it); a surface without triangles passes (the builder skips it); the vertex format
+    // here, before anything reads it); a surface without triangles passes (the builder makes it a geometry without primitives); the vertex format
     // is known and supported by the device; vertex_address is not 0 and a multiple of the format's component size;
     // vertex_stride is not 0, a multiple of the component size and at most 2^32-1 (VUID-03819); an indexed surface
     // has a non-zero index_address aligned to the index size; a non-indexed one has
@@ -183,9 +183,8 @@ public:
         for (std::size_t s = 0; s < surfaces.size(); ++s) {
             const surface_desc& d = surfaces[s];
             if (const surface_rule r = find(d); r != surface_rule::none) return {r, s};
-            if (d.triangle_count == 0) continue;
             t.triangles += d.triangle_count;
-            ++t.geometries;
+            ++t.geometries; // every surface is a geometry, an empty one too (geometry index = surface index)
         }
         return {find(t), 0};
     }
@@ -194,7 +193,6 @@ public:
     // an unsupported vertex format (errc::unsupported) and too small a max_vertex (errc::out_of_range).
     result<void> check(const surface_desc& d, std::size_t index, std::string_view what, surface_totals& totals) const {
         if (const surface_rule r = find(d); r != surface_rule::none) return explain(r, d, index, what);
-        if (d.triangle_count == 0) return {};
         totals.triangles += d.triangle_count;
         ++totals.geometries;
         return {};
@@ -219,11 +217,10 @@ public:
         if (f.rule == surface_rule::no_surfaces) return make_error(errc::invalid_argument, std::string(what) + ": no surfaces");
         if (f.rule >= surface_rule::no_triangles) {
             surface_totals t;
-            for (const surface_desc& d : surfaces)
-                if (d.triangle_count != 0) {
-                    t.triangles += d.triangle_count;
-                    ++t.geometries;
-                }
+            for (const surface_desc& d : surfaces) {
+                t.triangles += d.triangle_count;
+                ++t.geometries;
+            }
             return explain(f.rule, t, what);
         }
         return explain(f.rule, surfaces[f.surface], f.surface, what);

@@ -82,7 +82,9 @@ tlas_instance at(VkDeviceAddress blas, float x, float y, float z, std::uint32_t 
 
 TEST_CASE("a mesh of several surfaces: u16, u32, non-indexed, non-opaque, stride 64 with offset 16") {
     env e;
-    // Surface 2 is empty (skipped: geometry indices are 0, 1, 2, 3 for surfaces 0, 1, 3, 4).
+    // Surface 2 is empty: a geometry without primitives, so geometry index = surface index (0, 1, 3, 4 hit).
+    // Its vertex fields are left 0, as an engine may: the builder borrows surface 0's (validation would say
+    // otherwise: VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03804).
     std::vector<surface_data> s;
     s.push_back(quad_grid(-1.0f, -1.0f, 0.0f, 0.0f, 0.0f, 4, index_type::u16));
     s.push_back(quad_grid(0.0f, -1.0f, 1.0f, 0.0f, 0.5f, 3, index_type::u32));
@@ -91,6 +93,10 @@ TEST_CASE("a mesh of several surfaces: u16, u32, non-indexed, non-opaque, stride
     s.push_back(quad_grid(0.0f, 0.0f, 1.0f, 1.0f, 0.75f, 3, index_type::u32, /*opaque=*/false));
     auto mesh = upload_mesh(s, 64, 16);
     REQUIRE(mesh.surfaces[2].triangle_count == 0);
+    mesh.surfaces[2].vertex_address = 0;
+    mesh.surfaces[2].vertex_stride = 0;
+    mesh.surfaces[2].vertex_format = VK_FORMAT_UNDEFINED;
+    mesh.surfaces[2].index_address = 3; // misaligned: never read
     const auto local = reference_triangles(s);
 
     VkCommandBuffer cmd = begin_commands();
@@ -98,7 +104,7 @@ TEST_CASE("a mesh of several surfaces: u16, u32, non-indexed, non-opaque, stride
     auto res = e.builder.record_builds(cmd, std::span(&input, 1), e.frame, e.ring);
     REQUIRE(res.size() == 1);
     rv::blas_object obj = built(res[0]);
-    CHECK(obj.geometry_count == 4);
+    CHECK(obj.geometry_count == 5);
     CHECK(obj.primitive_count == 32 + 18 + 8 + 18);
     CHECK(obj.storage.offset % 256 == 0);
     CHECK((obj.flags & VK_BUILD_ACCELERATION_STRUCTURE_PREFER_FAST_TRACE_BIT_KHR) != 0);
@@ -128,17 +134,18 @@ TEST_CASE("a mesh of several surfaces: u16, u32, non-indexed, non-opaque, stride
     }
     CHECK(bad_candidates == 0);
     CHECK(candidate_rays > 50);
-    // Confirmed candidates (an alpha test that passes) commit like opaque triangles, with geometry index 3.
+    // Confirmed candidates (an alpha test that passes) commit like opaque triangles, with geometry index 4.
     auto confirmed = tr.trace(tlas.handle, rays, {.confirm_candidates = true});
     CHECK(compare_hits(confirmed, rays, world, true) == 0);
-    CHECK(std::count_if(confirmed.begin(), confirmed.end(), [](const hit& h) { return h.geometry_index == 3; }) > 50);
+    CHECK(std::count_if(confirmed.begin(), confirmed.end(), [](const hit& h) { return h.geometry_index == 4; }) > 50);
     // gl_RayFlagsOpaqueEXT forces it opaque: committed without any candidate.
     auto forced = tr.trace(tlas.handle, rays, {.ray_flags = 1});
     CHECK(compare_hits(forced, rays, world, true) == 0);
     CHECK(std::all_of(forced.begin(), forced.end(), [](const hit& h) { return h.candidates == 0; }));
-    // Every geometry index shows up.
-    for (int g = 0; g < 4; ++g)
+    // Every surface with triangles shows up under its own index; the empty one never.
+    for (int g : {0, 1, 3, 4})
         CHECK(std::any_of(forced.begin(), forced.end(), [g](const hit& h) { return h.geometry_index == g; }));
+    CHECK(std::none_of(forced.begin(), forced.end(), [](const hit& h) { return h.geometry_index == 2; }));
 
     e.builder.retire(obj, e.frame, e.ring);
     e.ring.flush();

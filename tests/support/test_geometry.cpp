@@ -101,9 +101,8 @@ void destroy(uploaded_mesh& m) {
 std::vector<cpu_triangle> reference_triangles(std::span<const surface_data> surfaces) {
     std::vector<cpu_triangle> out;
     std::int32_t geometry = 0;
-    for (const auto& s : surfaces) {
+    for (const auto& s : surfaces) { // geometry index = surface index, an empty surface's too
         const std::uint32_t n = triangle_count(s);
-        if (n == 0) continue;
         for (std::uint32_t p = 0; p < n; ++p) {
             auto v = [&](std::uint32_t i) {
                 return s.index == rtas::index_type::none ? s.positions[p * 3 + i] : s.positions[s.indices[p * 3 + i]];

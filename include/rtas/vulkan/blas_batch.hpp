@@ -271,9 +271,15 @@ private:
         s_->geometry_count = 0;
     }
 
-    // Appends one geometry per surface with triangles, each written field by field where it lies (a value-initialised
-    // slot, or a stack copy pushed back, would be read as 16-byte loads right after narrower stores: a
-    // store-forwarding stall per field); returns the topology hash and adds up the triangles.
+    // Appends one geometry per surface, each written field by field where it lies (a value-initialised slot, or a
+    // stack copy pushed back, would be read as 16-byte loads right after narrower stores: a store-forwarding stall
+    // per field); returns the topology hash and adds up the triangles. A surface without triangles is a geometry
+    // too (primitiveCount 0), so a hit's geometry index is always its surface's index; its vertex description is
+    // the mesh's first non-empty surface's (the engine's may be anything, the validator skips it), since even a
+    // geometry without primitives must name a valid vertex address, a supported format and a stride that fits it
+    // (VUID-vkCmdBuildAccelerationStructuresKHR-pInfos-03804, VUID-VkAccelerationStructureGeometryTrianglesDataKHR-
+    // vertexFormat-03797, -vertexStride-03735); its index type is none (no index address), its topology-hash step
+    // fixed (the engine's other fields of an empty surface never make an update incompatible).
     std::uint64_t append_geometries(std::span<const surface_desc> surfaces, std::uint32_t& primitives) {
         state& s = st();
         if (s.geometry_count + surfaces.size() > s.geometries.size()) {
@@ -282,15 +288,23 @@ private:
             s.ranges.resize(n);
             s.counts.resize(n);
         }
+        const surface_desc* vertices = nullptr; // the first surface with triangles (the validator ensures one)
+        for (const surface_desc& sd : surfaces)
+            if (sd.triangle_count != 0) {
+                vertices = &sd;
+                break;
+            }
+        RTAS_ASSERT(vertices != nullptr, "blas_batch: a BLAS without triangles reached the builder");
         std::uint64_t h = 0x9e3779b97f4a7c15ull;
-        for (const surface_desc& sd : surfaces) {
-            if (sd.triangle_count == 0) continue;
+        for (const surface_desc& in : surfaces) {
+            const bool empty = in.triangle_count == 0;
+            const surface_desc& sd = empty ? *vertices : in;
             const std::uint32_t k = s.geometry_count++;
             VkAccelerationStructureGeometryKHR& g = s.geometries[k];
             g.sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_KHR;
             g.pNext = nullptr;
             g.geometryType = VK_GEOMETRY_TYPE_TRIANGLES_KHR;
-            g.flags = sd.opaque ? VK_GEOMETRY_OPAQUE_BIT_KHR : VK_GEOMETRY_NO_DUPLICATE_ANY_HIT_INVOCATION_BIT_KHR;
+            g.flags = in.opaque ? VK_GEOMETRY_OPAQUE_BIT_KHR : VK_GEOMETRY_NO_DUPLICATE_ANY_HIT_INVOCATION_BIT_KHR;
             auto& t = g.geometry.triangles; // the union's largest member: the whole union is written
             t.sType = VK_STRUCTURE_TYPE_ACCELERATION_STRUCTURE_GEOMETRY_TRIANGLES_DATA_KHR;
             t.pNext = nullptr;
@@ -298,15 +312,16 @@ private:
             t.vertexData.deviceAddress = sd.vertex_address;
             t.vertexStride = sd.vertex_stride;
             t.maxVertex = sd.max_vertex;
-            t.indexType = sd.index == index_type::u16   ? VK_INDEX_TYPE_UINT16
-                          : sd.index == index_type::u32 ? VK_INDEX_TYPE_UINT32
-                                                        : VK_INDEX_TYPE_NONE_KHR;
-            t.indexData.deviceAddress = sd.index == index_type::none ? 0 : sd.index_address;
+            const index_type it = empty ? index_type::none : sd.index;
+            t.indexType = it == index_type::u16   ? VK_INDEX_TYPE_UINT16
+                          : it == index_type::u32 ? VK_INDEX_TYPE_UINT32
+                                                  : VK_INDEX_TYPE_NONE_KHR;
+            t.indexData.deviceAddress = it == index_type::none ? 0 : sd.index_address;
             t.transformData.deviceAddress = 0;
-            s.ranges[k] = VkAccelerationStructureBuildRangeInfoKHR{sd.triangle_count, 0, 0, 0};
-            s.counts[k] = sd.triangle_count;
-            primitives += sd.triangle_count;
-            h = topology_step(h, sd);
+            s.ranges[k] = VkAccelerationStructureBuildRangeInfoKHR{in.triangle_count, 0, 0, 0};
+            s.counts[k] = in.triangle_count;
+            primitives += in.triangle_count;
+            h = topology_step(h, empty ? surface_desc{.triangle_count = 0, .opaque = in.opaque} : in);
         }
         return h;
     }

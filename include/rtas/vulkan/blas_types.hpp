@@ -29,8 +29,8 @@
 
 namespace rtas::vk {
 
-// One BLAS to build: one triangle geometry per surface with triangle_count > 0 (geometry index = position among
-// those surfaces), OPAQUE for opaque surfaces, NO_DUPLICATE_ANY_HIT_INVOCATION for the others (alpha-tested
+// One BLAS to build: one triangle geometry per surface (geometry index = surface index; a surface without
+// triangles is a geometry without primitives), OPAQUE for opaque surfaces, NO_DUPLICATE_ANY_HIT_INVOCATION for the others (alpha-tested
 // surfaces are never forced opaque). The spans are read during the record_* call only.
 struct blas_build_input {
     std::span<const surface_desc> surfaces;
