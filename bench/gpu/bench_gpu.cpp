@@ -186,6 +186,7 @@ using namespace bench_gpu;
 
 int main(int argc, char** argv) {
     const options opt = parse(argc, argv);
+    g_json_path = opt.json;
     std::string command_line;
     for (int i = 0; i < argc; ++i) command_line += std::string(i ? " " : "") + argv[i];
     char date[64] = "";
@@ -278,7 +279,9 @@ int main(int argc, char** argv) {
         if (opt.trace && (c.ray_query || c.ray_tracing_pipeline) && opt.runs("trace")) {
             bench_trace(c, opt, alloc, ring, pool.addresses, opt.quick ? 4096 : 100000, frame);
             bench_refit_decay(c, opt, alloc, ring, pool.addresses, opt.quick ? 4096 : 100000, frame);
-        } else std::printf("\n[4] Trace throughput: skipped (%s)\n", opt.trace ? "no ray query and no ray-tracing pipeline" : "--no-trace");
+        } else if (opt.runs("trace")) {
+            std::printf("\n[4] Trace throughput: skipped (%s)\n", opt.trace ? "no ray query and no ray-tracing pipeline" : "--no-trace");
+        }
         // 5. Retained instances
         if (opt.runs("retained")) {
             std::printf("\n[5] Retained instances (retained_tlas, library CPU per frame vs GPU, median of %d)\n", opt.reps);
@@ -321,14 +324,7 @@ int main(int argc, char** argv) {
     if (c.validation) std::printf("\nvalidation messages: %d\n", validation_messages);
 
     if (!opt.json.empty()) {
-        std::string text = "{\n  \"benchmark\": \"rtas bench_gpu\",\n  \"sections\": {";
-        for (std::size_t i = 0; i < g_sections.size(); ++i)
-            text += std::string(i ? "," : "") + "\n  \"" + g_sections[i].first + "\": {" + g_sections[i].second + "\n  }";
-        text += "\n  },\n  \"validation_messages\": " + std::to_string(validation_messages) + "\n}\n";
-        std::FILE* f = std::fopen(opt.json.c_str(), "w");
-        const bool ok = f != nullptr && std::fwrite(text.data(), 1, text.size(), f) == text.size();
-        if (f != nullptr && std::fclose(f) != 0) f = nullptr;
-        if (!ok || f == nullptr) { std::fprintf(stderr, "bench_gpu: cannot write %s\n", opt.json.c_str()); return 1; }
+        if (!write_sections_json(validation_messages)) return 1;
         std::printf("JSON written to %s\n", opt.json.c_str());
     }
     return validation_messages > 0 ? 1 : 0;

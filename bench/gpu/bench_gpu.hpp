@@ -296,12 +296,35 @@ struct json_writer {
 };
 
 inline std::vector<std::pair<std::string, std::string>> g_sections; // name -> JSON object body
+inline std::string g_json_path;                                       // --json; empty: none written
+
+// Writes every section collected so far to g_json_path (through a temporary file and a rename, so a kill never
+// leaves half a file). Called as each section ends, with validation_messages < 0 ("complete": false, the count
+// not known yet): a run cut short by a timeout keeps the sections it finished. main's last call has the count.
+inline bool write_sections_json(int validation_messages) {
+    if (g_json_path.empty()) return true;
+    std::string text = "{\n  \"benchmark\": \"rtas bench_gpu\",\n  \"sections\": {";
+    for (std::size_t i = 0; i < g_sections.size(); ++i)
+        text += std::string(i ? "," : "") + "\n  \"" + g_sections[i].first + "\": {" + g_sections[i].second + "\n  }";
+    text += "\n  },\n  \"complete\": " + std::string(validation_messages >= 0 ? "true" : "false") +
+            ",\n  \"validation_messages\": " + (validation_messages >= 0 ? std::to_string(validation_messages) : "null") + "\n}\n";
+    const std::string tmp = g_json_path + ".part";
+    std::FILE* f = std::fopen(tmp.c_str(), "w");
+    bool ok = f != nullptr && std::fwrite(text.data(), 1, text.size(), f) == text.size();
+    if (f != nullptr && std::fclose(f) != 0) ok = false;
+    ok = ok && std::rename(tmp.c_str(), g_json_path.c_str()) == 0;
+    if (!ok) std::fprintf(stderr, "bench_gpu: cannot write %s\n", g_json_path.c_str());
+    return ok;
+}
 
 struct section {
     std::string name;
     json_writer w;
     explicit section(std::string n) : name(std::move(n)) {}
-    ~section() { g_sections.emplace_back(name, w.s); }
+    ~section() {
+        g_sections.emplace_back(name, w.s);
+        (void)write_sections_json(-1);
+    }
 };
 
 inline std::string fmt_ms(double v) {
