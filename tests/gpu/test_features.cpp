@@ -157,6 +157,19 @@ TEST_CASE("feature_chain links the structs it was asked for") {
     CHECK(mine.bufferDeviceAddress == VK_TRUE);
 }
 
+TEST_CASE("feature_chain::head() without link() still chains every struct (the engine skipped the optional link)") {
+    auto chain = rtas::vk::make_feature_chain({.ray_query = true, .ray_tracing_pipeline = false});
+    std::vector<VkStructureType> types;
+    for (auto* s = static_cast<VkBaseOutStructure*>(chain.head()); s != nullptr; s = s->pNext) types.push_back(s->sType);
+    REQUIRE(types.size() == 3); // was 1: the acceleration-structure struct alone, ray query and 1.2 features left off
+    CHECK(types[1] == VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_RAY_QUERY_FEATURES_KHR);
+    CHECK(types[2] == VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_2_FEATURES);
+    // An explicit link() afterwards still appends the engine's chain.
+    int tail_marker = 0;
+    chain.link(&tail_marker);
+    CHECK(chain.vulkan12.pNext == static_cast<void*>(&tail_marker));
+}
+
 TEST_CASE("with neither ray query nor the RT pipeline asked for, query_features picks one (VUID-03617)") {
     auto& c = gpu();
     rtas::vk::dispatch d = c.d;

@@ -56,7 +56,9 @@ struct feature_report {
 };
 
 // Feature structs to enable, chained together. Append with `chain.link(existing_pNext)` and put `chain.head()`
-// into VkDeviceCreateInfo::pNext (or into VkPhysicalDeviceFeatures2::pNext). If the engine already chains a
+// into VkDeviceCreateInfo::pNext (or into VkPhysicalDeviceFeatures2::pNext); head() links the chain itself (with
+// nothing after it) when link() was not called, so skipping link() never leaves the structs after the first one
+// out of the device's features. If the engine already chains a
 // VkPhysicalDeviceVulkan12Features, set `include_vulkan12 = false` before link() and call apply_to() on it instead:
 // Vulkan forbids both it and VkPhysicalDeviceBufferDeviceAddressFeatures in one chain. The object must stay alive
 // (and not move after link()) until vkCreateDevice returns.
@@ -68,9 +70,11 @@ struct feature_chain {
     bool include_vulkan12 = true;
     bool include_ray_query = true;
     bool include_ray_tracing_pipeline = false;
+    bool linked = false; // set by link()
 
     // Links the structs in order, the last one pointing at `next`. Returns head().
     void* link(void* next = nullptr) {
+        linked = true;
         void* p = next;
         if (include_vulkan12) { vulkan12.pNext = p; p = &vulkan12; }
         if (include_ray_tracing_pipeline) { ray_tracing_pipeline.pNext = p; p = &ray_tracing_pipeline; }
@@ -78,7 +82,11 @@ struct feature_chain {
         acceleration_structure.pNext = p;
         return head();
     }
-    void* head() { return &acceleration_structure; }
+    // The first struct; links the chain first (link(nullptr)) if link() was not called.
+    void* head() {
+        if (!linked) (void)link();
+        return &acceleration_structure;
+    }
 
     // Sets the Vulkan 1.2 features rtas needs on the engine's own struct.
     void apply_to(VkPhysicalDeviceVulkan12Features& f) const {
