@@ -140,6 +140,19 @@ public:
         return {};
     }
 
+    // Removes every instance of `mesh`, as remove() each (their handles go stale); returns how many. An unknown mesh
+    // removes nothing. O(instances of the mesh); allocation-free.
+    std::size_t remove_mesh(const MeshKey& mesh) {
+        std::size_t n = 0;
+        for (;;) {
+            const std::uint32_t m = meshes_.find(detail::mesh_key_bits(mesh));
+            if (m == npos || meshes_[m].instances == 0) return n;
+            const std::uint32_t i = meshes_[m].first;
+            (void)remove(handles_[i]); // live: it is on the mesh's list
+            ++n;
+        }
+    }
+
     // Moves an instance. Errors, nothing changed: errc::stale_handle, errc::non_finite_transform. O(1);
     // allocation-free. Setting the transform it already has changes nothing.
     result<void> set_transform(instance_handle h, const transform3x4& t) {

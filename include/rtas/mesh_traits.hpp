@@ -37,7 +37,9 @@ constexpr std::uint32_t index_size(index_type t) noexcept {
 // include every offset (index_address = index buffer address + first index * index size). Plain value: the cache
 // captures copies at request time and the backend builds from those, never from the mesh object.
 // A surface with triangle_count 0 is still a geometry of the BLAS, without primitives (its other fields are not
-// read), so a hit's geometry index (gl_GeometryIndexEXT) is always its surface's index.
+// read), so a hit's geometry index (gl_GeometryIndexEXT) is always its surface's index. The buffers behind the
+// addresses need VK_BUFFER_USAGE_ACCELERATION_STRUCTURE_BUILD_INPUT_READ_ONLY_BIT_KHR and SHADER_DEVICE_ADDRESS usage
+// (VUID-vkCmdBuildAccelerationStructuresKHR-geometry-03673).
 struct surface_desc {
     std::uint64_t vertex_address = 0;                   // first vertex position; must not be 0
     VkFormat vertex_format = VK_FORMAT_R32G32B32_SFLOAT; // position format

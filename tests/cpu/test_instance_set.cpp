@@ -393,6 +393,32 @@ TEST_CASE("mesh events: ready, address change and gone rewrite exactly that mesh
     CHECK(set.stats().mesh_events == 5);
 }
 
+TEST_CASE("remove_mesh: every instance of one mesh goes, its handles go stale, the others stay") {
+    rtas::instance_set set({.hole_address = hole});
+    std::vector<rtas::instance_handle> a, b;
+    for (int i = 0; i < 4; ++i) a.push_back(*set.add({.mesh = 100, .transform = at(float(i), 0, 0)}));
+    for (int i = 0; i < 2; ++i) b.push_back(*set.add({.mesh = 200, .transform = at(float(i), 9, 0)}));
+    REQUIRE(set.on_blas_ready(100, 0x1000));
+    REQUIRE(set.on_blas_ready(200, 0x2000));
+    REQUIRE(set.collect(1));
+    CHECK(set.remove_mesh(100) == 4);
+    CHECK(set.size() == 2);
+    CHECK(set.mesh_instances(100) == 0);
+    for (auto h : a) CHECK_FALSE(set.contains(h));
+    for (auto h : b) CHECK(set.contains(h));
+    auto p = set.collect(2); // the four slots are dead holes: an update, never the removed mesh's address
+    REQUIRE(p);
+    CHECK(p->decision.action != rtas::build_action::none);
+    for (const auto& r : set.records()) CHECK(r.blas_address != 0x1000);
+    CHECK(set.remove_mesh(100) == 0); // nothing left
+    CHECK(set.remove_mesh(999) == 0); // unknown
+    // Built again under the same key: no instance of the old placements comes back.
+    REQUIRE(set.on_blas_ready(100, 0x1800));
+    CHECK(set.dirty_records() == 0);
+    REQUIRE(set.collect(3));
+    for (const auto& r : set.records()) CHECK(r.blas_address != 0x1800);
+}
+
 TEST_CASE("on_blas_refit: a BLAS refit in place marks its mesh's active instances changed, records unchanged") {
     rtas::instance_set set({.hole_address = hole});
     std::vector<rtas::instance_handle> a;

@@ -16,6 +16,7 @@
 #include "support/scenario.hpp"
 #include "support/test_geometry.hpp"
 
+#include <rtas/glm.hpp>
 #include <rtas/vulkan/manager.hpp>
 
 #include <algorithm>
@@ -515,6 +516,67 @@ TEST_CASE("retained: past maxInstanceCount until enough are removed, then a rebu
         CHECK(m.retained_tlas()->tlas() == again->tlas);
         m.shutdown();
     }
+}
+
+TEST_CASE("retained: a removed mesh's instances wait for its key and come back; remove_mesh drops them; glm transforms") {
+    rtas::vk::manager_create_info info;
+    info.frames_in_flight = 2;
+    info.retained.policy.max_growth = 100.0; // instances count as points here: the move must stay an update
+    auto made = rtas::vk::manager::create(gpu().d, info);
+    REQUIRE(made.has_value());
+    auto& m = *made;
+    {
+        scn::mesh a(31, 1, 1, 0.2f), b(32, 1, 1, 0.4f);
+        const auto rays = scn::cell_rays(4, 1);
+        tracer tr(static_cast<std::uint32_t>(rays.size()));
+        scn::frame_loop loop(2);
+        // Frames of the retained loop (with `act` in the first) until the manager settled, then one traced frame;
+        // returns the mismatches against `expect`.
+        auto frames = [&](auto&& act, std::span<const scn::object> expect, const char* what) {
+            for (int f = 0; f < 12; ++f) {
+                VkCommandBuffer cmd = loop.begin();
+                REQUIRE(m.begin_frame(loop.frame(), loop.completed()).has_value());
+                if (f == 0) act();
+                (void)m.pump(cmd);
+                auto t = m.build_tlas_retained(cmd);
+                REQUIRE_MESSAGE(t.has_value(), t.error().message);
+                const bool last = f >= 3 && m.settled();
+                if (last) tr.record(cmd, m.tlas(), rays);
+                loop.submit();
+                if (last) break;
+            }
+            loop.wait_all();
+            return scn::mismatches(tr.results(), rays, scn::world(expect), what);
+        };
+        auto glm_of = [](const rtas::transform3x4& t) { // column-major, as an engine keeps it
+            glm::mat4 g(1.0f);
+            for (int r = 0; r < 3; ++r)
+                for (int c = 0; c < 4; ++c) g[c][r] = t.m[r][c];
+            return g;
+        };
+        const scn::object oa{&a, 0, 0, 1}, ob{&b, 1, 0, 2}, ob_moved{&b, 3, 0, 2};
+        rtas::instance_handle ha{}, hb{};
+        CHECK(frames([&] {
+            ha = m.instances().add(a, glm_of(oa.transform()), {.custom_index = oa.id}).value(); // a glm::mat4
+            hb = m.instances().add(b, ob.transform(), {.custom_index = ob.id}).value();
+        }, std::vector{oa, ob}, "both added") == 0);
+        // The mesh is removed (its BLAS retired): its instance is an invisible hole, still in the set.
+        CHECK(frames([&] { CHECK(m.remove(a)); }, std::vector{ob}, "a removed") == 0);
+        CHECK(m.instances().contains(ha));
+        // Built again under the same key (a level streamed back in): the waiting placement comes back.
+        CHECK(frames([&] { REQUIRE(m.request(a).has_value()); }, std::vector{oa, ob}, "a back") == 0);
+        // remove_mesh drops every instance of the mesh for good; set_transform takes a glm::mat4 too.
+        CHECK(frames([&] {
+            CHECK(m.instances().remove_mesh(a) == 1);
+            CHECK(m.instances().remove_mesh(a) == 0);
+            REQUIRE(m.instances().set_transform(hb, glm_of(ob_moved.transform())).has_value());
+        }, std::vector{ob_moved}, "a's instances removed, b moved") == 0);
+        CHECK_FALSE(m.instances().contains(ha));
+        CHECK(m.instances().size() == 1);
+        CHECK(frames([&] { (void)m.request(a); }, std::vector{ob_moved}, "a built, no instance") == 0);
+        loop.wait_all();
+    }
+    m.shutdown();
 }
 
 TEST_CASE("retained: one frame in flight (updates in place)") { run(1); }

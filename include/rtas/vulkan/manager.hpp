@@ -335,14 +335,18 @@ public:
         // has instances. The mesh's box (mesh_traits::bounds) goes to the set's refit-quality rule; without one,
         // instances count as points and motion as growth, so moving scenes rebuild more often. Errors, nothing added: the request's (invalid geometry; errc::out_of_order outside a frame),
         // the set's (errc::non_finite_transform, errc::out_of_range for a field), creating the retained TLAS's.
-        template <class MeshRef>
-        result<instance_handle> add(const MeshRef& mesh, const transform3x4& transform = identity_transform,
+        // The transform is any transform_source (transform3x4, glm::mat4 with <rtas/glm.hpp>, ...), as build_tlas
+        // takes from a draw list.
+        template <class MeshRef, transform_source Transform = transform3x4>
+        result<instance_handle> add(const MeshRef& mesh, const Transform& transform = identity_transform,
                                     const instance_fields& fields = {}) {
-            return m_->add_instance(mesh, transform, fields);
+            return m_->add_instance(mesh, to_transform(transform), fields);
         }
-        // As rtas::instance_set: O(1) (set_transforms: O(pairs)); a stale handle is errc::stale_handle.
-        result<void> set_transform(instance_handle h, const transform3x4& t) {
-            return live() != nullptr ? live()->set_transform(h, t) : path::stale("set_transform");
+        // As rtas::instance_set: O(1) (set_transforms: O(pairs)); a stale handle is errc::stale_handle. Any
+        // transform_source, as add().
+        template <transform_source Transform>
+        result<void> set_transform(instance_handle h, const Transform& t) {
+            return live() != nullptr ? live()->set_transform(h, to_transform(t)) : path::stale("set_transform");
         }
         result<void> set_transforms(std::span<const instance_handle> hs, std::span<const transform3x4> ts) {
             if (live() == nullptr) return hs.empty() ? result<void>{} : path::stale("set_transforms");
@@ -372,6 +376,16 @@ public:
             if (m_->s_ == nullptr) return path::stale("remove");
             return m_->s_->retained.remove(m_->s_->cache, h, m_->s_->contract.frame());
         }
+        // Removes every instance of `mesh` (as remove() each; their handles go stale) and unpins its BLAS; returns
+        // how many. The mesh is named as remove(mesh) names it: a keyed mesh is read for its key, a mesh without
+        // one by pointer, never dereferenced. Instances of a removed or evicted mesh otherwise stay in the set,
+        // invisible, and come back when the same key is built again. O(instances of the mesh).
+        template <class MeshRef>
+        std::size_t remove_mesh(const MeshRef& mesh) {
+            const std::optional<std::uint64_t> key = key_of(mesh);
+            if (m_->s_ == nullptr || !key) return 0;
+            return m_->s_->retained.remove_mesh(m_->s_->cache, *key, m_->s_->contract.frame());
+        }
         bool contains(instance_handle h) const { return live() != nullptr && live()->contains(h); }
         std::size_t size() const { return live() != nullptr ? live()->size() : 0; }
         // The set itself (records, status, stats), once the first add or build_tlas_retained created it.
@@ -381,6 +395,27 @@ public:
         friend class basic_manager;
         using path = typename basic_manager::retained_path;
         explicit retained_instances(basic_manager* m) : m_(m) {}
+        // The cache's key of a mesh reference, as blas_cache::remove computes it (none for a null keyed pointer).
+        template <class Mesh>
+        static std::optional<std::uint64_t> key_of(const std::shared_ptr<Mesh>& mesh) {
+            return key_of(mesh.get());
+        }
+        template <class Mesh>
+        static std::optional<std::uint64_t> key_of(const Mesh* mesh) {
+            if constexpr (keyed_mesh_type<std::remove_cv_t<Mesh>>) {
+                if (mesh == nullptr) return std::nullopt;
+                return mesh_access<std::remove_cv_t<Mesh>>::key(*mesh);
+            } else {
+                return rtas::detail::pointer_key(mesh); // never dereferenced: the mesh may be gone
+            }
+        }
+        template <class Mesh>
+            requires(!std::is_pointer_v<Mesh>)
+        static std::optional<std::uint64_t> key_of(const Mesh& mesh) {
+            static_assert(keyed_mesh_type<Mesh>, "rtas::manager::instances().remove_mesh: a mesh without a key is named "
+                                                 "by pointer or shared_ptr");
+            return mesh_access<Mesh>::key(mesh);
+        }
         // Null until the retained path exists (the first add or build_tlas_retained creates it).
         basic_instance_set<std::uint64_t>* live() const { return m_->s_ != nullptr ? m_->s_->retained.set() : nullptr; }
         basic_manager* m_;

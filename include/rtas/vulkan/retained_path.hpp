@@ -80,6 +80,15 @@ public:
         return {};
     }
 
+    // Removes every instance of the mesh under `key` in `frame` and unpins its BLAS; returns how many.
+    std::size_t remove_mesh(Cache& cache, std::uint64_t key, std::uint64_t frame) {
+        if (!t_) return 0;
+        const std::size_t n = t_->instances().remove_mesh(key);
+        if (n != 0)
+            if (const blas_handle bh = cache.find(key); bh.valid()) (void)cache.unpin(bh, frame);
+        return n;
+    }
+
     // In `frame`: the BLAS of h is ready at its address (refit_in_place: the address is the one the set has).
     void on_ready(Cache& cache, blas_handle h, bool refit_in_place, std::uint64_t frame) {
         if (!t_) return;
