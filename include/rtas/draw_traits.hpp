@@ -49,14 +49,14 @@ struct mesh_of<std::shared_ptr<T>> {
 };
 
 // Member detection for draw contexts: `objects` (a sized or forward range); per object `mesh` (Mesh, Mesh*, shared_ptr<Mesh>)
-// and `transform` (any transform_source); optional `mask`, `flags`, `custom_index`, `sbt_offset` (integral).
+// and `transform` (present; draw_context_type checks it is a transform_source); optional `mask`, `flags`, `custom_index`, `sbt_offset` (integral).
 template <class D>
 concept detected_draw_context = requires(const D& d) {
     requires std::ranges::input_range<decltype((d.objects))>;
     requires std::ranges::sized_range<decltype((d.objects))> || std::ranges::forward_range<decltype((d.objects))>;
     requires requires(const std::ranges::range_value_t<decltype((d.objects))>& o) {
         o.mesh;
-        requires transform_source<decltype(o.transform)>;
+        o.transform; // its type is checked by draw_context_type, so that the error names transform_source
     };
 };
 
@@ -126,15 +126,48 @@ concept draw_context_type = requires(const D& d) {
     };
 };
 
+namespace detail {
+// draw_access's types: only formed for a draw context (else placeholders, so that the one static_assert below is
+// the only error).
+struct not_a_draw_object {};
+template <class D, bool Ok>
+struct draw_types {
+    using object = not_a_draw_object;
+    using mesh = not_a_draw_object;
+};
+template <class D>
+struct draw_types<D, true> {
+    using object = draw_object_t<D>;
+    using mesh = mesh_of_t<decltype(draw_traits<D>::mesh(std::declval<const object&>()))>;
+};
+} // namespace detail
+
 // draw_access<D>: draw_traits with every optional member defaulted. What rtas itself calls.
 template <class D>
 struct draw_access {
-    static_assert(draw_context_type<D>, "rtas::draw_context_type<D> not satisfied: specialise rtas::draw_traits<D> "
-                                        "(objects, mesh, transform) or give D an `objects` range (sized or forward, "
-                                        "not single-pass) whose elements have `mesh` and `transform`");
+    // The three parts of draw_context_type, so that the one error names the part that failed.
+    static constexpr bool objects_ok = requires(const D& d) {
+        requires std::ranges::input_range<decltype(draw_traits<D>::objects(d))>;
+        requires std::ranges::sized_range<decltype(draw_traits<D>::objects(d))> ||
+                     std::ranges::forward_range<decltype(draw_traits<D>::objects(d))>;
+    };
+    static constexpr bool mesh_ok = requires(const draw_object_t<D>& o) {
+        requires mesh_type<mesh_of_t<decltype(draw_traits<D>::mesh(o))>>;
+    };
+    static_assert(objects_ok, "rtas::draw_context_type<D> not satisfied: specialise rtas::draw_traits<D> "
+                              "(objects, mesh, transform) or give D an `objects` range (sized or forward, "
+                              "not single-pass) whose elements have `mesh` and `transform`");
+    static_assert(!objects_ok || mesh_ok,
+                  "rtas::draw_context_type<D> not satisfied: the render object's mesh (draw_traits<D>::mesh, or its "
+                  "`mesh` member) is not an rtas::mesh_type: specialise rtas::mesh_traits for it "
+                  "(surface_count, surface; key optional) or give it a `surfaces` range of rtas::surface_desc");
+    static_assert(!objects_ok || !mesh_ok || draw_context_type<D>,
+                  "rtas::draw_context_type<D> not satisfied: the render object's transform (draw_traits<D>::transform, "
+                  "or its `transform` member) is not an rtas::transform_source: rtas::transform3x4, float[12] "
+                  "row-major 3x4, or glm::mat4 with #include <rtas/glm.hpp> (or specialise rtas::transform_adapter)");
     using traits = draw_traits<D>;
-    using object = draw_object_t<D>;
-    using mesh = mesh_of_t<decltype(traits::mesh(std::declval<const object&>()))>;
+    using object = typename detail::draw_types<D, draw_context_type<D>>::object;
+    using mesh = typename detail::draw_types<D, draw_context_type<D>>::mesh;
 
     static decltype(auto) objects(const D& d) { return traits::objects(d); }
     // How many render objects d holds: ranges::size for a sized range, else one counting pass (O(objects)).

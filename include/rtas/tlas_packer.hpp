@@ -126,11 +126,9 @@ public:
     // written, stats() says how many were required, and nothing is written past the span).
     template <class DrawContext, class Lookup>
     result<pack_stats> pack(const DrawContext& dc, std::span<instance_record> out, Lookup&& lookup) {
-        static_assert(draw_context_type<DrawContext>,
-                      "rtas::draw_context_type<DrawContext> not satisfied: specialise rtas::draw_traits<DrawContext> "
-                      "(objects, mesh, transform) or give it an `objects` range (sized or forward, not single-pass) "
-                      "whose elements have `mesh` and `transform`");
         if constexpr (!draw_context_type<DrawContext>) {
+            // One readable error naming the part that failed (draw_access's static_asserts), nothing after it.
+            (void)sizeof(draw_access<DrawContext>);
             return make_error(errc::invalid_argument, "not a draw context type"); // unreachable
         } else {
             return pack_impl(dc, out, lookup);

@@ -2,10 +2,14 @@
 # concept; its control build (RTAS_CONTROL, the same code with a correct type) must compile. Label cpu.
 foreach(probe IN ITEMS wrong_mesh:rtas::mesh_type wrong_capture_mesh:rtas::mesh_type
                         wrong_draw_context:rtas::draw_context_type
-                        single_pass_draw_context:rtas::draw_context_type)
-  string(REPLACE ":" ";" parts "${probe}")
-  list(GET parts 0 name)
-  list(GET parts 1 concept)
+                        single_pass_draw_context:rtas::draw_context_type
+                        draw_context_bad_transform:rtas::transform_source
+                        draw_context_bad_mesh:rtas::mesh_type)
+  # name:concept, split at the first colon only (the concept's own "::" stays).
+  string(FIND "${probe}" ":" colon)
+  string(SUBSTRING "${probe}" 0 ${colon} name)
+  math(EXPR after "${colon} + 1")
+  string(SUBSTRING "${probe}" ${after} -1 concept)
   # The probe: never part of `all`; only the ctest below builds it.
   add_executable(rtas_compile_fail_${name} EXCLUDE_FROM_ALL ${name}.cpp)
   target_link_libraries(rtas_compile_fail_${name} PRIVATE rtas::rtas)

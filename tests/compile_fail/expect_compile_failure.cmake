@@ -1,5 +1,5 @@
 # ctest-time check (script mode): building TARGET in BUILD_DIR must FAIL, the output must contain EXPECT (the
-# concept's name), and exactly one compiler error line must be reported (one readable line, no cascade).
+# concept's name) on exactly one compiler error line (one readable line, no cascade).
 # Arguments: -DBUILD_DIR=... -DTARGET=... -DEXPECT=... [-DCONFIG=...]
 set(cfg)
 if(CONFIG)
@@ -20,5 +20,10 @@ list(FILTER errors INCLUDE REGEX "(: error:|: error C[0-9]+|: fatal error)")
 list(LENGTH errors n)
 if(NOT n EQUAL 1)
   message(FATAL_ERROR "${TARGET}: expected exactly one compiler error line, got ${n}:\n${all}")
+endif()
+# The error line itself names it (a name found only in the compiler's notes does not tell the user).
+string(FIND "${errors}" "${EXPECT}" on_line)
+if(on_line EQUAL -1)
+  message(FATAL_ERROR "${TARGET}: the error line does not name '${EXPECT}':\n${errors}")
 endif()
 message(STATUS "${TARGET} failed as expected: ${errors}")
