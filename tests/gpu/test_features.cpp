@@ -15,14 +15,19 @@ TEST_CASE("the device has the ray-tracing features rtas asked for") {
     CHECK(c.features.supported);
     CHECK(c.features.missing_extensions.empty());
     CHECK(c.features.missing_features.empty());
-    bool as = false, rq = false, dho = false;
+    bool as = false, rq = false, rtp = false, dho = false;
     for (const char* e : c.features.extensions) {
         as |= std::strcmp(e, VK_KHR_ACCELERATION_STRUCTURE_EXTENSION_NAME) == 0;
         rq |= std::strcmp(e, VK_KHR_RAY_QUERY_EXTENSION_NAME) == 0;
+        rtp |= std::strcmp(e, VK_KHR_RAY_TRACING_PIPELINE_EXTENSION_NAME) == 0;
         dho |= std::strcmp(e, VK_KHR_DEFERRED_HOST_OPERATIONS_EXTENSION_NAME) == 0;
     }
     CHECK(as);
-    CHECK(rq);
+    // Ray query where the device has it (lavapipe), the pipeline where it has that (lavapipe, the NVIDIA H100/H200,
+    // which has no VK_KHR_ray_query): the extensions enabled are what the fixture asked for and got.
+    CHECK(rq == c.ray_query);
+    CHECK(rtp == c.ray_tracing_pipeline);
+    CHECK((rq || rtp));
     CHECK(dho);
     CHECK(c.features.as_properties.minAccelerationStructureScratchOffsetAlignment > 0);
     MESSAGE("device: " << c.device_name << ", scratch alignment "
@@ -123,7 +128,10 @@ TEST_CASE("query_features names each missing extension and feature") {
     }
     SUBCASE("missing bufferDeviceAddress") {
         d.GetPhysicalDeviceFeatures2 = features_without_bda;
-        auto rep = rtas::vk::query_features(d, c.physical_device);
+        // Asks for what the device has (the default request names ray query, which the NVIDIA H100/H200 lacks):
+        // bufferDeviceAddress is then the one thing missing.
+        auto rep = rtas::vk::query_features(d, c.physical_device,
+                                            {.ray_query = c.ray_query, .ray_tracing_pipeline = c.ray_tracing_pipeline});
         REQUIRE(rep);
         CHECK_FALSE(rep->supported);
         CHECK(rep->missing_extensions.empty());
@@ -177,15 +185,19 @@ TEST_CASE("with neither ray query nor the RT pipeline asked for, query_features 
         CHECK_FALSE(chain.include_ray_query);
     }
     SUBCASE("ray query when the pipeline is missing") {
-        hidden_extension = VK_KHR_RAY_TRACING_PIPELINE_EXTENSION_NAME;
-        hidden_extension2 = "";
-        d.EnumerateDeviceExtensionProperties = enumerate_hiding;
-        auto rep = rtas::vk::query_features(d, c.physical_device, {.ray_query = false});
-        REQUIRE(rep);
-        CHECK(rep->supported);
-        CHECK(rep->ray_query);
-        CHECK(has(*rep, VK_KHR_RAY_QUERY_EXTENSION_NAME));
-        CHECK(rtas::vk::make_feature_chain(*rep).ray_query.rayQuery == VK_TRUE);
+        // Skipped by name where the device has no ray query (the NVIDIA H100/H200). Not by an early return: doctest
+        // would then never reach the next subcase and not run it.
+        if (require_ray_query("test_features: ray query when the pipeline is missing")) {
+            hidden_extension = VK_KHR_RAY_TRACING_PIPELINE_EXTENSION_NAME;
+            hidden_extension2 = "";
+            d.EnumerateDeviceExtensionProperties = enumerate_hiding;
+            auto rep = rtas::vk::query_features(d, c.physical_device, {.ray_query = false});
+            REQUIRE(rep);
+            CHECK(rep->supported);
+            CHECK(rep->ray_query);
+            CHECK(has(*rep, VK_KHR_RAY_QUERY_EXTENSION_NAME));
+            CHECK(rtas::vk::make_feature_chain(*rep).ray_query.rayQuery == VK_TRUE);
+        }
     }
     SUBCASE("reported missing when the device has neither") {
         hidden_extension = VK_KHR_RAY_TRACING_PIPELINE_EXTENSION_NAME;
