@@ -1,7 +1,8 @@
 // rtas/vulkan/device_budgets.hpp on lavapipe, under validation: the GPU-time budget (timestamps read back without
 // waiting, the cost model fitted from them, slices clamped to the time), the byte budget from VK_EXT_memory_budget
 // (budget numbers injected through the dispatch table), compaction turning itself off where it saves nothing
-// (lavapipe's compacted size is the original's), and the single-queue path of async builds.
+// (lavapipe's compacted size is the original's) and staying on where it saves (NVIDIA), and the single-queue path
+// of async builds.
 #include <doctest/doctest.h>
 
 #include "support/gpu_fixture.hpp"
@@ -16,6 +17,7 @@
 #include <cstring>
 #include <map>
 #include <memory>
+#include <string>
 #include <vector>
 
 using namespace rtas_test;
@@ -270,7 +272,11 @@ TEST_CASE("memory budget: without VK_EXT_memory_budget the configured byte budge
     CHECK(mgr.cache().policy().byte_budget == 12345);
 }
 
-TEST_CASE("compaction turns itself off where it saves nothing (lavapipe: 0%), and keeps sampling rarely") {
+// Decided by what the device measured: lavapipe's compacted size is the original's (0% saved), NVIDIA's driver saves
+// about 18-20% (docs/DEVICES.md; also what the nvsim layer makes of lavapipe). Either way the advice must follow the
+// measurement: a library that turned compaction off while it saves, or kept it on while it saves nothing, fails.
+TEST_CASE("compaction follows the measured saving: off where it saves nothing (lavapipe: 0%) and keeps sampling "
+          "rarely, on where it saves (NVIDIA)") {
     const auto& d = counting_dispatch();
     counts().reset();
     stream_scene sc(64, 8);
@@ -291,23 +297,38 @@ TEST_CASE("compaction turns itself off where it saves nothing (lavapipe: 0%), an
     for (int f = 0; f < 3; ++f) frame(mgr, loop, sc.draws); // the last queries are read
     loop.wait_all();
     const auto st = mgr.device_stats();
-    MESSAGE("lavapipe compaction saving " << st.compaction_saving << " over " << st.compaction_samples << " queries");
+    const bool saves = st.compaction_saving >= info.device.compaction.min_saving;
+    MESSAGE(gpu().device_name << ": compaction saving " << st.compaction_saving << " over " << st.compaction_samples
+                              << " queries, compaction " << std::string(saves ? "pays" : "saves nothing") << ", "
+                              << mgr.stats().blas_compacted << " BLAS compacted");
+    // NVIDIA's driver really compacts: there the measurement must say so.
+    if (gpu().driver_id == VK_DRIVER_ID_NVIDIA_PROPRIETARY) CHECK(saves);
     CHECK(mgr.stats().blas_built == sc.meshes.size());
-    CHECK_FALSE(st.compaction_enabled);
-    CHECK(st.compaction_saving < 0.02);
     CHECK(st.compaction_samples >= 4);
-    CHECK(mgr.stats().blas_compacted == 0); // nothing saved: never copied
-    // The first builds asked (4 queries before the first answers arrive, a frame or two of builds more), then
-    // only one build in eight.
+    CHECK(mgr.blas_builder().stats().compaction_queries_in_use == 0);
     int queries = 0;
     for (int q : queries_per_frame) queries += q;
-    CHECK(queries < 32);
-    CHECK(st.builds_without_compaction > 24);
-    CHECK(mgr.blas_builder().stats().compaction_queries_in_use == 0);
-    // The last frames of the stream asked for no query at all, or for the rare sample.
     const std::size_t n = queries_per_frame.size();
     REQUIRE(n > 8);
-    for (std::size_t i = n - 6; i < n; ++i) CHECK(queries_per_frame[i] <= 1);
+    if (!saves) {
+        CHECK_FALSE(st.compaction_enabled);
+        CHECK(mgr.stats().blas_compacted == 0); // nothing saved: never copied
+        // The first builds asked (4 queries before the first answers arrive, a frame or two of builds more), then
+        // only one build in eight.
+        CHECK(queries < 32);
+        CHECK(st.builds_without_compaction > 24);
+        // The last frames of the stream asked for no query at all, or for the rare sample.
+        for (std::size_t i = n - 6; i < n; ++i) CHECK(queries_per_frame[i] <= 1);
+    } else {
+        // Compaction pays: it stays on, every static build asks, and the BLAS are compacted (a few whose own
+        // saving is below min_compaction_saving may keep their original).
+        CHECK(st.compaction_enabled);
+        CHECK(st.compaction_saving < 1.0);
+        CHECK(st.builds_without_compaction == 0);
+        CHECK(queries == int(sc.meshes.size()));
+        CHECK(mgr.stats().blas_compacted > 0);
+        CHECK(mgr.stats().blas_compacted * 2 >= sc.meshes.size());
+    }
 }
 
 TEST_CASE("learn_compaction false: every static build asks for compaction, as before") {
