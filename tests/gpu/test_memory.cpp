@@ -192,9 +192,15 @@ TEST_CASE("an injected vkAllocateMemory failure returns out_of_device_memory and
     auto first = a.allocate({512 * KiB, 256, rv::memory_kind::scratch});
     REQUIRE(first);
     const auto st = a.stats();
-    c.fail_allocate_memory = 1;
+    // Every memory type the new block tries fails (one on lavapipe; NVIDIA has several, and a single failure is
+    // absorbed by the fallback to the next type).
+    const int failed_before = c.failed_allocate_memory;
+    c.fail_allocate_memory_all_types();
     auto fail = a.allocate({768 * KiB, 256, rv::memory_kind::scratch}); // needs a new block
-    CHECK(c.fail_allocate_memory == 0);
+    const int injected = c.failed_allocate_memory - failed_before;
+    CHECK(c.failing_all_memory_types); // no type was tried twice: no empty block to trim, no retry
+    c.failing_all_memory_types = false;
+    CHECK(injected >= 1);
     REQUIRE_FALSE(fail);
     CHECK(fail.code() == errc::out_of_device_memory);
     CHECK(fail.vk_result() == VK_ERROR_OUT_OF_DEVICE_MEMORY);
@@ -204,7 +210,7 @@ TEST_CASE("an injected vkAllocateMemory failure returns out_of_device_memory and
     CHECK(st2.live_ranges == st.live_ranges);
     CHECK(st2.bytes_in_use == st.bytes_in_use);
     CHECK(st2.bytes_reserved == st.bytes_reserved);
-    CHECK(st2.failed_allocate_memory_calls >= 1);
+    CHECK(st2.failed_allocate_memory_calls - st.failed_allocate_memory_calls == std::uint64_t(injected));
     // Still works: a range in the existing block, then the new block.
     auto small = a.allocate({1024, 256, rv::memory_kind::scratch});
     REQUIRE(small);
@@ -212,6 +218,18 @@ TEST_CASE("an injected vkAllocateMemory failure returns out_of_device_memory and
     auto again = a.allocate({768 * KiB, 256, rv::memory_kind::scratch});
     REQUIRE(again);
     CHECK(again->buffer != first->buffer);
+    // Where the block could use several memory types (NVIDIA; lavapipe has one), one failure is absorbed by the
+    // fallback to the next type: the allocation succeeds, the failed call counted.
+    MESSAGE("a scratch block tries " << injected << " memory type(s)");
+    if (injected > 1) {
+        const auto before_one = a.stats().failed_allocate_memory_calls;
+        c.fail_allocate_memory = 1;
+        auto absorbed = a.allocate({768 * KiB, 256, rv::memory_kind::scratch});
+        CHECK(c.fail_allocate_memory == 0);
+        REQUIRE(absorbed);
+        CHECK(a.stats().failed_allocate_memory_calls == before_one + 1);
+        a.free(*absorbed);
+    }
     a.free(*first);
     a.free(*small);
     a.free(*again);
@@ -250,20 +268,26 @@ TEST_CASE("an allocation that fails out of memory frees the empty blocks kept an
     a.free(*s); // its block stays, empty
     REQUIRE(a.stats().device_memory_allocations == 1);
     const auto failed_before = a.stats().failed_allocate_memory_calls;
-    c.fail_allocate_memory = 1; // the acceleration-structure block's first vkAllocateMemory
+    const int injected_before = c.failed_allocate_memory;
+    // The acceleration-structure block's first try fails on every memory type (a single failure would be absorbed
+    // by the next type where the device has several).
+    c.fail_allocate_memory_all_types();
     auto as = a.allocate({64 * KiB, 256, rv::memory_kind::acceleration_structure});
-    CHECK(c.fail_allocate_memory == 0);
+    const int injected = c.failed_allocate_memory - injected_before;
+    CHECK_FALSE(c.failing_all_memory_types); // the retry started over at a type that had failed, and got it
+    c.failing_all_memory_types = false;
+    CHECK(injected >= 1);
     REQUIRE(as); // the empty scratch block was freed and the block made on the second try
-    CHECK(a.stats().failed_allocate_memory_calls == failed_before + 1);
+    CHECK(a.stats().failed_allocate_memory_calls == failed_before + std::uint64_t(injected));
     CHECK(a.stats().device_memory_allocations == 1); // the new block only
     CHECK(a.stats().live_ranges == 1);
     a.free(*as);
     // With no empty block to free, the failure is the caller's (as in the case above).
     auto live = a.allocate({64 * KiB, 256, rv::memory_kind::acceleration_structure});
     REQUIRE(live);
-    c.fail_allocate_memory = 1;
+    c.fail_allocate_memory_all_types();
     auto fail = a.allocate({64 * KiB, 256, rv::memory_kind::scratch});
-    c.fail_allocate_memory = 0;
+    c.failing_all_memory_types = false;
     CHECK(fail.code() == errc::out_of_device_memory);
     a.free(*live);
 }
@@ -320,9 +344,11 @@ TEST_CASE("record_builds into a kept vector: appended after what it holds, no re
     const VkAccelerationStructureKHR held0 = out[0]->handle, held2 = out[2]->handle;
     const std::uint64_t live = b.stats().live_ranges;
     const int builds = c.cmd_build;
-    c.fail_allocate_memory = 1;
+    const int injected_before = c.failed_allocate_memory;
+    c.fail_allocate_memory_all_types(); // the scratch block fails on every memory type it tries
     builder.record_builds(cmd, wider, 2, ring, out);
-    CHECK(c.fail_allocate_memory == 0);
+    CHECK(c.failed_allocate_memory > injected_before);
+    c.failing_all_memory_types = false;
     CHECK(c.cmd_build == builds);
     REQUIRE(out.size() == 7);
     for (std::size_t i = 3; i < 7; ++i) CHECK(out[i].code() == errc::out_of_device_memory);

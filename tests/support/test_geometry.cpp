@@ -284,6 +284,17 @@ struct trampoline<Id, R(VKAPI_PTR*)(A...)> {
                 ++g_counts.failed_allocate_memory;
                 return VK_ERROR_OUT_OF_DEVICE_MEMORY;
             }
+            if (g_counts.failing_all_memory_types) {
+                const std::uint32_t type = std::get<1>(std::tuple<A...>(a...))->memoryTypeIndex;
+                const std::uint32_t bit = type < 32 ? 1u << type : 0u;
+                if ((g_counts.failed_memory_types & bit) == 0) {
+                    g_counts.failed_memory_types |= bit;
+                    ++g_counts.failed_allocate_memory;
+                    return VK_ERROR_OUT_OF_DEVICE_MEMORY;
+                }
+                g_counts.failing_all_memory_types = false; // a type tried again: the next allocation's turn
+                g_counts.failed_memory_types = 0;
+            }
             const VkResult r = forward<Id, R>(a...);
             if (r == VK_SUCCESS) ++g_counts.allocate_memory;
             track<Id>(r, a...);
@@ -314,6 +325,8 @@ void call_counts::reset() {
     const call_counts keep = *this;
     *this = call_counts{};
     fail_allocate_memory = keep.fail_allocate_memory;
+    failing_all_memory_types = keep.failing_all_memory_types;
+    failed_memory_types = keep.failed_memory_types;
     counting = keep.counting;
     fail_nth = keep.fail_nth;
     fail_result = keep.fail_result;

@@ -88,6 +88,19 @@ struct call_counts {
     int cmd_build_infos = 0;        // infoCount summed
     int cmd_barrier = 0;            // vkCmdPipelineBarrier calls
     int fail_allocate_memory = 0;   // the next this-many vkAllocateMemory calls return VK_ERROR_OUT_OF_DEVICE_MEMORY
+    // One allocation failing on every memory type it tries, armed by fail_allocate_memory_all_types(): each
+    // vkAllocateMemory returns VK_ERROR_OUT_OF_DEVICE_MEMORY (counted in failed_allocate_memory) until one asks for
+    // a memoryTypeIndex this streak already failed, which reaches the driver and ends the streak (the flag goes
+    // false; set it false to end it by hand). The allocator falls back to the next suitable memory type on that
+    // error (block_allocator.hpp), so on a device with several (NVIDIA) a single failure is absorbed; a streak fails
+    // one allocation whatever the device's memory types, and its retry after trimming empty blocks (which starts
+    // over at the first type) goes through.
+    bool failing_all_memory_types = false;
+    std::uint32_t failed_memory_types = 0; // the streak's memory types so far, one bit each
+    void fail_allocate_memory_all_types() {
+        failing_all_memory_types = true;
+        failed_memory_types = 0;
+    }
     // Fault injection by ordinal, over every VkResult-returning function of the table (create, allocate, bind, map,
     // flush, query results, ...): fallible_calls counts them (whether counting or not); fail_count of them from the
     // fail_nth-th (1-based; 0: off) return fail_result without reaching the driver, and so does every later one
