@@ -32,6 +32,8 @@ constexpr int grid = 8; // cells per side
 struct run_result {
     bool created = false;
     int armed_calls = 0;                 // fallible calls made while the fault was armed
+    int injected = 0;                    // failures injected while armed
+    int injected_allocate_memory = 0;    // of which vkAllocateMemory returned
     int errors = 0;                      // errors returned to the caller (create, pump, build_tlas, mark_deformed)
     std::optional<rtas::error> first;    // the first of them
     int ready_without_blas = 0;          // frames x entries breaking the invariant
@@ -144,6 +146,8 @@ run_result run_scenario(tracer& tr, bool stop_on_error, const scenario_params& s
                 const bool recovering = f > scenario_frames;
                 if (f == scenario_frames + 1 && !stop_on_error) {
                     r.armed_calls = c.fallible_calls;
+                    r.injected = c.injected;
+                    r.injected_allocate_memory = c.injected_allocate_memory;
                     c.clear_faults();
                 }
                 const scn::draw_list dl = w.draws(std::uint64_t(f));
@@ -218,7 +222,11 @@ run_result run_scenario(tracer& tr, bool stop_on_error, const scenario_params& s
             m.shutdown();
         }
     }
-    if (stop_on_error || !r.created) r.armed_calls = c.fallible_calls;
+    if (stop_on_error || !r.created) {
+        r.armed_calls = c.fallible_calls;
+        r.injected = c.injected;
+        r.injected_allocate_memory = c.injected_allocate_memory;
+    }
     r.live_after_shutdown = c.live_objects() - live_before;
     r.bad_destroys = c.bad_destroys - bad_before;
     return r;
@@ -233,6 +241,8 @@ bool is_injected(const rtas::error& e, VkResult injected) {
 struct sweep {
     int runs = 0;          // values of N that failed a call
     int surfaced = 0;      // runs whose caller saw an error
+    int absorbed = 0;      // runs whose only failures were vkAllocateMemory out of device memory, which the
+                           // allocator's fallback to the next memory type absorbed (devices with several: NVIDIA)
     int creation = 0;      // of which manager creation failed
     std::uint64_t backed_off = 0;
     int stale_blas = 0;
@@ -247,6 +257,15 @@ int every_call(VkResult code, tracer& tr, bool device_lost, const scenario_param
         [&](const run_result& r, int n) {
             ++out.runs;
             out.surfaced += r.first.has_value();
+            if (!r.first) {
+                // Nothing surfaced: legitimate only where every injected failure was a vkAllocateMemory out of
+                // device memory, which the allocator retries on the next suitable memory type.
+                ++out.absorbed;
+                CAPTURE(n);
+                CHECK(code == VK_ERROR_OUT_OF_DEVICE_MEMORY);
+                CHECK(r.injected > 0);
+                CHECK(r.injected_allocate_memory == r.injected);
+            }
             out.creation += !r.created;
             out.backed_off += r.backed_off;
             CAPTURE(n);
@@ -311,12 +330,16 @@ void sweep_all(VkResult code, bool device_lost, const std::string& name) {
         sweep sw;
         every_call(code, tr, device_lost, sp, sw);
         CHECK(sw.runs > 20);
-        CHECK(sw.surfaced == sw.runs); // every injected failure reached the caller, retried or not
+        // Every injected failure reached the caller, retried or not, except a vkAllocateMemory that another memory
+        // type absorbed (checked run by run above); with a single memory type (lavapipe) nothing can absorb it.
+        CHECK(sw.surfaced + sw.absorbed == sw.runs);
+        if (gpu().memory.memoryTypeCount == 1) CHECK(sw.absorbed == 0);
         CHECK(sw.creation > 0);
         if (!device_lost) CHECK(sw.backed_off > 0); // the out-of-memory retry was exercised
         MESSAGE(name << ", " << sp.in_flight << " in flight, burst " << sp.burst << std::string(sp.staged ? ", staged" : "") << ": " << sw.runs
                      << " calls failed in turn, " << sw.surfaced << " runs surfaced an error (" << sw.creation
-                     << " in create), " << sw.backed_off << " builds backed off, " << sw.stale_blas
+                     << " in create), " << sw.absorbed << " absorbed by another memory type, " << sw.backed_off
+                     << " builds backed off, " << sw.stale_blas
                      << " stale BLAS behind tlas() after a failure");
     }
     MESSAGE(name << ": " << std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count() << " s");

@@ -197,13 +197,14 @@ void gone(std::unordered_set<std::uint64_t>& live, int& count, std::uint64_t h) 
     else ++g_counts.bad_destroys;
 }
 
-// The ordinal fault injection: whether this VkResult-returning call fails, and with what.
-bool inject(VkResult& out) {
+// The ordinal fault injection: whether this VkResult-returning call (vkAllocateMemory or not) fails, and with what.
+bool inject(VkResult& out, bool allocate_memory) {
     ++g_counts.fallible_calls;
     if (g_counts.fail_nth <= 0) return false;
     const int n = g_counts.fallible_calls;
     if (n >= g_counts.fail_nth && (g_counts.fail_sticky || n < g_counts.fail_nth + std::max(g_counts.fail_count, 1))) {
         ++g_counts.injected;
+        g_counts.injected_allocate_memory += allocate_memory;
         out = g_counts.fail_result;
         return true;
     }
@@ -273,7 +274,7 @@ struct trampoline<Id, R(VKAPI_PTR*)(A...)> {
     static R VKAPI_CALL call(A... a) {
         if (g_counts.counting) ++g_counts.calls[static_cast<std::size_t>(Id)];
         if constexpr (std::is_same_v<R, VkResult>) {
-            if (VkResult injected = VK_SUCCESS; inject(injected)) return injected;
+            if (VkResult injected = VK_SUCCESS; inject(injected, Id == vk_fn::AllocateMemory)) return injected;
         }
         if constexpr (Id == vk_fn::DestroyBuffer || Id == vk_fn::DestroyAccelerationStructureKHR ||
                       Id == vk_fn::DestroyQueryPool || Id == vk_fn::FreeMemory)
@@ -334,6 +335,7 @@ void call_counts::reset() {
     fail_count = keep.fail_count;
     fallible_calls = keep.fallible_calls;
     injected = keep.injected;
+    injected_allocate_memory = keep.injected_allocate_memory;
     live_buffers = keep.live_buffers;
     live_memory = keep.live_memory;
     live_structures = keep.live_structures;
@@ -348,6 +350,7 @@ void call_counts::clear_faults() {
     fail_count = 1;
     fallible_calls = 0;
     injected = 0;
+    injected_allocate_memory = 0;
 }
 
 bool live_structure(VkAccelerationStructureKHR handle) { return g_structures.count(bits(handle)) == 1; }

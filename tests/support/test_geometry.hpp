@@ -111,6 +111,7 @@ struct call_counts {
     bool fail_sticky = false;
     int fallible_calls = 0;
     int injected = 0;
+    int injected_allocate_memory = 0; // of `injected`, those returned by vkAllocateMemory
     // Objects made through the table and not yet destroyed (kept across reset()), and destroys of handles that were
     // not live: never made through the table, or destroyed already.
     int live_buffers = 0;
@@ -131,7 +132,7 @@ struct call_counts {
     int live_objects() const { return live_buffers + live_memory + live_structures + live_query_pools; }
     // Zeroes every counter (not the fault injection settings, not the live-object tracking).
     void reset();
-    // Turns the ordinal fault injection off and zeroes fallible_calls and injected.
+    // Turns the ordinal fault injection off and zeroes fallible_calls, injected and injected_allocate_memory.
     void clear_faults();
 };
 call_counts& counts();
