@@ -9,6 +9,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <mutex>
+#include <string>
 
 #include "rtas_gpu_fixture_shaders.hpp"
 #include <rtas/vulkan/descriptors.hpp>
@@ -160,7 +161,8 @@ int deliberate_validation_failure::count() const {
 bool require_ray_query(const char* what) {
     if (gpu().ray_query) return true;
     std::fprintf(stderr, "rtas_test: SKIP-CASE (needs VK_KHR_ray_query): %s\n", what);
-    MESSAGE("skipped on this device (no VK_KHR_ray_query): " << what);
+    // As a std::string: doctest prints a const char* as its address.
+    MESSAGE("skipped on this device (no VK_KHR_ray_query): " << std::string(what));
     return false;
 }
 
@@ -173,7 +175,7 @@ bool require_second_compute_family(const char* what) {
     for (std::uint32_t i = 0; i < n; ++i)
         if (i != c.queue_family && (families[i].queueFlags & VK_QUEUE_COMPUTE_BIT)) return true;
     std::fprintf(stderr, "rtas_test: SKIP-CASE [one-queue-family] (needs a second queue family with compute): %s\n", what);
-    MESSAGE("skipped on this device (one queue family): " << what);
+    MESSAGE("skipped on this device (one queue family): " << std::string(what));
     return false;
 }
 
