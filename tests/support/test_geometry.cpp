@@ -196,13 +196,14 @@ void gone(std::unordered_set<std::uint64_t>& live, int& count, std::uint64_t h) 
     else ++g_counts.bad_destroys;
 }
 
-// The ordinal fault injection: whether this VkResult-returning call fails, and with what.
-bool inject(VkResult& out) {
+// The ordinal fault injection: whether this VkResult-returning call (vkAllocateMemory or not) fails, and with what.
+bool inject(VkResult& out, bool allocate_memory) {
     ++g_counts.fallible_calls;
     if (g_counts.fail_nth <= 0) return false;
     const int n = g_counts.fallible_calls;
     if (n >= g_counts.fail_nth && (g_counts.fail_sticky || n < g_counts.fail_nth + std::max(g_counts.fail_count, 1))) {
         ++g_counts.injected;
+        g_counts.injected_allocate_memory += allocate_memory;
         out = g_counts.fail_result;
         return true;
     }
@@ -272,7 +273,7 @@ struct trampoline<Id, R(VKAPI_PTR*)(A...)> {
     static R VKAPI_CALL call(A... a) {
         if (g_counts.counting) ++g_counts.calls[static_cast<std::size_t>(Id)];
         if constexpr (std::is_same_v<R, VkResult>) {
-            if (VkResult injected = VK_SUCCESS; inject(injected)) return injected;
+            if (VkResult injected = VK_SUCCESS; inject(injected, Id == vk_fn::AllocateMemory)) return injected;
         }
         if constexpr (Id == vk_fn::DestroyBuffer || Id == vk_fn::DestroyAccelerationStructureKHR ||
                       Id == vk_fn::DestroyQueryPool || Id == vk_fn::FreeMemory)
@@ -282,6 +283,17 @@ struct trampoline<Id, R(VKAPI_PTR*)(A...)> {
                 --g_counts.fail_allocate_memory;
                 ++g_counts.failed_allocate_memory;
                 return VK_ERROR_OUT_OF_DEVICE_MEMORY;
+            }
+            if (g_counts.failing_all_memory_types) {
+                const std::uint32_t type = std::get<1>(std::tuple<A...>(a...))->memoryTypeIndex;
+                const std::uint32_t bit = type < 32 ? 1u << type : 0u;
+                if ((g_counts.failed_memory_types & bit) == 0) {
+                    g_counts.failed_memory_types |= bit;
+                    ++g_counts.failed_allocate_memory;
+                    return VK_ERROR_OUT_OF_DEVICE_MEMORY;
+                }
+                g_counts.failing_all_memory_types = false; // a type tried again: the next allocation's turn
+                g_counts.failed_memory_types = 0;
             }
             const VkResult r = forward<Id, R>(a...);
             if (r == VK_SUCCESS) ++g_counts.allocate_memory;
@@ -313,6 +325,8 @@ void call_counts::reset() {
     const call_counts keep = *this;
     *this = call_counts{};
     fail_allocate_memory = keep.fail_allocate_memory;
+    failing_all_memory_types = keep.failing_all_memory_types;
+    failed_memory_types = keep.failed_memory_types;
     counting = keep.counting;
     fail_nth = keep.fail_nth;
     fail_result = keep.fail_result;
@@ -320,6 +334,7 @@ void call_counts::reset() {
     fail_count = keep.fail_count;
     fallible_calls = keep.fallible_calls;
     injected = keep.injected;
+    injected_allocate_memory = keep.injected_allocate_memory;
     live_buffers = keep.live_buffers;
     live_memory = keep.live_memory;
     live_structures = keep.live_structures;
@@ -334,6 +349,7 @@ void call_counts::clear_faults() {
     fail_count = 1;
     fallible_calls = 0;
     injected = 0;
+    injected_allocate_memory = 0;
 }
 
 bool live_structure(VkAccelerationStructureKHR handle) { return g_structures.count(bits(handle)) == 1; }

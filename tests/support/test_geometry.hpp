@@ -88,6 +88,19 @@ struct call_counts {
     int cmd_build_infos = 0;        // infoCount summed
     int cmd_barrier = 0;            // vkCmdPipelineBarrier calls
     int fail_allocate_memory = 0;   // the next this-many vkAllocateMemory calls return VK_ERROR_OUT_OF_DEVICE_MEMORY
+    // One allocation failing on every memory type it tries, armed by fail_allocate_memory_all_types(): each
+    // vkAllocateMemory returns VK_ERROR_OUT_OF_DEVICE_MEMORY (counted in failed_allocate_memory) until one asks for
+    // a memoryTypeIndex this streak already failed, which reaches the driver and ends the streak (the flag goes
+    // false; set it false to end it by hand). The allocator falls back to the next suitable memory type on that
+    // error (block_allocator.hpp), so on a device with several (NVIDIA) a single failure is absorbed; a streak fails
+    // one allocation whatever the device's memory types, and its retry after trimming empty blocks (which starts
+    // over at the first type) goes through.
+    bool failing_all_memory_types = false;
+    std::uint32_t failed_memory_types = 0; // the streak's memory types so far, one bit each
+    void fail_allocate_memory_all_types() {
+        failing_all_memory_types = true;
+        failed_memory_types = 0;
+    }
     // Fault injection by ordinal, over every VkResult-returning function of the table (create, allocate, bind, map,
     // flush, query results, ...): fallible_calls counts them (whether counting or not); fail_count of them from the
     // fail_nth-th (1-based; 0: off) return fail_result without reaching the driver, and so does every later one
@@ -98,6 +111,7 @@ struct call_counts {
     bool fail_sticky = false;
     int fallible_calls = 0;
     int injected = 0;
+    int injected_allocate_memory = 0; // of `injected`, those returned by vkAllocateMemory
     // Objects made through the table and not yet destroyed (kept across reset()), and destroys of handles that were
     // not live: never made through the table, or destroyed already.
     int live_buffers = 0;
@@ -118,7 +132,7 @@ struct call_counts {
     int live_objects() const { return live_buffers + live_memory + live_structures + live_query_pools; }
     // Zeroes every counter (not the fault injection settings, not the live-object tracking).
     void reset();
-    // Turns the ordinal fault injection off and zeroes fallible_calls and injected.
+    // Turns the ordinal fault injection off and zeroes fallible_calls, injected and injected_allocate_memory.
     void clear_faults();
 };
 call_counts& counts();
