@@ -26,6 +26,7 @@
 #include <cmath>
 #include <cstddef>
 #include <cstdint>
+#include <limits>
 
 #include "rtas/build_queue.hpp"
 
@@ -59,11 +60,16 @@ class cost_fit {
 public:
     explicit constexpr cost_fit(const cost_fit_create_info& info = {}) noexcept : info_(info) {}
 
-    // One frame's phase: `items` of this kind with `units` in all took `time`. Samples with no items or a negative
-    // or non-finite time are ignored (false).
+    // One frame's phase: `items` of this kind with `units` in all took `time`. Samples with no items, a negative or
+    // non-finite time, or values so large that the fit's sums of their products would overflow (one bogus sample
+    // would otherwise pin a coefficient at 0 for good) are ignored (false).
     constexpr bool add(double items, double units, double time) noexcept {
         if (!(items > 0) || !(time >= 0) || !(time < 1e300) || !(units >= 0) || !(units < 1e300)) return false;
         const double k = info_.decay;
+        const double sii = sii_ * k + items * items, siu = siu_ * k + items * units, suu = suu_ * k + units * units,
+                     sit = sit_ * k + items * time, sut = sut_ * k + units * time;
+        constexpr double max = std::numeric_limits<double>::max();
+        if (!(sii <= max && siu <= max && suu <= max && sit <= max && sut <= max)) return false;
         if (ready()) { // out of sample: the error of the prediction made before this sample
             const double predicted = est_.predict(items, units);
             if (predicted > 0) {
@@ -75,11 +81,11 @@ public:
                 q_ = std::clamp(q_, 0.1, 10.0);
             }
         }
-        sii_ = sii_ * k + items * items;
-        siu_ = siu_ * k + items * units;
-        suu_ = suu_ * k + units * units;
-        sit_ = sit_ * k + items * time;
-        sut_ = sut_ * k + units * time;
+        sii_ = sii;
+        siu_ = siu;
+        suu_ = suu;
+        sit_ = sit;
+        sut_ = sut;
         ++samples_;
         solve();
         return true;
@@ -152,8 +158,9 @@ private:
 };
 
 // The build budget for a frame with `frame_budget` time in all, of which `spent` is predicted for work already
-// recorded (compaction copies, refits). Until the build fit is ready: `configured` unchanged (the model starts from
-// the triangle/byte budget). Then: `configured` with max_triangles lifted (time takes its place) and the cost limit
+// recorded (compaction copies, refits). Until the build fit is ready, and while it predicts no cost at all (a timer
+// that reads 0): `configured` unchanged (the model starts from the triangle/byte budget; a free build would lift
+// every limit but max_builds). Then: `configured` with max_triangles lifted (time takes its place) and the cost limit
 // set to what is left of frame_budget / headroom (1: aim the predicted mean at the budget; the build fit's
 // ratio_quantile(): aim that quantile of the frames at it), at least 1: the queue's first job still goes alone, so
 // a frame whose budget other work used up builds one job; costed by the build fit. max_builds and max_bytes stay
@@ -161,8 +168,11 @@ private:
 constexpr build_budget time_slice(const cost_model& model, double frame_budget, double spent,
                                   const build_budget& configured, double headroom = 1) noexcept {
     if (!model.ready(work_kind::build) || !(frame_budget > 0)) return configured;
-    build_budget b = configured;
     const linear_cost c = model.estimate(work_kind::build);
+    constexpr double max = std::numeric_limits<double>::max();
+    const bool finite = c.per_item >= 0 && c.per_item <= max && c.per_unit >= 0 && c.per_unit <= max;
+    if (!finite || !(c.per_item > 0 || c.per_unit > 0)) return configured;
+    build_budget b = configured;
     const double left = frame_budget / (headroom > 1 ? headroom : 1) - spent;
     b.max_triangles = 0;
     b.max_cost = left > 1 ? left : 1;

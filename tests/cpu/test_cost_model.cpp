@@ -122,6 +122,26 @@ TEST_CASE("time_slice: the configured budget until the build fit is ready, then 
     CHECK(near(rtas::time_slice(m, 2e6, 5e5, configured, 0.5).max_cost, 1.5e6, 1e-12));
 }
 
+TEST_CASE("a fit that predicts no cost keeps the configured budget; a sample too large for the sums is refused") {
+    const rtas::build_budget configured{.max_builds = 0, .max_triangles = 100000};
+    // A timer that reads 0 (quantised or unsupported): builds look free, which must not lift the triangle limit.
+    rtas::cost_model zero;
+    for (int f = 0; f < 8; ++f) zero.add(rtas::work_kind::build, 4, 4000, 0.0);
+    REQUIRE(zero.ready(rtas::work_kind::build));
+    CHECK(zero.estimate(rtas::work_kind::build).per_unit == 0);
+    auto b = rtas::time_slice(zero, 2e6, 0, configured);
+    CHECK(b.max_triangles == configured.max_triangles);
+    CHECK(b.max_cost == 0);
+    // units * units overflows: the sample is refused, and the fit still follows the good ones.
+    rtas::cost_fit fit;
+    for (int f = 1; f <= 8; ++f) CHECK(fit.add(1, 1000.0 * f, 1000.0 * f));
+    const auto n = fit.samples();
+    CHECK_FALSE(fit.add(1, 1e200, 5.0));
+    CHECK(fit.samples() == n);
+    for (int f = 0; f < 100; ++f) fit.add(1, 1000, 1000);
+    CHECK(near(fit.estimate().per_unit, 1, 1e-9));
+}
+
 TEST_CASE("the queue's cost limit clamps slices; a job over the limit goes alone") {
     rtas::build_queue q;
     for (std::uint32_t i = 0; i < 10; ++i) q.push({.handle = {i, 0}, .triangles = 1000}, 0);

@@ -35,7 +35,8 @@ struct gpu_time_budget_options {
     // 0: not timed; the build budget is manager_create_info::budget. Otherwise every pump is timed, and once the
     // build fit has fit.min_samples samples the slice is rtas::time_slice's: this time minus the predicted time of
     // the frame's copies and refits, spent on builds as the model prices them (max_triangles lifted; max_builds
-    // and max_bytes as configured). Before that, the configured budget.
+    // and max_bytes as configured). Before that, and while the fit prices builds at 0 (a timer reading 0), the
+    // configured budget.
     double frame_ns = 0;
     // The queue family pump's command buffer is submitted to (timestamps need its timestampValidBits > 0; without
     // them nothing is timed and the configured budget stays). With async builds, their family is used as well.
