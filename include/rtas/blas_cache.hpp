@@ -98,15 +98,17 @@ public:
     // Looks the mesh up at `frame` and marks it used; on a miss validates the mesh, captures its surfaces and buffer
     // handles and creates a queued entry (queued_now = true; push it to the build queue). Bad meshes get an error
     // and leave the cache untouched. Accepts const Mesh& / const Mesh* (keyed meshes) or std::shared_ptr<Mesh>
-    // (any mesh). On a shared_ptr whose address matches an entry of a different (dead) owner, that stale entry is
-    // removed first, its payload going to retire (ABA). Hit: O(1), allocation-free.
+    // (any mesh). On a shared_ptr whose address matches an entry by address of a different (dead) owner, that stale
+    // entry is removed first, its payload going to retire (ABA); an address that equals a keyed mesh's key is the
+    // type clash above (errc::invalid_argument), the keyed entry untouched. Hit: O(1), allocation-free.
     template <class Mesh, class Retire>
     result<blas_lookup> request(const std::shared_ptr<Mesh>& mesh, std::uint64_t frame, Retire&& retire) {
         return detail::visit_shared_mesh<result<blas_lookup>>(
             mesh, "request", [&](const auto& m) { return request(m, frame, retire); },
             [&](const auto& m, std::uint64_t key) {
                 const std::uint32_t i = map_.find(key);
-                if (i != detail::flat_u64_map::npos && !same_owner(slots_[i].owner, mesh)) remove_slot(i, retire);
+                if (i != detail::flat_u64_map::npos && slots_[i].e.by_pointer && !same_owner(slots_[i].owner, mesh))
+                    remove_slot(i, retire); // else a keyed entry: request_impl answers the type clash
                 std::weak_ptr<const void> owner = std::static_pointer_cast<const void>(mesh);
                 return request_impl(m, key, &owner, frame);
             });
@@ -129,14 +131,15 @@ public:
     // The same for a mesh captured earlier, possibly on another thread (rtas::capture_mesh). A hit answers as above
     // and drops the capture; a miss checks the captured surfaces again against this cache's limits (O(surfaces),
     // allocation-free when they pass) and moves them into the new entry. A capture by address whose owner has died
-    // since is errc::not_found, leaving the cache unchanged (a live entry at that address is another mesh).
+    // since is errc::not_found, leaving the cache unchanged (a live entry at that address is another mesh); one whose
+    // address equals a keyed mesh's key is the type clash (errc::invalid_argument), as for request(shared_ptr).
     template <class Retire>
     result<blas_lookup> request(captured_mesh&& mesh, std::uint64_t frame, Retire&& retire) {
         if (mesh.by_pointer && mesh.owner.expired())
             return make_error(errc::not_found, mesh.name() + ": the mesh died before its capture was submitted");
         const std::uint32_t found = map_.find(mesh.key);
         if (found != detail::flat_u64_map::npos) {
-            if (mesh.by_pointer && !same_owner(slots_[found].owner, mesh.owner)) {
+            if (mesh.by_pointer && slots_[found].e.by_pointer && !same_owner(slots_[found].owner, mesh.owner)) {
                 remove_slot(found, retire); // a dead mesh's entry at this address (ABA)
             } else {
                 if (result<void> h = check_hit(found, mesh.type); !h) return std::move(h).error();

@@ -10,6 +10,7 @@ inline std::size_t assert_failures = 0;
 
 #include <doctest/doctest.h>
 
+#include <memory>
 #include <string>
 #include <utility>
 
@@ -105,5 +106,33 @@ TEST_CASE("the same key with different geometry is caught under RTAS_ASSERT; cop
     soft.surfaces[0].triangle_count = 3;
     REQUIRE(c.request(soft, 3, no_retire{}));
     CHECK(test::assert_failures == 2);
+    c.clear(no_retire{});
+}
+
+TEST_CASE("a mesh without a key whose address equals a keyed mesh's key is the type clash, never a removal") {
+    test::assert_failures = 0;
+    rtas::basic_blas_cache<payload> c;
+    auto anon = std::make_shared<seedlike::MeshAsset>();
+    anon->surfaces = {{0, 3}};
+    anon->meshBuffers.vertexBufferAddress = test::vertex_address_of(1);
+    anon->meshBuffers.indexBufferAddress = test::index_address_of(1);
+    anon->vertexCount = anon->indexCount = 3;
+    flat::mesh keyed{.id = rtas::detail::pointer_key(anon.get()), .surfaces = {test::make_surface(0, 0, 4)}, .buffers = {}};
+    auto k = c.request(keyed, 1, no_retire{});
+    REQUIRE(k);
+    REQUIRE(c.mark_built(k->handle, payload{1}, 0x5000, 100));
+    int retired = 0;
+    auto count = [&](payload&&) { ++retired; };
+    auto a = c.request(anon, 2, count);
+    CHECK(test::assert_failures == 1);
+    CHECK(a.code() == rtas::errc::invalid_argument);
+    CHECK(retired == 0); // the keyed mesh keeps its BLAS
+    CHECK(c.contains(k->handle));
+    auto captured = rtas::capture_mesh(anon);
+    REQUIRE(captured);
+    CHECK(c.request(std::move(*captured), 2, count).code() == rtas::errc::invalid_argument);
+    CHECK(test::assert_failures == 2);
+    CHECK(retired == 0);
+    CHECK(c.contains(k->handle));
     c.clear(no_retire{});
 }
