@@ -198,9 +198,11 @@ public:
                 erase_at(0);
                 continue;
             }
+            // tris <= max_triangles and bytes <= max_bytes here (only a job that fits is followed by another), so
+            // the differences cannot wrap; a sum could, for a huge estimate.
             const bool fits = (max_builds == 0 || slice_.size() + 1 <= max_builds) &&
-                              (budget.max_triangles == 0 || tris + top.triangles <= budget.max_triangles) &&
-                              (budget.max_bytes == 0 || bytes + top.bytes <= budget.max_bytes) &&
+                              (budget.max_triangles == 0 || top.triangles <= budget.max_triangles - tris) &&
+                              (budget.max_bytes == 0 || top.bytes <= budget.max_bytes - bytes) &&
                               (budget.max_cost == 0 || cost + job_cost(budget, top) <= budget.max_cost);
             if (!fits && !slice_.empty()) break;
             tris += top.triangles;

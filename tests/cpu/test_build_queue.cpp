@@ -101,6 +101,21 @@ TEST_CASE("progress: a job larger than the budget goes alone; the slice stops at
     CHECK(indices(q.next_slice(b, 2)) == std::vector<std::uint32_t>{3});
 }
 
+TEST_CASE("a huge estimate never wraps the slice's sums into fitting") {
+    rtas::build_queue q;
+    const std::uint64_t huge = ~std::uint64_t(0) - 5; // 10 + huge wraps to 4
+    q.push({.handle = {1, 0}, .triangles = 10, .bytes = 10}, 0);
+    q.push({.handle = {2, 0}, .triangles = huge, .bytes = 1}, 0);
+    q.push({.handle = {3, 0}, .triangles = 1, .bytes = huge}, 0);
+    CHECK(indices(q.next_slice({.max_triangles = 100}, 0)) == std::vector<std::uint32_t>{1}); // 2 does not fit
+    CHECK(indices(q.next_slice({.max_triangles = 100, .max_bytes = 100}, 1)) == std::vector<std::uint32_t>{2});
+    q.push({.handle = {4, 0}, .triangles = 10, .bytes = 10}, 2);
+    q.push({.handle = {5, 0}, .triangles = 1, .bytes = huge}, 2);
+    CHECK(indices(q.next_slice({.max_bytes = 100}, 2)) == std::vector<std::uint32_t>{3}); // alone, as the first
+    CHECK(indices(q.next_slice({.max_bytes = 100}, 3)) == std::vector<std::uint32_t>{4}); // 5 does not fit after 4
+    CHECK(indices(q.next_slice({.max_bytes = 100}, 4)) == std::vector<std::uint32_t>{5});
+}
+
 TEST_CASE("failures are re-queued up to max_attempts, keeping their age, then given up") {
     rtas::build_queue q({.max_attempts = 3});
     q.push(job(1), 0);
