@@ -60,7 +60,8 @@ struct build_budget {
 
 // Counters over a build queue's lifetime (basic_build_queue::stats()).
 struct build_queue_stats {
-    std::uint64_t dropped = 0;    // jobs dropped by next_slice because is_live said no
+    std::uint64_t dropped = 0;    // jobs dropped by next_slice because is_live said no, or by report_failure
+                                  // because a newer generation of their index was queued meanwhile
     std::uint64_t gave_up = 0;    // jobs given up on (bad input, max_attempts or max_transient_failures reached)
     std::uint64_t backed_off = 0; // transient failures that backed off
 };
@@ -227,7 +228,15 @@ public:
     //              only this job); backed_off until frame + backoff (see backoff_frames), or gave_up once
     //              transient_failures_alone reaches max_transient_failures (when that is not 0). Shrinks later
     //              slices (shrink_on_transient).
+    // A job whose entry was removed and requested again meanwhile (a newer generation of its index is queued or
+    // backing off) is dropped (stats().dropped) and answered gave_up, the newer job untouched.
     failure_result report_failure(build_job job, std::uint64_t frame, failure_kind kind = failure_kind::other) {
+        const std::uint32_t idx = job.handle.index;
+        if (idx < pos_.size() && (pos_[idx].heap != npos || pos_[idx].wait != npos) &&
+            pos_[idx].generation != job.handle.generation) {
+            ++stats_.dropped;
+            return failure_result::gave_up;
+        }
         if (kind == failure_kind::input || kind == failure_kind::fatal) {
             ++stats_.gave_up;
             return failure_result::gave_up;

@@ -138,6 +138,26 @@ TEST_CASE("failures are re-queued up to max_attempts, keeping their age, then gi
     CHECK(indices(q.next_slice({}, 8)) == std::vector<std::uint32_t>{2});
 }
 
+TEST_CASE("a late failure of a job whose entry was re-requested meanwhile leaves the newer job alone") {
+    for (rtas::failure_kind kind : {rtas::failure_kind::other, rtas::failure_kind::transient}) {
+        rtas::build_queue q;
+        q.push(job(7, 10, 0, 0), 0);
+        const rtas::build_job old = q.next_slice({}, 0)[0];
+        CHECK(q.push(job(7, 20, 0, 1), 1) == rtas::push_result::queued); // removed and requested again
+        CHECK(q.report_failure(old, 1, kind) == rtas::failure_result::gave_up);
+        CHECK(q.stats().dropped == 1);
+        CHECK(q.contains({7, 1}));
+        CHECK_FALSE(q.contains({7, 0}));
+        CHECK(q.size() == 1);
+        CHECK(q.waiting_count() == 0);
+        const auto s = q.next_slice({}, 2);
+        REQUIRE(s.size() == 1);
+        CHECK(s[0].handle.generation == 1);
+        CHECK(s[0].triangles == 20);
+        CHECK(q.empty());
+    }
+}
+
 TEST_CASE("random: the heap returns exactly the live jobs in effective-priority order") {
     rtas::build_queue q({.aging_per_frame = 2});
     std::uint64_t state = 12345;
