@@ -47,10 +47,11 @@ struct keep_all_policy {
 struct lru_policy {
     std::uint64_t byte_budget = 512ull << 20;  // resident BLAS bytes the cache aims to stay under
     std::uint64_t min_idle_frames = 8;         // frames an entry must go unused before it may be evicted
+                                               // (UINT64_MAX: never by age)
 
     constexpr bool wants_eviction(const policy_frame& f) const noexcept { return f.resident_bytes > byte_budget; }
     constexpr bool may_evict(const policy_frame& f, const policy_entry& e) const noexcept {
-        return f.frame >= e.last_used + min_idle_frames;
+        return e.last_used <= f.frame && f.frame - e.last_used >= min_idle_frames; // never wraps
     }
 };
 

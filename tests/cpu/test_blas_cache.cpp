@@ -366,6 +366,15 @@ TEST_CASE_TEMPLATE("lru_policy: evicts least recently used over budget, honours 
     c.clear(r);
 }
 
+TEST_CASE("lru_policy: min_idle_frames UINT64_MAX never evicts by age (no wrap)") {
+    const rtas::lru_policy never{.byte_budget = 0, .min_idle_frames = UINT64_MAX};
+    CHECK_FALSE(never.may_evict({.frame = 10, .completed_frame = 9}, {.key = 1, .bytes = 1, .last_used = 9}));
+    CHECK_FALSE(never.may_evict({.frame = 1ull << 40, .completed_frame = 1}, {.key = 1, .bytes = 1, .last_used = 0}));
+    const rtas::lru_policy one{.byte_budget = 0, .min_idle_frames = 1};
+    CHECK(one.may_evict({.frame = 10, .completed_frame = 9}, {.key = 1, .bytes = 1, .last_used = 9}));
+    CHECK_FALSE(one.may_evict({.frame = 10, .completed_frame = 9}, {.key = 1, .bytes = 1, .last_used = 10}));
+}
+
 TEST_CASE_TEMPLATE("pin: a pinned entry is never evicted; unpin puts it back as used at that frame", F, RTAS_TEST_FAMILIES) {
     lru_cache c({}, rtas::lru_policy{.byte_budget = 0, .min_idle_frames = 2});
     retire_log r;
