@@ -6,7 +6,8 @@
 //
 // Order: highest effective priority first, effective = priority + aging_per_frame * (frame - enqueued_frame);
 // ties go first-come first-served. With aging_per_frame > 0 every job eventually outranks any newer job, so none
-// starves. A slice takes jobs in that order while they fit the budget and stops at the first that does not (no
+// starves. The arithmetic is well-defined for any frame numbers (timeline values, say): ages are taken relative to
+// the frame the heap last filled from empty, and the aging term saturates at 2^62 (never reached with sane values). A slice takes jobs in that order while they fit the budget and stops at the first that does not (no
 // skipping ahead, which would starve big jobs); a job larger than the whole budget goes alone, so every slice with
 // a pending job makes progress.
 // Failures come in three kinds (failure_kind_of maps an errc): bad input gives up at once; a transient failure (out
@@ -306,14 +307,15 @@ public:
     const build_queue_create_info& create_info() const noexcept { return info_; }
     // Effective priority of a queued job at frame (for diagnostics and tests).
     std::int64_t effective_priority(const build_job& j, std::uint64_t frame) const noexcept {
-        return std::int64_t(j.priority) + std::int64_t(info_.aging_per_frame) * (std::int64_t(frame) - std::int64_t(j.enqueued_frame));
+        return frame >= j.enqueued_frame ? std::int64_t(j.priority) + aged(frame - j.enqueued_frame)
+                                         : std::int64_t(j.priority) - aged(j.enqueued_frame - frame);
     }
 
 private:
     static constexpr std::uint32_t npos = std::numeric_limits<std::uint32_t>::max();
     struct node {
         build_job job;
-        std::int64_t score; // effective priority minus aging * current frame: constant while queued
+        std::int64_t score; // effective priority minus aging * (current frame - base_): constant while queued
         std::uint64_t seq;  // FIFO tie-break
     };
     struct position {
@@ -329,8 +331,16 @@ private:
     static double job_cost(const build_budget& b, const build_job& j) noexcept {
         return b.cost_per_build + b.cost_per_triangle * static_cast<double>(j.triangles);
     }
+    // aging_per_frame * frames, saturated at 2^62: a score or priority built from it never overflows int64.
+    std::int64_t aged(std::uint64_t frames) const noexcept {
+        constexpr std::uint64_t cap = std::uint64_t(1) << 62;
+        const std::uint64_t a = info_.aging_per_frame;
+        return std::int64_t(a != 0 && frames > cap / a ? cap : std::min(cap, a * frames));
+    }
+    // Ages relative to base_, so that big frame numbers (timeline values) keep exact scores.
     std::int64_t score(const build_job& j) const noexcept {
-        return std::int64_t(j.priority) - std::int64_t(info_.aging_per_frame) * std::int64_t(j.enqueued_frame);
+        return j.enqueued_frame >= base_ ? std::int64_t(j.priority) - aged(j.enqueued_frame - base_)
+                                         : std::int64_t(j.priority) + aged(base_ - j.enqueued_frame);
     }
     static bool before(const node& a, const node& b) noexcept {
         return a.score != b.score ? a.score > b.score : a.seq < b.seq;
@@ -338,6 +348,7 @@ private:
 
     void insert(build_job job, std::uint64_t frame) {
         job.enqueued_frame = frame;
+        if (heap_.empty()) base_ = frame; // no stored score depends on the old base
         heap_.push_back(node{job, score(job), seq_++});
         const std::uint32_t at = static_cast<std::uint32_t>(heap_.size() - 1);
         if (job.handle.index >= pos_.size()) pos_.resize(std::size_t(job.handle.index) + 1);
@@ -405,6 +416,7 @@ private:
     std::vector<build_job> slice_;
     std::uint64_t seq_ = 0;
     std::uint64_t frame_ = 0;
+    std::uint64_t base_ = 0; // the frame scores are relative to (set when a job enters an empty heap)
     build_queue_stats stats_{};
     std::uint32_t limit_ = 0;          // slice build limit after transient failures (0: none)
     std::uint32_t last_slice_size_ = 0;

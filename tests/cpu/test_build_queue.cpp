@@ -78,6 +78,20 @@ TEST_CASE("aging: a low-priority job is not starved by a stream of high-priority
     CHECK_FALSE(built);
 }
 
+TEST_CASE("aging stays exact for big frame numbers (timeline values) and saturates instead of overflowing") {
+    rtas::build_queue q({.aging_per_frame = 1u << 31});
+    const std::uint64_t f = 1ull << 32; // aging * f is 2^63: past int64
+    q.push(job(1, 1, 0), f);
+    q.push(job(2, 1, 10), f + 1); // one frame younger: 2^31 behind, 10 ahead
+    CHECK(indices(q.next_slice({.max_builds = 1}, f + 1)) == std::vector<std::uint32_t>{1});
+    CHECK(indices(q.next_slice({.max_builds = 1}, f + 1)) == std::vector<std::uint32_t>{2});
+    const rtas::build_queue fast({.aging_per_frame = ~0u});
+    rtas::build_job old = job(3, 1, 7);
+    old.enqueued_frame = 0;
+    CHECK(fast.effective_priority(old, 2) == 7 + 2 * std::int64_t(~0u));
+    CHECK(fast.effective_priority(old, 1ull << 62) == 7 + (std::int64_t(1) << 62)); // saturated, not wrapped
+}
+
 TEST_CASE("budget: builds, triangles and bytes each limit the slice; 0 is unlimited") {
     rtas::build_queue q;
     for (std::uint32_t i = 0; i < 10; ++i) q.push(job(i, 100), 0);
