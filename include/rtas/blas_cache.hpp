@@ -159,8 +159,37 @@ public:
         return commit(i, std::move(mesh), frame);
     }
 
-    // Replaces the captured surfaces of a queued entry (its build has not been recorded yet), e.g. a deformable mesh
-    // whose vertices moved to another buffer before its first build. Same surface count required.
+    // Captures a queued entry (its build has not been recorded yet) again from its mesh, e.g. a deformable mesh whose
+    // vertices moved to another buffer before its first build: its surfaces, buffer handles (so remove_by_buffer
+    // finds the new buffer), triangle and byte estimates and geometry hash follow the mesh. The mesh passes the same
+    // checks as at request time; same type and surface count required. Allocates only if the buffer list grows.
+    template <class Mesh>
+        requires mesh_type<Mesh>
+    result<void> set_surfaces(blas_handle h, const Mesh& mesh) {
+        using A = mesh_access<Mesh>;
+        if (!live(h)) return stale("set_surfaces");
+        entry_type& e = slots_[h.index].e;
+        if (e.state != blas_state::queued)
+            return make_error(errc::invalid_argument, std::string("set_surfaces: entry is ") + to_string(e.state));
+        const std::size_t n = A::surface_count(mesh);
+        if (n != e.surfaces.size())
+            return make_error(errc::update_not_allowed, "set_surfaces: " + std::to_string(n) +
+                                                            " surfaces, the entry has " + std::to_string(e.surfaces.size()));
+        if (result<void> t = check_hit(h.index, &detail::mesh_type_tag<Mesh>); !t) return t;
+        if (result<void> v = detail::check_mesh(mesh, e.name(), capture_rules()); !v) return v;
+        const std::size_t nb = A::buffer_count(mesh);
+        e.buffers.reserve(nb); // the one allocation: a bad_alloc leaves the entry as it was
+        for (std::size_t s = 0; s < n; ++s) e.surfaces[s] = A::surface(mesh, s);
+        e.buffers.clear();
+        for (std::size_t b = 0; b < nb; ++b) e.buffers.push_back(A::buffer(mesh, b));
+        e.triangle_estimate = A::triangle_estimate(mesh);
+        e.byte_estimate = A::byte_estimate(mesh);
+        e.geometry_hash = detail::geometry_hash(mesh, e.deformable);
+        return {};
+    }
+    // Replaces the captured surfaces of a queued entry with surfaces of the same topology, keeping its buffer
+    // handles, estimates and geometry hash (the pump's undo of a refit, whose topology was checked). Same surface
+    // count required.
     result<void> set_surfaces(blas_handle h, std::span<const surface_desc> surfaces) {
         if (!live(h)) return stale("set_surfaces");
         entry_type& e = slots_[h.index].e;

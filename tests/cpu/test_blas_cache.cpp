@@ -313,6 +313,28 @@ TEST_CASE_TEMPLATE("remove_by_buffer removes exactly the entries capturing that 
     CHECK(r.ids.size() == 5);
 }
 
+TEST_CASE("set_surfaces(mesh): a queued deformable mesh moved to another buffer is captured again whole") {
+    cache c;
+    retire_log r;
+    flat::mesh m{.id = 1, .surfaces = {test::make_surface(1, 0, 10)}, .buffers = {0xA}, .deformable = true};
+    const rtas::blas_handle h = c.request(m, 1, r)->handle;
+    m.surfaces = {test::make_surface(2, 0, 20)}; // its vertices now live in buffer 0xB, with more triangles
+    m.buffers = {0xB};
+    REQUIRE(c.set_surfaces(h, m));
+    const auto* e = c.get(h);
+    CHECK(e->surfaces[0].vertex_address == test::vertex_address_of(2));
+    CHECK(e->triangle_estimate == 20);
+    CHECK(e->geometry_hash == rtas::detail::geometry_hash(m, true)); // a later request(m) is a plain hit
+    CHECK(c.request(m, 2, r)->handle == h);
+    flat::mesh two = m;
+    two.surfaces.push_back(test::make_surface(2, 1, 20));
+    CHECK(c.set_surfaces(h, two).code() == rtas::errc::update_not_allowed);
+    CHECK(c.remove_by_buffer(0xA, r) == 0);
+    CHECK(c.remove_by_buffer(0xB, r) == 1); // freeing the new buffer removes the entry that reads it
+    CHECK_FALSE(c.contains(h));
+    c.clear(r);
+}
+
 TEST_CASE_TEMPLATE("keep_all_policy never evicts", F, RTAS_TEST_FAMILIES) {
     cache c;
     retire_log r;

@@ -112,8 +112,8 @@ public:
         for (std::size_t i = 0; i < n; ++i) deformed_.push_back(A::surface(mesh, i));
         if (auto v = p.cache.validator().check(deformed_, "mark_deformed"); !v)
             return about_mesh(p.cache, h, std::move(v).error());
-        if (e->state == blas_state::queued) // not built yet: its build reads the current surfaces
-            return p.cache.set_surfaces(h, deformed_);
+        if (e->state == blas_state::queued) // not built yet: its build reads the current surfaces (and buffers)
+            return p.cache.set_surfaces(h, mesh);
         if (rtas::detail::geometry_hash(mesh, /*deformable=*/true) != e->geometry_hash)
             return about_mesh(p.cache, h,
                               make_error(errc::update_not_allowed,

@@ -228,7 +228,8 @@ public:
 
     // Marks a deformable mesh's vertices as changed this frame: the next pump() refits its BLAS (MODE_UPDATE), with
     // a full rebuild every blas.rebuild_after_updates refits. The mesh's current surfaces are read now (same
-    // topology required; a different topology gets errc::update_not_allowed: remove and re-request instead).
+    // topology required; a different topology gets errc::update_not_allowed: remove and re-request instead); a mesh
+    // whose first build is still queued is captured again whole, buffer handles included (remove_by_buffer follows).
     // Errors: not_found (no BLAS), update_not_allowed (not deformable, or a different topology), invalid_argument
     // (its build was given up on: remove it and request it again), out_of_order (outside a frame).
     template <class Mesh>
