@@ -6,7 +6,8 @@
 //
 // Order: highest effective priority first, effective = priority + aging_per_frame * (frame - enqueued_frame);
 // ties go first-come first-served. With aging_per_frame > 0 every job eventually outranks any newer job, so none
-// starves. A slice takes jobs in that order while they fit the budget and stops at the first that does not (no
+// starves. The arithmetic is well-defined for any frame numbers (timeline values, say): ages are taken relative to
+// the frame the heap last filled from empty, and the aging term saturates at 2^62 (never reached with sane values). A slice takes jobs in that order while they fit the budget and stops at the first that does not (no
 // skipping ahead, which would starve big jobs); a job larger than the whole budget goes alone, so every slice with
 // a pending job makes progress.
 // Failures come in three kinds (failure_kind_of maps an errc): bad input gives up at once; a transient failure (out
@@ -60,7 +61,8 @@ struct build_budget {
 
 // Counters over a build queue's lifetime (basic_build_queue::stats()).
 struct build_queue_stats {
-    std::uint64_t dropped = 0;    // jobs dropped by next_slice because is_live said no
+    std::uint64_t dropped = 0;    // jobs dropped by next_slice because is_live said no, or by report_failure
+                                  // because a newer generation of their index was queued meanwhile
     std::uint64_t gave_up = 0;    // jobs given up on (bad input, max_attempts or max_transient_failures reached)
     std::uint64_t backed_off = 0; // transient failures that backed off
 };
@@ -198,9 +200,11 @@ public:
                 erase_at(0);
                 continue;
             }
+            // tris <= max_triangles and bytes <= max_bytes here (only a job that fits is followed by another), so
+            // the differences cannot wrap; a sum could, for a huge estimate.
             const bool fits = (max_builds == 0 || slice_.size() + 1 <= max_builds) &&
-                              (budget.max_triangles == 0 || tris + top.triangles <= budget.max_triangles) &&
-                              (budget.max_bytes == 0 || bytes + top.bytes <= budget.max_bytes) &&
+                              (budget.max_triangles == 0 || top.triangles <= budget.max_triangles - tris) &&
+                              (budget.max_bytes == 0 || top.bytes <= budget.max_bytes - bytes) &&
                               (budget.max_cost == 0 || cost + job_cost(budget, top) <= budget.max_cost);
             if (!fits && !slice_.empty()) break;
             tris += top.triangles;
@@ -225,7 +229,15 @@ public:
     //              only this job); backed_off until frame + backoff (see backoff_frames), or gave_up once
     //              transient_failures_alone reaches max_transient_failures (when that is not 0). Shrinks later
     //              slices (shrink_on_transient).
+    // A job whose entry was removed and requested again meanwhile (a newer generation of its index is queued or
+    // backing off) is dropped (stats().dropped) and answered gave_up, the newer job untouched.
     failure_result report_failure(build_job job, std::uint64_t frame, failure_kind kind = failure_kind::other) {
+        const std::uint32_t idx = job.handle.index;
+        if (idx < pos_.size() && (pos_[idx].heap != npos || pos_[idx].wait != npos) &&
+            pos_[idx].generation != job.handle.generation) {
+            ++stats_.dropped;
+            return failure_result::gave_up;
+        }
         if (kind == failure_kind::input || kind == failure_kind::fatal) {
             ++stats_.gave_up;
             return failure_result::gave_up;
@@ -295,14 +307,15 @@ public:
     const build_queue_create_info& create_info() const noexcept { return info_; }
     // Effective priority of a queued job at frame (for diagnostics and tests).
     std::int64_t effective_priority(const build_job& j, std::uint64_t frame) const noexcept {
-        return std::int64_t(j.priority) + std::int64_t(info_.aging_per_frame) * (std::int64_t(frame) - std::int64_t(j.enqueued_frame));
+        return frame >= j.enqueued_frame ? std::int64_t(j.priority) + aged(frame - j.enqueued_frame)
+                                         : std::int64_t(j.priority) - aged(j.enqueued_frame - frame);
     }
 
 private:
     static constexpr std::uint32_t npos = std::numeric_limits<std::uint32_t>::max();
     struct node {
         build_job job;
-        std::int64_t score; // effective priority minus aging * current frame: constant while queued
+        std::int64_t score; // effective priority minus aging * (current frame - base_): constant while queued
         std::uint64_t seq;  // FIFO tie-break
     };
     struct position {
@@ -318,8 +331,16 @@ private:
     static double job_cost(const build_budget& b, const build_job& j) noexcept {
         return b.cost_per_build + b.cost_per_triangle * static_cast<double>(j.triangles);
     }
+    // aging_per_frame * frames, saturated at 2^62: a score or priority built from it never overflows int64.
+    std::int64_t aged(std::uint64_t frames) const noexcept {
+        constexpr std::uint64_t cap = std::uint64_t(1) << 62;
+        const std::uint64_t a = info_.aging_per_frame;
+        return std::int64_t(a != 0 && frames > cap / a ? cap : std::min(cap, a * frames));
+    }
+    // Ages relative to base_, so that big frame numbers (timeline values) keep exact scores.
     std::int64_t score(const build_job& j) const noexcept {
-        return std::int64_t(j.priority) - std::int64_t(info_.aging_per_frame) * std::int64_t(j.enqueued_frame);
+        return j.enqueued_frame >= base_ ? std::int64_t(j.priority) - aged(j.enqueued_frame - base_)
+                                         : std::int64_t(j.priority) + aged(base_ - j.enqueued_frame);
     }
     static bool before(const node& a, const node& b) noexcept {
         return a.score != b.score ? a.score > b.score : a.seq < b.seq;
@@ -327,6 +348,7 @@ private:
 
     void insert(build_job job, std::uint64_t frame) {
         job.enqueued_frame = frame;
+        if (heap_.empty()) base_ = frame; // no stored score depends on the old base
         heap_.push_back(node{job, score(job), seq_++});
         const std::uint32_t at = static_cast<std::uint32_t>(heap_.size() - 1);
         if (job.handle.index >= pos_.size()) pos_.resize(std::size_t(job.handle.index) + 1);
@@ -394,6 +416,7 @@ private:
     std::vector<build_job> slice_;
     std::uint64_t seq_ = 0;
     std::uint64_t frame_ = 0;
+    std::uint64_t base_ = 0; // the frame scores are relative to (set when a job enters an empty heap)
     build_queue_stats stats_{};
     std::uint32_t limit_ = 0;          // slice build limit after transient failures (0: none)
     std::uint32_t last_slice_size_ = 0;

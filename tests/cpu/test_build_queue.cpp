@@ -78,6 +78,20 @@ TEST_CASE("aging: a low-priority job is not starved by a stream of high-priority
     CHECK_FALSE(built);
 }
 
+TEST_CASE("aging stays exact for big frame numbers (timeline values) and saturates instead of overflowing") {
+    rtas::build_queue q({.aging_per_frame = 1u << 31});
+    const std::uint64_t f = 1ull << 32; // aging * f is 2^63: past int64
+    q.push(job(1, 1, 0), f);
+    q.push(job(2, 1, 10), f + 1); // one frame younger: 2^31 behind, 10 ahead
+    CHECK(indices(q.next_slice({.max_builds = 1}, f + 1)) == std::vector<std::uint32_t>{1});
+    CHECK(indices(q.next_slice({.max_builds = 1}, f + 1)) == std::vector<std::uint32_t>{2});
+    const rtas::build_queue fast({.aging_per_frame = ~0u});
+    rtas::build_job old = job(3, 1, 7);
+    old.enqueued_frame = 0;
+    CHECK(fast.effective_priority(old, 2) == 7 + 2 * std::int64_t(~0u));
+    CHECK(fast.effective_priority(old, 1ull << 62) == 7 + (std::int64_t(1) << 62)); // saturated, not wrapped
+}
+
 TEST_CASE("budget: builds, triangles and bytes each limit the slice; 0 is unlimited") {
     rtas::build_queue q;
     for (std::uint32_t i = 0; i < 10; ++i) q.push(job(i, 100), 0);
@@ -101,6 +115,21 @@ TEST_CASE("progress: a job larger than the budget goes alone; the slice stops at
     CHECK(indices(q.next_slice(b, 2)) == std::vector<std::uint32_t>{3});
 }
 
+TEST_CASE("a huge estimate never wraps the slice's sums into fitting") {
+    rtas::build_queue q;
+    const std::uint64_t huge = ~std::uint64_t(0) - 5; // 10 + huge wraps to 4
+    q.push({.handle = {1, 0}, .triangles = 10, .bytes = 10}, 0);
+    q.push({.handle = {2, 0}, .triangles = huge, .bytes = 1}, 0);
+    q.push({.handle = {3, 0}, .triangles = 1, .bytes = huge}, 0);
+    CHECK(indices(q.next_slice({.max_triangles = 100}, 0)) == std::vector<std::uint32_t>{1}); // 2 does not fit
+    CHECK(indices(q.next_slice({.max_triangles = 100, .max_bytes = 100}, 1)) == std::vector<std::uint32_t>{2});
+    q.push({.handle = {4, 0}, .triangles = 10, .bytes = 10}, 2);
+    q.push({.handle = {5, 0}, .triangles = 1, .bytes = huge}, 2);
+    CHECK(indices(q.next_slice({.max_bytes = 100}, 2)) == std::vector<std::uint32_t>{3}); // alone, as the first
+    CHECK(indices(q.next_slice({.max_bytes = 100}, 3)) == std::vector<std::uint32_t>{4}); // 5 does not fit after 4
+    CHECK(indices(q.next_slice({.max_bytes = 100}, 4)) == std::vector<std::uint32_t>{5});
+}
+
 TEST_CASE("failures are re-queued up to max_attempts, keeping their age, then given up") {
     rtas::build_queue q({.max_attempts = 3});
     q.push(job(1), 0);
@@ -121,6 +150,26 @@ TEST_CASE("failures are re-queued up to max_attempts, keeping their age, then gi
     CHECK(q.report_failure(j, 8) == rtas::failure_result::gave_up);
     CHECK(q.stats().gave_up == 1);
     CHECK(indices(q.next_slice({}, 8)) == std::vector<std::uint32_t>{2});
+}
+
+TEST_CASE("a late failure of a job whose entry was re-requested meanwhile leaves the newer job alone") {
+    for (rtas::failure_kind kind : {rtas::failure_kind::other, rtas::failure_kind::transient}) {
+        rtas::build_queue q;
+        q.push(job(7, 10, 0, 0), 0);
+        const rtas::build_job old = q.next_slice({}, 0)[0];
+        CHECK(q.push(job(7, 20, 0, 1), 1) == rtas::push_result::queued); // removed and requested again
+        CHECK(q.report_failure(old, 1, kind) == rtas::failure_result::gave_up);
+        CHECK(q.stats().dropped == 1);
+        CHECK(q.contains({7, 1}));
+        CHECK_FALSE(q.contains({7, 0}));
+        CHECK(q.size() == 1);
+        CHECK(q.waiting_count() == 0);
+        const auto s = q.next_slice({}, 2);
+        REQUIRE(s.size() == 1);
+        CHECK(s[0].handle.generation == 1);
+        CHECK(s[0].triangles == 20);
+        CHECK(q.empty());
+    }
 }
 
 TEST_CASE("random: the heap returns exactly the live jobs in effective-priority order") {
