@@ -65,6 +65,50 @@ bool ci() {
     std::exit(77);
 }
 
+bool env_flag(const char* name) {
+    const char* v = std::getenv(name);
+    return v != nullptr && std::strcmp(v, "1") == 0;
+}
+std::uint32_t env_number(const char* name, std::uint32_t fallback) {
+    const char* v = std::getenv(name);
+    return v != nullptr ? static_cast<std::uint32_t>(std::strtoul(v, nullptr, 0)) : fallback;
+}
+
+bool g_nvsim_checked = false;
+
+// RTAS_EXPECT_NVSIM=1 (the gpu.<test>.nvsim entries): the device must show every property tests/nvsim's layer fakes,
+// with the values its NVSIM_* variables ask for. Lavapipe alone shows none of them (scratch alignment 8, shader group
+// alignments 32/16, one memory type, ray query), so a layer that did not load fails here instead of passing as a
+// plain rerun of the test. Runs before the device line is printed, so a failed check is no "ran" executable for
+// scripts/test's count.
+void check_nvsim(const gpu_context& c, const VkPhysicalDeviceAccelerationStructurePropertiesKHR& as) {
+    std::string wrong;
+    auto expect = [&](const char* what, std::uint32_t seen, std::uint32_t want) {
+        if (seen != want)
+            wrong += std::string(" ") + what + " " + std::to_string(seen) + " (want " + std::to_string(want) + ")";
+    };
+    const bool hide_ray_query = env_number("NVSIM_KEEP_RAY_QUERY", 0) == 0;
+    if (hide_ray_query && (c.ray_query || !c.trace_with_pipeline)) wrong += " ray query still enabled";
+    if (!c.ray_tracing_pipeline) wrong += " no ray-tracing pipeline";
+    expect("scratch alignment", static_cast<std::uint32_t>(as.minAccelerationStructureScratchOffsetAlignment),
+           env_number("NVSIM_SCRATCH_ALIGN", 128));
+    expect("shader group base alignment", c.rt_properties.shaderGroupBaseAlignment, env_number("NVSIM_BASE_ALIGN", 64));
+    expect("shader group handle alignment", c.rt_properties.shaderGroupHandleAlignment,
+           env_number("NVSIM_HANDLE_ALIGN", 32));
+    if (env_number("NVSIM_MEMTYPES", 0) != 0) {
+        expect("memory types", c.memory.memoryTypeCount, 3);
+        const VkMemoryPropertyFlags type0 = c.memory.memoryTypeCount > 0 ? c.memory.memoryTypes[0].propertyFlags : 0;
+        if (type0 & VK_MEMORY_PROPERTY_HOST_VISIBLE_BIT)
+            wrong += " memory type 0 is host-visible";
+    }
+    if (!wrong.empty()) {
+        std::fprintf(stderr, "rtas_test: FAIL: RTAS_EXPECT_NVSIM=1 but the device is not the simulated NVIDIA one:%s "
+                     "(VK_LAYER_RTAS_nvsim not loaded below validation?)\n", wrong.c_str());
+        std::exit(1);
+    }
+    g_nvsim_checked = true;
+}
+
 gpu_context* create_context() {
     if (volkInitialize() != VK_SUCCESS) no_device("no Vulkan loader");
     auto inst = rtas_support::create_instance({.get_instance_proc_addr = vkGetInstanceProcAddr,
@@ -109,16 +153,25 @@ gpu_context* create_context() {
     const char* trace_env = std::getenv("RTAS_TEST_TRACE");
     c->trace_with_pipeline = !c->ray_query || (c->ray_tracing_pipeline && trace_env != nullptr &&
                                                std::strcmp(trace_env, "pipeline") == 0);
-    if (c->ray_tracing_pipeline) {
-        VkPhysicalDeviceProperties2 p2{VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2};
-        p2.pNext = &c->rt_properties;
-        vkGetPhysicalDeviceProperties2(c->physical_device, &p2);
-        c->rt_properties.pNext = nullptr;
-    }
+    VkPhysicalDeviceAccelerationStructurePropertiesKHR as_properties{
+        VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_ACCELERATION_STRUCTURE_PROPERTIES_KHR};
+    VkPhysicalDeviceProperties2 p2{VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_PROPERTIES_2};
+    p2.pNext = &as_properties;
+    if (c->ray_tracing_pipeline) as_properties.pNext = &c->rt_properties;
+    vkGetPhysicalDeviceProperties2(c->physical_device, &p2);
+    c->rt_properties.pNext = nullptr;
+    if (env_flag("RTAS_EXPECT_NVSIM")) check_nvsim(*c, as_properties);
     std::fprintf(stderr, "rtas_test: device '%s', Vulkan %u.%u, validation + synchronization validation on, "
-                 "rays traced by %s\n", c->device_name.c_str(), VK_API_VERSION_MAJOR(c->properties.apiVersion),
-                 VK_API_VERSION_MINOR(c->properties.apiVersion),
-                 c->trace_with_pipeline ? "ray-tracing pipeline" : "ray query");
+                 "rays traced by %s, scratch alignment %u\n", c->device_name.c_str(),
+                 VK_API_VERSION_MAJOR(c->properties.apiVersion), VK_API_VERSION_MINOR(c->properties.apiVersion),
+                 c->trace_with_pipeline ? "ray-tracing pipeline" : "ray query",
+                 as_properties.minAccelerationStructureScratchOffsetAlignment);
+    if (g_nvsim_checked)
+        std::fprintf(stderr, "rtas_test: nvsim active: ray query %s, scratch alignment %u, shader group alignment "
+                     "%u/%u, %u memory types\n", c->ray_query ? "kept" : "hidden",
+                     static_cast<std::uint32_t>(as_properties.minAccelerationStructureScratchOffsetAlignment),
+                     c->rt_properties.shaderGroupBaseAlignment, c->rt_properties.shaderGroupHandleAlignment,
+                     c->memory.memoryTypeCount);
     return c;
 }
 
@@ -594,6 +647,11 @@ int main(int argc, char** argv) {
     doctest::Context ctx(argc, argv);
     int rc = ctx.run();
     rtas_test::destroy_context();
+    // Under RTAS_EXPECT_NVSIM=1 the run only counts if the fixture's device was made, and so checked.
+    if (rtas_test::env_flag("RTAS_EXPECT_NVSIM") && !rtas_test::g_nvsim_checked && !ctx.shouldExit()) {
+        std::fprintf(stderr, "rtas_test: FAIL: RTAS_EXPECT_NVSIM=1 but no test made the fixture's device\n");
+        if (rc == 0) rc = 1;
+    }
     if (rtas_test::g_outside_test > 0) {
         std::fprintf(stderr, "rtas_test: %d validation message(s) outside any test case\n", rtas_test::g_outside_test);
         if (rc == 0) rc = 1;
