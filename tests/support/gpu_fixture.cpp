@@ -213,7 +213,10 @@ int deliberate_validation_failure::count() const {
 
 bool require_ray_query(const char* what) {
     if (gpu().ray_query) return true;
-    std::fprintf(stderr, "rtas_test: SKIP-CASE (needs VK_KHR_ray_query): %s\n", what);
+    // Under the nvsim layer ray query is hidden on purpose, as on the NVIDIA machine; the same cases run in the
+    // plain entries, so the tag tells scripts/test this skip is expected.
+    std::fprintf(stderr, "rtas_test: SKIP-CASE %s(needs VK_KHR_ray_query): %s\n",
+                 env_flag("RTAS_EXPECT_NVSIM") ? "[nvsim] " : "", what);
     // As a std::string: doctest prints a const char* as its address.
     MESSAGE("skipped on this device (no VK_KHR_ray_query): " << std::string(what));
     return false;

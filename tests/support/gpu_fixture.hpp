@@ -40,7 +40,8 @@ gpu_context& gpu();
 
 // For a test that needs VK_KHR_ray_query itself (its own ray-query shaders, e.g. the shadow include): true when the
 // device has it; otherwise prints "rtas_test: SKIP-CASE (needs VK_KHR_ray_query): <what>" and returns false, and
-// the test returns early. Tests that only trace rays use `tracer`, which runs on either path, and never skip.
+// the test returns early. Tests that only trace rays use `tracer`, which runs on either path, and never skip. Under
+// RTAS_EXPECT_NVSIM=1 (ray query hidden by tests/nvsim on purpose) the tag "[nvsim] " follows "SKIP-CASE ".
 bool require_ray_query(const char* what);
 
 // For a test that needs a queue family besides the fixture's, with compute (two-queue builds): true when the device
