@@ -54,6 +54,14 @@ if(RTAS_BUILD_GPU_TESTS)
     ${CMAKE_CURRENT_SOURCE_DIR}/support/trace.rgen ${CMAKE_CURRENT_SOURCE_DIR}/support/trace.rmiss
     ${CMAKE_CURRENT_SOURCE_DIR}/support/trace.rchit ${CMAKE_CURRENT_SOURCE_DIR}/support/trace.rahit)
 
+  # gpu.<test>.nvsim: every GPU test once more on lavapipe made to look like the NVIDIA H100/H200 by a layer below
+  # validation (tests/nvsim): no ray query (rays go through the pipeline), its scratch and shader-binding-table
+  # alignments, compaction that shrinks, split memory types. A simulation of those properties, not of the machine.
+  # Linux only (the layer's manifests and XDG_DATA_HOME lookup).
+  if(CMAKE_SYSTEM_NAME STREQUAL "Linux")
+    add_subdirectory(nvsim)
+  endif()
+
   foreach(src IN LISTS gpu_tests)
     get_filename_component(name "${src}" NAME_WE)
     add_executable(gpu_${name} "${src}")
@@ -75,7 +83,23 @@ if(RTAS_BUILD_GPU_TESTS)
       set_tests_properties(gpu.${name}.pipeline PROPERTIES LABELS gpu SKIP_RETURN_CODE 77
         ENVIRONMENT "VK_DRIVER_FILES=${RTAS_LVP_ICD};VK_ICD_FILENAMES=${RTAS_LVP_ICD};RTAS_TEST_TRACE=pipeline")
     endif()
+    if(TARGET rtas_nvsim_layer)
+      add_test(NAME gpu.${name}.nvsim COMMAND gpu_${name})
+      set_tests_properties(gpu.${name}.nvsim PROPERTIES LABELS gpu SKIP_RETURN_CODE 77
+        ENVIRONMENT "VK_DRIVER_FILES=${RTAS_LVP_ICD};VK_ICD_FILENAMES=${RTAS_LVP_ICD};${RTAS_NVSIM_ENVIRONMENT}")
+      # The layer is a runtime dependency ctest cannot see: build it with the test executables.
+      add_dependencies(gpu_${name} rtas_nvsim_layer)
+    endif()
   endforeach()
+
+  # The guard of the .nvsim entries fails when the layer is not there: their environment with the meta layer
+  # disabled must make the fixture refuse the plain lavapipe device. (Two dots: the asan preset's filter skips it.)
+  if(TARGET rtas_nvsim_layer)
+    add_test(NAME gpu.nvsim.guard COMMAND gpu_test_smoke)
+    set_tests_properties(gpu.nvsim.guard PROPERTIES LABELS gpu
+      ENVIRONMENT "VK_DRIVER_FILES=${RTAS_LVP_ICD};VK_ICD_FILENAMES=${RTAS_LVP_ICD};${RTAS_NVSIM_ENVIRONMENT};RTAS_NVSIM_DISABLE=1"
+      PASS_REGULAR_EXPRESSION "rtas_test: FAIL: RTAS_EXPECT_NVSIM=1 but the device is not the simulated NVIDIA one")
+  endif()
 
   # test_demo_shadows renders the streaming-shadows demo's scene through the demo's own passes
   # (examples/common/shadow_*.hpp and their shaders), so the demo and its test share one render path.
