@@ -570,6 +570,13 @@ TEST_CASE("retained: a removed mesh's instances wait for its key and come back; 
             CHECK(m.instances().remove_mesh(a) == 1);
             CHECK(m.instances().remove_mesh(a) == 0);
             REQUIRE(m.instances().set_transform(hb, glm_of(ob_moved.transform())).has_value());
+            // What compiled before the transform_source overloads still does: a braced list, a type that converts.
+            REQUIRE(m.instances().set_transform(hb, {{{1, 0, 0, 3}, {0, 1, 0, 0}, {0, 0, 1, 0}}}).has_value());
+            struct engine_matrix {
+                rtas::transform3x4 t;
+                operator rtas::transform3x4() const { return t; }
+            };
+            REQUIRE(m.instances().set_transform(hb, engine_matrix{ob_moved.transform()}).has_value());
         }, std::vector{ob_moved}, "a's instances removed, b moved") == 0);
         CHECK_FALSE(m.instances().contains(ha));
         CHECK(m.instances().size() == 1);

@@ -336,18 +336,27 @@ public:
         // has instances. The mesh's box (mesh_traits::bounds) goes to the set's refit-quality rule; without one,
         // instances count as points and motion as growth, so moving scenes rebuild more often. Errors, nothing added: the request's (invalid geometry; errc::out_of_order outside a frame),
         // the set's (errc::non_finite_transform, errc::out_of_range for a field), creating the retained TLAS's.
-        // The transform is any transform_source (transform3x4, glm::mat4 with <rtas/glm.hpp>, ...), as build_tlas
-        // takes from a draw list.
-        template <class MeshRef, transform_source Transform = transform3x4>
-        result<instance_handle> add(const MeshRef& mesh, const Transform& transform = identity_transform,
+        // The transform: a transform3x4 (or anything that converts to one, or a braced list), or any other
+        // transform_source (glm::mat4 with <rtas/glm.hpp>, ...), as build_tlas takes from a draw list.
+        template <class MeshRef>
+        result<instance_handle> add(const MeshRef& mesh, const transform3x4& transform = identity_transform,
                                     const instance_fields& fields = {}) {
+            return m_->add_instance(mesh, transform, fields);
+        }
+        template <class MeshRef, transform_source Transform>
+            requires(!std::is_same_v<std::remove_cvref_t<Transform>, transform3x4>)
+        result<instance_handle> add(const MeshRef& mesh, const Transform& transform, const instance_fields& fields = {}) {
             return m_->add_instance(mesh, to_transform(transform), fields);
         }
-        // As rtas::instance_set: O(1) (set_transforms: O(pairs)); a stale handle is errc::stale_handle. Any
-        // transform_source, as add().
+        // As rtas::instance_set: O(1) (set_transforms: O(pairs)); a stale handle is errc::stale_handle. The
+        // transform as add()'s.
+        result<void> set_transform(instance_handle h, const transform3x4& t) {
+            return live() != nullptr ? live()->set_transform(h, t) : path::stale("set_transform");
+        }
         template <transform_source Transform>
+            requires(!std::is_same_v<std::remove_cvref_t<Transform>, transform3x4>)
         result<void> set_transform(instance_handle h, const Transform& t) {
-            return live() != nullptr ? live()->set_transform(h, to_transform(t)) : path::stale("set_transform");
+            return set_transform(h, to_transform(t));
         }
         result<void> set_transforms(std::span<const instance_handle> hs, std::span<const transform3x4> ts) {
             if (live() == nullptr) return hs.empty() ? result<void>{} : path::stale("set_transforms");
@@ -413,8 +422,8 @@ public:
         template <class Mesh>
             requires(!std::is_pointer_v<Mesh>)
         static std::optional<std::uint64_t> key_of(const Mesh& mesh) {
-            static_assert(keyed_mesh_type<Mesh>, "rtas::manager::instances().remove_mesh: a mesh without a key is named "
-                                                 "by pointer or shared_ptr");
+            static_assert(keyed_mesh_type<Mesh>,
+                          "rtas::manager::instances().remove_mesh: a mesh without a key is named by pointer or shared_ptr");
             return mesh_access<Mesh>::key(mesh);
         }
         // Null until the retained path exists (the first add or build_tlas_retained creates it).
