@@ -172,6 +172,13 @@ TEST_CASE("feature_chain::head() without link() still chains every struct (the e
     REQUIRE(types.size() == 3); // was 1: the acceleration-structure struct alone, ray query and 1.2 features left off
     CHECK(types[1] == VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_RAY_QUERY_FEATURES_KHR);
     CHECK(types[2] == VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_2_FEATURES);
+    // Until link(), every head() links anew: a switch turned off after a query, or a copy, gets its own chain.
+    chain.include_ray_query = false;
+    auto* first = static_cast<VkBaseOutStructure*>(chain.head());
+    REQUIRE(first->pNext != nullptr);
+    CHECK(first->pNext->sType == VK_STRUCTURE_TYPE_PHYSICAL_DEVICE_VULKAN_1_2_FEATURES);
+    rtas::vk::feature_chain copy = chain;
+    CHECK(static_cast<VkBaseOutStructure*>(copy.head())->pNext == reinterpret_cast<VkBaseOutStructure*>(&copy.vulkan12));
     // An explicit link() afterwards still appends the engine's chain.
     int tail_marker = 0;
     chain.link(&tail_marker);

@@ -56,9 +56,9 @@ struct feature_report {
 };
 
 // Feature structs to enable, chained together. Append with `chain.link(existing_pNext)` and put `chain.head()`
-// into VkDeviceCreateInfo::pNext (or into VkPhysicalDeviceFeatures2::pNext); head() links the chain itself (with
-// nothing after it) when link() was not called, so skipping link() never leaves the structs after the first one
-// out of the device's features. If the engine already chains a
+// into VkDeviceCreateInfo::pNext (or into VkPhysicalDeviceFeatures2::pNext); until link() is called, head() links
+// the chain itself on every call (with nothing after it), so skipping link() never leaves the structs after the
+// first one out of the device's features. If the engine already chains a
 // VkPhysicalDeviceVulkan12Features, set `include_vulkan12 = false` before link() and call apply_to() on it instead:
 // Vulkan forbids both it and VkPhysicalDeviceBufferDeviceAddressFeatures in one chain. The object must stay alive
 // (and not move after link()) until vkCreateDevice returns.
@@ -70,27 +70,33 @@ struct feature_chain {
     bool include_vulkan12 = true;
     bool include_ray_query = true;
     bool include_ray_tracing_pipeline = false;
-    bool linked = false; // set by link()
+    bool linked = false; // set by link(): head() then keeps that chain
 
     // Links the structs in order, the last one pointing at `next`. Returns head().
     void* link(void* next = nullptr) {
         linked = true;
-        void* p = next;
-        if (include_vulkan12) { vulkan12.pNext = p; p = &vulkan12; }
-        if (include_ray_tracing_pipeline) { ray_tracing_pipeline.pNext = p; p = &ray_tracing_pipeline; }
-        if (include_ray_query) { ray_query.pNext = p; p = &ray_query; }
-        acceleration_structure.pNext = p;
-        return head();
+        return link_to(next);
     }
-    // The first struct; links the chain first (link(nullptr)) if link() was not called.
+    // The first struct. Until link() is called it links the chain anew on every call (with nothing after it), so
+    // the include_* switches and the object's address at that call are what the chain holds.
     void* head() {
-        if (!linked) (void)link();
+        if (!linked) (void)link_to(nullptr);
         return &acceleration_structure;
     }
 
     // Sets the Vulkan 1.2 features rtas needs on the engine's own struct.
     void apply_to(VkPhysicalDeviceVulkan12Features& f) const {
         f.bufferDeviceAddress = VK_TRUE;
+    }
+
+private:
+    void* link_to(void* next) {
+        void* p = next;
+        if (include_vulkan12) { vulkan12.pNext = p; p = &vulkan12; }
+        if (include_ray_tracing_pipeline) { ray_tracing_pipeline.pNext = p; p = &ray_tracing_pipeline; }
+        if (include_ray_query) { ray_query.pNext = p; p = &ray_query; }
+        acceleration_structure.pNext = p;
+        return &acceleration_structure;
     }
 };
 
