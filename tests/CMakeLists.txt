@@ -96,7 +96,7 @@ if(RTAS_BUILD_GPU_TESTS)
   # disabled must make the fixture refuse the plain lavapipe device. (Two dots: the asan preset's filter skips it.)
   if(TARGET rtas_nvsim_layer)
     add_test(NAME gpu.nvsim.guard COMMAND gpu_test_smoke)
-    set_tests_properties(gpu.nvsim.guard PROPERTIES LABELS gpu
+    set_tests_properties(gpu.nvsim.guard PROPERTIES LABELS gpu SKIP_RETURN_CODE 77 # no lavapipe outside CI: skip
       ENVIRONMENT "VK_DRIVER_FILES=${RTAS_LVP_ICD};VK_ICD_FILENAMES=${RTAS_LVP_ICD};${RTAS_NVSIM_ENVIRONMENT};RTAS_NVSIM_DISABLE=1"
       PASS_REGULAR_EXPRESSION "rtas_test: FAIL: RTAS_EXPECT_NVSIM=1 but the device is not the simulated NVIDIA one")
   endif()

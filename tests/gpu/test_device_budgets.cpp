@@ -14,6 +14,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <map>
 #include <memory>
@@ -302,7 +303,9 @@ TEST_CASE("compaction follows the measured saving: off where it saves nothing (l
                               << " queries, compaction " << std::string(saves ? "pays" : "saves nothing") << ", "
                               << mgr.stats().blas_compacted << " BLAS compacted");
     // NVIDIA's driver really compacts: there the measurement must say so.
-    if (gpu().driver_id == VK_DRIVER_ID_NVIDIA_PROPRIETARY) CHECK(saves);
+    // Where compaction must save: NVIDIA's driver, and lavapipe under the nvsim layer (its build sizes are inflated).
+    const char* nvsim = std::getenv("RTAS_EXPECT_NVSIM");
+    if (gpu().driver_id == VK_DRIVER_ID_NVIDIA_PROPRIETARY || (nvsim != nullptr && std::string(nvsim) == "1")) CHECK(saves);
     CHECK(mgr.stats().blas_built == sc.meshes.size());
     CHECK(st.compaction_samples >= 4);
     CHECK(mgr.blas_builder().stats().compaction_queries_in_use == 0);

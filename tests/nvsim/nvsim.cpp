@@ -4,7 +4,7 @@
 // does all the work, so GPU timing and queue overlap, the real compaction ratios and NVIDIA's driver bugs are only
 // seen by scripts/device-test on the machine itself (docs/DEVICES.md).
 //
-// It sits BELOW the validation layer (tests/nvsim/meta_layer.json.in orders them), so validation judges every call
+// It sits BELOW the validation layer (tests/nvsim/VkLayer_rtas_nvsim_meta.json.in orders them), so validation judges every call
 // against the faked properties, as it would on the NVIDIA machine. What it fakes, and why that is faithful enough:
 //  - No VK_KHR_ray_query: the extension (and VK_KHR_ray_tracing_position_fetch) is left out of
 //    vkEnumerateDeviceExtensionProperties and rayQuery reads VK_FALSE; a vkCreateDevice that still asks for either
@@ -392,8 +392,11 @@ PFN_vkVoidFunction device_function(const char* n) {
 
 VKAPI_ATTR PFN_vkVoidFunction VKAPI_CALL GetDeviceProcAddr(VkDevice d, const char* n) {
     if (is(n, "vkGetDeviceProcAddr")) return fn(GetDeviceProcAddr);
+    // A wrapper only for what the device below exposes (vkGetDeviceProcAddr answers NULL for the rest).
+    const PFN_vkVoidFunction next = dev(d).gdpa(d, n);
+    if (next == nullptr) return nullptr;
     if (auto f = device_function(n)) return f;
-    return dev(d).gdpa(d, n);
+    return next;
 }
 
 VKAPI_ATTR PFN_vkVoidFunction VKAPI_CALL GetInstanceProcAddr(VkInstance i, const char* n) {
