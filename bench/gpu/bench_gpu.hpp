@@ -313,7 +313,10 @@ inline bool write_sections_json(int validation_messages) {
     bool ok = f != nullptr && std::fwrite(text.data(), 1, text.size(), f) == text.size();
     if (f != nullptr && std::fclose(f) != 0) ok = false;
     ok = ok && std::rename(tmp.c_str(), g_json_path.c_str()) == 0;
-    if (!ok) std::fprintf(stderr, "bench_gpu: cannot write %s\n", g_json_path.c_str());
+    if (!ok) {
+        std::remove(tmp.c_str());
+        std::fprintf(stderr, "bench_gpu: cannot write %s\n", g_json_path.c_str());
+    }
     return ok;
 }
 
@@ -322,8 +325,12 @@ struct section {
     json_writer w;
     explicit section(std::string n) : name(std::move(n)) {}
     ~section() {
-        g_sections.emplace_back(name, w.s);
-        (void)write_sections_json(-1);
+        try { // a destructor must not throw: a failed allocation here loses this section, not the run
+            g_sections.emplace_back(name, w.s);
+            (void)write_sections_json(-1);
+        } catch (...) {
+            std::fprintf(stderr, "bench_gpu: section %s not recorded (out of memory)\n", name.c_str());
+        }
     }
 };
 

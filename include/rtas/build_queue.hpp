@@ -7,9 +7,10 @@
 // Order: highest effective priority first, effective = priority + aging_per_frame * (frame - enqueued_frame);
 // ties go first-come first-served. With aging_per_frame > 0 every job eventually outranks any newer job, so none
 // starves. The arithmetic is well-defined for any frame numbers (timeline values, say): ages are taken relative to
-// the frame the heap last filled from empty, and the aging term saturates at 2^62 (never reached with sane values). A slice takes jobs in that order while they fit the budget and stops at the first that does not (no
-// skipping ahead, which would starve big jobs); a job larger than the whole budget goes alone, so every slice with
-// a pending job makes progress.
+// the frame the heap last filled from empty, and the aging term saturates at 2^62 (never reached with sane values).
+// A slice takes jobs in that order while they fit the budget and stops at the first that does not (no skipping
+// ahead, which would starve big jobs); a job larger than the whole budget goes alone, so every slice with a pending
+// job makes progress.
 // Failures come in three kinds (failure_kind_of maps an errc): bad input gives up at once; a transient failure (out
 // of host or device memory) waits out an exponential backoff in frames without using an attempt, and shrinks the
 // following slices (down to one job alone) until a slice passes; any other failure uses one of max_attempts.

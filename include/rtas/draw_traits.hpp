@@ -48,8 +48,9 @@ struct mesh_of<std::shared_ptr<T>> {
     using type = std::remove_cv_t<T>;
 };
 
-// Member detection for draw contexts: `objects` (a sized or forward range); per object `mesh` (Mesh, Mesh*, shared_ptr<Mesh>)
-// and `transform` (present; draw_context_type checks it is a transform_source); optional `mask`, `flags`, `custom_index`, `sbt_offset` (integral).
+// Member detection for draw contexts: `objects` (a sized or forward range); per object `mesh` (Mesh, Mesh*,
+// shared_ptr<Mesh>) and `transform` (present; draw_context_type checks it is a transform_source); optional `mask`,
+// `flags`, `custom_index`, `sbt_offset` (integral).
 template <class D>
 concept detected_draw_context = requires(const D& d) {
     requires std::ranges::input_range<decltype((d.objects))>;

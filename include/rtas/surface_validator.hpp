@@ -138,11 +138,11 @@ public:
     constexpr const surface_limits& limits() const noexcept { return limits_; }
 
     // The rule surface `d` breaks, in this order: the index type is one of the enum's values (a corrupt asset fails
-    // here, before anything reads it); a surface without triangles passes (the builder makes it a geometry without primitives); the vertex format
-    // is known and supported by the device; vertex_address is not 0 and a multiple of the format's component size;
-    // vertex_stride is not 0, a multiple of the component size and at most 2^32-1 (VUID-03819); an indexed surface
-    // has a non-zero index_address aligned to the index size; a non-indexed one has
-    // max_vertex >= 3 * triangle_count - 1.
+    // here, before anything reads it); a surface without triangles passes (the builder makes it a geometry without
+    // primitives); the vertex format is known and supported by the device; vertex_address is not 0 and a multiple
+    // of the format's component size; vertex_stride is not 0, a multiple of the component size and at most 2^32-1
+    // (VUID-03819); an indexed surface has a non-zero index_address aligned to the index size; a non-indexed one
+    // has max_vertex >= 3 * triangle_count - 1.
     constexpr surface_rule find(const surface_desc& d) const noexcept {
         if (d.index != index_type::none && d.index != index_type::u16 && d.index != index_type::u32)
             return surface_rule::index_type;

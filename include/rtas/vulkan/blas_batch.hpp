@@ -84,7 +84,7 @@ public:
     // back to the allocator may allocate (block_allocator keeps a sorted free list); std::bad_alloc then propagates.
     blas_batch() = default;
 
-    // A job for input `output` with one triangle geometry per surface with triangles (appended to the batch), its
+    // A job for input `output` with one triangle geometry per surface (appended to the batch), its
     // topology hash and primitive count, and a BLAS build info of `flags` and `mode` (no structures set yet).
     // The job is written in place at the end of the batch; the reference stays valid until the next open(), and the
     // job is in the batch until discard() takes it back.

@@ -29,9 +29,9 @@
 
 namespace rtas::vk {
 
-// One BLAS to build: one triangle geometry per surface (geometry index = surface index; a surface without
-// triangles is a geometry without primitives), OPAQUE for opaque surfaces, NO_DUPLICATE_ANY_HIT_INVOCATION for the others (alpha-tested
-// surfaces are never forced opaque). The spans are read during the record_* call only.
+// One BLAS to build: one triangle geometry per surface (geometry index = surface index; a surface without triangles
+// is a geometry without primitives), OPAQUE for opaque surfaces, NO_DUPLICATE_ANY_HIT_INVOCATION for the others
+// (alpha-tested surfaces are never forced opaque). The spans are read during the record_* call only.
 struct blas_build_input {
     std::span<const surface_desc> surfaces;
     bool allow_compaction = false;  // ALLOW_COMPACTION; a compacted-size query is written (see record_compactions)
@@ -53,7 +53,7 @@ struct blas_object {
     VkDeviceSize build_scratch_size = 0;
     VkDeviceSize update_scratch_size = 0;
     VkBuildAccelerationStructureFlagsKHR flags = 0;
-    std::uint32_t geometry_count = 0;  // surfaces with triangles
+    std::uint32_t geometry_count = 0;  // surfaces (an empty one is a geometry without primitives)
     std::uint32_t primitive_count = 0; // triangles over all geometries
     std::uint64_t topology_hash = 0;   // per-geometry counts, formats, index types, max_vertex, opacity (refit check)
     std::int32_t compaction_query = -1; // query slot of the pending compacted-size query, or -1
@@ -72,7 +72,7 @@ struct blas_object {
 };
 
 // One refit: the object (built with allow_update) and its surfaces now. Addresses may differ from the build; the
-// topology may not: same surfaces with triangles, triangle counts, vertex formats, index types, max_vertex and
+// topology may not: same surfaces, triangle counts, vertex formats, index types, max_vertex and
 // opacity (errc::update_not_allowed otherwise).
 struct blas_refit_input {
     blas_object* object = nullptr;
