@@ -37,6 +37,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <memory>
+#include <optional>
 #include <span>
 #include <string>
 #include <type_traits>
@@ -214,29 +215,33 @@ public:
         remove_slot(i, retire);
         return h;
     }
-    // Removes by mesh: keyed meshes by key, others by address (shared_ptr or raw pointer; a freed pointer is fine).
-    template <class Mesh, class Retire>
-    blas_handle remove(const std::shared_ptr<Mesh>& mesh, Retire&& retire) {
+    // The key the cache files a mesh under, as request and remove name it: a keyed mesh's key, others their address
+    // (shared_ptr or raw pointer; never dereferenced, so a freed pointer is fine); none for a null keyed pointer.
+    template <class Mesh>
+    static std::optional<std::uint64_t> key_of(const std::shared_ptr<Mesh>& mesh) {
+        return key_of(mesh.get());
+    }
+    template <class Mesh>
+    static std::optional<std::uint64_t> key_of(const Mesh* mesh) {
         if constexpr (keyed_mesh_type<std::remove_cv_t<Mesh>>) {
-            return mesh ? remove_key(mesh_access<std::remove_cv_t<Mesh>>::key(*mesh), retire) : blas_handle{};
+            if (mesh == nullptr) return std::nullopt;
+            return mesh_access<std::remove_cv_t<Mesh>>::key(*mesh);
         } else {
-            return remove_key(pointer_key(mesh.get()), retire);
+            return pointer_key(mesh); // no dereference: the mesh may be gone
         }
     }
-    template <class Mesh, class Retire>
-    blas_handle remove(const Mesh* mesh, Retire&& retire) {
-        if constexpr (keyed_mesh_type<Mesh>) {
-            return mesh ? remove_key(mesh_access<Mesh>::key(*mesh), retire) : blas_handle{};
-        } else {
-            return remove_key(pointer_key(mesh), retire); // no dereference: the mesh may be gone
-        }
-    }
-    template <class Mesh, class Retire>
+    template <class Mesh>
         requires(!std::is_pointer_v<Mesh>)
-    blas_handle remove(const Mesh& mesh, Retire&& retire) {
+    static std::optional<std::uint64_t> key_of(const Mesh& mesh) {
         static_assert(keyed_mesh_type<Mesh>, "rtas::keyed_mesh_type<Mesh> not satisfied: remove a mesh without a "
                                              "key by pointer or shared_ptr");
-        return remove_key(mesh_access<Mesh>::key(mesh), retire);
+        return mesh_access<Mesh>::key(mesh);
+    }
+    // Removes by mesh (key_of names its entry).
+    template <class MeshRef, class Retire>
+    blas_handle remove(const MeshRef& mesh, Retire&& retire) {
+        const std::optional<std::uint64_t> key = key_of(mesh);
+        return key ? remove_key(*key, retire) : blas_handle{};
     }
     // Removes every entry whose captured buffer handles include buffer. O(total captured buffers). Returns the count.
     template <class Retire>

@@ -392,7 +392,7 @@ public:
         // invisible, and come back when the same key is built again. O(instances of the mesh).
         template <class MeshRef>
         std::size_t remove_mesh(const MeshRef& mesh) {
-            const std::optional<std::uint64_t> key = key_of(mesh);
+            const std::optional<std::uint64_t> key = cache_type::key_of(mesh);
             if (m_->s_ == nullptr || !key) return 0;
             return m_->s_->retained.remove_mesh(m_->s_->cache, *key, m_->s_->contract.frame());
         }
@@ -405,27 +405,6 @@ public:
         friend class basic_manager;
         using path = typename basic_manager::retained_path;
         explicit retained_instances(basic_manager* m) : m_(m) {}
-        // The cache's key of a mesh reference, as blas_cache::remove computes it (none for a null keyed pointer).
-        template <class Mesh>
-        static std::optional<std::uint64_t> key_of(const std::shared_ptr<Mesh>& mesh) {
-            return key_of(mesh.get());
-        }
-        template <class Mesh>
-        static std::optional<std::uint64_t> key_of(const Mesh* mesh) {
-            if constexpr (keyed_mesh_type<std::remove_cv_t<Mesh>>) {
-                if (mesh == nullptr) return std::nullopt;
-                return mesh_access<std::remove_cv_t<Mesh>>::key(*mesh);
-            } else {
-                return rtas::detail::pointer_key(mesh); // never dereferenced: the mesh may be gone
-            }
-        }
-        template <class Mesh>
-            requires(!std::is_pointer_v<Mesh>)
-        static std::optional<std::uint64_t> key_of(const Mesh& mesh) {
-            static_assert(keyed_mesh_type<Mesh>,
-                          "rtas::manager::instances().remove_mesh: a mesh without a key is named by pointer or shared_ptr");
-            return mesh_access<Mesh>::key(mesh);
-        }
         // Null until the retained path exists (the first add or build_tlas_retained creates it).
         basic_instance_set<std::uint64_t>* live() const { return m_->s_ != nullptr ? m_->s_->retained.set() : nullptr; }
         basic_manager* m_;
